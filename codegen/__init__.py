@@ -1,0 +1,1 @@
+"""Discretization and C / FMU emission for rcrid controllers and plants."""

@@ -1,0 +1,1 @@
+"""Plant model definitions (data files); built FMUs go to fmus/build/."""

@@ -1,0 +1,1 @@
+"""Real-time target emulator, CAN and socket transports for HIL rehearsal."""

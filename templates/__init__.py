@@ -1,0 +1,1 @@
+"""Jinja templates for C sources, the FMI layer and XML descriptions."""
