@@ -1,30 +1,40 @@
+# Entry points: `make demo` and `make test` (see README.md). Both create .venv if it is
+# missing and (re)install the package when pyproject.toml changed; running them again
+# does no extra work.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed-test
+STAMP_BASE := $(VENV)/.installed-base
+STAMP_TEST := $(VENV)/.installed-test
+DEMO_OUT ?= runs/demo
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --upgrade --quiet pip
 
-$(STAMP): $(BIN)/python pyproject.toml
+$(STAMP_BASE): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+$(STAMP_TEST): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[test,dask]"
-	touch $(STAMP)
+	touch $@ $(STAMP_BASE)
 
-demo: $(STAMP)
-	$(BIN)/rcrid demo --out runs/demo --force
+install: $(STAMP_BASE)
 
-test: $(STAMP)
+demo: $(STAMP_BASE)
+	$(BIN)/rcrid demo --out $(DEMO_OUT) --force
+
+test: $(STAMP_TEST)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
-bench: $(STAMP)
+bench: $(STAMP_TEST)
 	$(BIN)/python -m benchmarks
 
-lint: $(STAMP)
+lint: $(STAMP_TEST)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) fmus/build .pytest_cache
+	rm -rf $(VENV) fmus/build .pytest_cache .ruff_cache build dist *.egg-info

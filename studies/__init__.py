@@ -1,0 +1,1 @@
+"""Shipped study files (TOML), installed as the data package ``rcrid.studies``."""
