@@ -1,0 +1,127 @@
+"""Experimental controller C_exp (thesis Table 7.1, benchmarks.md sec. 1).
+
+With f~ = 0.85 fBW and w(f) = 2 pi f:
+
+    C_exp(s) = k_c (s + w(f~/10))/s * (s/w(f~/2) + 1)/(s/w(2 f~) + 1) * 1/(s/w(10 f~) + 1)
+
+an integrator with its zero at f~/10, a lead-lag with zero f~/2 and pole 2 f~, and a
+first-order low-pass at 10 f~. The gain k_c makes |Po(j w(f~)) C_exp(j w(f~))| = 1, evaluated
+on the plant model or on its FRF (log-interpolated). For a MIMO (square, decoupled) plant the
+controller is diagonal: axis i uses fBW_i and the diagonal element Po_ii.
+"""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+
+from rcrid.errors import InputError
+from rcrid.frf import FRF, freqresp, interp_frf
+
+__all__ = ["experimental_controller", "cexp_shape", "plant_response_at"]
+
+
+def _w(f):
+    return 2 * np.pi * f
+
+
+def cexp_shape(fbw_hz: float) -> control.StateSpace:
+    """Unit-gain (k_c = 1) shape of C_exp for one axis, as a 3-state StateSpace.
+
+    Realized as a series connection of first-order sections (no polynomial expansion).
+    """
+    fbw = float(fbw_hz)
+    if not np.isfinite(fbw) or fbw <= 0:
+        raise InputError(f"bandwidth fBW must be a positive finite number of Hz, got {fbw_hz!r}")
+    ft = 0.85 * fbw
+    wi, wz, wp, wl = _w(ft / 10), _w(ft / 2), _w(2 * ft), _w(10 * ft)
+    # (s + wi)/s  = 1 + wi/s
+    integ = control.ss([[0.0]], [[1.0]], [[wi]], [[1.0]])
+    # (s/wz + 1)/(s/wp + 1) = wp/wz + (1 - wp/wz) wp/(s + wp)
+    leadlag = control.ss([[-wp]], [[wp]], [[1.0 - wp / wz]], [[wp / wz]])
+    lowpass = control.ss([[-wl]], [[wl]], [[1.0]], [[0.0]])
+    return control.series(integ, leadlag, lowpass)
+
+
+def plant_response_at(plant, f_hz) -> np.ndarray:
+    """Plant response at frequencies ``f_hz`` (shape (M, ny, nu)) from an LTI model or FRF."""
+    f = np.atleast_1d(np.asarray(f_hz, float))
+    if isinstance(plant, FRF):
+        return interp_frf(plant.f_hz, plant.H, f)
+    if isinstance(plant, control.StateSpace | control.TransferFunction):
+        order = np.argsort(f)
+        H = np.empty((f.size, plant.noutputs, plant.ninputs), complex)
+        H[order] = freqresp(plant, f[order]) if np.all(np.diff(f[order]) > 0) else np.stack(
+            [freqresp(plant, [fk])[0] for fk in f[order]]
+        )
+        return H
+    raise InputError(
+        "plant must be a python-control StateSpace/TransferFunction or an FRF, "
+        f"got {type(plant).__name__}"
+    )
+
+
+def _per_axis(fbw_hz, n):
+    fb = np.atleast_1d(np.asarray(fbw_hz, float))
+    if fb.size == 1:
+        fb = np.full(n, fb[0])
+    if fb.size != n:
+        raise InputError(f"need one bandwidth or {n} (one per axis), got {fb.size}")
+    bad = np.flatnonzero(~np.isfinite(fb) | (fb <= 0))
+    if bad.size:
+        raise InputError(
+            f"bandwidth of axis {bad[0]} must be positive and finite, got {fb[bad[0]]}"
+        )
+    return fb
+
+
+def _plant_dims(plant):
+    if isinstance(plant, FRF):
+        return plant.ny, plant.nu
+    if isinstance(plant, control.StateSpace | control.TransferFunction):
+        return plant.noutputs, plant.ninputs
+    raise InputError(
+        "plant must be a python-control StateSpace/TransferFunction or an FRF, "
+        f"got {type(plant).__name__}"
+    )
+
+
+def experimental_controller(fbw_hz, plant, *, return_gain: bool = False):
+    """Experimental controller C_exp of Table 7.1 with k_c set from the plant.
+
+    Parameters
+    ----------
+    fbw_hz : float or array_like, shape (n,)
+        Desired bandwidth(s) in Hz; the controller crosses over at 0.85 fBW.
+    plant : control.StateSpace, control.TransferFunction or FRF
+        Plant Po (ny x nu, square for MIMO); used only for k_c (|Po_ii C_ii| = 1 at 0.85 fBW_i).
+    return_gain : bool
+        Also return the gains k_c (ndarray, shape (n,)).
+
+    Returns
+    -------
+    C : control.StateSpace
+        Continuous-time controller, nu x ny, diagonal for MIMO (3 states per axis).
+    k_c : ndarray, optional
+    """
+    ny, nu = _plant_dims(plant)
+    if ny != nu:
+        raise InputError(
+            f"a diagonal experimental controller needs a square (decoupled) plant, got {ny}x{nu}"
+        )
+    fb = _per_axis(fbw_hz, ny)
+    blocks = []
+    kc = np.empty(ny)
+    for i in range(ny):
+        ft = 0.85 * fb[i]
+        shape = cexp_shape(fb[i])
+        p = plant_response_at(plant, [ft])[0, i, i]
+        c = freqresp(shape, [ft])[0, 0, 0]
+        mag = abs(p * c)
+        if not np.isfinite(mag) or mag == 0:
+            raise InputError(f"plant response of axis {i} at {ft:.6g} Hz is zero or not finite")
+        kc[i] = 1.0 / mag
+        blocks.append(control.ss(shape.A, shape.B, kc[i] * shape.C, kc[i] * shape.D))
+    C = blocks[0] if ny == 1 else control.append(*blocks)
+    C = control.ss(C.A, C.B, C.C, C.D, name="C_exp")
+    return (C, kc) if return_gain else C

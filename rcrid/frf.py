@@ -1,0 +1,647 @@
+"""Frequency-response data: the :class:`FRF` type, exact vectorized evaluation, and file I/O.
+
+Conventions
+-----------
+* Frequencies are in Hz, strictly increasing and positive.
+* A response array has shape ``(N, ny, nu)``: frequency first, then output, then input.
+  ``H[k, i, j]`` is the response from input ``j`` to output ``i`` at ``f_hz[k]``.
+* ``freqresp`` evaluates an LTI model exactly (to rounding) on a grid without a Python
+  loop over frequencies: the state matrix is reduced once to complex Schur form
+  ``A = U T U^H`` and the triangular systems ``(sI - T) X = U^H B`` are solved for all
+  frequencies at once by back substitution (a loop over the *states*, vectorized over the
+  frequencies). Schur reduction is backward stable, unlike an eigendecomposition, so
+  rigid-body modes (defective double eigenvalues at 0) and lightly damped modes are fine.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import control
+import numpy as np
+import scipy.io
+import scipy.linalg
+
+from rcrid.errors import FRFError, InputError
+
+__all__ = [
+    "FRF",
+    "benchmark_grid",
+    "freqresp",
+    "load_frf",
+    "save_frf",
+]
+
+
+def benchmark_grid() -> np.ndarray:
+    """The benchmark frequency grid: 1000 log-spaced points from 0.01 Hz to 1000 Hz.
+
+    Returns
+    -------
+    f_hz : ndarray, shape (1000,)
+        Frequencies in Hz.
+    """
+    return np.logspace(-2, 3, 1000)
+
+
+def _check_grid(f_hz, name: str = "f_hz") -> np.ndarray:
+    try:
+        f = np.asarray(f_hz, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise FRFError(f"{name} must be an array of real numbers: {exc}") from None
+    if f.ndim != 1:
+        raise FRFError(f"{name} must be one-dimensional, got shape {f.shape}")
+    if f.size == 0:
+        raise FRFError(f"{name} is empty: at least one frequency is needed")
+    bad = np.flatnonzero(~np.isfinite(f))
+    if bad.size:
+        raise FRFError(f"{name}[{bad[0]}] = {f[bad[0]]} is not finite")
+    bad = np.flatnonzero(f <= 0)
+    if bad.size:
+        raise FRFError(f"{name}[{bad[0]}] = {f[bad[0]]} Hz is not positive")
+    bad = np.flatnonzero(np.diff(f) <= 0)
+    if bad.size:
+        k = bad[0]
+        raise FRFError(
+            f"{name} must be strictly increasing: "
+            f"{name}[{k}] = {f[k]} >= {name}[{k + 1}] = {f[k + 1]}"
+        )
+    return f
+
+
+@dataclass
+class FRF:
+    """Frequency-response data of a (MIMO) system.
+
+    Parameters
+    ----------
+    f_hz : array_like, shape (N,)
+        Frequencies in Hz, positive, finite, strictly increasing.
+    H : array_like, complex, shape (N, ny, nu)
+        Response; a 1-D array of shape (N,) is accepted for SISO data and reshaped.
+    input_units, output_units : tuple of str, optional
+        Units of each input (length nu) and output (length ny); default ``""``.
+    noise_var : array_like, real, shape (N, ny, nu), optional
+        Per-line variance of the estimate of ``H`` (of the complex value, i.e.
+        ``E|H_est - H|^2``), non-negative.
+    input_names, output_names : tuple of str, optional
+        Signal names; default ``u1..`` and ``y1..``.
+    """
+
+    f_hz: np.ndarray
+    H: np.ndarray
+    input_units: tuple = None
+    output_units: tuple = None
+    noise_var: np.ndarray | None = None
+    input_names: tuple = None
+    output_names: tuple = None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.f_hz = _check_grid(self.f_hz)
+        try:
+            H = np.asarray(self.H, dtype=complex)
+        except (TypeError, ValueError) as exc:
+            raise FRFError(f"H must be a complex numeric array: {exc}") from None
+        if H.ndim == 1:
+            H = H.reshape(-1, 1, 1)
+        self.H = H
+        if H.ndim == 3:
+            _, ny, nu = H.shape
+            if self.input_units is None:
+                self.input_units = ("",) * nu
+            if self.output_units is None:
+                self.output_units = ("",) * ny
+            if self.input_names is None:
+                self.input_names = tuple(f"u{j + 1}" for j in range(nu))
+            if self.output_names is None:
+                self.output_names = tuple(f"y{i + 1}" for i in range(ny))
+        for name in ("input_units", "output_units", "input_names", "output_names"):
+            val = getattr(self, name)
+            if isinstance(val, str):
+                raise FRFError(f"{name} must be a sequence of strings, not a single string")
+            if val is not None:
+                setattr(self, name, tuple(str(v) for v in val))
+        if self.noise_var is not None:
+            try:
+                self.noise_var = np.asarray(self.noise_var, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise FRFError(f"noise_var must be a real array: {exc}") from None
+        self.validate()
+
+    # ------------------------------------------------------------------ checks
+    def validate(self) -> FRF:
+        """Check all invariants; raise :class:`FRFError` naming the offending entry."""
+        f = _check_grid(self.f_hz)
+        H = self.H
+        if H.ndim != 3:
+            raise FRFError(f"H must have shape (N, ny, nu), got {H.shape}")
+        if H.shape[0] != f.size:
+            raise FRFError(
+                f"H has {H.shape[0]} frequency lines but f_hz has {f.size}; "
+                "H must have shape (N, ny, nu)"
+            )
+        if H.shape[1] == 0 or H.shape[2] == 0:
+            raise FRFError(f"H must have at least one output and one input, got {H.shape}")
+        bad = np.argwhere(~np.isfinite(H))
+        if bad.size:
+            k, i, j = bad[0]
+            raise FRFError(
+                f"H[{k}, {i}, {j}] (line {k}, f = {f[k]:.6g} Hz, output {i}, input {j}) "
+                f"is not finite: {H[k, i, j]}"
+            )
+        _, ny, nu = H.shape
+        for name, n in (
+            ("input_units", nu),
+            ("output_units", ny),
+            ("input_names", nu),
+            ("output_names", ny),
+        ):
+            val = getattr(self, name)
+            if val is None or len(val) != n:
+                raise FRFError(f"{name} must have {n} entries, got {val!r}")
+        if self.noise_var is not None:
+            v = self.noise_var
+            if v.shape != H.shape:
+                raise FRFError(f"noise_var must have the shape of H {H.shape}, got {v.shape}")
+            bad = np.argwhere(~np.isfinite(v) | (v < 0))
+            if bad.size:
+                k, i, j = bad[0]
+                raise FRFError(
+                    f"noise_var[{k}, {i}, {j}] = {v[k, i, j]} must be finite and non-negative"
+                )
+        return self
+
+    # ------------------------------------------------------------- properties
+    @property
+    def ny(self) -> int:
+        return self.H.shape[1]
+
+    @property
+    def nu(self) -> int:
+        return self.H.shape[2]
+
+    @property
+    def n_lines(self) -> int:
+        return self.f_hz.size
+
+    @property
+    def omega(self) -> np.ndarray:
+        """Angular frequencies in rad/s, shape (N,)."""
+        return 2 * np.pi * self.f_hz
+
+    def __len__(self) -> int:
+        return self.f_hz.size
+
+    def sub(self, rows=None, cols=None) -> FRF:
+        """Sub-block ``H[:, rows, cols]`` as a new FRF (rows/cols: index lists or slices)."""
+        rows = slice(None) if rows is None else rows
+        cols = slice(None) if cols is None else cols
+        ri = np.arange(self.ny)[rows]
+        ci = np.arange(self.nu)[cols]
+        ri = np.atleast_1d(ri)
+        ci = np.atleast_1d(ci)
+        nv = None if self.noise_var is None else self.noise_var[:, ri][:, :, ci]
+        return FRF(
+            self.f_hz.copy(),
+            self.H[:, ri][:, :, ci].copy(),
+            input_units=tuple(self.input_units[j] for j in ci),
+            output_units=tuple(self.output_units[i] for i in ri),
+            noise_var=nv,
+            input_names=tuple(self.input_names[j] for j in ci),
+            output_names=tuple(self.output_names[i] for i in ri),
+        )
+
+    @classmethod
+    def from_system(cls, sys, f_hz, **kwargs) -> FRF:
+        """Exact FRF of an LTI system on ``f_hz`` (see :func:`freqresp`)."""
+        f = _check_grid(f_hz)
+        names = {}
+        for attr, key in (("input_labels", "input_names"), ("output_labels", "output_names")):
+            labels = getattr(sys, attr, None)
+            if labels is not None and key not in kwargs:
+                names[key] = tuple(labels)
+        return cls(f, freqresp(sys, f), **names, **kwargs)
+
+
+# --------------------------------------------------------------------------- evaluation
+def _ss_data(sys):
+    if isinstance(sys, control.TransferFunction):
+        return None
+    if isinstance(sys, control.StateSpace):
+        return (np.asarray(sys.A, float), np.asarray(sys.B, float), np.asarray(sys.C, float),
+                np.asarray(sys.D, float), sys.dt)
+    raise InputError(
+        "freqresp expects a python-control StateSpace or TransferFunction, "
+        f"got {type(sys).__name__}"
+    )
+
+
+def _points(f_hz, dt) -> np.ndarray:
+    w = 2 * np.pi * f_hz
+    if dt is None or dt == 0 or dt is True:
+        if dt is True:
+            raise InputError(
+                "discrete system without a sample time (dt=True) cannot be evaluated in Hz"
+            )
+        return 1j * w
+    return np.exp(1j * w * dt)
+
+
+def ss_freqresp(A, B, C, D, s) -> np.ndarray:
+    """Evaluate ``C (sI - A)^-1 B + D`` at complex points ``s``.
+
+    Parameters
+    ----------
+    A, B, C, D : ndarray
+        State-space matrices, shapes (n, n), (n, nu), (ny, n), (ny, nu).
+    s : ndarray, complex, shape (N,)
+        Evaluation points (``jw`` or ``exp(jw dt)``).
+
+    Returns
+    -------
+    H : ndarray, complex, shape (N, ny, nu)
+    """
+    s = np.asarray(s, dtype=complex).ravel()
+    n = A.shape[0]
+    ny, nu = D.shape
+    out = np.broadcast_to(D.astype(complex), (s.size, ny, nu)).copy()
+    if n == 0:
+        return out
+    # balance (diagonal similarity, exact in floating point) to improve the Schur accuracy
+    Ab, Tb = scipy.linalg.matrix_balance(A, permute=True)
+    Bb = np.linalg.solve(Tb, B)
+    Cb = C @ Tb
+    T, U = scipy.linalg.schur(Ab.astype(complex), output="complex")
+    UhB = U.conj().T @ Bb  # (n, nu)
+    CU = Cb @ U  # (ny, n)
+    # choose the cheaper side: solve for X = (sI-T)^-1 U^H B (nu columns), or for the
+    # row vectors Y = C U (sI-T)^-1 (ny rows) by forward substitution on T^T.
+    diag = np.diag(T)
+    den = s[:, None] - diag[None, :]  # (N, n)
+    if np.any(den == 0):
+        k = np.argwhere(den == 0)[0]
+        raise InputError(f"evaluation point {s[k[0]]} coincides with a pole of the system")
+    if nu <= ny:
+        X = np.empty((s.size, n, nu), dtype=complex)
+        for i in range(n - 1, -1, -1):
+            rhs = UhB[i][None, :] + np.einsum("j,kjm->km", T[i, i + 1:], X[:, i + 1:, :])
+            X[:, i, :] = rhs / den[:, i, None]
+        out += np.einsum("ij,kjm->kim", CU, X)
+    else:
+        Y = np.empty((s.size, ny, n), dtype=complex)
+        for i in range(n):
+            rhs = CU[:, i][None, :] + np.einsum("kpj,j->kp", Y[:, :, :i], T[:i, i])
+            Y[:, :, i] = rhs / den[:, i, None]
+        out += np.einsum("kpj,jm->kpm", Y, UhB)
+    return out
+
+
+def freqresp(sys, f_hz) -> np.ndarray:
+    """Exact frequency response of an LTI system on a grid (vectorized).
+
+    Parameters
+    ----------
+    sys : control.StateSpace or control.TransferFunction
+        Continuous-time (evaluated at ``s = j 2 pi f``) or discrete-time with a sample time
+        ``dt`` (evaluated at ``z = exp(j 2 pi f dt)``).
+    f_hz : array_like, shape (N,)
+        Frequencies in Hz (positive, strictly increasing).
+
+    Returns
+    -------
+    H : ndarray, complex, shape (N, ny, nu)
+
+    Raises
+    ------
+    FRFError
+        If the grid is invalid.
+    InputError
+        If ``sys`` is not an LTI object or a frequency hits a pole.
+    """
+    f = _check_grid(f_hz)
+    data = _ss_data(sys)
+    if data is None:  # TransferFunction: polynomial evaluation per entry
+        s = _points(f, sys.dt)
+        ny, nu = sys.noutputs, sys.ninputs
+        H = np.empty((f.size, ny, nu), dtype=complex)
+        for i in range(ny):
+            for j in range(nu):
+                num = np.asarray(sys.num[i][j], float)
+                den = np.asarray(sys.den[i][j], float)
+                d = np.polyval(den, s)
+                if np.any(d == 0):
+                    raise InputError("a frequency coincides with a pole of the transfer function")
+                H[:, i, j] = np.polyval(num, s) / d
+        return H
+    A, B, C, D, dt = data
+    return ss_freqresp(A, B, C, D, _points(f, dt))
+
+
+def interp_frf(f_hz, H, f_query) -> np.ndarray:
+    """Interpolate an FRF at ``f_query`` (log-magnitude and unwrapped phase, linear in log f).
+
+    Raises :class:`FRFError` if a query frequency lies outside ``[f_hz[0], f_hz[-1]]``.
+    Returns shape ``(M, ny, nu)``.
+    """
+    f = _check_grid(f_hz)
+    H = np.asarray(H, dtype=complex)
+    q = np.atleast_1d(np.asarray(f_query, float))
+    if np.any(q < f[0] * (1 - 1e-12)) or np.any(q > f[-1] * (1 + 1e-12)):
+        raise FRFError(
+            f"frequency {q.min():.6g}..{q.max():.6g} Hz lies outside the FRF grid "
+            f"{f[0]:.6g}..{f[-1]:.6g} Hz; extrapolation is not done"
+        )
+    if H.ndim == 1:
+        H = H.reshape(-1, 1, 1)
+    lf = np.log(f)
+    lq = np.log(np.clip(q, f[0], f[-1]))
+    mag = np.log(np.abs(H) + np.finfo(float).tiny)
+    ph = np.unwrap(np.angle(H), axis=0)
+    out = np.empty((q.size,) + H.shape[1:], dtype=complex)
+    for i in range(H.shape[1]):
+        for j in range(H.shape[2]):
+            m = np.interp(lq, lf, mag[:, i, j])
+            p = np.interp(lq, lf, ph[:, i, j])
+            out[:, i, j] = np.exp(m + 1j * p)
+    return out
+
+
+# --------------------------------------------------------------------------- I/O
+# (defined below; kept in this module because the FRF type owns its file formats)
+_CSV_DOC = """CSV layout (one header row, one row per frequency line):
+
+    f_hz, re_y1_u1, im_y1_u1, re_y1_u2, im_y1_u2, ..., re_y{ny}_u{nu}, im_y{ny}_u{nu}
+    [, var_y1_u1, ..., var_y{ny}_u{nu}]
+
+Column names are exactly ``f_hz``, ``re_<out>_<in>``, ``im_<out>_<in>`` (and optionally
+``var_<out>_<in>``), with <out>, <in> the 1-based indices ``y<i>`` and ``u<j>``, output
+index varying slowest. Lines starting with ``#`` before the header carry metadata
+``# input_units: V,V`` / ``# output_units: m`` / ``# input_names: ...`` /
+``# output_names: ...`` (comma-separated).
+"""
+
+
+def save_frf(frf: FRF, path) -> Path:
+    """Write an FRF to ``.npz``, ``.csv`` or ``.mat`` (by file suffix).
+
+    ``.mat`` follows MATLAB's ``idfrd`` layout: ``Frequency`` (N x 1, rad/s when
+    ``FrequencyUnit`` is ``'rad/s'``; we write Hz with ``FrequencyUnit = 'Hz'``),
+    ``ResponseData`` (ny x nu x N complex), plus ``InputUnit``/``OutputUnit`` cell arrays
+    and optional ``NoiseVariance`` (ny x nu x N).
+    """
+    frf.validate()
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        extra = {} if frf.noise_var is None else {"noise_var": frf.noise_var}
+        np.savez(
+            path,
+            f_hz=frf.f_hz,
+            H=frf.H,
+            input_units=np.array(frf.input_units, dtype=str),
+            output_units=np.array(frf.output_units, dtype=str),
+            input_names=np.array(frf.input_names, dtype=str),
+            output_names=np.array(frf.output_names, dtype=str),
+            **extra,
+        )
+    elif suffix == ".csv":
+        ny, nu = frf.ny, frf.nu
+        header = ["f_hz"]
+        for i in range(ny):
+            for j in range(nu):
+                header += [f"re_y{i + 1}_u{j + 1}", f"im_y{i + 1}_u{j + 1}"]
+        if frf.noise_var is not None:
+            header += [f"var_y{i + 1}_u{j + 1}" for i in range(ny) for j in range(nu)]
+        N = frf.n_lines
+        cols = [frf.f_hz[:, None]]
+        Hf = frf.H.reshape(N, ny * nu)
+        ri = np.empty((N, 2 * ny * nu))
+        ri[:, 0::2] = Hf.real
+        ri[:, 1::2] = Hf.imag
+        cols.append(ri)
+        if frf.noise_var is not None:
+            cols.append(frf.noise_var.reshape(N, ny * nu))
+        data = np.hstack(cols)
+        with open(path, "w", newline="") as fh:
+            for key in ("input_units", "output_units", "input_names", "output_names"):
+                fh.write(f"# {key}: {','.join(getattr(frf, key))}\n")
+            w = csv.writer(fh)
+            w.writerow(header)
+            for row in data:
+                w.writerow([repr(float(x)) for x in row])
+    elif suffix == ".mat":
+        md = {
+            "Frequency": frf.f_hz[:, None],
+            "FrequencyUnit": "Hz",
+            "ResponseData": np.transpose(frf.H, (1, 2, 0)),
+            "InputUnit": np.array(frf.input_units, dtype=object),
+            "OutputUnit": np.array(frf.output_units, dtype=object),
+            "InputName": np.array(frf.input_names, dtype=object),
+            "OutputName": np.array(frf.output_names, dtype=object),
+        }
+        if frf.noise_var is not None:
+            md["NoiseVariance"] = np.transpose(frf.noise_var, (1, 2, 0))
+        scipy.io.savemat(path, md)
+    else:
+        raise FRFError(f"unknown FRF file type {path.suffix!r}; use .npz, .csv or .mat")
+    return path
+
+
+def _as_str_tuple(x, field_name, path):
+    if x is None:
+        return None
+    arr = np.asarray(x, dtype=object).ravel()
+    out = []
+    for v in arr:
+        if isinstance(v, np.ndarray):
+            v = v.ravel()
+            v = "" if v.size == 0 else v[0]
+        out.append(str(v))
+    return tuple(out)
+
+
+def _real_array(arr, field_name, path):
+    a = np.asarray(arr)
+    if a.dtype.kind in "USO":
+        raise FRFError(
+            f"{path}: field '{field_name}' holds text ({a.dtype}), expected numbers; "
+            "complex data must be stored as numeric complex (npz/mat) or as re/im columns (csv)"
+        )
+    return a
+
+
+def load_frf(path) -> FRF:
+    """Read an FRF from ``.npz``, ``.csv`` or ``.mat`` (see :func:`save_frf` for layouts).
+
+    Raises
+    ------
+    FRFError
+        For a missing file, an empty or malformed file, a missing field, a wrong shape,
+        or complex data stored as text; the message names the file and the field.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FRFError(f"FRF file {path} does not exist")
+    if path.stat().st_size == 0:
+        raise FRFError(f"FRF file {path} is empty")
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        return _load_npz(path)
+    if suffix == ".csv":
+        return _load_csv(path)
+    if suffix == ".mat":
+        return _load_mat(path)
+    raise FRFError(f"unknown FRF file type {path.suffix!r} for {path}; use .npz, .csv or .mat")
+
+
+def _load_npz(path: Path) -> FRF:
+    try:
+        z = np.load(path, allow_pickle=False)
+    except Exception as exc:  # zipfile / pickle / value errors
+        raise FRFError(f"{path}: not a readable .npz file ({exc})") from None
+    with z:
+        for key in ("f_hz", "H"):
+            if key not in z.files:
+                raise FRFError(f"{path}: missing field '{key}' (fields present: {z.files})")
+        f = _real_array(z["f_hz"], "f_hz", path)
+        H = _real_array(z["H"], "H", path)
+        if H.ndim != 3:
+            raise FRFError(f"{path}: field 'H' must have shape (N, ny, nu), got {H.shape}")
+        kw = {}
+        for key in ("input_units", "output_units", "input_names", "output_names"):
+            if key in z.files:
+                kw[key] = tuple(str(v) for v in z[key].ravel())
+        if "noise_var" in z.files:
+            kw["noise_var"] = _real_array(z["noise_var"], "noise_var", path)
+    try:
+        return FRF(f, H, **kw)
+    except FRFError as exc:
+        raise FRFError(f"{path}: {exc}") from None
+
+
+def _load_csv(path: Path) -> FRF:
+    text = path.read_text()
+    meta = {}
+    lines = text.splitlines()
+    body = []
+    for ln in lines:
+        if ln.startswith("#"):
+            if ":" in ln:
+                key, _, val = ln[1:].partition(":")
+                meta[key.strip()] = tuple(v.strip() for v in val.split(",")) if val.strip() else ()
+        elif ln.strip():
+            body.append(ln)
+    if not body:
+        raise FRFError(f"{path}: no header row and no data (empty file)")
+    rows = list(csv.reader(io.StringIO("\n".join(body))))
+    header = [h.strip() for h in rows[0]]
+    data_rows = rows[1:]
+    if not data_rows:
+        raise FRFError(f"{path}: header present but no data rows")
+    if not header or header[0] != "f_hz":
+        raise FRFError(f"{path}: first column must be 'f_hz', got {header[:1]}\n{_CSV_DOC}")
+    re_cols = [h for h in header if h.startswith("re_")]
+    if not re_cols:
+        raise FRFError(f"{path}: missing 're_y<i>_u<j>' columns\n{_CSV_DOC}")
+    try:
+        pairs = [tuple(int(p[1:]) for p in h[3:].split("_")) for h in re_cols]
+    except ValueError:
+        raise FRFError(f"{path}: column names must be re_y<i>_u<j>, got {re_cols}") from None
+    ny = max(p[0] for p in pairs)
+    nu = max(p[1] for p in pairs)
+    idx = {h: k for k, h in enumerate(header)}
+    for i in range(1, ny + 1):
+        for j in range(1, nu + 1):
+            for part in ("re", "im"):
+                name = f"{part}_y{i}_u{j}"
+                if name not in idx:
+                    raise FRFError(f"{path}: missing column '{name}' for a {ny}x{nu} FRF")
+    has_var = any(h.startswith("var_") for h in header)
+    N = len(data_rows)
+    vals = np.empty((N, len(header)))
+    for r, row in enumerate(data_rows):
+        if len(row) != len(header):
+            raise FRFError(
+                f"{path}: data row {r + 1} has {len(row)} columns, header has {len(header)}"
+            )
+        for c, cell in enumerate(row):
+            try:
+                vals[r, c] = float(cell)
+            except ValueError:
+                raise FRFError(
+                    f"{path}: row {r + 1}, column '{header[c]}': {cell!r} is not a real number "
+                    "(store complex values as separate re_/im_ columns)"
+                ) from None
+    H = np.empty((N, ny, nu), dtype=complex)
+    var = np.empty((N, ny, nu)) if has_var else None
+    for i in range(ny):
+        for j in range(nu):
+            H[:, i, j] = vals[:, idx[f"re_y{i + 1}_u{j + 1}"]] + 1j * vals[
+                :, idx[f"im_y{i + 1}_u{j + 1}"]
+            ]
+            if has_var:
+                name = f"var_y{i + 1}_u{j + 1}"
+                if name not in idx:
+                    raise FRFError(f"{path}: missing column '{name}' (some var_ columns present)")
+                var[:, i, j] = vals[:, idx[name]]
+    kw = {k: v for k, v in meta.items() if k in
+          ("input_units", "output_units", "input_names", "output_names")}
+    try:
+        return FRF(vals[:, 0], H, noise_var=var, **kw)
+    except FRFError as exc:
+        raise FRFError(f"{path}: {exc}") from None
+
+
+def _load_mat(path: Path) -> FRF:
+    try:
+        md = scipy.io.loadmat(path, squeeze_me=False)
+    except Exception as exc:
+        raise FRFError(f"{path}: not a readable MATLAB .mat file ({exc})") from None
+    for key in ("Frequency", "ResponseData"):
+        if key not in md:
+            present = [k for k in md if not k.startswith("__")]
+            raise FRFError(f"{path}: missing field '{key}' (fields present: {present})")
+    f = _real_array(md["Frequency"], "Frequency", path).astype(float).ravel()
+    unit = "rad/s"
+    if "FrequencyUnit" in md:
+        unit = _as_str_tuple(md["FrequencyUnit"], "FrequencyUnit", path)[0].strip()
+    if unit in ("rad/s", "rad/TimeUnit"):
+        f = f / (2 * np.pi)
+    elif unit not in ("Hz", "cycles/TimeUnit"):
+        raise FRFError(f"{path}: FrequencyUnit {unit!r} not supported (use 'Hz' or 'rad/s')")
+    R = _real_array(md["ResponseData"], "ResponseData", path)
+    if R.ndim == 2 and f.size > 1 and R.shape == (1, f.size):
+        R = R.reshape(1, 1, -1)
+    if R.ndim != 3:
+        raise FRFError(
+            f"{path}: field 'ResponseData' must have shape ny x nu x N, got {R.shape}"
+        )
+    if R.shape[2] != f.size:
+        raise FRFError(
+            f"{path}: field 'ResponseData' has {R.shape[2]} lines (third dimension) but "
+            f"'Frequency' has {f.size}; expected ny x nu x N"
+        )
+    kw = {}
+    for key, mkey in (
+        ("input_units", "InputUnit"),
+        ("output_units", "OutputUnit"),
+        ("input_names", "InputName"),
+        ("output_names", "OutputName"),
+    ):
+        if mkey in md:
+            kw[key] = _as_str_tuple(md[mkey], mkey, path)
+    if "NoiseVariance" in md:
+        nv = _real_array(md["NoiseVariance"], "NoiseVariance", path)
+        if nv.shape != R.shape:
+            raise FRFError(
+                f"{path}: field 'NoiseVariance' has shape {nv.shape}, expected {R.shape}"
+            )
+        kw["noise_var"] = np.transpose(nv.real.astype(float), (2, 0, 1))
+    try:
+        return FRF(f, np.transpose(R, (2, 0, 1)), **kw)
+    except FRFError as exc:
+        raise FRFError(f"{path}: {exc}") from None

@@ -1,0 +1,296 @@
+"""Loop-shaping weights W1, W2 (thesis (7.5)-(7.6)) and their closed-loop forms (6.5).
+
+    W1(s) = K (s + w(fI))/s,      fI = fBW/5      (integral action)
+    W2(s) = K / (s/w(fR) + 1),    fR = 4 fBW      (roll-off)
+
+The same gain K in both ("equally distributed"), chosen so that |W2 Po W1| = 1 at fBW on
+the plant FRF (benchmarks.md; thesis: "the bandwidth of W2 Po W1 is fBW"). MIMO: diagonal,
+one (fBW_i, K_i) per axis using Po_ii.
+
+Shaped plant and controller (6.4), (6.6): Ps = W2 P W1 and Cs = W1^-1 C W2^-1, i.e.
+C = W1 Cs W2 (the thesis' (6.6) "C = W2 Cs W1" is the SISO-commutative form; for MIMO the
+dimensions force C = W1 Cs W2 since C is nu x ny, W1 nu x nu, W2 ny x ny). Then
+J = ||W T(P,C) V||inf = ||T(Ps, Cs)||inf with W = diag(W2, W1^-1), V = diag(W2^-1, W1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+from rcrid.controllers import _per_axis, _plant_dims, plant_response_at
+from rcrid.errors import InputError
+from rcrid.frf import FRF, freqresp
+
+__all__ = ["LoopWeights", "loop_shaping_weights"]
+
+
+def _w(f):
+    return 2 * np.pi * f
+
+
+def _as_ss(sys, what):
+    if isinstance(sys, control.TransferFunction):
+        return control.ss(sys)
+    if isinstance(sys, control.StateSpace):
+        return sys
+    raise InputError(f"{what} must be a python-control StateSpace or TransferFunction")
+
+
+@dataclass
+class LoopWeights:
+    """Diagonal loop-shaping weights.
+
+    Attributes
+    ----------
+    W1 : control.StateSpace   (nu x nu) input weight, integrator per axis
+    W2 : control.StateSpace   (ny x ny) output weight, first-order roll-off per axis
+    K : ndarray (n,)          gain per axis (same in W1 and W2)
+    fbw_hz, fI_hz, fR_hz : ndarray (n,)   bandwidth, integrator corner, roll-off corner
+    """
+
+    W1: control.StateSpace
+    W2: control.StateSpace
+    K: np.ndarray
+    fbw_hz: np.ndarray
+    fI_hz: np.ndarray
+    fR_hz: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.K.size
+
+    # ---------------------------------------------------------------- FRF values
+    def w1(self, f_hz) -> np.ndarray:
+        """Diagonal of W1(j w), shape (N, n)."""
+        s = 2j * np.pi * np.asarray(f_hz, float)[:, None]
+        return self.K[None, :] * (s + _w(self.fI_hz)[None, :]) / s
+
+    def w2(self, f_hz) -> np.ndarray:
+        """Diagonal of W2(j w), shape (N, n)."""
+        s = 2j * np.pi * np.asarray(f_hz, float)[:, None]
+        return self.K[None, :] / (s / _w(self.fR_hz)[None, :] + 1)
+
+    def W_frf(self, f_hz) -> np.ndarray:
+        """W = diag(W2, W1^-1) on the grid, shape (N, ny+nu, ny+nu)."""
+        d = np.hstack([self.w2(f_hz), 1 / self.w1(f_hz)])
+        return d[:, :, None] * np.eye(d.shape[1])[None]
+
+    def V_frf(self, f_hz) -> np.ndarray:
+        """V = diag(W2^-1, W1) on the grid, shape (N, ny+nu, ny+nu)."""
+        d = np.hstack([1 / self.w2(f_hz), self.w1(f_hz)])
+        return d[:, :, None] * np.eye(d.shape[1])[None]
+
+    def W_tf(self) -> control.TransferFunction:
+        """W = diag(W2, W1^-1) as a (proper, stable) TransferFunction."""
+        return _diag_tf([_w2_tf(self, i) for i in range(self.n)]
+                        + [1 / _w1_tf(self, i) for i in range(self.n)])
+
+    def V_tf(self) -> control.TransferFunction:
+        """V = diag(W2^-1, W1) as a TransferFunction (W2^-1 is improper: use on grids only)."""
+        return _diag_tf([1 / _w2_tf(self, i) for i in range(self.n)]
+                        + [_w1_tf(self, i) for i in range(self.n)])
+
+    # ------------------------------------------------------------ shaped systems
+    def shaped_plant(self, P, f_hz=None):
+        """Ps = W2 P W1.
+
+        ``P`` StateSpace/TransferFunction -> StateSpace; ``P`` FRF -> FRF; ``P`` ndarray
+        (N, ny, nu) with ``f_hz`` -> ndarray.
+        """
+        if isinstance(P, FRF):
+            return FRF(P.f_hz, self.shaped_plant(P.H, P.f_hz), output_names=P.output_names,
+                       input_names=P.input_names)
+        if isinstance(P, np.ndarray):
+            if f_hz is None:
+                raise InputError("shaped_plant on an array needs f_hz")
+            self._check_dims(P.shape[1], P.shape[2])
+            return self.w2(f_hz)[:, :, None] * P * self.w1(f_hz)[:, None, :]
+        P = _as_ss(P, "P")
+        self._check_dims(P.noutputs, P.ninputs)
+        Ps = control.series(self.W1, P, self.W2)
+        return control.ss(Ps.A, Ps.B, Ps.C, Ps.D, name="Ps")
+
+    def shaped_controller(self, C, f_hz=None):
+        """Cs = W1^-1 C W2^-1 (nu x ny).
+
+        For a StateSpace ``C`` the result is a minimal StateSpace: the improper factor W2^-1
+        is absorbed exactly (``C`` must be strictly proper), and the integrator of ``C`` is
+        cancelled against the zero at s = 0 of W1^-1 by removing the structurally
+        unobservable mode. For an ndarray (N, nu, ny) with ``f_hz``: pointwise.
+        """
+        if isinstance(C, FRF):
+            return FRF(C.f_hz, self.shaped_controller(C.H, C.f_hz))
+        if isinstance(C, np.ndarray):
+            if f_hz is None:
+                raise InputError("shaped_controller on an array needs f_hz")
+            self._check_dims(C.shape[2], C.shape[1])
+            return (1 / self.w1(f_hz))[:, :, None] * C * (1 / self.w2(f_hz))[:, None, :]
+        C = _as_ss(C, "C")
+        self._check_dims(C.ninputs, C.noutputs)
+        return shaped_controller_ss(C, self)
+
+    def unshape_controller(self, Cs) -> control.StateSpace:
+        """C = W1 Cs W2 from a shaped controller Cs (StateSpace)."""
+        Cs = _as_ss(Cs, "Cs")
+        self._check_dims(Cs.ninputs, Cs.noutputs)
+        C = control.series(self.W2, Cs, self.W1)
+        return control.ss(C.A, C.B, C.C, C.D, name="C")
+
+    def _check_dims(self, ny, nu):
+        if ny != self.n or nu != self.n:
+            raise InputError(
+                f"weights are {self.n}x{self.n} per side but the system is {ny}x{nu} "
+                "(outputs x inputs)"
+            )
+
+
+def _diag_tf(entries):
+    n = len(entries)
+    num = [[[0.0] for _ in range(n)] for _ in range(n)]
+    den = [[[1.0] for _ in range(n)] for _ in range(n)]
+    for i, e in enumerate(entries):
+        num[i][i] = list(np.atleast_1d(e.num[0][0]))
+        den[i][i] = list(np.atleast_1d(e.den[0][0]))
+    return control.tf(num, den)
+
+
+def _w1_tf(w: LoopWeights, i):
+    return control.tf([w.K[i], w.K[i] * _w(w.fI_hz[i])], [1.0, 0.0])
+
+
+def _w2_tf(w: LoopWeights, i):
+    return control.tf([w.K[i]], [1.0 / _w(w.fR_hz[i]), 1.0])
+
+
+def balance_abc(A, B, C):
+    """Diagonal similarity balancing of (A, B, C) (SLICOT TB01ID); same transfer function."""
+    import slycot
+
+    n = A.shape[0]
+    if n == 0 or B.shape[1] == 0 or C.shape[0] == 0:
+        return A, B, C
+    _, Ab, Bb, Cb, _ = slycot.tb01id(n, B.shape[1], C.shape[0], 10.0, A.copy(), B.copy(),
+                                     C.copy(), job="A")
+    return Ab, Bb, Cb
+
+
+def observable_part(A, B, C, D, tol=1e-10):
+    """Remove the unobservable modes of (A, C) by an orthogonal staircase reduction.
+
+    The observability staircase is the controllability staircase of (A^T, C^T): repeated
+    SVD rank decisions (relative tolerance ``tol`` on the scaled problem) build an orthogonal
+    Q with Q^T A Q = [[A11, 0], [A21, A22]] and C Q = [C1, 0]; (A11, Q1^T B, C1, D) is
+    returned. Orthogonal transformations only, so the kept part is exact to rounding.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    C = np.asarray(C, float)
+    n = A.shape[0]
+    if n == 0:
+        return control.ss(A, B, C, D)
+    A, B, C = balance_abc(A, B, C)
+    At = A.T.copy()
+    Q = np.eye(n)
+    Bt = C.T.copy()
+    scale = max(np.linalg.norm(A, 2), 1e-300)
+    cscale = max(np.linalg.norm(C, 2), 1e-300)
+    nc = 0
+    blk = Bt / cscale
+    thr = tol
+    while nc < n:
+        if blk.size == 0:
+            break
+        U, sv, _ = np.linalg.svd(blk, full_matrices=True)
+        r = int(np.sum(sv > thr * max(1.0, sv[0] if nc == 0 else 1.0)))
+        if r == 0:
+            break
+        # rotate the coordinates nc: with U
+        At[nc:, :] = U.T @ At[nc:, :]
+        At[:, nc:] = At[:, nc:] @ U
+        Q[:, nc:] = Q[:, nc:] @ U
+        nxt = nc + r
+        blk = At[nxt:, nc:nxt] / scale
+        thr = tol
+        nc = nxt
+    Q1 = Q[:, :nc]
+    return control.ss(Q1.T @ A @ Q1, Q1.T @ B, C @ Q1, D)
+
+
+def shaped_controller_ss(C: control.StateSpace, w: LoopWeights) -> control.StateSpace:
+    """Minimal realization of Cs = W1^-1 C W2^-1 (see :meth:`LoopWeights.shaped_controller`)."""
+    A, B, Cc, D = (np.asarray(x, float) for x in (C.A, C.B, C.C, C.D))
+    if np.any(D != 0):
+        raise InputError(
+            "the controller must be strictly proper (D = 0): W2^-1 grows like s, so "
+            "Cs = W1^-1 C W2^-1 would be improper"
+        )
+    Dk = np.diag(1 / w.K)
+    Dr = np.diag(1 / (w.K * _w(w.fR_hz)))
+    # X = C W2^-1 = C Dk + s C Dr;  s Cc (sI-A)^-1 B = Cc (sI-A)^-1 A B + Cc B
+    Bx = B @ Dk + A @ B @ Dr
+    Dx = Cc @ B @ Dr
+    # Y = W1^-1 X, W1^-1 = Dk diag(s/(s+wI)).  s X = Cc (sI-A)^-1 A Bx + Cc Bx + s Dx
+    # Dk diag(1/(s+wI)) [Cc A (sI-A)^-1 Bx + Cc Bx] + Dk [Dx - diag(wI/(s+wI)) Dx]
+    # (A Bx commuted: Cc (sI-A)^-1 A Bx = Cc A (sI-A)^-1 Bx).  Realize with states [x; z]:
+    #   x' = A x + Bx e,  z' = -WI z + (Cc A x + Cc Bx e - WI Dx e),  y = Dk z + Dk Dx e
+    WI = np.diag(_w(w.fI_hz))
+    n, m = A.shape[0], w.n
+    Ay = np.block([[A, np.zeros((n, m))], [Cc @ A, -WI]])
+    By = np.vstack([Bx, Cc @ Bx - WI @ Dx])
+    Cy = np.hstack([np.zeros((m, n)), Dk])
+    Dy = Dk @ Dx
+    # the x-modes with A v = 0 (integrators of C) are now unobservable: y sees x only via Cc A x
+    Cs = observable_part(Ay, By, Cy, Dy)
+    return control.ss(Cs.A, Cs.B, Cs.C, Cs.D, name="Cs")
+
+
+def loop_shaping_weights(fbw_hz, plant) -> LoopWeights:
+    """Loop-shaping weights (7.5)-(7.6) with K such that |W2 Po W1| = 1 at fBW.
+
+    Parameters
+    ----------
+    fbw_hz : float or array_like, shape (n,)
+        Desired bandwidth(s) in Hz.
+    plant : control.StateSpace, control.TransferFunction or FRF
+        Plant Po (square for MIMO); its (diagonal) response at fBW sets K.
+
+    Returns
+    -------
+    LoopWeights
+    """
+    ny, nu = _plant_dims(plant)
+    if ny != nu:
+        raise InputError(f"diagonal loop-shaping weights need a square plant, got {ny}x{nu}")
+    fb = _per_axis(fbw_hz, ny)
+    fI = fb / 5
+    fR = 4 * fb
+    K = np.empty(ny)
+    for i in range(ny):
+        p = plant_response_at(plant, [fb[i]])[0, i, i]
+        s = 2j * np.pi * fb[i]
+        shape = (s + _w(fI[i])) / s / (s / _w(fR[i]) + 1)
+        mag = abs(p * shape)
+        if not np.isfinite(mag) or mag == 0:
+            raise InputError(f"plant response of axis {i} at {fb[i]:.6g} Hz is zero or not finite")
+        K[i] = mag ** -0.5
+    w1 = [control.ss([[0.0]], [[1.0]], [[K[i] * _w(fI[i])]], [[K[i]]]) for i in range(ny)]
+    w2 = [control.ss([[-_w(fR[i])]], [[_w(fR[i])]], [[K[i]]], [[0.0]]) for i in range(ny)]
+    W1 = w1[0] if ny == 1 else control.append(*w1)
+    W2 = w2[0] if ny == 1 else control.append(*w2)
+    return LoopWeights(
+        W1=control.ss(W1.A, W1.B, W1.C, W1.D, name="W1"),
+        W2=control.ss(W2.A, W2.B, W2.C, W2.D, name="W2"),
+        K=K, fbw_hz=fb, fI_hz=fI, fR_hz=fR,
+    )
+
+
+def weights_frf_check(w: LoopWeights, f_hz) -> float:
+    """Max relative difference between the StateSpace weights and the analytic diagonals."""
+    a = freqresp(w.W1, f_hz)
+    b = freqresp(w.W2, f_hz)
+    e1 = np.abs(np.diagonal(a, axis1=1, axis2=2) - w.w1(f_hz)) / np.abs(w.w1(f_hz))
+    e2 = np.abs(np.diagonal(b, axis1=1, axis2=2) - w.w2(f_hz)) / np.abs(w.w2(f_hz))
+    return float(max(e1.max(), e2.max()))

@@ -1,0 +1,171 @@
+import control
+import numpy as np
+import pytest
+
+from rcrid.closedloop import (
+    bandwidth,
+    check_closed_loop_stable,
+    check_nyquist,
+    criterion_J,
+    four_block,
+    four_block_ss,
+)
+from rcrid.controllers import experimental_controller
+from rcrid.errors import InputError, StabilityError
+from rcrid.frf import FRF, benchmark_grid, freqresp
+from rcrid.plants import three_mass
+from rcrid.weights import loop_shaping_weights, weights_frf_check
+
+CASES = [0.45, 3.5, 345.0]
+
+
+@pytest.fixture(scope="module")
+def P():
+    return three_mass()
+
+
+@pytest.mark.parametrize("fbw", CASES)
+def test_cexp_structure_and_gain(P, fbw):
+    C, kc = experimental_controller(fbw, P, return_gain=True)
+    ft = 0.85 * fbw
+    L = freqresp(P, [ft])[0] @ freqresp(C, [ft])[0]
+    assert abs(L[0, 0]) == pytest.approx(1.0, rel=1e-12)
+    poles = np.sort(np.abs(C.poles())) / (2 * np.pi)
+    zeros = np.sort(np.abs(C.zeros())) / (2 * np.pi)
+    assert poles == pytest.approx([0, 2 * ft, 10 * ft], rel=1e-9, abs=1e-9)
+    assert zeros == pytest.approx([ft / 10, ft / 2], rel=1e-9)
+    # gain from the FRF gives the same controller gain (log-interpolated, fine grid)
+    f = np.logspace(-2, 3, 20000)
+    _, kc2 = experimental_controller(fbw, FRF(f, freqresp(P, f)), return_gain=True)
+    assert kc2[0] == pytest.approx(kc[0], rel=1e-4)
+
+
+@pytest.mark.parametrize("fbw", CASES)
+def test_weights(P, fbw):
+    w = loop_shaping_weights(fbw, P)
+    Ps = w.shaped_plant(P)
+    assert abs(freqresp(Ps, [fbw])[0, 0, 0]) == pytest.approx(1.0, rel=1e-10)
+    assert np.sort(np.abs(w.W1.zeros())) / (2 * np.pi) == pytest.approx([fbw / 5])
+    assert np.abs(w.W2.poles()) / (2 * np.pi) == pytest.approx([4 * fbw])
+    f = benchmark_grid()
+    assert weights_frf_check(w, f) < 1e-12
+    # K equally distributed: W1 high-frequency gain equals W2 DC gain
+    assert w.W1.D[0, 0] == pytest.approx(freqresp(w.W2, [1e-6])[0, 0, 0].real, rel=1e-9)
+
+
+@pytest.mark.parametrize("fbw", CASES)
+def test_shaped_identity_and_exact_J(P, fbw):
+    C = experimental_controller(fbw, P)
+    w = loop_shaping_weights(fbw, P)
+    f = benchmark_grid()
+    # identity (6.7): W T(P,C) V == T(Ps, Cs) on the grid
+    WTV = w.W_frf(f) @ four_block(P, C, f) @ w.V_frf(f)
+    Tsh = four_block(w.shaped_plant(freqresp(P, f), f), w.shaped_controller(freqresp(C, f), f), f)
+    assert np.max(np.abs(WTV - Tsh)) < 1e-9 * np.max(np.abs(Tsh))
+    # minimal Cs state space equals the pointwise Cs, integrator cancelled
+    Cs = w.shaped_controller(C)
+    assert Cs.nstates == 3
+    assert np.min(np.abs(Cs.poles())) > 1e-3
+    Csf = w.shaped_controller(freqresp(C, f), f)
+    assert np.max(np.abs(freqresp(Cs, f) - Csf)) < 1e-10 * np.max(np.abs(Csf))
+    J = criterion_J(P, C, w)
+    assert np.isfinite(J.exact)
+    assert J.exact >= J.grid * (1 - 1e-9)
+    # exact vs grid: dense local grid around the exact peak reproduces the exact value
+    fpk = max(J.f_peak_hz, 1e-6)
+    fl = np.linspace(fpk * 0.99, fpk * 1.01, 401) if J.f_peak_hz > 0 else np.array([1e-6])
+    Jl = criterion_J(P, C, w, f_hz=fl, exact=False).grid
+    assert Jl == pytest.approx(J.exact, rel=1e-6)
+    # and the benchmark grid agrees to its resolution (1.16 % spacing)
+    assert J.grid == pytest.approx(J.exact, rel=0.03)
+
+
+def test_four_block_matches_state_space(P):
+    C = experimental_controller(3.5, P)
+    f = np.logspace(-1, 2, 200)
+    T = four_block(P, C, f)
+    Tss = freqresp(four_block_ss(P, C), f)
+    assert np.max(np.abs(T - Tss)) < 1e-9 * np.max(np.abs(T))
+    # blocks: Si = 1/(1 + CP), T11 = PC/(1+PC)
+    L = freqresp(P, f)[:, 0, 0] * freqresp(C, f)[:, 0, 0]
+    assert np.allclose(T[:, 1, 1], 1 / (1 + L))
+    assert np.allclose(T[:, 0, 0], L / (1 + L))
+
+
+@pytest.mark.parametrize("fbw", CASES)
+def test_bandwidth(P, fbw):
+    C = experimental_controller(fbw, P)
+    bw = bandwidth(P, C)
+    assert bw.shape == (1,)
+    assert bw[0] == pytest.approx(0.85 * fbw, rel=1e-9)
+    f = benchmark_grid()
+    bw_frf = bandwidth(FRF(f, freqresp(P, f)), FRF(f, freqresp(C, f)))
+    assert bw_frf[0] == pytest.approx(0.85 * fbw, rel=2e-3)
+    assert bandwidth(P, C, mode="sv")[0] == pytest.approx(bw[0], rel=1e-9)
+
+
+@pytest.mark.parametrize("fbw", CASES)
+def test_stability_checks_accept_cexp(P, fbw):
+    C = experimental_controller(fbw, P)
+    poles = check_closed_loop_stable(P, C)
+    assert np.all(poles.real < 0)
+    f = benchmark_grid()
+    assert check_nyquist(FRF(f, freqresp(P, f)), FRF(f, freqresp(C, f)), n_unstable=0) == 0
+
+
+def test_stability_checks_reject_destabilizing(P):
+    C = -1 * experimental_controller(3.5, P)
+    with pytest.raises(StabilityError, match="does not stabilize"):
+        check_closed_loop_stable(P, C)
+    f = benchmark_grid()
+    with pytest.raises(StabilityError, match="right half-plane"):
+        check_nyquist(P, C, f)
+    J = criterion_J(P, C, loop_shaping_weights(3.5, P))
+    assert J.exact == np.inf
+
+
+def test_nyquist_declared_unstable_plant():
+    P = control.ss([[1.0]], [[1.0]], [[1.0]], [[0.0]])  # 1/(s-1)
+    lowpass = control.ss([[-1000.0]], [[1000.0]], [[3.0]], [[0.0]])  # k = 3, stabilizing
+    check_closed_loop_stable(P, lowpass)
+    f = np.logspace(-3, 5, 2000)
+    assert check_nyquist(P, lowpass, f, n_unstable=1) == 1
+    with pytest.raises(StabilityError):
+        check_nyquist(P, lowpass, f, n_unstable=0)
+    weak = control.ss([[-1000.0]], [[1000.0]], [[0.5]], [[0.0]])  # k = 0.5 < 1: unstable
+    with pytest.raises(StabilityError):
+        check_closed_loop_stable(P, weak)
+    with pytest.raises(StabilityError):
+        check_nyquist(P, weak, f, n_unstable=1)
+
+
+# ------------------------------------------------------------------ bad input
+def test_cexp_rejects_bad_bandwidth(P):
+    with pytest.raises(InputError, match="positive"):
+        experimental_controller(-1.0, P)
+
+
+def test_cexp_rejects_non_square_plant():
+    with pytest.raises(InputError, match="square"):
+        experimental_controller(1.0, control.rss(4, 2, 3))
+
+
+def test_shaped_controller_rejects_biproper(P):
+    w = loop_shaping_weights(3.5, P)
+    with pytest.raises(InputError, match="strictly proper"):
+        w.shaped_controller(control.ss([[0.0]], [[1.0]], [[1.0]], [[1.0]]))
+
+
+def test_four_block_rejects_shape_mismatch():
+    with pytest.raises(InputError, match="C must have shape"):
+        four_block(np.ones((5, 2, 1)), np.ones((5, 2, 1)))
+
+
+def test_bandwidth_rejects_mode(P):
+    with pytest.raises(InputError, match="mode"):
+        bandwidth(P, experimental_controller(1.0, P), mode="x")
+
+
+def test_nyquist_rejects_negative_count(P):
+    with pytest.raises(InputError, match="non-negative"):
+        check_nyquist(P, experimental_controller(1.0, P), benchmark_grid(), n_unstable=-1)

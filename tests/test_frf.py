@@ -1,0 +1,125 @@
+import control
+import numpy as np
+import pytest
+
+from rcrid.errors import FRFError, InputError
+from rcrid.frf import FRF, benchmark_grid, freqresp, interp_frf
+from rcrid.plants import three_mass
+
+
+def _direct(sys, f):
+    """Independent evaluation: one dense solve per frequency."""
+    A, B, C, D = (np.asarray(x) for x in (sys.A, sys.B, sys.C, sys.D))
+    out = []
+    for fk in f:
+        s = 2j * np.pi * fk if sys.isctime() else np.exp(2j * np.pi * fk * sys.dt)
+        out.append(C @ np.linalg.solve(s * np.eye(A.shape[0]) - A, B) + D)
+    return np.array(out)
+
+
+def test_benchmark_grid():
+    f = benchmark_grid()
+    assert f.shape == (1000,)
+    assert f[0] == pytest.approx(0.01) and f[-1] == pytest.approx(1000.0)
+    assert np.allclose(np.diff(np.log(f)), np.log(1e5) / 999)
+
+
+@pytest.mark.parametrize("ny,nu", [(1, 1), (3, 2), (2, 4)])
+def test_freqresp_matches_direct_solve(ny, nu):
+    rng = np.random.default_rng(ny * 10 + nu)
+    sys = control.rss(8, ny, nu)
+    sys = control.ss(sys.A, sys.B, sys.C, rng.standard_normal((ny, nu)))
+    f = np.logspace(-3, 2, 57)
+    H = freqresp(sys, f)
+    assert H.shape == (57, ny, nu)
+    ref = _direct(sys, f)
+    assert np.max(np.abs(H - ref)) <= 1e-10 * np.max(np.abs(ref))
+
+
+def test_freqresp_three_mass_second_order_form():
+    # independent: (K - w^2 M + j w D)^-1 evaluated per frequency in second-order form
+    m = np.diag([1.0, 0.48682, 0.891195])
+    k1, k2, d = 7986.88, 4134.93, 2.856
+    K = np.array([[k1, -k1, 0], [-k1, k1 + k2, -k2], [0, -k2, k2]])
+    D = d * np.array([[1, -1, 0], [-1, 2, -1], [0, -1, 1]])
+    f = benchmark_grid()
+    ref = np.array([np.linalg.inv(K - (2 * np.pi * fk) ** 2 * m + 2j * np.pi * fk * D)[0, 0]
+                    for fk in f])
+    H = freqresp(three_mass(), f)[:, 0, 0]
+    assert np.max(np.abs(H - ref) / np.abs(ref)) < 1e-9
+
+
+def test_freqresp_lightly_damped_mode_at_resonance():
+    wn, z = 2 * np.pi * 100.0, 1e-6
+    sys = control.ss([[0, 1], [-wn**2, -2 * z * wn]], [[0], [1]], [[1, 0]], [[0]])
+    f = np.array([99.9999, 100.0, 100.0001])
+    s = 2j * np.pi * f
+    ref = 1 / (s**2 + 2 * z * wn * s + wn**2)
+    H = freqresp(sys, f)[:, 0, 0]
+    assert np.max(np.abs(H - ref) / np.abs(ref)) < 1e-8
+
+
+def test_freqresp_rigid_body_low_frequency():
+    P = three_mass()
+    f = np.array([1e-4, 1e-3])
+    H = freqresp(P, f)[:, 0, 0]
+    mtot = 1.0 + 0.48682 + 0.891195
+    assert np.allclose(-H * (2 * np.pi * f) ** 2 * mtot, 1.0, rtol=1e-5)
+
+
+def test_freqresp_transfer_function_and_discrete():
+    tf = control.tf([1.0, 3.0], [1.0, 0.4, 25.0])
+    f = np.logspace(-2, 1, 40)
+    assert np.allclose(freqresp(tf, f), freqresp(control.ss(tf), f), rtol=1e-9, atol=0)
+    dsys = control.c2d(control.ss(tf), 0.01)
+    ref = _direct(dsys, f)
+    assert np.allclose(freqresp(dsys, f), ref, rtol=1e-10, atol=0)
+
+
+def test_frf_interp_exact_on_nodes_and_refuses_extrapolation():
+    P = three_mass()
+    f = benchmark_grid()
+    H = freqresp(P, f)
+    assert np.allclose(interp_frf(f, H, f[10:20]), H[10:20])
+    with pytest.raises(FRFError, match="outside"):
+        interp_frf(f, H, [2000.0])
+
+
+# ------------------------------------------------------------------ bad input
+def test_frf_rejects_non_increasing():
+    with pytest.raises(FRFError, match=r"strictly increasing: f_hz\[0\] = 1.0 >= f_hz\[1\]"):
+        FRF([1.0, 1.0, 2.0], np.ones(3))
+
+
+def test_frf_rejects_non_positive():
+    with pytest.raises(FRFError, match=r"f_hz\[0\] = 0.0 Hz is not positive"):
+        FRF([0.0, 1.0], np.ones(2))
+
+
+def test_frf_rejects_empty():
+    with pytest.raises(FRFError, match="empty"):
+        FRF([], np.ones((0, 1, 1)))
+
+
+def test_frf_rejects_nonfinite_response_and_names_entry():
+    H = np.ones((4, 2, 3), complex)
+    H[2, 1, 0] = np.nan
+    with pytest.raises(FRFError, match=r"H\[2, 1, 0\]"):
+        FRF([1, 2, 3, 4], H)
+
+
+def test_frf_rejects_shape_mismatch():
+    with pytest.raises(FRFError, match="4 frequency lines but f_hz has 3"):
+        FRF([1, 2, 3], np.ones((4, 1, 1)))
+
+
+def test_frf_rejects_bad_noise_var_and_units():
+    with pytest.raises(FRFError, match="noise_var"):
+        FRF([1, 2], np.ones((2, 1, 1)), noise_var=-np.ones((2, 1, 1)))
+    with pytest.raises(FRFError, match="input_units must have 2 entries"):
+        FRF([1, 2], np.ones((2, 1, 2)), input_units=("V",))
+
+
+def test_freqresp_rejects_non_lti():
+    with pytest.raises(InputError, match="StateSpace or TransferFunction"):
+        freqresp(np.eye(2), [1.0])
