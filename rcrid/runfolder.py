@@ -1,0 +1,440 @@
+"""Run folders: where every rcrid command that produces results writes them.
+
+Layout (documented in docs/results.md)::
+
+    DIR/
+      results.json    figures and verdicts of the run, with "schema_version"
+      manifest.json   package versions, platform, study hashes, start/end time, status
+      log.txt         the log of the run (DEBUG from rcrid, INFO from libraries)
+      study.toml      verbatim copy of the study file (when the run has one)
+      study.json      the normalized study, every default filled in
+      figures/        PNG/SVG figures
+      artifacts/      controllers, C sources, FMUs, FRF data, time series
+
+A run never writes into an existing non-empty folder unless ``force=True`` (``--force`` on
+the command line); with ``force`` it writes its files over the old ones and deletes
+nothing. The folder is checked (created and probed for writing) when the
+:class:`RunFolder` is constructed, i.e. before any work starts.
+
+Examples
+--------
+>>> with RunFolder("runs/x", command="demo", study=study) as run:   # doctest: +SKIP
+...     with run.stage("frf"):
+...         save_frf(frf, run.artifact("frf_model.npz"))
+...         run.add_artifact("frf_model", run.artifact("frf_model.npz"))
+...     run.results["fbw_hz"] = study.design.fbw_hz
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime as _dt
+import hashlib
+import json
+import logging
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from rcrid import __version__
+from rcrid.errors import RunFolderError
+from rcrid.logsetup import attach_file, detach_file
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "MANIFEST_PACKAGES",
+    "RunFolder",
+    "check_output_dir",
+    "package_versions",
+    "to_jsonable",
+    "write_json",
+    "file_sha256",
+]
+
+log = logging.getLogger(__name__)
+
+#: version of the results.json / manifest.json layout (docs/results.md)
+SCHEMA_VERSION = 1
+#: distributions whose versions go into manifest.json and results.json["versions"]
+MANIFEST_PACKAGES = (
+    "rcrid",
+    "numpy",
+    "scipy",
+    "control",
+    "slycot",
+    "fmpy",
+    "jinja2",
+    "python-can",
+    "cantools",
+    "matplotlib",
+    "tqdm",
+)
+#: the entries of a run folder that rcrid itself writes
+LAYOUT_FILES = ("results.json", "manifest.json", "log.txt")
+LAYOUT_DIRS = ("figures", "artifacts")
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def package_versions(names: tuple[str, ...] = MANIFEST_PACKAGES) -> dict[str, str | None]:
+    """Installed version of each distribution, ``None`` where it is not installed."""
+    out: dict[str, str | None] = {}
+    for name in names:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _platform_info() -> dict[str, Any]:
+    return {
+        "system": platform.system(),
+        "release": platform.release(),
+        "machine": platform.machine(),
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+    }
+
+
+def _python_info() -> dict[str, Any]:
+    return {
+        "version": platform.python_version(),
+        "implementation": platform.python_implementation(),
+        "executable": sys.executable,
+    }
+
+
+def _git_info() -> dict[str, Any] | None:
+    """Commit of the rcrid source tree when running from a git checkout, else None."""
+    src = Path(__file__).resolve().parent.parent
+    if not (src / ".git").exists():
+        return None
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(src), "rev-parse", "HEAD"],
+            capture_output=True, text=True, timeout=5, check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=5, check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"commit": commit, "dirty": bool(dirty)}
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Convert results to strict JSON data.
+
+    numpy scalars and arrays become numbers and lists, paths strings, dataclasses dicts,
+    complex numbers ``{"re": .., "im": ..}``, and non-finite floats ``null`` (strict JSON has
+    no NaN or infinity).
+    """
+    if obj is None or isinstance(obj, bool | str):
+        return obj
+    if isinstance(obj, int):
+        return int(obj)
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, complex):
+        return {"re": to_jsonable(obj.real), "im": to_jsonable(obj.imag)}
+    if isinstance(obj, Path):
+        return obj.as_posix()
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple | set | frozenset):
+        return [to_jsonable(v) for v in obj]
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return to_jsonable(dataclasses.asdict(obj))
+    tolist = getattr(obj, "tolist", None)  # numpy arrays and scalars
+    if callable(tolist):
+        return to_jsonable(tolist())
+    raise TypeError(f"cannot write {type(obj).__name__} to JSON: {obj!r:.80}")
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    """Write ``data`` as indented strict JSON, atomically (temporary file + rename)."""
+    path = Path(path)
+    text = json.dumps(to_jsonable(data), indent=2, sort_keys=False, allow_nan=False) + "\n"
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def check_output_dir(path: str | Path, force: bool = False) -> Path:
+    """Make sure ``path`` can be used as a run folder, before any work starts.
+
+    Creates the folder (and its parents) if needed and probes it for writing.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output folder.
+    force : bool
+        Allow an existing non-empty folder (its files may be overwritten).
+
+    Returns
+    -------
+    Path
+        The folder.
+
+    Raises
+    ------
+    RunFolderError
+        The path is a file, the folder is not empty and ``force`` is false, or the folder
+        cannot be created or written to.
+    """
+    p = Path(path).expanduser()
+    if p.exists() and not p.is_dir():
+        raise RunFolderError(f"output path {str(p)!r} exists and is not a folder")
+    if p.is_dir():
+        try:
+            non_empty = any(p.iterdir())
+        except OSError as exc:
+            raise RunFolderError(f"cannot read output folder {str(p)!r}: {exc.strerror}") from exc
+        if non_empty and not force:
+            raise RunFolderError(
+                f"output folder {str(p)!r} exists and is not empty; choose a new folder or "
+                f"pass --force to write into it"
+            )
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=p, prefix=".rcrid-write-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise RunFolderError(f"cannot write to output folder {str(p)!r}: {reason}") from exc
+    return p
+
+
+class RunFolder:
+    """A run folder, used as a context manager around the work of one command.
+
+    Parameters
+    ----------
+    path : str or Path
+        Folder to write. Checked (and created) immediately, see :func:`check_output_dir`.
+    force : bool
+        Write into an existing non-empty folder.
+    command : str
+        Name of the producing command (``"demo"``, ``"run"``, ...), recorded in both JSON
+        files.
+    study : rcrid.study.Study, optional
+        The study of the run: its hashes go into the manifest, and ``study.toml`` /
+        ``study.json`` are written.
+    argv : list of str, optional
+        Command line, recorded in the manifest (default ``sys.argv``).
+
+    Attributes
+    ----------
+    results : dict
+        Written to results.json by :meth:`write_results` and on close. Stages add keys.
+    manifest : dict
+        Written to manifest.json on open and on close.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        force: bool = False,
+        command: str = "",
+        study: Any = None,
+        argv: list[str] | None = None,
+    ):
+        self.path = check_output_dir(path, force=force)
+        self.command = command
+        self.study = study
+        self._t0: float | None = None
+        self._log_handler: logging.Handler | None = None
+        versions = package_versions()
+        self.results: dict[str, Any] = {
+            "schema_version": SCHEMA_VERSION,
+            "command": command,
+            "status": "running",
+            "study": getattr(study, "name", None),
+            "study_hash": study.hash() if study is not None else None,
+            "stages": {},
+            "artifacts": {},
+            "versions": versions,
+        }
+        self.manifest: dict[str, Any] = {
+            "schema_version": SCHEMA_VERSION,
+            "rcrid_version": __version__,
+            "command": command,
+            "argv": list(sys.argv if argv is None else argv),
+            "status": "running",
+            "error": None,
+            "start_time": None,
+            "end_time": None,
+            "duration_s": None,
+            "study": self._study_info(study),
+            "packages": versions,
+            "python": _python_info(),
+            "platform": _platform_info(),
+            "git": _git_info(),
+        }
+
+    # -- paths -----------------------------------------------------------------------------
+    @property
+    def figures_dir(self) -> Path:
+        return self.path / "figures"
+
+    @property
+    def artifacts_dir(self) -> Path:
+        return self.path / "artifacts"
+
+    def figure(self, name: str) -> Path:
+        """Path of a figure file ``figures/name`` (parent folders created)."""
+        return self._sub(self.figures_dir, name)
+
+    def artifact(self, name: str) -> Path:
+        """Path of an artifact ``artifacts/name`` (parent folders created)."""
+        return self._sub(self.artifacts_dir, name)
+
+    def _sub(self, root: Path, name: str) -> Path:
+        p = (root / name).resolve()
+        if root.resolve() not in p.parents:
+            raise RunFolderError(f"{name!r} is not a path inside {str(root)!r}")
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def relpath(self, path: str | Path) -> str:
+        """``path`` relative to the run folder, with forward slashes."""
+        return Path(os.path.relpath(Path(path).resolve(), self.path.resolve())).as_posix()
+
+    def add_artifact(self, key: str, path: str | Path) -> str:
+        """Record a produced file in ``results["artifacts"][key]`` (relative path)."""
+        rel = self.relpath(path)
+        if rel.startswith(".."):
+            raise RunFolderError(f"artifact {str(path)!r} is outside the run folder")
+        self.results["artifacts"][key] = rel
+        return rel
+
+    # -- life cycle ------------------------------------------------------------------------
+    def __enter__(self) -> RunFolder:
+        self.open()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(error=exc)
+
+    def open(self) -> None:
+        """Create the layout, attach the log file, write the initial JSON files."""
+        for d in LAYOUT_DIRS:
+            (self.path / d).mkdir(exist_ok=True)
+        self._t0 = time.perf_counter()
+        self.manifest["start_time"] = _now()
+        self._log_handler = attach_file(self.path / "log.txt")
+        log.info("run folder %s (command %s, rcrid %s)", self.path, self.command, __version__)
+        if self.study is not None:
+            self._write_study()
+        write_json(self.path / "manifest.json", self.manifest)
+        self.write_results()
+
+    def close(self, error: BaseException | None = None) -> None:
+        """Record the end time and status, write both JSON files, detach the log file."""
+        status = "ok" if error is None else "interrupted" if isinstance(
+            error, KeyboardInterrupt) else "failed"
+        self.results["status"] = status
+        self.manifest["status"] = status
+        if error is not None:
+            message = f"{type(error).__name__}: {error}"
+            self.manifest["error"] = message
+            self.results["error"] = message
+            log.error("run %s: %s", status, message)
+        self.manifest["end_time"] = _now()
+        if self._t0 is not None:
+            self.manifest["duration_s"] = round(time.perf_counter() - self._t0, 3)
+        try:
+            write_json(self.path / "manifest.json", self.manifest)
+            self.write_results()
+        finally:
+            if self._log_handler is not None:
+                detach_file(self._log_handler)
+                self._log_handler = None
+
+    def write_results(self) -> None:
+        """Write ``results`` to results.json now (atomically)."""
+        write_json(self.path / "results.json", self.results)
+
+    @contextlib.contextmanager
+    def stage(self, name: str) -> Iterator[dict[str, Any]]:
+        """Time and record one stage in ``results["stages"][name]``.
+
+        The stage's entry gets ``status`` ("ok" or "failed"), ``seconds`` and, on failure,
+        ``error``; the exception propagates. results.json is rewritten after each stage,
+        so finished stages stay recorded when a later one fails.
+        """
+        entry: dict[str, Any] = {"status": "running", "seconds": None}
+        self.results["stages"][name] = entry
+        t0 = time.perf_counter()
+        log.info("stage %s: start", name)
+        try:
+            yield entry
+        except BaseException as exc:
+            entry["status"] = "failed"
+            entry["error"] = f"{type(exc).__name__}: {exc}"
+            log.error("stage %s failed: %s", name, entry["error"])
+            raise
+        else:
+            entry["status"] = "ok"
+        finally:
+            entry["seconds"] = round(time.perf_counter() - t0, 3)
+            log.info("stage %s: %s in %.3f s", name, entry["status"], entry["seconds"])
+            self.write_results()
+
+    # -- study -----------------------------------------------------------------------------
+    @staticmethod
+    def _study_info(study: Any) -> dict[str, Any] | None:
+        if study is None:
+            return None
+        source = getattr(study, "source", None)
+        info: dict[str, Any] = {
+            "name": study.name,
+            "path": str(Path(source).resolve()) if source else None,
+            "file_sha256": None,
+            "content_hash": study.hash(),
+            "input_files": {},
+        }
+        if source and Path(source).is_file():
+            info["file_sha256"] = file_sha256(source)
+        for rel in (study.plant.file, study.frf.file):
+            if rel:
+                p = study.resolve(rel)
+                info["input_files"][rel] = file_sha256(p) if p.is_file() else None
+        return info
+
+    def _write_study(self) -> None:
+        source = getattr(self.study, "source", None)
+        if source and Path(source).is_file():
+            (self.path / "study.toml").write_bytes(Path(source).read_bytes())
+        write_json(self.path / "study.json", self.study.to_dict())
