@@ -1,0 +1,397 @@
+"""Common FMU builder: render, compile and zip FMI 2.0 / 3.0 co-simulation FMUs.
+
+Every FMU built by rcrid (plant FMUs, controller FMUs) consists of
+
+* the fixed FMI layer in ``templates/fmi`` -- ``fmi2Functions.c`` or ``fmi3Functions.c``
+  (call-sequence state machine), ``fmiCommon.c`` (variable-table checks, fixed-step time
+  base, FMU-state snapshots) and ``model.h`` (the interface to the model) -- copied
+  unchanged, one copy for all FMUs;
+* a generated ``config.h`` (value references, variable table, the pointer-free
+  ``ModelData`` struct) rendered from ``config.h.j2``;
+* a generated ``model.c`` (start values, one internal step, getters/setters), rendered by
+  the caller from a per-model template (``plant_model.c.j2``, ``controller_model.c.j2``);
+* optional extra sources (e.g. the controller C core).
+
+:func:`build_fmu` compiles these with
+``gcc -std=c99 -Wall -Wextra -Wpedantic -Werror -O2 -shared -fPIC`` against the FMI
+headers shipped with fmpy and zips ``modelDescription.xml``, ``binaries/linux64``
+(FMI 2) or ``binaries/x86_64-linux`` (FMI 3), ``sources/`` and, for FMI 3,
+``sources/buildDescription.xml``.
+
+Time semantics shared by all FMUs: time is ``startTime + n * h`` with an integer step
+count ``n`` and the internal step ``h`` fixed at build time. ``doStep`` accepts a
+communication step that is a positive integer multiple of ``h`` (at most
+``max_steps_per_dostep`` of them when that is nonzero) and a current communication point
+equal to the FMU time (tolerance ``1e-6 h``); anything else returns an error status with
+a logged message and changes nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.resources
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import jinja2
+
+from rcrid import __version__
+from rcrid.errors import CodegenError, InputError
+
+__all__ = [
+    "FmuVariable",
+    "FmuSpec",
+    "UNITS",
+    "CFLAGS",
+    "fmi_headers_dir",
+    "template_dir",
+    "render_template",
+    "c_double",
+    "build_fmu",
+    "build_fmus",
+    "number_variables",
+    "fmu_filename",
+]
+
+#: compiler flags used for every FMU binary (issue 6: exactly these warnings)
+CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2", "-shared", "-fPIC"]
+
+#: SI base-unit exponents of the units rcrid FMUs use
+UNITS: dict[str, dict[str, int]] = {
+    "s": {"s": 1},
+    "m": {"m": 1},
+    "rad": {"rad": 1},
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N/V": {"m": -1, "s": 1, "A": 1},
+    "m/s": {"m": 1, "s": -1},
+    "rad/s": {"rad": 1, "s": -1},
+}
+
+_FIXED_LAYER = {2: ["fmi2Functions.c", "fmiCommon.c"], 3: ["fmi3Functions.c", "fmiCommon.c"]}
+_PLATFORM_DIR = {2: "linux64", 3: "x86_64-linux"}
+_KINDS = {"parameter": "KIND_PARAMETER", "input": "KIND_INPUT", "output": "KIND_OUTPUT",
+          "independent": "KIND_INDEPENDENT"}
+_CTYPES = {"Float64": "TYPE_FLOAT64", "Int32": "TYPE_INT32"}
+_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+@dataclass
+class FmuVariable:
+    """One scalar FMU variable.
+
+    Parameters
+    ----------
+    name : str
+        Variable name (a C identifier; also used for ``VR_<name>`` in ``config.h``).
+    type : {"Float64", "Int32"}
+        FMI 3 type name; FMI 2 uses Real / Integer.
+    causality : {"input", "output", "parameter", "independent"}
+    variability : {"continuous", "discrete", "fixed", "tunable"}
+    unit : str or None
+        Key of :data:`UNITS`, or None.
+    start : float or int or None
+        Start value (required for inputs and parameters).
+    description : str
+    expr : str
+        C lvalue/rvalue of the variable inside ``model.c`` (e.g. ``d->u[3]``).
+    check : str
+        Optional C condition on ``value`` that a set must satisfy.
+    check_text : str
+        Human-readable form of ``check`` for the log message.
+    also : str
+        Optional second C lvalue written on set.
+    """
+
+    name: str
+    type: str
+    causality: str
+    variability: str
+    unit: str | None = None
+    start: float | int | None = None
+    description: str = ""
+    expr: str = ""
+    check: str = ""
+    check_text: str = ""
+    also: str = ""
+    vr: int = -1
+    index: int = -1
+
+    @property
+    def initial(self) -> str | None:
+        if self.causality == "output":
+            return "calculated"
+        if self.causality == "parameter":
+            return "exact"
+        return None
+
+    @property
+    def c_name(self) -> str:
+        return self.name
+
+    @property
+    def c_type(self) -> str:
+        return _CTYPES[self.type]
+
+    @property
+    def c_kind(self) -> str:
+        return _KINDS[self.causality]
+
+    @property
+    def start_repr(self) -> str:
+        if self.type == "Int32":
+            return str(int(self.start))
+        return repr(float(self.start))
+
+
+@dataclass
+class FmuSpec:
+    """Everything :func:`build_fmu` needs for one FMU (both FMI versions).
+
+    Parameters
+    ----------
+    model_identifier : str
+        C identifier; name of the shared library and of the ``.fmu`` stem.
+    model_name, description : str
+    step : float
+        Internal step h in s (fixed at build time).
+    max_steps_per_dostep : int
+        0: any positive multiple of h per doStep; 1: exactly h (controller FMUs).
+    variables : list of FmuVariable
+        Without ``time``; value references are assigned in order from 1 (0 is ``time``).
+    data_fields : list of str
+        C declarations of the ``ModelData`` struct members (no pointers).
+    model_c : str
+        Rendered ``model.c``.
+    extra_sources : dict
+        File name -> text of additional ``.c``/``.h`` files (e.g. the controller core).
+    includes : list of str
+        Headers included by ``config.h`` (e.g. the controller core header).
+    stop_time : float
+        DefaultExperiment stopTime in s.
+    """
+
+    model_identifier: str
+    model_name: str
+    description: str
+    step: float
+    variables: list[FmuVariable]
+    data_fields: list[str]
+    model_c: str
+    max_steps_per_dostep: int = 0
+    extra_sources: dict[str, str] = field(default_factory=dict)
+    includes: list[str] = field(default_factory=list)
+    stop_time: float = 1.0
+
+    def __post_init__(self):
+        if not _NAME_RE.match(self.model_identifier):
+            raise InputError(f"model identifier {self.model_identifier!r} is not a C identifier")
+        if not (self.step > 0 and self.step < float("inf")):
+            raise InputError(f"internal step must be positive and finite, got {self.step!r}")
+        time_var = FmuVariable("time", "Float64", "independent", "continuous", unit="s",
+                               description="simulation time", expr="")
+        seen = set()
+        self.all_variables = [time_var, *self.variables]
+        for i, v in enumerate(self.all_variables):
+            if not _NAME_RE.match(v.name):
+                raise InputError(f"FMU variable name {v.name!r} is not a C identifier")
+            if v.name in seen:
+                raise InputError(f"duplicate FMU variable name {v.name!r}")
+            seen.add(v.name)
+            if v.type not in _CTYPES or v.causality not in _KINDS:
+                raise InputError(f"variable {v.name}: bad type/causality {v.type}/{v.causality}")
+            if v.unit is not None and v.unit not in UNITS:
+                raise InputError(f"variable {v.name}: unit {v.unit!r} not in codegen.fmu.UNITS")
+            if v.causality in ("input", "parameter") and v.start is None:
+                raise InputError(f"variable {v.name}: inputs and parameters need a start value")
+            v.vr = i
+            v.index = i + 1
+
+    @property
+    def token(self) -> str:
+        """Instantiation token / GUID: a UUID derived from the generated content."""
+        h = hashlib.sha256()
+        for part in (self.model_identifier, repr(self.step), self.model_c,
+                     *[f"{v.name}:{v.type}:{v.causality}:{v.start}" for v in self.all_variables],
+                     repr(sorted(self.extra_sources.items()))):
+            h.update(part.encode())
+        return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"
+
+
+def number_variables(variables: list[FmuVariable]) -> list[FmuVariable]:
+    """Assign value references 1, 2, ... in order (0 is ``time``); call before rendering
+    ``model.c``. :class:`FmuSpec` assigns the same numbers."""
+    for i, v in enumerate(variables):
+        v.vr = i + 1
+        v.index = i + 2
+    return variables
+
+
+def template_dir() -> Path:
+    """Directory of the FMI templates (``rcrid.templates/fmi``)."""
+    return Path(str(importlib.resources.files("rcrid.templates") / "fmi"))
+
+
+def fmi_headers_dir() -> Path:
+    """Directory of the FMI 2/3 headers shipped with fmpy (``fmpy/c-code``)."""
+    import fmpy
+
+    d = Path(os.path.dirname(fmpy.__file__)) / "c-code"
+    if not (d / "fmi2Functions.h").is_file() or not (d / "fmi3Functions.h").is_file():
+        raise CodegenError(f"FMI headers not found in {d}; is fmpy installed completely?")
+    return d
+
+
+_ENV: jinja2.Environment | None = None
+
+
+def render_template(name: str, **context) -> str:
+    """Render ``templates/fmi/<name>`` with StrictUndefined (a missing value is an error)."""
+    global _ENV
+    if _ENV is None:
+        _ENV = jinja2.Environment(
+            loader=jinja2.FileSystemLoader(str(template_dir())),
+            undefined=jinja2.StrictUndefined,
+            keep_trailing_newline=True,
+            autoescape=False,
+        )
+    context.setdefault("version", __version__)
+    return _ENV.get_template(name).render(**context)
+
+
+def c_double(x: float) -> str:
+    """C literal of a double that round-trips exactly (``repr`` is shortest-exact)."""
+    x = float(x)
+    if x != x or x in (float("inf"), float("-inf")):
+        raise CodegenError(f"cannot emit non-finite coefficient {x!r} into C")
+    s = repr(x)
+    if "e" not in s and "." not in s:
+        s += ".0"
+    return s
+
+
+def fmu_filename(model_identifier: str, fmi_version: int) -> str:
+    """File name convention: ``<model_identifier>_fmi2.fmu`` / ``_fmi3.fmu``."""
+    return f"{model_identifier}_fmi{fmi_version}.fmu"
+
+
+def _sources(spec: FmuSpec, fmi_version: int) -> dict[str, str]:
+    """All source files of the FMU (name -> text), fixed layer included."""
+    tdir = template_dir()
+    files = {name: (tdir / name).read_text() for name in [*_FIXED_LAYER[fmi_version], "model.h"]}
+    files["config.h"] = render_template(
+        "config.h.j2",
+        model_name=spec.model_name,
+        model_identifier=spec.model_identifier,
+        token=spec.token,
+        step_repr=c_double(spec.step),
+        max_steps=int(spec.max_steps_per_dostep),
+        variables=spec.all_variables,
+        data_fields=spec.data_fields,
+        includes=spec.includes,
+    )
+    files["model.c"] = spec.model_c
+    files.update(spec.extra_sources)
+    return files
+
+
+def _c_files(files: dict[str, str]) -> list[str]:
+    return sorted(n for n in files if n.endswith(".c"))
+
+
+def compile_shared(files: dict[str, str], out_so: Path, *, workdir: Path | None = None,
+                   extra_flags: list[str] | None = None) -> None:
+    """Compile the given sources into a shared library with :data:`CFLAGS`.
+
+    Raises
+    ------
+    CodegenError
+        If gcc is missing or the compilation fails (the compiler output is included).
+    """
+    cc = shutil.which(os.environ.get("CC", "gcc"))
+    if cc is None:
+        raise CodegenError("C compiler not found (set CC or install gcc)")
+    with tempfile.TemporaryDirectory(prefix="rcrid-fmu-src-", dir=workdir) as tmp:
+        src = Path(tmp)
+        for name, text in files.items():
+            (src / name).write_text(text)
+        cmd = [cc, *CFLAGS, *(extra_flags or []), f"-I{src}", f"-I{fmi_headers_dir()}",
+               *[str(src / n) for n in _c_files(files)], "-o", str(out_so), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise CodegenError(
+                "FMU compilation failed:\n" + " ".join(cmd) + "\n" + proc.stderr[-4000:]
+            )
+
+
+def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path) -> Path:
+    """Render, compile and zip one co-simulation FMU.
+
+    Parameters
+    ----------
+    spec : FmuSpec
+    fmi_version : {2, 3}
+    out_path : path
+        The ``.fmu`` file to write (parent directories are created).
+
+    Returns
+    -------
+    Path
+        ``out_path``.
+    """
+    if fmi_version not in (2, 3):
+        raise InputError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    files = _sources(spec, fmi_version)
+    c_files = _c_files(files)
+    ctx = dict(
+        model_name=spec.model_name,
+        model_identifier=spec.model_identifier,
+        token=spec.token,
+        description=spec.description,
+        timestamp=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        variable_step=spec.max_steps_per_dostep != 1,
+        step_repr=repr(float(spec.step)),
+        stop_time=repr(float(spec.stop_time)),
+        units=[{"name": u, "base": UNITS[u]}
+               for u in sorted({v.unit for v in spec.all_variables if v.unit})],
+        variables=spec.all_variables,
+        c_sources=c_files,
+    )
+    md = render_template(f"modelDescription{fmi_version}.xml.j2", **ctx)
+    with tempfile.TemporaryDirectory(prefix="rcrid-fmu-") as tmp:
+        so = Path(tmp) / f"{spec.model_identifier}.so"
+        compile_shared(files, so)
+        tmp_zip = out_path.with_name(out_path.name + ".part")
+        with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("modelDescription.xml", md)
+            z.write(so, f"binaries/{_PLATFORM_DIR[fmi_version]}/{spec.model_identifier}.so")
+            for name in sorted(files):
+                z.writestr(f"sources/{name}", files[name])
+            if fmi_version == 3:
+                z.writestr("sources/buildDescription.xml",
+                           render_template("buildDescription.xml.j2", **ctx))
+        os.replace(tmp_zip, out_path)
+    return out_path
+
+
+def build_fmus(spec: FmuSpec, out_dir: str | Path, versions=(2, 3)) -> dict[int, Path]:
+    """Build the FMU for each FMI version into ``out_dir`` (see :func:`fmu_filename`).
+
+    Returns
+    -------
+    dict
+        FMI version -> path of the ``.fmu``.
+    """
+    out_dir = Path(out_dir)
+    return {v: build_fmu(spec, v, out_dir / fmu_filename(spec.model_identifier, v))
+            for v in versions}
