@@ -1,0 +1,513 @@
+"""Numerically robust discrete realization of a controller for C code.
+
+Choice: **delta-operator, real Schur form, power-of-two state scaling**.
+
+* State update ``x[k+1] = x[k] + Ts * (A x[k] + B e[k] + L (u_sat[k] - v[k]))`` and output
+  ``v[k] = C x[k] + D e[k]``, ``u_sat = clamp(v, u_min, u_max)``. ``A`` is the delta-operator
+  matrix ``(Phi - I)/Ts``; it is never formed from ``Phi`` (see :mod:`codegen.discretize`).
+* ``A`` is brought to upper quasi-triangular real Schur form by an orthogonal transformation
+  (condition number 1: ``B`` and ``C`` are not amplified), then diagonally scaled by powers of
+  two (exact in floating point) to balance row and column norms.
+* Why (error analysis, tested in ``tests/test_realization.py``): the spectrum of a block upper
+  triangular matrix is the union of the spectra of its diagonal blocks, whatever the
+  off-diagonal entries are. Rounding the stored coefficients therefore moves a real pole
+  ``z = 1 + Ts mu`` only through the rounding of its own diagonal entry: ``|d mu| <= c u |mu|``
+  (``u`` = unit roundoff, ``c`` = a small count of roundings, see :func:`pole_margins`). The
+  displacement is *relative to the pole's distance to z = 1*, so the margin
+  ``|1 - z| / |dz|`` is ``~1/(c u)`` no matter how close the pole is to ``z = 1``. A shift-form
+  realization stores ``Phi = I + Ts A`` and loses that: its displacement is ``~u`` absolute,
+  and for the 0.45 Hz case at 10 kHz (``|1 - z| ~ 2e-5 .. 5e-4``) the margin in float32 drops
+  to ~1e2..1e4 for a triangular ``Phi`` and far below 1 for companion/dense forms.
+  Integrators are stored as an exact ``0.0`` on the diagonal, so they stay exactly at ``z = 1``.
+* Anti-windup: observer-type back-calculation of the clamped output, ``L (u_sat - v)``,
+  with ``L`` the minimum-gain stabilizing solution of a Riccati equation for the shifted pair
+  ``(A + alpha I, C)``: every controller mode slower than ``alpha = 2 pi f_aw`` (integrators
+  in particular) is mirrored to the left of ``-alpha``, faster modes are left alone. When no
+  channel saturates ``u_sat - v = 0`` exactly, so the linear controller is unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+import scipy.linalg as sla
+
+from codegen.discretize import DiscreteController, freqresp_delta
+from rcrid.errors import CodegenError, InputError
+
+__all__ = [
+    "PRECISIONS",
+    "DeltaRealization",
+    "ReferenceStepper",
+    "pole_displacement_bound",
+    "pole_margins",
+    "realize",
+    "roundoff_error_bound",
+]
+
+#: precision name -> (numpy dtype, unit roundoff, state magnitude guard)
+PRECISIONS = {
+    "double": (np.float64, 2.0**-53, 1e150),
+    "single": (np.float32, 2.0**-24, 1e30),
+}
+
+FAULT_INPUT = 1  #: a reference or measurement is NaN/Inf, or e = r - y overflows
+FAULT_STATE = 2  #: the computed output or next state would be non-finite or beyond the guard
+
+
+def _gamma(k, u):
+    return k * u / (1 - k * u)
+
+
+@dataclass
+class DeltaRealization:
+    """Controller realization as emitted to C (all arrays already in stored precision).
+
+    Attributes
+    ----------
+    ts : float
+        Sample time in s.
+    A, B, C, D, L : ndarray
+        (n, n) upper quasi-triangular delta matrix, (n, m), (p, n), (p, m), (n, p)
+        anti-windup gain. ``m`` = number of measurements (= references), ``p`` = actuators.
+    u_min, u_max : ndarray (p,)
+        Actuator limits (controller output units, V by default).
+    row_start : ndarray of int (n,)
+        First non-zero column of each row of ``A`` (Schur structure).
+    precision : {"double", "single"}
+    x_max : float
+        A state magnitude beyond this is treated as a fault (keeps every product finite).
+    input_names, output_names, input_units, output_units : tuple of str
+    info : dict
+        Margins, transformation, anti-windup poles, provenance.
+    """
+
+    ts: float
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    L: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    row_start: np.ndarray
+    precision: str = "double"
+    x_max: float = 1e150
+    input_names: tuple = ()
+    output_names: tuple = ()
+    input_units: tuple = ()
+    output_units: tuple = ()
+    info: dict = field(default_factory=dict)
+
+    @property
+    def nstates(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def ninputs(self) -> int:
+        return self.D.shape[1]
+
+    @property
+    def noutputs(self) -> int:
+        return self.D.shape[0]
+
+    @property
+    def unit_roundoff(self) -> float:
+        return PRECISIONS[self.precision][1]
+
+    def freqresp(self, f_hz) -> np.ndarray:
+        """Frequency response of the stored (linear, unsaturated) realization, (N, p, m)."""
+        return freqresp_delta(self.A, self.B, self.C, self.D, self.ts, f_hz)
+
+    def to_statespace(self) -> control.StateSpace:
+        """Shift-form discrete StateSpace of the linear part (no saturation / anti-windup)."""
+        n = self.nstates
+        return control.ss(np.eye(n) + self.ts * self.A, self.ts * self.B, self.C, self.D,
+                          dt=self.ts)
+
+    def stepper(self) -> ReferenceStepper:
+        return ReferenceStepper(self)
+
+
+def _schur_blocks(T):
+    """List of (start, size) of the diagonal blocks of a real Schur matrix."""
+    n = T.shape[0]
+    blocks, i = [], 0
+    while i < n:
+        if i + 1 < n and T[i + 1, i] != 0.0:
+            blocks.append((i, 2))
+            i += 2
+        else:
+            blocks.append((i, 1))
+            i += 1
+    return blocks
+
+
+def _balance_pow2(A, B, C, sweeps=30):
+    """Power-of-two diagonal state scaling (Osborne on the state rows/columns only)."""
+    A, B, C = A.copy(), B.copy(), C.copy()
+    n = A.shape[0]
+    s = np.ones(n)
+    for _ in range(sweeps):
+        changed = False
+        for i in range(n):
+            col = np.hypot(np.linalg.norm(np.delete(A[:, i], i)), np.linalg.norm(C[:, i]))
+            row = np.hypot(np.linalg.norm(np.delete(A[i, :], i)), np.linalg.norm(B[i, :]))
+            if col == 0 or row == 0:
+                continue
+            f = 2.0 ** np.round(0.5 * np.log2(row / col))
+            if f != 1.0:
+                changed = True
+                A[i, :] /= f
+                A[:, i] *= f
+                B[i, :] /= f
+                C[:, i] *= f
+                s[i] *= f
+        if not changed:
+            break
+    return A, B, C, s
+
+
+def pole_displacement_bound(M, rel):
+    """First-order bound on eigenvalue displacement when every entry of ``M`` is perturbed
+    by at most ``rel`` relatively: ``|d lambda_i| <= rel |y_i|^T |M| |x_i| / |y_i^H x_i|``.
+
+    Works for any stored matrix (shift form, companion, ...); ``inf`` for a defective
+    eigenvalue. Returns (eigenvalues, bounds).
+    """
+    M = np.asarray(M, dtype=float)
+    if M.shape[0] == 0:
+        return np.zeros(0, complex), np.zeros(0)
+    w, vl, vr = sla.eig(M, left=True, right=True)
+    absM = np.abs(M)
+    num = np.einsum("ij,jk,ki->i", np.abs(vl).T, absM, np.abs(vr))
+    den = np.abs(np.einsum("ij,ji->i", vl.conj().T, vr))
+    with np.errstate(divide="ignore"):
+        bound = np.where(den > 0, rel * num / den, np.inf)
+    return w, bound
+
+
+def pole_margins(A, ts, u, terms_per_row=None):
+    """Pole-proximity margins of the stored delta realization.
+
+    For each pole ``z = 1 + ts mu`` of ``x+ = x + ts (A x + ...)`` in precision ``u``:
+
+    * displacement ``|dz| = ts |d mu|``. The effective relative perturbation of a diagonal
+      block entry is ``rho = gamma_{K+1} + 2u`` (coefficient rounding + a K-term dot product,
+      backward error; rounding of ``ts`` and of the product ``ts * acc``), ``K`` = terms per row.
+      Real 1x1 block: ``|d mu| <= rho |mu|`` exactly (triangular structure); 2x2 block:
+      first-order componentwise bound on that block. An exact ``0.0`` diagonal entry is a
+      structural integrator (``d mu = 0``).
+    * distance ``d = min(|1 - z|, |1 - |z||)`` (to ``z = 1`` and to the unit circle).
+    * margin ``d / |dz|``: how many times the worst rounding displacement fits into the
+      distance. ``>= 1`` is needed for the pole not to cross; :func:`realize` requires more.
+
+    Returns
+    -------
+    dict: ``poles_z`` (n,), ``dist`` (n,), ``disp`` (n,), ``margin`` (n,), ``min_margin``,
+    ``worst_pole_z``, ``n_integrators``.
+    """
+    n = A.shape[0]
+    if terms_per_row is None:
+        terms_per_row = n
+    rho = _gamma(terms_per_row + 1, u) + 2 * u
+    mu = np.zeros(n, complex)
+    dmu = np.zeros(n)
+    nint = 0
+    for i, sz in _schur_blocks(A):
+        if sz == 1:
+            mu[i] = A[i, i]
+            dmu[i] = rho * abs(A[i, i])
+            nint += A[i, i] == 0.0
+        else:
+            w, b = pole_displacement_bound(A[i:i + 2, i:i + 2], rho)
+            mu[i:i + 2] = w
+            dmu[i:i + 2] = b
+    z = 1 + ts * mu
+    # 1 - |z| computed without cancellation: (1-|z|^2)/(1+|z|) = -ts(2Re mu + ts|mu|^2)/(1+|z|)
+    d_uc = np.abs(ts * (2 * mu.real + ts * np.abs(mu) ** 2)) / (1 + np.abs(z))
+    dist = np.minimum(ts * np.abs(mu), d_uc)
+    disp = ts * dmu
+    with np.errstate(divide="ignore", invalid="ignore"):
+        margin = np.where(disp > 0, dist / disp, np.inf)
+    k = int(np.argmin(margin)) if n else -1
+    return {"poles_z": z, "mu": mu, "dist": dist, "disp": disp, "margin": margin,
+            "min_margin": float(margin[k]) if n else np.inf,
+            "worst_pole_z": complex(z[k]) if n else None, "n_integrators": int(nint),
+            "rho": rho}
+
+
+def _aw_gain(A, C, alpha, ts):
+    """Minimum-gain L making eig(A - L C) lie left of -alpha (Riccati on A + alpha I)."""
+    n, p = A.shape[0], C.shape[0]
+    if n == 0 or p == 0:
+        return np.zeros((n, p))
+    As = A + alpha * np.eye(n)
+    q = 1e-10 * max(np.linalg.norm(C, 2) ** 2, 1e-300)
+    try:
+        P = sla.solve_continuous_are(As.T, C.T, q * np.eye(n), np.eye(p))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise CodegenError(
+            f"anti-windup gain: Riccati equation for (A + {alpha:.3g} I, C) has no stabilizing "
+            f"solution ({exc}); the controller is probably not observable from its outputs -- "
+            "reduce it to a minimal realization or use antiwindup='none'") from exc
+    L = P @ C.T
+    mu = np.linalg.eigvals(A - L @ C)
+    if np.any(2 * mu.real + ts * np.abs(mu) ** 2 >= 0):
+        raise CodegenError("anti-windup loop x+ = x + Ts (A - L C) x is not stable at this "
+                           f"sample rate (f_aw = {alpha / 2 / np.pi:.3g} Hz too high); lower aw_hz")
+    return L
+
+
+def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="observer",
+            aw_hz=None, min_margin=100.0, input_names=None, output_names=None,
+            input_units=None, output_units=None):
+    """Build the C-ready realization of a discrete controller.
+
+    Parameters
+    ----------
+    dctrl : DiscreteController or discrete StateSpace
+        From :func:`codegen.discretize.discretize` (preferred: exact delta matrices) or a
+        shift-form discrete StateSpace.
+    precision : {"double", "single"}
+        Arithmetic of the generated C code (coefficients, states, sums).
+    u_min, u_max : float or array (p,)
+        Actuator limits, controller output units (V). Default +-10 V per channel.
+    antiwindup : {"observer", "none"}
+        ``"observer"``: back-calculation ``L (u_sat - v)`` (see module doc); ``"none"``:
+        naive output clamp (for comparison only).
+    aw_hz : float, optional
+        Anti-windup corner ``f_aw`` in Hz. Default: the prewarp (crossover) frequency if
+        known, else fs / 100.
+    min_margin : float
+        Required pole-proximity margin (see :func:`pole_margins`); below it a
+        :class:`~rcrid.errors.CodegenError` names the pole and the margin.
+    input_names, output_names, input_units, output_units : sequence of str, optional
+
+    Returns
+    -------
+    DeltaRealization
+    """
+    if isinstance(dctrl, control.StateSpace):
+        dctrl = DiscreteController.from_statespace(dctrl)
+    if not isinstance(dctrl, DiscreteController):
+        raise InputError("realize() needs a DiscreteController or a discrete StateSpace, got "
+                         f"{type(dctrl).__name__}")
+    if precision not in PRECISIONS:
+        raise InputError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+    dtype, u, x_max = PRECISIONS[precision]
+    A, B, C, D, ts = dctrl.A, dctrl.B, dctrl.C, dctrl.D, dctrl.ts
+    n, m, p = A.shape[0], D.shape[1], D.shape[0]
+    if m == 0 or p == 0:
+        raise InputError(f"controller must have inputs and outputs (got {p}x{m})")
+    umin = np.broadcast_to(np.asarray(u_min, dtype=float), (p,)).copy()
+    umax = np.broadcast_to(np.asarray(u_max, dtype=float), (p,)).copy()
+    if not (np.all(np.isfinite(umin)) and np.all(np.isfinite(umax)) and np.all(umin < umax)):
+        raise InputError(f"actuator limits must be finite with u_min < u_max, got {umin}, {umax}")
+
+    info: dict = {"method": dctrl.method, "prewarp_hz": dctrl.prewarp_hz,
+                  "precision": precision, "unit_roundoff": u}
+    if n:
+        T, Z = sla.schur(A, output="real")
+        Bs, Cs = Z.T @ B, C @ Z
+        # clean the structure: exact zeros below the sub-diagonal and between blocks
+        T = np.triu(T, -1)
+        for i in range(n - 1):
+            if T[i + 1, i] != 0.0 and (abs(T[i + 1, i]) <= 1e-300):
+                T[i + 1, i] = 0.0
+        blocks = _schur_blocks(T)
+        for i, sz in blocks:
+            if sz == 1 and i + 1 < n:
+                T[i + 1, i] = 0.0
+        # structural integrators: snap numerically-zero 1x1 diagonal entries to exact 0
+        tol = 1e4 * np.finfo(float).eps * max(np.linalg.norm(A, 1), np.finfo(float).tiny)
+        snapped = []
+        for i, sz in blocks:
+            if sz == 1 and 0.0 < abs(T[i, i]) <= tol:
+                snapped.append(float(T[i, i]))
+                T[i, i] = 0.0
+        info["integrators_snapped"] = snapped
+        T, Bs, Cs, scale = _balance_pow2(T, Bs, Cs)
+        info["state_scaling"] = scale
+        info["schur_Z"] = Z
+    else:
+        T, Bs, Cs = A.copy(), B.copy(), C.copy()
+    # stored coefficients in the target precision (kept as float64 arrays of those values)
+    q = lambda M: np.asarray(M, dtype=dtype).astype(float)  # noqa: E731
+    Aq, Bq, Cq, Dq = q(T), q(Bs), q(Cs), q(D)
+    if antiwindup == "observer":
+        if aw_hz is None:
+            aw_hz = dctrl.prewarp_hz if dctrl.prewarp_hz is not None else dctrl.fs / 100
+        aw_hz = float(aw_hz)
+        if not (0 < aw_hz < dctrl.fs / 4):
+            raise InputError(f"aw_hz must be in (0, fs/4), got {aw_hz}")
+        Lq = q(_aw_gain(Aq, Cq, 2 * np.pi * aw_hz, ts))
+        info["aw_hz"] = aw_hz
+        info["aw_poles_delta"] = np.linalg.eigvals(Aq - Lq @ Cq) if n else np.zeros(0)
+    elif antiwindup == "none":
+        Lq = np.zeros((n, p))
+        info["aw_hz"] = None
+    else:
+        raise InputError(f"antiwindup must be 'observer' or 'none', got {antiwindup!r}")
+    info["antiwindup"] = antiwindup
+    row_start = np.array([i - 1 if (i > 0 and Aq[i, i - 1] != 0.0) else i for i in range(n)],
+                         dtype=int)
+    terms = n + m + p
+    pm = pole_margins(Aq, ts, u, terms_per_row=terms)
+    info["pole_margin"] = pm["min_margin"]
+    info["pole_margins"] = pm
+    if pm["min_margin"] < min_margin:
+        zk = pm["worst_pole_z"]
+        k = int(np.argmin(pm["margin"]))
+        f_hz = abs(pm["mu"][k]) / (2 * np.pi)
+        raise CodegenError(
+            f"pole-proximity margin {pm['min_margin']:.3g} < required {min_margin:g}: pole "
+            f"z = {zk:.12g} (|s| ~ {f_hz:.4g} Hz) is {pm['dist'][k]:.3g} from z = 1 / the unit "
+            f"circle, but rounding to {precision} precision can move it by {pm['disp'][k]:.3g}; "
+            "use precision='double' or a lower sample rate")
+    # frequency-response check of the stored coefficients against the unrealized controller
+    f = np.logspace(np.log10(min(1e-3, dctrl.fs * 1e-7)), np.log10(0.45 * dctrl.fs), 300)
+    H0 = dctrl.freqresp(f)
+    H1 = freqresp_delta(Aq, Bq, Cq, Dq, ts, f)
+    rel = (np.linalg.norm(H1 - H0, 2, (1, 2))
+           / np.maximum(np.linalg.norm(H0, 2, (1, 2)), np.finfo(float).tiny))
+    info["realization_max_rel_freqresp_err"] = float(np.max(rel))
+
+    def names(given, default, k, what):
+        if given is None:
+            return tuple(f"{default}{i}" for i in range(k))
+        given = tuple(str(s) for s in given)
+        if len(given) != k:
+            raise InputError(f"{what} needs {k} entries, got {len(given)}")
+        return given
+
+    return DeltaRealization(
+        ts=ts, A=Aq, B=Bq, C=Cq, D=Dq, L=Lq, u_min=umin, u_max=umax, row_start=row_start,
+        precision=precision, x_max=x_max,
+        input_names=names(input_names, "y", m, "input_names"),
+        output_names=names(output_names, "u", p, "output_names"),
+        input_units=("m",) * m if input_units is None else names(input_units, "", m, "input_units"),
+        output_units=(("V",) * p if output_units is None
+                      else names(output_units, "", p, "output_units")),
+        info=info)
+
+
+class ReferenceStepper:
+    """Python reference of the generated C step (same saturation/anti-windup/fault logic).
+
+    Arithmetic is float64 with the stored coefficients (for ``precision="single"`` this is
+    the exact-arithmetic reference of the float32 code, see :func:`roundoff_error_bound`).
+
+    Step semantics (identical to ``NAME_step``):
+
+    1. ``e = r - y``; if any ``r``, ``y`` or ``e`` is NaN/Inf (or ``|e| > x_max``): fault 1.
+    2. ``v = C x + D e``; ``u_sat = clamp(v)``; ``saturated[i] = v_i`` outside the limits.
+    3. ``x_new = x + Ts (A x + B e + L (u_sat - v))``; non-finite ``v`` or
+       ``|x_new| > x_max``: fault 2.
+    4. no fault: commit ``x = x_new`` and output ``u_sat`` (remembered as held output);
+       fault: state unchanged, output the held output (last good one, initially the clamp
+       of 0), ``saturated`` all 0.
+    """
+
+    def __init__(self, real: DeltaRealization):
+        self.r = real
+        self._tsA = real.A
+        self.reset()
+
+    def reset(self):
+        self.x = np.zeros(self.r.nstates)
+        self.u_hold = np.clip(np.zeros(self.r.noutputs), self.r.u_min, self.r.u_max)
+        self.fault_count = 0
+
+    def step(self, r, y):
+        """One sample. ``r``, ``y``: (m,). Returns ``(u (p,), saturated (p,) bool, fault)``."""
+        R = self.r
+        r = np.asarray(r, dtype=float).reshape(R.ninputs)
+        y = np.asarray(y, dtype=float).reshape(R.ninputs)
+        with np.errstate(all="ignore"):
+            e = r - y
+            ok = np.all(np.isfinite(r)) and np.all(np.isfinite(y)) and np.all(np.isfinite(e))
+            ok = ok and np.all(np.abs(e) <= R.x_max)
+            if not ok:
+                return self._fault(FAULT_INPUT)
+            v = R.C @ self.x + R.D @ e
+            if not np.all(np.isfinite(v)):
+                return self._fault(FAULT_STATE)
+            us = np.minimum(np.maximum(v, R.u_min), R.u_max)
+            sat = (v < R.u_min) | (v > R.u_max)
+            xn = self.x + R.ts * (R.A @ self.x + R.B @ e + R.L @ (us - v))
+            if not np.all(np.abs(xn) <= R.x_max):
+                return self._fault(FAULT_STATE)
+        self.x = xn
+        self.u_hold = us
+        return us.copy(), sat, 0
+
+    def _fault(self, code):
+        self.fault_count += 1
+        return self.u_hold.copy(), np.zeros(self.r.noutputs, bool), code
+
+    def simulate(self, r, y):
+        """Run ``N`` steps; ``r``, ``y``: (N, m).
+
+        Returns ``u (N, p)``, ``sat (N, p)``, ``fault (N,)``."""
+        r = np.asarray(r, dtype=float)
+        y = np.asarray(y, dtype=float)
+        N = r.shape[0]
+        U = np.empty((N, self.r.noutputs))
+        S = np.empty((N, self.r.noutputs), bool)
+        F = np.empty(N, int)
+        for k in range(N):
+            U[k], S[k], F[k] = self.step(r[k], y[k])
+        return U, S, F
+
+
+def roundoff_error_bound(real: DeltaRealization, e, precision=None):
+    """A-posteriori bound on ``|u_impl[k] - u_exact[k]|`` for the linear (unsaturated) regime.
+
+    ``u_exact`` is the exact-arithmetic output of the stored realization for the error input
+    ``e`` (N, m); ``u_impl`` is what the generated C code computes in ``precision`` (default:
+    the realization's). First-order rounding analysis:
+
+    * per-step local state error ``eta_k <= Ts gamma_{K+3} (|A||x_k| + |B||e_k|) + u |x_{k+1}|
+      + Ts |B| u |e_k|`` (K = n + m + p terms per row; cast of ``e``, dot product, ``Ts``
+      product, state addition);
+    * propagation through ``Phi = I + Ts A``: ``|u_impl - u_exact|_k <= G_k max_{i<k} ||eta_i||
+      + gamma_{n+m+1} (|C||x_k| + |D||e_k|) + u |D||e_k|`` with ``G_k = sum_{j<k} ||C Phi^j||_inf``.
+
+    Returns
+    -------
+    bound : ndarray (N, p), u_exact : ndarray (N, p)
+    """
+    precision = real.precision if precision is None else precision
+    u = PRECISIONS[precision][1]
+    e = np.asarray(e, dtype=float)
+    N = e.shape[0]
+    n, m, p = real.nstates, real.ninputs, real.noutputs
+    K = n + m + p
+    g_state = _gamma(K + 3, u)
+    g_out = _gamma(n + m + 1, u)
+    A, B, C, D, ts = real.A, real.B, real.C, real.D, real.ts
+    aA, aB, aC, aD = (np.abs(M) for M in (A, B, C, D))
+    X = np.zeros((N + 1, n))
+    for k in range(N):
+        X[k + 1] = X[k] + ts * (A @ X[k] + B @ e[k])
+    Uex = X[:N] @ C.T + e @ D.T
+    ae = np.abs(e)
+    eta = (ts * g_state * (np.abs(X[:N]) @ aA.T + ae @ aB.T) + u * np.abs(X[1:])
+           + ts * u * ae @ aB.T)
+    eta_inf = np.maximum.accumulate(np.max(eta, axis=1)) if n else np.zeros(N)
+    Phi = np.eye(n) + ts * A
+    G = np.zeros(N)
+    W = C.copy()
+    acc = 0.0
+    for k in range(1, N):
+        acc += np.max(np.sum(np.abs(W), axis=1))
+        G[k] = acc
+        W = W @ Phi
+    prop = np.zeros(N)
+    prop[1:] = G[1:] * eta_inf[:-1]
+    local = g_out * (np.abs(X[:N]) @ aC.T + ae @ aD.T) + u * ae @ aD.T
+    bound = 1.01 * (prop[:, None] + local)  # 1 % allowance for second-order terms
+    return bound, Uex
