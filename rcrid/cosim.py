@@ -22,7 +22,10 @@ Signal flow at sample ``k`` (time ``t_k = k * Ts``, computed from the integer
     u_k    = controller(r_k, m_k)                      (controller output)
     v_k    = Tu u_k                                    (actuator commands, before DAC)
     vs_k   = clamp(v_k, u_min, u_max)                  (DAC range, counted)
-    plant input over [t_k, t_{k+1}) = vs_{k-1} + d_in_k,   vs_{-1} = 0
+    plant input over [t_k, t_{k+1}) = g * vs_{k-1} + d_in_k,   vs_{-1} = 0
+
+``g`` is a per-input gain after the DAC (e.g. an actuator constant in N/V when
+the plant model's input is a force; 1 when the plant input is already in V).
 
 **Computational delay.** The controller output computed at step ``k`` from the
 measurement at ``t_k`` is applied to the plant at step ``k+1`` -- one full
@@ -61,6 +64,10 @@ __all__ = [
     "save_results",
     "load_results",
     "CosimError",
+    "FMUInstance",
+    "PlantPorts",
+    "ControllerPorts",
+    "CosimMaster",
 ]
 
 
@@ -135,6 +142,8 @@ class LoopConfig:
         Input transformation from controller outputs to plant inputs (None = identity).
     Ty : array (n_ref, n_out) or None
         Output transformation from sensors to controlled coordinates (None = identity).
+    input_gain : float or array (n_in,)
+        Gain from the DAC output to the plant input (1 = the plant input is the voltage).
     n_in, n_out : int
         Number of plant inputs and sensors.
     input_names, output_names, ref_names : list of str, optional
@@ -148,6 +157,7 @@ class LoopConfig:
     u_max: np.ndarray | float = 10.0
     Tu: np.ndarray | None = None
     Ty: np.ndarray | None = None
+    input_gain: np.ndarray | float = 1.0
     input_names: list[str] = field(default_factory=list)
     output_names: list[str] = field(default_factory=list)
     ref_names: list[str] = field(default_factory=list)
@@ -157,6 +167,9 @@ class LoopConfig:
             raise InputError(f"Ts must be > 0, got {self.Ts}")
         self.u_min = np.broadcast_to(np.asarray(self.u_min, float), (self.n_in,)).copy()
         self.u_max = np.broadcast_to(np.asarray(self.u_max, float), (self.n_in,)).copy()
+        self.input_gain = np.broadcast_to(np.asarray(self.input_gain, float), (self.n_in,)).copy()
+        if not np.all(np.isfinite(self.input_gain)):
+            raise InputError("input_gain must be finite")
         if np.any(self.u_min >= self.u_max):
             raise InputError("every u_min must be < u_max")
         if self.Tu is not None:
@@ -321,6 +334,7 @@ def simulate_reference(
     U = np.empty((N, loop.n_act))
     V = np.empty((N, loop.n_in))
     hold = np.zeros(loop.n_in)
+    gain = loop.input_gain
     u_prev_in = np.zeros(loop.n_in)
     t0 = time.perf_counter()
     for k in range(N):
@@ -329,10 +343,11 @@ def simulate_reference(
         if q > 0:
             s = q * np.floor(s / q + 0.5)
         m = s if Ty is None else Ty @ s
-        u = np.asarray(controller.step(scenario.r[k], m), float).reshape(-1)
+        out = controller.step(scenario.r[k], m)
+        u = np.asarray(out[0] if isinstance(out, tuple) else out, float).reshape(-1)
         v = u if Tu is None else Tu @ u
         vs = np.minimum(np.maximum(v, loop.u_min), loop.u_max)
-        u_in = hold + scenario.d_in[k]
+        u_in = gain * hold + scenario.d_in[k]
         for _ in range(substeps):
             x = Ad @ x + Bd @ u_in
         u_prev_in = u_in
@@ -359,7 +374,7 @@ def closed_loop_poles(plant, ctrl_d, loop: LoopConfig) -> np.ndarray:
     # e = -Ty C x ; u = Cc xc + Dc e ; hold+ = Tu u
     F = np.zeros((n + nc + ni, n + nc + ni))
     F[:n, :n] = Ad
-    F[:n, n + nc:] = Bd
+    F[:n, n + nc:] = Bd * loop.input_gain
     F[n:n + nc, :n] = -Bc @ Ty @ C
     F[n:n + nc, n:n + nc] = Ac
     F[n + nc:, :n] = -Tu @ Dc @ Ty @ C
@@ -420,7 +435,7 @@ class CosimResult:
         v_dac = np.minimum(np.maximum(V, loop.u_min), loop.u_max)
         sat = (V < loop.u_min) | (V > loop.u_max)
         hold = np.vstack([np.zeros((1, loop.n_in)), v_dac[:-1]])
-        u_plant = hold + sc.d_in
+        u_plant = loop.input_gain * hold + sc.d_in
         tymap = loop.ty_map()
         y_dof = Y.copy() if tymap is None else tymap.apply_array(Y)
         e = sc.r - y_dof
@@ -841,6 +856,7 @@ class CosimMaster:
         q = sc.quant
         lo = loop.u_min.tolist()
         hi = loop.u_max.tolist()
+        gain = loop.input_gain.tolist()
         tymap, tumap = loop.ty_map(), loop.tu_map()
         Y, M, U, V = [], [], [], []
         hold = [0.0] * n_in
@@ -857,6 +873,7 @@ class CosimMaster:
         siso = n_in == n_out == n_ref == n_act == 1 and tymap is None and tumap is None
         if siso:
             lo0, hi0 = lo[0], hi[0]
+            g0 = gain[0]
             h0 = 0.0
             for k in range(N):
                 t = k * Ts
@@ -872,7 +889,7 @@ class CosimMaster:
                     cin[0] = s
                 st |= cset() | cstep(t, Ts) | cget()
                 u = ubuf[0]
-                pin[0] = h0 + d_in[k][0]
+                pin[0] = g0 * h0 + d_in[k][0]
                 st |= pset() | pstep(t, Ts)
                 if st > 1:
                     self._fail(ctrl, plant, k)
@@ -907,7 +924,7 @@ class CosimMaster:
             v = u if tumap is None else tumap.apply(u)
             dk = d_in[k]
             for i in rng_in:
-                pin[i] = hold[i] + dk[i]
+                pin[i] = gain[i] * hold[i] + dk[i]
             st |= pset() | pstep(t, Ts)
             if st > 1:
                 self._fail(ctrl, plant, k)
