@@ -3,6 +3,12 @@
 Each subcommand lives in its own module under :mod:`rcrid.commands` and exposes
 ``register(subparsers)``, which adds its parser and sets ``func`` to a callable
 taking the parsed arguments and returning an exit status.
+
+Exit status: 0 success; 2 a user error (an :class:`~rcrid.errors.RcridError`, or bad
+command-line usage), or the ``exit_code`` of the error class; 1 an operating-system error
+(file not found, permission denied, ...); 70 an internal error (a bug: please report it with
+the ``--debug`` traceback); 130 interrupted. Errors are printed as one line on stderr; the
+traceback is shown only with ``--debug``.
 """
 
 from __future__ import annotations
@@ -11,48 +17,103 @@ import argparse
 import importlib
 import logging
 import sys
+import traceback
 
 from rcrid import __version__
 from rcrid.errors import RcridError
+from rcrid.logsetup import setup_logging
+from rcrid.progress import set_quiet
 
 #: subcommand modules, in the order they appear in ``--help``
-COMMAND_MODULES: list[str] = []
+COMMAND_MODULES: list[str] = ["demo", "study"]
+
+EXIT_OS_ERROR = 1
+EXIT_USAGE = 2
+EXIT_INTERNAL = 70
+EXIT_INTERRUPTED = 130
+
+log = logging.getLogger(__name__)
+
+
+def _add_common(parser: argparse.ArgumentParser, suppress: bool) -> None:
+    """--debug/--quiet, accepted before and after the subcommand."""
+    default = argparse.SUPPRESS if suppress else False
+    parser.add_argument(
+        "--debug", action="store_true", default=default,
+        help="show debug messages, and the traceback on errors",
+    )
+    parser.add_argument(
+        "--quiet", action="store_true", default=default,
+        help="no progress bars; only warnings and errors",
+    )
+
+
+def _unavailable(name: str, exc: BaseException):
+    def run(args):
+        raise RcridError(
+            f"command {name!r} is not available in this installation: "
+            f"{type(exc).__name__}: {exc}"
+        )
+
+    return run
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rcrid",
-        description="Robust-control-relevant identification and robust control for motion systems.",
+        description=(
+            "Robust-control-relevant identification and robust control for motion systems: "
+            "FRF -> model set -> low-order robust controller -> C code and FMUs -> "
+            "co-simulation and HIL rehearsal."
+        ),
+        epilog="Run 'rcrid COMMAND --help' for the options of a command.",
     )
     parser.add_argument("--version", action="version", version=f"rcrid {__version__}")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars, warnings only")
+    _add_common(parser, suppress=False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
-        importlib.import_module(f"rcrid.commands.{name}").register(sub)
+        try:
+            module = importlib.import_module(f"rcrid.commands.{name}")
+        except Exception as exc:  # a broken command must not take the whole CLI down
+            p = sub.add_parser(name, help=f"(unavailable: {type(exc).__name__})")
+            p.set_defaults(func=_unavailable(name, exc))
+            continue
+        module.register(sub)
+    for p in sub.choices.values():
+        _add_common(p, suppress=True)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.WARNING if args.quiet else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
+    debug = bool(getattr(args, "debug", False))
+    quiet = bool(getattr(args, "quiet", False))
+    setup_logging(quiet=quiet, debug=debug)
+    set_quiet(quiet)
     if not getattr(args, "func", None):
-        parser.print_help()
-        return 1
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
     except RcridError as exc:
-        if args.debug:
-            raise
-        print(f"rcrid: error: {exc}", file=sys.stderr)
-        return exc.exit_code
+        return _fail(f"error: {exc}", exc.exit_code, debug)
     except KeyboardInterrupt:
         print("rcrid: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except OSError as exc:
+        return _fail(f"error: {exc}", EXIT_OS_ERROR, debug)
+    except Exception as exc:
+        hint = "" if debug else " (run with --debug for the traceback, and please report it)"
+        return _fail(f"internal error: {type(exc).__name__}: {exc}{hint}", EXIT_INTERNAL, debug)
+
+
+def _fail(message: str, code: int, debug: bool) -> int:
+    if debug:
+        traceback.print_exc(file=sys.stderr)
+    first = message.splitlines()[0] if message else "error"
+    print(f"rcrid: {first}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

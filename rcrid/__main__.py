@@ -1,0 +1,7 @@
+"""``python -m rcrid`` runs the command-line interface."""
+
+import sys
+
+from rcrid.cli import main
+
+sys.exit(main())
