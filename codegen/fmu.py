@@ -253,7 +253,7 @@ def fmi_headers_dir() -> Path:
 _ENV: jinja2.Environment | None = None
 
 
-def render_template(name: str, **context) -> str:
+def render_template(template_name: str, **context) -> str:
     """Render ``templates/fmi/<name>`` with StrictUndefined (a missing value is an error)."""
     global _ENV
     if _ENV is None:
@@ -264,7 +264,7 @@ def render_template(name: str, **context) -> str:
             autoescape=False,
         )
     context.setdefault("version", __version__)
-    return _ENV.get_template(name).render(**context)
+    return _ENV.get_template(template_name).render(**context)
 
 
 def c_double(x: float) -> str:
