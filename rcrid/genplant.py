@@ -1,0 +1,384 @@
+"""Generalized plant G of the robust-control-relevant model set (thesis (6.12)) and M = Fl(G, C).
+
+Model set (Definition 7), in shaped coordinates (loop-shaping weights absorbed, (6.4)-(6.8))::
+
+    P_RCR = { Ps = (Ns + Dcs Delta)(Ds - Ncs Delta)^-1 ,  ||Delta||inf <= gamma }
+
+with ``Ps = W2 P W1``, ``Ns = W2 N_hat``, ``Ds = W1^-1 D_hat`` (so ``Ps_hat = Ns Ds^-1``) and the
+shaped controller factors ``Ncs = W1^-1 N_C``, ``Dcs = W2 D_C`` (so ``Cs = Ncs Dcs^-1``; the
+(Wu, Wy)-normalization (3.16) says ``[Ncs; Dcs]`` is inner). With unit weights in shaped
+coordinates, (6.12) reads (derived from the loop ``u = r1 + C (r2 - y)``, ``y = P u``)::
+
+    inputs  [p (ny); w2 = r2 (ny); w1 = r1 (nu); u_c (nu)]
+    outputs [q (nu); z_y = y (ny); z_u = u (nu); e = r2 - y (ny)]
+
+        q   = gamma Ds^-1 (Ncs p + w1 + u_c)
+        z_y = (Dcs + Ps Ncs) p + Ps (w1 + u_c)
+        z_u = w1 + u_c
+        e   = w2 - z_y
+
+    G = [ gamma Ds^-1 Ncs    0   gamma Ds^-1   gamma Ds^-1 ]
+        [ Dcs + Ps Ncs       0   Ps            Ps          ]
+        [ 0                  0   I             I           ]
+        [ -(Dcs + Ps Ncs)    I   -Ps           -Ps         ]
+
+which is (6.12) with Wy = Wu = V1 = V2 = I; gamma is absorbed in the first block row so that
+the uncertainty ball is the unit ball, and the controller closes ``u_c = Cs e``. The realization
+below shares the states of ``[Ns; Ds]`` between ``Ds^-1`` and ``Ps = Ns Ds^-1`` and the states of
+``[Ncs; Dcs]`` between its two blocks, so the order of G is ``n([Ns; Ds]) + n([Ncs; Dcs])``.
+
+For ``Cs = C_exp,s = Ncs Dcs^-1`` the block M11 vanishes (the dual-Youla-Kucera property), which
+is tested.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+import scipy.linalg
+
+from rcrid.errors import InputError, SynthesisError
+from rcrid.frf import ss_freqresp
+
+__all__ = [
+    "GenPlant",
+    "generalized_plant",
+    "stack",
+    "lft_lower_ss",
+    "lft_lower_frf",
+    "normalized_rcf",
+    "normalized_lcf",
+    "rcr_factors",
+    "from_modelset",
+    "ss_data",
+]
+
+
+def ss_data(sys, what="system"):
+    """(A, B, C, D) float arrays of a continuous-time StateSpace/TransferFunction."""
+    if isinstance(sys, control.TransferFunction):
+        sys = control.ss(sys)
+    if not isinstance(sys, control.StateSpace):
+        raise InputError(f"{what} must be a python-control StateSpace, got {type(sys).__name__}")
+    if not sys.isctime():
+        raise InputError(f"{what} must be continuous time (got dt={sys.dt})")
+    out = tuple(np.asarray(x, float).reshape(s) for x, s in zip(
+        (sys.A, sys.B, sys.C, sys.D),
+        ((sys.nstates, sys.nstates), (sys.nstates, sys.ninputs),
+         (sys.noutputs, sys.nstates), (sys.noutputs, sys.ninputs)), strict=True))
+    if not all(np.all(np.isfinite(x)) for x in out):
+        raise InputError(f"{what} has non-finite matrices")
+    return out
+
+
+def stack(top, bottom) -> control.StateSpace:
+    """Joint realization of ``[top; bottom]`` (common input), minimal if possible."""
+    At, Bt, Ct, Dt = ss_data(top, "top")
+    Ab, Bb, Cb, Db = ss_data(bottom, "bottom")
+    if Bt.shape[1] != Bb.shape[1]:
+        raise InputError("stacked systems need the same number of inputs")
+    A = scipy.linalg.block_diag(At, Ab)
+    B = np.vstack([Bt, Bb])
+    C = scipy.linalg.block_diag(Ct, Cb)
+    D = np.vstack([Dt, Db])
+    sys = control.ss(A, B, C, D)
+    if sys.nstates:
+        sys = control.minreal(sys, verbose=False)
+    return sys
+
+
+@dataclass
+class GenPlant:
+    """Generalized plant G (6.12) in shaped coordinates.
+
+    Attributes
+    ----------
+    G : control.StateSpace
+        Inputs ``[p (ny); w2 (ny); w1 (nu); u_c (nu)]``, outputs
+        ``[q (nu); z_y (ny); z_u (nu); e (ny)]``.
+    ny, nu : int
+        Plant outputs and inputs.
+    gamma : float
+        Uncertainty size absorbed in the ``q`` rows.
+    """
+
+    G: control.StateSpace
+    ny: int
+    nu: int
+    gamma: float
+
+    @property
+    def nq(self) -> int:
+        """Rows of M into the uncertainty (= nu)."""
+        return self.nu
+
+    @property
+    def np_(self) -> int:
+        """Columns of M driven by the uncertainty (= ny)."""
+        return self.ny
+
+    @property
+    def nz(self) -> int:
+        return self.ny + self.nu
+
+    @property
+    def nw(self) -> int:
+        return self.ny + self.nu
+
+    @property
+    def nmeas(self) -> int:
+        return self.ny
+
+    @property
+    def ncon(self) -> int:
+        return self.nu
+
+    def frf(self, w) -> np.ndarray:
+        """G(jw), shape (N, nu + nz + ny, ny + nw + nu); ``w`` in rad/s."""
+        A, B, C, D = ss_data(self.G, "G")
+        return ss_freqresp(A, B, C, D, 1j * np.asarray(w, float))
+
+    def closed_loop(self, Cs) -> control.StateSpace:
+        """State-space M = Fl(G, Cs) (inputs ``[p; w]``, outputs ``[q; z]``)."""
+        return lft_lower_ss(self.G, Cs, self.nmeas, self.ncon)
+
+    def m_frf(self, w, Cs_frf: np.ndarray, G_frf: np.ndarray | None = None) -> np.ndarray:
+        """M(jw) = Fl(G(jw), Cs(jw)); ``Cs_frf`` shape (N, nu, ny)."""
+        Gf = self.frf(w) if G_frf is None else G_frf
+        return lft_lower_frf(Gf, Cs_frf, self.nmeas, self.ncon)
+
+
+def generalized_plant(Ns, Ds, Ncs, Dcs, gamma: float) -> GenPlant:
+    """Build G of (6.12) from the shaped factors of the model set.
+
+    Parameters
+    ----------
+    Ns, Ds : control.StateSpace
+        Shaped nominal right coprime factors (ny x nu, nu x nu), stable, ``Ps_hat = Ns Ds^-1``;
+        ``Ds`` must be biproper (``Ds(inf)`` invertible). Pass the same realization stacked
+        (``Ns`` with ny + nu outputs and ``Ds=None``) to share states.
+    Ncs, Dcs : control.StateSpace
+        Shaped controller right coprime factors (nu x ny, ny x ny), stable,
+        ``Cs_exp = Ncs Dcs^-1``; stacked form with ``Dcs=None`` is accepted too.
+    gamma : float
+        Uncertainty size ``||Delta_u||inf <= gamma`` (>= 0).
+
+    Returns
+    -------
+    GenPlant
+
+    Raises
+    ------
+    InputError
+        Wrong dimensions, unstable factors, non-invertible ``Ds(inf)``, bad gamma.
+    """
+    if not (np.isfinite(gamma) and gamma >= 0):
+        raise InputError(f"gamma must be finite and >= 0, got {gamma}")
+    NDf = Ns if Ds is None else stack(Ns, Ds)
+    NDc = Ncs if Dcs is None else stack(Ncs, Dcs)
+    Af, Bf, Cf, Df = ss_data(NDf, "[Ns; Ds]")
+    Ac, Bc, Cc, Dc = ss_data(NDc, "[Ncs; Dcs]")
+    nu = Bf.shape[1]
+    ny = Cf.shape[0] - nu
+    if ny <= 0:
+        raise InputError("[Ns; Ds] must have ny + nu outputs with nu = number of inputs")
+    if Bc.shape[1] != ny or Cc.shape[0] != nu + ny:
+        raise InputError(
+            f"[Ncs; Dcs] must map ny={ny} inputs to nu + ny = {nu + ny} outputs, got "
+            f"{Cc.shape[0]}x{Bc.shape[1]}"
+        )
+    for name, A in (("[Ns; Ds]", Af), ("[Ncs; Dcs]", Ac)):
+        if A.size and np.max(np.linalg.eigvals(A).real) >= 0:
+            raise InputError(f"coprime factors {name} must be stable (RH-infinity)")
+    Cn, Cd = Cf[:ny], Cf[ny:]
+    Dn, Dd = Df[:ny], Df[ny:]
+    if np.linalg.cond(Dd) > 1e10:
+        raise InputError("Ds(inf) is singular: Ds must be biproper so that Ds^-1 is proper")
+    Ddi = np.linalg.inv(Dd)
+    At = Af - Bf @ Ddi @ Cd
+    Bt = Bf @ Ddi
+    Cxi, Dxi = -Ddi @ Cd, Ddi
+    Cy, Dy = Cn - Dn @ Ddi @ Cd, Dn @ Ddi
+    Cnc, Cdc = Cc[:nu], Cc[nu:]
+    Dnc, Ddc = Dc[:nu], Dc[nu:]
+    nf, nc = Af.shape[0], Ac.shape[0]
+    Iu, Iy = np.eye(nu), np.eye(ny)
+    Zuy = np.zeros((nu, ny))
+    A = np.block([[At, Bt @ Cnc], [np.zeros((nc, nf)), Ac]])
+    B = np.block([
+        [Bt @ Dnc, np.zeros((nf, ny)), Bt, Bt],
+        [Bc, np.zeros((nc, ny)), np.zeros((nc, nu)), np.zeros((nc, nu))],
+    ])
+    Cq = gamma * np.hstack([Cxi, Dxi @ Cnc])
+    Dq = gamma * np.hstack([Dxi @ Dnc, Zuy, Dxi, Dxi])
+    Czy = np.hstack([Cy, Dy @ Cnc + Cdc])
+    Dzy = np.hstack([Dy @ Dnc + Ddc, np.zeros((ny, ny)), Dy, Dy])
+    Czu = np.zeros((nu, nf + nc))
+    Dzu = np.hstack([Zuy, Zuy, Iu, Iu])
+    Ce = -Czy
+    De = np.hstack([-(Dy @ Dnc + Ddc), Iy, -Dy, -Dy])
+    C = np.vstack([Cq, Czy, Czu, Ce])
+    D = np.vstack([Dq, Dzy, Dzu, De])
+    G = control.ss(A, B, C, D)
+    return GenPlant(G=G, ny=ny, nu=nu, gamma=float(gamma))
+
+
+# --------------------------------------------------------------------------------------------
+# lower LFTs
+# --------------------------------------------------------------------------------------------
+def lft_lower_ss(G, K, nmeas: int, ncon: int) -> control.StateSpace:
+    """Fl(G, K) for state-space G (last ``nmeas`` outputs, last ``ncon`` inputs) and K."""
+    A, B, C, D = ss_data(G, "G")
+    Ak, Bk, Ck, Dk = ss_data(K, "K")
+    if Dk.shape != (ncon, nmeas):
+        raise InputError(f"controller must be {ncon}x{nmeas}, got {Dk.shape}")
+    m1 = B.shape[1] - ncon
+    p1 = C.shape[0] - nmeas
+    B1, B2 = B[:, :m1], B[:, m1:]
+    C1, C2 = C[:p1], C[p1:]
+    D11, D12 = D[:p1, :m1], D[:p1, m1:]
+    D21, D22 = D[p1:, :m1], D[p1:, m1:]
+    S = np.eye(nmeas) - D22 @ Dk
+    if np.linalg.cond(S) > 1e12:
+        raise SynthesisError("I - D22 Dk is singular: the interconnection Fl(G, K) is ill posed")
+    Si = np.linalg.inv(S)
+    # y = Si (C2 x + D21 w + D22 Ck xk); u = Ck xk + Dk y
+    Uy_x = Dk @ Si @ C2
+    Uy_k = Ck + Dk @ Si @ D22 @ Ck
+    Uw = Dk @ Si @ D21
+    Yx, Yk, Yw = Si @ C2, Si @ D22 @ Ck, Si @ D21
+    Acl = np.block([[A + B2 @ Uy_x, B2 @ Uy_k], [Bk @ Yx, Ak + Bk @ Yk]])
+    Bcl = np.vstack([B1 + B2 @ Uw, Bk @ Yw])
+    Ccl = np.hstack([C1 + D12 @ Uy_x, D12 @ Uy_k])
+    Dcl = D11 + D12 @ Uw
+    return control.ss(Acl, Bcl, Ccl, Dcl)
+
+
+def lft_lower_frf(Gf: np.ndarray, Kf: np.ndarray, nmeas: int, ncon: int) -> np.ndarray:
+    """Pointwise Fl(G(jw), K(jw)); ``Gf`` (N, p, m), ``Kf`` (N, ncon, nmeas)."""
+    p1 = Gf.shape[1] - nmeas
+    m1 = Gf.shape[2] - ncon
+    G11, G12 = Gf[:, :p1, :m1], Gf[:, :p1, m1:]
+    G21, G22 = Gf[:, p1:, :m1], Gf[:, p1:, m1:]
+    S = np.eye(ncon) - Kf @ G22
+    X = np.linalg.solve(S, Kf @ G21)
+    return G11 + G12 @ X
+
+
+# --------------------------------------------------------------------------------------------
+# normalized coprime factors (used to build exact-model model sets and the C_exp factors)
+# --------------------------------------------------------------------------------------------
+def normalized_rcf(K) -> tuple[control.StateSpace, control.StateSpace]:
+    """Normalized right coprime factorization ``K = N D^-1`` with ``[N; D]`` inner.
+
+    Zhou, Doyle & Glover (1996), Sec. 13.8; ``K`` (p x m) with ``(A, B)`` stabilizable and
+    ``(C, A)`` detectable.
+
+    Returns
+    -------
+    N : StateSpace (p x m), D : StateSpace (m x m), sharing one realization.
+    """
+    A, B, C, D = ss_data(K, "K")
+    p, m = D.shape
+    R = np.eye(m) + D.T @ D
+    Rt = np.eye(p) + D @ D.T
+    Ri = np.linalg.inv(R)
+    Ax = A - B @ Ri @ D.T @ C
+    try:
+        X = scipy.linalg.solve_continuous_are(Ax, B, C.T @ np.linalg.solve(Rt, C), R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SynthesisError(f"normalized RCF: Riccati equation failed ({exc})") from None
+    F = -Ri @ (B.T @ X + D.T @ C)
+    Rih = np.real(scipy.linalg.sqrtm(Ri))
+    Af = A + B @ F
+    N = control.ss(Af, B @ Rih, C + D @ F, D @ Rih)
+    Dd = control.ss(Af, B @ Rih, F, Rih)
+    return N, Dd
+
+
+def normalized_lcf(K) -> tuple[control.StateSpace, control.StateSpace]:
+    """Normalized left coprime factorization ``K = Mt^-1 Nt`` with ``[Nt, Mt]`` co-inner.
+
+    Returns
+    -------
+    Nt : StateSpace (p x m), Mt : StateSpace (p x p), sharing one realization.
+    """
+    A, B, C, D = ss_data(K, "K")
+    p, m = D.shape
+    R = np.eye(m) + D.T @ D
+    Rt = np.eye(p) + D @ D.T
+    Rti = np.linalg.inv(Rt)
+    Ay = A - B @ D.T @ Rti @ C
+    try:
+        Y = scipy.linalg.solve_continuous_are(Ay.T, C.T, B @ np.linalg.solve(R, B.T), Rt)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SynthesisError(f"normalized LCF: Riccati equation failed ({exc})") from None
+    L = -(B @ D.T + Y @ C.T) @ Rti
+    Rtih = np.real(scipy.linalg.sqrtm(Rti))
+    Al = A + L @ C
+    Nt = control.ss(Al, B + L @ D, Rtih @ C, Rtih @ D)
+    Mt = control.ss(Al, L, Rtih @ C, Rtih)
+    return Nt, Mt
+
+
+def rcr_factors(Ps, Cs):
+    """Robust-control-relevant shaped factors for a nominal model ``Ps`` and controller ``Cs``.
+
+    Returns ``(ND, NDc)``: ``ND = [Ns; Ds] = [Ps; I] (Mt + Nt Ps)^-1`` with ``Cs = Mt^-1 Nt`` the
+    normalized LCF (so that ``Ds^-1 (I + Cs Ps)^-1 [Cs, I] = [Nt, Mt]`` is co-inner, Theorem 1 with
+    the co-inner numerator of Definition 5), and ``NDc = [Ncs; Dcs]`` the normalized RCF of
+    ``Cs`` (inner, Definition 6). Both are stable when ``Cs`` stabilizes ``Ps``.
+
+    This is the exact construction for a *known* nominal model (tests, model sets built from
+    exact models); identified model sets come from :mod:`rcrid.modelset`.
+    """
+    Ap, Bp, Cp, Dp = ss_data(Ps, "Ps")
+    Nt, Mt = normalized_lcf(Cs)
+    Ak, Bk, Ck, Dk = ss_data(Nt, "Nt")  # Nt and Mt share (Ak, Ck)
+    _, L, _, Dm = ss_data(Mt, "Mt")
+    ny = Dp.shape[0]
+    # Cs is nu x ny, so Mt is nu x nu and Nt is nu x ny; X = Mt + Nt Ps is nu x nu.
+    # X u = Mt u + Nt Ps u with states [xp; xk]:
+    #   xp' = Ap xp + Bp u ;  xk' = Ak xk + L u + Bk (Cp xp + Dp u)
+    #   X u = Ck xk + Dm u + Dk (Cp xp + Dp u)
+    Ax = np.block([[Ap, np.zeros((Ap.shape[0], Ak.shape[0]))], [Bk @ Cp, Ak]])
+    Bx = np.vstack([Bp, L + Bk @ Dp])
+    Cx = np.hstack([Dk @ Cp, Ck])
+    Dx = Dm + Dk @ Dp
+    if np.linalg.cond(Dx) > 1e12:
+        raise SynthesisError("Mt + Nt Ps is not biproper: cannot form the nominal factors")
+    Dxi = np.linalg.inv(Dx)
+    # inverse of X: xi' = (Ax - Bx Dxi Cx) x + Bx Dxi v ; u = -Dxi Cx x + Dxi v
+    Ai = Ax - Bx @ Dxi @ Cx
+    Bi = Bx @ Dxi
+    Cu, Du = -Dxi @ Cx, Dxi
+    # [Ns; Ds] = [Ps u; u] with xp inside x: Ps u = Cp xp + Dp u
+    Cpx = np.hstack([Cp, np.zeros((ny, Ak.shape[0]))])
+    Cn = Cpx + Dp @ Cu
+    Dn = Dp @ Du
+    ND = control.ss(Ai, Bi, np.vstack([Cn, Cu]), np.vstack([Dn, Du]))
+    ND = control.minreal(ND, verbose=False) if ND.nstates else ND
+    Nc, Dc = normalized_rcf(Cs)
+    A_, B_, C1, D1 = ss_data(Nc, "Nc")
+    _, _, C2, D2 = ss_data(Dc, "Dc")
+    NDc = control.ss(A_, B_, np.vstack([C1, C2]), np.vstack([D1, D2]))
+    return ND, NDc
+
+
+def from_modelset(ms) -> GenPlant:
+    """Generalized plant of an identified :class:`rcrid.modelset.ModelSet`.
+
+    Uses the shaped factors of the model set (see :mod:`rcrid.modelset`); the adapter lives
+    here so that synthesis depends on the model set only through this function.
+    """
+    for attr in ("Ns", "Ds", "Ncs", "Dcs"):
+        if hasattr(ms, attr):
+            continue
+        break
+    else:
+        return generalized_plant(ms.Ns, ms.Ds, ms.Ncs, ms.Dcs, ms.gamma)
+    raise InputError(
+        "model set object does not expose shaped factors (Ns, Ds, Ncs, Dcs) and gamma"
+    )

@@ -1,0 +1,350 @@
+"""H-infinity K-step through SLICOT SB10AD (slycot), with a finite gamma bracket and back-off.
+
+python-control's ``hinfsyn`` starts the gamma iteration at 1e100 and designs at the estimated
+optimum, where the controller can have absurdly fast poles (lessons.md). Here:
+
+* the assumptions (D12 full column rank, D21 full row rank, stabilizability/detectability,
+  no invariant zeros of (A, B2, C1, D12) / (A, B1, C2, D21) on the imaginary axis) are checked
+  up front and reported with diagnostics;
+* gamma is bracketed: the lower end from frequency-response bounds that no controller can beat
+  (``sigma_max(Pi_12^perp G11)``, ``sigma_max(G11 Pi_21^perp)`` on a grid, and Parrott's bound on
+  D11), the upper end from a known stabilizing controller or by doubling;
+* gamma_opt is found by bisection on log gamma with feasibility = SB10AD (job 4) succeeds and the
+  closed loop is stable;
+* the controller is designed at ``backoff * gamma_opt``; if its fastest pole exceeds
+  ``max_pole`` or the Riccati conditioning is poor, the back-off is increased step by step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+
+from rcrid.errors import SynthesisError
+from rcrid.frf import ss_freqresp
+from rcrid.genplant import lft_lower_ss, ss_data
+
+__all__ = ["HinfResult", "hinfsyn", "check_hinf_assumptions", "gamma_lower_bound"]
+
+_INFO = {
+    1: "[A - jwI, B2; C1, D12] loses full column rank on the imaginary axis "
+    "(an invariant zero of the control channel lies on the jw axis)",
+    2: "[A - jwI, B1; C2, D21] loses full row rank on the imaginary axis "
+    "(an invariant zero of the measurement channel lies on the jw axis)",
+    3: "D12 is not full column rank",
+    4: "D21 is not full row rank",
+    5: "an SVD did not converge",
+    6: "gamma is too small (no admissible controller)",
+    7: "the X-Riccati equation was not solved successfully",
+    8: "the Y-Riccati equation was not solved successfully",
+    9: "the determinant of Im2 + Tu*D11HAT*Ty*D22 is zero",
+    10: "numerical problems estimating singular values of D11 blocks",
+    11: "the matrix needed to compute the controller is singular",
+}
+
+
+@dataclass
+class HinfResult:
+    """Result of :func:`hinfsyn`.
+
+    Attributes
+    ----------
+    K : control.StateSpace
+        Controller (ncon x nmeas), closing ``u = K y`` (lower LFT).
+    gamma : float
+        Gamma the controller was designed for (``backoff * gamma_opt`` or larger).
+    gamma_opt : float
+        Bisection estimate of the optimal gamma (upper end of the final bracket).
+    gamma_lower : float
+        Certified lower bound on the optimal gamma.
+    norm : float
+        Achieved closed-loop H-infinity norm (exact, SLICOT AB13DD).
+    rcond : ndarray (4,)
+        SB10AD reciprocal condition numbers (control/measurement transformations, X/Y Riccati).
+    fastest_pole : float
+        Largest controller pole modulus (rad/s).
+    backoff : float
+        Back-off factor actually used.
+    log : list of str
+        Diagnostics of the search.
+    """
+
+    K: control.StateSpace
+    gamma: float
+    gamma_opt: float
+    gamma_lower: float
+    norm: float
+    rcond: np.ndarray
+    fastest_pole: float
+    backoff: float
+    log: list = field(default_factory=list)
+
+
+def _partition(P, nmeas, ncon):
+    A, B, C, D = ss_data(P, "generalized plant")
+    m1 = B.shape[1] - ncon
+    p1 = C.shape[0] - nmeas
+    if m1 < 0 or p1 < 0 or nmeas <= 0 or ncon <= 0:
+        raise SynthesisError(f"bad channel sizes nmeas={nmeas}, ncon={ncon} for P {D.shape}")
+    return A, B, C, D, m1, p1
+
+
+def _pbh_unstable(A, X, side, tol):
+    """Modes of A with Re >= -tol that are uncontrollable (side='B') / unobservable ('C')."""
+    if A.size == 0:
+        return []
+    ev = np.linalg.eigvals(A)
+    bad = []
+    n = A.shape[0]
+    scale = max(1.0, np.linalg.norm(A, 2))
+    for lam in ev[ev.real >= -tol * scale]:
+        if side == "B":
+            Mx = np.hstack([A - lam * np.eye(n), X])
+            s = np.linalg.svd(Mx, compute_uv=False)
+        else:
+            Mx = np.vstack([A - lam * np.eye(n), X])
+            s = np.linalg.svd(Mx, compute_uv=False)
+        if s[n - 1] < 1e-9 * max(scale, np.linalg.norm(X, 2)):
+            bad.append(lam)
+    return bad
+
+
+def check_hinf_assumptions(P, nmeas: int, ncon: int) -> list[str]:
+    """Check the standard H-infinity assumptions; raise :class:`SynthesisError` if violated.
+
+    Returns a list of notes (empty when everything is fine).
+    """
+    A, B, C, D, m1, p1 = _partition(P, nmeas, ncon)
+    B2 = B[:, m1:]
+    C2 = C[p1:]
+    D12, D21 = D[:p1, m1:], D[p1:, :m1]
+    problems = []
+    s12 = np.linalg.svd(D12, compute_uv=False) if D12.size else np.zeros(0)
+    if D12.shape[0] < ncon or s12.size < ncon or s12[-1] <= 1e-8 * max(1.0, s12[0]):
+        problems.append(
+            f"D12 ({D12.shape[0]}x{D12.shape[1]}) is not full column rank "
+            f"(singular values {np.array2string(s12, precision=3)}): every control input must "
+            "be penalized directly in the performance outputs"
+        )
+    s21 = np.linalg.svd(D21, compute_uv=False) if D21.size else np.zeros(0)
+    if D21.shape[1] < nmeas or s21.size < nmeas or s21[-1] <= 1e-8 * max(1.0, s21[0]):
+        problems.append(
+            f"D21 ({D21.shape[0]}x{D21.shape[1]}) is not full row rank "
+            f"(singular values {np.array2string(s21, precision=3)}): every measurement must "
+            "be corrupted directly by an exogenous input"
+        )
+    unc = _pbh_unstable(A, B2, "B", 1e-10)
+    if unc:
+        problems.append(
+            "(A, B2) is not stabilizable: uncontrollable modes "
+            + ", ".join(f"{x:.4g}" for x in unc)
+        )
+    uno = _pbh_unstable(A, C2, "C", 1e-10)
+    if uno:
+        problems.append(
+            "(C2, A) is not detectable: unobservable modes " + ", ".join(f"{x:.4g}" for x in uno)
+        )
+    if problems:
+        raise SynthesisError("generalized plant violates the H-infinity assumptions: "
+                             + "; ".join(problems))
+    return []
+
+
+def gamma_lower_bound(P, nmeas: int, ncon: int, w: np.ndarray | None = None) -> float:
+    """Lower bound on the optimal H-infinity gamma that no controller can beat.
+
+    ``Fl(G, K) = G11 + G12 Q G21`` (Youla), so ``(I - G12 G12^+) G11`` and ``G11 (I - G21^+ G21)``
+    are untouched by any controller; their largest singular values on the grid ``w`` (rad/s) and
+    Parrott's bound on D11 are lower bounds.
+    """
+    A, B, C, D, m1, p1 = _partition(P, nmeas, ncon)
+    if w is None:
+        ev = np.abs(np.linalg.eigvals(A)) if A.size else np.ones(1)
+        ev = ev[ev > 0]
+        lo = max(ev.min() / 100, 1e-6) if ev.size else 1e-2
+        hi = ev.max() * 100 if ev.size else 1e2
+        w = np.geomspace(lo, hi, 400)
+    Gf = ss_freqresp(A, B, C, D, 1j * np.asarray(w, float))
+    Dinf = D[None]
+    out = 0.0
+    for H in (Gf, Dinf):
+        G11, G12, G21 = H[:, :p1, :m1], H[:, :p1, m1:], H[:, p1:, :m1]
+        U, _, _ = np.linalg.svd(G12)
+        Uperp = U[:, :, ncon:]
+        if Uperp.shape[2]:
+            out = max(out, float(np.max(np.linalg.norm(
+                np.conj(np.swapaxes(Uperp, 1, 2)) @ G11, ord=2, axis=(1, 2)))))
+        _, _, Vh = np.linalg.svd(G21)
+        Vperp = np.conj(np.swapaxes(Vh[:, nmeas:, :], 1, 2))
+        if Vperp.shape[2]:
+            out = max(out, float(np.max(np.linalg.norm(G11 @ Vperp, ord=2, axis=(1, 2)))))
+    return out
+
+
+def _sb10(P, nmeas, ncon, gamma):
+    import slycot
+    from slycot.exceptions import SlycotArithmeticError, SlycotParameterError
+
+    A, B, C, D, m1, p1 = _partition(P, nmeas, ncon)
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    try:
+        out = slycot.sb10ad(n, m, p, ncon, nmeas, gamma, A, B, C, D, job=4)
+    except SlycotArithmeticError as exc:
+        info = getattr(exc, "info", None)
+        return None, info, str(exc)
+    except (SlycotParameterError, ValueError) as exc:
+        return None, -1, str(exc)
+    _, Ak, Bk, Ck, Dk, Ac, Bc, Cc, Dc, rcond = out
+    return (Ak, Bk, Ck, Dk, Ac, rcond), 0, ""
+
+
+def _feasible(P, nmeas, ncon, gamma):
+    res, info, msg = _sb10(P, nmeas, ncon, gamma)
+    if res is None:
+        return False, res, info, msg
+    Ac = res[4]
+    if Ac.size and np.max(np.linalg.eigvals(Ac).real) >= 0:
+        return False, res, 6, "closed loop not stable"
+    return True, res, 0, ""
+
+
+def _norm(sys) -> float:
+    from rcrid.closedloop import hinf_norm
+
+    return float(hinf_norm(sys)[0])
+
+
+def hinfsyn(
+    P,
+    nmeas: int,
+    ncon: int,
+    gamma_upper: float | None = None,
+    backoff: float = 1.02,
+    gtol: float = 1e-3,
+    max_pole: float | None = None,
+    rcond_min: float = 1e-12,
+    w: np.ndarray | None = None,
+    check: bool = True,
+) -> HinfResult:
+    """Suboptimal H-infinity controller near the optimum for the generalized plant ``P``.
+
+    Parameters
+    ----------
+    P : control.StateSpace
+        Generalized plant; last ``nmeas`` outputs are measurements, last ``ncon`` inputs are
+        controls.
+    nmeas, ncon : int
+    gamma_upper : float, optional
+        A gamma known to be achievable (e.g. the closed-loop norm of a stabilizing controller);
+        if None the search doubles from the lower bound.
+    backoff : float
+        Design at ``backoff * gamma_opt`` (>= 1; 1.01-1.05 typical).
+    gtol : float
+        Relative accuracy of the gamma_opt bisection.
+    max_pole : float, optional
+        Largest admissible controller pole modulus (rad/s); default ``1e3 *`` the fastest pole
+        of ``P`` (at least 1e3 rad/s).
+    rcond_min : float
+        Smallest admissible reciprocal condition number of the Riccati solutions.
+    w : ndarray, optional
+        Grid (rad/s) for the frequency-response lower bound.
+    check : bool
+        Check the assumptions first (recommended).
+
+    Returns
+    -------
+    HinfResult
+
+    Raises
+    ------
+    SynthesisError
+        Assumptions violated, no admissible gamma found, Riccati failure, or a controller whose
+        poles/conditioning stay unacceptable for every back-off tried.
+    """
+    if backoff < 1:
+        raise SynthesisError(f"backoff must be >= 1, got {backoff}")
+    if check:
+        check_hinf_assumptions(P, nmeas, ncon)
+    A = ss_data(P, "P")[0]
+    plant_fast = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 1.0
+    if max_pole is None:
+        max_pole = 1e3 * max(plant_fast, 1.0)
+    log: list[str] = []
+    glo = gamma_lower_bound(P, nmeas, ncon, w)
+    log.append(f"gamma lower bound {glo:.6g}")
+    glo_cert = glo
+    # upper end of the bracket
+    last = ""
+    if gamma_upper is not None and np.isfinite(gamma_upper) and gamma_upper > 0:
+        ghi = max(float(gamma_upper), glo * (1 + 10 * gtol))
+        ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
+        tries = 0
+        while not ok and tries < 30:
+            last = f"info={info}: {_INFO.get(info, msg)}"
+            if info in (1, 2, 3, 4, 5):
+                break
+            ghi *= 2
+            tries += 1
+            ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
+    else:
+        ghi = max(glo, 1e-6) * 2
+        ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
+        tries = 0
+        while not ok and tries < 60:
+            last = f"info={info}: {_INFO.get(info, msg)}"
+            if info in (1, 2, 3, 4, 5):
+                break
+            ghi *= 2
+            tries += 1
+            ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
+    if not ok:
+        raise SynthesisError(
+            f"H-infinity synthesis failed: no admissible controller found up to gamma={ghi:.4g} "
+            f"(lower bound {glo:.4g}); SLICOT SB10AD reported {last or _INFO.get(info, msg)}"
+        )
+    log.append(f"gamma upper bound {ghi:.6g}")
+    # bisection on log gamma
+    lo = max(glo, ghi * 1e-8)
+    hi = ghi
+    n_bis = 0
+    while hi / lo > 1 + gtol and n_bis < 60:
+        mid = np.sqrt(lo * hi)
+        okm, _, _, _ = _feasible(P, nmeas, ncon, mid)
+        if okm:
+            hi = mid
+        else:
+            lo = mid
+        n_bis += 1
+    gopt = hi
+    log.append(f"gamma_opt ~ {gopt:.6g} after {n_bis} bisection steps "
+               f"(bracket [{lo:.6g}, {hi:.6g}])")
+    # design at a back-off, escalating until poles and conditioning are acceptable
+    bo = backoff
+    for _ in range(8):
+        g = gopt * bo
+        okd, resd, infod, msgd = _feasible(P, nmeas, ncon, g)
+        if not okd:
+            log.append(f"design at {g:.6g} failed: {_INFO.get(infod, msgd)}")
+            bo = 1 + 2 * (bo - 1) if bo > 1 else 1.01
+            continue
+        Ak, Bk, Ck, Dk, Ac, rcond = resd
+        fast = float(np.max(np.abs(np.linalg.eigvals(Ak)))) if Ak.size else 0.0
+        rc = float(np.min(rcond[2:])) if len(rcond) >= 4 else float(np.min(rcond))
+        if fast > max_pole or rc < rcond_min:
+            log.append(
+                f"back-off {bo:.4g}: fastest controller pole {fast:.4g} rad/s (limit "
+                f"{max_pole:.4g}), Riccati rcond {rc:.3g} (limit {rcond_min:.3g}); increasing"
+            )
+            bo = 1 + 2 * (bo - 1) if bo > 1 else 1.01
+            continue
+        K = control.ss(Ak, Bk, Ck, Dk)
+        norm = _norm(lft_lower_ss(P, K, nmeas, ncon))
+        log.append(f"designed at gamma={g:.6g} (back-off {bo:.4g}), achieved norm {norm:.6g}, "
+                   f"fastest pole {fast:.4g} rad/s, rcond {np.array2string(rcond, precision=3)}")
+        return HinfResult(K=K, gamma=g, gamma_opt=gopt, gamma_lower=glo_cert, norm=norm,
+                          rcond=np.asarray(rcond, float), fastest_pole=fast, backoff=bo, log=log)
+    raise SynthesisError(
+        "H-infinity design rejected for every back-off tried: " + " | ".join(log[-3:])
+    )
