@@ -1,0 +1,348 @@
+"""Lawson - Sanathanan-Koerner - Gauss-Newton solver for coprime-factor identification (Ch. 5).
+
+Problem (5.3) in shaped coordinates (see :mod:`rcrid.coprime`): find ``theta`` minimizing
+``max_k sigma_max(Fo_k - F(xi_k, theta))`` with the data factors ``Fo = [Nos; Dos]`` and the
+model factors ``F = Xs M^-1``, ``Xs = Wd [B; A]``, ``Wd = diag(W2, W1^-1)`` (so that
+``Ps = (W2 B)(W1^-1 A)^-1 = W2 B A^-1 W1``) and ``M = [Ne2, De] Xs``.
+
+Algorithms
+----------
+* Lawson (Algorithm 1, (5.4)-(5.5)): per-frequency weights ``w_k`` updated with
+  ``sigma_max`` of the error (for MIMO the largest singular value of the coprime-factor
+  error), normalized to sum 1; floored at ``lawson_floor * max(w)`` so the basis weights stay
+  positive. Not monotone: the iterate with the smallest ``gamma`` is kept.
+* SK (Algorithm 2): with ``G = Fo E - I`` (``E = [Ne2, De]``) the error is exactly
+  ``Fo - F = G Xs M^-1`` ((5.9), Theorem 8); freezing ``M`` at the previous iterate gives a
+  linear least-squares problem in ``theta`` (Theorem 9). Best iterate kept.
+* GN (Algorithm 3) with Levenberg-Marquardt damping on the true Hadamard-weighted criterion
+  (5.6): exact Jacobian ``dF/dtheta_t = (I - F E) Wd Phi_t M^-1`` (the thesis' (5.22) uses
+  the SK matrix, which is only the Jacobian at a perfect fit). A step is accepted only if
+  it lowers the cost (step control); the damping is decreased by 3 after a success and
+  increased by 4 after a failure.
+
+Numerics
+--------
+* Polynomials are expressed in an orthonormal basis built by weighted Arnoldi on the grid
+  points ``j omega_k`` (:meth:`rcrid.rmfd.PolyBasis.arnoldi`) and rebuilt in every SK
+  iteration with the current scalar weight ``sqrt(w_k) ||M_k^-1|| ||G_k Wd_k||``; in GN the
+  basis of the last SK iterate is kept. The basis maps to state space without monomial
+  coefficients (:func:`rcrid.rmfd.to_statespace`).
+* Every linear least-squares problem is solved by an SVD-based solver (LAPACK gelsd) on the
+  stacked ``[Re; Im]`` matrix after scaling its columns to unit norm; the normal equations
+  are never formed. The reported condition number is that of the column-scaled matrix.
+
+Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
+linearized cost is below ``sk_tol``; GN when the relative cost decrease is below ``gn_tol``;
+Lawson when ``gamma`` is below ``gamma_abs_tol`` or has not improved by ``lawson_tol``
+(relative) in ``lawson_patience`` iterations.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rcrid.errors import IdentificationError, InputError
+from rcrid.rmfd import PolyBasis, RMFDStructure, phi_b
+
+__all__ = ["FitOptions", "FitProblem", "FitResult", "fit", "model_factors"]
+
+
+@dataclass
+class FitOptions:
+    """Solver settings (see the module docstring for their meaning)."""
+
+    max_lawson: int = 30
+    max_sk: int = 20
+    max_gn: int = 30
+    sk_tol: float = 1e-6
+    gn_tol: float = 1e-10
+    lawson_tol: float = 1e-3
+    lawson_patience: int = 4
+    lawson_floor: float = 1e-10
+    gamma_abs_tol: float = 1e-12
+    lm_lambda0: float = 1e-4
+    rcond: float = 1e-14
+    lawson: bool = True
+
+
+@dataclass
+class FitProblem:
+    """Per-frequency data of the coprime-factor fit (shaped coordinates).
+
+    Attributes
+    ----------
+    f_hz : (N,) frequencies in Hz
+    Fo : (N, ny+nu, nu) data factors ``[Nos; Dos]``
+    E : (N, nu, ny+nu) ``[Ne2, De]`` on the grid
+    wd : (N, ny+nu) diagonal of ``Wd = diag(W2, W1^-1)`` on the grid
+    """
+
+    f_hz: np.ndarray
+    Fo: np.ndarray
+    E: np.ndarray
+    wd: np.ndarray
+
+    def __post_init__(self):
+        self.f_hz = np.asarray(self.f_hz, float)
+        self.Fo = np.asarray(self.Fo, complex)
+        self.E = np.asarray(self.E, complex)
+        self.wd = np.asarray(self.wd, complex)
+        N = self.f_hz.size
+        if self.Fo.ndim != 3 or self.Fo.shape[0] != N:
+            raise InputError(f"Fo must have shape (N, ny+nu, nu) with N={N}")
+        q, nu = self.Fo.shape[1:]
+        if self.E.shape != (N, nu, q) or self.wd.shape != (N, q):
+            raise InputError("E must be (N, nu, ny+nu) and wd (N, ny+nu)")
+        for name in ("Fo", "E", "wd"):
+            a = getattr(self, name)
+            if not np.all(np.isfinite(a)):
+                raise InputError(f"{name} contains non-finite values; check the FRF and weights")
+        self.s = 2j * np.pi * self.f_hz
+        self.G = np.einsum("kaj,kjb->kab", self.Fo, self.E) - np.eye(q)[None]
+
+    @property
+    def nu(self) -> int:
+        return self.Fo.shape[2]
+
+    @property
+    def ny(self) -> int:
+        return self.Fo.shape[1] - self.Fo.shape[2]
+
+
+@dataclass
+class FitResult:
+    """Result of :func:`fit`.
+
+    Attributes
+    ----------
+    theta : ndarray (n_params,) parameters in ``basis``
+    basis : PolyBasis
+    struct : RMFDStructure
+    gamma : float        ``max_k sigma_max(Fo_k - F_k)`` of the returned (best) iterate
+    cost : float         Lawson-weighted cost (5.6) of the returned iterate
+    weights : ndarray (N,) final Lawson weights
+    sigma : ndarray (N,) per-frequency ``sigma_max`` of the error of the returned iterate
+    history : list of dict with keys ``stage`` ('sk'|'gn'|'lawson'), ``lawson``, ``it``,
+        ``cost``, ``gamma``, ``cond`` (column-scaled LS matrix), ``lam`` (GN damping)
+    time_s : float
+    """
+
+    theta: np.ndarray
+    basis: PolyBasis
+    struct: RMFDStructure
+    gamma: float
+    cost: float
+    weights: np.ndarray
+    sigma: np.ndarray
+    history: list = field(default_factory=list)
+    time_s: float = 0.0
+
+    @property
+    def max_cond(self) -> float:
+        c = [h["cond"] for h in self.history if np.isfinite(h.get("cond", np.nan))]
+        return float(max(c)) if c else float("nan")
+
+
+# ----------------------------------------------------------------------------- helpers
+def _stack(Z):
+    """(N, q, nu, p) complex -> (2 N q nu, p) real ``[Re; Im]``."""
+    Z = Z.reshape(-1, Z.shape[-1]) if Z.ndim == 4 else Z.reshape(-1)
+    return np.concatenate([Z.real, Z.imag])
+
+
+def _lstsq(J, r, rcond):
+    """Solve ``min ||J x - r||`` by SVD of the column-scaled matrix; return x, cond."""
+    cn = np.linalg.norm(J, axis=0)
+    cn[cn == 0] = 1.0
+    x, _, rank, sv = np.linalg.lstsq(J / cn, r, rcond=rcond)
+    cond = float(sv[0] / sv[-1]) if sv.size and sv[-1] > 0 else np.inf
+    return x / cn, cond, rank
+
+
+def model_factors(prob: FitProblem, struct: RMFDStructure, basis: PolyBasis, theta, Pb=None):
+    """Model factors on the grid.
+
+    Returns
+    -------
+    F : (N, ny+nu, nu)  ``[Ns; Ds] = Xs M^-1``
+    Xs : (N, ny+nu, nu) ``Wd [B; A]``
+    Minv : (N, nu, nu)
+    """
+    if Pb is None:
+        Pb = basis.evaluate(prob.s)
+    b, Phi = phi_b(struct, Pb)
+    X = b + Phi @ np.asarray(theta, float)
+    Xs = prob.wd[:, :, None] * X
+    M = prob.E @ Xs
+    Minv = np.linalg.inv(M)
+    return Xs @ Minv, Xs, Minv
+
+
+def _sigma(err):
+    return np.linalg.norm(err, ord=2, axis=(1, 2)) if err.shape[2] > 1 or err.shape[1] > 1 \
+        else np.abs(err[:, 0, 0])
+
+
+def _check(prob: FitProblem, struct: RMFDStructure):
+    if struct.nu != prob.nu or struct.ny != prob.ny:
+        raise InputError(
+            f"structure is {struct.ny}x{struct.nu} but the data are {prob.ny}x{prob.nu}"
+        )
+    # G has rank ny per frequency: 2 N ny nu independent real equations at most
+    neq = 2 * prob.f_hz.size * prob.ny * prob.nu
+    if neq < 2 * struct.n_params:
+        need = int(np.ceil(struct.n_params / (prob.ny * prob.nu)))
+        raise InputError(
+            f"the FRF has {prob.f_hz.size} lines, too few for {struct.n_params} parameters "
+            f"(nx={struct.nx}); use at least {need} frequency lines or a lower order"
+        )
+
+
+# ----------------------------------------------------------------------------- solver
+def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = None, *,
+        init_Minv=None, init_weights=None) -> FitResult:
+    """Identify ``theta`` by Algorithm 4 (Lawson outer loop, SK then GN inner loops).
+
+    Parameters
+    ----------
+    prob : FitProblem
+    struct : RMFDStructure
+    options : FitOptions, optional
+    init_Minv : ndarray (N, nu, nu), optional
+        Initial SK denominator weighting ``M^-1`` (warm start, e.g. from a lower-order fit);
+        identity if omitted.
+    init_weights : ndarray (N,), optional
+        Initial Lawson weights (default ``1/N``, Algorithm 1).
+
+    Returns
+    -------
+    FitResult
+    """
+    t0 = time.perf_counter()
+    opt = options or FitOptions()
+    _check(prob, struct)
+    N = prob.f_hz.size
+    nu = prob.nu
+    q = prob.Fo.shape[1]
+    w = np.full(N, 1.0 / N) if init_weights is None else np.asarray(init_weights, float).copy()
+    if w.shape != (N,) or np.any(~np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        raise InputError("init_weights must be (N,) non-negative and finite")
+    w = w / w.sum()
+    eye = np.broadcast_to(np.eye(nu, dtype=complex), (N, nu, nu)).copy()
+    Minv = eye if init_Minv is None else np.asarray(init_Minv, complex)
+    if Minv.shape != (N, nu, nu) or not np.all(np.isfinite(Minv)) or np.max(np.abs(Minv)) > 1e150:
+        Minv = eye
+    best_minv = Minv
+    history: list = []
+    best = None  # (gamma, theta, basis, cost, sigma, w)
+    gnorm = np.linalg.norm(prob.G * prob.wd[:, None, :], axis=(1, 2))
+    since_improve = 0
+    n_lawson = opt.max_lawson if opt.lawson else 1
+    for j in range(n_lawson):
+        sw = np.sqrt(w)
+        # ------------------------------------------------------------- SK iterations
+        sk_best = None
+        prev_lin = np.inf
+        for i in range(opt.max_sk):
+            bw = sw * gnorm * np.linalg.norm(Minv, axis=(1, 2))
+            bw = bw / np.max(bw)  # the scale of the weight only sets the scale of theta
+            bw = np.maximum(bw, 1e-300)
+            basis = PolyBasis.arnoldi(prob.s, bw, struct.max_degree, rigid=struct.rigid_body)
+            Pb = basis.evaluate(prob.s)
+            b, Phi = phi_b(struct, Pb)
+            GW = prob.G * prob.wd[:, None, :]
+            r0 = np.einsum("kab,kbj,kjc->kac", GW, b, Minv) * sw[:, None, None]
+            Jc = np.einsum("kab,kbjt,kjc->kact", GW, Phi, Minv) * sw[:, None, None, None]
+            J = _stack(Jc)
+            rr = -_stack(r0)
+            theta, cond, _ = _lstsq(J, rr, opt.rcond)
+            lin = float(np.sum((J @ theta - rr) ** 2))
+            F, Xs, Minv_new = model_factors(prob, struct, basis, theta, Pb)
+            err = prob.Fo - F
+            sig = _sigma(err)
+            cost = float(np.sum(w * np.sum(np.abs(err) ** 2, axis=(1, 2))))
+            gam = float(sig.max())
+            history.append(dict(stage="sk", lawson=j, it=i, cost=cost, gamma=gam, cond=cond,
+                                lam=np.nan))
+            if np.isfinite(cost) and (sk_best is None or cost < sk_best[0]):
+                sk_best = (cost, theta, basis, Pb, Minv_new)
+            if not np.all(np.isfinite(Minv_new)) or np.max(np.abs(Minv_new)) > 1e150:
+                break
+            Minv = Minv_new
+            if abs(prev_lin - lin) <= opt.sk_tol * max(lin, 1e-300):
+                break
+            prev_lin = lin
+        if sk_best is None:
+            raise IdentificationError(
+                "SK iterations produced no finite model; check that C_exp stabilizes the data "
+                "and that the FRF is finite"
+            )
+        cost, theta, basis, Pb, Minv = sk_best
+        b, Phi = phi_b(struct, Pb)
+        # ------------------------------------------------------------- GN / LM iterations
+        lam = opt.lm_lambda0
+        F, Xs, Minv = model_factors(prob, struct, basis, theta, Pb)
+        err = prob.Fo - F
+        cost = float(np.sum(w * np.sum(np.abs(err) ** 2, axis=(1, 2))))
+        for i in range(opt.max_gn):
+            IFE = np.eye(q)[None] - F @ prob.E
+            Jc = -np.einsum("kab,kb,kbjt,kjc->kact", IFE, prob.wd, Phi, Minv) \
+                * sw[:, None, None, None]
+            J = _stack(Jc)
+            r = _stack(err * sw[:, None, None])
+            cn = np.linalg.norm(J, axis=0)
+            cn[cn == 0] = 1.0
+            Js = J / cn
+            accepted = False
+            cond = np.nan
+            for _ in range(12):
+                A_aug = np.vstack([Js, np.sqrt(lam) * np.eye(Js.shape[1])])
+                r_aug = np.concatenate([-r, np.zeros(Js.shape[1])])
+                d, _, _, sv = np.linalg.lstsq(A_aug, r_aug, rcond=opt.rcond)
+                cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
+                th_new = theta + d / cn
+                F_new, Xs_new, Minv_new = model_factors(prob, struct, basis, th_new, Pb)
+                err_new = prob.Fo - F_new
+                c_new = float(np.sum(w * np.sum(np.abs(err_new) ** 2, axis=(1, 2))))
+                if np.isfinite(c_new) and c_new < cost:
+                    accepted = True
+                    break
+                lam *= 4.0
+            if not accepted:
+                break
+            rel = (cost - c_new) / max(cost, 1e-300)
+            theta, F, Minv, err, cost = th_new, F_new, Minv_new, err_new, c_new
+            lam = max(lam / 3.0, 1e-12)
+            sig = _sigma(err)
+            history.append(dict(stage="gn", lawson=j, it=i, cost=cost, gamma=float(sig.max()),
+                                cond=cond, lam=lam))
+            if rel < opt.gn_tol:
+                break
+        sig = _sigma(err)
+        gam = float(sig.max())
+        history.append(dict(stage="lawson", lawson=j, it=0, cost=cost, gamma=gam,
+                            cond=np.nan, lam=np.nan))
+        if best is None or gam < best[0] * (1 - opt.lawson_tol):
+            since_improve = 0
+        else:
+            since_improve += 1
+        if best is None or gam < best[0]:
+            best = (gam, theta.copy(), basis, cost, sig.copy(), w.copy())
+            best_minv = Minv.copy()
+        if best[0] <= opt.gamma_abs_tol or since_improve >= opt.lawson_patience:
+            break
+        # ------------------------------------------------------------- Lawson update (5.5)
+        w = w * sig
+        if not np.all(np.isfinite(w)) or w.sum() <= 0:
+            break
+        if not np.all(np.isfinite(Minv)) or np.max(np.abs(Minv)) > 1e150:
+            Minv = best_minv
+        w = w / w.sum()
+        w = np.maximum(w, opt.lawson_floor * w.max())
+        w = w / w.sum()
+    gam, theta, basis, cost, sig, wb = best
+    return FitResult(theta=theta, basis=basis, struct=struct, gamma=gam, cost=cost, weights=wb,
+                     sigma=sig, history=history, time_s=time.perf_counter() - t0)
