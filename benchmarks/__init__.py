@@ -1,0 +1,1 @@
+"""rcrid benchmarks: ``python -m benchmarks`` (``make bench``) runs every ``bench_*.py``."""
