@@ -34,11 +34,15 @@ HERE = Path(__file__).resolve().parent
 
 
 def discover(folder: str | Path = HERE, only: Iterable[str] = ()) -> list[Path]:
-    """The ``bench_*.py`` files in ``folder``, sorted; ``only`` filters by topic substring."""
+    """The ``bench_*.py`` files in ``folder``, sorted.
+
+    ``only`` keeps the modules whose topic (the name after ``bench_``) contains one of its
+    strings.
+    """
     files = sorted(Path(folder).glob("bench_*.py"))
     only = list(only)
     if only:
-        files = [f for f in files if any(o in f.stem for o in only)]
+        files = [f for f in files if any(o in f.stem[len("bench_"):] for o in only)]
     return files
 
 
@@ -118,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
 
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
-    p.add_argument("only", nargs="*", help="run only modules whose name contains one of these")
+    p.add_argument("only", nargs="*", help="run only the modules whose topic contains one of these")
     p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     p.add_argument("--dir", default=str(HERE), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
