@@ -244,15 +244,22 @@ def _aw_gain(A, C, alpha, ts):
     n, p = A.shape[0], C.shape[0]
     if n == 0 or p == 0:
         return np.zeros((n, p))
-    As = A + alpha * np.eye(n)
-    q = 1e-10 * max(np.linalg.norm(C, 2) ** 2, 1e-300)
-    try:
-        P = sla.solve_continuous_are(As.T, C.T, q * np.eye(n), np.eye(p))
-    except (np.linalg.LinAlgError, ValueError) as exc:
+    # Q = 0: the stabilizing solution is supported on the modes of A + alpha I in the right
+    # half-plane only (minimum-gain); retry with a slightly shifted alpha if a mode sits
+    # exactly on the shifted imaginary axis.
+    last = None
+    for a in (alpha, alpha * 1.01 + 1e-9, alpha * 0.99):
+        try:
+            P = sla.solve_continuous_are((A + a * np.eye(n)).T, C.T, np.zeros((n, n)),
+                                         np.eye(p))
+            break
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            last = exc
+    else:
         raise CodegenError(
             f"anti-windup gain: Riccati equation for (A + {alpha:.3g} I, C) has no stabilizing "
-            f"solution ({exc}); the controller is probably not observable from its outputs -- "
-            "reduce it to a minimal realization or use antiwindup='none'") from exc
+            f"solution ({last}); the controller is probably not observable from its outputs -- "
+            "reduce it to a minimal realization or use antiwindup='none'") from last
     L = P @ C.T
     mu = np.linalg.eigvals(A - L @ C)
     if np.any(2 * mu.real + ts * np.abs(mu) ** 2 >= 0):
