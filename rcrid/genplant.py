@@ -53,6 +53,9 @@ __all__ = [
     "rcr_factors",
     "from_modelset",
     "ss_data",
+    "ExactModelSet",
+    "exact_model_set",
+    "delta_o",
 ]
 
 
@@ -382,3 +385,88 @@ def from_modelset(ms) -> GenPlant:
     raise InputError(
         "model set object does not expose shaped factors (Ns, Ds, Ncs, Dcs) and gamma"
     )
+
+
+# --------------------------------------------------------------------------------------------
+# model sets built from known models (before / besides identification)
+# --------------------------------------------------------------------------------------------
+@dataclass
+class ExactModelSet:
+    """Robust-control-relevant model set built from a known nominal model.
+
+    Attributes
+    ----------
+    Ps_hat, Cs_exp : control.StateSpace
+        Shaped nominal model and shaped experimental controller.
+    ND, NDc : control.StateSpace
+        Stacked shaped factors ``[Ns; Ds]`` and ``[Ncs; Dcs]``.
+    gamma : float
+        ``max_w sigma_max(Delta_o(jw))`` on the grid (so that Po is in the set).
+    f_hz : ndarray
+        Grid used for gamma.
+    delta_sigma : ndarray
+        ``sigma_max(Delta_o)`` per grid point.
+    """
+
+    Ps_hat: control.StateSpace
+    Cs_exp: control.StateSpace
+    ND: control.StateSpace
+    NDc: control.StateSpace
+    gamma: float
+    f_hz: np.ndarray
+    delta_sigma: np.ndarray
+
+    def genplant(self, gamma: float | None = None) -> GenPlant:
+        """G of (6.12) for this model set (optionally with another gamma)."""
+        return generalized_plant(self.ND, None, self.NDc, None,
+                                 self.gamma if gamma is None else gamma)
+
+
+def delta_o(Pos_frf, ND_frf, NDc_frf):
+    """Dual-Youla perturbation of the true system per frequency.
+
+    ``Delta_o = (Dcs + Pos Ncs)^-1 (Pos Ds - Ns)`` (from ``Pos = (Ns + Dcs D)(Ds - Ncs D)^-1``).
+
+    Parameters
+    ----------
+    Pos_frf : (N, ny, nu)
+    ND_frf : (N, ny + nu, nu)   stacked [Ns; Ds]
+    NDc_frf : (N, nu + ny, ny)  stacked [Ncs; Dcs]
+    """
+    N, ny, nu = Pos_frf.shape
+    Ns, Ds = ND_frf[:, :ny], ND_frf[:, ny:]
+    Ncs, Dcs = NDc_frf[:, :nu], NDc_frf[:, nu:]
+    return np.linalg.solve(Dcs + Pos_frf @ Ncs, Pos_frf @ Ds - Ns)
+
+
+def exact_model_set(Po, P_hat, C_exp, weights, f_hz=None) -> ExactModelSet:
+    """Model set around a known nominal model ``P_hat`` that contains ``Po`` (gamma from Delta_o).
+
+    Parameters
+    ----------
+    Po, P_hat : control.StateSpace
+        True plant and nominal model (ny x nu, unshaped, continuous time).
+    C_exp : control.StateSpace
+        Experimental controller (nu x ny) stabilizing both.
+    weights : rcrid.weights.LoopWeights
+    f_hz : ndarray, optional
+        Grid for gamma (default: benchmark grid plus points around lightly damped poles of Po).
+    """
+    from rcrid.frf import benchmark_grid, freqresp
+    from rcrid.skewmu import lightly_damped_frequencies
+
+    Ps = weights.shaped_plant(P_hat)
+    Pos = weights.shaped_plant(Po)
+    Cs = weights.shaped_controller(C_exp)
+    ND, NDc = rcr_factors(Ps, Cs)
+    if f_hz is None:
+        f = benchmark_grid()
+        extra = lightly_damped_frequencies(np.linalg.eigvals(ss_data(Po)[0]),
+                                           2 * np.pi * f[0], 2 * np.pi * f[-1]) / (2 * np.pi)
+        f = np.unique(np.concatenate([f, extra]))
+    else:
+        f = np.asarray(f_hz, float)
+    D = delta_o(freqresp(Pos, f), freqresp(ND, f), freqresp(NDc, f))
+    sig = np.linalg.norm(D, ord=2, axis=(1, 2))
+    return ExactModelSet(Ps_hat=Ps, Cs_exp=Cs, ND=ND, NDc=NDc, gamma=float(sig.max()),
+                         f_hz=f, delta_sigma=sig)
