@@ -68,6 +68,10 @@ __all__ = [
     "PlantPorts",
     "ControllerPorts",
     "CosimMaster",
+    "CosimSetup",
+    "make_setup",
+    "plant_model_for",
+    "PLANT_FMU_U_MAX",
 ]
 
 
@@ -405,7 +409,9 @@ class CosimResult:
     ``m`` (N, n_ref) controller measurement; ``u`` (N, n_act) controller output;
     ``v`` (N, n_in) actuator command before the DAC clamp.
     Derived: ``r``, ``e = r - y_dof`` (true tracking error, ``y_dof = Ty y``),
-    ``v_dac`` (clamped), ``sat`` (bool, clamp active), ``u_plant`` (input applied
+    ``v_dac`` (clamped), ``sat`` (bool: command at or beyond the DAC range; a command
+    clamped upstream by the controller's own limits sits exactly at the limit and is
+    counted too), ``u_plant`` (input applied
     to the plant over [t_k, t_{k+1}) = ``v_dac[k-1] + d_in[k]``).
     """
 
@@ -433,7 +439,9 @@ class CosimResult:
                  engine: str, meta: dict | None = None) -> CosimResult:
         Y, M, U, V = (np.ascontiguousarray(a, dtype=float) for a in (Y, M, U, V))
         v_dac = np.minimum(np.maximum(V, loop.u_min), loop.u_max)
-        sat = (V < loop.u_min) | (V > loop.u_max)
+        # at or beyond a limit: a command clamped upstream (the controller's own clamp with
+        # anti-windup) sits exactly at the limit and is counted as well
+        sat = (V <= loop.u_min) | (V >= loop.u_max)
         hold = np.vstack([np.zeros((1, loop.n_in)), v_dac[:-1]])
         u_plant = loop.input_gain * hold + sc.d_in
         tymap = loop.ty_map()
@@ -946,3 +954,183 @@ class CosimMaster:
             f"an FMI call failed at step {k} (t = {k} * Ts); see the FMU log messages above "
             f"(controller {ctrl.path.name}, plant {plant.path.name})"
         )
+
+
+# ----------------------------------------------------------------------------------------------
+# setups: plant FMU + controller FMU + loop for a plant kind
+
+
+#: value of the plant FMU's internal clamp parameter ``u_max`` in co-simulation: the DAC
+#: clamp lives in the master (counted there), and the input disturbance -- a force acting
+#: on the mechanics, not a voltage through the amplifier -- must not be clipped by it
+PLANT_FMU_U_MAX = 1e9
+
+
+@dataclass
+class CosimSetup:
+    """Everything needed to run one loop with FMUs and with the reference.
+
+    Attributes
+    ----------
+    loop : LoopConfig
+    plant_ss : StateSpace
+        Continuous plant from the plant-FMU inputs (V) to its sensors (m), i.e. the model
+        the plant FMU integrates (including its force constant).
+    controller_fmus, plant_fmus : dict FMI version -> Path
+    controller_ports, plant_ports : ControllerPorts, PlantPorts
+    realization : codegen.realization.DeltaRealization
+        The realized discrete controller inside the controller FMU.
+    force_constant : ndarray (n_in,)
+        N per V of each plant input (converts force disturbances to FMU input units).
+    info : dict
+    """
+
+    loop: LoopConfig
+    plant_ss: object
+    controller_fmus: dict
+    plant_fmus: dict
+    controller_ports: ControllerPorts
+    plant_ports: PlantPorts
+    realization: object
+    force_constant: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    def reference_stepper(self):
+        from codegen.realization import ReferenceStepper
+
+        return ReferenceStepper(self.realization)
+
+    def reference(self, scenario: Scenario) -> CosimResult:
+        """Pure-Python reference run of ``scenario``."""
+        return simulate_reference(self.plant_ss, self.reference_stepper(), scenario, self.loop)
+
+    def master(self, fmi_version: int = 2, plant_fmi_version: int | None = None) -> CosimMaster:
+        pv = fmi_version if plant_fmi_version is None else plant_fmi_version
+        return CosimMaster(self.controller_fmus[fmi_version], self.plant_fmus[pv], self.loop,
+                           self.controller_ports, self.plant_ports)
+
+    def runner(self, fmi_version: int = 2, plant_fmi_version: int | None = None,
+               build_dir: Path | None = None):
+        from codegen.cosimrunner import CompiledRunner
+
+        pv = fmi_version if plant_fmi_version is None else plant_fmi_version
+        return CompiledRunner(self.controller_fmus[fmi_version], self.plant_fmus[pv], self.loop,
+                              self.controller_ports, self.plant_ports, build_dir=build_dir)
+
+    def run(self, scenario: Scenario, engine: str = "c", fmi_version: int = 2) -> CosimResult:
+        """Run with ``engine`` in {"c", "python", "reference"}."""
+        if engine == "c":
+            return self.runner(fmi_version).run(scenario)
+        if engine == "python":
+            return self.master(fmi_version).run(scenario)
+        if engine == "reference":
+            return self.reference(scenario)
+        raise InputError(f"engine must be 'c', 'python' or 'reference', got {engine!r}")
+
+
+def plant_model_for(kind: str, *, k_act: float | None = None):
+    """The :class:`codegen.plantfmu.PlantModel` of a plant kind, plus Tu (or None).
+
+    ``kind`` is ``"three_mass"`` or ``"reticle_stage"``.
+    """
+    from codegen import plantfmu
+
+    if kind == "three_mass":
+        model = plantfmu.three_mass_model(k_act=10.0 if k_act is None else k_act)
+        return model, None
+    if kind == "reticle_stage":
+        from rcrid import plants
+
+        st = plants.reticle_stage()
+        path = Path(str(plantfmu._fmus_dir())) / "reticle_stage.toml"
+        model = plantfmu.plant_model_from_definition(plants.load_plant_file(path),
+                                                     name="reticle_stage")
+        return model, np.asarray(st.Tu, float)
+    raise InputError(f"co-simulation supports plant kinds three_mass and reticle_stage, "
+                     f"got {kind!r}")
+
+
+def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 10000.0,
+               u_min: float = -10.0, u_max: float = 10.0, ctrl_limit: float | None = None,
+               method: str = "tustin", prewarp_hz: float | None = None,
+               name: str = "ctrl", k_act: float | None = None,
+               versions=(2, 3), plant_fmus: dict | None = None) -> CosimSetup:
+    """Build the plant FMUs and the controller FMUs for ``controller`` in ``workdir``.
+
+    Parameters
+    ----------
+    kind : {"three_mass", "reticle_stage"}
+    controller : StateSpace (continuous) or codegen DiscreteController / DeltaRealization
+        Controller from the errors ``e = r - m`` (controlled coordinates) to the controller
+        outputs in V: the plant input for the three-mass system, the decoupled (Tu) input
+        for the reticle stage. A continuous one is discretized at ``fs_hz`` (Tustin,
+        prewarped at the loop crossover unless ``prewarp_hz`` is given).
+    workdir : path
+        Where the C sources and FMUs go.
+    u_min, u_max : float
+        DAC range per plant input (V).
+    ctrl_limit : float, optional
+        Output limit of the controller core. Default: the DAC range when the controller
+        drives the plant inputs directly (SISO), else ``1e3`` (the decoupled commands are
+        mapped by Tu before the DAC, which is the physical limit).
+    plant_fmus : dict, optional
+        Reuse already built plant FMUs (FMI version -> path).
+    """
+    import control
+
+    from codegen.controllerfmu import build_controller_fmus, controller_variable_names
+    from codegen.csource import generate_c
+    from codegen.discretize import DiscreteController as CGDiscrete
+    from codegen.discretize import discretize
+    from codegen.plantfmu import build_plant_fmus, plant_variable_names
+    from codegen.realization import DeltaRealization
+
+    work = Path(workdir)
+    work.mkdir(parents=True, exist_ok=True)
+    model, Tu = plant_model_for(kind, k_act=k_act)
+    Ty = model.Ty
+    gain = model.input_gain
+    plant_ss = control.ss(model.A, model.B * gain, model.C, model.D)
+    if Ty is not None and Tu is not None:
+        design_plant = control.ss(model.A, model.B * gain @ Tu, Ty @ model.C,
+                                  Ty @ model.D @ Tu)
+    else:
+        design_plant = plant_ss
+    ts = 1.0 / fs_hz
+    if isinstance(controller, control.StateSpace) and not controller.isdtime():
+        dctrl = discretize(controller, fs_hz, method,
+                           prewarp_hz=prewarp_hz,
+                           plant=design_plant if prewarp_hz is None else None)
+    elif isinstance(controller, CGDiscrete | DeltaRealization | control.StateSpace):
+        dctrl = controller
+    else:
+        raise InputError(f"cannot co-simulate a controller of type {type(controller).__name__}")
+    lim = ctrl_limit if ctrl_limit is not None else (u_max if Tu is None else 1e3)
+    lo = u_min if (ctrl_limit is None and Tu is None) else -lim
+    csrc = generate_c(dctrl, name, work / "controller", u_min=lo, u_max=lim)
+    cfmus = build_controller_fmus(csrc, work / "controller", versions=versions)
+    if plant_fmus is None:
+        plant_fmus = build_plant_fmus(model, work / "plant", step=ts, versions=versions)
+    real = csrc.realization
+    cn = controller_variable_names(real)
+    pn = plant_variable_names(model)
+    loop = LoopConfig(Ts=ts, n_in=len(pn["inputs"]), n_out=len(pn["outputs"]), u_min=u_min,
+                      u_max=u_max, Tu=Tu, Ty=Ty, input_gain=1.0,
+                      input_names=list(pn["inputs"]), output_names=list(pn["outputs"]),
+                      ref_names=[q for q in pn["decoupled"]] if Ty is not None else ["x1"])
+    if abs(real.ts - ts) > 1e-12 * ts:
+        raise InputError(f"controller sample time {real.ts} differs from 1/fs_hz = {ts}")
+    return CosimSetup(
+        loop=loop,
+        plant_ss=plant_ss,
+        controller_fmus=cfmus,
+        plant_fmus=plant_fmus,
+        controller_ports=ControllerPorts(ref=cn["ref"], meas=cn["meas"], out=cn["out"]),
+        plant_ports=PlantPorts(inputs=pn["inputs"], outputs=pn["outputs"],
+                               start={"u_max": PLANT_FMU_U_MAX}),
+        realization=real,
+        force_constant=np.full(loop.n_in, model.k_act),
+        info={"kind": kind, "name": name, "fs_hz": fs_hz, "k_act": model.k_act,
+              "k_nominal": model.k_nominal, "ctrl_limit": [lo, lim],
+              "design_plant": design_plant},
+    )
