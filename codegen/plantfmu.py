@@ -94,6 +94,11 @@ class PlantModel:
     x0 : ndarray or None
         Default initial state (zeros if None).
     description : str
+    model_input_unit : str
+        Unit of the model input ("N" or "V").
+    output_units : list of str
+    ts : float or None
+        Deployment sample time in s (the default internal step of the FMU).
     """
 
     name: str
@@ -111,6 +116,7 @@ class PlantModel:
     description: str = ""
     model_input_unit: str = "N"
     output_units: list[str] = field(default_factory=list)
+    ts: float | None = None
 
     def __post_init__(self):
         self.A = np.atleast_2d(np.asarray(self.A, dtype=float))
@@ -240,16 +246,21 @@ def plant_model_from_definition(defn, name: str | None = None) -> PlantModel:
     else:
         k_nominal = 1.0
         k_act = float(k_file) if k_file is not None else 10.0
-    u_max = _attr(defn, "u_max", "u_range", "dac_range", default=10.0)
+    u_max = _attr(defn, "u_max", "u_range", "dac_range", default=None)
+    if u_max is None:
+        u_max = 10.0
     if isinstance(u_max, list | tuple | np.ndarray):
         u_max = float(np.max(np.abs(u_max)))
     Ty = _attr(defn, "Ty", default=None)
+    deployment = _attr(defn, "deployment", default=None) or {}
+    fs = deployment.get("sample_rate") if isinstance(deployment, dict) else None
     return PlantModel(
         name=name, A=A, B=B, C=C, D=D, input_names=in_names, output_names=out_names,
         k_nominal=k_nominal, k_act=k_act, u_max=float(u_max), Ty=Ty,
         x0=_attr(defn, "x0", default=None),
         description=str(_attr(defn, "description", default="") or ""),
         model_input_unit=model_in_unit, output_units=out_units,
+        ts=1.0 / float(fs) if fs else None,
     )
 
 
