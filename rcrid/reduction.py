@@ -1,0 +1,195 @@
+"""Controller order reduction that keeps J_WC: exact integrators/unstable part, reduced rest.
+
+The controller is ``C = W1 Cs W2`` (6.6) (for MIMO ``C = W1 Cs W2`` since C is nu x ny; the
+thesis' "W2 Cs W1" is the SISO-commutative form). The integrators of ``C`` are those of ``W1``
+and its roll-off is that of ``W2``, so the reduction works on the shaped controller ``Cs`` and
+the weights are re-attached exactly: ``C_r = W1 Cs_r W2``. This keeps the integrators exact by
+construction (reducing ``C`` itself moves them off ``s = 0`` by rounding, which breaks the exact
+cancellation against the zero of ``W1^-1`` in the shaped loop). Poles of ``Cs`` with
+``Re >= alpha`` are kept exactly as well: SLICOT AB09MD (balanced truncation) and AB09ND
+(singular perturbation approximation, which keeps the DC gain) split off the alpha-unstable
+part in real Schur form and reduce only the alpha-stable part. Both are tried at every order and
+the better one (smaller J_WC) is kept.
+
+The order is the lowest one whose J_WC (skewed-mu peak on the grid) is within ``tol`` (1 %) of
+the full-order controller's; it is then verified again with the refined skewed-mu peak.
+python-control's ``balred`` is avoided (segfault, python-control #1177).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+
+from rcrid.errors import InputError, SynthesisError
+from rcrid.genplant import GenPlant, ss_data
+
+__all__ = ["ReductionResult", "balanced_truncation", "reduce_controller"]
+
+
+def balanced_truncation(K, order: int, alpha: float | None = None,
+                        method: str = "bt") -> control.StateSpace:
+    """Reduce the alpha-stable part of ``K`` so that the total order is ``order``.
+
+    Parameters
+    ----------
+    K : control.StateSpace
+    order : int
+        Desired total order; poles with ``Re >= alpha`` are kept exactly, so the returned order
+        is ``n_unstable + min(order - n_unstable, n_min_stable)``.
+    alpha : float, optional
+        Stability boundary (<= 0); default ``-1e-8 * max(1, ||A||_1)``.
+    method : {"bt", "spa"}
+        Square-root balanced truncation (AB09MD, keeps D) or singular perturbation
+        approximation (AB09ND, keeps the DC gain).
+    """
+    import slycot
+    from slycot.exceptions import SlycotArithmeticError
+
+    A, B, Cc, D = ss_data(K, "controller")
+    n, m, p = A.shape[0], B.shape[1], Cc.shape[0]
+    if n == 0:
+        return control.ss(K)
+    if alpha is None:
+        alpha = -1e-8 * max(1.0, float(np.linalg.norm(A, 1)))
+    if alpha > 0:
+        raise InputError("alpha must be <= 0 (continuous-time stability boundary)")
+    try:
+        if method == "bt":
+            nr, Ar, Br, Cr, ns, hsv = slycot.ab09md("C", "B", "N", n, m, p, A.copy(), B.copy(),
+                                                    Cc.copy(), alpha=alpha, nr=int(order))
+            Dr = D
+        elif method == "spa":
+            nr, Ar, Br, Cr, Dr, ns, hsv = slycot.ab09nd("C", "B", "N", n, m, p, A.copy(),
+                                                        B.copy(), Cc.copy(), D.copy(),
+                                                        alpha=alpha, nr=int(order))
+        else:
+            raise InputError(f"unknown reduction method {method!r} (use 'bt' or 'spa')")
+    except SlycotArithmeticError as exc:
+        raise SynthesisError(f"model reduction (SLICOT AB09{'M' if method == 'bt' else 'N'}D) "
+                             f"failed: {exc}") from None
+    return control.ss(Ar[:nr, :nr], Br[:nr], Cr[:, :nr], Dr)
+
+
+@dataclass
+class ReductionResult:
+    """Result of :func:`reduce_controller`.
+
+    Attributes
+    ----------
+    C : control.StateSpace           reduced controller ``W1 Cs_r W2`` (unshaped)
+    Cs : control.StateSpace          reduced shaped controller
+    order, full_order : int          McMillan orders of the unshaped controllers
+    cs_order, cs_full_order : int    orders of the shaped controllers
+    method : str                     "bt", "spa" or "full"
+    jwc_full, jwc : float            J_WC on the grid (full and reduced)
+    jwc_verified, jwc_full_verified : float   refined skewed-mu peaks
+    n_kept_exact : int               alpha-unstable poles of Cs kept exactly (W1's
+                                     integrators are always exact)
+    table : list of (cs_order, method, J_WC)   the scan
+    """
+
+    C: control.StateSpace
+    Cs: control.StateSpace
+    order: int
+    full_order: int
+    cs_order: int
+    cs_full_order: int
+    method: str
+    jwc_full: float
+    jwc: float
+    jwc_verified: float
+    jwc_full_verified: float
+    n_kept_exact: int
+    table: list = field(default_factory=list)
+
+
+def _unshape(Cs, weights):
+    C = weights.unshape_controller(Cs)
+    return control.minreal(C, verbose=False) if C.nstates else C
+
+
+def reduce_controller(Cs, gp: GenPlant, weights, f_hz=None, tol: float = 0.01,
+                      min_order: int = 0) -> ReductionResult:
+    """Lowest-order reduction of ``C = W1 Cs W2`` keeping J_WC within ``tol`` of full order.
+
+    Parameters
+    ----------
+    Cs : control.StateSpace
+        Full-order *shaped* controller (nu x ny), e.g. the DK result.
+    gp : GenPlant
+        Generalized plant of the model set.
+    weights : rcrid.weights.LoopWeights
+    f_hz : ndarray, optional
+        Analysis grid (default benchmark grid).
+    tol : float
+        Admissible relative increase of J_WC (0.01 = 1 %).
+    min_order : int
+        Smallest shaped-controller order tried.
+    """
+    from rcrid.dk import analyze
+    from rcrid.evaluate import worst_case
+    from rcrid.frf import benchmark_grid
+
+    f = benchmark_grid() if f_hz is None else np.asarray(f_hz, float)
+    w = 2 * np.pi * f
+    Cs = control.ss(Cs)
+    Gf = gp.frf(w)
+    Cmin = control.minreal(Cs, verbose=False) if Cs.nstates else Cs
+    full = Cmin.nstates
+    jfull, _, _ = analyze(gp, Cmin, w, Gf)
+    if not np.isfinite(jfull):
+        raise SynthesisError("the full-order controller does not robustly stabilize the model set")
+    A = ss_data(Cmin)[0]
+    alpha = -1e-8 * max(1.0, float(np.linalg.norm(A, 1))) if full else -1e-8
+    ev = np.linalg.eigvals(A) if full else np.zeros(0)
+    n_unst = int(np.sum(ev.real >= alpha))
+    table = []
+
+    def candidates(order):
+        if order == full:
+            return [("full", Cmin)]
+        out = []
+        for meth in ("bt", "spa"):
+            try:
+                Cr = balanced_truncation(Cmin, order, alpha, meth)
+            except SynthesisError:
+                continue
+            if Cr.nstates == order:
+                out.append((meth, Cr))
+        return out
+
+    def best_at(order):
+        best = None
+        for meth, Cr in candidates(order):
+            j, _, _ = analyze(gp, Cr, w, Gf)
+            table.append((order, meth, float(j)))
+            if best is None or j < best[2]:
+                best = (meth, Cr, float(j))
+        return best
+
+    chosen = None
+    for order in range(max(n_unst, min_order), full + 1):
+        b = best_at(order)
+        if b is not None and b[2] <= jfull * (1 + tol):
+            chosen = (order, *b)
+            break
+    order, meth, Cr, j = chosen
+    jfv = worst_case(gp, Cmin, f).peak_upper
+    jv = worst_case(gp, Cr, f).peak_upper
+    while jv > jfv * (1 + tol) and order < full:
+        # the grid scan was optimistic between grid points: step up until the refined check passes
+        order += 1
+        b = best_at(order)
+        if b is None:
+            continue
+        meth, Cr, j = b
+        jv = worst_case(gp, Cr, f).peak_upper
+    C_r = _unshape(Cr, weights)
+    C_full = _unshape(Cmin, weights)
+    return ReductionResult(C=C_r, Cs=Cr, order=int(C_r.nstates), full_order=int(C_full.nstates),
+                           cs_order=order, cs_full_order=full, method=meth,
+                           jwc_full=float(jfull), jwc=float(j), jwc_verified=float(jv),
+                           jwc_full_verified=float(jfv), n_kept_exact=n_unst, table=table)
