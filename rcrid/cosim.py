@@ -70,6 +70,7 @@ __all__ = [
     "CosimMaster",
     "CosimSetup",
     "make_setup",
+    "reticle_setup",
     "plant_model_for",
     "PLANT_FMU_U_MAX",
 ]
@@ -1134,3 +1135,24 @@ def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 100
               "k_nominal": model.k_nominal, "ctrl_limit": [lo, lim],
               "design_plant": design_plant},
     )
+
+
+def reticle_setup(workdir: str | Path, *, fbw_hz: float | list[float] = 20.0,
+                  versions=(2, 3), name: str = "cexp6", **kw) -> CosimSetup:
+    """Reticle stage with a diagonal experimental controller on the decoupled plant.
+
+    ``C_exp`` (Table 7.1) per DOF on ``Ty P Tu`` (6x6, V -> m/rad) at ``fbw_hz`` (default
+    20 Hz, a factor 4 below the first flexible mode), mapped to the 14 actuators with Tu
+    and fed from the 14 sensors through Ty. The closed sampled loop (with one sample of
+    delay) is checked to be stable against the full 14x14 plant before anything is built.
+    """
+    import control
+
+    from rcrid.controllers import experimental_controller
+    from rcrid.plants import reticle_stage
+
+    st = reticle_stage()
+    C = experimental_controller(fbw_hz, st.decoupled())
+    loop = LoopConfig(Ts=1e-4, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
+    check_stable(st.P, control.sample_system(C, loop.Ts, "tustin"), loop)
+    return make_setup("reticle_stage", C, workdir, name=name, versions=versions, **kw)

@@ -1,0 +1,119 @@
+"""Co-simulation speed at Ts = 100 us: Python FMU master vs compiled runner, with an
+overhead breakdown of the Python master (FMU calls, Python glue, logging).
+
+Real-time factor (RTF) = simulated time / wall time of the stepping loop (FMU
+instantiation, extraction and file I/O excluded; they are reported separately for the
+runner). Each engine is timed best-of-3.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rcrid.controllers import experimental_controller
+from rcrid.cosim import make_setup, reticle_setup
+from rcrid.plants import three_mass
+from rcrid.scenarios import make_scenario
+
+TS = 1e-4
+
+
+def _best(fn, repeat=3):
+    best = None
+    for _ in range(repeat):
+        r = fn()
+        if best is None or r.wall_time < best.wall_time:
+            best = r
+    return best
+
+
+def _three_mass_scenario(duration):
+    return make_scenario(Ts=TS, duration=duration, n_ref=1, n_in=1, n_out=1,
+                         move={"distance": 1e-3, "duration": 0.5, "t_start": 0.01},
+                         input_steps=[{"t": 0.8 * duration, "amplitude": 0.1}],
+                         noise_sigma=1e-9, seed=1, quant=1e-9)
+
+
+def _row(name, value, unit, bname, base, ratio, target):
+    return {"name": name, "value": float(value), "unit": unit, "baseline_name": bname,
+            "baseline": float(base), "ratio": float(ratio), "target": target}
+
+
+def _three_mass(work: Path) -> list[dict]:
+    P = three_mass() * 10.0
+    s = make_setup("three_mass", experimental_controller(3.5, P), work / "tm", name="cexp")
+    sc = _three_mass_scenario(2.0)  # 20 000 steps
+    m = s.master(2)
+    full = _best(lambda: m.run(sc))
+    nolog = _best(lambda: m.run(sc, log=False))
+    calls = _best(lambda: m.run(sc, mode="calls"))
+    n = sc.n_steps
+    us = 1e6 / n
+    t_calls, t_nolog, t_full = calls.wall_time * us, nolog.wall_time * us, full.wall_time * us
+    m3 = s.master(3)
+    full3 = _best(lambda: m3.run(sc))
+    runner = s.runner(2)
+    runner.run(sc.truncated(100))  # compile outside the timing
+    long = _three_mass_scenario(60.0)  # 600 000 steps
+    c = _best(lambda: runner.run(long), repeat=2)
+    ref = s.reference(sc.truncated(5000))
+    rel = np.max(np.abs(full.y[:5000] - ref.y)) / np.max(np.abs(ref.y))
+    rows = [
+        _row("three-mass Python master RTF (FMI 2)", full.realtime_factor, "x real time",
+             "real time", 1.0, full.realtime_factor, ">= 5x"),
+        _row("three-mass Python master RTF (FMI 3)", full3.realtime_factor, "x real time",
+             "real time", 1.0, full3.realtime_factor, ">= 5x"),
+        _row("  overhead: FMU calls (2x set/doStep/get)", t_calls, "us/step",
+             "full Python step", t_full, t_calls / t_full, "share of step"),
+        _row("  overhead: Python glue", t_nolog - t_calls, "us/step",
+             "full Python step", t_full, (t_nolog - t_calls) / t_full, "share of step"),
+        _row("  overhead: logging", t_full - t_nolog, "us/step",
+             "full Python step", t_full, (t_full - t_nolog) / t_full, "share of step"),
+        _row("three-mass compiled runner RTF (FMI 2, 600k steps)", c.realtime_factor,
+             "x real time", "Python master RTF", full.realtime_factor,
+             c.realtime_factor / full.realtime_factor, ">= 500x"),
+        _row("  runner process incl. FMU extraction and I/O", long.duration /
+             c.meta["process_wall_time_s"], "x real time", "loop-only RTF",
+             c.realtime_factor, (long.duration / c.meta["process_wall_time_s"])
+             / c.realtime_factor, "info"),
+        _row("three-mass master vs pure-Python loop", rel, "rel. error",
+             "tolerance", 1e-9, rel / 1e-9, "<= 1e-9"),
+    ]
+    return rows
+
+
+def _reticle(work: Path) -> list[dict]:
+    s = reticle_setup(work / "rs", versions=(2,))
+    sc = make_scenario(Ts=TS, duration=0.5, n_ref=6, n_in=14, n_out=14,
+                       move={"distance": 1e-4, "duration": 0.05, "axis": 2, "t_start": 0.01},
+                       noise_sigma=1e-9, seed=3)
+    m = s.master(2)
+    py = _best(lambda: m.run(sc.truncated(2000)), repeat=2)
+    runner = s.runner(2)
+    runner.run(sc.truncated(100))
+    c = _best(lambda: runner.run(sc), repeat=2)
+    return [
+        _row("reticle compiled runner RTF (14x14 plant, 6x6 ctrl, FMI 2)", c.realtime_factor,
+             "x real time", "Python master RTF", py.realtime_factor,
+             c.realtime_factor / py.realtime_factor, ">= 50x"),
+    ]
+
+
+def run() -> list[dict]:
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="rcrid-bench-cosim-") as tmp:
+        work = Path(tmp)
+        rows = _three_mass(work)
+        rows += _reticle(work)
+        try:
+            from rcrid.clexperiment import benchmark_rows
+
+            rows += benchmark_rows(work)
+        except ImportError:
+            pass
+    _ = t0
+    return rows

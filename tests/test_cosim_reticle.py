@@ -1,0 +1,68 @@
+"""Reticle stage: 6x6 diagonal experimental controller with Tu/Ty in the loop against the
+14x14 plant FMU -- equivalence with the pure-Python loop, per-DOF tracking error and
+per-actuator saturation counts, compiled-runner identity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rcrid.cosim import CosimResult, reticle_setup, save_results
+from rcrid.scenarios import make_scenario
+
+TS = 1e-4
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    return reticle_setup(tmp_path_factory.mktemp("reticle"), versions=(3,))
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    # 0.1 mm z move; at 20 ms a 10 mm step on x encoder 1 (a glitch) drives two x actuators
+    # into the DAC limit
+    return make_scenario(Ts=TS, duration=0.05, n_ref=6, n_in=14, n_out=14,
+                         move={"distance": 1e-4, "duration": 0.02, "axis": 2, "t_start": 0.005},
+                         output_steps=[{"t": 0.02, "amplitude": 1e-2, "channel": 0}],
+                         input_steps=[{"t": 0.03, "amplitude": 0.2, "channel": 9}],
+                         noise_sigma=1e-9, seed=3, quant=1e-9)
+
+
+@pytest.fixture(scope="module")
+def runs(setup, scenario):
+    return setup.reference(scenario), setup.master(3).run(scenario)
+
+
+def test_reticle_master_matches_reference(runs):
+    ref, res = runs
+    for name in ("y", "u", "v", "y_dof", "u_plant"):
+        a, b = getattr(res, name), getattr(ref, name)
+        assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(b)), name
+    assert np.array_equal(res.sat, ref.sat)
+
+
+def test_reticle_per_dof_error_and_per_actuator_saturation(runs, setup, tmp_path):
+    _, res = runs
+    summ = res.summary()
+    assert list(summ["rms_error"]) == ["q_x", "q_y", "q_z", "q_Rx", "q_Ry", "q_Rz"]
+    assert list(summ["saturation_count"]) == [f"u{i}" for i in range(1, 15)]
+    sat = np.array(list(summ["saturation_count"].values()))
+    # only the actuators the x-encoder glitch drives hardest hit the limit
+    assert 0 < sat.sum() and np.count_nonzero(sat) < 14
+    assert np.all(np.abs(res.v_dac) <= 10.0) and np.max(np.abs(res.v)) > 10.0
+    # the move is in z: its error dominates before the glitch
+    pre = res.t < 0.02
+    e_pre = np.max(np.abs(res.e[pre]), axis=0)
+    assert np.argmax(e_pre) == 2
+    # the tracking error per DOF is r - Ty y (true positions, no noise)
+    assert np.allclose(res.e, res.r - res.y @ setup.loop.Ty.T, rtol=0, atol=1e-15)
+    paths = save_results(res, tmp_path, plots=True)
+    assert paths["plot_saturation"].stat().st_size > 0
+
+
+def test_reticle_compiled_runner_bit_identical(runs, setup, scenario, tmp_path):
+    _, res = runs
+    c = setup.runner(3, build_dir=tmp_path).run(scenario)
+    for name in CosimResult.ARRAYS:
+        assert np.array_equal(getattr(c, name), getattr(res, name)), name
