@@ -33,7 +33,8 @@ Numerics
 
 Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
 linearized cost is below ``sk_tol``; GN when the relative cost decrease is below ``gn_tol``;
-Lawson when ``gamma`` is below ``gamma_abs_tol`` or has not improved by ``lawson_tol``
+Lawson when ``gamma`` is below ``gamma_abs_tol * max(1, max_k sigma_max(Fo_k))`` (rounding
+level: the data are reproduced) or has not improved by ``lawson_tol``
 (relative) in ``lawson_patience`` iterations.
 """
 
@@ -62,7 +63,7 @@ class FitOptions:
     lawson_tol: float = 1e-3
     lawson_patience: int = 4
     lawson_floor: float = 1e-10
-    gamma_abs_tol: float = 1e-12
+    gamma_abs_tol: float = 1e-10
     lm_lambda0: float = 1e-4
     rcond: float = 1e-14
     lawson: bool = True
@@ -128,6 +129,7 @@ class FitResult:
     history : list of dict with keys ``stage`` ('sk'|'gn'|'lawson'), ``lawson``, ``it``,
         ``cost``, ``gamma``, ``cond`` (column-scaled LS matrix), ``lam`` (GN damping)
     time_s : float
+    accepted : bool      whether the returned iterate passed the ``accept`` test
     """
 
     theta: np.ndarray
@@ -139,6 +141,7 @@ class FitResult:
     sigma: np.ndarray
     history: list = field(default_factory=list)
     time_s: float = 0.0
+    accepted: bool = True
 
     @property
     def max_cond(self) -> float:
@@ -203,7 +206,7 @@ def _check(prob: FitProblem, struct: RMFDStructure):
 
 # ----------------------------------------------------------------------------- solver
 def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = None, *,
-        init_Minv=None, init_weights=None) -> FitResult:
+        init_Minv=None, init_weights=None, accept=None) -> FitResult:
     """Identify ``theta`` by Algorithm 4 (Lawson outer loop, SK then GN inner loops).
 
     Parameters
@@ -216,6 +219,10 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
         identity if omitted.
     init_weights : ndarray (N,), optional
         Initial Lawson weights (default ``1/N``, Algorithm 1).
+    accept : callable(theta, basis) -> bool, optional
+        Admissibility of a Lawson iterate (e.g. "C_exp stabilizes the model"); the best
+        *accepted* iterate is returned, and the best unaccepted one only if none is accepted
+        (``FitResult.accepted`` tells which).
 
     Returns
     -------
@@ -240,6 +247,9 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     best = None  # (gamma, theta, basis, cost, sigma, w)
     gnorm = np.linalg.norm(prob.G * prob.wd[:, None, :], axis=(1, 2))
     since_improve = 0
+    n_accepted = 0
+    best_ok = False
+    gtol = opt.gamma_abs_tol * max(1.0, float(_sigma(prob.Fo).max()))
     n_lawson = opt.max_lawson if opt.lawson else 1
     for j in range(n_lawson):
         sw = np.sqrt(w)
@@ -272,7 +282,7 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
             if not np.all(np.isfinite(Minv_new)) or np.max(np.abs(Minv_new)) > 1e150:
                 break
             Minv = Minv_new
-            if abs(prev_lin - lin) <= opt.sk_tol * max(lin, 1e-300):
+            if abs(prev_lin - lin) <= opt.sk_tol * max(lin, 1e-300) or gam <= gtol:
                 break
             prev_lin = lin
         if sk_best is None:
@@ -329,10 +339,14 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
             since_improve = 0
         else:
             since_improve += 1
-        if best is None or gam < best[0]:
+        ok = True if accept is None else bool(accept(theta, basis))
+        if ok:
+            n_accepted += 1
+        if (ok or n_accepted == 0) and (best is None or gam < best[0] or (ok and not best_ok)):
             best = (gam, theta.copy(), basis, cost, sig.copy(), w.copy())
             best_minv = Minv.copy()
-        if best[0] <= opt.gamma_abs_tol or since_improve >= opt.lawson_patience:
+            best_ok = ok
+        if (best_ok and best[0] <= gtol) or since_improve >= opt.lawson_patience:
             break
         # ------------------------------------------------------------- Lawson update (5.5)
         w = w * sig
@@ -345,4 +359,5 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
         w = w / w.sum()
     gam, theta, basis, cost, sig, wb = best
     return FitResult(theta=theta, basis=basis, struct=struct, gamma=gam, cost=cost, weights=wb,
-                     sigma=sig, history=history, time_s=time.perf_counter() - t0)
+                     sigma=sig, history=history, time_s=time.perf_counter() - t0,
+                     accepted=best_ok)

@@ -1,0 +1,186 @@
+"""Robust-control-relevant model order selection (thesis Section 3.4, Section 7.2).
+
+Cost (3.24)-(3.25): ``W(nx) = gamma(nx) + phi * nx``. Tuning (7.3)-(7.4): increasing the
+order from ``nx0`` to ``nx1`` must improve the Theorem 2 bound ``J(Po, C_exp) + 2 gamma`` by at
+least the fraction ``alpha``; that gives
+
+    phi = alpha * (J(Po, C_exp) + 2 gamma(nx0)) / (nx1 - nx0).
+
+(The thesis prints (7.4) without the factor 2 of (7.3) being carried anywhere else; the
+formula above is what (7.3) gives when solved for the break-even slope of W, and it is the
+one printed in (7.4).) ``J(Po, C_exp)`` is the grid value from the FRF.
+
+:func:`select_order` runs a list of orders, each warm-started from the previous one (its
+denominator weighting and Lawson weights). :func:`sweep_fbw` repeats it over bandwidths
+and accepts a ``concurrent.futures``-style executor (``submit`` returning futures with
+``result()``), e.g. ``ProcessPoolExecutor`` or a ``dask.distributed.Client``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rcrid.errors import IdentificationError, InputError, StabilityError
+from rcrid.modelset import identify, prepare_problem
+
+__all__ = ["OrderSelection", "phi_from_alpha", "select_order", "sweep_fbw", "sweep_case"]
+
+
+def phi_from_alpha(J_o: float, gamma_nx0: float, nx0: int = 2, nx1: int = 4,
+                   alpha: float = 0.05) -> float:
+    """Regularization slope phi of (7.4)."""
+    if not 0 <= alpha <= 1:
+        raise InputError(f"alpha must be in [0, 1], got {alpha}")
+    if nx1 <= nx0:
+        raise InputError(f"nx1={nx1} must exceed nx0={nx0}")
+    return float(alpha * (J_o + 2 * gamma_nx0) / (nx1 - nx0))
+
+
+@dataclass
+class OrderSelection:
+    """Result of :func:`select_order`.
+
+    Attributes
+    ----------
+    orders : list of int
+    gamma : ndarray     gamma(nx) per order (inf where no valid model set was found)
+    W : ndarray         gamma + phi * nx
+    phi : float
+    J_o : float         J(Po, C_exp) on the grid
+    selected : int      argmin W
+    model_sets : dict   nx -> ModelSet (omitted by :func:`sweep_fbw` workers)
+    errors : dict       nx -> message for orders that failed
+    time_s : dict       nx -> fit time in s
+    """
+
+    orders: list
+    gamma: np.ndarray
+    W: np.ndarray
+    phi: float
+    J_o: float
+    selected: int
+    model_sets: dict = field(default_factory=dict, repr=False)
+    errors: dict = field(default_factory=dict)
+    time_s: dict = field(default_factory=dict)
+    fbw_hz: float | None = None
+
+    def table(self) -> list[dict]:
+        """Rows ``{nx, gamma, W, bound}`` with bound = J_o + 2 gamma (Theorem 2)."""
+        return [dict(nx=n, gamma=float(g), W=float(w), bound=float(self.J_o + 2 * g))
+                for n, g, w in zip(self.orders, self.gamma, self.W, strict=True)]
+
+    def format(self) -> str:
+        lines = [f"phi = {self.phi:.4g}, J(Po, C_exp) = {self.J_o:.4g}",
+                 "  nx      gamma(nx)          W(nx)   J_o+2gamma"]
+        for r in self.table():
+            mark = "  <- selected" if r["nx"] == self.selected else ""
+            lines.append(f"{r['nx']:4d} {r['gamma']:14.6e} {r['W']:14.6e} {r['bound']:12.6g}{mark}")
+        return "\n".join(lines)
+
+    def without_models(self) -> OrderSelection:
+        return OrderSelection(self.orders, self.gamma, self.W, self.phi, self.J_o, self.selected,
+                              {}, dict(self.errors), dict(self.time_s), self.fbw_hz)
+
+
+def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.05,
+                 nx0: int = 2, nx1: int = 4, indices="generic", rigid_body: bool = True,
+                 reldeg2: bool = True, options=None, progress_bar: bool = True,
+                 keep_models: bool = True) -> OrderSelection:
+    """Identify P_RCR(nx) for each order and select ``argmin W(nx)``.
+
+    ``nx0`` must be one of ``orders`` (phi needs gamma(nx0)). Orders are run in increasing
+    order; each fit starts from the previous model set. An order whose model is not
+    stabilized by C_exp gets ``gamma = inf`` and its message in ``errors``.
+    """
+    orders = sorted(int(n) for n in orders)
+    if nx0 not in orders:
+        raise InputError(f"nx0={nx0} must be one of the orders {orders} (phi needs gamma(nx0))")
+    problem = prepare_problem(frf, C_exp, weights)
+    from rcrid.closedloop import criterion_J
+
+    J_o = float(criterion_J(frf, C_exp, weights, frf.f_hz, exact=False).grid)
+    gam, models, errors, times = [], {}, {}, {}
+    prev = None
+    it = orders
+    if progress_bar:
+        from rcrid.progress import progress
+
+        it = progress(orders, desc="order selection", unit="order")
+    for nx in it:
+        try:
+            ms = identify(frf, C_exp, weights, nx, indices=indices, rigid_body=rigid_body,
+                          reldeg2=reldeg2, options=options, warm=prev, problem=problem)
+        except IdentificationError as exc:
+            gam.append(np.inf)
+            errors[nx] = str(exc)
+            continue
+        gam.append(ms.gamma)
+        times[nx] = ms.fit.time_s
+        if keep_models:
+            models[nx] = ms
+        prev = ms
+    gam = np.asarray(gam, float)
+    g0 = gam[orders.index(nx0)]
+    if not np.isfinite(g0):
+        raise IdentificationError(
+            f"no valid model set at nx0={nx0} ({errors.get(nx0)}); phi (7.4) cannot be formed"
+        )
+    phi = phi_from_alpha(J_o, g0, nx0, nx1, alpha)
+    W = gam + phi * np.asarray(orders, float)
+    sel = orders[int(np.argmin(W))]
+    return OrderSelection(orders, gam, W, phi, J_o, sel, models, errors, times)
+
+
+def sweep_case(fbw_hz, plant, orders=(2, 4, 6, 8), f_hz=None, **kw) -> OrderSelection:
+    """Order selection for one bandwidth (module-level so that it pickles for executors).
+
+    ``plant`` is an FRF or a StateSpace (then evaluated on ``f_hz``, default the benchmark
+    grid). The experimental controller and the weights follow Table 7.1 and (7.5)-(7.6).
+    """
+    from rcrid.controllers import experimental_controller
+    from rcrid.frf import FRF, benchmark_grid
+    from rcrid.weights import loop_shaping_weights
+
+    frf = plant if isinstance(plant, FRF) else FRF.from_system(
+        plant, benchmark_grid() if f_hz is None else f_hz)
+    C = experimental_controller(fbw_hz, frf)
+    w = loop_shaping_weights(fbw_hz, frf)
+    kw.setdefault("progress_bar", False)
+    kw.setdefault("keep_models", False)
+    try:
+        out = select_order(frf, C, w, orders, **kw)
+    except StabilityError as exc:
+        raise StabilityError(f"fBW = {fbw_hz:.6g} Hz: {exc}") from None
+    out.fbw_hz = float(fbw_hz)
+    return out.without_models()
+
+
+def sweep_fbw(fbw_list, plant, orders=(2, 4, 6, 8), *, executor=None, f_hz=None,
+              **kw) -> list[OrderSelection]:
+    """Order selection over a list of bandwidths.
+
+    Parameters
+    ----------
+    fbw_list : sequence of float
+        Bandwidths in Hz.
+    plant : FRF or StateSpace
+    orders : sequence of int
+    executor : object with ``submit(fn, *args, **kwargs) -> future``, optional
+        ``concurrent.futures.Executor`` or ``dask.distributed.Client``; ``None`` runs serially.
+    **kw
+        Passed to :func:`select_order` (``alpha``, ``indices``, ``options``, ...).
+
+    Returns
+    -------
+    list of OrderSelection (without the model sets), in the order of ``fbw_list``.
+    """
+    fbw_list = [float(x) for x in fbw_list]
+    if executor is None:
+        from rcrid.progress import progress
+
+        return [sweep_case(fb, plant, orders, f_hz, **kw)
+                for fb in progress(fbw_list, desc="fBW sweep", unit="case")]
+    futures = [executor.submit(sweep_case, fb, plant, orders, f_hz, **kw) for fb in fbw_list]
+    return [fu.result() for fu in futures]
