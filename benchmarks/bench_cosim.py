@@ -1,15 +1,16 @@
 """Co-simulation speed at Ts = 100 us: Python FMU master vs compiled runner, with an
 overhead breakdown of the Python master (FMU calls, Python glue, logging).
 
-Real-time factor (RTF) = simulated time / wall time of the stepping loop (FMU
-instantiation, extraction and file I/O excluded; they are reported separately for the
-runner). Each engine is timed best-of-3.
+Real-time factor (RTF) = simulated time / time of the stepping loop (FMU instantiation,
+extraction and file I/O excluded; they are reported separately for the runner). The
+machine is shared, so each RTF is given both from the loop's CPU time (the speed of the
+code) and from its wall-clock time (what a user saw during this run). Each engine is
+timed best-of-3 (by CPU time).
 """
 
 from __future__ import annotations
 
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ def _best(fn, repeat=3):
     best = None
     for _ in range(repeat):
         r = fn()
-        if best is None or r.wall_time < best.wall_time:
+        if best is None or r.cpu_time < best.cpu_time:
             best = r
     return best
 
@@ -53,7 +54,7 @@ def _three_mass(work: Path) -> list[dict]:
     calls = _best(lambda: m.run(sc, mode="calls"))
     n = sc.n_steps
     us = 1e6 / n
-    t_calls, t_nolog, t_full = calls.wall_time * us, nolog.wall_time * us, full.wall_time * us
+    t_calls, t_nolog, t_full = calls.cpu_time * us, nolog.cpu_time * us, full.cpu_time * us
     m3 = s.master(3)
     full3 = _best(lambda: m3.run(sc))
     runner = s.runner(2)
@@ -63,19 +64,26 @@ def _three_mass(work: Path) -> list[dict]:
     ref = s.reference(sc.truncated(5000))
     rel = np.max(np.abs(full.y[:5000] - ref.y)) / np.max(np.abs(ref.y))
     rows = [
-        _row("three-mass Python master RTF (FMI 2)", full.realtime_factor, "x real time",
-             "real time", 1.0, full.realtime_factor, ">= 5x"),
-        _row("three-mass Python master RTF (FMI 3)", full3.realtime_factor, "x real time",
-             "real time", 1.0, full3.realtime_factor, ">= 5x"),
-        _row("  overhead: FMU calls (2x set/doStep/get)", t_calls, "us/step",
+        _row("three-mass Python master RTF, CPU (FMI 2)", full.realtime_factor_cpu,
+             "x real time", "real time", 1.0, full.realtime_factor_cpu, ">= 5x"),
+        _row("three-mass Python master RTF, wall (FMI 2)", full.realtime_factor,
+             "x real time", "RTF, CPU", full.realtime_factor_cpu,
+             full.realtime_factor / full.realtime_factor_cpu, "info (machine load)"),
+        _row("three-mass Python master RTF, CPU (FMI 3)", full3.realtime_factor_cpu,
+             "x real time", "real time", 1.0, full3.realtime_factor_cpu, ">= 5x"),
+        _row("  overhead: FMU calls (2x set/doStep/get), CPU", t_calls, "us/step",
              "full Python step", t_full, t_calls / t_full, "share of step"),
         _row("  overhead: Python glue", t_nolog - t_calls, "us/step",
              "full Python step", t_full, (t_nolog - t_calls) / t_full, "share of step"),
         _row("  overhead: logging", t_full - t_nolog, "us/step",
              "full Python step", t_full, (t_full - t_nolog) / t_full, "share of step"),
-        _row("three-mass compiled runner RTF (FMI 2, 600k steps)", c.realtime_factor,
-             "x real time", "Python master RTF", full.realtime_factor,
-             c.realtime_factor / full.realtime_factor, ">= 500x"),
+        _row("three-mass compiled runner RTF, CPU (FMI 2, 600k steps)",
+             c.realtime_factor_cpu, "x real time", "Python master RTF, CPU",
+             full.realtime_factor_cpu, c.realtime_factor_cpu / full.realtime_factor_cpu,
+             ">= 500x"),
+        _row("three-mass compiled runner RTF, wall", c.realtime_factor, "x real time",
+             "RTF, CPU", c.realtime_factor_cpu, c.realtime_factor / c.realtime_factor_cpu,
+             "info (machine load)"),
         _row("  runner process incl. FMU extraction and I/O", long.duration /
              c.meta["process_wall_time_s"], "x real time", "loop-only RTF",
              c.realtime_factor, (long.duration / c.meta["process_wall_time_s"])
@@ -97,14 +105,17 @@ def _reticle(work: Path) -> list[dict]:
     runner.run(sc.truncated(100))
     c = _best(lambda: runner.run(sc), repeat=2)
     return [
-        _row("reticle compiled runner RTF (14x14 plant, 6x6 ctrl, FMI 2)", c.realtime_factor,
-             "x real time", "Python master RTF", py.realtime_factor,
-             c.realtime_factor / py.realtime_factor, ">= 50x"),
+        _row("reticle compiled runner RTF, CPU (14x14 plant, 6x6 ctrl, FMI 2)",
+             c.realtime_factor_cpu, "x real time", "Python master RTF, CPU",
+             py.realtime_factor_cpu, c.realtime_factor_cpu / py.realtime_factor_cpu,
+             ">= 50x"),
+        _row("reticle compiled runner RTF, wall", c.realtime_factor, "x real time",
+             "RTF, CPU", c.realtime_factor_cpu, c.realtime_factor / c.realtime_factor_cpu,
+             "info (machine load)"),
     ]
 
 
 def run() -> list[dict]:
-    t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="rcrid-bench-cosim-") as tmp:
         work = Path(tmp)
         rows = _three_mass(work)
@@ -115,5 +126,4 @@ def run() -> list[dict]:
             rows += benchmark_rows(work)
         except ImportError:
             pass
-    _ = t0
     return rows

@@ -176,8 +176,8 @@ def read_output(path: Path, loop: LoopConfig):
     if raw[:8] != b"RCRIDCO1":
         raise CosimError(f"{path} is not a runner output file")
     N, done, status = struct.unpack("<QQq", raw[8:32])
-    (secs,) = struct.unpack("<d", raw[32:40])
-    data = np.frombuffer(raw, dtype="<f8", offset=40)
+    secs, cpu = struct.unpack("<dd", raw[32:48])
+    data = np.frombuffer(raw, dtype="<f8", offset=48)
     sizes = [loop.n_out, loop.n_ref, loop.n_act, loop.n_in]
     if data.size != N * sum(sizes):
         raise CosimError(f"{path} is truncated ({data.size} values, expected {N * sum(sizes)})")
@@ -185,7 +185,7 @@ def read_output(path: Path, loop: LoopConfig):
     for n in sizes:
         out.append(data[off:off + N * n].reshape(N, n).copy())
         off += N * n
-    return out, int(done), int(status), float(secs)
+    return out, int(done), int(status), float(secs), float(cpu)
 
 
 class CompiledRunner:
@@ -251,7 +251,7 @@ class CompiledRunner:
                     f"co-simulation runner failed (exit {proc.returncode}): "
                     f"{proc.stderr.strip()[-2000:]}"
                 )
-            (Y, M, U, V), done, status, secs = read_output(fout, self.loop)
+            (Y, M, U, V), done, status, secs, cpu = read_output(fout, self.loop)
         total = time.perf_counter() - t_start
         if status != 0:
             raise CosimError(
@@ -262,4 +262,4 @@ class CompiledRunner:
                 "fmi_versions": [self.ctrl_info.version, self.plant_info.version],
                 "runner": str(exe), "process_wall_time_s": total}
         return CosimResult.from_raw(scenario, self.loop, Y, M, U, V, wall_time=secs,
-                                    engine="c-runner", meta=meta)
+                                    cpu_time=cpu, engine="c-runner", meta=meta)

@@ -342,6 +342,7 @@ def simulate_reference(
     gain = loop.input_gain
     u_prev_in = np.zeros(loop.n_in)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for k in range(N):
         y = C @ x + D @ u_prev_in
         s = y + w[k]
@@ -359,7 +360,9 @@ def simulate_reference(
         hold = vs
         Y[k], M[k], U[k], V[k] = y, m, u, v
     wall = time.perf_counter() - t0
-    return CosimResult.from_raw(scenario, loop, Y, M, U, V, wall_time=wall, engine="reference")
+    cpu = time.process_time() - c0
+    return CosimResult.from_raw(scenario, loop, Y, M, U, V, wall_time=wall, cpu_time=cpu,
+                                engine="reference")
 
 
 def closed_loop_poles(plant, ctrl_d, loop: LoopConfig) -> np.ndarray:
@@ -430,6 +433,7 @@ class CosimResult:
     Ts: float
     engine: str
     wall_time: float
+    cpu_time: float
     input_names: list[str]
     output_names: list[str]
     ref_names: list[str]
@@ -437,7 +441,8 @@ class CosimResult:
 
     @classmethod
     def from_raw(cls, sc: Scenario, loop: LoopConfig, Y, M, U, V, *, wall_time: float,
-                 engine: str, meta: dict | None = None) -> CosimResult:
+                 engine: str, cpu_time: float = float("nan"),
+                 meta: dict | None = None) -> CosimResult:
         Y, M, U, V = (np.ascontiguousarray(a, dtype=float) for a in (Y, M, U, V))
         v_dac = np.minimum(np.maximum(V, loop.u_min), loop.u_max)
         # at or beyond a limit: a command clamped upstream (the controller's own clamp with
@@ -452,7 +457,8 @@ class CosimResult:
         md.update(meta or {})
         return cls(t=sc.t, r=sc.r.copy(), y=Y, m=M, u=U, v=V, v_dac=v_dac, sat=sat,
                    u_plant=u_plant, y_dof=y_dof, e=e, Ts=sc.Ts, engine=engine,
-                   wall_time=float(wall_time), input_names=list(loop.input_names),
+                   wall_time=float(wall_time), cpu_time=float(cpu_time),
+                   input_names=list(loop.input_names),
                    output_names=list(loop.output_names), ref_names=list(loop.ref_names),
                    meta=md)
 
@@ -466,7 +472,13 @@ class CosimResult:
 
     @property
     def realtime_factor(self) -> float:
+        """Simulated time / wall-clock time of the stepping loop."""
         return self.sim_time / self.wall_time if self.wall_time > 0 else float("inf")
+
+    @property
+    def realtime_factor_cpu(self) -> float:
+        """Simulated time / CPU time of the stepping loop (insensitive to a loaded machine)."""
+        return self.sim_time / self.cpu_time if self.cpu_time > 0 else float("inf")
 
     def summary(self) -> dict:
         """RMS and peak tracking error per controlled coordinate, saturation count per input."""
@@ -478,6 +490,8 @@ class CosimResult:
             "sim_time_s": self.sim_time,
             "wall_time_s": self.wall_time,
             "realtime_factor": self.realtime_factor,
+            "cpu_time_s": self.cpu_time,
+            "realtime_factor_cpu": self.realtime_factor_cpu,
             "rms_error": _named(self.ref_names, np.sqrt(np.mean(e**2, axis=0))),
             "peak_error": _named(self.ref_names, np.max(np.abs(e), axis=0)),
             "saturation_count": _named(self.input_names, self.sat.sum(axis=0).astype(int)),
@@ -835,14 +849,16 @@ class CosimMaster:
         ctrl, plant = self.open()
         try:
             t0 = time.perf_counter()
+            c0 = time.process_time()
             raw = self._loop(ctrl, plant, scenario, log=log, mode=mode)
             wall = time.perf_counter() - t0
+            cpu = time.process_time() - c0
         finally:
             ctrl.close()
             plant.close()
         meta = {"controller_fmu": str(self.controller_fmu), "plant_fmu": str(self.plant_fmu),
                 "fmi_versions": [ctrl.version, plant.version]}
-        return CosimResult.from_raw(scenario, self.loop, *raw, wall_time=wall,
+        return CosimResult.from_raw(scenario, self.loop, *raw, wall_time=wall, cpu_time=cpu,
                                     engine="python-master", meta=meta)
 
     def _loop(self, ctrl: FMUInstance, plant: FMUInstance, sc: Scenario, *, log: bool,
