@@ -1,0 +1,133 @@
+"""Controller side: the :class:`ControllerStep` interface and its implementations.
+
+A controller step maps the reference ``r`` (n_r,) and the measurement ``y``
+(n_y,) of one sample to the actuator vector ``u`` (n_u,), in volts::
+
+    u = ctrl.step(r, y)
+    ctrl.reset()
+
+Implementations:
+
+* :class:`StateSpaceController` -- a discrete python-control StateSpace driven by
+  the error ``e = r - y`` (same arithmetic as :class:`rcrid.cosim.DiscreteController`);
+* :class:`CControllerStep` -- the generated C controller through ctypes
+  (``codegen.cbinding.CController``, ``.step(r, y) -> (u, status)``);
+* :class:`MappedController` -- wraps another step with the sensor map ``Ty``
+  (sensors -> controlled coordinates) and the actuator map ``Tu``;
+* :class:`StallingController` -- fault injection: sleeps once for a given time.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from rcrid.cosim import DiscreteController, SparseMap
+from rcrid.errors import InputError
+
+__all__ = [
+    "CControllerStep",
+    "ControllerStep",
+    "MappedController",
+    "StallingController",
+    "StateSpaceController",
+]
+
+
+@runtime_checkable
+class ControllerStep(Protocol):
+    """What the controller node needs from a controller."""
+
+    def step(self, r, y): ...
+
+    def reset(self) -> None: ...
+
+
+class StateSpaceController(DiscreteController):
+    """Discrete StateSpace controller ``u = C x + D e``, ``x+ = A x + B e``, ``e = r - y``.
+
+    Parameters
+    ----------
+    sys : python-control StateSpace, discrete
+        Controller from error (n_y) to actuators (n_u).
+    Ts : float, optional
+        If given, ``sys.dt`` must equal it.
+    """
+
+    def __init__(self, sys, Ts: float | None = None) -> None:
+        dt = getattr(sys, "dt", None)
+        if not dt or dt is True:
+            raise InputError("controller must be a discrete StateSpace with a numeric dt "
+                             "(discretize it first, e.g. codegen.discretize)")
+        if Ts is not None and abs(float(dt) - Ts) > 1e-12 * Ts:
+            raise InputError(f"controller dt = {dt} s does not match the target tick {Ts} s")
+        super().__init__(sys)
+        self.Ts = float(dt)
+        self.n_u = self.n_act
+        self.n_y = self.n_ref
+
+
+class CControllerStep:
+    """Adapter for ``codegen.cbinding.CController`` (generated C controller via ctypes).
+
+    The last status (``saturated`` flags, ``fault``) is kept in :attr:`status`.
+    """
+
+    def __init__(self, cctrl) -> None:
+        if not (hasattr(cctrl, "step") and hasattr(cctrl, "reset")):
+            raise InputError("C controller object needs .step(r, y) and .reset()")
+        self.c = cctrl
+        self.status = None
+        self.faults = 0
+
+    def step(self, r, y):
+        u, status = self.c.step(r, y)
+        self.status = status
+        if getattr(status, "fault", 0):
+            self.faults += 1
+        return u
+
+    def reset(self) -> None:
+        self.c.reset()
+
+
+class MappedController:
+    """``v = Tu step(r, Ty y)``: sensor and actuator maps around a controller.
+
+    The maps are applied as :class:`rcrid.cosim.SparseMap` (the same operation
+    order as the co-simulation masters). ``None`` means identity.
+    """
+
+    def __init__(self, inner, Ty=None, Tu=None) -> None:
+        self.inner = inner
+        self.ty = None if Ty is None else SparseMap(Ty)
+        self.tu = None if Tu is None else SparseMap(Tu)
+
+    def step(self, r, y):
+        m = y if self.ty is None else self.ty.apply(y)
+        u = self.inner.step(r, m)
+        return u if self.tu is None else self.tu.apply(np.asarray(u, float))
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+
+class StallingController:
+    """Fault injection: on call number ``at_call`` sleep ``seconds`` before stepping."""
+
+    def __init__(self, inner, at_call: int, seconds: float) -> None:
+        self.inner, self.at_call, self.seconds = inner, int(at_call), float(seconds)
+        self.calls = 0
+        self.stalled = False
+
+    def step(self, r, y):
+        if self.calls == self.at_call:
+            self.stalled = True
+            time.sleep(self.seconds)
+        self.calls += 1
+        return self.inner.step(r, y)
+
+    def reset(self) -> None:
+        self.inner.reset()

@@ -1,0 +1,195 @@
+"""Plant side of the target emulator: the :class:`PlantStepper` interface.
+
+A plant stepper is advanced once per target tick::
+
+    y = plant.read()      # sensors at t_k (with the input held over the previous interval)
+    plant.write(u)        # input held over [t_k, t_{k+1})
+    plant.advance()       # to t_{k+1} = (k+1) * Ts, time computed from the integer k
+
+This is the order of :func:`rcrid.cosim.simulate_reference` (``y_k = C x_k + D
+u_{k-1}``), so the lock-step rehearsal reproduces the co-simulation.
+
+Implementations: :class:`ZOHPlant` (exact zero-order-hold discretization of a
+python-control StateSpace, same arithmetic as the co-simulation reference) and
+:class:`FMUPlant` (a plant FMU, FMI 2.0 or 3.0 co-simulation, driven through
+fmpy's ``FMU2Slave``/``FMU3Slave``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from rcrid.cosim import zoh
+from rcrid.errors import HILError, InputError
+
+__all__ = ["FMUPlant", "PlantStepper", "ZOHPlant"]
+
+
+@runtime_checkable
+class PlantStepper(Protocol):
+    """What the target emulator needs from a plant."""
+
+    n_u: int
+    n_y: int
+    Ts: float
+
+    def reset(self) -> None: ...
+
+    def read(self) -> np.ndarray: ...
+
+    def write(self, u) -> None: ...
+
+    def advance(self) -> None: ...
+
+
+class ZOHPlant:
+    """Exact ZOH discretization of a continuous (or already discrete) StateSpace.
+
+    Parameters
+    ----------
+    sys : python-control StateSpace
+        Continuous plant (``dt == 0``) from inputs (V) to sensors (m), or a discrete
+        one whose ``dt`` equals ``Ts``.
+    Ts : float
+        Sample time in s.
+    x0 : array (nx,), optional
+        Initial state.
+
+    Notes
+    -----
+    ``read`` returns ``C x + D u_prev`` and ``advance`` computes ``x = Ad x + Bd u``
+    with numpy in exactly the form used by :func:`rcrid.cosim.simulate_reference`,
+    so both agree bit for bit.
+    """
+
+    def __init__(self, sys, Ts: float, x0=None) -> None:
+        if not (np.isfinite(Ts) and Ts > 0):
+            raise InputError(f"Ts must be a positive sample time, got {Ts}")
+        A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (sys.A, sys.B, sys.C, sys.D))
+        dt = getattr(sys, "dt", 0) or 0
+        if dt in (0, None):
+            self.Ad, self.Bd = zoh(A, B, Ts)
+        elif dt is True or abs(float(dt) - Ts) > 1e-12 * Ts:
+            raise InputError(f"discrete plant has dt = {dt}, the target ticks at Ts = {Ts}")
+        else:
+            self.Ad, self.Bd = A, B
+        self.C, self.D = C, D
+        self.Ts = float(Ts)
+        self.n_u = B.shape[1]
+        self.n_y = C.shape[0]
+        self.nx = A.shape[0]
+        self._x0 = np.zeros(self.nx) if x0 is None else np.asarray(x0, float).reshape(self.nx)
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = self._x0.copy()
+        self.u = np.zeros(self.n_u)
+        self.k = 0
+
+    def read(self) -> np.ndarray:
+        return self.C @ self.x + self.D @ self.u
+
+    def write(self, u) -> None:
+        self.u = np.asarray(u, float)
+
+    def advance(self) -> None:
+        self.x = self.Ad @ self.x + self.Bd @ self.u
+        self.k += 1
+
+
+class FMUPlant:
+    """A plant FMU (FMI 2.0 or 3.0 co-simulation) as a plant stepper.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.fmu`` file.
+    Ts : float
+        Communication step in s; time is ``k * Ts`` from the integer tick ``k``.
+    inputs, outputs : list of str, optional
+        Variable names, in channel order. Default: all real variables with
+        causality ``input`` / ``output`` in model-description order.
+    """
+
+    def __init__(self, path: str | Path, Ts: float, inputs=None, outputs=None) -> None:
+        try:
+            import fmpy
+            from fmpy.fmi2 import FMU2Slave
+            from fmpy.fmi3 import FMU3Slave
+        except ImportError as exc:  # pragma: no cover - fmpy is a dependency
+            raise HILError(f"fmpy is needed for FMU plants: {exc}") from exc
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"plant FMU {path} does not exist; build it with `rcrid build-fmus`")
+        if not (np.isfinite(Ts) and Ts > 0):
+            raise InputError(f"Ts must be a positive sample time, got {Ts}")
+        md = fmpy.read_model_description(str(path))
+        if md.coSimulation is None:
+            raise HILError(f"{path.name} has no co-simulation interface")
+        self.fmi3 = md.fmiVersion.startswith("3")
+        real_types = ("Float64", "Float32") if self.fmi3 else ("Real",)
+        by_name = {v.name: v for v in md.modelVariables}
+
+        def pick(names, causality):
+            if names is None:
+                return [v for v in md.modelVariables
+                        if v.causality == causality and v.type in real_types]
+            missing = [n for n in names if n not in by_name]
+            if missing:
+                raise InputError(f"{path.name} has no variables {missing}")
+            return [by_name[n] for n in names]
+
+        self.inputs = pick(inputs, "input")
+        self.outputs = pick(outputs, "output")
+        if not self.inputs or not self.outputs:
+            raise HILError(f"{path.name}: no real inputs or outputs found")
+        self.input_names = [v.name for v in self.inputs]
+        self.output_names = [v.name for v in self.outputs]
+        self._vr_u = [v.valueReference for v in self.inputs]
+        self._vr_y = [v.valueReference for v in self.outputs]
+        self.n_u, self.n_y, self.Ts = len(self._vr_u), len(self._vr_y), float(Ts)
+        unzip = fmpy.extract(str(path))
+        cls = FMU3Slave if self.fmi3 else FMU2Slave
+        self._fmu = cls(guid=md.guid if not self.fmi3 else md.instantiationToken,
+                        unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName="plant")
+        self._fmu.instantiate()
+        self._initialized = False
+        self.reset()
+
+    def reset(self) -> None:
+        if self._initialized:
+            self._fmu.reset()
+        if self.fmi3:
+            self._fmu.enterInitializationMode(startTime=0.0)
+        else:
+            self._fmu.setupExperiment(startTime=0.0)
+            self._fmu.enterInitializationMode()
+        self._fmu.exitInitializationMode()
+        self._initialized = True
+        self.k = 0
+        self._u = [0.0] * self.n_u
+
+    def read(self) -> np.ndarray:
+        if self.fmi3:
+            return np.asarray(self._fmu.getFloat64(self._vr_y), float)
+        return np.asarray(self._fmu.getReal(self._vr_y), float)
+
+    def write(self, u) -> None:
+        self._u = [float(x) for x in u]
+        if self.fmi3:
+            self._fmu.setFloat64(self._vr_u, self._u)
+        else:
+            self._fmu.setReal(self._vr_u, self._u)
+
+    def advance(self) -> None:
+        t = self.k * self.Ts
+        self._fmu.doStep(t, self.Ts)
+        self.k += 1
+
+    def close(self) -> None:
+        self._fmu.terminate()
+        self._fmu.freeInstance()

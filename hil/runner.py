@@ -1,0 +1,311 @@
+"""Run a HIL rehearsal: lock-step or wall-clock, in one process over python-can ``virtual``.
+
+Lock-step (:func:`run_lockstep`)
+    Deterministic and as fast as possible. One thread: each tick the target
+    sends its sensor frames, then the controller bus is drained into the
+    controller node (``bus.recv(0)`` until empty -- the node's replies are
+    already queued when it returns) and the target bus into the target. No
+    Notifier thread is involved, so nothing depends on thread scheduling and
+    a dropped frame costs no timeout. The node's clock is virtual time
+    ``(k + 1/2) Ts``.
+
+Wall-clock (:func:`run_wallclock`)
+    Real-time pacing at ``rate_hz`` (default 1 kHz): tick ``k`` starts at
+    ``t0 + k / rate_hz`` (absolute deadlines, no drift). The controller node
+    runs on the Notifier thread of its bus, the target's bus has a Notifier
+    feeding a time-stamping :class:`StampedReader`; at each tick start the
+    target drains that buffer and decides. A reply that is not complete at the
+    next tick start is a deadline miss: the previous output is held and the
+    miss counted. Each tick advances the *model* time by ``Ts`` (the study's
+    sample time), so with ``rate_hz = 1/Ts`` the rehearsal is true real time,
+    and at a lower rate it is slowed-down real time with the same closed loop.
+    Measured: latency (sensor send -> complete actuator set received), tick
+    start jitter, target overruns, deadline misses.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from hil.dbc import HILSignals, build_dbc, load_dbc
+from hil.faults import FaultyBus
+from hil.layout import HILCodec
+from hil.node import ControllerNode
+from hil.target import TargetEmulator, latency_stats
+from hil.vbus import CopyVirtualBus
+
+__all__ = ["HILConfig", "HILResult", "StampedReader", "make_codec", "run_lockstep",
+           "run_wallclock", "virtual_pair"]
+
+
+@dataclass
+class HILConfig:
+    """Target and run settings (all times in s, voltages in V)."""
+
+    Ts: float = 1e-4
+    n_ticks: int = 1000
+    u_min: float | np.ndarray = -10.0
+    u_max: float | np.ndarray = 10.0
+    quant: float = 0.0
+    wd_timeout: int = 10
+    wd_recover: int = 5
+    hb_period: int = 100
+    rate_hz: float = 1000.0
+    record: bool = True
+    reply_timeout_s: float = 1.0
+
+
+@dataclass
+class HILResult:
+    """Everything a rehearsal produced (arrays have ``n_ticks`` rows, ``t = k Ts``)."""
+
+    mode: str
+    transport: str
+    Ts: float
+    t: np.ndarray
+    y: np.ndarray
+    s: np.ndarray
+    v: np.ndarray
+    state: np.ndarray
+    new: np.ndarray
+    r: np.ndarray
+    node_tick: np.ndarray
+    node_v: np.ndarray
+    target: dict
+    node: dict
+    timing: dict
+    faults: dict = field(default_factory=dict)
+    traffic: list = field(default_factory=list)
+    dbc_text: str = ""
+
+    @property
+    def n_ticks(self) -> int:
+        return self.t.shape[0]
+
+    def summary(self) -> dict:
+        tg = self.target
+        return {
+            "mode": self.mode, "transport": self.transport, "ticks": int(self.n_ticks),
+            "Ts_s": self.Ts, "final_state": tg["state"], "applied": tg["applied"],
+            "missed": tg["missed"], "late": tg["late"], "incomplete": tg["incomplete"],
+            "crc_errors": tg["crc_errors"], "stale": tg["stale"], "wd_trips": tg["wd_trips"],
+            "safe_ticks": tg["safe_ticks"], "dac_saturation": tg["sat_counts"],
+            "node_clamps": self.node.get("clamp_counts"), **self.timing,
+        }
+
+
+class StampedReader(can.BufferedReader):
+    """BufferedReader that stores ``(perf_counter at arrival, message)`` pairs."""
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self.is_stopped:
+            return
+        self.buffer.put((time.perf_counter(), msg))
+
+    def get(self, timeout: float = 0.0):
+        try:
+            return self.buffer.get(block=timeout > 0, timeout=timeout if timeout > 0 else None)
+        except queue.Empty:
+            return None
+
+    def on_error(self, exc: Exception) -> None:
+        self.error = exc
+
+
+def make_codec(signals: HILSignals) -> tuple[str, HILCodec]:
+    """DBC text for ``signals`` and the codec compiled from the *loaded* DBC."""
+    text = build_dbc(signals)
+    return text, HILCodec(load_dbc(text))
+
+
+def virtual_pair(fd: bool, preserve_timestamps: bool) -> tuple[can.BusABC, can.BusABC]:
+    """Two python-can ``virtual`` buses on a fresh channel (target side, controller side).
+
+    They are :class:`hil.vbus.CopyVirtualBus` instances (``virtual`` with a cheaper copy).
+    """
+    ch = f"rcrid-hil-{uuid.uuid4().hex[:12]}"
+    kw = dict(channel=ch, receive_own_messages=False, preserve_timestamps=preserve_timestamps)
+    return CopyVirtualBus(**kw), CopyVirtualBus(**kw)
+
+
+def _wrap(bus, faults):
+    return bus if not faults else FaultyBus(bus, **faults)
+
+
+def _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus, stall,
+           realtime, clock=None):
+    target = TargetEmulator(plant, codec, tgt_bus, cfg.n_ticks, u_min=cfg.u_min,
+                            u_max=cfg.u_max, quant=cfg.quant, d_in=d_in, w=w,
+                            wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
+                            hb_period=cfg.hb_period, record=cfg.record, realtime=realtime)
+    node = ControllerNode(controller, codec, ctrl_bus, reference, cfg.Ts,
+                          wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
+                          hb_period=cfg.hb_period, stall=stall, clock=clock,
+                          wd_timeout_s=(cfg.wd_timeout / cfg.rate_hz) if realtime else None)
+    return target, node
+
+
+def _result(mode, transport, cfg, target, node, reference, timing, faults, dbc_text):
+    n = cfg.n_ticks
+    ref = np.atleast_2d(np.asarray(reference, float))
+    r = ref[np.minimum(np.arange(n), ref.shape[0] - 1)]
+    nt = np.asarray(node.log_tick, dtype=np.int64) if node is not None else np.zeros(0, int)
+    nv = (np.asarray(node.log_v, float).reshape(len(node.log_v), -1) if node is not None
+          else np.zeros((0, target.codec.n_act)))
+    return HILResult(
+        mode=mode, transport=transport, Ts=cfg.Ts, t=np.arange(n) * cfg.Ts, y=target.log_y,
+        s=target.log_s, v=target.log_v, state=target.log_state, new=target.log_new, r=r,
+        node_tick=nt, node_v=nv, target=target.counters(),
+        node=node.counters() if node is not None else {}, timing=timing, faults=faults,
+        traffic=target.traffic, dbc_text=dbc_text)
+
+
+def _fault_report(*buses) -> dict:
+    out = {}
+    for side, b in buses:
+        if isinstance(b, FaultyBus):
+            out[side] = {"injected": dict(b.injected), "events": list(b.events)}
+    return out
+
+
+def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConfig, *,
+                 d_in=None, w=None, act_faults: dict | None = None,
+                 sen_faults: dict | None = None, stall=None, progress=None) -> HILResult:
+    """Deterministic lock-step rehearsal over python-can ``virtual`` (see module docstring).
+
+    Parameters
+    ----------
+    plant : PlantStepper
+    controller : ControllerStep
+    signals : HILSignals
+        Channel list; the DBC is generated from it and loaded back.
+    reference : array (N, n_r)
+    cfg : HILConfig
+    d_in, w : arrays, optional
+        Input disturbance (n_ticks, n_u) and sensor disturbance + noise (n_ticks, n_y).
+    act_faults, sen_faults : dict, optional
+        :class:`hil.faults.FaultyBus` arguments for actuator frames (controller ->
+        target) and sensor frames (target -> controller).
+    stall : (int, int), optional
+        The controller does not process the sensor sets of ticks ``[start, start+n)``.
+    """
+    dbc_text, codec = make_codec(signals)
+    tb, cb = virtual_pair(codec.is_fd, preserve_timestamps=True)
+    tgt_bus, ctrl_bus = _wrap(tb, sen_faults), _wrap(cb, act_faults)
+    plant.reset()
+    controller.reset()
+    target, node = _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus,
+                          stall, realtime=False)
+    Ts = cfg.Ts
+    tgt_recv, ctrl_recv = tgt_bus.recv, ctrl_bus.recv
+    handle, on_msg, tick, poll = node.handle, target.on_message, target.tick, node.poll
+    t0 = time.perf_counter()
+    try:
+        for k in range(cfg.n_ticks):
+            now = k * Ts
+            tick(k, now)
+            half = now + 0.5 * Ts
+            while (m := ctrl_recv(0.0)) is not None:
+                handle(m, half)
+            poll(half)
+            while (m := tgt_recv(0.0)) is not None:
+                on_msg(m, half)
+            if progress is not None and k % 1000 == 999:
+                progress(1000)
+        wall = time.perf_counter() - t0
+    finally:
+        tgt_bus.shutdown()
+        ctrl_bus.shutdown()
+    timing = {"wall_s": wall, "ticks_per_s": cfg.n_ticks / wall if wall > 0 else float("inf")}
+    faults = _fault_report(("actuator", ctrl_bus), ("sensor", tgt_bus))
+    return _result("lockstep", "virtual", cfg, target, node, reference, timing, faults, dbc_text)
+
+
+def pace_and_run(target, reader: StampedReader, cfg: HILConfig, n_ticks: int,
+                 peer_dead=None) -> dict:
+    """The wall-clock tick loop of the target (shared by the in-process and socket runs)."""
+    T = 1.0 / cfg.rate_hz
+    Ts = cfg.Ts
+    lateness = np.zeros(n_ticks)
+    exec_t = np.zeros(n_ticks)
+    overruns = 0
+    perf, sleep = time.perf_counter, time.sleep
+    on_msg, tick, get = target.on_message, target.tick, reader.get
+    t0 = perf() + 0.005
+    for k in range(n_ticks):
+        deadline = t0 + k * T
+        d = deadline - perf()
+        if d > 0:
+            sleep(d)
+        start = perf()
+        lateness[k] = start - deadline
+        while (item := get(0.0)) is not None:
+            on_msg(item[1], k * Ts, item[0])
+        tick(k, k * Ts, perf())
+        end = perf()
+        exec_t[k] = end - start
+        if end > deadline + T:
+            overruns += 1
+    wall = perf() - t0
+    lat = latency_stats(target.latencies)
+    n_exp = max(n_ticks - 1, 1)
+    return {
+        "wall_s": wall, "rate_hz": cfg.rate_hz, "ticks_per_s": n_ticks / wall,
+        "latency_p50_us": lat["p50_us"], "latency_p99_us": lat["p99_us"],
+        "latency_max_us": lat["max_us"], "replies": lat["n"],
+        "jitter_p50_us": float(np.percentile(lateness, 50) * 1e6),
+        "jitter_p99_us": float(np.percentile(lateness, 99) * 1e6),
+        "jitter_max_us": float(lateness.max() * 1e6),
+        "tick_exec_p99_us": float(np.percentile(exec_t, 99) * 1e6),
+        "target_overruns": overruns,
+        "deadline_misses": target.inp.missed,
+        "deadline_miss_rate": target.inp.missed / n_exp,
+    }
+
+
+def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILConfig, *,
+                  d_in=None, w=None, act_faults: dict | None = None,
+                  sen_faults: dict | None = None) -> HILResult:
+    """Wall-clock rehearsal at ``cfg.rate_hz`` over python-can ``virtual`` (see module docstring).
+
+    The controller node runs on its bus's Notifier thread; a supervisor thread
+    checks its sensor watchdog every half watchdog period.
+    """
+    dbc_text, codec = make_codec(signals)
+    tb, cb = virtual_pair(codec.is_fd, preserve_timestamps=True)
+    tgt_bus, ctrl_bus = _wrap(tb, sen_faults), _wrap(cb, act_faults)
+    plant.reset()
+    controller.reset()
+    target, node = _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus,
+                          None, realtime=True, clock=time.perf_counter)
+    reader = StampedReader()
+    n_tgt = can.Notifier(tgt_bus, [reader], timeout=0.05)
+    n_ctrl = can.Notifier(ctrl_bus, [node], timeout=0.05)
+    stop = threading.Event()
+
+    def supervise():
+        period = max(cfg.wd_timeout / cfg.rate_hz / 2, 1e-3)
+        while not stop.wait(period):
+            with node._lock:
+                node.poll(time.perf_counter())
+
+    sup = threading.Thread(target=supervise, name="hil-node-watchdog", daemon=True)
+    sup.start()
+    try:
+        timing = pace_and_run(target, reader, cfg, cfg.n_ticks)
+    finally:
+        stop.set()
+        sup.join()
+        n_ctrl.stop()
+        n_tgt.stop()
+        tgt_bus.shutdown()
+        ctrl_bus.shutdown()
+    faults = _fault_report(("actuator", ctrl_bus), ("sensor", tgt_bus))
+    return _result("wallclock", "virtual", cfg, target, node, reference, timing, faults, dbc_text)

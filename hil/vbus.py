@@ -1,0 +1,55 @@
+"""python-can ``virtual`` bus with a cheaper per-frame copy.
+
+:class:`can.interfaces.virtual.VirtualBus` ``send`` hands every receiver a
+``copy.deepcopy`` of the message, which costs about 5 us per frame (the generic
+deepcopy machinery, memo dictionary and channel copy), about a third of a
+lock-step tick. :class:`CopyVirtualBus` is the same bus -- same channel
+registry, so it talks to plain ``virtual`` buses on the same channel -- whose
+``send`` builds each receiver's copy directly (new :class:`can.Message`, new
+``bytearray`` payload): the receiver still gets an independent object, only
+faster. ``recv(0)`` takes a non-blocking fast path.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+
+import can
+from can.interfaces.virtual import VirtualBus
+
+__all__ = ["CopyVirtualBus"]
+
+
+class CopyVirtualBus(VirtualBus):
+    """VirtualBus whose ``send`` copies frames without ``deepcopy`` (see module docstring)."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        all_sent = True
+        for bus_queue in self.channel:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            cp = can.Message(
+                timestamp=timestamp, arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame, channel=self.channel_id, dlc=msg.dlc,
+                data=bytearray(msg.data), is_fd=msg.is_fd, is_rx=bus_queue is not self.queue,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator)
+            try:
+                bus_queue.put(cp, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+
+    def _recv_internal(self, timeout: float | None):
+        if timeout == 0:
+            self._check_if_open()
+            try:
+                return self.queue.get_nowait(), False
+            except queue.Empty:
+                return None, False
+        return super()._recv_internal(timeout)
