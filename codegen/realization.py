@@ -404,15 +404,17 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
 class ReferenceStepper:
     """Python reference of the generated C step (same saturation/anti-windup/fault logic).
 
-    Arithmetic is float64 with the stored coefficients (for ``precision="single"`` this is
-    the exact-arithmetic reference of the float32 code, see :func:`roundoff_error_bound`).
+    Arithmetic is IEEE double on Python floats, in the same operation order as the generated
+    C code for ``precision="double"`` (so the two agree to the last bit on x86-64, where C99
+    does not contract to FMA). For ``precision="single"`` it is the exact-arithmetic reference
+    of the float32 code with the same stored coefficients, see :func:`roundoff_error_bound`.
 
     Step semantics (identical to ``NAME_step``):
 
-    1. ``e = r - y``; if any ``r``, ``y`` or ``e`` is NaN/Inf (or ``|e| > x_max``): fault 1.
-    2. ``v = C x + D e``; ``u_sat = clamp(v)``; ``saturated[i] = v_i`` outside the limits.
-    3. ``x_new = x + Ts (A x + B e + L (u_sat - v))``; non-finite ``v`` or
-       ``|x_new| > x_max``: fault 2.
+    1. ``e = r - y``; if any ``r``, ``y`` is NaN/Inf or ``|e| > x_max``: fault 1 (input).
+    2. ``v = C x + D e``; non-finite ``v``: fault 2; ``u_sat = clamp(v)``;
+       ``saturated[i]`` = ``v_i`` outside the limits.
+    3. ``x_new = x + Ts (A x + B e + L (u_sat - v))``; ``|x_new| > x_max`` (or NaN): fault 2.
     4. no fault: commit ``x = x_new`` and output ``u_sat`` (remembered as held output);
        fault: state unchanged, output the held output (last good one, initially the clamp
        of 0), ``saturated`` all 0.
@@ -420,53 +422,112 @@ class ReferenceStepper:
 
     def __init__(self, real: DeltaRealization):
         self.r = real
-        self._tsA = real.A
+        n, m, p = real.nstates, real.ninputs, real.noutputs
+        self._n, self._m, self._p = n, m, p
+        self._A = [[float(real.A[i, j]) for j in range(int(real.row_start[i]), n)]
+                   for i in range(n)]
+        self._rs = [int(v) for v in real.row_start]
+        self._B = real.B.tolist()
+        self._C = real.C.tolist()
+        self._D = real.D.tolist()
+        self._L = real.L.tolist()
+        self._umin = [float(v) for v in real.u_min]
+        self._umax = [float(v) for v in real.u_max]
+        self._ts = float(real.ts)
+        self._xmax = float(real.x_max)
         self.reset()
 
     def reset(self):
-        self.x = np.zeros(self.r.nstates)
-        self.u_hold = np.clip(np.zeros(self.r.noutputs), self.r.u_min, self.r.u_max)
+        self._x = [0.0] * self._n
+        self._uh = [min(max(0.0, lo), hi) for lo, hi in zip(self._umin, self._umax, strict=True)]
         self.fault_count = 0
 
-    def step(self, r, y):
-        """One sample. ``r``, ``y``: (m,). Returns ``(u (p,), saturated (p,) bool, fault)``."""
-        R = self.r
-        r = np.asarray(r, dtype=float).reshape(R.ninputs)
-        y = np.asarray(y, dtype=float).reshape(R.ninputs)
-        with np.errstate(all="ignore"):
-            e = r - y
-            ok = np.all(np.isfinite(r)) and np.all(np.isfinite(y)) and np.all(np.isfinite(e))
-            ok = ok and np.all(np.abs(e) <= R.x_max)
-            if not ok:
+    @property
+    def x(self) -> np.ndarray:
+        """Current state (copy)."""
+        return np.array(self._x)
+
+    @x.setter
+    def x(self, value):
+        self._x = [float(v) for v in np.asarray(value, float).reshape(self._n)]
+
+    @property
+    def u_hold(self) -> np.ndarray:
+        return np.array(self._uh)
+
+    def _step(self, r, y):
+        """Core step on Python float lists; returns (u list, sat list, fault)."""
+        m, p, n = self._m, self._p, self._n
+        xmax = self._xmax
+        inf = float("inf")
+        e = [0.0] * m
+        for i in range(m):
+            ri, yi = r[i], y[i]
+            ei = ri - yi
+            if not (-inf < ri < inf and -inf < yi < inf and -xmax <= ei <= xmax):
                 return self._fault(FAULT_INPUT)
-            v = R.C @ self.x + R.D @ e
-            if not np.all(np.isfinite(v)):
+            e[i] = ei
+        x = self._x
+        us = [0.0] * p
+        du = [0.0] * p
+        sat = [False] * p
+        for i in range(p):
+            acc = 0.0
+            Ci, Di = self._C[i], self._D[i]
+            for j in range(n):
+                acc += Ci[j] * x[j]
+            for j in range(m):
+                acc += Di[j] * e[j]
+            if not (-inf < acc < inf):
                 return self._fault(FAULT_STATE)
-            us = np.minimum(np.maximum(v, R.u_min), R.u_max)
-            sat = (v < R.u_min) | (v > R.u_max)
-            xn = self.x + R.ts * (R.A @ self.x + R.B @ e + R.L @ (us - v))
-            if not np.all(np.abs(xn) <= R.x_max):
+            ui = acc
+            if acc < self._umin[i]:
+                ui, sat[i] = self._umin[i], True
+            elif acc > self._umax[i]:
+                ui, sat[i] = self._umax[i], True
+            us[i] = ui
+            du[i] = ui - acc
+        ts = self._ts
+        xn = [0.0] * n
+        for i in range(n):
+            acc = 0.0
+            Ai, rs = self._A[i], self._rs[i]
+            for j in range(rs, n):
+                acc += Ai[j - rs] * x[j]
+            Bi, Li = self._B[i], self._L[i]
+            for j in range(m):
+                acc += Bi[j] * e[j]
+            for j in range(p):
+                acc += Li[j] * du[j]
+            xi = x[i] + ts * acc
+            if not (-xmax <= xi <= xmax):
                 return self._fault(FAULT_STATE)
-        self.x = xn
-        self.u_hold = us
-        return us.copy(), sat, 0
+            xn[i] = xi
+        self._x = xn
+        self._uh = us
+        return us, sat, 0
 
     def _fault(self, code):
         self.fault_count += 1
-        return self.u_hold.copy(), np.zeros(self.r.noutputs, bool), code
+        return list(self._uh), [False] * self._p, code
+
+    def step(self, r, y):
+        """One sample. ``r``, ``y``: (m,). Returns ``(u (p,), saturated (p,) bool, fault)``."""
+        r = np.asarray(r, dtype=float).reshape(self._m).tolist()
+        y = np.asarray(y, dtype=float).reshape(self._m).tolist()
+        u, sat, f = self._step(r, y)
+        return np.array(u), np.array(sat, dtype=bool), f
 
     def simulate(self, r, y):
         """Run ``N`` steps; ``r``, ``y``: (N, m).
 
         Returns ``u (N, p)``, ``sat (N, p)``, ``fault (N,)``."""
-        r = np.asarray(r, dtype=float)
-        y = np.asarray(y, dtype=float)
-        N = r.shape[0]
-        U = np.empty((N, self.r.noutputs))
-        S = np.empty((N, self.r.noutputs), bool)
-        F = np.empty(N, int)
-        for k in range(N):
-            U[k], S[k], F[k] = self.step(r[k], y[k])
+        r = np.asarray(r, dtype=float).reshape(-1, self._m).tolist()
+        y = np.asarray(y, dtype=float).reshape(-1, self._m).tolist()
+        out = [self._step(rk, yk) for rk, yk in zip(r, y, strict=True)]
+        U = np.array([o[0] for o in out], dtype=float).reshape(-1, self._p)
+        S = np.array([o[1] for o in out], dtype=bool).reshape(-1, self._p)
+        F = np.array([o[2] for o in out], dtype=int)
         return U, S, F
 
 

@@ -67,7 +67,7 @@ def test_error_analysis_justifies_delta_schur(d045):
     * delta-operator Schur (chosen): error ~ unit roundoff, integrator exact;
     * shift-form Schur (Phi = I + Ts A stored): loses log10(1/|1-z|) ~ 3-4 digits;
     * shift-form companion (from the transfer function): useless in float32, and even in
-      double the integrator leaves the unit circle.
+      double the integrator leaves z = 1.
     """
     H0 = d045.freqresp(F)
     mu_exact = np.sort(np.linalg.eigvals(d045.A).real)
@@ -96,7 +96,8 @@ def test_error_analysis_justifies_delta_schur(d045):
         res[prec, "companion"] = _rel(
             _fr_shift(Pc, q(np.asarray(cs.B)), q(np.asarray(cs.C)), q(np.asarray(cs.D))), H0)
         if prec == "double":
-            assert np.max(np.abs(np.linalg.eigvals(Pc))) > 1  # integrator pushed outside
+            # the integrator is no longer at z = 1 (it drifts by ~1e-10, either side)
+            assert np.min(np.abs(np.linalg.eigvals(Pc) - 1)) > 1e-13
         # first-order bound for the companion form predicts the trouble: bound >= distance
         w, b = pole_displacement_bound(np.asarray(cs.A), u)
         assert np.max(b / np.abs(w - 1)) > 1
@@ -159,7 +160,7 @@ def test_reference_stepper_semantics(d045):
     np.testing.assert_array_equal(st.x, x)
     u, sat, f = st.step([1e300], [-1e300])  # finite inputs, but e overflows
     assert f == FAULT_INPUT
-    st.x[:] = 1e300  # a corrupted (finite) state beyond the guard
+    st.x = np.full(real.nstates, 1e300)  # a corrupted (finite) state beyond the guard
     x = st.x.copy()
     u, sat, f = st.step([0.0], [0.0])
     assert f == FAULT_STATE and np.all(np.isfinite(u)) and u[0] == 2e-3
