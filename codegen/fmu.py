@@ -36,7 +36,9 @@ import shutil
 import subprocess
 import tempfile
 import uuid
+import xml.etree.ElementTree as ET
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -219,8 +221,16 @@ class FmuSpec:
     def token(self) -> str:
         """Instantiation token / GUID: a UUID derived from the generated content."""
         h = hashlib.sha256()
-        for part in (self.model_identifier, repr(self.step), self.model_c,
-                     *[f"{v.name}:{v.type}:{v.causality}:{v.start}" for v in self.all_variables],
+        tdir = template_dir()
+        for f in sorted(tdir.iterdir()):  # the fixed layer and templates are part of it
+            if f.is_file() and f.suffix in (".c", ".h", ".j2"):
+                h.update(f.read_bytes())
+        h.update(" ".join(CFLAGS).encode())
+        for part in (self.model_identifier, repr(self.step), self.model_c, __version__,
+                     repr(self.data_fields), repr(self.includes), repr(self.stop_time),
+                     repr(self.max_steps_per_dostep), self.description,
+                     *[f"{v.name}:{v.type}:{v.causality}:{v.variability}:{v.unit}:{v.start}:"
+                       f"{v.description}" for v in self.all_variables],
                      repr(sorted(self.extra_sources.items()))):
             h.update(part.encode())
         return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"
@@ -332,7 +342,25 @@ def compile_shared(files: dict[str, str], out_so: Path, *, workdir: Path | None 
             )
 
 
-def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path) -> Path:
+def _up_to_date(path: Path, spec: FmuSpec, fmi_version: int) -> bool:
+    """True if ``path`` is an FMU built from exactly this spec (same instantiation token,
+    which hashes the generated sources, the fixed layer, the templates and the flags)."""
+    if not path.is_file():
+        return False
+    try:
+        with zipfile.ZipFile(path) as z:
+            root = ET.fromstring(z.read("modelDescription.xml"))
+            names = set(z.namelist())
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
+        return False
+    key = "guid" if fmi_version == 2 else "instantiationToken"
+    so = f"binaries/{_PLATFORM_DIR[fmi_version]}/{spec.model_identifier}.so"
+    return (root.get("fmiVersion") == f"{fmi_version}.0" and root.get(key) == spec.token
+            and so in names)
+
+
+def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path, *,
+              reuse: bool = True) -> Path:
     """Render, compile and zip one co-simulation FMU.
 
     Parameters
@@ -341,6 +369,9 @@ def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path) -> Path:
     fmi_version : {2, 3}
     out_path : path
         The ``.fmu`` file to write (parent directories are created).
+    reuse : bool
+        Keep an existing ``out_path`` whose instantiation token equals ``spec.token``
+        (content hash of everything that goes into the FMU) instead of recompiling.
 
     Returns
     -------
@@ -351,6 +382,8 @@ def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path) -> Path:
         raise InputError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
+    if reuse and _up_to_date(out_path, spec, fmi_version):
+        return out_path
     files = _sources(spec, fmi_version)
     c_files = _c_files(files)
     ctx = dict(
@@ -371,7 +404,10 @@ def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path) -> Path:
     with tempfile.TemporaryDirectory(prefix="rcrid-fmu-") as tmp:
         so = Path(tmp) / f"{spec.model_identifier}.so"
         compile_shared(files, so)
-        tmp_zip = out_path.with_name(out_path.name + ".part")
+        fd, tmp_name = tempfile.mkstemp(prefix=out_path.name + ".", suffix=".part",
+                                        dir=out_path.parent)
+        os.close(fd)
+        tmp_zip = Path(tmp_name)
         with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml", md)
             z.write(so, f"binaries/{_PLATFORM_DIR[fmi_version]}/{spec.model_identifier}.so")
@@ -380,12 +416,15 @@ def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path) -> Path:
             if fmi_version == 3:
                 z.writestr("sources/buildDescription.xml",
                            render_template("buildDescription.xml.j2", **ctx))
+        os.chmod(tmp_zip, 0o644)
         os.replace(tmp_zip, out_path)
     return out_path
 
 
-def build_fmus(spec: FmuSpec, out_dir: str | Path, versions=(2, 3)) -> dict[int, Path]:
-    """Build the FMU for each FMI version into ``out_dir`` (see :func:`fmu_filename`).
+def build_fmus(spec: FmuSpec, out_dir: str | Path, versions=(2, 3), *,
+               reuse: bool = True) -> dict[int, Path]:
+    """Build the FMU for each FMI version into ``out_dir`` (see :func:`fmu_filename`);
+    the versions are compiled concurrently.
 
     Returns
     -------
@@ -393,5 +432,9 @@ def build_fmus(spec: FmuSpec, out_dir: str | Path, versions=(2, 3)) -> dict[int,
         FMI version -> path of the ``.fmu``.
     """
     out_dir = Path(out_dir)
-    return {v: build_fmu(spec, v, out_dir / fmu_filename(spec.model_identifier, v))
-            for v in versions}
+    versions = tuple(versions)
+    with ThreadPoolExecutor(max_workers=max(1, len(versions))) as pool:
+        futures = {v: pool.submit(build_fmu, spec, v,
+                                  out_dir / fmu_filename(spec.model_identifier, v), reuse=reuse)
+                   for v in versions}
+        return {v: f.result() for v, f in futures.items()}
