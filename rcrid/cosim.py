@@ -49,7 +49,7 @@ import numpy as np
 import scipy.linalg
 
 from rcrid.errors import InputError, RcridError, StabilityError
-from rcrid.scenarios import Scenario
+from rcrid.scenarios import Scenario, make_scenario
 
 __all__ = [
     "LoopConfig",
@@ -71,6 +71,8 @@ __all__ = [
     "CosimSetup",
     "make_setup",
     "reticle_setup",
+    "scenario_from_study",
+    "setup_for_study",
     "plant_model_for",
     "PLANT_FMU_U_MAX",
 ]
@@ -453,7 +455,9 @@ class CosimResult:
         tymap = loop.ty_map()
         y_dof = Y.copy() if tymap is None else tymap.apply_array(Y)
         e = sc.r - y_dof
-        md = {"scenario": sc.name, "scenario_meta": sc.meta, "n_steps": sc.n_steps}
+        md = {"scenario": sc.name, "scenario_meta": sc.meta, "n_steps": sc.n_steps,
+              "u_min": loop.u_min.tolist(), "u_max": loop.u_max.tolist(),
+              "delay_samples": 1}
         md.update(meta or {})
         return cls(t=sc.t, r=sc.r.copy(), y=Y, m=M, u=U, v=V, v_dac=v_dac, sat=sat,
                    u_plant=u_plant, y_dof=y_dof, e=e, Ts=sc.Ts, engine=engine,
@@ -507,14 +511,18 @@ def _named(names, values) -> dict:
 
 
 def save_results(res: CosimResult, out_dir: str | Path, *, plots: bool = True,
-                 csv_max_rows: int = 200_000, prefix: str = "cosim") -> dict[str, Path]:
+                 csv_max_rows: int = 200_000, prefix: str = "cosim",
+                 figures_dir: str | Path | None = None) -> dict[str, Path]:
     """Write ``<prefix>.npz``, ``<prefix>.csv``, ``<prefix>_summary.json`` and PNG plots.
 
     The CSV has one row per sample (decimated evenly to at most ``csv_max_rows``
-    rows for long runs; the decimation factor is written in the summary).
+    rows for long runs; the decimation factor is written in the summary). Plots go to
+    ``figures_dir`` (default ``out_dir``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    fig_out = out if figures_dir is None else Path(figures_dir)
+    fig_out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     arrays = {k: getattr(res, k) for k in CosimResult.ARRAYS}
     p = out / f"{prefix}.npz"
@@ -543,7 +551,7 @@ def save_results(res: CosimResult, out_dir: str | Path, *, plots: bool = True,
     p.write_text(json.dumps(summ, indent=2))
     paths["summary"] = p
     if plots:
-        paths.update(_plots(res, out, prefix))
+        paths.update(_plots(res, fig_out, prefix))
     return paths
 
 
@@ -573,7 +581,7 @@ def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
     for i, nm in enumerate(res.ref_names):
         ax.plot(t, res.e[::dec, i], lw=0.8, label=nm)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("tracking error r - y")
+    ax.set_ylabel("tracking error r - y [m, rad]")
     ax.set_title(f"Tracking error ({res.engine})")
     ax.grid(True, alpha=0.3)
     if len(res.ref_names) <= 8:
@@ -586,12 +594,18 @@ def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, nm in enumerate(res.input_names):
         ax.plot(t, res.v[::dec, i], lw=0.8, label=nm)
-    lo, hi = float(np.min(res.v_dac)), float(np.max(res.v_dac))
-    ax.axhline(np.max(res.v_dac.max(axis=0)) if res.sat.any() else hi, color="k", ls=":", lw=0.6)
-    ax.axhline(lo, color="k", ls=":", lw=0.6)
+    lo = float(np.min(res.meta.get("u_min", [-np.inf])))
+    hi = float(np.max(res.meta.get("u_max", [np.inf])))
+    peak = float(np.max(np.abs(res.v))) if res.v.size else 0.0
+    title = "Actuator voltage (before DAC clamp)"
+    if np.isfinite(hi) and np.isfinite(lo) and peak > 0.2 * max(abs(lo), abs(hi)):
+        ax.axhline(hi, color="r", ls="--", lw=0.8, label="DAC range")
+        ax.axhline(lo, color="r", ls="--", lw=0.8)
+    elif np.isfinite(hi):
+        title += f"; DAC range [{lo:g}, {hi:g}] V not approached"
     ax.set_xlabel("time [s]")
     ax.set_ylabel("actuator command [V]")
-    ax.set_title("Actuator voltage (before DAC clamp)")
+    ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
     if len(res.input_names) <= 14:
         ax.legend(fontsize=6, ncol=2)
@@ -997,8 +1011,9 @@ class CosimSetup:
     controller_ports, plant_ports : ControllerPorts, PlantPorts
     realization : codegen.realization.DeltaRealization
         The realized discrete controller inside the controller FMU.
-    force_constant : ndarray (n_in,)
-        N per V of each plant input (converts force disturbances to FMU input units).
+    model_input_per_volt : ndarray (n_in,)
+        Plant-model input units (N for the three-mass system, V for the reticle stage) per
+        FMU input volt; converts an input disturbance given in model units to FMU units.
     info : dict
     """
 
@@ -1009,7 +1024,7 @@ class CosimSetup:
     controller_ports: ControllerPorts
     plant_ports: PlantPorts
     realization: object
-    force_constant: np.ndarray
+    model_input_per_volt: np.ndarray
     info: dict = field(default_factory=dict)
 
     def reference_stepper(self):
@@ -1146,7 +1161,7 @@ def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 100
         plant_ports=PlantPorts(inputs=pn["inputs"], outputs=pn["outputs"],
                                start={"u_max": PLANT_FMU_U_MAX}),
         realization=real,
-        force_constant=np.full(loop.n_in, model.k_act),
+        model_input_per_volt=np.full(loop.n_in, gain),
         info={"kind": kind, "name": name, "fs_hz": fs_hz, "k_act": model.k_act,
               "k_nominal": model.k_nominal, "ctrl_limit": [lo, lim],
               "design_plant": design_plant},
@@ -1172,3 +1187,77 @@ def reticle_setup(workdir: str | Path, *, fbw_hz: float | list[float] = 20.0,
     loop = LoopConfig(Ts=1e-4, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
     check_stable(st.P, control.sample_system(C, loop.Ts, "tustin"), loop)
     return make_setup("reticle_stage", C, workdir, name=name, versions=versions, **kw)
+
+
+# ----------------------------------------------------------------------------------------------
+# studies
+
+
+def setup_for_study(study, workdir: str | Path, controller=None, *, versions=(2, 3)) -> CosimSetup:
+    """The co-simulation setup of a study.
+
+    ``controller`` is a continuous controller in V (plant inputs for SISO, decoupled
+    inputs for the reticle stage); default: the experimental controller C_exp at
+    ``design.fbw_hz`` (diagonal per DOF for the reticle stage).
+    """
+    from rcrid.controllers import experimental_controller
+    from rcrid.plants import three_mass
+
+    kind = study.plant.kind
+    dep = study.deploy
+    common = dict(fs_hz=dep.fs_hz, u_min=dep.u_min, u_max=dep.u_max, method=dep.method,
+                  prewarp_hz=dep.prewarp_hz if dep.prewarp else None, name=dep.name,
+                  versions=versions)
+    if kind == "three_mass":
+        k = dep.actuator_gain_N_per_V
+        C = controller if controller is not None else experimental_controller(
+            study.design.fbw_hz, three_mass() * k)
+        return make_setup(kind, C, workdir, k_act=k, **common)
+    if kind == "reticle_stage":
+        if controller is None:
+            common.pop("method")
+            common.pop("prewarp_hz")
+            return reticle_setup(workdir, fbw_hz=study.design.fbw_hz, **common)
+        return make_setup(kind, controller, workdir, **common)
+    raise InputError(f"co-simulation supports three_mass and reticle_stage studies, not {kind!r}")
+
+
+def scenario_from_study(study, setup: CosimSetup, *, duration_s: float | None = None) -> Scenario:
+    """The ``[cosim]`` scenario of a study for a setup.
+
+    The move is on ``cosim.move_channel`` (an index into ``design.block`` when the study
+    has one, else into the controlled coordinates). Input disturbances are given in the
+    plant model's input units (N for the three-mass system, V for the reticle stage)
+    and converted to FMU input volts.
+    """
+    cs = study.cosim
+    loop = setup.loop
+    axis = cs.move_channel
+    block = tuple(getattr(study.design, "block", ()) or ())
+    if block:
+        from rcrid.study import RETICLE_DOFS
+
+        if axis >= len(block):
+            raise InputError(f"cosim.move_channel {axis} is outside design.block {block}")
+        axis = RETICLE_DOFS.index(block[axis])
+    if axis >= loop.n_ref:
+        raise InputError(f"cosim.move_channel {axis} is out of range 0..{loop.n_ref - 1}")
+    ins, outs = [], []
+    for d in cs.disturbances:
+        if d.kind == "input_step":
+            if d.channel >= loop.n_in:
+                raise InputError(f"input disturbance channel {d.channel} >= {loop.n_in}")
+            amp = d.amplitude / setup.model_input_per_volt[d.channel]
+            ins.append({"t": d.time_s, "amplitude": amp, "channel": d.channel})
+        else:
+            if d.channel >= loop.n_out:
+                raise InputError(f"output disturbance channel {d.channel} >= {loop.n_out}")
+            outs.append({"t": d.time_s, "amplitude": d.amplitude, "channel": d.channel})
+    return make_scenario(
+        Ts=loop.Ts, duration=cs.duration_s if duration_s is None else duration_s,
+        n_ref=loop.n_ref, n_in=loop.n_in, n_out=loop.n_out,
+        move={"distance": cs.move_m, "duration": cs.move_time_s, "t_start": cs.move_start_s,
+              "axis": axis} if cs.move_m != 0 else None,
+        input_steps=ins, output_steps=outs, noise_sigma=cs.noise_std, seed=cs.seed,
+        quant=cs.quantization_m, name=f"{study.name}:cosim",
+    )

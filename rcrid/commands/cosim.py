@@ -1,0 +1,118 @@
+"""``rcrid cosim``: co-simulate the controller FMU against the plant FMU for a study.
+
+``STUDY_OR_RUN`` is a study file / shipped study name, or a run folder (with
+``study.toml``). The controller is the run's robust controller when the run folder holds
+one (``results.json`` artifact ``controller``, read with :mod:`rcrid.ctrlio`), else the
+experimental controller C_exp of the study's bandwidth. The scenario is the study's
+``[cosim]`` table. Results (``cosim.npz``, ``cosim.csv``, summary, plots, the C sources
+and FMUs) go to the run folder ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from rcrid.errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "cosim",
+        help="co-simulate the controller FMU against the plant FMU",
+        description=(
+            "Build the controller and plant FMUs of STUDY_OR_RUN, run the study's [cosim] "
+            "scenario (jerk-limited move, step disturbances, seeded sensor noise) with one "
+            "sample of computational delay, and write results and plots to --out."
+        ),
+    )
+    p.add_argument("target", metavar="STUDY_OR_RUN", help="study file/name or run folder")
+    p.add_argument("--out", required=True, metavar="DIR", help="run folder to write")
+    p.add_argument("--force", action="store_true", help="write into a non-empty folder")
+    p.add_argument("--engine", choices=("c", "python", "reference"), default="c",
+                   help="compiled C runner (default), Python FMU master, or the pure-Python "
+                        "reference loop (no FMUs)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="override cosim.duration_s")
+    p.add_argument("--controller", choices=("auto", "exp"), default="auto",
+                   help="auto: the run's controller if present, else C_exp; exp: C_exp")
+    p.set_defaults(func=run)
+
+
+def _resolve(target: str):
+    from rcrid.study import load_study
+
+    p = Path(target)
+    if p.is_dir():
+        st = p / "study.toml"
+        if not st.is_file():
+            raise InputError(f"{p} is a folder but not a run folder (no study.toml)")
+        return load_study(st), p
+    return load_study(target), None
+
+
+def _run_controller(run_dir: Path | None):
+    if run_dir is None:
+        return None, None
+    res = run_dir / "results.json"
+    if not res.is_file():
+        return None, None
+    arts = json.loads(res.read_text()).get("artifacts", {})
+    rel = arts.get("controller")
+    if not rel:
+        return None, None
+    from rcrid.ctrlio import load_controller
+
+    C, meta = load_controller(run_dir / rel)
+    return C, str(run_dir / rel)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rcrid.cosim import save_results, scenario_from_study, setup_for_study
+    from rcrid.runfolder import RunFolder
+
+    study, run_dir = _resolve(args.target)
+    C, c_src = (None, None) if args.controller == "exp" else _run_controller(run_dir)
+    if args.duration is not None and not args.duration > 0:
+        raise InputError(f"--duration must be > 0, got {args.duration}")
+    with RunFolder(args.out, force=args.force, command="cosim", study=study) as rf:
+        with rf.stage("build"):
+            setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
+                                    versions=(args.fmi,))
+        ctrl_desc = c_src or f"C_exp at f_BW = {study.design.fbw_hz:g} Hz"
+        with rf.stage("cosim"):
+            sc = scenario_from_study(study, setup, duration_s=args.duration)
+            res = setup.run(sc, engine=args.engine, fmi_version=args.fmi)
+            paths = save_results(res, rf.artifacts_dir, figures_dir=rf.figures_dir)
+        for k, pth in paths.items():
+            rf.add_artifact(f"cosim_{k}", pth)
+        rf.add_artifact("controller_fmu", setup.controller_fmus[args.fmi])
+        rf.add_artifact("plant_fmu", setup.plant_fmus[args.fmi])
+        summ = res.summary()
+        summ["controller"] = ctrl_desc
+        summ["delay_samples"] = 1
+        rf.results["cosim"] = summ
+    _print_summary(summ, study.name, args.out)
+    return 0
+
+
+def _fmt(d: dict, unit: str) -> str:
+    return ", ".join(f"{k} {v:.3g}{unit}" for k, v in d.items())
+
+
+def _print_summary(s: dict, name: str, out: str) -> None:
+    print(f"cosim {name}: {s['n_steps']} steps of {s['Ts'] * 1e6:g} us "
+          f"({s['sim_time_s']:g} s), engine {s['engine']}, controller {s['controller']}")
+    print(f"  RMS tracking error   {_fmt(s['rms_error'], ' m')}")
+    print(f"  peak tracking error  {_fmt(s['peak_error'], ' m')}")
+    nz = {k: v for k, v in s["saturation_count"].items() if v}
+    per = ", ".join(f"{k} {v}" for k, v in nz.items()) if nz else "none"
+    print(f"  saturation count     {s['saturation_total']} samples ({per})")
+    print(f"  real-time factor     {s['realtime_factor']:.1f}x (wall), "
+          f"{s['realtime_factor_cpu']:.1f}x (CPU)")
+    print(f"  results              {out}")

@@ -1,0 +1,59 @@
+"""``rcrid cosim``: study -> FMUs -> co-simulation -> run folder with results and summary."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from rcrid.commands import cosim as cmd
+from rcrid.errors import InputError, RunFolderError
+
+
+def _parse(argv):
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers()
+    cmd.register(sub)
+    return p.parse_args(["cosim", *argv])
+
+
+def test_cli_cosim_three_mass_345(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = _parse(["three_mass_345hz", "--out", str(out), "--duration", "0.04"])
+    assert args.func(args) == 0
+    text = capsys.readouterr().out
+    for key in ("RMS tracking error", "peak tracking error", "saturation count",
+                "real-time factor"):
+        assert key in text
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "ok"
+    summ = res["cosim"]
+    assert summ["engine"] == "c-runner" and summ["n_steps"] == 400
+    assert summ["saturation_total"] > 0  # the 345 Hz move saturates briefly
+    z = np.load(out / res["artifacts"]["cosim_npz"])
+    assert z["e"].shape == (400, 1)
+    assert summ["peak_error"]["x1"] == pytest.approx(np.max(np.abs(z["e"])))
+    for k in ("cosim_plot_error", "cosim_plot_voltage", "cosim_plot_saturation",
+              "controller_fmu", "plant_fmu", "cosim_csv"):
+        assert (out / res["artifacts"][k]).is_file()
+    # a run folder is accepted as the target (C_exp when it holds no controller)
+    study, run_dir = cmd._resolve(str(out))
+    assert study.name == "three_mass_345hz" and run_dir == out
+    assert cmd._run_controller(run_dir) == (None, None)
+    # the run folder is not overwritten without --force
+    args = _parse(["three_mass_345hz", "--out", str(out), "--duration", "0.01"])
+    with pytest.raises(RunFolderError):
+        args.func(args)
+
+
+def test_cli_cosim_bad_input(tmp_path):
+    args = _parse(["three_mass_345hz", "--out", str(tmp_path / "r"), "--duration", "-1"])
+    with pytest.raises(InputError):
+        args.func(args)
+    d = tmp_path / "notarun"
+    d.mkdir()
+    args = _parse([str(d), "--out", str(tmp_path / "r2")])
+    with pytest.raises(InputError, match="not a run folder"):
+        args.func(args)
