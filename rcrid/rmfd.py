@@ -4,27 +4,34 @@ The nominal model is ``P(s) = B(s) A(s)^-1`` with ``A`` (nu x nu) and ``B`` (ny 
 polynomial matrices whose structure is fixed by the pseudo-canonical controllability (p.c.c.)
 indices ``mu = (mu_1, ..., mu_nu)``, ``sum(mu) = nx``.
 
-Convention (a deliberate correction of (4.18)-(4.20), see ``docs`` note below)
--------------------------------------------------------------------------------
-``A`` is *column reduced* with column degrees ``mu_j`` and leading column-coefficient
-matrix ``I``::
+Convention (a deliberate correction of (4.18)-(4.20))
+-----------------------------------------------------
+``A`` is in column *Popov* form: column reduced with column degrees ``mu_j``, leading
+column-coefficient matrix ``Gamma`` unit upper triangular (indices sorted non-increasing)::
 
-    [A(s)]_ij = delta_ij p_{mu_j}(s) + sum_{k < mu_j} alpha_{ijk} p_k(s)
+    [A(s)]_ij = delta_ij p_{mu_j}(s) + sum_{k < n_ij} alpha_{ijk} p_k(s)
+    n_jj = mu_j,   n_ij = mu_j + 1 if mu_i > mu_j  else  min(mu_i, mu_j)   (i != j)
     [B(s)]_ij = sum_{k < nu_j} beta_{ijk} p_k(s)
 
-with ``nu_j = mu_j`` (strictly proper) or ``nu_j = mu_j - 1`` (relative degree >= 2,
-Theorem 4 / (4.26)). ``p_k`` is a polynomial basis of exact degree ``k`` (monomials scaled
-in frequency, or an orthonormal basis built by weighted Arnoldi, :class:`PolyBasis`).
+(``alpha_{ij mu_j}`` is the entry ``Gamma_ij``), with ``nu_j = mu_j`` (strictly proper) or
+``nu_j = mu_j - 1`` (relative degree >= 2, Theorem 4 / (4.26)). ``p_k`` is a polynomial basis
+of exact degree ``k`` (scaled monomials or a weighted Arnoldi orthonormal basis,
+:class:`PolyBasis`). This form is strictly proper for *every* theta (column-reducedness) and
+unique: the unimodular freedom ``A -> A U`` that keeps column degrees is removed by the
+degree bounds. For equal indices (all SISO cases, ``{3,3}``, ``{4,4,4}``) it is the
+thesis' parametrization with ``nu_j = mu_j`` numerator coefficients; the number of parameters
+is ``nx (nu + ny) - sum_{mu_i - mu_j >= 2} (mu_i - mu_j - 1)`` (the codimension of the systems
+with Kronecker indices ``mu``), minus ``ny nu`` for relative degree 2 and ``2 nu^2`` for the
+rigid-body constraint.
 
-Why not (4.18) literally: the thesis takes row-structured ``A`` (off-diagonal entries of row
-``i`` of degree ``mu_i - 1``, as Example 1 shows) together with a *free* numerator whose
-column ``j`` has ``max(mu_max - 1, mu_j)`` coefficients. For the specific indices
-``{4, 2}`` this is not strictly proper: ``A = [[s^4, a s^3], [0, s^2]]``,
-``B = [[0, 0], [0, s^2]]`` gives ``B A^-1 -> [[0, 0], [0, 1]]``, and it has 14 instead of
-``ny*nx = 12`` numerator parameters. With the column-reduced convention strict properness
-(and relative degree >= 2) holds for *every* parameter vector, which is what the thesis
-intends ("without nontrivial parameter constraints"). For equal indices (all SISO cases,
-``{3,3}``, ``{4,4,4}``, ...) both conventions coincide.
+Why not (4.18) literally: the thesis takes row-structured ``A`` (Example 1: off-diagonal
+entries of row ``i`` of degree ``mu_i - 1``) with a *free* numerator whose column ``j`` has
+``max(mu_max - 1, mu_j)`` coefficients. For the specific indices ``{4, 2}`` that is not
+strictly proper: ``A = [[s^4, a s^3], [0, s^2]]``, ``B = [[0, 0], [0, s^2]]`` gives
+``B A^-1 -> [[0, 0], [0, 1]]``; it also has 14 instead of 12 numerator parameters
+(non-identifiable). A free column-reduced ``A`` with ``Gamma = I`` is not unique either for
+unequal indices (``A -> A [[1, 0], [c, 1]]``). The admissibility test of C_r (Definition 15)
+is independent of this choice.
 
 Rigid-body constraint (Theorem 5, ``no = nu``): ``alpha_{ijk} = 0`` for ``k = 0, 1`` in a
 basis whose ``p_k`` for ``k >= 2`` are divisible by ``s^2``; then ``A(s) = s^2 Abar(s)`` and
@@ -336,9 +343,22 @@ class RMFDStructure:
     def offsets(self) -> tuple:
         return tuple(int(x) for x in np.concatenate([[0], np.cumsum(self.mu)[:-1]]))
 
+    def ncoef(self, i: int, j: int) -> int:
+        """Number of coefficients (k = 0, 1, ...) of entry (i, j) of ``A`` (Popov form).
+
+        Diagonal: ``mu_j`` (plus the monic ``p_{mu_j}``). Off-diagonal: ``mu_j + 1`` if
+        ``mu_i > mu_j`` (the coefficient of ``p_{mu_j}`` is a free entry of the leading
+        column-coefficient matrix, unit upper triangular), else ``min(mu_i, mu_j)``.
+        """
+        mi, mj = self.mu[i], self.mu[j]
+        if i == j:
+            return mj
+        return mj + 1 if mi > mj else min(mi, mj)
+
     @property
     def n_alpha_col(self) -> tuple:
-        return tuple(self.nu * (m - self.k0) for m in self.mu)
+        return tuple(sum(max(self.ncoef(i, j) - self.k0, 0) for i in range(self.nu))
+                     for j in range(self.nu))
 
     @property
     def n_beta_col(self) -> tuple:
@@ -353,34 +373,43 @@ class RMFDStructure:
         return max(self.mu)
 
     def unpack(self, theta):
-        """theta -> (Aalpha (nu, nx), Bbeta (ny, nx)) coefficient matrices in the basis.
+        """theta -> (Aalpha (nu, nx), Bbeta (ny, nx), Gamma (nu, nu)) in the basis.
 
-        ``Aalpha[i, o_j + k] = alpha_ijk``, ``Bbeta[i, o_j + k] = beta_ijk``.
+        ``A(s) = Gamma diag(p_{mu_j}(s)) + Aalpha Psi(s)``, ``B(s) = Bbeta Psi(s)`` with
+        ``Psi = blockdiag([p_0, ..., p_{mu_j - 1}]^T)``: ``Aalpha[i, o_j + k] = alpha_ijk``
+        (``k < mu_j``), ``Gamma = I`` plus the free ``alpha_ij,mu_j`` (``mu_i > mu_j``),
+        ``Bbeta[i, o_j + k] = beta_ijk``.
         """
         theta = np.asarray(theta, float).ravel()
         if theta.size != self.n_params:
             raise InputError(f"theta has {theta.size} entries, structure needs {self.n_params}")
         Aa = np.zeros((self.nu, self.nx))
         Bb = np.zeros((self.ny, self.nx))
+        Gam = np.eye(self.nu)
         p = 0
         for j, (m, o) in enumerate(zip(self.mu, self.offsets, strict=True)):
-            na = m - self.k0
-            blk = theta[p : p + self.nu * na].reshape(self.nu, na)
-            Aa[:, o + self.k0 : o + m] = blk
-            p += self.nu * na
+            for i in range(self.nu):
+                for k in range(self.k0, self.ncoef(i, j)):
+                    if k < m:
+                        Aa[i, o + k] = theta[p]
+                    else:
+                        Gam[i, j] = theta[p]
+                    p += 1
             nb = self.nnum[j]
-            blk = theta[p : p + self.ny * nb].reshape(self.ny, nb)
-            Bb[:, o : o + nb] = blk
+            Bb[:, o : o + nb] = theta[p : p + self.ny * nb].reshape(self.ny, nb)
             p += self.ny * nb
-        return Aa, Bb
+        return Aa, Bb, Gam
 
-    def pack(self, Aa, Bb) -> np.ndarray:
-        """Inverse of :meth:`unpack` (entries outside the structure must be zero)."""
+    def pack(self, Aa, Bb, Gam=None) -> np.ndarray:
+        """Inverse of :meth:`unpack` (entries outside the structure are ignored)."""
+        Gam = np.eye(self.nu) if Gam is None else np.asarray(Gam)
         out = []
         for j, (m, o) in enumerate(zip(self.mu, self.offsets, strict=True)):
-            out.append(np.asarray(Aa)[:, o + self.k0 : o + m].ravel())
-            out.append(np.asarray(Bb)[:, o : o + self.nnum[j]].ravel())
-        return np.concatenate(out)
+            for i in range(self.nu):
+                for k in range(self.k0, self.ncoef(i, j)):
+                    out.append(Aa[i, o + k] if k < m else Gam[i, j])
+            out.extend(np.asarray(Bb)[:, o : o + self.nnum[j]].ravel())
+        return np.asarray(out, float)
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -409,7 +438,7 @@ def phi_b(struct: RMFDStructure, P) -> tuple[np.ndarray, np.ndarray]:
     for j, m in enumerate(struct.mu):
         b[:, ny + j, j] = P[:, m]
         for i in range(nu):
-            for k in range(struct.k0, m):
+            for k in range(struct.k0, struct.ncoef(i, j)):
                 Phi[:, ny + i, j, p] = P[:, k]
                 p += 1
         for i in range(ny):
@@ -435,13 +464,13 @@ def polynomial_matrices(struct: RMFDStructure, basis: PolyBasis, theta):
     ``A[i, j, m]`` is the coefficient of ``s^m`` (ascending). Diagnostics / low orders only.
     """
     T = basis.monomial_coeffs()
-    Aa, Bb = struct.unpack(theta)
+    Aa, Bb, Gam = struct.unpack(theta)
     d = struct.max_degree
     Ac = np.zeros((struct.nu, struct.nu, d + 1))
     Bc = np.zeros((struct.ny, struct.nu, d + 1))
     for j, (m, o) in enumerate(zip(struct.mu, struct.offsets, strict=True)):
         Ac[:, j, :] += Aa[:, o : o + m] @ T[: d + 1, :m].T
-        Ac[j, j, :] += T[: d + 1, m]
+        Ac[:, j, :] += Gam[:, j : j + 1] * T[: d + 1, m][None, :]
         Bc[:, j, :] += Bb[:, o : o + m] @ T[: d + 1, :m].T
     return Ac, Bc
 
@@ -451,10 +480,13 @@ def to_statespace(struct: RMFDStructure, basis: PolyBasis, theta) -> control.Sta
 
     The state is ``x = Psi(s) z`` with ``z = A^-1 u`` and ``Psi = blockdiag([p_0..p_{mu_j-1}])``;
     the basis recurrence gives ``s x`` in terms of ``x`` and ``p_{mu_j} z_j``, which the
-    denominator equation ``A(s) z = u`` expresses through ``u`` and ``x``. No monomial
+    denominator equation ``A(s) z = Gamma [p_{mu_j} z_j] + Aalpha x = u`` expresses through
+    ``u`` and ``x``. No monomial
     coefficients are formed, so the realization is as well conditioned as the basis.
     """
-    Aa, Bb = struct.unpack(theta)
+    Aa, Bb, Gam = struct.unpack(theta)
+    Gi = np.linalg.inv(Gam)
+    GiA = Gi @ Aa
     H = basis.H
     if basis.degree < struct.max_degree:
         raise InputError("basis degree is lower than the largest index")
@@ -467,8 +499,8 @@ def to_statespace(struct: RMFDStructure, basis: PolyBasis, theta) -> control.Sta
         As[o : o + m, o : o + m] = H[:m, :m].T
         r = o + m - 1
         h = H[m, m - 1]
-        As[r, :] -= h * Aa[j, :]
-        Bs[r, j] = h
+        As[r, :] -= h * GiA[j, :]
+        Bs[r, :] = h * Gi[j, :]
     return control.ss(As, Bs, Bb.copy(), np.zeros((struct.ny, nu)))
 
 
