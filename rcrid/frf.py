@@ -251,8 +251,168 @@ def _points(f_hz, dt) -> np.ndarray:
     return np.exp(1j * w * dt)
 
 
-def ss_freqresp(A, B, C, D, s) -> np.ndarray:
-    """Evaluate ``C (sI - A)^-1 B + D`` at complex points ``s``.
+def _backsub(T, Bt, s, Cl):
+    """Cl (sI - T)^-1 Bt for upper-triangular T at all points s: shape (N, ny, m).
+
+    Loop over the k states (not the frequencies); each step is one matrix-vector product
+    over all N points and m columns (layout (k, N*m), contiguous).
+    """
+    k, m = Bt.shape
+    N = s.size
+    den = s[None, :] - np.diag(T)[:, None]  # (k, N)
+    if np.any(den == 0):
+        raise InputError("an evaluation point coincides with a pole of the system")
+    inv = (1.0 / den)[:, :, None]  # (k, N, 1)
+    X = np.empty((k, N, m), dtype=complex)
+    Xf = X.reshape(k, N * m)
+    for i in range(k - 1, -1, -1):
+        if i + 1 < k:
+            rhs = (T[i, i + 1:] @ Xf[i + 1:]).reshape(N, m) + Bt[i][None, :]
+        else:
+            rhs = np.broadcast_to(Bt[i][None, :], (N, m))
+        X[i] = rhs * inv[i]
+    ny = Cl.shape[0]
+    return (Cl @ Xf).reshape(ny, N, m).transpose(1, 0, 2)
+
+
+def _modal_terms(T2, B2, C2, s, kappa_max=1e8):
+    """Modal form of C2 (sI - T2)^-1 B2 (distinct eigenvalues), or None if near-defective.
+
+    ``H(s) = sum_j r_j(s) Q_j`` with ``r_j = 1/(s - lambda_j)`` and rank-one residues
+    ``Q_j = (C2 v_j)(w_j^T B2)``. Returns ``(F, Q)`` with F (N, n2), Q (n2, ny*nu), so the
+    block is the single product F @ Q. None if the eigenvector matrix is ill conditioned.
+    """
+    n2 = T2.shape[0]
+    lam, V = scipy.linalg.eig(T2)
+    try:
+        cond = np.linalg.cond(V)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.isfinite(cond) or cond > kappa_max:
+        return None
+    R = np.linalg.solve(V, B2)  # (n2, nu)
+    G = C2 @ V  # (ny, n2)
+    den = s[:, None] - lam[None, :]
+    if np.any(den == 0):
+        raise InputError("an evaluation point coincides with a pole of the system")
+    ny, nu = C2.shape[0], B2.shape[1]
+    Q = (G.T[:, :, None] * R[:, None, :]).reshape(n2, ny * nu)
+    return 1.0 / den, Q
+
+
+def _cluster_terms(T11, B1, C1, s, rtol=1e-9):
+    """C1 (sI - T11)^-1 B1 for one cluster of (near-)equal eigenvalues of triangular T11.
+
+    With lambda_c the mean of the diagonal and N the strictly upper part of T11,
+    ``(sI - lambda_c I - N)^-1 = sum_{j<k} N^j / (s - lambda_c)^(j+1)`` exactly (N is
+    nilpotent), so the block is one product (N x J) @ (J x ny*nu). Moving the diagonal to
+    lambda_c is a perturbation of the size of the cluster spread (zero for exactly
+    repeated eigenvalues, e.g. structurally isolated rigid-body modes), so the result is
+    verified against triangular back substitution at the points closest to and farthest
+    from the cluster. Returns ``(F, Q)``, or an explicit (N, ny, nu) array from back
+    substitution if the check fails (relative difference > ``rtol``).
+    """
+    k = T11.shape[0]
+    lam_c = np.mean(np.diag(T11))
+    Nn = np.triu(T11, 1)
+    Ms = []
+    P = B1.astype(complex)
+    for _ in range(k):
+        Ms.append((C1 @ P).reshape(-1))
+        P = Nn @ P
+        if not np.any(P):
+            break
+    Q = np.array(Ms)  # (J, ny*nu)
+    den = s - lam_c
+    if np.any(den == 0):
+        raise InputError("an evaluation point coincides with a pole of the system")
+    z = 1.0 / den
+    F = np.cumprod(np.repeat(z[:, None], Q.shape[0], axis=1), axis=1)
+    order = np.argsort(np.abs(den))
+    idx = np.unique(np.r_[order[:4], order[-2:], order[:: max(1, s.size // 6)]])
+    Hb = _backsub(T11, B1, s[idx], C1)
+    Hc = (F[idx] @ Q).reshape(Hb.shape)
+    scale = np.maximum(np.abs(Hb).max(axis=(1, 2)), np.finfo(float).tiny)
+    err = np.abs(Hc - Hb).max(axis=(1, 2)) / scale
+    if not np.all(err <= rtol):
+        return _backsub(T11, B1, s, C1)
+    return F, Q
+
+
+def _clusters(lam, delta):
+    """Groups (index arrays) of eigenvalues closer than delta (connected components), size > 1."""
+    n = lam.size
+    close = np.abs(lam[:, None] - lam[None, :]) < delta
+    seen = np.zeros(n, bool)
+    groups = []
+    for i in range(n):
+        if seen[i] or close[i].sum() == 1:
+            continue
+        comp = {i}
+        stack = [i]
+        while stack:
+            j = stack.pop()
+            for m in np.flatnonzero(close[j]):
+                if m not in comp:
+                    comp.add(int(m))
+                    stack.append(int(m))
+        idx = np.array(sorted(comp))
+        seen[idx] = True
+        groups.append(idx)
+    return groups
+
+
+def _terms(T, Bt, Ct, s, delta, out_terms, out_explicit):
+    """Split triangular T into clusters + well-separated rest; append evaluation terms."""
+    n = T.shape[0]
+    lam = np.diag(T).copy()
+    groups = _clusters(lam, delta)
+    if not groups:
+        mt = _modal_terms(T, Bt, Ct, s)
+        if mt is None:
+            out_explicit.append(_backsub(T, Bt, s, Ct))
+        else:
+            out_terms.append(mt)
+        return
+    centre = lam[groups[0]]
+
+    def in_first(x):
+        return bool(np.min(np.abs(centre - x)) < delta)
+
+    T, U, k = scipy.linalg.schur(T, output="complex", sort=in_first)
+    Bt = U.conj().T @ Bt
+    Ct = Ct @ U
+    if k == 0 or k != len(groups[0]):  # ordering did not isolate the cluster: be safe
+        out_explicit.append(_backsub(T, Bt, s, Ct))
+        return
+    if k == n:
+        res = _cluster_terms(T, Bt, Ct, s)
+        (out_explicit if isinstance(res, np.ndarray) else out_terms).append(res)
+        return
+    T11, T12, T22 = T[:k, :k], T[:k, k:], T[k:, k:]
+    X = scipy.linalg.solve_sylvester(T11, -T22, -T12)
+    if not np.all(np.isfinite(X)) or np.linalg.norm(X, 1) > 1e8 * max(1.0, np.linalg.norm(T12, 1)):
+        out_explicit.append(_backsub(T, Bt, s, Ct))
+        return
+    B1 = Bt[:k] - X @ Bt[k:]
+    C2 = Ct[:, :k] @ X + Ct[:, k:]
+    res = _cluster_terms(T11, B1, Ct[:, :k], s)
+    (out_explicit if isinstance(res, np.ndarray) else out_terms).append(res)
+    _terms(T22, Bt[k:], C2, s, delta, out_terms, out_explicit)
+
+
+def ss_freqresp(A, B, C, D, s, method: str = "auto") -> np.ndarray:
+    """Evaluate ``C (sI - A)^-1 B + D`` at complex points ``s`` (vectorized).
+
+    Algorithm (``method="auto"``): balance A (diagonal similarity), reduce it to complex
+    Schur form, split off each cluster of (near-)multiple eigenvalues (e.g. the defective
+    double eigenvalue 0 of a rigid-body mode) by reordering and a Sylvester equation,
+    evaluate each cluster exactly through its nilpotent part (checked against triangular
+    back substitution) and the well-separated rest in modal form (accepted only if its
+    eigenvector matrix is well conditioned). All blocks then reduce to one matrix product
+    (N x M) @ (M x ny*nu). If a check fails, that block is evaluated by back substitution
+    on its Schur form (``method="schur"`` does this for the whole system: always accurate,
+    slower, a loop over the states).
 
     Parameters
     ----------
@@ -260,43 +420,43 @@ def ss_freqresp(A, B, C, D, s) -> np.ndarray:
         State-space matrices, shapes (n, n), (n, nu), (ny, n), (ny, nu).
     s : ndarray, complex, shape (N,)
         Evaluation points (``jw`` or ``exp(jw dt)``).
+    method : {"auto", "schur"}
 
     Returns
     -------
     H : ndarray, complex, shape (N, ny, nu)
     """
     s = np.asarray(s, dtype=complex).ravel()
+    A = np.asarray(A, float)
+    D = np.asarray(D, float)
     n = A.shape[0]
     ny, nu = D.shape
-    out = np.broadcast_to(D.astype(complex), (s.size, ny, nu)).copy()
-    if n == 0:
-        return out
-    # balance (diagonal similarity, exact in floating point) to improve the Schur accuracy
+    if method not in ("auto", "schur"):
+        raise InputError(f"method must be 'auto' or 'schur', got {method!r}")
+    if n == 0 or ny == 0 or nu == 0:
+        return np.broadcast_to(D.astype(complex), (s.size, ny, nu)).copy()
     Ab, Tb = scipy.linalg.matrix_balance(A, permute=True)
     Bb = np.linalg.solve(Tb, B)
     Cb = C @ Tb
     T, U = scipy.linalg.schur(Ab.astype(complex), output="complex")
-    UhB = U.conj().T @ Bb  # (n, nu)
-    CU = Cb @ U  # (ny, n)
-    # choose the cheaper side: solve for X = (sI-T)^-1 U^H B (nu columns), or for the
-    # row vectors Y = C U (sI-T)^-1 (ny rows) by forward substitution on T^T.
-    diag = np.diag(T)
-    den = s[:, None] - diag[None, :]  # (N, n)
-    if np.any(den == 0):
-        k = np.argwhere(den == 0)[0]
-        raise InputError(f"evaluation point {s[k[0]]} coincides with a pole of the system")
-    if nu <= ny:
-        X = np.empty((s.size, n, nu), dtype=complex)
-        for i in range(n - 1, -1, -1):
-            rhs = UhB[i][None, :] + np.einsum("j,kjm->km", T[i, i + 1:], X[:, i + 1:, :])
-            X[:, i, :] = rhs / den[:, i, None]
-        out += np.einsum("ij,kjm->kim", CU, X)
+    Bt = U.conj().T @ Bb
+    Ct = Cb @ U
+    if method == "schur":
+        out = _backsub(T, Bt, s, Ct)
     else:
-        Y = np.empty((s.size, ny, n), dtype=complex)
-        for i in range(n):
-            rhs = CU[:, i][None, :] + np.einsum("kpj,j->kp", Y[:, :, :i], T[:i, i])
-            Y[:, :, i] = rhs / den[:, i, None]
-        out += np.einsum("kpj,jm->kpm", Y, UhB)
+        terms, explicit = [], []
+        delta = 1e-3 * max(1.0, np.linalg.norm(Ab, 1))
+        _terms(T, Bt, Ct, s, delta, terms, explicit)
+        if terms:
+            F = np.hstack([t[0] for t in terms]) if len(terms) > 1 else terms[0][0]
+            Q = np.vstack([t[1] for t in terms]) if len(terms) > 1 else terms[0][1]
+            out = (F @ Q).reshape(s.size, ny, nu)
+        else:
+            out = np.zeros((s.size, ny, nu), complex)
+        for e in explicit:
+            out += e
+    if np.any(D):
+        out += D
     return out
 
 

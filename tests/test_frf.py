@@ -123,3 +123,33 @@ def test_frf_rejects_bad_noise_var_and_units():
 def test_freqresp_rejects_non_lti():
     with pytest.raises(InputError, match="StateSpace or TransferFunction"):
         freqresp(np.eye(2), [1.0])
+
+
+def _rel_err(H, ref):
+    return np.max(np.abs(H - ref) / np.maximum(np.abs(ref), 1e-300 + 1e-14 * np.abs(ref).max()))
+
+
+@pytest.mark.parametrize("name", ["reticle", "three_mass", "triple_integrator", "repeated"])
+def test_freqresp_structured_systems(name):
+    from rcrid.frf import ss_freqresp
+    from rcrid.plants import reticle_stage
+
+    if name == "reticle":
+        sys = reticle_stage().P
+    elif name == "three_mass":
+        sys = three_mass()
+    elif name == "triple_integrator":  # Jordan block of size 3 plus a lightly damped mode
+        wn = 2 * np.pi * 50
+        A = np.zeros((5, 5))
+        A[0, 1] = A[1, 2] = 1.0
+        A[3:, 3:] = [[0, 1], [-wn**2, -0.002 * wn]]
+        sys = control.ss(A, [[0], [0], [1], [0], [1]], [[1, 0, 0, 1, 0]], [[0]])
+    else:  # six identical diagonal blocks: repeated, non-defective eigenvalues
+        blk = control.ss([[-3.0, 1.0], [0.0, -50.0]], [[0.0], [1.0]], [[1.0, 0.0]], [[0.0]])
+        sys = control.append(*([blk] * 6))
+    f = np.logspace(-2, 3, 300)
+    ref = _direct(sys, f)
+    H = freqresp(sys, f)
+    assert _rel_err(H, ref) < 1e-8
+    Hs = ss_freqresp(sys.A, sys.B, sys.C, sys.D, 2j * np.pi * f, method="schur")
+    assert _rel_err(Hs, ref) < 1e-8
