@@ -85,6 +85,35 @@ def _logmag(params, wn, order):
     return out
 
 
+def _logmag_jac(params, wn, order):
+    """Jacobian of :func:`_logmag` with respect to the (log) parameters, shape (N, n_par)."""
+    params = np.clip(params, -30.0, 30.0)
+    J = np.zeros((wn.size, params.size))
+    J[:, 0] = 1.0
+    w2 = wn * wn
+    k = 1
+
+    def g_der(w0, ze):
+        q = (w0 * w0 - w2) ** 2 + 4 * ze * ze * w0 * w0 * w2
+        du = (2 * w0 * w0 * (w0 * w0 - w2) + 4 * ze * ze * w0 * w0 * w2) / q
+        dv = 4 * ze * ze * w0 * w0 * w2 / q
+        return du, dv
+
+    for s in _sections(order):
+        if s == 1:
+            z, p = np.exp(params[k]), np.exp(params[k + 1])
+            J[:, k] = z * z / (w2 + z * z)
+            J[:, k + 1] = -p * p / (w2 + p * p)
+            k += 2
+        else:
+            wz, zz, wp, zp = np.exp(params[k:k + 4])
+            J[:, k], J[:, k + 1] = g_der(wz, zz)
+            du, dv = g_der(wp, zp)
+            J[:, k + 2], J[:, k + 3] = -du, -dv
+            k += 4
+    return J
+
+
 def _to_tf(params, order, wref):
     num = np.array([1.0])
     den = np.array([1.0])
@@ -161,6 +190,8 @@ def fit_dscale(
     prev = base
     lwn = np.log(wn)
     for order in range(1, order_max + 1):
+        if fits[-1][2] <= fit_tol:
+            break  # the lowest order meeting the tolerance is chosen anyway
         resid = (_logmag(prev, wn, order - 1) - y) * sw
         kmax = int(np.argmax(np.abs(resid)))
         x0s = []
@@ -178,8 +209,9 @@ def fit_dscale(
         for x0 in x0s:
             try:
                 sol = scipy.optimize.least_squares(
-                    lambda p, o=order: (_logmag(p, wn, o) - y) * sw, x0, method="lm",
-                    xtol=1e-10, ftol=1e-10, max_nfev=400 * x0.size,
+                    lambda p, o=order: (_logmag(p, wn, o) - y) * sw, x0,
+                    jac=lambda p, o=order: _logmag_jac(p, wn, o) * sw[:, None], method="lm",
+                    xtol=1e-10, ftol=1e-10, max_nfev=100 * x0.size,
                 )
             except (ValueError, FloatingPointError):
                 continue
@@ -409,7 +441,7 @@ def dk_iteration(
         its = progress(its, desc="DK-iteration", unit="it")
     for it in its:
         t1 = time.perf_counter()
-        sig, dd = scaled_norm_min_d(cur_M, gp.nq, gp.np_, beta)
+        sig, dd = scaled_norm_min_d(cur_M, gp.nq, gp.np_, beta, n_golden=40)
         fit = fit_dscale(w, dd, order_max=d_order, weights=(sig / sig.max()) ** 2 + 0.02)
         Gsc = scale_plant(gp, fit.D, beta)
         from rcrid.closedloop import hinf_norm

@@ -370,21 +370,22 @@ def rcr_factors(Ps, Cs):
     return ND, NDc
 
 
-def from_modelset(ms) -> GenPlant:
-    """Generalized plant of an identified :class:`rcrid.modelset.ModelSet`.
+def from_modelset(ms, gamma: float | None = None) -> GenPlant:
+    """Generalized plant (6.12) of a model set.
 
-    Uses the shaped factors of the model set (see :mod:`rcrid.modelset`); the adapter lives
-    here so that synthesis depends on the model set only through this function.
+    Accepts an identified :class:`rcrid.modelset.ModelSet` (shaped factors ``Ns``, ``Ds``,
+    ``Ncs``, ``Dcs`` and ``gamma``) or an :class:`ExactModelSet`; synthesis depends on the model
+    set only through this adapter. ``gamma`` overrides the model set's uncertainty size.
     """
-    for attr in ("Ns", "Ds", "Ncs", "Dcs"):
-        if hasattr(ms, attr):
-            continue
-        break
-    else:
-        return generalized_plant(ms.Ns, ms.Ds, ms.Ncs, ms.Dcs, ms.gamma)
-    raise InputError(
-        "model set object does not expose shaped factors (Ns, Ds, Ncs, Dcs) and gamma"
-    )
+    if isinstance(ms, ExactModelSet):
+        return ms.genplant(ms.gamma if gamma is None else gamma)
+    missing = [a for a in ("Ns", "Ds", "Ncs", "Dcs", "gamma") if not hasattr(ms, a)]
+    if missing:
+        raise InputError(
+            f"model set object lacks {missing}: expected shaped factors Ns, Ds, Ncs, Dcs and gamma"
+        )
+    g = ms.gamma if gamma is None else gamma
+    return generalized_plant(ms.Ns, ms.Ds, ms.Ncs, ms.Dcs, float(g))
 
 
 # --------------------------------------------------------------------------------------------

@@ -26,7 +26,7 @@ from rcrid.errors import SynthesisError
 from rcrid.frf import ss_freqresp
 from rcrid.genplant import lft_lower_ss, ss_data
 
-__all__ = ["HinfResult", "hinfsyn", "check_hinf_assumptions", "gamma_lower_bound"]
+__all__ = ["HinfResult", "hinfsyn", "hinf_at_gamma", "check_hinf_assumptions", "gamma_lower_bound"]
 
 _INFO = {
     1: "[A - jwI, B2; C1, D12] loses full column rank on the imaginary axis "
@@ -222,7 +222,7 @@ def hinfsyn(
     ncon: int,
     gamma_upper: float | None = None,
     backoff: float = 1.02,
-    gtol: float = 1e-3,
+    gtol: float = 5e-3,
     max_pole: float | None = None,
     rcond_min: float = 1e-12,
     w: np.ndarray | None = None,
@@ -348,3 +348,24 @@ def hinfsyn(
     raise SynthesisError(
         "H-infinity design rejected for every back-off tried: " + " | ".join(log[-3:])
     )
+
+
+def hinf_at_gamma(P, nmeas: int, ncon: int, gamma: float) -> tuple[control.StateSpace, np.ndarray]:
+    """Central H-infinity controller for a fixed ``gamma`` (SB10AD job 4).
+
+    Returns ``(K, rcond)``; raises :class:`SynthesisError` with SLICOT's diagnosis (e.g. a
+    failed X/Y-Riccati solve or a too small gamma) or if the closed loop is not stable.
+    """
+    if not (np.isfinite(gamma) and gamma > 0):
+        raise SynthesisError(f"gamma must be positive and finite, got {gamma}")
+    res, info, msg = _sb10(P, nmeas, ncon, gamma)
+    if res is None:
+        raise SynthesisError(
+            f"H-infinity design at gamma={gamma:.6g} failed: SLICOT SB10AD info={info}: "
+            f"{_INFO.get(info, msg)}"
+        )
+    Ak, Bk, Ck, Dk, Ac, rcond = res
+    if Ac.size and np.max(np.linalg.eigvals(Ac).real) >= 0:
+        raise SynthesisError(f"H-infinity design at gamma={gamma:.6g}: closed loop not stable "
+                             "(gamma below the optimum?)")
+    return control.ss(Ak, Bk, Ck, Dk), np.asarray(rcond, float)
