@@ -25,13 +25,15 @@ def _run(*args, cwd=None):
 def test_help_and_version_subprocess(tmp_path):
     out = _run("--help", cwd=tmp_path)
     assert out.returncode == 0
-    for name in cli.COMMAND_MODULES:
+    sub = next(a for a in cli.build_parser()._actions if a.dest == "command")
+    assert len(sub.choices) >= len(cli.COMMAND_MODULES)
+    for name in sub.choices:
         assert name in out.stdout
     out = _run("--version", cwd=tmp_path)
     assert out.returncode == 0 and out.stdout.strip() == f"rcrid {rcrid.__version__}"
 
 
-def test_user_error_is_one_line_without_traceback(tmp_path):
+def test_user_error_is_one_line_without_traceback(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('[plant]\nkind = "three_mass"\n[design]\nfbw_hz = -1\n')
     out = _run("study", str(bad))
@@ -41,8 +43,9 @@ def test_user_error_is_one_line_without_traceback(tmp_path):
     assert lines[0].startswith("rcrid: error: ") and "design.fbw_hz" in lines[0]
     # --debug shows the traceback, before or after the subcommand
     for argv in (["--debug", "study", str(bad)], ["study", str(bad), "--debug"]):
-        out = _run(*argv)
-        assert out.returncode == 2 and "Traceback" in out.stderr and "StudyError" in out.stderr
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert "Traceback" in err and "StudyError" in err
 
 
 def test_no_command_and_bad_usage_exit_2(capsys):

@@ -17,7 +17,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from tqdm.contrib.logging import logging_redirect_tqdm
 
+from rcrid.progress import progress
 from rcrid.runfolder import RunFolder
 from rcrid.study import Study, load_study
 
@@ -310,10 +312,13 @@ def run(args: argparse.Namespace) -> int:
     stages = stages_for(study)
     rows: list[tuple[str, str, str]] = []   # (stage, status, detail)
     failed = None
-    with RunFolder(args.out, force=args.force, command="demo", study=study) as folder:
+    with (
+        RunFolder(args.out, force=args.force, command="demo", study=study) as folder,
+        logging_redirect_tqdm(),
+    ):
         ctx = Context(study=study, run=folder)
         done: set[str] = set()
-        for stage in stages:
+        for stage in progress(stages, desc="demo", unit="stage"):
             missing = missing_requirements(stage.requires)
             if missing:
                 rows.append((stage.name, "not yet available", "missing " + ", ".join(missing)))
