@@ -569,6 +569,11 @@ def save_frf(frf: FRF, path) -> Path:
             **extra,
         )
     elif suffix == ".csv":
+        for key in ("input_units", "output_units", "input_names", "output_names"):
+            bad = [v for v in getattr(frf, key) if "," in v or "\n" in v]
+            if bad:
+                raise FRFError(f"{key} entry {bad[0]!r} contains a comma or newline; "
+                               "not representable in the CSV metadata")
         ny, nu = frf.ny, frf.nu
         header = ["f_hz"]
         for i in range(ny):
