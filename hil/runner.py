@@ -157,8 +157,9 @@ def _result(mode, transport, cfg, target, node, reference, timing, faults, dbc_t
     ref = np.atleast_2d(np.asarray(reference, float))
     r = ref[np.minimum(np.arange(n), ref.shape[0] - 1)]
     nt = np.asarray(node.log_tick, dtype=np.int64) if node is not None else np.zeros(0, int)
-    nv = (np.asarray(node.log_v, float).reshape(len(node.log_v), -1) if node is not None
-          else np.zeros((0, target.codec.n_act)))
+    nu = target.codec.n_act
+    nv = (np.asarray(node.log_v, float).reshape(len(node.log_v), nu) if node is not None
+          else np.zeros((0, nu)))
     return HILResult(
         mode=mode, transport=transport, Ts=cfg.Ts, t=np.arange(n) * cfg.Ts, y=target.log_y,
         s=target.log_s, v=target.log_v, state=target.log_state, new=target.log_new, r=r,
@@ -254,6 +255,9 @@ def pace_and_run(target, reader: StampedReader, cfg: HILConfig, n_ticks: int,
         if end > deadline + T:
             overruns += 1
     wall = perf() - t0
+    # frames still on their way (the reply to the last set, heartbeats): logged, not decided
+    while (item := get(0.05)) is not None:
+        on_msg(item[1], n_ticks * Ts, item[0])
     lat = latency_stats(target.latencies)
     n_exp = max(n_ticks - 1, 1)
     return {

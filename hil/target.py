@@ -274,6 +274,7 @@ class TargetEmulator:
         self.hb_ctrl_bad = 0
         self.hb_ctrl_last: tuple[int, int] | None = None
         self.unknown_frames = 0
+        self.send_errors = 0
         self._hb_alive = 0
         self._st_alive = 0
         self._hb_alive_check = AliveChecker()
@@ -328,7 +329,10 @@ class TargetEmulator:
             buf = enc(alive, sl[b:b + m], self._sen_clamps, b)
             msg = can.Message(arbitration_id=fid, data=buf, is_extended_id=False, is_fd=fd,
                               timestamp=now, check=False)
-            send(msg)
+            try:
+                send(msg)
+            except can.CanOperationError:
+                self.send_errors += 1  # link down: the frame is lost, the target keeps ticking
             if rec is not None:
                 rec.append(msg)
         if k < self.n_ticks:
@@ -370,7 +374,10 @@ class TargetEmulator:
         for fid, data in ((HB_TGT_ID, hb), (STATUS_ID, st)):
             msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False,
                               timestamp=now, check=False)
-            self.bus.send(msg)
+            try:
+                self.bus.send(msg)
+            except can.CanOperationError:
+                self.send_errors += 1
             if self.record:
                 self.traffic.append(msg)
 
@@ -379,7 +386,8 @@ class TargetEmulator:
         c = self.inp.counters()
         c.update(ticks=self.ticks, state={0: "init", 1: "run", 2: "safe"}[self.inp.state],
                  sensor_clamps=sum(self._sen_clamps), hb_ctrl_seen=self.hb_ctrl_seen,
-                 hb_ctrl_bad=self.hb_ctrl_bad, unknown_frames=self.unknown_frames)
+                 hb_ctrl_bad=self.hb_ctrl_bad, unknown_frames=self.unknown_frames,
+                 send_errors=self.send_errors)
         return c
 
 

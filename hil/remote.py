@@ -1,0 +1,166 @@
+"""HIL rehearsal with the controller node in a separate OS process (socket transport).
+
+The target emulator runs in this process on the server side of a
+:class:`hil.socketbus.SocketBus` (127.0.0.1, ephemeral port); the controller node
+runs in ``python -m hil.ctrlproc`` on the client side. The target's bus has one
+:class:`can.Notifier` feeding a time-stamping reader.
+
+Modes:
+
+``lockstep``
+    After sending sensor set ``k`` the target blocks on the reader until the
+    complete reply ``k`` has arrived, the peer has gone, or ``reply_timeout_s``
+    passed (counted in ``reply_timeouts``). Without faults this reproduces the
+    in-process lock-step run exactly.
+``wallclock``
+    The same paced loop as :func:`hil.runner.run_wallclock`.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+from hil.ctrlproc import save_controller
+from hil.runner import HILConfig, StampedReader, _result, make_codec, pace_and_run
+from hil.socketbus import LOOPBACK, SocketBus
+from hil.target import TargetEmulator
+from rcrid.errors import HILError
+
+__all__ = ["run_socket"]
+
+
+class _RemoteNode:
+    """Stand-in with the node's result interface, filled from the child's files."""
+
+    def __init__(self, tick, v, counters):
+        self.log_tick, self.log_v, self._c = list(tick), [list(r) for r in v], counters
+
+    def counters(self):
+        return self._c
+
+
+def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: str = "lockstep",
+               d_in=None, w=None, die_after: int | None = None, stall_at: int | None = None,
+               stall_s: float = 0.0, connect_timeout: float = 120.0) -> object:
+    """Run the rehearsal with the controller node in its own process.
+
+    Parameters
+    ----------
+    controller : python-control StateSpace (discrete), or dict
+        The controller the child process steps: a discrete StateSpace, or a dict
+        with keys of :func:`hil.ctrlproc.save_controller` (``sys_d``, ``Ty``, ``Tu``,
+        ``c_library``).
+    mode : {"lockstep", "wallclock"}
+    die_after : int, optional
+        The controller process exits abruptly after this many sensor sets.
+    stall_at, stall_s : optional
+        The controller sleeps ``stall_s`` seconds in its ``stall_at``-th step.
+
+    Returns
+    -------
+    hil.runner.HILResult
+    """
+    if mode not in ("lockstep", "wallclock"):
+        raise HILError(f"mode must be 'lockstep' or 'wallclock', got {mode!r}")
+    dbc_text, codec = make_codec(signals)
+    tmp = tempfile.TemporaryDirectory(prefix="rcrid-hil-")
+    d = Path(tmp.name)
+    (d / "hil.dbc").write_text(dbc_text, encoding="utf-8")
+    spec = controller if isinstance(controller, dict) else {"sys_d": controller}
+    save_controller(d / "ctrl.npz", spec.get("sys_d"), Ty=spec.get("Ty"), Tu=spec.get("Tu"),
+                    c_library=spec.get("c_library"))
+    np.save(d / "ref.npy", np.atleast_2d(np.asarray(reference, float)))
+    realtime = mode == "wallclock"
+    wd_s = (cfg.wd_timeout / cfg.rate_hz) if realtime else max(cfg.reply_timeout_s, 0.5)
+    server = SocketBus(f"{LOOPBACK}:0", role="server")
+    cmd = [sys.executable, "-m", "hil.ctrlproc", "--port", str(server.port),
+           "--dbc", str(d / "hil.dbc"), "--controller", str(d / "ctrl.npz"),
+           "--reference", str(d / "ref.npy"), "--Ts", repr(cfg.Ts),
+           "--wd-timeout-s", repr(wd_s), "--wd-recover", str(cfg.wd_recover),
+           "--hb-period", str(cfg.hb_period), "--out", str(d / "node")]
+    if die_after is not None:
+        cmd += ["--die-after", str(int(die_after))]
+    if stall_at is not None:
+        cmd += ["--stall-at", str(int(stall_at)), "--stall-s", repr(float(stall_s))]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    notifier = None
+    try:
+        server.accept(timeout=connect_timeout)
+        plant.reset()
+        target = TargetEmulator(plant, codec, server, cfg.n_ticks, u_min=cfg.u_min,
+                                u_max=cfg.u_max, quant=cfg.quant, d_in=d_in, w=w,
+                                wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
+                                hb_period=cfg.hb_period, record=cfg.record, realtime=realtime)
+        reader = StampedReader()
+        notifier = can.Notifier(server, [reader], timeout=0.05)
+        if realtime:
+            timing = pace_and_run(target, reader, cfg, cfg.n_ticks)
+        else:
+            timing = _lockstep_remote(target, reader, server, cfg)
+        timing["peer_closed"] = bool(server.peer_closed)
+        timing["send_errors"] = target.send_errors
+    finally:
+        if notifier is not None:
+            notifier.stop()
+        server.shutdown()
+        try:
+            out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+    timing["controller_exit_code"] = proc.returncode
+    node = _load_node(d, proc.returncode, err)
+    tmp.cleanup()
+    res = _result(mode, "socket", cfg, target, node, reference, timing, {}, dbc_text)
+    return res
+
+
+def _lockstep_remote(target, reader, server, cfg):
+    Ts = cfg.Ts
+    perf = time.perf_counter
+    timeouts = 0
+    on_msg, has, get = target.on_message, target.inp.has, reader.get
+    t0 = perf()
+    for k in range(cfg.n_ticks):
+        target.tick(k, k * Ts)
+        c = k & 0xFF
+        half = (k + 0.5) * Ts
+        deadline = perf() + cfg.reply_timeout_s
+        while not has(c):
+            if server.peer_closed:
+                item = get(0.0)
+                if item is None:
+                    break
+            else:
+                rem = deadline - perf()
+                if rem <= 0:
+                    timeouts += 1
+                    break
+                item = get(rem)
+                if item is None:
+                    continue
+            on_msg(item[1], half, item[0])
+    # frames still buffered (e.g. the last heartbeat)
+    while (item := get(0.05)) is not None:
+        on_msg(item[1], cfg.n_ticks * Ts, item[0])
+    wall = perf() - t0
+    return {"wall_s": wall, "ticks_per_s": cfg.n_ticks / wall, "reply_timeouts": timeouts}
+
+
+def _load_node(d: Path, rc, err: bytes):
+    js, npz = d / "node.json", d / "node.npz"
+    if js.exists() and npz.exists():
+        z = np.load(npz)
+        counters = json.loads(js.read_text(encoding="utf-8"))
+        counters["exit_code"] = rc
+        return _RemoteNode(z["node_tick"], z["node_v"], counters)
+    tail = err.decode(errors="replace").strip().splitlines()[-3:] if err else []
+    return _RemoteNode([], [], {"exit_code": rc, "died": True, "stderr_tail": tail})

@@ -1,0 +1,104 @@
+"""Socket transport: controller node in its own OS process on 127.0.0.1; socketcan check."""
+
+from __future__ import annotations
+
+import os
+
+import can
+import control
+import numpy as np
+import pytest
+
+from hil.controller import StateSpaceController
+from hil.dbc import HILSignals
+from hil.plant import ZOHPlant
+from hil.remote import run_socket
+from hil.runner import HILConfig, run_lockstep
+from hil.socketbus import SocketBus
+from hil.target import RUN, SAFE
+from rcrid.controllers import experimental_controller
+from rcrid.errors import HILError
+from rcrid.plants import three_mass
+
+TS = 1e-4
+WD = 10
+
+
+@pytest.fixture(scope="module")
+def sys():
+    P = three_mass() * 10.0
+    Cd = control.sample_system(experimental_controller(20.0, P), TS, method="tustin")
+    n = 800
+    r = np.zeros((n, 1))
+    r[100:, 0] = 1e-4
+    return P, Cd, r, n
+
+
+def test_socketbus_roundtrip_and_loopback_only():
+    with pytest.raises(HILError, match="loopback"):
+        SocketBus("0.0.0.0:0", role="server")
+    with pytest.raises(HILError, match="loopback"):
+        SocketBus("239.0.0.1:5000", role="client")
+    srv = SocketBus("127.0.0.1:0", role="server")
+    cli = SocketBus(f"127.0.0.1:{srv.port}", role="client")
+    srv.accept(timeout=5)
+    msgs = [can.Message(arbitration_id=0x110 + i, data=bytes(range(i, i + 8)), is_extended_id=False,
+                        timestamp=1.5 + i) for i in range(5)]
+    msgs.append(can.Message(arbitration_id=0x150, data=bytes(range(64)), is_fd=True,
+                            bitrate_switch=True, is_extended_id=False))
+    for m in msgs:
+        cli.send(m)
+    got = [srv.recv(2.0) for _ in msgs]
+    for a, b in zip(msgs, got, strict=True):
+        assert b.arbitration_id == a.arbitration_id and bytes(b.data) == bytes(a.data)
+        assert b.is_fd == a.is_fd and b.bitrate_switch == a.bitrate_switch
+        assert b.timestamp == a.timestamp
+    cli.shutdown()
+    with pytest.raises(can.CanOperationError, match="peer closed"):
+        srv.recv(2.0)
+    assert srv.peer_closed and srv.recv(0.01) is None
+    with pytest.raises(can.CanOperationError):
+        srv.send(msgs[0])
+    srv.shutdown()
+
+
+def test_socket_lockstep_equals_virtual_lockstep(sys):
+    P, Cd, r, n = sys
+    cfg = HILConfig(Ts=TS, n_ticks=n, quant=1e-9)
+    a = run_socket(ZOHPlant(P, TS), Cd, HILSignals.default(1, 1), r, cfg, mode="lockstep")
+    b = run_lockstep(ZOHPlant(P, TS), StateSpaceController(Cd, TS), HILSignals.default(1, 1),
+                     r, cfg)
+    assert a.timing["controller_exit_code"] == 0 and a.timing["reply_timeouts"] == 0
+    np.testing.assert_array_equal(a.y, b.y)
+    np.testing.assert_array_equal(a.v, b.v)
+    np.testing.assert_array_equal(a.node_tick, b.node_tick)
+    np.testing.assert_array_equal(a.node_v, b.node_v)
+    assert a.target["missed"] == 0 and a.node["sets"] == n
+
+
+def test_controller_process_dies(sys):
+    P, Cd, r, n = sys
+    cfg = HILConfig(Ts=TS, n_ticks=n, quant=1e-9, wd_timeout=WD, wd_recover=5,
+                    reply_timeout_s=2.0)
+    die = 300
+    res = run_socket(ZOHPlant(P, TS), Cd, HILSignals.default(1, 1), r, cfg, mode="lockstep",
+                     die_after=die)
+    tm, tg = res.timing, res.target
+    assert tm["controller_exit_code"] == 17 and tm["peer_closed"]
+    assert res.node.get("died")
+    # replies 0..die-1 were applied at ticks 1..die; then nothing
+    assert tg["applied"] == die
+    assert tg["missed"] == n - 1 - die
+    assert tg["wd_trips"] == 1 and tg["state"] == "safe"
+    trip = die + WD
+    assert np.all(res.state[:trip] == RUN) and np.all(res.state[trip:] == SAFE)
+    assert np.all(res.v[trip:] == 0.0)
+    assert tg["safe_ticks"] == n - trip
+    assert tg["send_errors"] > 0  # the target kept ticking with the link down
+
+
+def test_socketcan_vcan():
+    if not os.path.exists("/sys/class/net/vcan0"):
+        pytest.skip("no vcan0 interface on this machine (needs the vcan kernel module)")
+    bus = can.Bus(interface="socketcan", channel="vcan0")  # pragma: no cover - needs vcan
+    bus.shutdown()
