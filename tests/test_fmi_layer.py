@@ -159,3 +159,134 @@ def test_fixed_layer_is_one_copy(plant_fmus):
                 assert z.read(f"sources/{f}").decode() == (tdir / f).read_text(), (name, f)
             assert f"binaries/{'linux64' if version == 2 else 'x86_64-linux'}/{name}.so" in names
             assert ("sources/buildDescription.xml" in names) == (version == 3)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_sources_in_the_archive_rebuild_the_binary(plant_fmus, tmp_path, version):
+    """sources/ is complete: compiling only it (with the FMI headers of fmpy and the
+    flags of codegen.fmu) gives a binary that behaves identically."""
+    from codegen.fmu import compile_shared
+
+    path = plant_fmus[("three_mass", version)]
+    with zipfile.ZipFile(path) as z:
+        files = {n[len("sources/"):]: z.read(n).decode() for n in z.namelist()
+                 if n.startswith("sources/") and not n.endswith(".xml")}
+        entries = {n: z.read(n) for n in z.namelist()}
+    if version == 3:
+        import xml.etree.ElementTree as ET
+
+        bd = ET.fromstring(entries["sources/buildDescription.xml"])
+        listed = {f.get("name") for f in bd.iter("SourceFile")}
+        assert listed == {n for n in files if n.endswith(".c")}
+    so = tmp_path / "three_mass.so"
+    compile_shared(files, so)
+    plat = "linux64" if version == 2 else "x86_64-linux"
+    entries[f"binaries/{plat}/three_mass.so"] = so.read_bytes()
+    rebuilt = tmp_path / "rebuilt.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as z:
+        for n, data in entries.items():
+            z.writestr(n, data)
+    outs = []
+    for p in (path, rebuilt):
+        s = Slave(p).init()
+        try:
+            ys = []
+            for k in range(50):
+                s.set(["u1"], [np.sin(k / 7.0)])
+                s.step(k * H, H)
+                ys.append(s.get(["y1"])[0])
+            outs.append(ys)
+        finally:
+            s.close()
+    assert outs[0] == outs[1] and max(map(abs, outs[0])) > 0
+
+
+# --- model-based property test of the state machine -------------------------------------
+
+OPS = ["setup", "enter_init", "exit_init", "step", "bad_step", "set_input", "set_param",
+       "get_output", "terminate", "reset", "state_roundtrip"]
+
+# (op -> states in which the standard allows it); I=Instantiated, N=Initialization, S=Step,
+# T=Terminated. "bad_step" (non-multiple step) is rejected in every state.
+ALLOWED = {
+    "setup": {"I"}, "enter_init": {"I"}, "exit_init": {"N"}, "step": {"S"}, "bad_step": set(),
+    "set_input": {"I", "N", "S"}, "set_param": {"I", "N"}, "get_output": {"N", "S", "T"},
+    "terminate": {"S"}, "reset": {"I", "N", "S", "T"}, "state_roundtrip": {"I", "N", "S", "T"},
+}
+NEXT = {"enter_init": "N", "exit_init": "S", "terminate": "T", "reset": "I"}
+
+
+@pytest.fixture(scope="module")
+def slaves(plant_fmus):
+    ss = {v: Slave(plant_fmus[("three_mass", v)]) for v in (2, 3)}
+    yield ss
+    for s in ss.values():
+        s.close()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_state_machine_matches_the_standard_for_random_call_sequences(slaves, version):
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    s = slaves[version]
+    f = s.fmu
+
+    def call(op, state, nsteps):
+        t = nsteps * H
+        if op == "setup":
+            if version == 3:  # FMI 3 has no setupExperiment: start time comes with enter
+                return None
+            f.setupExperiment(startTime=0.0)
+        elif op == "enter_init":
+            f.enterInitializationMode() if version == 2 else f.enterInitializationMode(
+                startTime=0.0)
+        elif op == "exit_init":
+            f.exitInitializationMode()
+        elif op == "step":
+            s.step(t, H)
+        elif op == "bad_step":
+            s.step(t, 0.5 * H)
+        elif op == "set_input":
+            s.set(["u1"], [0.25])
+        elif op == "set_param":
+            s.set(["k_act"], [10.0])
+        elif op == "get_output":
+            assert np.isfinite(s.get(["y1"])[0])
+        elif op == "terminate":
+            f.terminate()
+        elif op == "reset":
+            f.reset()
+        elif op == "state_roundtrip":
+            stt = s.get_state()
+            s.set_state(s.deserialize(s.serialize(stt)))
+            s.free_state(stt)
+        return True
+
+    @settings(max_examples=40, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(st.lists(st.sampled_from(OPS), min_size=1, max_size=14))
+    def check(ops):
+        f.reset()
+        state, nsteps = "I", 0
+        for op in ops:
+            allowed = state in ALLOWED[op]
+            try:
+                done = call(op, state, nsteps)
+                ok = True
+            except FMICallException as exc:
+                assert exc.status == 3
+                ok, done = False, True
+            if done is None:
+                continue
+            assert ok == allowed, (ops, op, state)
+            if ok:
+                state = NEXT.get(op, state)
+                if op == "step":
+                    nsteps += 1
+                if op == "reset":
+                    nsteps = 0
+        # whatever happened, the instance can be reset and used
+        f.reset()
+
+    check()
