@@ -1,0 +1,79 @@
+"""D-scale fit and DK-iteration on the three-mass cases (exact-model model sets)."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+from _synthesis_cases import CASES, case, dk_case
+
+from rcrid.closedloop import check_closed_loop_stable
+from rcrid.dk import fit_dscale, nominal_stable
+from rcrid.errors import SynthesisError
+from rcrid.evaluate import worst_case
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4])
+def test_fit_recovers_stable_minimum_phase_scale(order):
+    rng = np.random.default_rng(order)
+    w = np.geomspace(1, 1e4, 600)
+    z = -np.exp(rng.uniform(np.log(3), np.log(3e3), order))
+    p = -np.exp(rng.uniform(np.log(3), np.log(3e3), order))
+    Dt = control.zpk(z, p, 2.0)
+    d = np.abs(np.asarray(Dt(1j * w))).ravel()
+    fit = fit_dscale(w, d, order_max=4, fit_tol=1e-6)
+    assert fit.order <= 4
+    assert fit.rms_log10 < 1e-4
+    Dss = fit.D
+    assert np.all(np.linalg.eigvals(Dss.A).real < 0)
+    zeros = control.zeros(Dss)
+    assert np.all(np.real(zeros) < 0)
+    got = np.abs(np.asarray(Dss(1j * w))).ravel()
+    np.testing.assert_allclose(np.log10(got), np.log10(d), atol=1e-3)
+
+
+def test_fit_of_lightly_damped_shape_reports_error():
+    w = np.geomspace(1, 1e3, 800)
+    Dt = control.tf([1, 0.4, 400], [1, 8, 400])  # notch-like, zeta_z = 0.01
+    d = np.abs(np.asarray(Dt(1j * w))).ravel()
+    fit = fit_dscale(w, d, order_max=2, fit_tol=1e-4)
+    assert fit.order == 2
+    assert fit.rms_log10 < 1e-3
+    low = fit_dscale(w, d, order_max=0)
+    assert low.order == 0 and low.rms_log10 > 10 * fit.rms_log10  # error is reported
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.nan, np.inf])
+def test_fit_rejects_data_that_no_stable_minimum_phase_scale_fits(bad):
+    w = np.geomspace(1, 100, 50)
+    d = np.ones(50)
+    d[20] = bad
+    with pytest.raises(SynthesisError, match="stable minimum-phase"):
+        fit_dscale(w, d)
+
+
+@pytest.mark.parametrize("fbw", CASES)
+def test_dk_three_mass(fbw):
+    c = case(fbw)
+    res = dk_case(fbw)
+    gp, W = c["gp"], c["W"]
+    # the best iterate is kept (non-monotone iteration)
+    mus = [h.mu for h in res.history[1:]]
+    assert res.mu == min(mus)
+    assert res.history[res.best_iteration].mu == res.mu
+    # robust controller is internally stable with Po (and with the nominal model set)
+    C_rp = W.unshape_controller(res.Cs)
+    poles = check_closed_loop_stable(c["Po"], C_rp)
+    assert np.all(poles.real < 0)
+    assert nominal_stable(gp, res.Cs)
+    # J_WC(C_RP) < J_WC(C_exp) on the refined grid
+    pk_rp = worst_case(gp, res.Cs, c["f"])
+    pk_exp = worst_case(gp, c["ms"].Cs_exp, c["f"])
+    assert pk_rp.converged and pk_exp.converged
+    assert pk_rp.jwc < pk_exp.jwc
+    # upper and lower bounds agree at the peak
+    assert pk_rp.rel_gap <= 1e-4
+    assert pk_exp.rel_gap <= 1e-4
+    # per-iteration log is complete
+    for h in res.history[1:]:
+        assert np.isfinite(h.gamma_k) and np.isfinite(h.fit_rms_log10) and h.k_order > 0
