@@ -353,7 +353,10 @@ class StudyInfo:
 class PlantSpec:
     """``[plant]``: which plant the study designs for."""
 
-    kind: str = _opt(_Enum(*PLANT_KINDS), doc="benchmark plant (benchmarks.md sections 1-3)")
+    kind: str = _opt(
+        _Enum(*PLANT_KINDS),
+        doc="three_mass (SISO), two_mass (2x2) or reticle_stage (MIMO, 14x14)",
+    )
     file: str | None = _opt(
         _Str(what="a file path (relative to the study file)", allow_empty=False),
         default=None,

@@ -278,3 +278,10 @@ def test_schema_reference_covers_every_key():
     for cls_key in DesignSpec.__dataclass_fields__:
         assert cls_key in text
     assert "[frf.experiment]" in text and "[[cosim.disturbances]]" in text
+
+
+def test_docs_study_reference_is_current():
+    text = (REPO / "docs" / "study-reference.md").read_text()
+    assert "```\n" + schema_reference() + "```\n" in text, (
+        "docs/study-reference.md is stale: regenerate it from `rcrid study --schema`"
+    )
