@@ -20,10 +20,13 @@ Choice: **delta-operator, real Schur form, power-of-two state scaling**.
   to ~1e2..1e4 for a triangular ``Phi`` and far below 1 for companion/dense forms.
   Integrators are stored as an exact ``0.0`` on the diagonal, so they stay exactly at ``z = 1``.
 * Anti-windup: observer-type back-calculation of the clamped output, ``L (u_sat - v)``,
-  with ``L`` the minimum-gain stabilizing solution of a Riccati equation for the shifted pair
-  ``(A + alpha I, C)``: every controller mode slower than ``alpha = 2 pi f_aw`` (integrators
-  in particular) is mirrored to the left of ``-alpha``, faster modes are left alone. When no
-  channel saturates ``u_sat - v = 0`` exactly, so the linear controller is unchanged.
+  with ``L`` the minimum-gain stabilizing solution of the ``Q = 0`` Riccati equation for the
+  shifted pair ``(A + alpha I, C)`` (computed from a Lyapunov equation on the Schur block of
+  the slow modes, see :func:`_aw_gain`): every controller mode slower than
+  ``alpha = 2 pi f_aw`` (integrators in particular) is mirrored to ``-conj(mu) - 2 alpha``,
+  faster modes are left exactly where they are. While saturated, the state follows the
+  stable dynamics ``A - L C`` driven by the applied (clamped) command instead of winding up.
+  When no channel saturates ``u_sat - v = 0`` exactly, so the linear controller is unchanged.
 """
 
 from __future__ import annotations
@@ -239,28 +242,32 @@ def pole_margins(A, ts, u, terms_per_row=None):
             "rho": rho}
 
 
-def _aw_gain(A, C, alpha, ts):
-    """Minimum-gain L making eig(A - L C) lie left of -alpha (Riccati on A + alpha I)."""
+def _aw_gain(A, C, alpha, ts, k):
+    """Minimum-gain L making eig(A - L C) lie left of -alpha.
+
+    ``A`` is block upper triangular with the ``k`` modes right of ``-alpha`` (slow modes,
+    integrators, unstable modes) in the leading block ``A11``. With ``As = A11 + alpha I``
+    (anti-stable), the ``Q = 0`` Riccati equation ``As P + P As^T - P C1^T C1 P = 0`` has the
+    stabilizing solution ``P = X^-1``, ``X As + As^T X = C1^T C1`` (Lyapunov). Then
+    ``L = [X^-1 C1^T; 0]`` and ``A11 - L1 C1 = -X^-1 As^T X - alpha I``: each slow mode ``mu`` is
+    mirrored to ``-conj(mu) - 2 alpha``; the fast block ``A22`` is untouched (triangularity).
+    """
     n, p = A.shape[0], C.shape[0]
-    if n == 0 or p == 0:
-        return np.zeros((n, p))
-    # Q = 0: the stabilizing solution is supported on the modes of A + alpha I in the right
-    # half-plane only (minimum-gain); retry with a slightly shifted alpha if a mode sits
-    # exactly on the shifted imaginary axis.
-    last = None
-    for a in (alpha, alpha * 1.01 + 1e-9, alpha * 0.99):
-        try:
-            P = sla.solve_continuous_are((A + a * np.eye(n)).T, C.T, np.zeros((n, n)),
-                                         np.eye(p))
-            break
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            last = exc
-    else:
+    L = np.zeros((n, p))
+    if k == 0:
+        return L
+    As = A[:k, :k] + alpha * np.eye(k)
+    C1 = C[:, :k]
+    X = sla.solve_continuous_lyapunov(As.T, C1.T @ C1)
+    X = 0.5 * (X + X.T)
+    w = np.linalg.eigvalsh(X)
+    if not (np.all(np.isfinite(w)) and w[0] > 1e-13 * w[-1] and w[-1] > 0):
         raise CodegenError(
-            f"anti-windup gain: Riccati equation for (A + {alpha:.3g} I, C) has no stabilizing "
-            f"solution ({last}); the controller is probably not observable from its outputs -- "
-            "reduce it to a minimal realization or use antiwindup='none'") from last
-    L = P @ C.T
+            f"anti-windup gain: {k} controller mode(s) slower than {alpha / 2 / np.pi:.3g} Hz "
+            "are (nearly) unobservable from the outputs (Gramian condition "
+            f"{w[-1] / max(w[0], 1e-300):.3g}); reduce the controller to a minimal realization "
+            "or use antiwindup='none'")
+    L[:k] = np.linalg.solve(X, C1.T)
     mu = np.linalg.eigvals(A - L @ C)
     if np.any(2 * mu.real + ts * np.abs(mu) ** 2 >= 0):
         raise CodegenError("anti-windup loop x+ = x + Ts (A - L C) x is not stable at this "
@@ -316,8 +323,27 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
 
     info: dict = {"method": dctrl.method, "prewarp_hz": dctrl.prewarp_hz,
                   "precision": precision, "unit_roundoff": u}
+    if antiwindup == "observer":
+        if aw_hz is None:
+            aw_hz = dctrl.prewarp_hz if dctrl.prewarp_hz is not None else dctrl.fs / 100
+        aw_hz = float(aw_hz)
+        if not (0 < aw_hz < dctrl.fs / 4):
+            raise InputError(f"aw_hz must be in (0, fs/4), got {aw_hz}")
+        alpha = 2 * np.pi * aw_hz
+    elif antiwindup == "none":
+        alpha = None
+    else:
+        raise InputError(f"antiwindup must be 'observer' or 'none', got {antiwindup!r}")
+    k_slow = 0
     if n:
-        T, Z = sla.schur(A, output="real")
+        if alpha is None:
+            T, Z = sla.schur(A, output="real")
+        else:
+            # slow modes (right of -alpha) first: the anti-windup gain acts on them only
+            def slow(x, y=None):
+                return (x.real if y is None else x) > -alpha
+
+            T, Z, k_slow = sla.schur(A, output="real", sort=slow)
         Bs, Cs = Z.T @ B, C @ Z
         # clean the structure: exact zeros below the sub-diagonal and between blocks
         T = np.triu(T, -1)
@@ -344,20 +370,14 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
     # stored coefficients in the target precision (kept as float64 arrays of those values)
     q = lambda M: np.asarray(M, dtype=dtype).astype(float)  # noqa: E731
     Aq, Bq, Cq, Dq = q(T), q(Bs), q(Cs), q(D)
-    if antiwindup == "observer":
-        if aw_hz is None:
-            aw_hz = dctrl.prewarp_hz if dctrl.prewarp_hz is not None else dctrl.fs / 100
-        aw_hz = float(aw_hz)
-        if not (0 < aw_hz < dctrl.fs / 4):
-            raise InputError(f"aw_hz must be in (0, fs/4), got {aw_hz}")
-        Lq = q(_aw_gain(Aq, Cq, 2 * np.pi * aw_hz, ts))
+    if alpha is not None:
+        Lq = q(_aw_gain(Aq, Cq, alpha, ts, int(k_slow)))
         info["aw_hz"] = aw_hz
+        info["aw_slow_modes"] = int(k_slow)
         info["aw_poles_delta"] = np.linalg.eigvals(Aq - Lq @ Cq) if n else np.zeros(0)
-    elif antiwindup == "none":
+    else:
         Lq = np.zeros((n, p))
         info["aw_hz"] = None
-    else:
-        raise InputError(f"antiwindup must be 'observer' or 'none', got {antiwindup!r}")
     info["antiwindup"] = antiwindup
     row_start = np.array([i - 1 if (i > 0 and Aq[i, i - 1] != 0.0) else i for i in range(n)],
                          dtype=int)
@@ -488,6 +508,7 @@ class ReferenceStepper:
             us[i] = ui
             du[i] = ui - acc
         ts = self._ts
+        any_sat = any(sat)
         xn = [0.0] * n
         for i in range(n):
             acc = 0.0
@@ -497,8 +518,9 @@ class ReferenceStepper:
             Bi, Li = self._B[i], self._L[i]
             for j in range(m):
                 acc += Bi[j] * e[j]
-            for j in range(p):
-                acc += Li[j] * du[j]
+            if any_sat:  # as in C: u - v is exactly 0 otherwise
+                for j in range(p):
+                    acc += Li[j] * du[j]
             xi = x[i] + ts * acc
             if not (-xmax <= xi <= xmax):
                 return self._fault(FAULT_STATE)

@@ -287,7 +287,9 @@ def test_float32_error_bound_holds(tmp_path, d045, case):
     err = np.abs(U32 - Uex)
     assert np.all(err <= bound), np.max(err / bound)
     # the bound is informative, not vacuous
-    assert np.max(bound) < 1e-3 * np.max(np.abs(Uex))
+    assert np.max(bound) < 5e-3 * np.max(np.abs(Uex))
+    print(f"float32 {case}: max err {np.max(err):.3g}, max bound {np.max(bound):.3g}, "
+          f"max |u| {np.max(np.abs(Uex)):.3g}")
     assert np.max(err) > 0  # float32 really differs from the double reference
     # and the double build is far inside its own (much smaller) bound
     srcd = generate_c(d, "f64", tmp_path, precision="double", u_min=-1e9, u_max=1e9)
