@@ -16,12 +16,14 @@ REL = 1e-9
 
 
 @pytest.fixture(scope="module")
-def setups(tmp_path_factory):
+def setups(tmp_path_factory, plant_fmus):
     work = tmp_path_factory.mktemp("cosim")
     P = three_mass() * 10.0  # controller output in V, 10 N/V
-    s35 = make_setup("three_mass", experimental_controller(3.5, P), work / "c35", name="cexp35")
+    pf = {v: plant_fmus[("three_mass", v)] for v in (2, 3)}  # session-built plant FMUs
+    s35 = make_setup("three_mass", experimental_controller(3.5, P), work / "c35", name="cexp35",
+                     plant_fmus=pf)
     s345 = make_setup("three_mass", experimental_controller(345.0, P), work / "c345",
-                      name="cexp345", plant_fmus=s35.plant_fmus)
+                      name="cexp345", plant_fmus=pf)
     return {"3.5": s35, "345": s345}
 
 

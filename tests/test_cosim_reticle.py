@@ -14,8 +14,9 @@ TS = 1e-4
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
-    return reticle_setup(tmp_path_factory.mktemp("reticle"), versions=(3,))
+def setup(tmp_path_factory, plant_fmus):
+    return reticle_setup(tmp_path_factory.mktemp("reticle"), versions=(3,),
+                         plant_fmus={3: plant_fmus[("reticle_stage", 3)]})
 
 
 @pytest.fixture(scope="module")

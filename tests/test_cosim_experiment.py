@@ -1,0 +1,72 @@
+"""Closed-loop identification experiment through the FMUs (shortened: 0.05..1000 Hz,
+20 s periods, 1 transient + 2 steady-state periods = 600 000 steps through the compiled
+runner). The full experiment (0.01 Hz, 4 periods) runs in ``make bench``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rcrid.clexperiment import (
+    ExperimentConfig,
+    closed_loop_identification,
+    estimate_frf,
+    excited_lines,
+    multisine,
+)
+from rcrid.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory, plant_fmus):
+    cfg = ExperimentConfig(fbw_hz=3.5, f_min_hz=0.05, n_lines=200, periods=2,
+                           transient_periods=1, orders=(2, 4, 6), noise_std=1e-9, seed=4)
+    return closed_loop_identification(
+        cfg, tmp_path_factory.mktemp("clexp"),
+        plant_fmus={2: plant_fmus[("three_mass", 2)]})
+
+
+def test_experiment_selects_exact_order_and_gamma_within_noise(result):
+    s = result.summary()
+    assert result.cosim.engine == "c-runner" and result.cosim.n_steps == 600_000
+    assert not result.cosim.sat.any()
+    assert s["selected_experiment"] == s["selected_exact_benchmark_grid"] == 4
+    assert s["same_order"]
+    # the noise level is real (nonzero) and the 3-sigma estimate from the periods covers it
+    assert 0 < s["d_noise"] <= s["d_noise_3sigma"]
+    for row in s["gamma"]:
+        assert row["abs_diff"] <= row["tolerance"], row
+    assert s["gamma_agrees"]
+
+
+def test_experiment_frf_close_to_sampled_plant(result):
+    rel = np.abs(result.H_est - result.H_zoh) / np.abs(result.H_zoh)
+    assert np.median(rel) < 1e-5
+    # the estimate is of the sampled (ZOH) plant, not the continuous one: at 1 kHz the
+    # half-sample phase lag of the DAC is visible and much larger than the noise
+    hi = result.f_hz > 500
+    assert np.median(np.abs(result.H_zoh[hi] - result.H_cont[hi]) / np.abs(result.H_cont[hi])) \
+        > 100 * np.median(rel[hi])
+
+
+def test_multisine_and_estimator_properties():
+    cfg = ExperimentConfig(f_min_hz=1.0, f_max_hz=400.0, n_lines=50, periods=3,
+                           transient_periods=0, amplitude=0.7, seed=1)
+    k = excited_lines(cfg)
+    assert np.all(np.diff(k) > 0) and k[0] == 1 and k[-1] == 400
+    x = multisine(cfg, k)
+    assert x.size == cfg.samples_per_period
+    assert np.sqrt(np.mean(x**2)) == pytest.approx(0.7)
+    X = np.fft.rfft(x)
+    mask = np.zeros(X.size, bool)
+    mask[k] = True
+    assert np.max(np.abs(X[~mask])) < 1e-9 * np.max(np.abs(X[mask]))  # only the lines
+    # estimator on a known FIR system y[n] = 0.5 u[n] + 0.25 u[n-1] (periodic input)
+    u = np.tile(x, 3)
+    y = 0.5 * u + 0.25 * np.roll(u, 1)
+    H, var = estimate_frf(u, y, cfg, k)
+    z = np.exp(-2j * np.pi * k / cfg.samples_per_period)
+    assert np.allclose(H, 0.5 + 0.25 * z, rtol=1e-10)
+    assert np.all(var < 1e-20)
+    with pytest.raises(InputError):
+        ExperimentConfig(f_min_hz=10.0, f_max_hz=5.0)
