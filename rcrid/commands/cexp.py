@@ -1,0 +1,119 @@
+"""``rcrid cexp``: experimental controller C_exp (Table 7.1) and J(Po, C_exp) per case.
+
+For each case (a bandwidth in Hz, or a study file/name whose ``design.fbw_hz`` and
+``plant.kind`` are used) it designs C_exp with k_c from the plant, the loop-shaping weights
+(7.5)-(7.6), checks closed-loop stability, and prints the bandwidth of C_exp (Definition 20,
+per loop) and J(Po, C_exp) = ||T(Ps, Cs)||inf on the benchmark grid and exactly.
+
+    rcrid cexp                      # the three-mass cases 0.45, 3.5 and 345 Hz
+    rcrid cexp 1.0 10 --plant two_mass
+    rcrid cexp three_mass_3p5hz --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
+from rcrid.controllers import experimental_controller
+from rcrid.errors import InputError
+from rcrid.frf import benchmark_grid
+
+DEFAULT_CASES = (0.45, 3.5, 345.0)
+PLANTS = ("three_mass", "two_mass", "reticle_stage")
+
+
+def _plant(kind: str, setting: str | None = None):
+    from rcrid import plants
+
+    if kind == "three_mass":
+        return plants.three_mass()
+    if kind == "two_mass":
+        return plants.two_mass(setting or "general")
+    if kind == "reticle_stage":
+        return plants.reticle_stage().decoupled()
+    raise InputError(f"unknown plant {kind!r}; choose one of {PLANTS}")
+
+
+def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None = None) -> dict:
+    """Design C_exp and weights for one case and evaluate it.
+
+    Returns
+    -------
+    dict with keys plant, fbw_hz, k_c (list), bandwidth_hz (list, per loop),
+    J_grid, J_exact, f_peak_grid_hz, f_peak_hz, closed_loop_poles_max_real.
+    """
+    from rcrid.weights import loop_shaping_weights
+
+    P = _plant(plant_kind, setting)
+    C, kc = experimental_controller(fbw_hz, P, return_gain=True)
+    poles = check_closed_loop_stable(P, C)
+    w = loop_shaping_weights(fbw_hz, P)
+    f = benchmark_grid()
+    J = criterion_J(P, C, w, f)
+    bw = bandwidth(P, C, f)
+    return {
+        "plant": plant_kind,
+        "fbw_hz": float(fbw_hz),
+        "k_c": [float(k) for k in kc],
+        "bandwidth_hz": [float(b) for b in bw],
+        "J_grid": J.grid,
+        "J_exact": J.exact,
+        "f_peak_grid_hz": J.f_peak_grid_hz,
+        "f_peak_hz": J.f_peak_hz,
+        "closed_loop_poles_max_real": float(np.max(poles.real)),
+    }
+
+
+def _cases_from_args(targets, plant_kind):
+    if not targets:
+        return [(f, plant_kind, None) for f in DEFAULT_CASES]
+    out = []
+    for t in targets:
+        try:
+            out.append((float(t), plant_kind, None))
+            continue
+        except ValueError:
+            pass
+        from rcrid.study import load_study
+
+        s = load_study(t)
+        out.append((s.design.fbw_hz, s.plant.kind, s.plant.setting))
+    return out
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "cexp",
+        help="experimental controller C_exp: bandwidth and J(Po, C_exp) per case",
+        description=__doc__.split("\n\n")[1],
+    )
+    p.add_argument("targets", nargs="*", metavar="STUDY_OR_FBW",
+                   help="bandwidths in Hz or study files/names (default: 0.45 3.5 345)")
+    p.add_argument("--plant", choices=PLANTS, default="three_mass",
+                   help="plant for bandwidth arguments (default three_mass)")
+    p.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    rows = [cexp_case(f, k, s) for f, k, s in _cases_from_args(args.targets, args.plant)]
+    hdr = (f"{'plant':<14}{'fBW [Hz]':>10}{'f_bw C_exp [Hz]':>22}{'J grid':>12}"
+           f"{'J exact':>12}{'f_peak [Hz]':>13}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        bw = r["bandwidth_hz"]
+        bwt = f"{bw[0]:.6g}" if len(bw) == 1 else f"{min(bw):.4g}..{max(bw):.4g}"
+        print(f"{r['plant']:<14}{r['fbw_hz']:>10.4g}{bwt:>22}{r['J_grid']:>12.6f}"
+              f"{r['J_exact']:>12.6f}{r['f_peak_hz']:>13.4g}")
+    print("J = ||T(Ps, Cs)||inf with Ps = W2 Po W1, Cs = W1^-1 C_exp W2^-1 (grid: 1000 "
+          "log-spaced points 0.01..1000 Hz; exact: state space, SLICOT AB13DD; f_peak 0 = "
+          "supremum approached as f -> 0)")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=2)
+    return 0
