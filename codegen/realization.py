@@ -46,6 +46,7 @@ __all__ = [
     "ReferenceStepper",
     "pole_displacement_bound",
     "pole_margins",
+    "realization_report",
     "realize",
     "roundoff_error_bound",
 ]
@@ -385,6 +386,15 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
     pm = pole_margins(Aq, ts, u, terms_per_row=terms)
     info["pole_margin"] = pm["min_margin"]
     info["pole_margins"] = pm
+    # for comparison: the margin the same coordinates would have in shift form (Phi stored)
+    if n:
+        Phi = np.eye(n) + ts * Aq
+        w, b = pole_displacement_bound(Phi, _gamma(terms + 1, u))
+        d_sh = np.minimum(np.abs(1 - w), np.abs(1 - np.abs(w)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            msh = np.where(b > 0, d_sh / b, np.inf)
+        msh = msh[np.abs(1 - w) > 1e-300] if np.any(np.abs(1 - w) > 1e-300) else msh
+        info["pole_margin_shift_form"] = float(np.min(msh)) if msh.size else np.inf
     if pm["min_margin"] < min_margin:
         zk = pm["worst_pole_z"]
         k = int(np.argmin(pm["margin"]))
@@ -419,6 +429,34 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
         output_units=(("V",) * p if output_units is None
                       else names(output_units, "", p, "output_units")),
         info=info)
+
+
+def realization_report(real: DeltaRealization) -> dict:
+    """JSON-friendly summary of a realization (margins, errors, anti-windup)."""
+    info = real.info
+    pm = info.get("pole_margins", {})
+    aw = info.get("aw_poles_delta")
+    return {
+        "form": "delta operator, real Schur (upper quasi-triangular), power-of-two scaling",
+        "precision": real.precision,
+        "unit_roundoff": real.unit_roundoff,
+        "ts_s": real.ts,
+        "nstates": real.nstates,
+        "ninputs": real.ninputs,
+        "noutputs": real.noutputs,
+        "n_integrators": int(pm.get("n_integrators", 0)),
+        "pole_margin": float(info.get("pole_margin", np.inf)),
+        "pole_margin_shift_form": float(info.get("pole_margin_shift_form", np.inf)),
+        "realization_max_rel_freqresp_err": float(info.get("realization_max_rel_freqresp_err",
+                                                           0.0)),
+        "antiwindup": info.get("antiwindup"),
+        "aw_hz": info.get("aw_hz"),
+        "aw_slowest_pole_per_s": (float(np.max(np.real(aw))) if aw is not None and len(aw)
+                                  else None),
+        "u_min": [float(v) for v in real.u_min],
+        "u_max": [float(v) for v in real.u_max],
+        "x_max": real.x_max,
+    }
 
 
 class ReferenceStepper:

@@ -183,3 +183,17 @@ def test_realize_bad_inputs(d045):
         realize(d045, input_names=["a", "b"])
     with pytest.raises(InputError):
         realize(np.eye(2))
+
+
+def test_realization_report_is_json_and_shows_shift_form_loss(d045):
+    import json
+
+    from codegen.realization import realization_report
+
+    for prec in ("double", "single"):
+        rep = realization_report(realize(d045, precision=prec))
+        json.dumps(rep)
+        assert rep["n_integrators"] == 1 and rep["nstates"] == 3
+        # the delta form keeps ~1/u, the shift form of the same coordinates loses ~|1 - z|
+        assert rep["pole_margin"] > 1e3 * rep["pole_margin_shift_form"]
+        assert rep["aw_slowest_pole_per_s"] < 0
