@@ -72,22 +72,52 @@ class StateSpaceController(DiscreteController):
 class CControllerStep:
     """Adapter for ``codegen.cbinding.CController`` (generated C controller via ctypes).
 
-    The last status (``saturated`` flags, ``fault``) is kept in :attr:`status`.
+    ``step`` returns the actuator vector as a list; the last status (``saturated``
+    flags, ``fault``) is kept in :attr:`status` and faults are counted in
+    :attr:`faults`. When the binding exposes its ctypes step function and
+    instance (``_f_step``, ``_inst``, ``_Status``), the adapter calls
+    ``NAME_step`` directly with preallocated ctypes buffers (about 3x cheaper
+    per call than the convenience ``step``, which allocates numpy arrays);
+    otherwise, or with ``fast=False``, it uses ``cctrl.step``.
     """
 
-    def __init__(self, cctrl) -> None:
+    def __init__(self, cctrl, fast: bool = True) -> None:
         if not (hasattr(cctrl, "step") and hasattr(cctrl, "reset")):
             raise InputError("C controller object needs .step(r, y) and .reset()")
         self.c = cctrl
         self.status = None
         self.faults = 0
+        self.fast = bool(fast) and all(hasattr(cctrl, a) for a in
+                                        ("_f_step", "_inst", "_Status", "nref", "nmeas", "nact"))
+        if self.fast:
+            import ctypes
+
+            self._r = (ctypes.c_double * cctrl.nref)()
+            self._y = (ctypes.c_double * cctrl.nmeas)()
+            self._u = (ctypes.c_double * cctrl.nact)()
+            self._st = cctrl._Status()
+            self._args = (ctypes.addressof(cctrl._inst), self._r, self._y, self._u,
+                          ctypes.addressof(self._st))
+            self._f = cctrl._f_step
+            self.n_r, self.n_y, self.n_u = cctrl.nref, cctrl.nmeas, cctrl.nact
 
     def step(self, r, y):
-        u, status = self.c.step(r, y)
-        self.status = status
-        if getattr(status, "fault", 0):
+        if not self.fast:
+            u, status = self.c.step(r, y)
+            self.status = status
+            if getattr(status, "fault", 0):
+                self.faults += 1
+            return np.asarray(u, float).tolist()
+        rb, yb = self._r, self._y
+        for i in range(self.n_r):
+            rb[i] = r[i]
+        for i in range(self.n_y):
+            yb[i] = y[i]
+        self._f(*self._args)
+        if self._st.fault:
             self.faults += 1
-        return u
+        self.status = self._st
+        return self._u[:]
 
     def reset(self) -> None:
         self.c.reset()

@@ -42,7 +42,7 @@ from hil.target import TargetEmulator, latency_stats
 from hil.vbus import CopyVirtualBus
 
 __all__ = ["HILConfig", "HILResult", "StampedReader", "make_codec", "run_lockstep",
-           "run_wallclock", "virtual_pair"]
+           "run_wallclock", "socketcan_pair", "virtual_pair"]
 
 
 @dataclass
@@ -178,8 +178,9 @@ def _fault_report(*buses) -> dict:
 
 def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConfig, *,
                  d_in=None, w=None, act_faults: dict | None = None,
-                 sen_faults: dict | None = None, stall=None, progress=None) -> HILResult:
-    """Deterministic lock-step rehearsal over python-can ``virtual`` (see module docstring).
+                 sen_faults: dict | None = None, stall=None, progress=None,
+                 buses=None, wait_s: float = 0.0, transport: str = "virtual") -> HILResult:
+    """Deterministic lock-step rehearsal (see module docstring).
 
     Parameters
     ----------
@@ -196,9 +197,20 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
         target) and sensor frames (target -> controller).
     stall : (int, int), optional
         The controller does not process the sensor sets of ticks ``[start, start+n)``.
+    buses : (can.BusABC, can.BusABC), optional
+        Target-side and controller-side bus (default: a fresh ``virtual`` pair). They
+        are shut down at the end.
+    wait_s : float
+        0: drain each bus without blocking (``virtual`` delivers within ``send``).
+        > 0: for buses that deliver asynchronously (``socketcan``), block up to
+        ``wait_s`` for the node to receive sensor set ``k`` and for the target to
+        receive its complete reply.
     """
     dbc_text, codec = make_codec(signals)
-    tb, cb = virtual_pair(codec.is_fd, preserve_timestamps=True)
+    if buses is None:
+        tb, cb = virtual_pair(codec.is_fd, preserve_timestamps=True)
+    else:
+        tb, cb = buses
     tgt_bus, ctrl_bus = _wrap(tb, sen_faults), _wrap(cb, act_faults)
     plant.reset()
     controller.reset()
@@ -207,26 +219,42 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
     Ts = cfg.Ts
     tgt_recv, ctrl_recv = tgt_bus.recv, ctrl_bus.recv
     handle, on_msg, tick, poll = node.handle, target.on_message, target.tick, node.poll
-    t0 = time.perf_counter()
+    has = target.inp.has
+    perf = time.perf_counter
+    t0 = perf()
     try:
         for k in range(cfg.n_ticks):
             now = k * Ts
             tick(k, now)
             half = now + 0.5 * Ts
-            while (m := ctrl_recv(0.0)) is not None:
-                handle(m, half)
-            poll(half)
-            while (m := tgt_recv(0.0)) is not None:
-                on_msg(m, half)
+            if wait_s <= 0:
+                while (m := ctrl_recv(0.0)) is not None:
+                    handle(m, half)
+                poll(half)
+                while (m := tgt_recv(0.0)) is not None:
+                    on_msg(m, half)
+            else:
+                end = perf() + wait_s
+                while node._last_tick != k and (rem := end - perf()) > 0:
+                    if (m := ctrl_recv(rem)) is None:
+                        break
+                    handle(m, half)
+                poll(half)
+                end = perf() + wait_s
+                while not has(k & 0xFF) and (rem := end - perf()) > 0:
+                    if (m := tgt_recv(rem)) is None:
+                        break
+                    on_msg(m, half)
             if progress is not None and k % 1000 == 999:
                 progress(1000)
-        wall = time.perf_counter() - t0
+        wall = perf() - t0
     finally:
         tgt_bus.shutdown()
         ctrl_bus.shutdown()
     timing = {"wall_s": wall, "ticks_per_s": cfg.n_ticks / wall if wall > 0 else float("inf")}
     faults = _fault_report(("actuator", ctrl_bus), ("sensor", tgt_bus))
-    return _result("lockstep", "virtual", cfg, target, node, reference, timing, faults, dbc_text)
+    return _result("lockstep", transport, cfg, target, node, reference, timing, faults,
+                   dbc_text)
 
 
 def pace_and_run(target, reader: StampedReader, cfg: HILConfig, n_ticks: int,
@@ -276,14 +304,18 @@ def pace_and_run(target, reader: StampedReader, cfg: HILConfig, n_ticks: int,
 
 def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILConfig, *,
                   d_in=None, w=None, act_faults: dict | None = None,
-                  sen_faults: dict | None = None) -> HILResult:
+                  sen_faults: dict | None = None, buses=None,
+                  transport: str = "virtual") -> HILResult:
     """Wall-clock rehearsal at ``cfg.rate_hz`` over python-can ``virtual`` (see module docstring).
 
     The controller node runs on its bus's Notifier thread; a supervisor thread
     checks its sensor watchdog every half watchdog period.
     """
     dbc_text, codec = make_codec(signals)
-    tb, cb = virtual_pair(codec.is_fd, preserve_timestamps=True)
+    if buses is None:
+        tb, cb = virtual_pair(codec.is_fd, preserve_timestamps=True)
+    else:
+        tb, cb = buses
     tgt_bus, ctrl_bus = _wrap(tb, sen_faults), _wrap(cb, act_faults)
     plant.reset()
     controller.reset()
@@ -312,4 +344,34 @@ def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILCon
         tgt_bus.shutdown()
         ctrl_bus.shutdown()
     faults = _fault_report(("actuator", ctrl_bus), ("sensor", tgt_bus))
-    return _result("wallclock", "virtual", cfg, target, node, reference, timing, faults, dbc_text)
+    return _result("wallclock", transport, cfg, target, node, reference, timing, faults,
+                   dbc_text)
+
+
+def socketcan_pair(signals: HILSignals, channel: str = "vcan0") -> tuple[can.BusABC, can.BusABC]:
+    """Target-side and controller-side ``socketcan`` buses on ``channel`` (e.g. a vcan).
+
+    Each side filters the identifiers it consumes, so other traffic on the interface is
+    ignored. Raises :class:`rcrid.errors.HILError` if the interface does not exist.
+    """
+    import os
+
+    from hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID
+    from rcrid.errors import HILError
+
+    if not os.path.exists(f"/sys/class/net/{channel}"):
+        raise HILError(f"no CAN interface {channel!r} (socketcan needs e.g. a vcan device: "
+                       f"modprobe vcan; ip link add dev {channel} type vcan; ip link set up "
+                       f"{channel}); use --transport virtual or socket")
+    _, codec = make_codec(signals)
+    exact = 0x7FF
+
+    def flt(ids):
+        return [{"can_id": i, "can_mask": exact, "extended": False} for i in sorted(ids)]
+
+    fd = codec.is_fd
+    tgt = can.Bus(interface="socketcan", channel=channel, fd=fd,
+                  can_filters=flt(set(codec.act_ids) | {HB_CTRL_ID}))
+    ctrl = can.Bus(interface="socketcan", channel=channel, fd=fd,
+                   can_filters=flt(set(codec.sen_ids) | {HB_TGT_ID, STATUS_ID}))
+    return tgt, ctrl

@@ -172,3 +172,19 @@ def test_log_replay_reproduces_signals(tmp_path, loop, fmt):
     np.testing.assert_array_equal(npz["y"], res.y)
     csv = np.loadtxt(paths["csv"], delimiter=",", skiprows=1)
     np.testing.assert_array_equal(csv[:, 3], res.y[:, 0])
+
+
+def test_blocking_lockstep_path_equals_draining_path(loop):
+    """The wait-for-delivery path (used for socketcan) gives the same run on virtual buses."""
+    from hil.runner import virtual_pair
+
+    P, Cd, sc = loop
+    short = sc.truncated(600)
+    cfg = HILConfig(Ts=TS, n_ticks=600, quant=1e-9)
+    args = (HILSignals.default(1, 1), short.r, cfg)
+    a = run_lockstep(ZOHPlant(P, TS), StateSpaceController(Cd, TS), *args)
+    b = run_lockstep(ZOHPlant(P, TS), StateSpaceController(Cd, TS), *args,
+                     buses=virtual_pair(False, True), wait_s=0.5)
+    np.testing.assert_array_equal(a.y, b.y)
+    np.testing.assert_array_equal(a.v, b.v)
+    assert b.target["missed"] == 0
