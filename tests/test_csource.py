@@ -136,7 +136,36 @@ def test_back_to_back_1e5_steps_double(siso, d045):
     assert 0 < S.mean() < 0.9  # the anti-windup path is exercised
     rel = np.max(np.abs(U - U2)) / np.max(np.abs(U2))
     assert rel <= 1e-12, rel
+    print(f"back-to-back 1e5 steps: max rel diff {rel:.3g}, "
+          f"bitwise equal steps {np.mean(U == U2):.4f}, saturated {S.mean():.3f}")
     np.testing.assert_array_equal(S, S2)
+
+
+def notch_controller():
+    """C_exp (3.5 Hz) times a notch at 12 Hz: complex poles -> a 2x2 Schur block."""
+    P = plant_volts()
+    w = 2 * np.pi * 12.0
+    s = control.tf("s")
+    notch = (s**2 + 2 * 0.02 * w * s + w**2) / (s**2 + 2 * 0.3 * w * s + w**2)
+    return control.series(experimental_controller(3.5, P), control.ss(notch))
+
+
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_back_to_back_complex_poles(tmp_path, precision):
+    d = discretize(notch_controller(), FS, prewarp_hz=3.0)
+    src = generate_c(d, "notch", tmp_path, precision=precision, u_min=-0.05, u_max=0.05)
+    real = src.realization
+    assert np.any(real.row_start < np.arange(real.nstates))  # has a 2x2 block
+    cc = CController(src)
+    rng = np.random.default_rng(17)
+    r = np.cumsum(rng.standard_normal((20_000, 1)), axis=0) * 1e-4
+    U, S, Fc = cc.run(r, np.zeros_like(r))
+    U2, S2, F2 = real.stepper().simulate(r, np.zeros_like(r))
+    assert S.any() and not Fc.any()
+    if precision == "double":
+        assert np.max(np.abs(U - U2)) <= 1e-12 * np.max(np.abs(U2))
+    else:  # float32 arithmetic vs the exact reference, saturating: loose agreement
+        assert np.max(np.abs(U - U2)) <= 1e-3 * np.max(np.abs(U2))
 
 
 def test_back_to_back_mimo(mimo):
