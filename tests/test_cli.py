@@ -204,3 +204,20 @@ def test_demo_stage_failure_names_the_stage_and_keeps_earlier_ones(tmp_path, mon
     status = {s["stage"]: s["status"] for s in results["demo"]["stages"]}
     assert status == {"study": "done", "broken": "FAILED", "after": "skipped",
                       "absent": "not yet available"}
+
+
+@pytest.mark.parametrize("name", ["three_mass_0p45hz", "three_mass_345hz", "two_mass",
+                                  "reticle_stage"])
+def test_demo_stages_succeed_on_every_shipped_study(name, tmp_path, capsys):
+    """The shipped studies are consistent: C_exp stabilizes each plant at its f_BW."""
+    assert cli.main(["--quiet", "demo", "--study", name, "--out", str(tmp_path / name)]) == 0
+    results = json.loads((tmp_path / name / "results.json").read_text())
+    assert all(e["status"] == "ok" for e in results["stages"].values())
+    if "experimental" in results:
+        bw = results["experimental"]["bandwidth_hz"]
+        bws = bw if isinstance(bw, list) else [bw]
+        assert all(b > 0 for b in bws), bws
+        # C_exp is tuned to cross over at 0.85 f_BW; plants with a rigid body in every loop
+        # (not the two-mass suspension axis) cross there first
+        if name != "two_mass":
+            assert all(abs(b / (0.85 * results["fbw_hz"]) - 1) < 1e-3 for b in bws), bws

@@ -16,8 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import control
 import numpy as np
-from tqdm.contrib.logging import logging_redirect_tqdm
 
 from rcrid.progress import progress
 from rcrid.runfolder import RunFolder
@@ -101,24 +101,34 @@ def _grid(study: Study) -> np.ndarray:
 
 
 def _model(study: Study):
-    """The plant model of the study as a python-control StateSpace (decoupled for MIMO)."""
+    """The plant model of the study as a python-control StateSpace.
+
+    The reticle stage is returned decoupled (Ty P Tu), restricted to ``design.block``.
+    """
     import rcrid.plants as plants
 
     kind = study.plant.kind
+    definition = None
     if study.plant.file:
-        return plants.load_plant_file(study.resolve(study.plant.file)).sys
+        definition = plants.load_plant_file(
+            study.resolve(study.plant.file), setting=study.plant.setting
+        )
+    if kind == "reticle_stage":
+        stage = definition if definition is not None else plants.reticle_stage()
+        P = stage.decoupled()
+        if study.design.block:
+            from rcrid.study import RETICLE_DOFS
+
+            idx = [RETICLE_DOFS.index(d) for d in study.design.block]
+            P = control.ss(P.A, P.B[:, idx], P.C[idx, :], P.D[np.ix_(idx, idx)])
+            # the other DOFs' rigid-body modes are uncontrollable from the block: drop them
+            P = control.minreal(P, verbose=False)
+        return P
+    if definition is not None:
+        return definition.ss
     if kind == "three_mass":
         return plants.three_mass()
-    if kind == "two_mass":
-        return plants.two_mass(setting=study.plant.setting)
-    stage = plants.reticle_stage()
-    P = stage.decoupled()
-    if study.design.block:
-        from rcrid.study import RETICLE_DOFS
-
-        idx = [RETICLE_DOFS.index(d) for d in study.design.block]
-        P = P[idx, idx]
-    return P
+    return plants.two_mass(setting=study.plant.setting)
 
 
 def _stage_study(ctx: Context) -> str:
@@ -312,10 +322,7 @@ def run(args: argparse.Namespace) -> int:
     stages = stages_for(study)
     rows: list[tuple[str, str, str]] = []   # (stage, status, detail)
     failed = None
-    with (
-        RunFolder(args.out, force=args.force, command="demo", study=study) as folder,
-        logging_redirect_tqdm(),
-    ):
+    with RunFolder(args.out, force=args.force, command="demo", study=study) as folder:
         ctx = Context(study=study, run=folder)
         done: set[str] = set()
         for stage in progress(stages, desc="demo", unit="stage"):
