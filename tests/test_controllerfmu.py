@@ -216,3 +216,22 @@ def control_discrete():
     import control
 
     return control.c2d(control.ss(control.tf([50.0, 500.0], [1.0, 200.0])), TS, "tustin")
+
+
+def test_units_of_rotational_coordinates_are_rad(tmp_path):
+    import control
+
+    from rcrid.commands.codegen import generate_controller_artifacts
+
+    k = control.c2d(control.ss(np.diag([-50.0, -80.0]), np.eye(2), np.diag([30.0, 40.0]),
+                               np.zeros((2, 2))), TS, "tustin")
+    np.savez(tmp_path / "k2.npz", A=k.A, B=k.B, C=k.C, D=k.D, Ts=TS)
+    res = generate_controller_artifacts(tmp_path / "k2.npz", tmp_path, input_units=("m", "rad"),
+                                        versions=(3,))
+    with zipfile.ZipFile(res["fmus"][3]) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    units = {v.get("name"): v.get("unit") for v in root.find("ModelVariables")}
+    assert (units["r1"], units["y1"], units["r2"], units["y2"], units["u2"]) == \
+        ("m", "m", "rad", "rad", "V")
+    assert "rad" in {u.get("name") for u in root.find("UnitDefinitions")}
+    assert validate_fmu(str(res["fmus"][3])) == []

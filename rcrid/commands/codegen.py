@@ -77,7 +77,8 @@ def _c_name(stem: str) -> str:
 def generate_controller_artifacts(controller_path, out_dir, *, name: str | None = None,
                                   fs: float | None = None, method: str = "tustin",
                                   prewarp_hz: float | None = None, plant=None,
-                                  u_max: float = 10.0, versions=(2, 3)) -> dict:
+                                  u_max: float = 10.0, input_units=None,
+                                  versions=(2, 3)) -> dict:
     """Discretize (if continuous), generate the C core and build the controller FMUs.
 
     Parameters
@@ -97,6 +98,9 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
         Continuous plant, for the crossover and the delayed closed-loop check.
     u_max : float
         Actuator limits +-u_max in V.
+    input_units : sequence of str, optional
+        Units of the controller inputs (measurements/references), e.g. ``("m", "rad")``;
+        they become the units of ``r_i``/``y_i`` in the FMUs.
     versions : tuple of int
 
     Returns
@@ -121,7 +125,8 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
             log.warning("no prewarp frequency and no plant given: plain Tustin")
         dctrl = discretize(sys, fs, method=method, prewarp_hz=prewarp_hz, plant=plant)
     csrc = generate_c(dctrl, name, out, u_min=-u_max, u_max=u_max,
-                      input_names=in_names, output_names=out_names)
+                      input_names=in_names, output_names=out_names,
+                      input_units=tuple(input_units) if input_units else None)
     fmus = build_controller_fmus(csrc, out, versions=versions)
     report = discretization_report(dctrl, plant=plant)
     report_path = out / f"{name}_report.json"
@@ -152,17 +157,21 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    plant = None
+    plant, units = None, None
     if args.plant is not None:
         from rcrid.plants import load_plant_file
 
         defn = load_plant_file(args.plant)
-        plant = defn.decoupled() if hasattr(defn, "decoupled") else defn.ss
+        if hasattr(defn, "decoupled"):  # reticle stage: control in decoupled coordinates
+            plant, units = defn.decoupled(), getattr(defn, "dof_units", None)
+        else:
+            plant, units = defn.ss, defn.output_units
     if not (args.u_max > 0):
         raise InputError(f"--u-max must be positive, got {args.u_max}")
     res = generate_controller_artifacts(
         args.controller, args.out, name=args.name, fs=args.fs, method=args.method,
-        prewarp_hz=args.prewarp, plant=plant, u_max=args.u_max, versions=tuple(args.fmi))
+        prewarp_hz=args.prewarp, plant=plant, u_max=args.u_max, input_units=units,
+        versions=tuple(args.fmi))
     print(f"C header : {res['header']}")
     print(f"C source : {res['source']}")
     for v, path in res["fmus"].items():
