@@ -69,6 +69,9 @@ __all__ = [
     "weighted_distance",
     "closed_loop_identification",
     "benchmark_rows",
+    "estimate_frf_mimo",
+    "reticle_frf_experiment",
+    "frf_from_experiment",
 ]
 
 
@@ -402,3 +405,147 @@ def benchmark_rows(work: Path) -> list[dict]:
          "unit": "-", "baseline_name": "d_noise", "baseline": float(s["d_noise"]),
          "ratio": float(worst), "target": "<= 1"},
     ]
+
+
+# ----------------------------------------------------------------------------------------------
+# MIMO: the decoupled reticle stage
+
+
+def _dof_index(dof: str) -> int:
+    from rcrid.study import RETICLE_DOFS
+
+    if dof not in RETICLE_DOFS:
+        raise InputError(f"unknown DOF {dof!r}; expected one of {RETICLE_DOFS}")
+    return RETICLE_DOFS.index(dof)
+
+
+def estimate_frf_mimo(U_list, Y_list, cfg: ExperimentConfig, lines: np.ndarray):
+    """MIMO indirect estimate from ``n`` experiments (one excited input each).
+
+    ``U_list[j]`` (N, n) inputs and ``Y_list[j]`` (N, ny) outputs of experiment j.
+    Returns ``H (L, ny, n) = Ybar Ubar^-1`` per line (period-averaged spectra) and the
+    per-entry variance from the per-period estimates.
+    """
+    n = cfg.samples_per_period
+    P = cfg.periods
+    s0 = cfg.transient_periods * n
+
+    def spec(X):
+        X = np.asarray(X[s0:s0 + P * n])
+        return np.fft.rfft(X.reshape(P, n, X.shape[1]), axis=1)[:, lines, :]  # (P, L, ch)
+
+    Us = np.stack([spec(U) for U in U_list], axis=-1)  # (P, L, n, n_exp)
+    Ys = np.stack([spec(Y) for Y in Y_list], axis=-1)  # (P, L, ny, n_exp)
+    H = Ys.mean(axis=0) @ np.linalg.inv(Us.mean(axis=0))
+    if P > 1:
+        Hp = Ys @ np.linalg.inv(Us)
+        var = np.sum(np.abs(Hp - Hp.mean(axis=0)) ** 2, axis=0) / (P - 1) / P
+    else:
+        var = np.zeros(H.shape)
+    return H, var
+
+
+def reticle_frf_experiment(cfg: ExperimentConfig, workdir: str | Path,
+                           dofs=("z", "Rx", "Ry"), *, engine: str = "c",
+                           fmi_version: int = 2, plant_fmus: dict | None = None,
+                           setup=None):
+    """FRF of the decoupled reticle stage ``Ty P Tu`` (block ``dofs``) from closed-loop
+    experiments through the FMUs.
+
+    The diagonal C_exp (``cfg.fbw_hz`` per DOF) closes all six DOFs (``setup``: a
+    prebuilt :func:`rcrid.cosim.reticle_setup`, e.g. to reuse its FMUs). Experiment ``j``
+    adds ``Tu[:, dof_j] x_j(t)`` to the 14 actuator inputs (a multisine on decoupled
+    input ``dof_j``, scaled so that the most-driven actuator channel has RMS
+    ``cfg.amplitude`` V; phases seeded with ``cfg.seed + j``). The decoupled input applied
+    is ``Tu^+ u_plant`` (exact while no DAC channel clamps) and the measured decoupled
+    output is ``Ty (y + noise)``; ``H = Ybar Ubar^-1`` per line.
+
+    Returns
+    -------
+    frf : rcrid.frf.FRF
+        (L, n, n), inputs V (decoupled), outputs m / rad.
+    info : dict
+        Per-experiment co-simulation summaries and timings.
+    """
+    from dataclasses import replace
+
+    from rcrid.cosim import reticle_setup
+    from rcrid.frf import FRF
+    from rcrid.scenarios import sensor_noise
+
+    idx = [_dof_index(d) for d in dofs]
+    t0 = time.perf_counter()
+    if setup is None:
+        setup = reticle_setup(workdir, fbw_hz=cfg.fbw_hz, versions=(fmi_version,),
+                              plant_fmus=plant_fmus)
+    info: dict = {"build_s": time.perf_counter() - t0, "experiments": []}
+    loop = setup.loop
+    Tu = loop.Tu
+    Tu_pinv = np.linalg.pinv(Tu)
+    lines = excited_lines(cfg)
+    N = cfg.n_steps
+    reps = cfg.periods + cfg.transient_periods
+    U_list, Y_list = [], []
+    runner = setup.runner(fmi_version) if engine == "c" else None
+    for j, dj in enumerate(idx):
+        cj = replace(cfg, seed=cfg.seed + j)
+        col = Tu[:, dj]
+        x = multisine(cj, lines) / np.max(np.abs(col))
+        d_in = np.outer(np.tile(x, reps), col)
+        noise = sensor_noise(N, loop.n_out, cfg.noise_std, cfg.seed + 100 + j)
+        sc = Scenario(Ts=loop.Ts, r=np.zeros((N, loop.n_ref)), d_in=d_in,
+                      d_out=np.zeros((N, loop.n_out)), noise=noise,
+                      name=f"cl-experiment-{dofs[j]}")
+        t1 = time.perf_counter()
+        res = runner.run(sc) if runner is not None else setup.run(sc, engine, fmi_version)
+        if res.sat.any():
+            raise InputError(
+                f"experiment {dofs[j]}: the DAC clamped {int(res.sat.sum())} samples; the "
+                "indirect estimate needs an unclamped loop: lower frf.experiment.amplitude")
+        U_list.append((res.u_plant @ Tu_pinv.T)[:, idx])
+        Y_list.append(res.m[:, idx])
+        info["experiments"].append({"dof": dofs[j], "steps": res.n_steps,
+                                    "seconds": time.perf_counter() - t1,
+                                    "realtime_factor_cpu": res.realtime_factor_cpu})
+    H, var = estimate_frf_mimo(U_list, Y_list, cfg, lines)
+    f = lines / cfg.period
+    units = {"x": "m", "y": "m", "z": "m", "Rx": "rad", "Ry": "rad", "Rz": "rad"}
+    frf = FRF(f, H, input_units=("V",) * len(dofs), output_units=tuple(units[d] for d in dofs),
+              noise_var=var, input_names=tuple(f"F_{d}" for d in dofs),
+              output_names=tuple(dofs),
+              meta={"source": "closed-loop experiment through the plant FMU",
+                    "controller": f"diagonal C_exp at {cfg.fbw_hz:g} Hz"})
+    return frf, info
+
+
+def frf_from_experiment(study, workdir: str | Path, *, engine: str = "c",
+                        plant_fmus: dict | None = None, **overrides):
+    """The FRF of a study with ``frf.source = "experiment"`` (``[frf.experiment]`` table).
+
+    three_mass: SISO, force (N) -> x1 (m) via the actuator constant; reticle_stage: the
+    decoupled block ``design.block`` (all six DOFs when empty), V -> m/rad.
+    Returns ``(FRF, info)``.
+    """
+    from rcrid.frf import FRF
+
+    cfg = ExperimentConfig.from_study(study, **overrides)
+    if study.plant.kind == "reticle_stage":
+        dofs = tuple(study.design.block) or ("x", "y", "z", "Rx", "Ry", "Rz")
+        return reticle_frf_experiment(cfg, workdir, dofs, engine=engine, plant_fmus=plant_fmus)
+    if study.plant.kind != "three_mass":
+        raise InputError(f"no closed-loop experiment for plant kind {study.plant.kind!r}")
+    from rcrid.controllers import experimental_controller
+    from rcrid.cosim import make_setup
+    from rcrid.plants import three_mass
+
+    C_V = experimental_controller(cfg.fbw_hz, three_mass() * cfg.k_act)
+    setup = make_setup("three_mass", C_V, workdir, fs_hz=cfg.fs_hz, k_act=cfg.k_act,
+                       name="cexp", versions=(2,), plant_fmus=plant_fmus)
+    sc, lines = experiment_scenario(cfg, 1, 1)
+    res = setup.run(sc, engine=engine)
+    H, var = estimate_frf(res.u_plant[:, 0], res.m[:, 0], cfg, lines)
+    f = lines / cfg.period
+    frf = FRF(f, H / cfg.k_act, input_units=("N",), output_units=("m",),
+              noise_var=(var / cfg.k_act**2).reshape(-1, 1, 1),
+              meta={"source": "closed-loop experiment through the plant FMU"})
+    return frf, {"steps": res.n_steps, "realtime_factor_cpu": res.realtime_factor_cpu}

@@ -67,3 +67,28 @@ def test_reticle_compiled_runner_bit_identical(runs, setup, scenario, tmp_path):
     c = setup.runner(3, build_dir=tmp_path).run(scenario)
     for name in CosimResult.ARRAYS:
         assert np.array_equal(getattr(c, name), getattr(res, name)), name
+
+
+def test_reticle_closed_loop_frf_experiment(setup):
+    """MIMO closed-loop experiment (z, Rx, Ry excited one at a time through Tu) recovers
+    the sampled decoupled block Ty P Tu."""
+    import control
+
+    from rcrid.clexperiment import ExperimentConfig, reticle_frf_experiment
+    from rcrid.frf import freqresp
+    from rcrid.plants import reticle_stage
+
+    cfg = ExperimentConfig(fbw_hz=20.0, f_min_hz=2.0, f_max_hz=1000.0, n_lines=60, periods=2,
+                           transient_periods=1, amplitude=0.5, noise_std=1e-9, seed=7,
+                           k_act=1.0)
+    frf, info = reticle_frf_experiment(cfg, None, ("z", "Rx", "Ry"), fmi_version=3,
+                                       setup=setup)
+    assert frf.H.shape == (frf.f_hz.size, 3, 3)
+    assert [e["steps"] for e in info["experiments"]] == [15000] * 3
+    Pb = reticle_stage().decoupled()[[2, 3, 4], [2, 3, 4]]
+    Hz = freqresp(control.sample_system(Pb, TS, "zoh"), frf.f_hz)
+    scale = np.max(np.abs(Hz), axis=(1, 2), keepdims=True)
+    rel = np.abs(frf.H - Hz) / scale
+    assert np.median(rel) < 1e-5 and np.quantile(rel, 0.9) < 1e-3
+    assert np.all(frf.noise_var >= 0) and np.any(frf.noise_var > 0)
+    assert frf.output_units == ("m", "rad", "rad")
