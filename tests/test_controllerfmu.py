@@ -235,3 +235,43 @@ def test_units_of_rotational_coordinates_are_rad(tmp_path):
         ("m", "m", "rad", "rad", "V")
     assert "rad" in {u.get("name") for u in root.find("UnitDefinitions")}
     assert validate_fmu(str(res["fmus"][3])) == []
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_coupled_with_plant_fmu_gives_exactly_one_sample_delay(ctrl, plant_fmus, version):
+    """Controller FMU + three-mass plant FMU under a plain master reproduce the loop
+    u_k = K(r_k - y_k), plant input over [t_k, t_k+1) = u_{k-1} (one sample delay)."""
+    from codegen.plantfmu import zoh_matrices
+    from rcrid.commands.build_fmus import load_plant_model, plant_file
+
+    csrc, fmus = ctrl["siso"]
+    model = load_plant_model(plant_file("three_mass"))
+    Ad, Bd = zoh_matrices(model.A, model.B * model.input_gain, TS)
+    N = 3000
+    r = np.where(np.arange(N) >= 10, 1e-5, 0.0)
+    # reference loop with the C core through ctypes
+    cc = CController(csrc)
+    x = np.zeros(Ad.shape[0])
+    v = 0.0
+    y_ref = np.empty(N)
+    for k in range(N):
+        y_ref[k] = (model.C @ x)[0]
+        u_k = cc.step([r[k]], [y_ref[k]])[0][0]
+        x = Ad @ x + Bd[:, 0] * v
+        v = u_k
+    # FMU master: exchange at t_k, then step both
+    c = Slave(fmus[version]).init()
+    p = Slave(plant_fmus[("three_mass", version)]).init()
+    y = np.empty(N)
+    try:
+        for k in range(N):
+            y[k] = p.get(["y1"])[0]
+            c.set(["r1", "y1"], [r[k], y[k]])
+            p.set(["u1"], c.get(["u1"]))
+            c.step(k * TS, TS)
+            p.step(k * TS, TS)
+    finally:
+        c.close()
+        p.close()
+    assert np.max(np.abs(y_ref)) > 5e-6
+    np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-12 * np.max(np.abs(y_ref)))
