@@ -275,3 +275,38 @@ def test_coupled_with_plant_fmu_gives_exactly_one_sample_delay(ctrl, plant_fmus,
         p.close()
     assert np.max(np.abs(y_ref)) > 5e-6
     np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-12 * np.max(np.abs(y_ref)))
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_any_input_gives_finite_bounded_output_or_a_rejection(ctrl, version):
+    """Property: for arbitrary doubles (NaN, +-Inf, 1e300, subnormals) the FMU either
+    rejects the set call (non-finite) or, after doStep, outputs finite u within +-10 V."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    csrc, fmus = ctrl["mimo"]
+    s = Slave(fmus[version]).init()
+    names = ["r1", "r2", "y1", "y2"]
+    k = [0]
+    vals = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                     st.sampled_from([1e300, -1e300, 5e-324, 1e-3, 0.0]))
+
+    @settings(max_examples=300, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(st.lists(vals, min_size=4, max_size=4))
+    def check(v):
+        finite = all(np.isfinite(v))
+        try:
+            s.set(names, v)
+            assert finite
+        except FMICallException as exc:
+            assert exc.status == 3 and not finite
+        s.step(k[0] * TS, TS)
+        k[0] += 1
+        u = np.array(s.get(["u1", "u2"]))
+        assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 10.0)
+
+    try:
+        check()
+    finally:
+        s.close()
