@@ -2,14 +2,13 @@
 
 The experimental controller C_exp (Table 7.1), exported as a controller FMU, runs in
 closed loop with the plant FMU (compiled co-simulation runner by default). A periodic
-random-phase multisine is added to the plant input after the DAC; seeded white noise is
-added to the sensor. From the steady-state periods the FRF is estimated at the excited
-lines with the indirect closed-loop method
-
-    P_hat(w_k) = mean_p Y_p(w_k) / mean_p U_p(w_k)
-
-(``U`` the plant input actually applied, ``Y`` the measured sensor signal, ``p`` the
-periods); the noise variance per line follows from the spread over the periods. The
+random-phase multisine (:mod:`rcrid.multisine`) is added to the plant input after the
+DAC (the ``r1`` excitation); seeded white noise is added to the sensor. From the
+steady-state periods the FRF is estimated at the excited lines with the FRF estimator
+(:func:`rcrid.estimation.estimate_four_block`, ``channels="r1"``): the indirect closed-loop
+estimate ``Po = T_{y r1} T_{u r1}^-1``, i.e. ``mean_p Y_p / mean_p U_p`` per line for a SISO
+loop (``U`` the plant input actually applied, ``Y`` the measured sensor signal, ``p`` the
+periods), with the noise variance from the spread over the periods. The
 estimated FRF (converted from V to N with the actuator constant, as the exact-model path
 works in N) is then identified exactly like the exact-model FRF (order selection (7.3)-(7.4)
 over the model orders, robust-control-relevant model sets).
@@ -72,6 +71,7 @@ __all__ = [
     "estimate_frf_mimo",
     "reticle_frf_experiment",
     "frf_from_experiment",
+    "excitation",
 ]
 
 
@@ -162,7 +162,18 @@ class ExperimentConfig:
 
 
 def excited_lines(cfg: ExperimentConfig) -> np.ndarray:
-    """Harmonic indices ``k`` (line ``k / period``) of the excited lines, increasing."""
+    """Harmonic indices ``k`` (line ``k / period``) of the excited lines, increasing.
+
+    The log-spaced DFT bins of :func:`rcrid.multisine.log_lines` (the FRF estimator's
+    multisine design).
+    """
+    try:
+        from rcrid.multisine import log_lines
+    except ImportError:  # pragma: no cover - estimator package not installed
+        log_lines = None
+    if log_lines is not None:
+        return np.asarray(log_lines(cfg.fs_hz, cfg.samples_per_period, cfg.f_min_hz,
+                                    cfg.f_max_hz, cfg.n_lines), dtype=np.int64)
     df = 1.0 / cfg.period
     target = np.geomspace(max(cfg.f_min_hz, df), cfg.f_max_hz, cfg.n_lines)
     k = np.unique(np.round(target / df).astype(np.int64))
@@ -185,13 +196,64 @@ def multisine(cfg: ExperimentConfig, lines: np.ndarray) -> np.ndarray:
     return x * (cfg.amplitude / np.sqrt(np.mean(x**2)))
 
 
+#: largest period x lines x channels for which the multisine is synthesized with
+#: :func:`rcrid.multisine.design_multisine` (it forms a (period x lines) matrix); longer
+#: designs (the 0.01 Hz experiment: 1e6 samples x ~700 lines) use the equivalent inverse-FFT
+#: synthesis of :func:`multisine` on the same lines
+DESIGN_MAX_ELEMENTS = 2e7
+
+
+def excitation(cfg: ExperimentConfig, n_channels: int = 1):
+    """One period of the per-input multisine experiments.
+
+    Returns ``(signals, bins, how)``: signals (n_exp = n_channels, N, n_channels), channel
+    ``e`` excited in experiment ``e`` with RMS ``cfg.amplitude`` and random phases.
+    """
+    bins = excited_lines(cfg)
+    N = cfg.samples_per_period
+    try:
+        from rcrid.multisine import design_multisine
+    except ImportError:  # pragma: no cover
+        design_multisine = None
+    if design_multisine is not None and N * bins.size * n_channels <= DESIGN_MAX_ELEMENTS:
+        ms = design_multisine(cfg.fs_hz, N, cfg.f_min_hz, cfg.f_max_hz, n_lines=cfg.n_lines,
+                              phases="random", rms=cfg.amplitude, n_channels=n_channels,
+                              mode="per_input", seed=cfg.seed)
+        if not np.array_equal(ms.bins, bins):
+            raise InputError("multisine design and excited lines disagree")
+        return ms.signals, bins, "rcrid.multisine.design_multisine"
+    from dataclasses import replace
+
+    sig = np.zeros((n_channels, N, n_channels))
+    for e in range(n_channels):
+        sig[e, :, e] = multisine(replace(cfg, seed=cfg.seed + e), bins)
+    return sig, bins, "inverse-FFT synthesis (long period)"
+
+
+def _estimate(r, z, cfg: ExperimentConfig, bins, ny: int, nu: int):
+    """Plant FRF and its variance from the per-input experiments (rcrid.estimation)."""
+    try:
+        from rcrid.estimation import estimate_four_block
+    except ImportError:  # pragma: no cover
+        estimate_four_block = None
+    if estimate_four_block is not None:
+        est = estimate_four_block(r, z, cfg.fs_hz, cfg.samples_per_period, bins, ny, nu,
+                                  n_transient=cfg.transient_periods, channels="r1")
+        return est.Po.H, est.Po.noise_var
+    if nu == 1:
+        H, var = estimate_frf(z[0, :, ny], z[0, :, 0], cfg, bins)
+        return H.reshape(-1, 1, 1), var.reshape(-1, 1, 1)
+    return estimate_frf_mimo([z[e, :, ny:] for e in range(nu)],
+                             [z[e, :, :ny] for e in range(nu)], cfg, bins)
+
+
 def experiment_scenario(cfg: ExperimentConfig, n_in: int = 1, n_out: int = 1,
                         channel: int = 0) -> tuple[Scenario, np.ndarray]:
     """Scenario (zero reference, multisine at plant input ``channel``, sensor noise)."""
     from rcrid.scenarios import sensor_noise
 
-    lines = excited_lines(cfg)
-    x = multisine(cfg, lines)
+    sig, lines, how = excitation(cfg, 1)
+    x = sig[0, :, 0]
     reps = cfg.periods + cfg.transient_periods
     N = cfg.n_steps
     d_in = np.zeros((N, n_in))
@@ -201,7 +263,8 @@ def experiment_scenario(cfg: ExperimentConfig, n_in: int = 1, n_out: int = 1,
                   d_out=np.zeros((N, n_out)), noise=noise, name="cl-experiment",
                   meta={"n_lines": int(lines.size), "period_s": cfg.period,
                         "periods": cfg.periods, "transient_periods": cfg.transient_periods,
-                        "amplitude_rms": cfg.amplitude, "seed": cfg.seed})
+                        "amplitude_rms": cfg.amplitude, "seed": cfg.seed,
+                        "multisine": how})
     return sc, lines
 
 
@@ -352,9 +415,10 @@ def closed_loop_identification(cfg: ExperimentConfig, workdir: str | Path, *,
         log.warning("the experiment saturated the actuator in %d samples; lower the amplitude",
                     int(res.sat.sum()))
     t0 = time.perf_counter()
-    u = res.u_plant[:, 0]
-    y = res.m[:, 0]  # the measured sensor signal (noise included)
-    H_V, var_V = estimate_frf(u, y, cfg, lines)
+    # r1 = the multisine, z = [measured sensor signal (noise included), plant input]
+    r = sc.d_in[None, :, :1]
+    z = np.stack([res.m[:, 0], res.u_plant[:, 0]], axis=1)[None]
+    H_V, var_V = (a[:, 0, 0] for a in _estimate(r, z, cfg, lines, 1, 1))
     f = lines / cfg.period
     H_est = H_V * (1.0 / cfg.k_act)  # V -> N with the actuator constant
     var_est = var_V / cfg.k_act**2
@@ -467,8 +531,6 @@ def reticle_frf_experiment(cfg: ExperimentConfig, workdir: str | Path,
     info : dict
         Per-experiment co-simulation summaries and timings.
     """
-    from dataclasses import replace
-
     from rcrid.cosim import reticle_setup
     from rcrid.frf import FRF
     from rcrid.scenarios import sensor_noise
@@ -482,16 +544,19 @@ def reticle_frf_experiment(cfg: ExperimentConfig, workdir: str | Path,
     loop = setup.loop
     Tu = loop.Tu
     Tu_pinv = np.linalg.pinv(Tu)
-    lines = excited_lines(cfg)
+    nb = len(idx)
+    sig, lines, how = excitation(cfg, nb)
+    info["multisine"] = how
     N = cfg.n_steps
     reps = cfg.periods + cfg.transient_periods
-    U_list, Y_list = [], []
+    r_all = np.zeros((nb, N, nb))
+    z_all = np.zeros((nb, N, 2 * nb))
     runner = setup.runner(fmi_version) if engine == "c" else None
     for j, dj in enumerate(idx):
-        cj = replace(cfg, seed=cfg.seed + j)
         col = Tu[:, dj]
-        x = multisine(cj, lines) / np.max(np.abs(col))
-        d_in = np.outer(np.tile(x, reps), col)
+        x = np.tile(sig[j, :, j], reps) / np.max(np.abs(col))
+        r_all[j, :, j] = x
+        d_in = np.outer(x, col)
         noise = sensor_noise(N, loop.n_out, cfg.noise_std, cfg.seed + 100 + j)
         sc = Scenario(Ts=loop.Ts, r=np.zeros((N, loop.n_ref)), d_in=d_in,
                       d_out=np.zeros((N, loop.n_out)), noise=noise,
@@ -502,12 +567,12 @@ def reticle_frf_experiment(cfg: ExperimentConfig, workdir: str | Path,
             raise InputError(
                 f"experiment {dofs[j]}: the DAC clamped {int(res.sat.sum())} samples; the "
                 "indirect estimate needs an unclamped loop: lower frf.experiment.amplitude")
-        U_list.append((res.u_plant @ Tu_pinv.T)[:, idx])
-        Y_list.append(res.m[:, idx])
+        z_all[j, :, :nb] = res.m[:, idx]
+        z_all[j, :, nb:] = (res.u_plant @ Tu_pinv.T)[:, idx]
         info["experiments"].append({"dof": dofs[j], "steps": res.n_steps,
                                     "seconds": time.perf_counter() - t1,
                                     "realtime_factor_cpu": res.realtime_factor_cpu})
-    H, var = estimate_frf_mimo(U_list, Y_list, cfg, lines)
+    H, var = _estimate(r_all, z_all, cfg, lines, nb, nb)
     f = lines / cfg.period
     units = {"x": "m", "y": "m", "z": "m", "Rx": "rad", "Ry": "rad", "Rz": "rad"}
     frf = FRF(f, H, input_units=("V",) * len(dofs), output_units=tuple(units[d] for d in dofs),
@@ -543,9 +608,10 @@ def frf_from_experiment(study, workdir: str | Path, *, engine: str = "c",
                        name="cexp", versions=(2,), plant_fmus=plant_fmus)
     sc, lines = experiment_scenario(cfg, 1, 1)
     res = setup.run(sc, engine=engine)
-    H, var = estimate_frf(res.u_plant[:, 0], res.m[:, 0], cfg, lines)
+    z = np.stack([res.m[:, 0], res.u_plant[:, 0]], axis=1)[None]
+    H, var = _estimate(sc.d_in[None, :, :1], z, cfg, lines, 1, 1)
     f = lines / cfg.period
     frf = FRF(f, H / cfg.k_act, input_units=("N",), output_units=("m",),
-              noise_var=(var / cfg.k_act**2).reshape(-1, 1, 1),
+              noise_var=var / cfg.k_act**2,
               meta={"source": "closed-loop experiment through the plant FMU"})
     return frf, {"steps": res.n_steps, "realtime_factor_cpu": res.realtime_factor_cpu}
