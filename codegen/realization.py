@@ -31,6 +31,7 @@ Choice: **delta-operator, real Schur form, power-of-two state scaling**.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import control
@@ -56,6 +57,8 @@ PRECISIONS = {
     "double": (np.float64, 2.0**-53, 1e150),
     "single": (np.float32, 2.0**-24, 1e30),
 }
+
+log = logging.getLogger(__name__)
 
 FAULT_INPUT = 1  #: a reference or measurement is NaN/Inf, or e = r - y overflows
 FAULT_STATE = 2  #: the computed output or next state would be non-finite or beyond the guard
@@ -276,6 +279,39 @@ def _aw_gain(A, C, alpha, ts, k):
     return L
 
 
+def _schur_scaled(A, B, C, alpha):
+    """Real Schur form (slow modes right of ``-alpha`` first), cleaned, integrators snapped,
+    power-of-two balanced. Returns ``T, B, C, k_slow, info``."""
+    n = A.shape[0]
+    if n == 0:
+        return A.copy(), B.copy(), C.copy(), 0, {}
+    k_slow = 0
+    if alpha is None:
+        T, Z = sla.schur(A, output="real")
+    else:
+        def slow(x, y=None):
+            return (x.real if y is None else x) > -alpha
+
+        T, Z, k_slow = sla.schur(A, output="real", sort=slow)
+    Bs, Cs = Z.T @ B, C @ Z
+    # clean the structure: exact zeros below the sub-diagonal and between blocks
+    T = np.triu(T, -1)
+    blocks = _schur_blocks(T)
+    for i, sz in blocks:
+        if sz == 1 and i + 1 < n:
+            T[i + 1, i] = 0.0
+    # structural integrators: snap numerically-zero 1x1 diagonal entries to exact 0
+    tol = 1e4 * np.finfo(float).eps * max(np.linalg.norm(A, 1), np.finfo(float).tiny)
+    snapped = []
+    for i, sz in blocks:
+        if sz == 1 and 0.0 < abs(T[i, i]) <= tol:
+            snapped.append(float(T[i, i]))
+            T[i, i] = 0.0
+    T, Bs, Cs, scale = _balance_pow2(T, Bs, Cs)
+    return T, Bs, Cs, int(k_slow), {"integrators_snapped": snapped, "state_scaling": scale,
+                                     "schur_Z": Z}
+
+
 def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="observer",
             aw_hz=None, min_margin=100.0, input_names=None, output_names=None,
             input_units=None, output_units=None):
@@ -295,7 +331,9 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
         naive output clamp (for comparison only).
     aw_hz : float, optional
         Anti-windup corner ``f_aw`` in Hz. Default: the prewarp (crossover) frequency if
-        known, else fs / 100.
+        known, else fs / 100. If the modes slower than it are not well observable from the
+        outputs (Gramian condition > 1e13), it is halved (up to 7 times, with a logged
+        warning; ``info["aw_hz"]`` is the corner used).
     min_margin : float
         Required pole-proximity margin (see :func:`pole_margins`); below it a
         :class:`~rcrid.errors.CodegenError` names the pole and the margin.
@@ -335,49 +373,35 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
         alpha = None
     else:
         raise InputError(f"antiwindup must be 'observer' or 'none', got {antiwindup!r}")
-    k_slow = 0
-    if n:
-        if alpha is None:
-            T, Z = sla.schur(A, output="real")
-        else:
-            # slow modes (right of -alpha) first: the anti-windup gain acts on them only
-            def slow(x, y=None):
-                return (x.real if y is None else x) > -alpha
-
-            T, Z, k_slow = sla.schur(A, output="real", sort=slow)
-        Bs, Cs = Z.T @ B, C @ Z
-        # clean the structure: exact zeros below the sub-diagonal and between blocks
-        T = np.triu(T, -1)
-        for i in range(n - 1):
-            if T[i + 1, i] != 0.0 and (abs(T[i + 1, i]) <= 1e-300):
-                T[i + 1, i] = 0.0
-        blocks = _schur_blocks(T)
-        for i, sz in blocks:
-            if sz == 1 and i + 1 < n:
-                T[i + 1, i] = 0.0
-        # structural integrators: snap numerically-zero 1x1 diagonal entries to exact 0
-        tol = 1e4 * np.finfo(float).eps * max(np.linalg.norm(A, 1), np.finfo(float).tiny)
-        snapped = []
-        for i, sz in blocks:
-            if sz == 1 and 0.0 < abs(T[i, i]) <= tol:
-                snapped.append(float(T[i, i]))
-                T[i, i] = 0.0
-        info["integrators_snapped"] = snapped
-        T, Bs, Cs, scale = _balance_pow2(T, Bs, Cs)
-        info["state_scaling"] = scale
-        info["schur_Z"] = Z
-    else:
-        T, Bs, Cs = A.copy(), B.copy(), C.copy()
-    # stored coefficients in the target precision (kept as float64 arrays of those values)
     q = lambda M: np.asarray(M, dtype=dtype).astype(float)  # noqa: E731
-    Aq, Bq, Cq, Dq = q(T), q(Bs), q(Cs), q(D)
+    # anti-windup corners to try: the requested one, then lower ones if the modes slower
+    # than it are not (well) observable from the outputs
+    alphas = [None] if alpha is None else [alpha / 2.0**k for k in range(8)]
+    last_exc = None
+    for alpha_k in alphas:
+        T, Bs, Cs, k_slow, sinfo = _schur_scaled(A, B, C, alpha_k)
+        # stored coefficients in the target precision (kept as float64 arrays of those values)
+        Aq, Bq, Cq, Dq = q(T), q(Bs), q(Cs), q(D)
+        if alpha_k is None:
+            Lq = np.zeros((n, p))
+            break
+        try:
+            Lq = q(_aw_gain(Aq, Cq, alpha_k, ts, int(k_slow)))
+            break
+        except CodegenError as exc:
+            last_exc = exc
+    else:
+        raise last_exc
+    info.update(sinfo)
     if alpha is not None:
-        Lq = q(_aw_gain(Aq, Cq, alpha, ts, int(k_slow)))
-        info["aw_hz"] = aw_hz
+        info["aw_hz"] = alpha_k / (2 * np.pi)
+        info["aw_hz_requested"] = aw_hz
+        if alpha_k != alpha:
+            log.warning("anti-windup corner lowered from %.4g Hz to %.4g Hz: %s", aw_hz,
+                        info["aw_hz"], last_exc)
         info["aw_slow_modes"] = int(k_slow)
         info["aw_poles_delta"] = np.linalg.eigvals(Aq - Lq @ Cq) if n else np.zeros(0)
     else:
-        Lq = np.zeros((n, p))
         info["aw_hz"] = None
     info["antiwindup"] = antiwindup
     row_start = np.array([i - 1 if (i > 0 and Aq[i, i - 1] != 0.0) else i for i in range(n)],

@@ -197,3 +197,23 @@ def test_realization_report_is_json_and_shows_shift_form_loss(d045):
         # the delta form keeps ~1/u, the shift form of the same coordinates loses ~|1 - z|
         assert rep["pole_margin"] > 1e3 * rep["pole_margin_shift_form"]
         assert rep["aw_slowest_pole_per_s"] < 0
+
+
+def test_antiwindup_corner_lowered_when_slow_modes_unobservable(caplog):
+    """40 states, 6 outputs, poles 1 Hz..1 kHz: 27 modes below 100 Hz cannot all be mirrored
+    well-conditioned through 6 outputs; the corner is lowered (and logged), not refused."""
+    rng = np.random.default_rng(7)
+    n = 40
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    A = Q @ np.diag(-2 * np.pi * np.logspace(0, 3, n)) @ Q.T
+    K = control.ss(A, 10 * rng.standard_normal((n, 6)), 0.1 * rng.standard_normal((6, n)),
+                   0.01 * rng.standard_normal((6, 6)))
+    d = discretize(K, FS, prewarp_hz=100.0)
+    with caplog.at_level("WARNING", logger="codegen.realization"):
+        real = realize(d, aw_hz=100.0)
+    assert "anti-windup corner lowered" in caplog.text
+    assert real.info["aw_hz"] < 100.0 and real.info["aw_hz_requested"] == 100.0
+    alpha = 2 * np.pi * real.info["aw_hz"]
+    mu = np.linalg.eigvals(real.A - real.L @ real.C)
+    assert np.all(mu.real <= -alpha * (1 - 1e-6))
+    assert _rel(real.freqresp(F), d.freqresp(F)) < 1e-10
