@@ -169,3 +169,52 @@ def test_bandwidth_rejects_mode(P):
 def test_nyquist_rejects_negative_count(P):
     with pytest.raises(InputError, match="non-negative"):
         check_nyquist(P, experimental_controller(1.0, P), benchmark_grid(), n_unstable=-1)
+
+
+# ------------------------------------------------------------------ MIMO (diagonal per axis)
+def test_mimo_two_mass_diagonal_controller_and_weights():
+    from rcrid.plants import two_mass
+
+    P = two_mass("general")
+    fb = [50.0, 60.0]
+    C, kc = experimental_controller(fb, P, return_gain=True)
+    assert kc.shape == (2,)
+    f = benchmark_grid()
+    Cf = freqresp(C, f)
+    assert np.max(np.abs(Cf[:, 0, 1])) == 0 and np.max(np.abs(Cf[:, 1, 0])) == 0
+    for i in range(2):
+        ft = 0.85 * fb[i]
+        val = freqresp(P, [ft])[0, i, i] * freqresp(C, [ft])[0, i, i]
+        assert abs(val) == pytest.approx(1.0, rel=1e-12)
+    w = loop_shaping_weights(fb, P)
+    for i in range(2):
+        s = freqresp(w.shaped_plant(P), [fb[i]])[0, i, i]
+        assert abs(s) == pytest.approx(1.0, rel=1e-10)
+    check_closed_loop_stable(P, C)
+    assert check_nyquist(P, C, f) == 0
+    J = criterion_J(P, C, w)
+    assert J.exact >= J.grid * (1 - 1e-9)
+    assert J.grid == pytest.approx(J.exact, rel=0.03)
+    if J.f_peak_hz > 0:
+        fl = np.linspace(J.f_peak_hz * 0.995, J.f_peak_hz * 1.005, 201)
+        assert criterion_J(P, C, w, f_hz=fl, exact=False).grid == pytest.approx(J.exact, rel=1e-5)
+    bw = bandwidth(P, C)
+    assert bw.shape == (2,)
+    for i in range(2):
+        val = freqresp(P, [bw[i]])[0, i, i] * freqresp(C, [bw[i]])[0, i, i]
+        assert abs(val) == pytest.approx(1.0, rel=1e-8)
+    with pytest.raises(StabilityError):
+        check_nyquist(P, -1 * C, f)
+
+
+def test_mimo_reticle_decoupled():
+    from rcrid.plants import reticle_stage
+
+    Pd = reticle_stage().decoupled()
+    C = experimental_controller(20.0, Pd)
+    assert (C.noutputs, C.ninputs, C.nstates) == (6, 6, 18)
+    check_closed_loop_stable(Pd, C)
+    w = loop_shaping_weights(20.0, Pd)
+    J = criterion_J(Pd, C, w)
+    assert np.isfinite(J.exact) and J.exact >= J.grid * (1 - 1e-9)
+    assert bandwidth(Pd, C) == pytest.approx(np.full(6, 17.0), rel=1e-6)
