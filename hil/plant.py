@@ -103,6 +103,10 @@ class ZOHPlant:
 class FMUPlant:
     """A plant FMU (FMI 2.0 or 3.0 co-simulation) as a plant stepper.
 
+    Built on :class:`rcrid.cosim.FMUInstance` (fmpy's ``FMU2Slave``/``FMU3Slave``,
+    with the hot-path get/set/doStep through the raw ctypes function pointers and
+    preallocated buffers).
+
     Parameters
     ----------
     path : str or Path
@@ -112,15 +116,14 @@ class FMUPlant:
     inputs, outputs : list of str, optional
         Variable names, in channel order. Default: all real variables with
         causality ``input`` / ``output`` in model-description order.
+    start : dict name -> float, optional
+        Values set in initialization mode (parameters).
     """
 
-    def __init__(self, path: str | Path, Ts: float, inputs=None, outputs=None) -> None:
-        try:
-            import fmpy
-            from fmpy.fmi2 import FMU2Slave
-            from fmpy.fmi3 import FMU3Slave
-        except ImportError as exc:  # pragma: no cover - fmpy is a dependency
-            raise HILError(f"fmpy is needed for FMU plants: {exc}") from exc
+    def __init__(self, path: str | Path, Ts: float, inputs=None, outputs=None,
+                 start: dict | None = None) -> None:
+        import fmpy
+
         path = Path(path)
         if not path.is_file():
             raise InputError(f"plant FMU {path} does not exist; build it with `rcrid build-fmus`")
@@ -129,67 +132,53 @@ class FMUPlant:
         md = fmpy.read_model_description(str(path))
         if md.coSimulation is None:
             raise HILError(f"{path.name} has no co-simulation interface")
-        self.fmi3 = md.fmiVersion.startswith("3")
-        real_types = ("Float64", "Float32") if self.fmi3 else ("Real",)
-        by_name = {v.name: v for v in md.modelVariables}
+        real = ("Real", "Float64")
 
         def pick(names, causality):
-            if names is None:
-                return [v for v in md.modelVariables
-                        if v.causality == causality and v.type in real_types]
-            missing = [n for n in names if n not in by_name]
-            if missing:
-                raise InputError(f"{path.name} has no variables {missing}")
-            return [by_name[n] for n in names]
+            if names is not None:
+                return list(names)
+            return [v.name for v in md.modelVariables
+                    if v.causality == causality and v.type in real]
 
-        self.inputs = pick(inputs, "input")
-        self.outputs = pick(outputs, "output")
-        if not self.inputs or not self.outputs:
+        self.path = path
+        self.input_names = pick(inputs, "input")
+        self.output_names = pick(outputs, "output")
+        if not self.input_names or not self.output_names:
             raise HILError(f"{path.name}: no real inputs or outputs found")
-        self.input_names = [v.name for v in self.inputs]
-        self.output_names = [v.name for v in self.outputs]
-        self._vr_u = [v.valueReference for v in self.inputs]
-        self._vr_y = [v.valueReference for v in self.outputs]
-        self.n_u, self.n_y, self.Ts = len(self._vr_u), len(self._vr_y), float(Ts)
-        unzip = fmpy.extract(str(path))
-        cls = FMU3Slave if self.fmi3 else FMU2Slave
-        self._fmu = cls(guid=md.guid if not self.fmi3 else md.instantiationToken,
-                        unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
-                        instanceName="plant")
-        self._fmu.instantiate()
-        self._initialized = False
+        self.n_u, self.n_y, self.Ts = len(self.input_names), len(self.output_names), float(Ts)
+        self.start = dict(start or {})
+        self._inst = None
         self.reset()
 
     def reset(self) -> None:
-        if self._initialized:
-            self._fmu.reset()
-        if self.fmi3:
-            self._fmu.enterInitializationMode(startTime=0.0)
-        else:
-            self._fmu.setupExperiment(startTime=0.0)
-            self._fmu.enterInitializationMode()
-        self._fmu.exitInitializationMode()
-        self._initialized = True
+        from rcrid.cosim import FMUInstance
+
+        if self._inst is not None:
+            self._inst.close()
+        self._inst = FMUInstance(self.path, "plant", self.start)
+        self._ybuf, self._get = self._inst.getter(self.output_names)
+        self._ubuf, self._set = self._inst.setter(self.input_names)
+        self._step = self._inst.stepper()
         self.k = 0
-        self._u = [0.0] * self.n_u
 
     def read(self) -> np.ndarray:
-        if self.fmi3:
-            return np.asarray(self._fmu.getFloat64(self._vr_y), float)
-        return np.asarray(self._fmu.getReal(self._vr_y), float)
+        if self._get() > 1:
+            raise HILError(f"{self.path.name}: getting the outputs failed at tick {self.k}")
+        return np.array(self._ybuf[:])
 
     def write(self, u) -> None:
-        self._u = [float(x) for x in u]
-        if self.fmi3:
-            self._fmu.setFloat64(self._vr_u, self._u)
-        else:
-            self._fmu.setReal(self._vr_u, self._u)
+        buf = self._ubuf
+        for i in range(self.n_u):
+            buf[i] = float(u[i])
+        if self._set() > 1:
+            raise HILError(f"{self.path.name}: setting the inputs failed at tick {self.k}")
 
     def advance(self) -> None:
-        t = self.k * self.Ts
-        self._fmu.doStep(t, self.Ts)
+        if self._step(self.k * self.Ts, self.Ts) > 1:
+            raise HILError(f"{self.path.name}: doStep failed at tick {self.k}")
         self.k += 1
 
     def close(self) -> None:
-        self._fmu.terminate()
-        self._fmu.freeInstance()
+        if self._inst is not None:
+            self._inst.close()
+            self._inst = None

@@ -288,6 +288,7 @@ class TargetEmulator:
         """Process one received frame (called by the runner, never concurrently with tick)."""
         if self.record:
             msg.timestamp = now
+            msg.channel = None  # one log channel; bus channel names are not log channels
             self.traffic.append(msg)
         fid = msg.arbitration_id
         if fid in self.codec.act_ids:
