@@ -286,8 +286,8 @@ def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True) -
         ``"diagonal"``: f_bw,i is the smallest f with |P_ii C_ii| = 1 (decoupled loops);
         ``"sv"``: smallest f with sigma_i(P C) = 1 (sigma_i descending).
     refine : bool
-        For LTI P and C, refine each crossing between grid points by bisection on the
-        exact response (to 1e-10 relative).
+        For LTI P and C, refine each crossing between grid points by Brent's method on the
+        exact response (to about 1e-13 relative).
 
     Returns
     -------
@@ -320,17 +320,14 @@ def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True) -
         k = idx[0]
         lo, hi = f[k], f[k + 1]
         if lti and refine:
-            sgn_lo = q[k, i] >= 1
-            for _ in range(80):
-                mid = np.sqrt(lo * hi)
-                Lm = freqresp(P, [mid])[0] @ freqresp(C, [mid])[0]
-                if (qvals(Lm)[i] >= 1) == sgn_lo:
-                    lo = mid
-                else:
-                    hi = mid
-                if hi / lo - 1 < 1e-12:
-                    break
-            out[i] = np.sqrt(lo * hi)
+            from scipy.optimize import brentq
+
+            def g(lf, i=i):
+                fm = np.exp(lf)
+                Lm = freqresp(P, [fm])[0] @ freqresp(C, [fm])[0]
+                return float(np.log(qvals(Lm)[i]))
+
+            out[i] = float(np.exp(brentq(g, np.log(lo), np.log(hi), xtol=1e-14, rtol=1e-13)))
         else:  # log-log interpolation of the crossing
             a, b = np.log(q[k, i]), np.log(q[k + 1, i])
             t = a / (a - b)
