@@ -133,6 +133,26 @@ def test_closed_loop_check_matches_independent_interconnection(fbw):
     assert cl["decay_margin"] > 0
 
 
+@pytest.mark.parametrize("delay", [0, 2])
+def test_closed_loop_check_other_delays_and_mimo(delay):
+    rng = np.random.default_rng(4)
+    P = control.ss(-np.diag([10.0, 200.0, 3000.0]) + rng.standard_normal((3, 3)),
+                   rng.standard_normal((3, 2)), rng.standard_normal((2, 3)),
+                   0.1 * rng.standard_normal((2, 2)))
+    K = control.ss(-np.diag([1.0, 50.0]), rng.standard_normal((2, 2)),
+                   rng.standard_normal((2, 2)), 0.2 * rng.standard_normal((2, 2)))
+    d = discretize(K, FS)
+    cl = closed_loop_check(P, d, delay_samples=delay)
+    Pd = control.c2d(P, TS, "zoh")
+    Kd = d.to_statespace()
+    if delay:
+        z = control.ss(control.tf([1], [1] + [0] * delay, TS))
+        Kd = control.series(Kd, control.append(z, z))
+    ref = np.linalg.eigvals(np.asarray(control.feedback(control.series(Kd, Pd), np.eye(2)).A))
+    assert cl["max_abs_pole"] == pytest.approx(np.max(np.abs(ref)), abs=1e-9)
+    assert cl["stable"] == bool(np.max(np.abs(ref)) < 1)
+
+
 def test_closed_loop_check_detects_instability_from_delay():
     P = plant_volts()
     d = discretize(cexp(345.0), FS, plant=P)
