@@ -25,7 +25,9 @@ from rcrid.logsetup import setup_logging
 from rcrid.progress import set_quiet
 
 #: subcommand modules, in the order they appear in ``--help``
-COMMAND_MODULES: list[str] = ["demo", "study", "build_fmus", "codegen", "cosim", "cexp", "hil"]
+COMMAND_MODULES: list[str] = [
+    "run", "demo", "sweep", "study", "build_fmus", "codegen", "cosim", "cexp", "hil",
+]
 
 EXIT_OS_ERROR = 1
 EXIT_USAGE = 2

@@ -142,9 +142,14 @@ def model_set_bode(
     """
     fig = Figure(figsize=(7.5, 4.2), layout="constrained")
     ax = fig.subplots()
-    up = np.where(np.isfinite(upper), upper, np.nan)
-    lo = np.maximum(np.asarray(lower, float), 1e-300)
+    mag = np.abs(np.ravel(data))
+    finite = mag[np.isfinite(mag) & (mag > 0)]
+    # the set can reach |P| = 0 and |P| = inf: show it within two decades of the data
+    bottom, top = (finite.min() / 100, finite.max() * 100) if finite.size else (1e-12, 1.0)
+    up = np.minimum(np.where(np.isfinite(upper), upper, top), top)
+    lo = np.clip(np.asarray(lower, float), bottom, top)
     ax.fill_between(f_hz, lo, up, color="tab:blue", alpha=0.2, label="model set")
+    ax.set_ylim(bottom, top)
     ax.loglog(f_hz, np.abs(np.ravel(data)), "k", lw=1.0, label="data Po")
     ax.loglog(f_hz, np.abs(np.ravel(nominal)), "tab:red", ls="--", label="nominal P̂")
     _style(ax)

@@ -133,3 +133,202 @@ def render_report(
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(html, encoding="utf-8")
     return path
+
+
+# --------------------------------------------------------------------------------------------
+# the run report: figures and tables from the pipeline's stage payloads
+# --------------------------------------------------------------------------------------------
+def _freq(sys, f):
+    from rcrid.frf import freqresp
+
+    return freqresp(sys, f)
+
+
+def _loops(Po, C, f):
+    """Open loop L = Po C, sensitivity S = (I + L)^-1 and T = L S on the grid."""
+    import numpy as np
+
+    L = _freq(Po, f) @ _freq(C, f)
+    eye = np.eye(L.shape[1])[None]
+    S = np.linalg.inv(eye + L)
+    return L, S, L @ S
+
+
+def _nyquist_curve(L):
+    """SISO: L itself; MIMO: det(I + L) - 1 (its encirclements of -1 count as for SISO)."""
+    import numpy as np
+
+    if L.shape[1] == 1:
+        return L[:, 0, 0]
+    return np.linalg.det(np.eye(L.shape[1])[None] + L) - 1.0
+
+
+def _diag(H):
+    import numpy as np
+
+    return np.stack([H[:, i, i] for i in range(H.shape[1])], axis=1)[:, :, None] \
+        if H.shape[1] > 1 else H
+
+
+def build_report(study, run, payloads: dict) -> Path:
+    """Write ``run.path / "report.html"`` from the pipeline payloads that exist.
+
+    Sections follow the thesis' Chapter 7: coprime-factor fit (Fig. 7.4), model set
+    (Fig. 7.5), order selection (Fig. 7.6, Table 7.2), controllers (Fig. 7.11), open loop
+    against the shaped plant (Fig. 7.12), Nyquist (Fig. 7.13), sensitivities (Fig. 7.14),
+    performance tables (Tables 7.3 to 7.5), discretization, co-simulation and HIL.
+    Missing stages are listed, not invented.
+    """
+    import numpy as np
+
+    from rcrid import plots
+
+    r = run.results
+    sections: list[Section] = []
+    fig = run.figure
+    missing = [n for n in ("frf", "experimental", "identification", "synthesis",
+                           "discretization", "artifacts", "cosim", "hil") if n not in payloads]
+    intro = [f"Study {study.name}: {study.study.description or study.plant.kind}; target "
+             f"bandwidth {study.design.fbw_hz:g} Hz, sample rate {study.deploy.fs_hz:g} Hz.",
+             f"Study hash {study.hash()[:16]}; results schema {r.get('schema_version')}."]
+    if missing:
+        intro.append("Stages without results in this run: " + ", ".join(missing) + ".")
+    sections.append(Section("Summary", paragraphs=intro))
+
+    frf_p = payloads.get("frf")
+    exp_p = payloads.get("experimental")
+    id_p = payloads.get("identification")
+    syn_p = payloads.get("synthesis")
+    if frf_p and id_p:
+        frf = frf_p["frf"]
+        f = frf.f_hz
+        ms = id_p["selected"]
+        n_in = ms.Fo.shape[2]
+        labels = [f"[{i},{j}]" for i in range(ms.Fo.shape[1]) for j in range(n_in)]
+        figs = [Figure_(plots.coprime_fit(f, ms.Fo, ms.F_hat, fig("coprime_fit.png"),
+                                          labels=labels),
+                        f"Shaped coprime-factor data [No; Do] and the fit [N̂; D̂] at nx = "
+                        f"{ms.nx} (cf. Fig. 7.4).")]
+        if frf.ny == 1 and frf.nu == 1:
+            lo, hi = ms.magnitude_bounds()
+            Ph = _freq(ms.P_hat, f)[:, 0, 0]
+            figs.append(Figure_(plots.model_set_bode(f, frf.H[:, 0, 0], Ph, lo, hi,
+                                                     fig("model_set.png")),
+                                f"Model set P_RCR({ms.nx}) with γ = {ms.gamma:.4g}: "
+                                "per-frequency magnitude range, nominal model and data "
+                                "(cf. Fig. 7.5)."))
+        else:
+            figs.append(Figure_(plots.bode_magnitudes(
+                f, {"data": _diag(frf.H), "nominal": _diag(_freq(ms.P_hat, f))},
+                fig("model_set.png"), title="diagonal of the plant: data and nominal model"),
+                f"Diagonal entries of the data and of P̂({ms.nx})."))
+        sections.append(Section("Identification", figures=figs))
+        tab = id_p["table"]
+        rows = [[o["nx"], o["gamma"], o["J_nominal"], o["J_worst_case"], o["J_wc_bound"],
+                 o["cost_W"], "selected" if o["nx"] == tab["selected_order"] else ""]
+                for o in tab["orders"]]
+        gam = [o["gamma"] if o["gamma"] is not None else np.nan for o in tab["orders"]]
+        cost = [o["cost_W"] if o["cost_W"] is not None else np.nan for o in tab["orders"]]
+        sec = Section(
+            "Order selection",
+            paragraphs=[f"φ = {tab['phi']:.4g} from α = {study.design.alpha:g} (7.3)-(7.4); "
+                        f"selected order n*x = {tab['selected_order']}."]
+            + [f"Order {k} has no valid model set: {v}" for k, v in tab["failed"].items()],
+            tables=[Table("Order selection for C_exp (cf. Table 7.2)",
+                          ["nx", "γ(nx)", "J(P̂, C_exp)", "J_WC(P_RCR, C_exp)",
+                           "J(Po, C_exp) + 2γ", "W(nx)", ""], rows)],
+            figures=[Figure_(plots.order_cost([o["nx"] for o in tab["orders"]], gam, cost,
+                                              tab["selected_order"], fig("order_cost.png")),
+                             "γ(nx) and W(nx) = γ(nx) + φ·nx (cf. Fig. 7.6).")])
+        sections.append(sec)
+    if syn_p and exp_p and frf_p:
+        f = frf_p["frf"].f_hz
+        Po = frf_p["Po"]
+        C_exp, C_rp, W = exp_p["C_exp"], syn_p["C_rp"], exp_p["weights"]
+        Lx, Sx, Tx = _loops(Po, C_exp, f)
+        Lr, Sr, Tr = _loops(Po, C_rp, f)
+        Ps = W.shaped_plant(_freq(Po, f), f)
+        figs = [
+            Figure_(plots.bode_magnitudes(f, {"C_exp": _diag(_freq(C_exp, f)),
+                                              "C_RP": _diag(_freq(C_rp, f))},
+                                          fig("controllers.png"), title="controllers"),
+                    "Experimental and robust controllers (cf. Fig. 7.11)."),
+            Figure_(plots.bode_magnitudes(f, {"Po C_exp": _diag(Lx), "Po C_RP": _diag(Lr),
+                                              "Ps = W2 Po W1": _diag(Ps)},
+                                          fig("open_loop.png"), title="open loop",
+                                          phase=False, unit_line=True),
+                    "Open loops against the shaped plant (cf. Fig. 7.12)."),
+            Figure_(plots.nyquist({"Po C_exp": _nyquist_curve(Lx),
+                                   "Po C_RP": _nyquist_curve(Lr)}, fig("nyquist.png")),
+                    "Nyquist plot (MIMO: det(I + L) − 1) (cf. Fig. 7.13)."),
+            Figure_(plots.bode_magnitudes(f, {"S C_exp": _diag(Sx), "S C_RP": _diag(Sr),
+                                              "T C_exp": _diag(Tx), "T C_RP": _diag(Tr)},
+                                          fig("sensitivities.png"), title="sensitivities",
+                                          phase=False),
+                    "Sensitivity and complementary sensitivity (cf. Fig. 7.14)."),
+        ]
+        ex, rob = r.get("experimental", {}), r.get("robust", {})
+
+        def bw(v):
+            return ", ".join(f"{x:.4g}" for x in np.atleast_1d(v)) if v is not None else None
+
+        rows = [["C_exp", bw(ex.get("bandwidth_hz")), ex.get("J_true"), ex.get("J_nominal"),
+                 ex.get("J_worst_case"), ex.get("order")],
+                ["C_RP", bw(rob.get("bandwidth_hz")), rob.get("J_true"), rob.get("J_nominal"),
+                 rob.get("J_worst_case"), rob.get("order")]]
+        th = r.get("theorem_checks", {})
+        paras = [
+            f"Robust controller: full order {rob.get('order_full')}, reduced order "
+            f"{rob.get('order_reduced')}, {rob.get('dk_iterations')} DK iterations "
+            f"(best {rob.get('dk_best_iteration')}, stop: {rob.get('dk_stop_reason')}).",
+            f"Theorem checks for C_exp: J_WC = {fmt(th.get('J_WC'))} ≤ J(P̂, C_exp) + γ = "
+            f"{fmt(th.get('bound_321'))} ({'holds' if th.get('holds_321') else 'VIOLATED'}); "
+            f"≤ J(Po, C_exp) + 2γ = {fmt(th.get('bound_323'))} "
+            f"({'holds' if th.get('holds_323') else 'VIOLATED'}).",
+        ]
+        hist = r.get("dk_history", [])
+        sections.append(Section(
+            "Robust controller", paragraphs=paras,
+            tables=[Table("Performance (cf. Tables 7.3-7.5)",
+                          ["controller", "bandwidth [Hz]", "J(Po, C)", "J(P̂, C)",
+                           "J_WC(P_RCR, C)", "order"], rows),
+                    Table("DK-iteration", ["iteration", "μ_s upper", "μ_s lower", "γ_K",
+                                           "D order", "fit rms (log10)", "K order"],
+                          [[h["it"], h["mu"], h["mu_lower"], h["gamma_k"], h["d_order"],
+                            h["fit_rms_log10"], h["k_order"]] for h in hist])],
+            figures=figs))
+    d = r.get("discrete")
+    if d:
+        sections.append(Section("Discretization", tables=[Table(
+            "Discrete controller", ["quantity", "value"],
+            [["method", d.get("method")], ["sample rate [Hz]", d.get("fs_hz")],
+             ["prewarp [Hz]", d.get("prewarp_hz")],
+             ["max relative response error up to fs/4", d.get("max_rel_response_error")],
+             ["closed loop stable (ZOH plant + delay)", d.get("closed_loop_stable")]])]))
+    for name, title in (("cosim", "Co-simulation"), ("hil", "HIL rehearsal")):
+        p = payloads.get(name)
+        if not p:
+            continue
+        res = p["result"]
+        summ = r.get(name, {})
+        if name == "cosim":
+            panels = [("tracking error [m]", {n: res.e[:, i] for i, n in
+                                              enumerate(res.ref_names)}),
+                      ("actuator [V]", {n: res.v_dac[:, i] for i, n in
+                                        enumerate(res.input_names[:6])}),
+                      ("saturated", {"channels": res.sat.sum(axis=1).astype(float)})]
+            lim = {1: (float(np.min(study.deploy.u_min)), float(np.max(study.deploy.u_max)))}
+            png = plots.time_series(res.t, panels, fig("cosim_time.png"), title=title,
+                                    limits=lim)
+            rows = [[k, v] for k, v in summ.items() if isinstance(v, int | float | str)]
+        else:
+            panels = [("sensor [m]", {f"s{i}": res.s[:, i] for i in
+                                      range(min(res.s.shape[1], 6))}),
+                      ("actuator [V]", {f"v{i}": res.v[:, i] for i in
+                                        range(min(res.v.shape[1], 6))})]
+            png = plots.time_series(res.t, panels, fig("hil_time.png"), title=title)
+            rows = [[k, v] for k, v in summ.items() if isinstance(v, int | float | str)]
+        sections.append(Section(title, tables=[Table(title, ["quantity", "value"], rows)],
+                                figures=[Figure_(png, f"{title}: time signals.")]))
+    return render_report(run.path / "report.html", f"rcrid report: {study.name}", sections,
+                         subtitle=f"rcrid {r.get('versions', {}).get('rcrid', '')}")

@@ -1,0 +1,730 @@
+"""The one-command pipeline: FRF -> model set -> robust controller -> artifacts -> verification.
+
+:func:`run_pipeline` runs the stages of a study in order, each a function of the study and
+of the payloads of the stages it depends on:
+
+==============  ==========================================================================
+stage           what it does
+==============  ==========================================================================
+frf             the plant FRF: exact model FRF, a data file, or the closed-loop experiment
+                through the plant FMU (``frf.source``)
+experimental    C_exp (Table 7.1) and the loop-shaping weights (7.5)-(7.6), J(Po, C_exp)
+identification  P_RCR(nx) for every order, gamma, J(P_hat, C_exp), J_WC(P_RCR, C_exp),
+                the Theorem 2 bound, W(nx) and the selected order
+synthesis       skewed-mu DK-iteration on the selected model set, controller reduction,
+                evaluation of C_exp and C_RP (thesis tables 7.3-7.5), theorem checks
+discretization  the deployable controller at fs (Tustin prewarped at crossover or ZOH),
+                its frequency-response error and the delayed closed-loop check
+artifacts       C sources, controller FMUs (FMI 2 and 3), plant FMUs and the DBC
+cosim           co-simulation of the controller FMU against the plant FMU
+hil             lock-step HIL rehearsal on the virtual CAN bus
+report          report.html (always rebuilt; cheap)
+==============  ==========================================================================
+
+Caching
+-------
+Every stage but the report is cached in ``DIR/cache/<stage>.pkl`` under a key: the SHA-256
+of the stage name, the study tables the stage reads, the keys of the stages it depends on,
+and a fingerprint of rcrid's own source files. A rerun into the same folder
+(``--force``) loads every stage whose key is unchanged and recomputes the others, so a
+change of, say, ``[cosim]`` reruns only ``cosim`` and ``report``. The cache files are
+written by rcrid and read back only by rcrid (pickle); delete ``DIR/cache`` to start over.
+
+Units
+-----
+The three-mass plant is identified and controlled in force units (N -> m), as in the thesis.
+The deployed controller outputs volts: ``C_V = C / k_act`` with the study's actuator constant
+(``deploy.actuator_gain_N_per_V``). The reticle stage is designed on the decoupled block of
+``Ty P Tu`` whose inputs are already volts; its deployed controller is mapped to the 14
+actuators with Tu and fed from the 14 sensors through Ty (block DOFs only; the other DOFs are
+closed by the diagonal experimental controller).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import pickle
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rcrid import __version__
+from rcrid.errors import RcridError
+from rcrid.runfolder import RunFolder, to_jsonable
+from rcrid.study import RETICLE_DOFS, Study
+
+__all__ = [
+    "STAGES",
+    "StageDef",
+    "PipelineError",
+    "run_pipeline",
+    "stage_keys",
+    "identification_table",
+    "plant_models",
+    "code_fingerprint",
+]
+
+log = logging.getLogger(__name__)
+
+#: plant kinds that have a plant FMU (deployment, co-simulation and HIL)
+DEPLOYABLE_KINDS = ("three_mass", "reticle_stage")
+
+
+class PipelineError(RcridError, RuntimeError):
+    """A pipeline stage failed; finished stages are kept in the run folder."""
+
+    def __init__(self, stage: str, cause: BaseException):
+        self.stage = stage
+        self.cause = cause
+        super().__init__(f"stage {stage!r} failed: {type(cause).__name__}: {cause}")
+
+
+class NotApplicable(Exception):
+    """Raised by a stage that does not apply to the study (e.g. no plant FMU for two_mass)."""
+
+
+@dataclass(frozen=True)
+class StageDef:
+    """One pipeline stage.
+
+    Attributes
+    ----------
+    name : str
+    what : str
+        One line for progress output and the report.
+    sections : tuple of str
+        Study tables the stage reads (part of its cache key).
+    needs : tuple of str
+        Stages whose payloads it uses (their keys are part of its cache key).
+    func : callable
+        ``func(ctx, payloads) -> payload``: ``payloads`` maps each needed stage to its payload.
+    cached : bool
+        Whether the payload is cached on disk.
+    """
+
+    name: str
+    what: str
+    sections: tuple[str, ...]
+    needs: tuple[str, ...]
+    func: Callable[[Context, dict[str, Any]], dict[str, Any]]
+    cached: bool = True
+
+
+@dataclass
+class Context:
+    study: Study
+    run: RunFolder
+
+
+# --------------------------------------------------------------------------------------------
+# keys
+# --------------------------------------------------------------------------------------------
+@cache
+def code_fingerprint() -> str:
+    """SHA-256 over rcrid's own source files and templates (invalidates caches on upgrade)."""
+    h = hashlib.sha256(__version__.encode())
+    for pkg in ("rcrid", "codegen", "hil", "rcrid.templates"):
+        root = resources.files(pkg)
+        files = sorted(_walk(root), key=lambda p: str(p))
+        for p in files:
+            name = str(p)
+            if name.endswith((".py", ".j2", ".c", ".h", ".html")) and "__pycache__" not in name:
+                h.update(name.rsplit(pkg.split(".")[-1], 1)[-1].encode())
+                h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def _walk(root):
+    for p in root.iterdir():
+        if p.is_dir():
+            yield from _walk(p)
+        else:
+            yield p
+
+
+def stage_keys(study: Study, stages: list[StageDef] | None = None) -> dict[str, str]:
+    """Cache key of every stage for ``study``."""
+    stages = STAGES if stages is None else stages
+    keys: dict[str, str] = {}
+    data = study.to_dict()
+    fp = code_fingerprint()
+    for st in stages:
+        doc = {"stage": st.name, "code": fp,
+               "study": {s: data.get(s) for s in st.sections},
+               "plant_file": _plant_file_hash(study) if "plant" in st.sections else None,
+               "needs": {n: keys[n] for n in st.needs}}
+        keys[st.name] = hashlib.sha256(
+            json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+    return keys
+
+
+def _plant_file_hash(study: Study) -> str | None:
+    if study.plant.file:
+        p = study.resolve(study.plant.file)
+        return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# plant and grid
+# --------------------------------------------------------------------------------------------
+def _grid(study: Study) -> np.ndarray:
+    f = study.frf
+    return np.logspace(np.log10(f.f_min_hz), np.log10(f.f_max_hz), f.n_points)
+
+
+def _block_index(study: Study) -> list[int] | None:
+    if study.plant.kind != "reticle_stage":
+        return None
+    block = tuple(study.design.block) or RETICLE_DOFS
+    return [RETICLE_DOFS.index(d) for d in block]
+
+
+def plant_models(study: Study) -> dict[str, Any]:
+    """The study's design plant ``Po`` (the system identified and controlled) and extras.
+
+    Returns
+    -------
+    dict
+        ``Po`` (StateSpace: three-mass N -> m, two-mass N -> m, reticle block of Ty P Tu in
+        V -> m/rad), ``definition`` (the plant file definition or None), ``block`` (reticle
+        DOF indices or None).
+    """
+    import control
+
+    import rcrid.plants as plants
+
+    kind = study.plant.kind
+    defn = None
+    if study.plant.file:
+        defn = plants.load_plant_file(study.resolve(study.plant.file))
+    if kind == "three_mass":
+        Po = defn.ss if defn is not None else plants.three_mass()
+    elif kind == "two_mass":
+        Po = plants.two_mass(setting=study.plant.setting)
+    else:
+        stage = defn if defn is not None else plants.reticle_stage()
+        P6 = stage.decoupled()
+        idx = _block_index(study)
+        Po = P6[idx, idx]
+    Po = control.ss(Po.A, Po.B, Po.C, Po.D)
+    return {"Po": Po, "definition": defn, "block": _block_index(study)}
+
+
+# --------------------------------------------------------------------------------------------
+# stages
+# --------------------------------------------------------------------------------------------
+def _stage_frf(ctx: Context, _: dict) -> dict:
+    from rcrid.frf import FRF, load_frf, save_frf
+
+    s = ctx.study
+    pm = plant_models(s)
+    info: dict[str, Any] = {"source": s.frf.source}
+    if s.frf.source == "file":
+        frf = load_frf(s.resolve(s.frf.file))
+    elif s.frf.source == "experiment":
+        from rcrid.clexperiment import frf_from_experiment
+
+        frf, exp_info = frf_from_experiment(s, ctx.run.artifact("experiment"))
+        info["experiment"] = to_jsonable(exp_info)
+    else:
+        frf = FRF.from_system(pm["Po"], _grid(s))
+    frf.validate()
+    path = save_frf(frf, ctx.run.artifact("frf.npz"))
+    ctx.run.add_artifact("frf", path)
+    info.update(n_points=int(frf.f_hz.size), ny=int(frf.ny), nu=int(frf.nu),
+                f_min_hz=float(frf.f_hz[0]), f_max_hz=float(frf.f_hz[-1]))
+    return {"frf": frf, "Po": pm["Po"], "info": info}
+
+
+def _stage_experimental(ctx: Context, p: dict) -> dict:
+    from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
+    from rcrid.controllers import experimental_controller
+    from rcrid.weights import loop_shaping_weights
+
+    s = ctx.study
+    frf, Po = p["frf"]["frf"], p["frf"]["Po"]
+    fbw = s.design.fbw_hz
+    # C_exp and the weights are set from the data (the FRF), as on the real stage
+    C = experimental_controller(fbw, frf)
+    W = loop_shaping_weights(fbw, frf)
+    check_closed_loop_stable(Po, C)
+    J = criterion_J(Po, C, W, frf.f_hz)
+    bw = np.atleast_1d(bandwidth(Po, C, frf.f_hz))
+    return {"C_exp": C, "weights": W, "J_true": float(J.exact), "J_true_grid": float(J.grid),
+            "bandwidth_hz": bw}
+
+
+def identification_table(study: Study, frf=None, C_exp=None, weights=None,
+                         keep_models: bool = False, progress_bar: bool = False) -> dict:
+    """Order selection for a study: gamma(nx), W(nx), phi and the selected order.
+
+    Without ``frf``/``C_exp``/``weights`` they are computed from the study's exact model FRF
+    (used by the bandwidth sweep, where each point changes ``design.fbw_hz``).
+    """
+    from rcrid.closedloop import criterion_J
+    from rcrid.controllers import experimental_controller
+    from rcrid.frf import FRF
+    from rcrid.ordersel import select_order
+    from rcrid.weights import loop_shaping_weights
+
+    d = study.design
+    Po = None
+    if frf is None:
+        Po = plant_models(study)["Po"]
+        frf = FRF.from_system(Po, _grid(study))
+    if C_exp is None:
+        C_exp = experimental_controller(d.fbw_hz, frf)
+    if weights is None:
+        weights = loop_shaping_weights(d.fbw_hz, frf)
+    rigid = d.rigid_body_modes > 0
+    sel = select_order(frf, C_exp, weights, d.orders, alpha=d.alpha, nx0=d.nx0, nx1=d.nx1,
+                       rigid_body=rigid, reldeg2=d.min_relative_degree >= 2,
+                       progress_bar=progress_bar, keep_models=keep_models)
+    J_true = float(criterion_J(Po, C_exp, weights, frf.f_hz).exact) if Po is not None else None
+    rows = [{"nx": int(n), "gamma": _num(g), "cost_W": _num(w)}
+            for n, g, w in zip(sel.orders, sel.gamma, sel.W, strict=True)]
+    return {"orders": rows, "phi": float(sel.phi), "selected_order": int(sel.selected),
+            "J_o_grid": float(sel.J_o), "J_true": J_true,
+            "failed": {str(k): v for k, v in sel.errors.items()}, "selection": sel}
+
+
+def _num(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def _stage_identification(ctx: Context, p: dict) -> dict:
+    from rcrid.closedloop import criterion_J
+    from rcrid.evaluate import worst_case
+    from rcrid.genplant import from_modelset
+
+    frf = p["frf"]["frf"]
+    C, W = p["experimental"]["C_exp"], p["experimental"]["weights"]
+    J_true = p["experimental"]["J_true"]
+    tab = identification_table(ctx.study, frf, C, W, keep_models=True, progress_bar=True)
+    sel = tab.pop("selection")
+    rows = []
+    for r in tab["orders"]:
+        nx = r["nx"]
+        ms = sel.model_sets.get(nx)
+        row = dict(r, J_nominal=None, J_worst_case=None, J_worst_case_lower=None,
+                   J_wc_bound=None, J_nominal_bound=None, bounds_hold=None)
+        if ms is not None:
+            Jn = float(criterion_J(ms.P_hat, C, W, frf.f_hz).exact)
+            pk = worst_case(from_modelset(ms), ms.Cs, frf.f_hz)
+            row.update(J_nominal=Jn, J_worst_case=float(pk.peak_upper),
+                       J_worst_case_lower=float(pk.peak_lower),
+                       J_wc_bound=J_true + 2 * ms.gamma, J_nominal_bound=Jn + ms.gamma)
+            tol = 1e-9 * max(1.0, row["J_wc_bound"])
+            row["bounds_hold"] = bool(pk.peak_upper <= row["J_nominal_bound"] + tol
+                                      and pk.peak_upper <= row["J_wc_bound"] + tol)
+        rows.append(row)
+    tab["orders"] = rows
+    selected = sel.model_sets.get(tab["selected_order"])
+    if selected is None:
+        raise RcridError(f"no model set at the selected order {tab['selected_order']}")
+    return {"table": tab, "model_sets": {nx: ms for nx, ms in sel.model_sets.items()},
+            "selected": selected}
+
+
+def _stage_synthesis(ctx: Context, p: dict) -> dict:
+    from rcrid.dk import dk_iteration
+    from rcrid.evaluate import evaluate_controller, theorem_checks
+    from rcrid.genplant import from_modelset
+    from rcrid.reduction import reduce_controller
+
+    s = ctx.study
+    syn = s.synthesis
+    frf, Po = p["frf"]["frf"], p["frf"]["Po"]
+    C_exp, W = p["experimental"]["C_exp"], p["experimental"]["weights"]
+    ms = p["identification"]["selected"]
+    f = frf.f_hz
+    gp = from_modelset(ms)
+    t0 = time.perf_counter()
+    dk = dk_iteration(gp, ms.Cs, 2 * np.pi * f, max_iter=syn.dk_max_iter, tol=syn.dk_tol,
+                      d_order=syn.d_order, backoff=syn.gamma_backoff)
+    t_dk = time.perf_counter() - t0
+    if syn.reduce:
+        red = reduce_controller(dk.Cs, gp, W, f, tol=0.01)
+        C_rp, order_full, order_red = red.C, red.full_order, red.order
+        red_info = {"method": red.method, "jwc_full": red.jwc_full_verified,
+                    "jwc_reduced": red.jwc_verified, "n_kept_exact": red.n_kept_exact}
+    else:
+        C_rp = W.unshape_controller(dk.Cs)
+        order_full = order_red = int(C_rp.nstates)
+        red_info = None
+    ev_exp = evaluate_controller(C_exp, Po, ms.P_hat, gp, W, f, name="C_exp")
+    ev_rp = evaluate_controller(C_rp, Po, ms.P_hat, gp, W, f, name="C_RP")
+    th = theorem_checks(ev_exp, ms.gamma)
+    from rcrid.ctrlio import save_controller
+
+    k = _deploy_gain(s)
+    C_deploy = C_rp * (1.0 / k) if k != 1.0 else C_rp
+    meta = {"study": s.name, "study_hash": s.hash(), "units_in": "m", "units_out": "V",
+            "order": int(C_deploy.nstates), "J_WC": ev_rp.J_WC, "nx": ms.nx,
+            "gain_N_per_V_removed": k}
+    path = save_controller(ctx.run.artifact("controller.npz"), C_deploy, meta)
+    ctx.run.add_artifact("controller", path)
+    return {"dk": dk, "C_rp": C_rp, "C_deploy": C_deploy, "order_full": int(order_full),
+            "order_reduced": int(order_red), "reduction": red_info, "eval_exp": ev_exp,
+            "eval_rp": ev_rp, "theorem": th, "dk_seconds": t_dk}
+
+
+def _deploy_gain(s: Study) -> float:
+    """Model input units per volt: the actuator constant for force-input plants."""
+    return float(s.deploy.actuator_gain_N_per_V) if s.plant.kind == "three_mass" else 1.0
+
+
+def _require_deployable(s: Study) -> None:
+    if s.plant.kind not in DEPLOYABLE_KINDS:
+        raise NotApplicable(f"no plant FMU for plant kind {s.plant.kind!r} "
+                            f"(deployment stages run for {', '.join(DEPLOYABLE_KINDS)})")
+
+
+def _deploy_controller(s: Study, p: dict):
+    """The controller that is deployed: for the reticle block, padded to 6 DOFs with C_exp."""
+    import control
+
+    C = p["synthesis"]["C_deploy"]
+    if s.plant.kind != "reticle_stage":
+        return C
+    from rcrid.controllers import experimental_controller
+    from rcrid.plants import reticle_stage
+
+    idx = _block_index(s)
+    if len(idx) == len(RETICLE_DOFS):
+        return C
+    P6 = reticle_stage().decoupled()
+    C6 = experimental_controller(s.design.fbw_hz, P6)
+    # block-diagonal: robust controller on the block DOFs, C_exp per axis on the others
+    rest = [i for i in range(len(RETICLE_DOFS)) if i not in idx]
+    parts = [C] + [C6[i, i] for i in rest]
+    Cb = control.append(*parts)
+    order = idx + rest
+    perm = np.zeros((len(order), len(order)))
+    for new, old in enumerate(order):
+        perm[old, new] = 1.0  # maps block position -> DOF index
+    return control.ss(Cb.A, Cb.B @ perm.T, perm @ Cb.C, perm @ Cb.D @ perm.T)
+
+
+def _stage_discretization(ctx: Context, p: dict) -> dict:
+    from codegen.discretize import discretization_report, discretize
+
+    s = ctx.study
+    _require_deployable(s)
+    C = _deploy_controller(s, p)
+    design_plant = _deploy_plant(s)
+    dep = s.deploy
+    prewarp = (dep.prewarp_hz if dep.prewarp_hz else None) if dep.prewarp else None
+    dctrl = discretize(C, dep.fs_hz, dep.method,
+                       prewarp_hz=prewarp if dep.method == "tustin" else None,
+                       plant=design_plant if (dep.method == "tustin" and dep.prewarp
+                                              and prewarp is None) else None)
+    rep = discretization_report(dctrl, plant=design_plant, delay_samples=dep.delay_samples)
+    return {"controller": C, "dctrl": dctrl, "report": rep}
+
+
+def _deploy_plant(s: Study):
+    """Continuous plant from the controller outputs (V, decoupled for the reticle) to its inputs."""
+    import control
+
+    from rcrid.plants import reticle_stage, three_mass
+
+    if s.plant.kind == "three_mass":
+        return three_mass() * _deploy_gain(s)
+    st = reticle_stage()
+    return control.ss(st.P.A, st.P.B @ st.Tu, st.Ty @ st.P.C, st.Ty @ st.P.D @ st.Tu)
+
+
+def _stage_artifacts(ctx: Context, p: dict) -> dict:
+    from rcrid.commands.hil import _signals
+    from rcrid.cosim import setup_for_study
+
+    s = ctx.study
+    _require_deployable(s)
+    dctrl = p["discretization"]["dctrl"]
+    setup = setup_for_study(s, ctx.run.artifact("deploy"), controller=dctrl)
+    from hil.dbc import write_dbc
+
+    dbc = write_dbc(_signals(setup.loop, bool(s.hil.can_fd), s.name),
+                    ctx.run.artifact("deploy/can.dbc"))
+    arts = {"dbc": dbc}
+    for v, path in setup.controller_fmus.items():
+        arts[f"controller_fmu_fmi{v}"] = path
+    for v, path in setup.plant_fmus.items():
+        arts[f"plant_fmu_fmi{v}"] = path
+    src = Path(setup.controller_fmus[min(setup.controller_fmus)]).parent
+    for c in sorted(src.glob("*.[ch]")):
+        arts[f"c_{c.suffix[1:]}_{c.stem}"] = c
+    for key, path in arts.items():
+        ctx.run.add_artifact(key, path)
+    return {"setup": setup, "artifacts": {k: str(v) for k, v in arts.items()}}
+
+
+def _stage_cosim(ctx: Context, p: dict) -> dict:
+    from rcrid.cosim import save_results, scenario_from_study
+
+    s = ctx.study
+    _require_deployable(s)
+    setup = p["artifacts"]["setup"]
+    sc = scenario_from_study(s, setup)
+    res = setup.run(sc, engine="c", fmi_version=2)
+    ref = setup.reference(sc)
+    dev = float(np.max(np.abs(res.m - ref.m)) / max(float(np.max(np.abs(ref.m))), 1e-300))
+    paths = save_results(res, ctx.run.artifact("cosim"), figures_dir=ctx.run.figures_dir)
+    for k, pth in paths.items():
+        ctx.run.add_artifact(f"cosim_{k}", pth)
+    summ = res.summary()
+    summ["max_rel_deviation_from_reference"] = dev
+    return {"summary": summ, "result": res}
+
+
+def _stage_hil(ctx: Context, p: dict) -> dict:
+    from types import SimpleNamespace
+
+    from rcrid.commands.hil import _rehearse
+    from rcrid.cosim import scenario_from_study
+
+    s = ctx.study
+    _require_deployable(s)
+    setup = p["artifacts"]["setup"]
+    args = SimpleNamespace(plant="fmu", fmi=2, controller="c", vcan="vcan0")
+    duration = s.hil.duration_s or None
+    res = _rehearse(args, ctx.run, s, setup, "virtual", "lockstep", s.hil.rate_hz, duration,
+                    bool(s.hil.can_fd), scenario_from_study)
+    from hil.record import save_result
+
+    paths = save_result(res, ctx.run.artifact("hil"), log_format="blf")
+    for k, pth in paths.items():
+        ctx.run.add_artifact(f"hil_{k}", pth)
+    return {"summary": res.summary(), "result": res}
+
+
+def _stage_report(ctx: Context, p: dict) -> dict:
+    from rcrid.report import build_report
+
+    path = build_report(ctx.study, ctx.run, p)
+    ctx.run.add_artifact("report", path)
+    return {"path": str(path)}
+
+
+STAGES: list[StageDef] = [
+    StageDef("frf", "plant FRF (model, file or closed-loop experiment)",
+             ("plant", "frf", "deploy"), (), _stage_frf),
+    StageDef("experimental", "experimental controller C_exp and loop-shaping weights",
+             ("design",), ("frf",), _stage_experimental),
+    StageDef("identification", "model sets P_RCR(nx) and order selection",
+             ("design",), ("frf", "experimental"), _stage_identification),
+    StageDef("synthesis", "skewed-mu DK-iteration and controller reduction",
+             ("synthesis", "deploy"), ("frf", "experimental", "identification"),
+             _stage_synthesis),
+    StageDef("discretization", "discrete controller at the target sample rate",
+             ("deploy",), ("synthesis",), _stage_discretization),
+    StageDef("artifacts", "C sources, controller FMUs, plant FMUs, DBC",
+             ("deploy", "hil"), ("discretization",), _stage_artifacts),
+    StageDef("cosim", "co-simulation of the controller FMU against the plant FMU",
+             ("cosim",), ("artifacts",), _stage_cosim),
+    StageDef("hil", "lock-step HIL rehearsal on the virtual CAN bus",
+             ("cosim", "hil"), ("artifacts",), _stage_hil),
+    StageDef("report", "self-contained HTML report", (), (), _stage_report, cached=False),
+]
+
+
+# --------------------------------------------------------------------------------------------
+# driver
+# --------------------------------------------------------------------------------------------
+def _load_cache(path: Path, key: str):
+    if not path.is_file():
+        return None
+    try:
+        with path.open("rb") as fh:
+            doc = pickle.load(fh)
+    except Exception as exc:  # an unreadable cache entry is recomputed, never trusted
+        log.warning("cache %s unreadable (%s): recomputing", path.name, exc)
+        return None
+    if not isinstance(doc, dict) or doc.get("key") != key:
+        return None
+    return doc["payload"]
+
+
+def _rebuild_ss(A, B, C, D, dt, inputs, outputs, name):
+    import control
+
+    return control.ss(A, B, C, D, dt, inputs=inputs, outputs=outputs, name=name)
+
+
+def _reduce_ss(sys):
+    return _rebuild_ss, (np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C),
+                         np.asarray(sys.D), sys.dt, list(sys.input_labels),
+                         list(sys.output_labels), sys.name)
+
+
+class _CachePickler(pickle.Pickler):
+    """Pickler for cache payloads: python-control StateSpace objects hold lambdas, so they
+    are stored by their matrices, sample time and signal names."""
+
+    def reducer_override(self, obj):
+        import control
+
+        if isinstance(obj, control.StateSpace):
+            return _reduce_ss(obj)
+        return NotImplemented
+
+
+def _store_cache(path: Path, key: str, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("wb") as fh:
+        _CachePickler(fh, protocol=pickle.HIGHEST_PROTOCOL).dump(
+            {"key": key, "payload": payload})
+    tmp.replace(path)
+
+
+def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
+                 command: str = "run", echo: Callable[[str], None] | None = print) -> dict:
+    """Run every stage of ``study`` into the run folder ``out``.
+
+    Parameters
+    ----------
+    study : Study
+    out : str or Path
+        Run folder. Refused when it exists and is not empty, unless ``force``; with ``force``
+        the stages whose cache key is unchanged are loaded instead of recomputed.
+    command : str
+        Recorded in results.json/manifest.json.
+    echo : callable or None
+        Receives one line per stage (start, cached, done, not applicable).
+
+    Returns
+    -------
+    dict
+        results.json content.
+
+    Raises
+    ------
+    PipelineError
+        A stage failed; results.json names it and every finished stage's artifacts stay.
+    """
+    say = echo or (lambda _m: None)
+    keys = stage_keys(study)
+    payloads: dict[str, dict] = {}
+    skipped: dict[str, str] = {}
+    with RunFolder(out, force=force, command=command, study=study) as run:
+        ctx = Context(study, run)
+        run.results["fbw_hz"] = study.design.fbw_hz
+        run.results["fs_hz"] = study.deploy.fs_hz
+        cache_dir = run.path / "cache"
+        n = len(STAGES)
+        for i, st in enumerate(STAGES, 1):
+            blocked = [d for d in st.needs if d in skipped]
+            if blocked:
+                skipped[st.name] = f"needs {', '.join(blocked)}"
+                run.results["stages"][st.name] = {"status": "not applicable",
+                                                  "reason": skipped[st.name]}
+                say(f"[{i}/{n}] {st.name}: not applicable ({skipped[st.name]})")
+                continue
+            inputs = {d: payloads[d] for d in st.needs}
+            if st.name == "report":
+                inputs = dict(payloads)
+            cpath = cache_dir / f"{st.name}.pkl"
+            payload = _load_cache(cpath, keys[st.name]) if st.cached else None
+            if payload is not None:
+                payloads[st.name] = payload
+                run.results["stages"][st.name] = {"status": "cached", "key": keys[st.name]}
+                _record(run, st.name, payload)
+                say(f"[{i}/{n}] {st.name}: cached")
+                continue
+            say(f"[{i}/{n}] {st.name}: {st.what} ...")
+            t0 = time.perf_counter()
+            try:
+                with run.stage(st.name) as entry:
+                    try:
+                        payload = st.func(ctx, inputs)
+                    except NotApplicable as exc:
+                        entry["reason"] = str(exc)
+                        payload = None
+                    entry["key"] = keys[st.name]
+            except Exception as exc:
+                run.results["failed_stage"] = st.name
+                raise PipelineError(st.name, exc) from exc
+            if payload is None:
+                skipped[st.name] = run.results["stages"][st.name]["reason"]
+                run.results["stages"][st.name]["status"] = "not applicable"
+                say(f"[{i}/{n}] {st.name}: not applicable ({skipped[st.name]})")
+                continue
+            payloads[st.name] = payload
+            if st.cached:
+                _store_cache(cpath, keys[st.name], payload)
+            _record(run, st.name, payload)
+            run.write_results()
+            say(f"[{i}/{n}] {st.name}: done in {time.perf_counter() - t0:.1f} s")
+        return run.results
+
+
+# --------------------------------------------------------------------------------------------
+# results.json
+# --------------------------------------------------------------------------------------------
+def _eval_row(ev, order: int | None = None) -> dict:
+    bw = [float(b) for b in np.atleast_1d(ev.bandwidth_hz)]
+    return {"bandwidth_hz": bw[0] if len(bw) == 1 else bw, "J_true": ev.J_Po,
+            "J_nominal": ev.J_Phat, "J_worst_case": ev.J_WC,
+            "J_worst_case_lower": ev.J_WC_lower, "f_peak_hz": ev.f_peak_hz,
+            "order": int(ev.order if order is None else order),
+            "stable_with_Po": bool(ev.stable_Po),
+            "max_closed_loop_pole_real": float(np.max(np.real(ev.poles_Po)))}
+
+
+def _record(run: RunFolder, name: str, payload: dict) -> None:
+    """Copy a stage's figures into results.json (the keys of docs/results.md)."""
+    r = run.results
+    if name == "frf":
+        r["frf"] = payload["info"]
+    elif name == "experimental":
+        bw = [float(b) for b in payload["bandwidth_hz"]]
+        r["experimental"] = {"bandwidth_hz": bw[0] if len(bw) == 1 else bw,
+                             "J_true": payload["J_true"], "J_true_grid": payload["J_true_grid"],
+                             "J_nominal": None, "J_worst_case": None,
+                             "order": int(payload["C_exp"].nstates)}
+    elif name == "identification":
+        tab = payload["table"]
+        r["orders"] = tab["orders"]
+        r["phi"] = tab["phi"]
+        r["selected_order"] = tab["selected_order"]
+        r["identification_failures"] = tab["failed"]
+        sel = next(o for o in tab["orders"] if o["nx"] == tab["selected_order"])
+        r.setdefault("experimental", {}).update(J_nominal=sel["J_nominal"],
+                                                J_worst_case=sel["J_worst_case"])
+        r["gamma_selected"] = sel["gamma"]
+    elif name == "synthesis":
+        ex = _eval_row(payload["eval_exp"])
+        r["experimental"] = {**r.get("experimental", {}), **ex}
+        rob = _eval_row(payload["eval_rp"])
+        rob.update(order_full=payload["order_full"], order_reduced=payload["order_reduced"],
+                   dk_iterations=len(payload["dk"].history) - 1,
+                   dk_best_iteration=payload["dk"].best_iteration,
+                   dk_stop_reason=payload["dk"].stop_reason,
+                   dk_seconds=round(payload["dk_seconds"], 3), reduction=payload["reduction"])
+        r["robust"] = rob
+        th = payload["theorem"]
+        r["theorem_checks"] = to_jsonable(th.__dict__)
+        r["dk_history"] = [to_jsonable(h.__dict__) for h in payload["dk"].history]
+    elif name == "discretization":
+        rep = payload["report"]
+        r["discrete"] = {"max_rel_response_error": rep.get("freqresp_max_rel_err"),
+                         "closed_loop_stable": rep.get("closed_loop_stable"),
+                         **to_jsonable(rep)}
+    elif name == "artifacts":
+        for k, v in payload["artifacts"].items():
+            if Path(v).is_file():
+                run.add_artifact(k, v)
+    elif name in ("cosim", "hil"):
+        r[name] = to_jsonable(payload["summary"])

@@ -1,0 +1,202 @@
+"""Bandwidth sweeps: identification and order selection for many fBW, in parallel, resumable.
+
+:func:`run_sweep` evaluates :func:`sweep_point` (identification over the study's orders plus
+order selection, for one target bandwidth) for every fBW on a local process pool or on a
+Dask distributed cluster. Each finished point is written at once to ``DIR/points/`` as its
+own JSON file (atomically), so an interrupted sweep resumes where it stopped: points whose
+file exists are never recomputed. At the end ``DIR/sweep.json`` lists every point in fBW
+order and ``DIR/figures/order_vs_fbw.png`` shows the selected order against fBW (Fig. 7.3).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rcrid.errors import InputError
+from rcrid.progress import progress
+from rcrid.runfolder import write_json
+
+__all__ = ["bandwidth_grid", "sweep_point", "run_sweep", "point_file"]
+
+log = logging.getLogger(__name__)
+
+
+def bandwidth_grid(fbw_min: float, fbw_max: float, n: int) -> np.ndarray:
+    """``n`` log-spaced target bandwidths from ``fbw_min`` to ``fbw_max`` [Hz]."""
+    for name, v in (("--fbw-min", fbw_min), ("--fbw-max", fbw_max)):
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise InputError(f"{name} must be a positive finite frequency in Hz, got {v!r}")
+    if not fbw_max > fbw_min:
+        raise InputError(f"--fbw-max ({fbw_max:g}) must be larger than --fbw-min ({fbw_min:g})")
+    if not (isinstance(n, int) and n >= 1):
+        raise InputError(f"--n must be a positive integer, got {n!r}")
+    if n == 1:
+        return np.array([float(fbw_min)])
+    return np.logspace(np.log10(fbw_min), np.log10(fbw_max), n)
+
+
+def point_file(out_dir: str | Path, fbw_hz: float) -> Path:
+    """File of one finished sweep point (the name encodes fBW exactly, as its hex float)."""
+    return Path(out_dir) / "points" / f"fbw_{float(fbw_hz).hex()}.json"
+
+
+def sweep_point(study_dict: dict[str, Any], fbw_hz: float) -> dict[str, Any]:
+    """Identification over the study's orders and order selection at one bandwidth.
+
+    Parameters
+    ----------
+    study_dict : dict
+        The normalized study (``Study.to_dict()``); a plain dict so that it pickles to any
+        worker.
+    fbw_hz : float
+        Target bandwidth [Hz]; it replaces ``design.fbw_hz``.
+
+    Returns
+    -------
+    dict
+        ``{"fbw_hz", "selected_order", "gamma": {nx: value}, "cost_W": {nx: value}, "phi",
+        "J_true", "seconds"}``; orders that could not be identified map to ``None`` and
+        their reason is listed in ``"failed"``.
+    """
+    from rcrid.pipeline import identification_table
+    from rcrid.study import study_from_dict
+
+    t0 = time.perf_counter()
+    data = json.loads(json.dumps(study_dict))
+    data["design"]["fbw_hz"] = float(fbw_hz)
+    study = study_from_dict(data)
+    table = identification_table(study)
+    return {
+        "fbw_hz": float(fbw_hz),
+        "selected_order": table["selected_order"],
+        "gamma": {str(r["nx"]): r["gamma"] for r in table["orders"]},
+        "cost_W": {str(r["nx"]): r["cost_W"] for r in table["orders"]},
+        "phi": table["phi"],
+        "J_true": table["J_true"],
+        "failed": table.get("failed", {}),
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+
+
+def _make_executor(kind: str, workers: int, scheduler: str | None):
+    if kind == "local":
+        return cf.ProcessPoolExecutor(max_workers=workers), None
+    if kind == "dask":
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:  # pragma: no cover - depends on the optional extra
+            raise InputError("--executor dask needs the 'dask' extra: pip install "
+                             "'rcrid[dask]'") from exc
+        if scheduler:
+            return Client(scheduler), None
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, host="127.0.0.1")
+        return Client(cluster), cluster
+    raise InputError(f"unknown executor {kind!r}: use 'local' or 'dask'")
+
+
+def _as_completed(kind: str, futures):
+    if kind == "dask":
+        from distributed import as_completed
+
+        return as_completed(futures)
+    return cf.as_completed(futures)
+
+
+def run_sweep(
+    study_dict: dict[str, Any],
+    fbw_list: Sequence[float],
+    out_dir: str | Path,
+    *,
+    executor: str = "local",
+    workers: int = 2,
+    scheduler: str | None = None,
+    point_fn: Callable[[dict[str, Any], float], dict[str, Any]] = sweep_point,
+) -> dict[str, Any]:
+    """Run a resumable bandwidth sweep.
+
+    Parameters
+    ----------
+    study_dict : dict
+        Normalized study (``Study.to_dict()``).
+    fbw_list : sequence of float
+        Target bandwidths [Hz].
+    out_dir : str or Path
+        Sweep folder; finished points live in ``out_dir/points``.
+    executor : {'local', 'dask'}
+        Process pool on this machine, or a Dask distributed cluster.
+    workers : int
+        Worker processes (local pool, or the LocalCluster started when no scheduler is given).
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://127.0.0.1:8786``).
+    point_fn : callable
+        ``point_fn(study_dict, fbw_hz) -> dict``; must be picklable (module level).
+
+    Returns
+    -------
+    dict
+        ``{"points": [...], "computed": int, "reused": int, "failed": {fbw: reason},
+        "wall_s": float}``.
+    """
+    out = Path(out_dir)
+    (out / "points").mkdir(parents=True, exist_ok=True)
+    todo, reused = [], 0
+    for fbw in fbw_list:
+        if point_file(out, fbw).is_file():
+            reused += 1
+        else:
+            todo.append(float(fbw))
+    log.info("sweep: %d points, %d already done, %d to compute on %s (%d workers)",
+             len(fbw_list), reused, len(todo), executor, workers)
+    t0 = time.perf_counter()
+    failed: dict[str, str] = {}
+    if todo:
+        pool, cluster = _make_executor(executor, workers, scheduler)
+        try:
+            futures = {pool.submit(point_fn, study_dict, fbw): fbw for fbw in todo}
+            bar = progress(total=len(todo), desc="sweep", unit="point")
+            for fut in _as_completed(executor, list(futures)):
+                fbw = futures[fut]
+                try:
+                    point = fut.result()
+                except Exception as exc:  # one bad point does not lose the others
+                    failed[f"{fbw:.6g}"] = f"{type(exc).__name__}: {exc}"
+                    log.error("sweep point fBW = %.6g Hz failed: %s", fbw, exc)
+                else:
+                    write_json(point_file(out, fbw), point)
+                bar.update(1)
+            bar.close()
+        finally:
+            if executor == "dask":
+                pool.close()
+                if cluster is not None:
+                    cluster.close()
+            else:
+                pool.shutdown(wait=True, cancel_futures=True)
+    points = []
+    for fbw in sorted(float(f) for f in fbw_list):
+        p = point_file(out, fbw)
+        if p.is_file():
+            points.append(json.loads(p.read_text()))
+    write_json(out / "sweep.json", points)
+    if points:
+        from rcrid.plots import order_vs_bandwidth
+
+        sel = [(p["fbw_hz"], p["selected_order"]) for p in points
+               if p.get("selected_order") is not None]
+        if sel:
+            order_vs_bandwidth([s[0] for s in sel], [s[1] for s in sel],
+                               out / "figures" / "order_vs_fbw.png")
+    return {"points": points, "computed": len(todo) - len(failed), "reused": reused,
+            "failed": failed, "wall_s": round(time.perf_counter() - t0, 3),
+            "workers": workers, "executor": executor, "pid": os.getpid()}
