@@ -494,7 +494,7 @@ class ReferenceStepper:
     Step semantics (identical to ``NAME_step``):
 
     1. ``e = r - y``; if any ``r``, ``y`` is NaN/Inf or ``|e| > x_max``: fault 1 (input).
-    2. ``v = C x + D e``; non-finite ``v``: fault 2; ``u_sat = clamp(v)``;
+    2. ``v = C x + D e``; ``|v| > x_max`` (or NaN): fault 2; ``u_sat = clamp(v)``;
        ``saturated[i]`` = ``v_i`` outside the limits.
     3. ``x_new = x + Ts (A x + B e + L (u_sat - v))``; ``|x_new| > x_max`` (or NaN): fault 2.
     4. no fault: commit ``x = x_new`` and output ``u_sat`` (remembered as held output);
@@ -560,7 +560,7 @@ class ReferenceStepper:
                 acc += Ci[j] * x[j]
             for j in range(m):
                 acc += Di[j] * e[j]
-            if not (-inf < acc < inf):
+            if not (-xmax <= acc <= xmax):
                 return self._fault(FAULT_STATE)
             ui = acc
             if acc < self._umin[i]:
