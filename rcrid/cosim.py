@@ -698,15 +698,27 @@ class FMUInstance:
                 self.fmu.setFloat64([self.vr(name)], [float(val)])
         self.fmu.exitInitializationMode()
         self.component = self.fmu.component
-        f = self.fmu._functions
+        # Hot-path functions: fresh ctypes function pointers into the same loaded library
+        # (dlopen of the same path returns the same handle) *without* argtypes, called with
+        # ready-made ctypes objects -- about twice as fast as fmpy's argtype-converting
+        # pointers, which stay untouched for fmpy's own calls.
+        self._lib = ctypes.CDLL(self.fmu.dll._name)
+        self._c = ctypes.c_void_p(self.component)
+
+        def raw(name):
+            fn = self._lib[name]
+            fn.restype = ctypes.c_int
+            fn.argtypes = None
+            return fn
+
         if self.version == 2:
-            self._raw_get = f["fmi2GetReal"]
-            self._raw_set = f["fmi2SetReal"]
-            self._raw_step = f["fmi2DoStep"]
+            self._raw_get = raw("fmi2GetReal")
+            self._raw_set = raw("fmi2SetReal")
+            self._raw_step = raw("fmi2DoStep")
         else:
-            self._raw_get = f["fmi3GetFloat64"]
-            self._raw_set = f["fmi3SetFloat64"]
-            self._raw_step = f["fmi3DoStep"]
+            self._raw_get = raw("fmi3GetFloat64")
+            self._raw_set = raw("fmi3SetFloat64")
+            self._raw_step = raw("fmi3DoStep")
             self._ev = ctypes.c_bool(False)
             self._term = ctypes.c_bool(False)
             self._early = ctypes.c_bool(False)
@@ -735,29 +747,44 @@ class FMUInstance:
         n = len(names)
         vrs = (ctypes.c_uint32 * n)(*[self.vr(nm) for nm in names])
         buf = (ctypes.c_double * n)()
-        f, c = self._raw_get, self.component
+        f, c, nn = self._raw_get, self._c, ctypes.c_size_t(n)
         if self.version == 2:
-            return buf, (lambda: f(c, vrs, n, buf))
-        return buf, (lambda: f(c, vrs, n, buf, n))
+            return buf, (lambda: f(c, vrs, nn, buf))
+        return buf, (lambda: f(c, vrs, nn, buf, nn))
 
     def setter(self, names: list[str]):
         """Return ``(buffer, call)``; ``call()`` writes ``buffer`` to the FMU."""
         n = len(names)
         vrs = (ctypes.c_uint32 * n)(*[self.vr(nm) for nm in names])
         buf = (ctypes.c_double * n)()
-        f, c = self._raw_set, self.component
+        f, c, nn = self._raw_set, self._c, ctypes.c_size_t(n)
         if self.version == 2:
-            return buf, (lambda: f(c, vrs, n, buf))
-        return buf, (lambda: f(c, vrs, n, buf, n))
+            return buf, (lambda: f(c, vrs, nn, buf))
+        return buf, (lambda: f(c, vrs, nn, buf, nn))
 
     def stepper(self):
         """Return ``step(t, h) -> status``."""
-        f, c = self._raw_step, self.component
+        f, c = self._raw_step, self._c
+        tt, hh = ctypes.c_double(0.0), ctypes.c_double(0.0)
         if self.version == 2:
-            return lambda t, h: f(c, t, h, 1)
+            yes = ctypes.c_int(1)
+
+            def step2(t, h):
+                tt.value = t
+                hh.value = h
+                return f(c, tt, hh, yes)
+
+            return step2
+        yes3 = ctypes.c_bool(True)
         ev, term, early, last = (ctypes.byref(x) for x in (self._ev, self._term, self._early,
                                                           self._last))
-        return lambda t, h: f(c, t, h, True, ev, term, early, last)
+
+        def step3(t, h):
+            tt.value = t
+            hh.value = h
+            return f(c, tt, hh, yes3, ev, term, early, last)
+
+        return step3
 
     def get_values(self, names: list[str]) -> list[float]:
         buf, call = self.getter(names)
