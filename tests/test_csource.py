@@ -390,7 +390,8 @@ def test_sanitizers_clean(tmp_path, mimo):
         drv = tmp_path / prec / "driver.c"
         drv.write_text(DRIVER)
         exe = tmp_path / prec / "driver"
-        res = _gcc([*GCC_FLAGS[:-1], "-O1", "-g", "-fsanitize=address,undefined",
+        res = _gcc([*GCC_FLAGS[:-1], "-O1", "-g",
+                    "-fsanitize=address,undefined,float-cast-overflow",
                     "-fno-sanitize-recover=all", "-fno-omit-frame-pointer",
                     "-I", str(src.source.parent), str(src.source), str(drv), "-o", str(exe)])
         assert res.returncode == 0, res.stderr
