@@ -1,0 +1,189 @@
+"""HIL rehearsal throughput (lock-step) and real-time behaviour (wall-clock).
+
+Lock-step (python-can ``virtual``, the in-process default):
+  ticks/s of the full rehearsal -- target emulator (exact-ZOH plant, DAC/ADC, E2E check,
+  watchdog), sensor and actuator frames through the bus, controller node (generated C
+  controller via ctypes for the three-mass loop, numpy StateSpace on the decoupled
+  coordinates for the reticle stage), every frame kept for the CAN log. Baseline: the
+  frame-free pure-Python closed loop with the same arithmetic
+  (:func:`hil.reference.reference_loop`),
+  timed in this run. Target: >= 20 000 ticks/s for the three-mass loop.
+
+Wall-clock (1 kHz for 10 s, three-mass, C controller):
+  in-process (controller node on the Notifier thread of its virtual bus) and with the
+  controller node in its own process over the 127.0.0.1 socket bus. Latency = sensor set
+  sent -> complete actuator set received; jitter = tick start lateness; deadline miss =
+  no on-time reply at the next tick (target < 0.1 %). Baselines: a loop that only sleeps
+  to the same absolute deadlines (OS wake-up lateness, p99), and a Python thread
+  ping-pong through queues (the floor of one cross-thread round trip, p50).
+
+The machine is shared (2 cores, several users): the wall-clock figures are what this
+machine gives at the time of the run, not a property of the code alone.
+"""
+
+from __future__ import annotations
+
+import queue
+import tempfile
+import threading
+import time
+
+import control
+import numpy as np
+
+from hil.controller import CControllerStep, MappedController, StateSpaceController
+from hil.dbc import HILSignals
+from hil.plant import ZOHPlant
+from hil.reference import reference_loop
+from hil.runner import HILConfig, run_lockstep, run_wallclock
+from rcrid.controllers import experimental_controller
+from rcrid.plants import reticle_stage, three_mass
+
+TS = 1e-4
+
+
+def _three_mass():
+    P = three_mass() * 10.0  # 10 N/V
+    Cd = control.sample_system(experimental_controller(3.5, P), TS, method="tustin")
+    return P, Cd
+
+
+def _cctrl(Cd, tmp):
+    from codegen.cbinding import CController
+    from codegen.csource import generate_c
+
+    return CController(generate_c(Cd, "benchhil", tmp))
+
+
+def _ref_rate(P, ctrl, r, n) -> float:
+    t = time.perf_counter()
+    reference_loop(P, ctrl, r, TS, n, quant=1e-9, u_lsb=10.0 / 32767)
+    return n / (time.perf_counter() - t)
+
+
+def _lockstep_rate(P, ctrl, sig, r, n, best_of=3) -> float:
+    best = 0.0
+    for _ in range(best_of):
+        res = run_lockstep(ZOHPlant(P, TS), ctrl, sig, r, HILConfig(Ts=TS, n_ticks=n, quant=1e-9))
+        assert res.target["missed"] == 0
+        best = max(best, res.timing["ticks_per_s"])
+    return best
+
+
+def _sleep_lateness_p99(rate_hz: float, seconds: float) -> float:
+    T = 1.0 / rate_hz
+    n = int(seconds * rate_hz)
+    late = np.empty(n)
+    t0 = time.perf_counter() + 0.005
+    for k in range(n):
+        dl = t0 + k * T
+        d = dl - time.perf_counter()
+        if d > 0:
+            time.sleep(d)
+        late[k] = time.perf_counter() - dl
+    return float(np.percentile(late, 99) * 1e6)
+
+
+def _thread_pingpong_p50(n: int = 2000) -> float:
+    a, b = queue.Queue(), queue.Queue()
+
+    def echo():
+        while (x := a.get()) is not None:
+            b.put(x)
+
+    th = threading.Thread(target=echo, daemon=True)
+    th.start()
+    lat = np.empty(n)
+    for i in range(n):
+        t = time.perf_counter()
+        a.put(i)
+        b.get()
+        lat[i] = time.perf_counter() - t
+        time.sleep(0.0002)
+    a.put(None)
+    th.join()
+    return float(np.percentile(lat, 50) * 1e6)
+
+
+def run() -> list[dict]:
+    rows = []
+    tmp = tempfile.mkdtemp(prefix="bench-hil-")
+    # --- lock-step, three-mass, generated C controller ---------------------------------
+    P, Cd = _three_mass()
+    n = 20000
+    r = np.zeros((n, 1))
+    r[1000:, 0] = 1e-4
+    cc = _cctrl(Cd, tmp)
+    sig = HILSignals.default(1, 1)
+    hil_rate = _lockstep_rate(P, CControllerStep(cc), sig, r, n)
+    ref_rate = _ref_rate(P, StateSpaceController(Cd), r, n)
+    rows.append({"name": "HIL lock-step three-mass (virtual CAN, C ctrl)", "value": hil_rate,
+                 "unit": "ticks/s", "baseline_name": "frame-free Python loop",
+                 "baseline": ref_rate, "ratio": hil_rate / ref_rate,
+                 "target": ">= 20000 ticks/s"})
+    py_rate = _lockstep_rate(P, StateSpaceController(Cd), sig, r, n, best_of=2)
+    rows.append({"name": "HIL lock-step three-mass (virtual CAN, numpy ctrl)", "value": py_rate,
+                 "unit": "ticks/s", "baseline_name": "frame-free Python loop",
+                 "baseline": ref_rate, "ratio": py_rate / ref_rate,
+                 "target": ">= 20000 ticks/s"})
+    # --- lock-step, reticle stage (14 sensors, 14 actuators: 7 + 5 classic frames) ------
+    rs = reticle_stage()
+    dec = rs.decoupled()
+    Cr = control.sample_system(experimental_controller(20.0, dec), TS, method="tustin")
+    nr = 5000
+    rr = np.zeros((nr, 6))
+    rr[500:, 0] = 1e-6
+
+    def mk():
+        return MappedController(StateSpaceController(Cr), Ty=rs.Ty, Tu=rs.Tu)
+
+    sig14 = HILSignals.default(14, 14)
+    ret_rate = _lockstep_rate(rs.P, mk(), sig14, rr, nr, best_of=2)
+    ret_ref = _ref_rate(rs.P, mk(), rr, nr)
+    rows.append({"name": "HIL lock-step reticle stage 14x14 (virtual CAN)", "value": ret_rate,
+                 "unit": "ticks/s", "baseline_name": "frame-free Python loop",
+                 "baseline": ret_ref, "ratio": ret_rate / ret_ref, "target": "(report)"})
+    # --- wall-clock, 1 kHz, 10 s ----------------------------------------------------------
+    sleep_p99 = _sleep_lateness_p99(1000.0, 2.0)
+    pingpong = _thread_pingpong_p50()
+    nw = 10000
+    rw = np.zeros((nw, 1))
+    rw[1000:, 0] = 1e-4
+    cfg = HILConfig(Ts=TS, n_ticks=nw, quant=1e-9, rate_hz=1000.0, record=False)
+    res = run_wallclock(ZOHPlant(P, TS), CControllerStep(cc.spawn()), sig, rw, cfg)
+    tm = res.timing
+    from hil.remote import run_socket
+
+    lib = {"c_library": cc.lib_path}
+    res_s = run_socket(ZOHPlant(P, TS), lib, sig, rw, cfg, mode="wallclock")
+    ts_ = res_s.timing
+    for label, t in (("in-process", tm), ("controller process, socket", ts_)):
+        rows += [
+            {"name": f"HIL wall-clock 1 kHz 10 s {label}: latency p50", "unit": "us",
+             "value": t["latency_p50_us"], "baseline_name": "thread ping-pong p50",
+             "baseline": pingpong, "ratio": t["latency_p50_us"] / pingpong,
+             "target": "(report)"},
+            {"name": f"HIL wall-clock 1 kHz 10 s {label}: latency p99", "unit": "us",
+             "value": t["latency_p99_us"], "baseline_name": "thread ping-pong p50",
+             "baseline": pingpong, "ratio": t["latency_p99_us"] / pingpong,
+             "target": "< 1000 us (period)"},
+            {"name": f"HIL wall-clock 1 kHz 10 s {label}: latency max", "unit": "us",
+             "value": t["latency_max_us"], "baseline_name": "thread ping-pong p50",
+             "baseline": pingpong, "ratio": t["latency_max_us"] / pingpong,
+             "target": "(report)"},
+            {"name": f"HIL wall-clock 1 kHz 10 s {label}: tick jitter p99", "unit": "us",
+             "value": t["jitter_p99_us"], "baseline_name": "sleep-only loop lateness p99",
+             "baseline": sleep_p99, "ratio": t["jitter_p99_us"] / sleep_p99,
+             "target": "(report)"},
+            {"name": f"HIL wall-clock 1 kHz 10 s {label}: deadline misses", "unit": "%",
+             "value": 100 * t["deadline_miss_rate"], "baseline_name": "target",
+             "baseline": 0.1, "ratio": t["deadline_miss_rate"] * 100 / 0.1,
+             "target": "< 0.1 %"},
+        ]
+    return rows
+
+
+if __name__ == "__main__":  # pragma: no cover
+    for row in run():
+        print(f"{row['name']:62s} {row['value']:12.2f} {row['unit']:8s} x{row['ratio']:8.2f} "
+              f"vs {row['baseline_name']} ({row['target']})")
