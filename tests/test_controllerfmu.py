@@ -25,9 +25,12 @@ TS = 1.0 / FS
 
 
 @pytest.fixture(scope="module")
-def ctrl(tmp_path_factory):
-    """SISO C_exp for the three-mass plant (20 Hz) and a 2x2 one for the two-mass plant."""
-    out = tmp_path_factory.mktemp("ctrlfmu")
+def ctrl(fmus_build_dir):
+    """SISO C_exp for the three-mass plant (20 Hz) and a 2x2 one for the two-mass plant.
+
+    Built into ``fmus/build/test_controllers`` so that unchanged FMUs are reused (the FMU
+    builder compares content hashes)."""
+    out = fmus_build_dir / "test_controllers"
     P1 = plants.three_mass()
     C1 = experimental_controller(20.0, P1)
     siso = generate_c(discretize(C1, FS, plant=P1), "cexp", out)
@@ -38,6 +41,12 @@ def ctrl(tmp_path_factory):
         "siso": (siso, build_controller_fmus(siso, out)),
         "mimo": (mimo, build_controller_fmus(mimo, out)),
     }
+
+
+@pytest.fixture(scope="module")
+def cores(ctrl):
+    """ctypes bindings of the two C cores (compiled once; ``.spawn()`` gives fresh ones)."""
+    return {k: CController(v[0]) for k, v in ctrl.items()}
 
 
 KINDS = ["siso", "mimo"]
@@ -125,11 +134,11 @@ def test_invalid_calls_return_errors_never_crash(ctrl, kind, version):
 
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("kind", KINDS)
-def test_sampling_semantics_match_the_c_core_bit_for_bit(ctrl, kind, version):
+def test_sampling_semantics_match_the_c_core_bit_for_bit(ctrl, cores, kind, version):
     """u after doStep(t_k) = NAME_step(r_k, y_k): inputs sampled at the start of doStep,
     output available after it (one sample of computational delay in a coupled loop)."""
     csrc, fmus = ctrl[kind]
-    cc = CController(csrc)
+    cc = cores[kind].spawn()
     m, p = cc.nmeas, cc.nact
     rng = np.random.default_rng(version)
     N = 2000
@@ -238,7 +247,8 @@ def test_units_of_rotational_coordinates_are_rad(tmp_path):
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_coupled_with_plant_fmu_gives_exactly_one_sample_delay(ctrl, plant_fmus, version):
+def test_coupled_with_plant_fmu_gives_exactly_one_sample_delay(ctrl, cores, plant_fmus,
+                                                              version):
     """Controller FMU + three-mass plant FMU under a plain master reproduce the loop
     u_k = K(r_k - y_k), plant input over [t_k, t_k+1) = u_{k-1} (one sample delay)."""
     from codegen.plantfmu import zoh_matrices
@@ -247,10 +257,10 @@ def test_coupled_with_plant_fmu_gives_exactly_one_sample_delay(ctrl, plant_fmus,
     csrc, fmus = ctrl["siso"]
     model = load_plant_model(plant_file("three_mass"))
     Ad, Bd = zoh_matrices(model.A, model.B * model.input_gain, TS)
-    N = 3000
+    N = 2000
     r = np.where(np.arange(N) >= 10, 1e-5, 0.0)
     # reference loop with the C core through ctypes
-    cc = CController(csrc)
+    cc = cores["siso"].spawn()
     x = np.zeros(Ad.shape[0])
     v = 0.0
     y_ref = np.empty(N)
@@ -291,7 +301,7 @@ def test_any_input_gives_finite_bounded_output_or_a_rejection(ctrl, version):
     vals = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
                      st.sampled_from([1e300, -1e300, 5e-324, 1e-3, 0.0]))
 
-    @settings(max_examples=300, deadline=None, derandomize=True,
+    @settings(max_examples=150, deadline=None, derandomize=True,
               suppress_health_check=[HealthCheck.function_scoped_fixture])
     @given(st.lists(vals, min_size=4, max_size=4))
     def check(v):

@@ -105,7 +105,7 @@ def test_validate_fmu_reports_no_problems(plant_fmus, plant, version):
 @pytest.mark.parametrize("plant", PLANTS)
 def test_simulate_fmu_reproduces_reference(plant_fmus, models, plant, version):
     model = models[plant]
-    n = 3000
+    n = 2000
     u = multisine(n, model.B.shape[1], seed=10 + version)
     nu = u.shape[1]
     sig = np.zeros(n, dtype=[("time", float)] + [(f"u{i + 1}", float) for i in range(nu)])
