@@ -2,9 +2,10 @@
 
 Case: the 14x14 representative reticle stage (fmus/reticle_stage.toml, 22 states) on the
 1000-point benchmark grid (0.01..1000 Hz), and the SISO three-mass plant on the same grid.
-Times are wall-clock, best of several runs (the machine is shared; the best run is the
-least disturbed one). The baseline, control.frequency_response (SLICOT TB05AD per
-frequency), is timed in the same process. Targets (issue 3): < 50 ms and >= 10x faster.
+Times are process CPU time (all threads of this process; the machine is shared, so
+wall-clock time mostly measures the other jobs), best of several runs. The baseline,
+control.frequency_response (SLICOT TB05AD per frequency), is timed in the same process.
+Targets (issue 3): < 50 ms and >= 10x faster.
 The two results are also compared (max relative difference) so that speed is not bought
 with accuracy.
 """
@@ -23,9 +24,9 @@ from rcrid.plants import reticle_stage, three_mass
 def _best(fn, reps: int) -> float:
     best = np.inf
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best
 
 

@@ -15,8 +15,12 @@ Conventions
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import ctypes
+import glob
 import io
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -251,6 +255,47 @@ def _points(f_hz, dt) -> np.ndarray:
     return np.exp(1j * w * dt)
 
 
+_BLAS_LOCAL = None
+
+
+def _blas_set_threads_local():
+    """numpy's OpenBLAS ``openblas_set_num_threads_local`` (thread-local), or None."""
+    global _BLAS_LOCAL
+    if _BLAS_LOCAL is None:
+        _BLAS_LOCAL = False
+        try:
+            libdir = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
+            for path in glob.glob(os.path.join(libdir, "*openblas*.so*")):
+                lib = ctypes.CDLL(path)
+                fn = getattr(lib, "openblas_set_num_threads_local", None)
+                if fn is not None:
+                    fn.restype = ctypes.c_int
+                    fn.argtypes = [ctypes.c_int]
+                    _BLAS_LOCAL = fn
+                    break
+        except OSError:  # pragma: no cover - unusual numpy build
+            _BLAS_LOCAL = False
+    return _BLAS_LOCAL or None
+
+
+@contextlib.contextmanager
+def _one_blas_thread():
+    """Run numpy's BLAS single-threaded in this thread (no-op if not available).
+
+    The products here are small and many; OpenBLAS' thread start-up and spin-waiting cost
+    more than they save, badly so on a loaded machine.
+    """
+    fn = _blas_set_threads_local()
+    if fn is None:
+        yield
+        return
+    old = fn(1)
+    try:
+        yield
+    finally:
+        fn(old)
+
+
 def _backsub(T, Bt, s, Cl):
     """Cl (sI - T)^-1 Bt for upper-triangular T at all points s: shape (N, ny, m).
 
@@ -315,17 +360,24 @@ def _cluster_terms(T11, B1, C1, s, rtol=1e-9):
     k = T11.shape[0]
     lam_c = np.mean(np.diag(T11))
     Nn = np.triu(T11, 1)
+    den = s - lam_c
+    if np.any(den == 0):
+        raise InputError("an evaluation point coincides with a pole of the system")
+    dmin = float(np.min(np.abs(den)))
     Ms = []
+    peak = 0.0  # largest term size at the point closest to the cluster
     P = B1.astype(complex)
-    for _ in range(k):
-        Ms.append((C1 @ P).reshape(-1))
+    for j in range(k):
+        M = (C1 @ P).reshape(-1)
+        size = np.linalg.norm(M) / dmin ** (j + 1)
+        if j > 0 and size <= 1e-15 * peak:
+            break  # negligible at every point (terms only shrink farther away)
+        peak = max(peak, size)
+        Ms.append(M)
         P = Nn @ P
         if not np.any(P):
             break
     Q = np.array(Ms)  # (J, ny*nu)
-    den = s - lam_c
-    if np.any(den == 0):
-        raise InputError("an evaluation point coincides with a pole of the system")
     z = 1.0 / den
     F = np.cumprod(np.repeat(z[:, None], Q.shape[0], axis=1), axis=1)
     order = np.argsort(np.abs(den))
@@ -426,6 +478,11 @@ def ss_freqresp(A, B, C, D, s, method: str = "auto") -> np.ndarray:
     -------
     H : ndarray, complex, shape (N, ny, nu)
     """
+    with _one_blas_thread():
+        return _ss_freqresp(A, B, C, D, s, method)
+
+
+def _ss_freqresp(A, B, C, D, s, method):
     s = np.asarray(s, dtype=complex).ravel()
     A = np.asarray(A, float)
     D = np.asarray(D, float)
