@@ -318,17 +318,25 @@ def nominal_stable(gp: GenPlant, Cs, margin: float = 1e-9) -> bool:
     if M.nstates == 0:
         return True
     ev = np.linalg.eigvals(M.A)
-    return bool(np.max(ev.real) < -margin * max(1.0, np.max(np.abs(ev))))
+    # relative to the typical pole magnitude (median), not the largest one: a controller with
+    # a very fast pole must not hide a slow unstable or marginal pole
+    return bool(np.max(ev.real) < -margin * max(1.0, float(np.median(np.abs(ev)))))
 
 
-def analyze(gp: GenPlant, Cs, w: np.ndarray, G_frf: np.ndarray | None = None):
-    """Skewed-mu bounds of a shaped controller on the grid ``w`` (rad/s).
+def analyze(gp: GenPlant, Cs, w: np.ndarray, G_frf: np.ndarray | None = None,
+            objective: str = "skewed"):
+    """Skewed-mu (or standard-mu) bounds of a shaped controller on the grid ``w`` (rad/s).
 
-    Returns ``(peak_upper, SkewMuResult, M_frf)``; ``peak = inf`` if Fl(G, Cs) is unstable.
+    Returns ``(peak, result, M_frf)``; ``peak = inf`` if Fl(G, Cs) is unstable. For
+    ``objective="standard"`` the result is the per-frequency mu (D-scale bound, exact for two
+    full blocks) as an ndarray.
     """
     Mf = gp.m_frf(w, _ctrl_frf(Cs, w), G_frf)
     if not nominal_stable(gp, Cs):
         return np.inf, None, Mf
+    if objective == "standard":
+        s, _ = scaled_norm_min_d(Mf, gp.nq, gp.np_, 1.0)
+        return float(np.max(s)), s, Mf
     r = skewed_mu(Mf, gp.nq, gp.np_)
     return float(np.max(r.upper)), r, Mf
 
@@ -394,8 +402,9 @@ def dk_iteration(
     max_iter: int = 8,
     tol: float = 0.01,
     d_order: int = 4,
-    backoff: float = 1.02,
+    backoff: float = 1.005,
     show_progress: bool = True,
+    objective: str = "skewed",
 ) -> DKResult:
     """Skewed-mu DK-iteration starting from the stabilizing shaped controller ``Cs0``.
 
@@ -414,9 +423,14 @@ def dk_iteration(
     d_order : int
         D-scale order cap.
     backoff : float
-        H-infinity back-off above gamma_opt.
+        H-infinity back-off above gamma_opt. The default 1.005 is guarded by the fastest-pole
+        and Riccati-conditioning checks of :func:`rcrid.hinf.hinfsyn`, which raise it when the
+        controller becomes ill-conditioned; 1.02 costs about 2 % in mu on the three-mass case.
     show_progress : bool
         Progress bar (via :mod:`rcrid.progress`).
+    objective : {"skewed", "standard"}
+        Minimize the skewed-mu peak (J_WC; Km updated every iteration, the thesis' algorithm)
+        or the standard mu peak (Km = I fixed; for comparison with standard mu-synthesis).
 
     Returns
     -------
@@ -424,17 +438,26 @@ def dk_iteration(
     """
     from rcrid.progress import progress
 
+    if objective not in ("skewed", "standard"):
+        raise InputError(f"objective must be 'skewed' or 'standard', got {objective!r}")
+    std = objective == "standard"
+
+    def lower_of(r):
+        if r is None:
+            return np.nan
+        return float(np.max(r)) if std else float(np.max(r.lower))
+
     w = np.asarray(w, float)
     Gf = gp.frf(w)
     t0 = time.perf_counter()
-    mu, res, Mf = analyze(gp, Cs0, w, Gf)
+    mu, res, Mf = analyze(gp, Cs0, w, Gf, objective)
     if not np.isfinite(mu):
         raise SynthesisError("the initial controller does not stabilize the nominal model set "
                              "(Fl(G, Cs0) unstable or robust stability lost)")
-    hist = [DKIteration(0, mu, float(np.max(res.lower)), np.nan, np.nan, 0, 0.0, 0.0,
+    hist = [DKIteration(0, mu, lower_of(res), np.nan, np.nan, 0, 0.0, 0.0,
                         ss_data(Cs0)[0].shape[0], np.nan, time.perf_counter() - t0)]
     best = None
-    cur_Cs, cur_M, beta = Cs0, Mf, mu
+    cur_Cs, cur_M, beta = Cs0, Mf, (1.0 if std else mu)
     stop = "iteration cap"
     its = range(1, max_iter + 1)
     if show_progress:
@@ -451,8 +474,8 @@ def dk_iteration(
         hres = hinfsyn(Gsc, gp.nmeas, gp.ncon, gamma_upper=gup * 1.001 if np.isfinite(gup)
                        else None, backoff=backoff, w=w)
         K = hres.K
-        mu_k, res_k, M_k = analyze(gp, K, w, Gf)
-        lower_k = float(np.max(res_k.lower)) if res_k is not None else np.nan
+        mu_k, res_k, M_k = analyze(gp, K, w, Gf, objective)
+        lower_k = lower_of(res_k)
         hist.append(DKIteration(it, mu_k, lower_k, hres.norm, hres.gamma_opt, fit.order,
                                 fit.rms_log10, fit.max_log10, K.nstates, hres.fastest_pole,
                                 time.perf_counter() - t1))
@@ -464,7 +487,7 @@ def dk_iteration(
         if not np.isfinite(mu_k):
             stop = "new controller loses robust stability"
             break
-        cur_Cs, cur_M, beta = K, M_k, mu_k
+        cur_Cs, cur_M, beta = K, M_k, (1.0 if std else mu_k)
         improvement = (prev_best - best.mu) / prev_best
         if it > 1 and improvement < tol:
             stop = f"relative improvement {improvement:.3g} < tol {tol}"

@@ -1,0 +1,180 @@
+"""Synthesis benchmarks: skewed-mu speed, H-infinity K-step, DK-iteration, comparison with dkpy.
+
+Case: three-mass plant, fBW = 3.5 Hz, model set built from the known nominal model (rigid body
++ first flexible mode, gamma = exact size of Delta_o on the benchmark grid; see
+``tests/_synthesis_cases.py``), experimental controller C_exp.
+
+Rows
+----
+* skewed-mu over the 1000-point benchmark grid (SISO, M precomputed) vs the 0.2 s target;
+* mu for two full complex blocks (standard mu, the D-scale bound is exact) per frequency:
+  rcrid's golden-section on log d vs dkpy's LMI bisection (``SsvLmiBisection``, cvxpy, single
+  process), with the largest relative difference of the two values;
+* H-infinity K-step: rcrid.hinf.hinfsyn (finite gamma bracket, back-off 1.02) vs
+  ``control.hinfsyn`` (gamma iteration from 1e100, design at the estimated optimum): time and
+  fastest controller pole;
+* full DK-iteration on the three-mass case vs the 60 s target;
+* DK on one common generalized plant ``diag(I, I/beta0, I) G`` (beta0 = 4): rcrid's DK (in
+  skewed-mu mode, the thesis' algorithm, and in standard-mu mode) vs dkpy's
+  ``DkIterFixedOrder`` (SLICOT hinfsyn, LMI mu, SLICOT D-fit of order 2, 3
+  iterations, 40 frequencies because its LMI mu costs ~0.2 s per frequency). Both final
+  controllers are scored on the benchmark grid with the metric each DK minimizes: the
+  standard-mu peak (rcrid standard-mode vs dkpy) and the skewed-mu peak (= J_WC / beta0, rcrid
+  skewed-mode vs dkpy).
+
+dkpy is optional (not a dependency of rcrid): ``pip install dkpy`` (pulls cvxpy). Without it the
+dkpy rows are reported with ``nan`` baselines and a note in the target column.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import control
+import numpy as np
+
+from rcrid.dk import dk_iteration, scale_plant
+from rcrid.evaluate import worst_case
+from rcrid.frf import benchmark_grid, freqresp
+from rcrid.genplant import GenPlant, lft_lower_ss
+from rcrid.hinf import hinfsyn
+from rcrid.skewmu import scaled_norm_min_d, skewed_mu
+
+_TESTS = Path(__file__).resolve().parent.parent / "tests"
+
+
+def _case():
+    if str(_TESTS) not in sys.path:
+        sys.path.insert(0, str(_TESTS))
+    from _synthesis_cases import case
+
+    return case(3.5)
+
+
+def _best(fn, reps):
+    best = np.inf
+    out = None
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def _row(name, value, unit, baseline_name, baseline, ratio, target):
+    return {"name": name, "value": float(value), "unit": unit, "baseline_name": baseline_name,
+            "baseline": float(baseline), "ratio": float(ratio), "target": target}
+
+
+def _std_mu_peak(gp, K, f):
+    w = 2 * np.pi * f
+    M = gp.m_frf(w, freqresp(K, f))
+    s, _ = scaled_norm_min_d(M, gp.nq, gp.np_, 1.0)
+    return float(np.max(s))
+
+
+def run() -> list[dict]:
+    rows = []
+    c = _case()
+    gp, Cs = c["gp"], c["ms"].Cs_exp
+    f = benchmark_grid()
+    w = 2 * np.pi * f
+    M = gp.m_frf(w, freqresp(Cs, f))
+    skewed_mu(M[:10], 1, 1)
+    t_mu, res = _best(lambda: skewed_mu(M, 1, 1), 7)
+    rows.append(_row("skewed-mu SISO, 1000 freq (upper+lower)", t_mu, "s", "target", 0.2,
+                     t_mu / 0.2, "< 0.2 s (ratio < 1)"))
+    rows.append(_row("skewed-mu max rel. gap upper/lower, 1000 freq",
+                     float(np.max(res.gap / res.upper)), "-", "tolerance", 1e-6,
+                     float(np.max(res.gap / res.upper)) / 1e-6, "<= 1e-6"))
+
+    try:
+        import dkpy
+    except ImportError:
+        dkpy = None
+    note = "" if dkpy is not None else " [dkpy not installed: pip install dkpy]"
+
+    # standard mu per frequency, same matrices
+    beta0 = 4.0
+    Mk = M.copy()
+    Mk[:, gp.nq:, :] /= beta0
+    idx = np.linspace(0, f.size - 1, 20).astype(int)
+    t_ours, (s_ours, _) = _best(lambda: scaled_norm_min_d(Mk, 1, 1, 1.0), 5)
+    t_ours_pf = t_ours / f.size
+    if dkpy is not None:
+        blk = [dkpy.ComplexFullBlock(1, 1), dkpy.ComplexFullBlock(2, 2)]
+        t0 = time.perf_counter()
+        mu_d, *_ = dkpy.SsvLmiBisection(n_jobs=None).compute_ssv(
+            np.transpose(Mk[idx], (1, 2, 0)), blk)
+        t_d_pf = (time.perf_counter() - t0) / idx.size
+        diff = float(np.max(np.abs(mu_d - s_ours[idx]) / s_ours[idx]))
+    else:
+        t_d_pf, diff = np.nan, np.nan
+    rows.append(_row("mu (2 full blocks) per frequency", t_ours_pf * 1e3, "ms",
+                     "dkpy SsvLmiBisection" + note, t_d_pf * 1e3, t_d_pf / t_ours_pf,
+                     "speed-up >= 100x"))
+    rows.append(_row("mu value: max rel. diff rcrid vs dkpy (20 freq)", diff, "-",
+                     "dkpy bisection rtol", 1e-4, diff / 1e-4, "<= dkpy's tolerance"))
+
+    # H-infinity K-step
+    Gk = scale_plant(gp, None, 8.0)
+    t_h, hres = _best(lambda: hinfsyn(Gk, gp.nmeas, gp.ncon), 3)
+    t0 = time.perf_counter()
+    Kpc, _, gpc, _ = control.hinfsyn(Gk, gp.nmeas, gp.ncon)
+    t_pc = time.perf_counter() - t0
+    fast_pc = float(np.max(np.abs(np.linalg.eigvals(Kpc.A))))
+    rows.append(_row("H-inf K-step time", t_h, "s", "control.hinfsyn", t_pc, t_pc / t_h,
+                     "speed-up > 1"))
+    rows.append(_row("H-inf fastest controller pole", hres.fastest_pole, "rad/s",
+                     "control.hinfsyn", fast_pc, fast_pc / hres.fastest_pole,
+                     f"bounded (gamma {hres.gamma:.4g} vs {gpc:.4g})"))
+
+    # full DK run
+    t0 = time.perf_counter()
+    dk = dk_iteration(gp, Cs, w, show_progress=False)
+    t_dk = time.perf_counter() - t0
+    rows.append(_row(f"DK full run three-mass 3.5 Hz ({len(dk.history) - 1} it, "
+                     f"mu {dk.history[0].mu:.4g}->{dk.mu:.4g})", t_dk, "s", "target", 60.0,
+                     t_dk / 60.0, "< 60 s (ratio < 1)"))
+
+    # DK on a common generalized plant vs dkpy
+    Gc = scale_plant(gp, None, beta0)
+    gpc_ = GenPlant(G=Gc, ny=gp.ny, nu=gp.nu, gamma=gp.gamma)
+    t0 = time.perf_counter()
+    ours = dk_iteration(gpc_, Cs, w, show_progress=False)
+    t_ours_dk = time.perf_counter() - t0
+    sk_ours = worst_case(gpc_, ours.Cs, f).peak_upper
+    ours_std = dk_iteration(gpc_, Cs, w, show_progress=False, objective="standard")
+    std_ours = _std_mu_peak(gpc_, ours_std.Cs, f)
+    if dkpy is not None:
+        dk_iter = dkpy.DkIterFixedOrder(
+            controller_synthesis=dkpy.HinfSynSlicot(),
+            structured_singular_value=dkpy.SsvLmiBisection(n_jobs=None),
+            d_scale_fit=dkpy.DScaleFitSlicot(), n_iterations=3, fit_order=2)
+        t0 = time.perf_counter()
+        Kd, _, mu_d_dk, _, _ = dk_iter.synthesize(
+            Gc, gp.nmeas, gp.ncon, np.geomspace(w[0], w[-1], 40),
+            [dkpy.ComplexFullBlock(1, 1), dkpy.ComplexFullBlock(2, 2)])
+        t_dkpy = time.perf_counter() - t0
+        Kd = control.ss(Kd)
+        stable = np.max(np.linalg.eigvals(lft_lower_ss(Gc, Kd, 1, 1).A).real) < 0
+        sk_d = worst_case(gpc_, Kd, f).peak_upper if stable else np.inf
+        std_d = _std_mu_peak(gpc_, Kd, f) if stable else np.inf
+    else:
+        t_dkpy = sk_d = std_d = np.nan
+    rows.append(_row("DK common plant: standard-mu peak (standard-mu DK)", std_ours, "-",
+                     "dkpy DkIterFixedOrder" + note, std_d, std_ours / std_d,
+                     "ratio <= 1 (no worse)"))
+    rows.append(_row("DK common plant: skewed-mu peak J_WC/beta0 (skewed DK)", sk_ours, "-",
+                     "dkpy DkIterFixedOrder" + note, sk_d, sk_ours / sk_d,
+                     "ratio <= 1 (no worse)"))
+    rows.append(_row("DK common plant: time (skewed DK)", t_ours_dk, "s",
+                     "dkpy DkIterFixedOrder" + note, t_dkpy, t_dkpy / t_ours_dk, "speed-up > 1"))
+    return rows
+
+
+if __name__ == "__main__":
+    for r in run():
+        print(r)
