@@ -73,6 +73,7 @@ __all__ = [
     "reticle_setup",
     "scenario_from_study",
     "setup_for_study",
+    "embed_block_controller",
     "plant_model_for",
     "PLANT_FMU_U_MAX",
 ]
@@ -1245,8 +1246,39 @@ def setup_for_study(study, workdir: str | Path, controller=None, *, versions=(2,
             common.pop("method")
             common.pop("prewarp_hz")
             return reticle_setup(workdir, fbw_hz=study.design.fbw_hz, **common)
+        block = tuple(study.design.block)
+        if block and controller.ninputs == len(block) < 6:
+            controller = embed_block_controller(controller, block, study.design.fbw_hz)
         return make_setup(kind, controller, workdir, **common)
     raise InputError(f"co-simulation supports three_mass and reticle_stage studies, not {kind!r}")
+
+
+def embed_block_controller(C_block, block, fbw_hz: float):
+    """6x6 decoupled controller: ``C_block`` on the DOFs ``block``, C_exp on the others.
+
+    ``C_block`` (n x n, continuous) acts on the decoupled DOFs named in ``block`` (e.g.
+    z, Rx, Ry), in that order; the remaining DOFs get the diagonal experimental controller
+    at ``fbw_hz`` designed on the decoupled plant.
+    """
+    import control
+
+    from rcrid.controllers import experimental_controller
+    from rcrid.plants import reticle_stage
+    from rcrid.study import RETICLE_DOFS
+
+    idx = [RETICLE_DOFS.index(d) for d in block]
+    rest = [i for i in range(6) if i not in idx]
+    if not rest:
+        return C_block
+    Pd = reticle_stage().decoupled()
+    C_rest = experimental_controller(fbw_hz, Pd[rest, rest])
+    C = control.append(control.ss(C_block), control.ss(C_rest))
+    order = idx + rest  # position in C of each DOF
+    perm = np.zeros((6, 6))
+    for pos, dof in enumerate(order):
+        perm[dof, pos] = 1.0
+    # u_dof = perm u_C,  e_C = perm^T e_dof
+    return control.ss(C.A, C.B @ perm.T, perm @ C.C, perm @ C.D @ perm.T)
 
 
 def scenario_from_study(study, setup: CosimSetup, *, duration_s: float | None = None) -> Scenario:

@@ -42,6 +42,24 @@ def test_cli_cosim_three_mass_345(tmp_path, capsys):
     study, run_dir = cmd._resolve(str(out))
     assert study.name == "three_mass_345hz" and run_dir == out
     assert cmd._run_controller(run_dir) == (None, None)
+
+
+def test_cli_cosim_controller_file_in_newtons(tmp_path, capsys):
+    """A stored three-mass controller (N/m) is converted to V with the actuator gain and
+    gives the same loop as C_exp designed in V."""
+    from rcrid.controllers import experimental_controller
+    from rcrid.ctrlio import save_controller
+    from rcrid.plants import three_mass
+
+    C_N = experimental_controller(345.0, three_mass())
+    path = save_controller(tmp_path / "c.npz", C_N)
+    out = tmp_path / "run"
+    args = _parse(["three_mass_345hz", "--out", str(out), "--duration", "0.03",
+                   "--controller-file", str(path), "--engine", "reference"])
+    assert args.func(args) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["cosim"]["controller"] == str(path)
+    assert res["cosim"]["saturation_total"] > 0  # same saturating loop as with C_exp in V
     # the run folder is not overwritten without --force
     args = _parse(["three_mass_345hz", "--out", str(out), "--duration", "0.01"])
     with pytest.raises(RunFolderError):

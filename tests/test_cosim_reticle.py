@@ -92,3 +92,20 @@ def test_reticle_closed_loop_frf_experiment(setup):
     assert np.median(rel) < 1e-5 and np.quantile(rel, 0.9) < 1e-3
     assert np.all(frf.noise_var >= 0) and np.any(frf.noise_var > 0)
     assert frf.output_units == ("m", "rad", "rad")
+
+
+def test_embed_block_controller_equals_full_diagonal():
+    """A block controller on z/Rx/Ry embedded next to C_exp on x/y/Rz: with C_exp as the
+    block controller the result is the full diagonal C_exp (same frequency response)."""
+    from rcrid.controllers import experimental_controller
+    from rcrid.cosim import embed_block_controller
+    from rcrid.frf import freqresp
+    from rcrid.plants import reticle_stage
+
+    Pd = reticle_stage().decoupled()
+    full = experimental_controller(20.0, Pd)
+    blk = [2, 3, 4]
+    C_block = experimental_controller(20.0, Pd[blk, blk])
+    C = embed_block_controller(C_block, ("z", "Rx", "Ry"), 20.0)
+    f = np.array([0.5, 5.0, 20.0, 200.0])
+    assert np.allclose(freqresp(C, f), freqresp(full, f), rtol=1e-10, atol=0)

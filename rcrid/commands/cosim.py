@@ -41,6 +41,8 @@ def register(subparsers) -> None:
                    help="override cosim.duration_s")
     p.add_argument("--controller", choices=("auto", "exp"), default="auto",
                    help="auto: the run's controller if present, else C_exp; exp: C_exp")
+    p.add_argument("--controller-file", default=None, metavar="NPZ",
+                   help="controller file (rcrid.ctrlio) to co-simulate instead")
     p.set_defaults(func=run)
 
 
@@ -57,19 +59,38 @@ def _resolve(target: str):
 
 
 def _run_controller(run_dir: Path | None):
+    """The controller file of a run folder: artifact ``controller`` in results.json, else
+    ``artifacts/controller.npz``; ``(None, None)`` when there is none."""
     if run_dir is None:
         return None, None
+    path = None
     res = run_dir / "results.json"
-    if not res.is_file():
+    if res.is_file():
+        rel = json.loads(res.read_text()).get("artifacts", {}).get("controller")
+        if rel:
+            path = run_dir / rel
+    if path is None and (run_dir / "artifacts" / "controller.npz").is_file():
+        path = run_dir / "artifacts" / "controller.npz"
+    if path is None:
         return None, None
-    arts = json.loads(res.read_text()).get("artifacts", {})
-    rel = arts.get("controller")
-    if not rel:
-        return None, None
+    return _load(path), str(path)
+
+
+def _load(path):
     from rcrid.ctrlio import load_controller
 
-    C, meta = load_controller(run_dir / rel)
-    return C, str(run_dir / rel)
+    C, doc = load_controller(path)
+    return C, doc
+
+
+def _to_volts(study, C, doc):
+    """Controllers are stored in plant-model units: N for the three-mass system (converted
+    to V with deploy.actuator_gain_N_per_V), V for the reticle stage. A controller whose
+    metadata says ``output_unit = "V"`` is used as is."""
+    unit = (doc.get("meta") or {}).get("output_unit")
+    if study.plant.kind == "three_mass" and unit != "V":
+        return C * (1.0 / study.deploy.actuator_gain_N_per_V)
+    return C
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,7 +98,13 @@ def run(args: argparse.Namespace) -> int:
     from rcrid.runfolder import RunFolder
 
     study, run_dir = _resolve(args.target)
-    C, c_src = (None, None) if args.controller == "exp" else _run_controller(run_dir)
+    if args.controller_file:
+        loaded, c_src = _load(args.controller_file), str(args.controller_file)
+    elif args.controller == "exp":
+        loaded, c_src = None, None
+    else:
+        loaded, c_src = _run_controller(run_dir)
+    C = None if loaded is None else _to_volts(study, *loaded)
     if args.duration is not None and not args.duration > 0:
         raise InputError(f"--duration must be > 0, got {args.duration}")
     with RunFolder(args.out, force=args.force, command="cosim", study=study) as rf:
