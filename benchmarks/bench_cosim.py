@@ -5,7 +5,10 @@ Real-time factor (RTF) = simulated time / time of the stepping loop (FMU instant
 extraction and file I/O excluded; they are reported separately for the runner). The
 machine is shared, so each RTF is given both from the loop's CPU time (the speed of the
 code) and from its wall-clock time (what a user saw during this run). Each engine is
-timed best-of-3 (by CPU time).
+timed best-of-3 (by CPU time); the overhead breakdown runs its three variants interleaved,
+best of 5 each: "FMU calls" is the loop doing only the six FMI calls per step with the
+same buffers, "Python glue" the extra cost of the signal flow (sums, clamp, delay,
+quantization) without logging, "logging" the extra cost of recording the signals.
 """
 
 from __future__ import annotations
@@ -49,9 +52,14 @@ def _three_mass(work: Path) -> list[dict]:
     s = make_setup("three_mass", experimental_controller(3.5, P), work / "tm", name="cexp")
     sc = _three_mass_scenario(2.0)  # 20 000 steps
     m = s.master(2)
-    full = _best(lambda: m.run(sc))
-    nolog = _best(lambda: m.run(sc, log=False))
-    calls = _best(lambda: m.run(sc, mode="calls"))
+    # the three variants interleaved, best of 5 each (the machine is shared)
+    runs = {"full": [], "nolog": [], "calls": []}
+    for _ in range(5):
+        runs["full"].append(m.run(sc))
+        runs["nolog"].append(m.run(sc, log=False))
+        runs["calls"].append(m.run(sc, mode="calls"))
+    full, nolog, calls = (min(runs[k], key=lambda r: r.cpu_time)
+                          for k in ("full", "nolog", "calls"))
     n = sc.n_steps
     us = 1e6 / n
     t_calls, t_nolog, t_full = calls.cpu_time * us, nolog.cpu_time * us, full.cpu_time * us

@@ -453,7 +453,15 @@ def benchmark_rows(work: Path) -> list[dict]:
     s = out.summary()
     worst = max(r["abs_diff"] / r["tolerance"] for r in s["gamma"]
                 if np.isfinite(r["abs_diff"]))
-    return [
+    gam = [{"name": f"  CL experiment gamma({r['nx']})", "value": r["gamma_experiment"],
+            "unit": "-", "baseline_name": "exact ZOH FRF, same lines",
+            "baseline": r["gamma_exact_zoh_lines"],
+            "ratio": (r["gamma_experiment"] / r["gamma_exact_zoh_lines"]
+                      if r["gamma_exact_zoh_lines"] else float("nan")),
+            "target": f"|diff| <= {r['tolerance']:.3g}"}
+           for r in s["gamma"] if np.isfinite(r["gamma_experiment"])]
+    log.info("closed-loop experiment summary: %s", s)
+    return gam + [
         {"name": f"CL experiment {out.cosim.n_steps} steps (compiled runner)",
          "value": float(out.cosim.realtime_factor_cpu), "unit": "x real time (CPU)",
          "baseline_name": "wall", "baseline": float(out.cosim.realtime_factor),
