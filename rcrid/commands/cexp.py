@@ -26,9 +26,13 @@ DEFAULT_CASES = (0.45, 3.5, 345.0)
 PLANTS = ("three_mass", "two_mass", "reticle_stage")
 
 
-def _plant(kind: str, setting: str | None = None):
+def _plant(kind: str, setting: str | None = None, file=None):
     from rcrid import plants
 
+    if file is not None:
+        d = plants.load_plant_file(file, setting=setting) if kind == "two_mass" else \
+            plants.load_plant_file(file)
+        return d.decoupled() if isinstance(d, plants.ReticleStage) else d.ss
     if kind == "three_mass":
         return plants.three_mass()
     if kind == "two_mass":
@@ -38,7 +42,8 @@ def _plant(kind: str, setting: str | None = None):
     raise InputError(f"unknown plant {kind!r}; choose one of {PLANTS}")
 
 
-def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None = None) -> dict:
+def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None = None,
+              plant_file=None) -> dict:
     """Design C_exp and weights for one case and evaluate it.
 
     Returns
@@ -48,7 +53,7 @@ def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None
     """
     from rcrid.weights import loop_shaping_weights
 
-    P = _plant(plant_kind, setting)
+    P = _plant(plant_kind, setting, plant_file)
     C, kc = experimental_controller(fbw_hz, P, return_gain=True)
     poles = check_closed_loop_stable(P, C)
     w = loop_shaping_weights(fbw_hz, P)
@@ -70,18 +75,19 @@ def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None
 
 def _cases_from_args(targets, plant_kind):
     if not targets:
-        return [(f, plant_kind, None) for f in DEFAULT_CASES]
+        return [(f, plant_kind, None, None) for f in DEFAULT_CASES]
     out = []
     for t in targets:
         try:
-            out.append((float(t), plant_kind, None))
+            out.append((float(t), plant_kind, None, None))
             continue
         except ValueError:
             pass
         from rcrid.study import load_study
 
         s = load_study(t)
-        out.append((s.design.fbw_hz, s.plant.kind, s.plant.setting))
+        pfile = s.resolve(s.plant.file) if s.plant.file else None
+        out.append((s.design.fbw_hz, s.plant.kind, s.plant.setting, pfile))
     return out
 
 
@@ -100,7 +106,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    rows = [cexp_case(f, k, s) for f, k, s in _cases_from_args(args.targets, args.plant)]
+    rows = [cexp_case(f, k, s, p) for f, k, s, p in _cases_from_args(args.targets, args.plant)]
     hdr = (f"{'plant':<14}{'fBW [Hz]':>10}{'f_bw C_exp [Hz]':>22}{'J grid':>12}"
            f"{'J exact':>12}{'f_peak [Hz]':>13}")
     print(hdr)
