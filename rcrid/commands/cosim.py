@@ -128,15 +128,19 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fmt(d: dict, unit: str) -> str:
-    return ", ".join(f"{k} {v:.3g}{unit}" for k, v in d.items())
+def _unit(name: str) -> str:
+    return "rad" if name.startswith(("q_R", "R")) else "m"
+
+
+def _fmt(d: dict) -> str:
+    return ", ".join(f"{k} {v:.3g} {_unit(k)}" for k, v in d.items())
 
 
 def _print_summary(s: dict, name: str, out: str) -> None:
     print(f"cosim {name}: {s['n_steps']} steps of {s['Ts'] * 1e6:g} us "
           f"({s['sim_time_s']:g} s), engine {s['engine']}, controller {s['controller']}")
-    print(f"  RMS tracking error   {_fmt(s['rms_error'], ' m')}")
-    print(f"  peak tracking error  {_fmt(s['peak_error'], ' m')}")
+    print(f"  RMS tracking error   {_fmt(s['rms_error'])}")
+    print(f"  peak tracking error  {_fmt(s['peak_error'])}")
     nz = {k: v for k, v in s["saturation_count"].items() if v}
     per = ", ".join(f"{k} {v}" for k, v in nz.items()) if nz else "none"
     print(f"  saturation count     {s['saturation_total']} samples ({per})")
