@@ -1,6 +1,8 @@
 import control
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rcrid.errors import FRFError, InputError
 from rcrid.frf import FRF, benchmark_grid, freqresp, interp_frf
@@ -153,3 +155,41 @@ def test_freqresp_structured_systems(name):
     assert _rel_err(H, ref) < 1e-8
     Hs = ss_freqresp(sys.A, sys.B, sys.C, sys.D, 2j * np.pi * f, method="schur")
     assert _rel_err(Hs, ref) < 1e-8
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 9), ny=st.integers(1, 3), nu=st.integers(1, 3),
+       n_int=st.integers(0, 2), discrete=st.booleans(), seed=st.integers(0, 2**31 - 1))
+def test_freqresp_property_random_systems(n, ny, nu, n_int, discrete, seed):
+    """freqresp equals a dense per-frequency solve, to the conditioning of the resolvent."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n, n)) * rng.uniform(0.1, 10)
+    if n_int:  # append a chain of n_int integrators (defective eigenvalue 0 for n_int = 2)
+        m = n + n_int
+        A2 = np.zeros((m, m))
+        A2[:n, :n] = A
+        for i in range(n, m - 1):
+            A2[i, i + 1] = 1.0
+        A2[:n, n:] = rng.standard_normal((n, n_int))
+        A = A2
+        n = m
+    B = rng.standard_normal((n, nu))
+    C = rng.standard_normal((ny, n))
+    D = rng.standard_normal((ny, nu)) * rng.integers(0, 2)
+    if discrete:
+        A = A / (np.max(np.abs(np.linalg.eigvals(A))) + 1.0) + (np.eye(n) if n_int else 0)
+        sys = control.ss(A, B, C, D, 0.01)
+        f = np.linspace(0.3, 49.0, 37)
+    else:
+        sys = control.ss(A, B, C, D)
+        f = np.logspace(-2, 2, 37)
+    pts = 2j * np.pi * f if not discrete else np.exp(2j * np.pi * f * 0.01)
+    if np.min(np.abs(pts[:, None] - np.linalg.eigvals(A)[None, :])) < 1e-6:
+        return  # a grid point on a pole: not a meaningful comparison
+    H = freqresp(sys, f)
+    for k, s in enumerate(pts):
+        Rk = np.linalg.solve(s * np.eye(n) - A, np.eye(n))
+        ref = C @ Rk @ B + D
+        tol = 1e-9 * (np.linalg.norm(C, 2) * np.linalg.norm(Rk, 2) * np.linalg.norm(B, 2)
+                      + np.linalg.norm(D, 2)) * max(1.0, np.linalg.cond(s * np.eye(n) - A) * 1e-6)
+        assert np.max(np.abs(H[k] - ref)) <= tol
