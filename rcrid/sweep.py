@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from rcrid.errors import InputError
+from rcrid.errors import InputError, RcridError
 from rcrid.progress import progress
 from rcrid.runfolder import write_json
+from rcrid.study import Study
 
 __all__ = ["bandwidth_grid", "sweep_point", "run_sweep", "point_file"]
 
@@ -50,14 +51,13 @@ def point_file(out_dir: str | Path, fbw_hz: float) -> Path:
     return Path(out_dir) / "points" / f"fbw_{float(fbw_hz).hex()}.json"
 
 
-def sweep_point(study_dict: dict[str, Any], fbw_hz: float) -> dict[str, Any]:
+def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
     """Identification over the study's orders and order selection at one bandwidth.
 
     Parameters
     ----------
-    study_dict : dict
-        The normalized study (``Study.to_dict()``); a plain dict so that it pickles to any
-        worker.
+    study : Study
+        The study (a frozen dataclass: it pickles to any worker).
     fbw_hz : float
         Target bandwidth [Hz]; it replaces ``design.fbw_hz``.
 
@@ -66,16 +66,22 @@ def sweep_point(study_dict: dict[str, Any], fbw_hz: float) -> dict[str, Any]:
     dict
         ``{"fbw_hz", "selected_order", "gamma": {nx: value}, "cost_W": {nx: value}, "phi",
         "J_true", "seconds"}``; orders that could not be identified map to ``None`` and
-        their reason is listed in ``"failed"``.
+        their reason is listed in ``"failed"``. When the case itself cannot be identified
+        (an :class:`~rcrid.errors.RcridError`, e.g. C_exp does not stabilize the plant at
+        this bandwidth), ``selected_order`` is ``None`` and ``"error"`` says why.
     """
     from rcrid.pipeline import identification_table
-    from rcrid.study import study_from_dict
 
     t0 = time.perf_counter()
-    data = json.loads(json.dumps(study_dict))
-    data["design"]["fbw_hz"] = float(fbw_hz)
-    study = study_from_dict(data)
-    table = identification_table(study)
+    study = study.replace({"design.fbw_hz": float(fbw_hz)})
+    try:
+        table = identification_table(study)
+    except RcridError as exc:
+        # a property of the case (e.g. C_exp does not stabilize the plant at this fBW):
+        # recorded as the point's result, so that a resumed sweep does not retry it
+        return {"fbw_hz": float(fbw_hz), "selected_order": None, "gamma": {},
+                "error": f"{type(exc).__name__}: {exc}",
+                "seconds": round(time.perf_counter() - t0, 3)}
     return {
         "fbw_hz": float(fbw_hz),
         "selected_order": table["selected_order"],
@@ -114,21 +120,21 @@ def _as_completed(kind: str, futures):
 
 
 def run_sweep(
-    study_dict: dict[str, Any],
+    study: Study,
     fbw_list: Sequence[float],
     out_dir: str | Path,
     *,
     executor: str = "local",
     workers: int = 2,
     scheduler: str | None = None,
-    point_fn: Callable[[dict[str, Any], float], dict[str, Any]] = sweep_point,
+    point_fn: Callable[[Study, float], dict[str, Any]] = sweep_point,
 ) -> dict[str, Any]:
     """Run a resumable bandwidth sweep.
 
     Parameters
     ----------
-    study_dict : dict
-        Normalized study (``Study.to_dict()``).
+    study : Study
+        The study; ``design.fbw_hz`` is replaced per point.
     fbw_list : sequence of float
         Target bandwidths [Hz].
     out_dir : str or Path
@@ -140,7 +146,7 @@ def run_sweep(
     scheduler : str, optional
         Address of an existing Dask scheduler (``tcp://127.0.0.1:8786``).
     point_fn : callable
-        ``point_fn(study_dict, fbw_hz) -> dict``; must be picklable (module level).
+        ``point_fn(study, fbw_hz) -> dict``; must be picklable (module level).
 
     Returns
     -------
@@ -163,7 +169,7 @@ def run_sweep(
     if todo:
         pool, cluster = _make_executor(executor, workers, scheduler)
         try:
-            futures = {pool.submit(point_fn, study_dict, fbw): fbw for fbw in todo}
+            futures = {pool.submit(point_fn, study, fbw): fbw for fbw in todo}
             bar = progress(total=len(todo), desc="sweep", unit="point")
             for fut in _as_completed(executor, list(futures)):
                 fbw = futures[fut]
