@@ -290,3 +290,134 @@ def test_state_machine_matches_the_standard_for_random_call_sequences(slaves, ve
         f.reset()
 
     check()
+
+
+SANITIZER_DRIVER = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "config.h"
+#if FMI_VERSION == 2
+#include "fmi2Functions.h"
+static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2String c,
+                   fmi2String m, ...) { (void)e; (void)n; (void)s; (void)c; (void)m; }
+#else
+#include "fmi3Functions.h"
+static void logger(fmi3InstanceEnvironment e, fmi3Status s, fmi3String c, fmi3String m)
+{ (void)e; (void)s; (void)c; (void)m; }
+#endif
+
+int main(void)
+{
+    unsigned int vr[3] = {1u, 2u, 999999u};
+    double v[3] = {0.5, 0.0, 0.0}, out[8];
+    int bad = 0, k;
+    size_t size = 0;
+    unsigned char *buf;
+#if FMI_VERSION == 2
+    fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+    fmi2FMUstate st = NULL, st2 = NULL;
+    fmi2Component c = fmi2Instantiate("asan", fmi2CoSimulation, INSTANTIATION_TOKEN, "", &cb,
+                                      fmi2False, fmi2True);
+    if (!c) return 10;
+    bad += fmi2DoStep(c, 0.0, FIXED_STEP, fmi2True) != fmi2Error;
+    bad += fmi2GetReal(c, NULL, 3, NULL) != fmi2Error;
+    bad += fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK;
+    bad += fmi2EnterInitializationMode(c) != fmi2OK;
+    bad += fmi2ExitInitializationMode(c) != fmi2OK;
+    bad += fmi2SetReal(c, vr, 3, v) != fmi2Error;       /* unknown vr in the list */
+    bad += fmi2SetReal(c, vr, 1, v) != fmi2OK;
+    for (k = 0; k < 100; k++) bad += fmi2DoStep(c, k * FIXED_STEP, FIXED_STEP, fmi2True) > 1;
+    bad += fmi2GetReal(c, vr, 2, out) > 1;
+    bad += fmi2GetFMUstate(c, &st) != fmi2OK;
+    bad += fmi2SerializedFMUstateSize(c, st, &size) != fmi2OK;
+    buf = (unsigned char *)malloc(size);
+    bad += fmi2SerializeFMUstate(c, st, (fmi2Byte *)buf, size) != fmi2OK;
+    bad += fmi2SerializeFMUstate(c, st, (fmi2Byte *)buf, size - 1) != fmi2Error;
+    bad += fmi2DeSerializeFMUstate(c, (fmi2Byte *)buf, size - 1, &st2) != fmi2Error;
+    bad += fmi2DeSerializeFMUstate(c, (fmi2Byte *)buf, size, &st2) != fmi2OK;
+    memset(buf, 0xAB, size);
+    bad += fmi2DeSerializeFMUstate(c, (fmi2Byte *)buf, size, &st2) != fmi2Error;
+    bad += fmi2SetFMUstate(c, st2) != fmi2OK;
+    bad += fmi2DoStep(c, 100 * FIXED_STEP, 2 * FIXED_STEP, fmi2True) > 1;
+    bad += fmi2FreeFMUstate(c, &st) != fmi2OK;
+    bad += fmi2FreeFMUstate(c, &st2) != fmi2OK;
+    bad += fmi2Terminate(c) != fmi2OK;
+    bad += fmi2Terminate(c) != fmi2Error;
+    bad += fmi2Reset(c) != fmi2OK;
+    free(buf);
+    fmi2FreeInstance(c);
+#else
+    fmi3FMUState st = NULL, st2 = NULL;
+    fmi3Boolean a, b, e;
+    fmi3Float64 last;
+    fmi3Instance c = fmi3InstantiateCoSimulation("asan", INSTANTIATION_TOKEN, "", fmi3False,
+                                                 fmi3True, fmi3False, fmi3False, NULL, 0, NULL,
+                                                 logger, NULL);
+    if (!c) return 10;
+    bad += fmi3DoStep(c, 0.0, FIXED_STEP, fmi3True, &a, &b, &e, &last) != fmi3Error;
+    bad += fmi3GetFloat64(c, NULL, 3, NULL, 3) != fmi3Error;
+    bad += fmi3EnterInitializationMode(c, fmi3False, 0.0, 0.0, fmi3False, 0.0) != fmi3OK;
+    bad += fmi3ExitInitializationMode(c) != fmi3OK;
+    bad += fmi3SetFloat64(c, vr, 3, v, 3) != fmi3Error;
+    bad += fmi3SetFloat64(c, vr, 1, v, 2) != fmi3Error;
+    bad += fmi3SetFloat64(c, vr, 1, v, 1) != fmi3OK;
+    bad += fmi3DoStep(c, 0.0, FIXED_STEP, fmi3True, NULL, NULL, NULL, NULL) != fmi3Error;
+    for (k = 0; k < 100; k++)
+        bad += fmi3DoStep(c, k * FIXED_STEP, FIXED_STEP, fmi3True, &a, &b, &e, &last) > 1;
+    bad += fmi3GetFloat64(c, vr, 2, out, 2) > 1;
+    bad += fmi3GetFMUState(c, &st) != fmi3OK;
+    bad += fmi3SerializedFMUStateSize(c, st, &size) != fmi3OK;
+    buf = (unsigned char *)malloc(size);
+    bad += fmi3SerializeFMUState(c, st, buf, size) != fmi3OK;
+    bad += fmi3SerializeFMUState(c, st, buf, size - 1) != fmi3Error;
+    bad += fmi3DeserializeFMUState(c, buf, size - 1, &st2) != fmi3Error;
+    bad += fmi3DeserializeFMUState(c, buf, size, &st2) != fmi3OK;
+    memset(buf, 0xAB, size);
+    bad += fmi3DeserializeFMUState(c, buf, size, &st2) != fmi3Error;
+    bad += fmi3SetFMUState(c, st2) != fmi3OK;
+    bad += fmi3EnterEventMode(c) != fmi3Error;
+    bad += fmi3UpdateDiscreteStates(c, NULL, NULL, NULL, NULL, NULL, NULL) != fmi3Error;
+    bad += fmi3FreeFMUState(c, &st) != fmi3OK;
+    bad += fmi3FreeFMUState(c, &st2) != fmi3OK;
+    bad += fmi3Terminate(c) != fmi3OK;
+    bad += fmi3Terminate(c) != fmi3Error;
+    bad += fmi3Reset(c) != fmi3OK;
+    free(buf);
+    fmi3FreeInstance(c);
+#endif
+    printf("bad=%d\n", bad);
+    return bad != 0;
+}
+"""
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_layer_runs_clean_under_address_and_ub_sanitizers(plant_fmus, tmp_path, version):
+    """The fixed layer + plant model, driven from C through normal and invalid calls
+    (NULL arrays, short buffers, corrupt serialized states), built with
+    -fsanitize=address,undefined: no sanitizer report, every status as expected."""
+    import shutil
+
+    from codegen.fmu import CFLAGS, fmi_headers_dir
+
+    if shutil.which("gcc") is None:
+        pytest.fail("gcc is required")
+    with zipfile.ZipFile(plant_fmus[("reticle_stage", version)]) as z:
+        for n in z.namelist():
+            if n.startswith("sources/") and not n.endswith(".xml"):
+                (tmp_path / n[len("sources/"):]).write_bytes(z.read(n))
+    (tmp_path / "driver.c").write_text(SANITIZER_DRIVER)
+    flags = [f for f in CFLAGS if f not in ("-shared", "-fPIC", "-O2")]
+    exe = tmp_path / "driver"
+    srcs = [str(p) for p in sorted(tmp_path.glob("*.c"))]
+    cmd = ["gcc", *flags, "-O1", "-g", "-fsanitize=address,undefined",
+           "-fno-sanitize-recover=all", f"-DFMI_VERSION={version}", f"-I{tmp_path}",
+           f"-I{fmi_headers_dir()}", *srcs, "-o", str(exe), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120,
+                         env={"ASAN_OPTIONS": "detect_leaks=1", "PATH": "/usr/bin:/bin"})
+    assert run.returncode == 0, run.stdout + run.stderr[-3000:]
+    assert "bad=0" in run.stdout
+    assert "runtime error" not in run.stderr and "AddressSanitizer" not in run.stderr
