@@ -8,7 +8,7 @@ import pytest
 from _synthesis_cases import CASES, case, dk_case
 
 from rcrid.closedloop import check_closed_loop_stable
-from rcrid.dk import fit_dscale, nominal_stable
+from rcrid.dk import dk_iteration, fit_dscale, nominal_stable
 from rcrid.errors import SynthesisError
 from rcrid.evaluate import worst_case
 
@@ -77,3 +77,36 @@ def test_dk_three_mass(fbw):
     # per-iteration log is complete
     for h in res.history[1:]:
         assert np.isfinite(h.gamma_k) and np.isfinite(h.fit_rms_log10) and h.k_order > 0
+
+
+def _sub(P, idx):
+    A, B, C, D = (np.asarray(x) for x in (P.A, P.B, P.C, P.D))
+    return control.minreal(control.ss(A, B[:, idx], C[idx], D[np.ix_(idx, idx)]), verbose=False)
+
+
+@pytest.mark.parametrize("which", ["two_mass_2x2", "reticle_3x3"])
+def test_dk_mimo(which):
+    from rcrid.controllers import experimental_controller
+    from rcrid.frf import benchmark_grid
+    from rcrid.genplant import exact_model_set
+    from rcrid.plants import reticle_stage, two_mass
+    from rcrid.weights import loop_shaping_weights
+
+    if which == "two_mass_2x2":
+        Po, fbw = two_mass("general"), np.array([5.0, 5.0])
+    else:  # decoupled reticle stage, axes z, Rx, Ry
+        Po, fbw = _sub(reticle_stage().decoupled(), [2, 3, 4]), np.full(3, 40.0)
+    n = Po.noutputs
+    C = experimental_controller(fbw, Po)
+    W = loop_shaping_weights(fbw, Po)
+    ms = exact_model_set(Po, Po, C, W)
+    assert ms.gamma < 1e-8  # exact nominal model: Po is the nominal member
+    gp = ms.genplant(0.2)  # a non-trivial set around it
+    assert (gp.nq, gp.np_, gp.nz) == (n, n, 2 * n)
+    f = benchmark_grid()
+    res = dk_iteration(gp, ms.Cs_exp, 2 * np.pi * f, max_iter=1, show_progress=False)
+    pk_rp = worst_case(gp, res.Cs, f)
+    pk_exp = worst_case(gp, ms.Cs_exp, f)
+    assert pk_rp.jwc < pk_exp.jwc
+    assert pk_rp.rel_gap <= 1e-4 and pk_exp.rel_gap <= 1e-4
+    check_closed_loop_stable(Po, W.unshape_controller(res.Cs))
