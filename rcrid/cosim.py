@@ -74,6 +74,7 @@ __all__ = [
     "scenario_from_study",
     "setup_for_study",
     "embed_block_controller",
+    "cosim_study",
     "plant_model_for",
     "PLANT_FMU_U_MAX",
 ]
@@ -1320,3 +1321,14 @@ def scenario_from_study(study, setup: CosimSetup, *, duration_s: float | None = 
         input_steps=ins, output_steps=outs, noise_sigma=cs.noise_std, seed=cs.seed,
         quant=cs.quantization_m, name=f"{study.name}:cosim",
     )
+
+
+def cosim_study(study, workdir: str | Path, *, controller=None, engine: str = "c",
+                fmi_version: int = 2, duration_s: float | None = None):
+    """Build the FMUs of a study and run its ``[cosim]`` scenario.
+
+    Returns ``(CosimResult, CosimSetup)``; see :func:`setup_for_study` for ``controller``.
+    """
+    setup = setup_for_study(study, workdir, controller=controller, versions=(fmi_version,))
+    sc = scenario_from_study(study, setup, duration_s=duration_s)
+    return setup.run(sc, engine=engine, fmi_version=fmi_version), setup
