@@ -77,6 +77,8 @@ class ZOHPlant:
         else:
             self.Ad, self.Bd = A, B
         self.C, self.D = C, D
+        # D = 0 (strictly proper plant): skip the product; same values (up to the sign of 0)
+        self._has_d = bool(np.any(D != 0))
         self.Ts = float(Ts)
         self.n_u = B.shape[1]
         self.n_y = C.shape[0]
@@ -90,7 +92,9 @@ class ZOHPlant:
         self.k = 0
 
     def read(self) -> np.ndarray:
-        return self.C @ self.x + self.D @ self.u
+        if self._has_d:
+            return self.C @ self.x + self.D @ self.u
+        return self.C @ self.x
 
     def write(self, u) -> None:
         self.u = np.asarray(u, float)

@@ -153,7 +153,7 @@ def _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus,
 
 
 def _result(mode, transport, cfg, target, node, reference, timing, faults, dbc_text):
-    n = cfg.n_ticks
+    n = target.ticks
     ref = np.atleast_2d(np.asarray(reference, float))
     r = ref[np.minimum(np.arange(n), ref.shape[0] - 1)]
     nt = np.asarray(node.log_tick, dtype=np.int64) if node is not None else np.zeros(0, int)
@@ -221,6 +221,7 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
     handle, on_msg, tick, poll = node.handle, target.on_message, target.tick, node.poll
     has = target.inp.has
     perf = time.perf_counter
+    c0 = time.process_time()
     t0 = perf()
     try:
         for k in range(cfg.n_ticks):
@@ -248,10 +249,14 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
             if progress is not None and k % 1000 == 999:
                 progress(1000)
         wall = perf() - t0
+        cpu = time.process_time() - c0
     finally:
         tgt_bus.shutdown()
         ctrl_bus.shutdown()
-    timing = {"wall_s": wall, "ticks_per_s": cfg.n_ticks / wall if wall > 0 else float("inf")}
+    # CPU time of this (single-threaded) loop: the figure that does not depend on how busy
+    # the machine is; wall time is what was observed
+    timing = {"wall_s": wall, "ticks_per_s": cfg.n_ticks / wall if wall > 0 else float("inf"),
+              "cpu_s": cpu, "ticks_per_cpu_s": cfg.n_ticks / cpu if cpu > 0 else float("inf")}
     faults = _fault_report(("actuator", ctrl_bus), ("sensor", tgt_bus))
     return _result("lockstep", transport, cfg, target, node, reference, timing, faults,
                    dbc_text)

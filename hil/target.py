@@ -257,12 +257,14 @@ class TargetEmulator:
         self.record = record
         self.realtime = realtime
         self.traffic: list[can.Message] = []
-        n, ny, nu = self.n_ticks, codec.n_sen, codec.n_act
-        self.log_y = np.zeros((n, ny))
-        self.log_s = np.zeros((n, ny))
-        self.log_v = np.zeros((n, nu))
-        self.log_state = np.zeros(n, dtype=np.int8)
-        self.log_new = np.zeros(n, dtype=bool)
+        ny, nu = codec.n_sen, codec.n_act
+        self._ny, self._nu = ny, nu
+        # per-tick log rows (appended in the loop, turned into arrays by the log_* properties)
+        self._ly: list = []
+        self._ls: list = []
+        self._lv: list = []
+        self._lst: list = []
+        self._lnew: list = []
         self.ticks = 0
         self._sen = [(lay.frame_id, lay._encode, b, len(lay.names))
                      for lay, b in zip(codec.sensors, codec.sen_bases, strict=True)]
@@ -336,12 +338,11 @@ class TargetEmulator:
                 self.send_errors += 1  # link down: the frame is lost, the target keeps ticking
             if rec is not None:
                 rec.append(msg)
-        if k < self.n_ticks:
-            self.log_y[k] = y
-            self.log_s[k] = sl
-            self.log_v[k] = v
-            self.log_state[k] = self.inp.state
-            self.log_new[k] = self.inp.last_new
+        self._ly.append(y)
+        self._ls.append(sl)
+        self._lv.append(v)
+        self._lst.append(self.inp.state)
+        self._lnew.append(self.inp.last_new)
         plant.advance()
         self.ticks = k + 1
         if k % self.hb_period == 0:
@@ -381,6 +382,31 @@ class TargetEmulator:
                 self.send_errors += 1
             if self.record:
                 self.traffic.append(msg)
+
+    # logs ----------------------------------------------------------------------
+    @property
+    def log_y(self) -> np.ndarray:
+        """Plant output per tick (ticks, n_y)."""
+        return np.asarray(self._ly, float).reshape(len(self._ly), self._ny)
+
+    @property
+    def log_s(self) -> np.ndarray:
+        """Sensor value sent per tick, after disturbance, noise and ADC (ticks, n_y)."""
+        return np.asarray(self._ls, float).reshape(len(self._ls), self._ny)
+
+    @property
+    def log_v(self) -> np.ndarray:
+        """DAC output per tick (ticks, n_u)."""
+        return np.asarray(self._lv, float).reshape(len(self._lv), self._nu)
+
+    @property
+    def log_state(self) -> np.ndarray:
+        return np.asarray(self._lst, np.int8)
+
+    @property
+    def log_new(self) -> np.ndarray:
+        """True where a new command was applied at this tick."""
+        return np.asarray(self._lnew, bool)
 
     # summary -----------------------------------------------------------------
     def counters(self) -> dict:

@@ -7,7 +7,8 @@ lock-step tick. :class:`CopyVirtualBus` is the same bus -- same channel
 registry, so it talks to plain ``virtual`` buses on the same channel -- whose
 ``send`` builds each receiver's copy directly (new :class:`can.Message`, new
 ``bytearray`` payload): the receiver still gets an independent object, only
-faster. ``recv(0)`` takes a non-blocking fast path.
+faster. ``recv(0)`` takes a non-blocking fast path (pops the unbounded receive queue's
+deque without taking its lock; blocking receives go through ``queue.Queue.get`` as usual).
 """
 
 from __future__ import annotations
@@ -47,9 +48,12 @@ class CopyVirtualBus(VirtualBus):
 
     def _recv_internal(self, timeout: float | None):
         if timeout == 0:
+            # non-blocking: pop from the queue's deque directly (atomic in CPython; the
+            # queue is unbounded, so no producer waits on "not full" and nothing needs a
+            # notification)
             self._check_if_open()
             try:
-                return self.queue.get_nowait(), False
-            except queue.Empty:
+                return self.queue.queue.popleft(), False
+            except IndexError:
                 return None, False
         return super()._recv_internal(timeout)
