@@ -240,6 +240,16 @@ def test_plant_file_with_missing_or_inconsistent_field_is_refused(tmp_path):
     bad.write_text(text.replace('m1 = { value = 1.0', 'm1 = { value = -1.0'))
     with pytest.raises(InputError, match="m1"):
         build_plant_file(bad, tmp_path / "out")
+    text = plant_file("reticle_stage").read_text()
+    nofc = tmp_path / "nofc.toml"
+    nofc.write_text("\n".join(line for line in text.splitlines()
+                              if not line.startswith("force_constant")))
+    with pytest.raises(InputError, match="actuators.force_constant"):
+        build_plant_file(nofc, tmp_path / "out")
+    axis = tmp_path / "axis.toml"
+    axis.write_text(text.replace('{ name = "ax1", axis = "x"', '{ name = "ax1", axis = "w"'))
+    with pytest.raises(InputError, match=r"actuators.list\[0\].axis"):
+        build_plant_file(axis, tmp_path / "out")
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
 
 
