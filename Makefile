@@ -11,7 +11,11 @@ DEMO_OUT ?= runs/demo
 .PHONY: demo test bench lint install clean
 
 $(BIN)/python:
-	$(PYTHON) -m venv $(VENV)
+	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), sys.version' 2>/dev/null || \
+		{ echo "rcrid needs Python >= 3.11 as $(PYTHON) (make PYTHON=python3.11 ...)"; exit 1; }
+	$(PYTHON) -m venv $(VENV) || { rm -rf $(VENV); \
+		echo "'$(PYTHON) -m venv' failed; on Debian/Ubuntu install the venv module:" \
+		"apt-get install python3-venv"; exit 1; }
 
 $(STAMP_BASE): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e .
