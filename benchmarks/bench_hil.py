@@ -18,7 +18,9 @@ Wall-clock (1 kHz for 10 s, three-mass, C controller):
   ping-pong through queues (the floor of one cross-thread round trip, p50).
 
 The machine is shared (2 cores, several users): the wall-clock figures are what this
-machine gives at the time of the run, not a property of the code alone.
+machine gives at the time of the run, not a property of the code alone. The lock-step loop
+is single-threaded, so its CPU-time rate (ticks per CPU second) is also reported: it does
+not depend on how many other processes compete for the cores.
 """
 
 from __future__ import annotations
@@ -61,13 +63,15 @@ def _ref_rate(P, ctrl, r, n) -> float:
     return n / (time.perf_counter() - t)
 
 
-def _lockstep_rate(P, ctrl, sig, r, n, best_of=3) -> float:
-    best = 0.0
+def _lockstep_rate(P, ctrl, sig, r, n, best_of=3) -> tuple[float, float]:
+    """Best wall-clock and best CPU-time ticks/s of ``best_of`` runs."""
+    best = best_cpu = 0.0
     for _ in range(best_of):
         res = run_lockstep(ZOHPlant(P, TS), ctrl, sig, r, HILConfig(Ts=TS, n_ticks=n, quant=1e-9))
         assert res.target["missed"] == 0
         best = max(best, res.timing["ticks_per_s"])
-    return best
+        best_cpu = max(best_cpu, res.timing["ticks_per_cpu_s"])
+    return best, best_cpu
 
 
 def _sleep_lateness_p99(rate_hz: float, seconds: float) -> float:
@@ -115,13 +119,17 @@ def run() -> list[dict]:
     r[1000:, 0] = 1e-4
     cc = _cctrl(Cd, tmp)
     sig = HILSignals.default(1, 1)
-    hil_rate = _lockstep_rate(P, CControllerStep(cc), sig, r, n)
+    hil_rate, hil_cpu = _lockstep_rate(P, CControllerStep(cc), sig, r, n)
     ref_rate = _ref_rate(P, StateSpaceController(Cd), r, n)
     rows.append({"name": "HIL lock-step three-mass (virtual CAN, C ctrl)", "value": hil_rate,
                  "unit": "ticks/s", "baseline_name": "frame-free Python loop",
                  "baseline": ref_rate, "ratio": hil_rate / ref_rate,
                  "target": ">= 20000 ticks/s"})
-    py_rate = _lockstep_rate(P, StateSpaceController(Cd), sig, r, n, best_of=2)
+    rows.append({"name": "HIL lock-step three-mass, per CPU second", "value": hil_cpu,
+                 "unit": "ticks/s", "baseline_name": "frame-free Python loop",
+                 "baseline": ref_rate, "ratio": hil_cpu / ref_rate,
+                 "target": ">= 20000 ticks/s"})
+    py_rate, _ = _lockstep_rate(P, StateSpaceController(Cd), sig, r, n, best_of=2)
     rows.append({"name": "HIL lock-step three-mass (virtual CAN, numpy ctrl)", "value": py_rate,
                  "unit": "ticks/s", "baseline_name": "frame-free Python loop",
                  "baseline": ref_rate, "ratio": py_rate / ref_rate,
@@ -138,7 +146,7 @@ def run() -> list[dict]:
         return MappedController(StateSpaceController(Cr), Ty=rs.Ty, Tu=rs.Tu)
 
     sig14 = HILSignals.default(14, 14)
-    ret_rate = _lockstep_rate(rs.P, mk(), sig14, rr, nr, best_of=2)
+    ret_rate, _ = _lockstep_rate(rs.P, mk(), sig14, rr, nr, best_of=2)
     ret_ref = _ref_rate(rs.P, mk(), rr, nr)
     rows.append({"name": "HIL lock-step reticle stage 14x14 (virtual CAN)", "value": ret_rate,
                  "unit": "ticks/s", "baseline_name": "frame-free Python loop",
