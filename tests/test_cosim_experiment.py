@@ -70,3 +70,30 @@ def test_multisine_and_estimator_properties():
     assert np.all(var < 1e-20)
     with pytest.raises(InputError):
         ExperimentConfig(f_min_hz=10.0, f_max_hz=5.0)
+
+
+def test_gamma_tolerance_bound_holds_for_a_known_perturbation():
+    """The tolerance argument: |gamma(H1) - gamma(H2)| <= max_k sigma(W (T(P1) - T(P2)) V)
+    for the same C_exp and weights -- checked with a deliberate 0.3 % FRF perturbation,
+    far above the experiment's noise, on its own (no co-simulation)."""
+    from rcrid.clexperiment import weighted_distance
+    from rcrid.controllers import experimental_controller
+    from rcrid.frf import FRF, freqresp
+    from rcrid.ordersel import select_order
+    from rcrid.plants import three_mass
+    from rcrid.weights import loop_shaping_weights
+
+    P = three_mass()
+    C = experimental_controller(3.5, P)
+    w = loop_shaping_weights(3.5, P)
+    f = np.unique(np.round(np.geomspace(0.05, 1000, 120) / 0.05)) * 0.05
+    H1 = freqresp(P, f)[:, 0, 0]
+    rng = np.random.default_rng(3)
+    H2 = H1 * (1 + 3e-3 * (rng.standard_normal(f.size) + 1j * rng.standard_normal(f.size)))
+    d = float(np.max(weighted_distance(H1, H2, C, w, f)))
+    kw = dict(progress_bar=False, keep_models=False)
+    s1 = select_order(FRF(f, H1), C, w, (2, 4), **kw)
+    s2 = select_order(FRF(f, H2), C, w, (2, 4), **kw)
+    dg = np.abs(s1.gamma - s2.gamma)
+    assert np.all(dg <= d + 1e-3 * s1.gamma), (dg, d)
+    assert np.max(dg) > 0.05 * d  # the perturbation does move gamma: the bound is not vacuous
