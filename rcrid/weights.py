@@ -219,6 +219,15 @@ def observable_part(A, B, C, D, tol=1e-10):
     return control.ss(Q1.T @ A @ Q1, Q1.T @ B, C @ Q1, D)
 
 
+def minimal_part(A, B, C, D, tol=1e-10):
+    """Observable, then controllable part (orthogonal staircases on balanced data)."""
+    o = observable_part(A, B, C, D, tol=tol)
+    d = observable_part(np.asarray(o.A).T, np.asarray(o.C).T, np.asarray(o.B).T,
+                        np.asarray(o.D).T, tol=tol)
+    return control.ss(np.asarray(d.A).T, np.asarray(d.C).T, np.asarray(d.B).T,
+                      np.asarray(d.D).T)
+
+
 def shaped_controller_ss(C: control.StateSpace, w: LoopWeights) -> control.StateSpace:
     """Minimal realization of Cs = W1^-1 C W2^-1 (see :meth:`LoopWeights.shaped_controller`)."""
     A, B, Cc, D = (np.asarray(x, float) for x in (C.A, C.B, C.C, C.D))
@@ -243,8 +252,18 @@ def shaped_controller_ss(C: control.StateSpace, w: LoopWeights) -> control.State
     Cy = np.hstack([np.zeros((m, n)), Dk])
     Dy = Dk @ Dx
     # the x-modes with A v = 0 (integrators of C) are now unobservable: y sees x only via Cc A x
-    Cs = observable_part(Ay, By, Cy, Dy)
-    return control.ss(Cs.A, Cs.B, Cs.C, Cs.D, name="Cs")
+    # verify the reduction against the pointwise formula (it must not drop observable modes)
+    fchk = np.geomspace(np.min(w.fI_hz) / 100, np.max(w.fR_hz) * 100, 25)
+    ref = (1 / w.w1(fchk))[:, :, None] * freqresp(C, fchk) * (1 / w.w2(fchk))[:, None, :]
+    scale = np.maximum(np.abs(ref).max(axis=(1, 2)), np.finfo(float).tiny)[:, None, None]
+    for tol in (1e-10, 1e-13):
+        Cs = minimal_part(Ay, By, Cy, Dy, tol=tol)
+        if np.max(np.abs(freqresp(Cs, fchk) - ref) / scale) < 1e-7:
+            return control.ss(Cs.A, Cs.B, Cs.C, Cs.D, name="Cs")
+    Cs = control.ss(Ay, By, Cy, Dy)
+    if np.max(np.abs(freqresp(Cs, fchk) - ref) / scale) > 1e-7:  # pragma: no cover
+        raise InputError("cannot form the shaped controller Cs = W1^-1 C W2^-1 accurately")
+    return control.ss(Cs.A, Cs.B, Cs.C, Cs.D, name="Cs")  # non-minimal but exact
 
 
 def loop_shaping_weights(fbw_hz, plant) -> LoopWeights:

@@ -218,3 +218,20 @@ def test_mimo_reticle_decoupled():
     J = criterion_J(Pd, C, w)
     assert np.isfinite(J.exact) and J.exact >= J.grid * (1 - 1e-9)
     assert bandwidth(Pd, C) == pytest.approx(np.full(6, 17.0), rel=1e-6)
+
+
+def test_shape_unshape_round_trip_mimo():
+    from rcrid.plants import two_mass
+
+    w = loop_shaping_weights([40.0, 60.0], two_mass("general"))
+    rng = np.random.default_rng(7)
+    A0 = -np.diag([1.0, 5.0, 30.0, 200.0, 900.0]) + 0.3 * rng.standard_normal((5, 5))
+    Cs0 = control.ss(A0, rng.standard_normal((5, 2)), rng.standard_normal((2, 5)),
+                     rng.standard_normal((2, 2)))
+    C = w.unshape_controller(Cs0)
+    assert C.nstates == 9 and not np.any(C.D)
+    Cs1 = w.shaped_controller(C)
+    f = np.logspace(-1, 3, 200)
+    ref = freqresp(Cs0, f)
+    assert np.max(np.abs(freqresp(Cs1, f) - ref)) < 1e-8 * np.max(np.abs(ref))
+    assert Cs1.nstates == 5  # integrators of W1 and poles of W2 cancelled
