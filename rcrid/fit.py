@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcrid.errors import IdentificationError, InputError
-from rcrid.rmfd import PolyBasis, RMFDStructure, phi_b
+from rcrid.rmfd import PolyBasis, RMFDStructure
 
 __all__ = ["FitOptions", "FitProblem", "FitResult", "fit", "model_factors"]
 
@@ -103,6 +103,12 @@ class FitProblem:
                 raise InputError(f"{name} contains non-finite values; check the FRF and weights")
         self.s = 2j * np.pi * self.f_hz
         self.G = np.einsum("kaj,kjb->kab", self.Fo, self.E) - np.eye(q)[None]
+        # E Fo = I and E F = I for every model, so the error Fo - F and the SK residual
+        # G Y (E G = 0) lie in null(E), of dimension ny: with an orthonormal basis Qn of
+        # null(E), ||Qn^H X|| = ||X|| for all of them, which halves the least-squares rows.
+        _, _, Vh = np.linalg.svd(self.E)
+        self.QnH = Vh[:, nu:, :]  # (N, ny, q), rows orthonormal, E QnH^H = 0
+        self.QGW = self.QnH @ self.G * self.wd[:, None, :]
 
     @property
     def nu(self) -> int:
@@ -165,7 +171,34 @@ def _lstsq(J, r, rcond):
     return x / cn, cond, rank
 
 
-def model_factors(prob: FitProblem, struct: RMFDStructure, basis: PolyBasis, theta, Pb=None):
+class _Design:
+    """Sparse Theorem 9 for one basis: ``[B; A] = b + sum_t theta_t p_{k_t} e_{r_t} e_{c_t}^T``."""
+
+    def __init__(self, struct: RMFDStructure, P):
+        self.rows, self.cols, self.ks = struct.param_index()
+        self.Pk = P[:, self.ks]  # (N, p)
+        q, nu = struct.ny + struct.nu, struct.nu
+        self.b = np.zeros((P.shape[0], q, nu), complex)
+        for j, m in enumerate(struct.mu):
+            self.b[:, struct.ny + j, j] = P[:, m]
+        S = np.zeros((q * nu, self.ks.size))
+        S[self.rows * nu + self.cols, np.arange(self.ks.size)] = 1.0
+        self.S = S
+        self.shape = (q, nu)
+
+    def X(self, theta):
+        N = self.Pk.shape[0]
+        return self.b + ((self.Pk * theta) @ self.S.T).reshape(N, *self.shape)
+
+    def sandwich(self, L, R):
+        """``L_k (dX/dtheta_t) R_k``: L (N, a, q), R (N, nu, c) -> (N, a, c, p)."""
+        Lr = L[:, :, self.rows] * self.Pk[:, None, :]  # (N, a, p)
+        Rc = np.swapaxes(R[:, self.cols, :], 1, 2)  # (N, c, p)
+        return Lr[:, :, None, :] * Rc[:, None, :, :]
+
+
+def model_factors(prob: FitProblem, struct: RMFDStructure, basis: PolyBasis, theta, Pb=None,
+                  design=None):
     """Model factors on the grid.
 
     Returns
@@ -174,10 +207,9 @@ def model_factors(prob: FitProblem, struct: RMFDStructure, basis: PolyBasis, the
     Xs : (N, ny+nu, nu) ``Wd [B; A]``
     Minv : (N, nu, nu)
     """
-    if Pb is None:
-        Pb = basis.evaluate(prob.s)
-    b, Phi = phi_b(struct, Pb)
-    X = b + Phi @ np.asarray(theta, float)
+    if design is None:
+        design = _Design(struct, basis.evaluate(prob.s) if Pb is None else Pb)
+    X = design.X(np.asarray(theta, float))
     Xs = prob.wd[:, :, None] * X
     M = prob.E @ Xs
     Minv = np.linalg.inv(M)
@@ -233,7 +265,6 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     _check(prob, struct)
     N = prob.f_hz.size
     nu = prob.nu
-    q = prob.Fo.shape[1]
     w = np.full(N, 1.0 / N) if init_weights is None else np.asarray(init_weights, float).copy()
     if w.shape != (N,) or np.any(~np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
         raise InputError("init_weights must be (N,) non-negative and finite")
@@ -261,16 +292,15 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
             bw = bw / np.max(bw)  # the scale of the weight only sets the scale of theta
             bw = np.maximum(bw, 1e-300)
             basis = PolyBasis.arnoldi(prob.s, bw, struct.max_degree, rigid=struct.rigid_body)
-            Pb = basis.evaluate(prob.s)
-            b, Phi = phi_b(struct, Pb)
-            GW = prob.G * prob.wd[:, None, :]
-            r0 = np.einsum("kab,kbj,kjc->kac", GW, b, Minv) * sw[:, None, None]
-            Jc = np.einsum("kab,kbjt,kjc->kact", GW, Phi, Minv) * sw[:, None, None, None]
+            des = _Design(struct, basis.evaluate(prob.s))
+            GW = prob.QGW * sw[:, None, None]
+            r0 = GW @ des.b @ Minv
+            Jc = des.sandwich(GW, Minv)
             J = _stack(Jc)
             rr = -_stack(r0)
             theta, cond, _ = _lstsq(J, rr, opt.rcond)
             lin = float(np.sum((J @ theta - rr) ** 2))
-            F, Xs, Minv_new = model_factors(prob, struct, basis, theta, Pb)
+            F, Xs, Minv_new = model_factors(prob, struct, basis, theta, design=des)
             err = prob.Fo - F
             sig = _sigma(err)
             cost = float(np.sum(w * np.sum(np.abs(err) ** 2, axis=(1, 2))))
@@ -278,7 +308,7 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
             history.append(dict(stage="sk", lawson=j, it=i, cost=cost, gamma=gam, cond=cond,
                                 lam=np.nan))
             if np.isfinite(cost) and (sk_best is None or cost < sk_best[0]):
-                sk_best = (cost, theta, basis, Pb, Minv_new)
+                sk_best = (cost, theta, basis, des, Minv_new)
             if not np.all(np.isfinite(Minv_new)) or np.max(np.abs(Minv_new)) > 1e150:
                 break
             Minv = Minv_new
@@ -290,31 +320,32 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
                 "SK iterations produced no finite model; check that C_exp stabilizes the data "
                 "and that the FRF is finite"
             )
-        cost, theta, basis, Pb, Minv = sk_best
-        b, Phi = phi_b(struct, Pb)
+        cost, theta, basis, des, Minv = sk_best
         # ------------------------------------------------------------- GN / LM iterations
         lam = opt.lm_lambda0
-        F, Xs, Minv = model_factors(prob, struct, basis, theta, Pb)
+        F, Xs, Minv = model_factors(prob, struct, basis, theta, design=des)
         err = prob.Fo - F
         cost = float(np.sum(w * np.sum(np.abs(err) ** 2, axis=(1, 2))))
         for i in range(opt.max_gn):
-            IFE = np.eye(q)[None] - F @ prob.E
-            Jc = -np.einsum("kab,kb,kbjt,kjc->kact", IFE, prob.wd, Phi, Minv) \
-                * sw[:, None, None, None]
+            IFE = prob.QnH - (prob.QnH @ F) @ prob.E
+            Jc = -des.sandwich(IFE * (prob.wd * sw[:, None])[:, None, :], Minv)
             J = _stack(Jc)
-            r = _stack(err * sw[:, None, None])
+            r = _stack((prob.QnH @ err) * sw[:, None, None])
             cn = np.linalg.norm(J, axis=0)
             cn[cn == 0] = 1.0
             Js = J / cn
             accepted = False
-            cond = np.nan
+            # one thin SVD per GN iteration; every damped trial step is then O(p^2):
+            # d = V diag(s / (s^2 + lam)) U^T (-r)  (LM on the column-scaled problem)
+            U, sv, Vt = np.linalg.svd(Js, full_matrices=False)
+            cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
+            Utr = U.T @ (-r)
+            keep = sv > opt.rcond * sv[0]
             for _ in range(12):
-                A_aug = np.vstack([Js, np.sqrt(lam) * np.eye(Js.shape[1])])
-                r_aug = np.concatenate([-r, np.zeros(Js.shape[1])])
-                d, _, _, sv = np.linalg.lstsq(A_aug, r_aug, rcond=opt.rcond)
-                cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
+                filt = np.where(keep, sv / (sv**2 + lam * sv[0] ** 2), 0.0)
+                d = Vt.T @ (filt * Utr)
                 th_new = theta + d / cn
-                F_new, Xs_new, Minv_new = model_factors(prob, struct, basis, th_new, Pb)
+                F_new, Xs_new, Minv_new = model_factors(prob, struct, basis, th_new, design=des)
                 err_new = prob.Fo - F_new
                 c_new = float(np.sum(w * np.sum(np.abs(err_new) ** 2, axis=(1, 2))))
                 if np.isfinite(c_new) and c_new < cost:

@@ -400,6 +400,28 @@ class RMFDStructure:
             p += self.ny * nb
         return Aa, Bb, Gam
 
+    def param_index(self):
+        """Sparsity of Theorem 9: parameter ``t`` multiplies ``p_{k_t}`` at entry
+        ``(rows_t, cols_t)`` of ``[B; A]`` (rows ``0..ny-1`` are B, ``ny..`` are A).
+
+        Returns
+        -------
+        rows, cols, ks : int ndarrays (n_params,)
+        """
+        rows, cols, ks = [], [], []
+        for j in range(self.nu):
+            for i in range(self.nu):
+                for k in range(self.k0, self.ncoef(i, j)):
+                    rows.append(self.ny + i)
+                    cols.append(j)
+                    ks.append(k)
+            for i in range(self.ny):
+                for k in range(self.nnum[j]):
+                    rows.append(i)
+                    cols.append(j)
+                    ks.append(k)
+        return np.array(rows), np.array(cols), np.array(ks)
+
     def pack(self, Aa, Bb, Gam=None) -> np.ndarray:
         """Inverse of :meth:`unpack` (entries outside the structure are ignored)."""
         Gam = np.eye(self.nu) if Gam is None else np.asarray(Gam)
