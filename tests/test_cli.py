@@ -17,6 +17,23 @@ from rcrid.errors import StudyError
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(autouse=True)
+def _restore_global_state():
+    """cli.main configures logging and the progress switch: undo it after each test."""
+    import logging
+
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    rcrid_level = logging.getLogger("rcrid").level
+    yield
+    for h in list(root.handlers):
+        if h not in handlers:
+            root.removeHandler(h)
+    root.setLevel(level)
+    logging.getLogger("rcrid").setLevel(rcrid_level)
+    progress.set_quiet(False)
+
+
 def _run(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "rcrid", *args], capture_output=True,
                           text=True, cwd=cwd, timeout=120)

@@ -18,6 +18,7 @@ class _TTY(io.StringIO):
 @pytest.fixture(autouse=True)
 def _reset(monkeypatch):
     monkeypatch.delenv("RCRID_PROGRESS", raising=False)
+    progress.set_quiet(False)
     yield
     progress.set_quiet(False)
 
