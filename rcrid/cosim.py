@@ -577,11 +577,24 @@ def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
 
     n = res.n_steps
     dec = max(1, n // 20000)
-    t = res.t[::dec]
     paths = {}
+
+    def trace(ax, x, label):
+        # long runs: min/max envelope per chunk of dec samples (no peak is lost)
+        if dec == 1:
+            ax.plot(res.t, x, lw=0.8, label=label)
+            return
+        m = (n // dec) * dec
+        xc = x[:m].reshape(-1, dec)
+        tc = res.t[:m:dec]
+        lo_, hi_ = xc.min(axis=1), xc.max(axis=1)
+        line = ax.plot(tc, hi_, lw=0.6, label=label)[0]
+        ax.plot(tc, lo_, lw=0.6, color=line.get_color())
+        ax.fill_between(tc, lo_, hi_, color=line.get_color(), alpha=0.3, lw=0)
+
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, nm in enumerate(res.ref_names):
-        ax.plot(t, res.e[::dec, i], lw=0.8, label=nm)
+        trace(ax, res.e[:, i], nm)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("tracking error r - y [m, rad]")
     ax.set_title(f"Tracking error ({res.engine})")
@@ -595,7 +608,7 @@ def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
 
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, nm in enumerate(res.input_names):
-        ax.plot(t, res.v[::dec, i], lw=0.8, label=nm)
+        trace(ax, res.v[:, i], nm)
     lo = float(np.min(res.meta.get("u_min", [-np.inf])))
     hi = float(np.max(res.meta.get("u_max", [np.inf])))
     peak = float(np.max(np.abs(res.v))) if res.v.size else 0.0
@@ -618,7 +631,7 @@ def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
 
     fig, axs = plt.subplots(1, 2, figsize=(9, 3.5), gridspec_kw={"width_ratios": [3, 1]})
     satk = res.sat.any(axis=1)
-    axs[0].plot(res.t, np.cumsum(res.sat.sum(axis=1)), lw=1.0)
+    axs[0].plot(res.t[::dec], np.cumsum(res.sat.sum(axis=1))[::dec], lw=1.0)
     axs[0].set_xlabel("time [s]")
     axs[0].set_ylabel("cumulative saturated samples")
     axs[0].set_title(f"Saturation ({int(satk.sum())} samples with a clamp active)")
