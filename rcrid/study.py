@@ -378,7 +378,7 @@ class PlantSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class ExperimentSpec:
-    """``[frf.experiment]``: the closed-loop identification experiment (``source = "experiment"``).
+    """``[frf.experiment]``: the closed-loop identification experiment (source = "experiment").
 
     The experiment runs the experimental controller in closed loop with the plant FMU and
     excites it with periodic multisines; the FRF is estimated from the steady-state periods.
@@ -393,10 +393,21 @@ class ExperimentSpec:
         default=None,
         doc="length of one multisine period; default 1/f_min_hz (sets the line spacing)",
     )
+    channels: str = _opt(
+        _Enum("r2r1", "r1"),
+        default="r2r1",
+        doc="excitations: r1 added to the controller output, r2 to the reference "
+        "(u = r1 + C (r2 - y)); \"r1\": r1 only",
+    )
     amplitude: float = _opt(
-        _Float(gt=0),
+        _Float(gt=0, unit="V"),
         default=1.0,
-        doc="RMS of each multisine, in the units of the signal it is added to (plant input)",
+        doc="RMS of each r1 multisine (controller-output units)",
+    )
+    amplitude_r2: float = _opt(
+        _Float(gt=0, unit="m"),
+        default=1e-6,
+        doc="RMS of each r2 multisine (reference units), when channels = \"r2r1\"",
     )
     phases: str = _opt(_Enum("random", "schroeder"), default="random", doc="multisine phases")
     noise_std: float = _opt(
@@ -422,7 +433,11 @@ class FRFSpec:
     )
     f_min_hz: float = _opt(_Float(gt=0, unit="Hz"), default=0.01, doc="lowest grid frequency")
     f_max_hz: float = _opt(_Float(gt=0, unit="Hz"), default=1000.0, doc="highest grid frequency")
-    n_points: int = _opt(_Int(ge=2), default=1000, doc="number of log-spaced grid points")
+    n_points: int = _opt(
+        _Int(ge=2),
+        default=1000,
+        doc="number of log-spaced grid points (experiment: at most this many excited lines)",
+    )
     experiment: ExperimentSpec = _opt(
         _Table(ExperimentSpec), default=ExperimentSpec(), doc="see [frf.experiment]"
     )
