@@ -5,10 +5,10 @@ Real-time factor (RTF) = simulated time / time of the stepping loop (FMU instant
 extraction and file I/O excluded; they are reported separately for the runner). The
 machine is shared, so each RTF is given both from the loop's CPU time (the speed of the
 code) and from its wall-clock time (what a user saw during this run). Each engine is
-timed best-of-3 (by CPU time); the overhead breakdown runs its three variants interleaved,
-best of 5 each: "FMU calls" is the loop doing only the six FMI calls per step with the
-same buffers, "Python glue" the extra cost of the signal flow (sums, clamp, delay,
-quantization) without logging, "logging" the extra cost of recording the signals.
+timed best-of-3 (by CPU time); the overhead breakdown runs its three variants interleaved
+on short runs, best of 15 each: "FMU calls" is the loop doing only the six FMI calls per
+step with the same buffers, "Python glue" the extra cost of the signal flow (sums, clamp,
+delay, quantization) without logging, "logging" the extra cost of recording the signals.
 """
 
 from __future__ import annotations
@@ -52,17 +52,17 @@ def _three_mass(work: Path) -> list[dict]:
     s = make_setup("three_mass", experimental_controller(3.5, P), work / "tm", name="cexp")
     sc = _three_mass_scenario(2.0)  # 20 000 steps
     m = s.master(2)
-    # the three variants interleaved, best of 5 each (the machine is shared)
+    full = _best(lambda: m.run(sc))
+    # overhead breakdown: the three variants on short runs (2000 steps), interleaved, best
+    # of 15 each -- short batches are rarely preempted on the shared machine
+    short = sc.truncated(2000)
     runs = {"full": [], "nolog": [], "calls": []}
-    for _ in range(5):
-        runs["full"].append(m.run(sc))
-        runs["nolog"].append(m.run(sc, log=False))
-        runs["calls"].append(m.run(sc, mode="calls"))
-    full, nolog, calls = (min(runs[k], key=lambda r: r.cpu_time)
-                          for k in ("full", "nolog", "calls"))
-    n = sc.n_steps
-    us = 1e6 / n
-    t_calls, t_nolog, t_full = calls.cpu_time * us, nolog.cpu_time * us, full.cpu_time * us
+    for _ in range(15):
+        runs["full"].append(m.run(short).cpu_time)
+        runs["nolog"].append(m.run(short, log=False).cpu_time)
+        runs["calls"].append(m.run(short, mode="calls").cpu_time)
+    us = 1e6 / short.n_steps
+    t_full, t_nolog, t_calls = (min(runs[k]) * us for k in ("full", "nolog", "calls"))
     m3 = s.master(3)
     full3 = _best(lambda: m3.run(sc))
     runner = s.runner(2)
