@@ -99,7 +99,15 @@ def main(argv=None) -> int:
                           wd_recover=a.wd_recover, hb_period=a.hb_period,
                           clock=time.perf_counter, die_after=a.die_after,
                           on_die=lambda: os._exit(17))
+    # no cyclic GC pauses while serving (see hil.runner.gc_paused)
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    node.warm_up()
     notifier = can.Notifier(bus, [node], timeout=0.05)
+    node.announce()  # ready: the target starts ticking when it sees this heartbeat
     stop = threading.Event()
     period = max(a.wd_timeout_s / 2, 1e-3)
     try:

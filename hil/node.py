@@ -181,6 +181,21 @@ class ControllerNode(can.Listener):
         self.bus.send(can.Message(arbitration_id=HB_CTRL_ID, data=hb, is_extended_id=False,
                                   timestamp=now, check=False))
 
+    def warm_up(self) -> None:
+        """Exercise the hot path once (controller step, frame encode) and reset, so that
+        the first real sensor set does not pay for first-call costs."""
+        ctrl = self.ctrl
+        v = ctrl.step(self.ref[0], [0.0] * self.codec.n_sen)
+        v = v if isinstance(v, list) else np.asarray(v, float).tolist()
+        scratch = [0] * self.codec.n_act
+        for _fid, enc, b, m in self._acts:
+            enc(0, v[b:b + m], scratch, b)
+        ctrl.reset()
+
+    def announce(self) -> None:
+        """Send one HB_CTRL now (the process transport's "ready" signal)."""
+        self._send_hb(self.clock())
+
     # watchdog -------------------------------------------------------------------------
     def poll(self, now: float) -> None:
         """Check the sensor watchdog at time ``now`` (node clock)."""

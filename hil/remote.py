@@ -29,7 +29,15 @@ import can
 import numpy as np
 
 from hil.ctrlproc import save_controller
-from hil.runner import HILConfig, StampedReader, _result, make_codec, pace_and_run
+from hil.runner import (
+    HILConfig,
+    StampedReader,
+    _result,
+    gc_paused,
+    make_codec,
+    pace_and_run,
+    realtime_priority,
+)
 from hil.socketbus import LOOPBACK, SocketBus
 from hil.target import TargetEmulator
 from rcrid.errors import HILError
@@ -90,6 +98,8 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
         cmd += ["--die-after", str(int(die_after))]
     if stall_at is not None:
         cmd += ["--stall-at", str(int(stall_at)), "--stall-s", repr(float(stall_s))]
+    gcp = gc_paused().__enter__()
+    rt = realtime_priority(cfg.rt_priority if realtime else None).__enter__()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     notifier = None
     try:
@@ -101,6 +111,7 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
                                 hb_period=cfg.hb_period, record=cfg.record, realtime=realtime)
         reader = StampedReader()
         notifier = can.Notifier(server, [reader], timeout=0.05)
+        _wait_ready(target, reader, server, connect_timeout)
         if realtime:
             timing = pace_and_run(target, reader, cfg, cfg.n_ticks)
         else:
@@ -111,16 +122,33 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
         if notifier is not None:
             notifier.stop()
         server.shutdown()
+        rt.__exit__()
+        gcp.__exit__()
         try:
             out, err = proc.communicate(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
             out, err = proc.communicate()
     timing["controller_exit_code"] = proc.returncode
+    if realtime:
+        timing["rt_priority"] = cfg.rt_priority if rt.active else None
     node = _load_node(d, proc.returncode, err)
     tmp.cleanup()
     res = _result(mode, "socket", cfg, target, node, reference, timing, {}, dbc_text)
     return res
+
+
+def _wait_ready(target, reader, server, timeout: float) -> None:
+    """Wait for the controller process's first heartbeat (it is warmed up and listening)."""
+    end = time.perf_counter() + timeout
+    while target.hb_ctrl_seen == 0:
+        rem = end - time.perf_counter()
+        if rem <= 0 or server.peer_closed:
+            raise HILError("the controller process did not report ready "
+                           f"(peer closed: {server.peer_closed})")
+        item = reader.get(min(rem, 0.5))
+        if item is not None:
+            target.on_message(item[1], 0.0, item[0])
 
 
 def _lockstep_remote(target, reader, server, cfg):

@@ -41,8 +41,9 @@ from hil.node import ControllerNode
 from hil.target import TargetEmulator, latency_stats
 from hil.vbus import CopyVirtualBus
 
-__all__ = ["HILConfig", "HILResult", "StampedReader", "make_codec", "run_lockstep",
-           "run_wallclock", "socketcan_pair", "virtual_pair"]
+__all__ = ["HILConfig", "HILResult", "StampedReader", "gc_paused", "make_codec",
+           "realtime_priority",
+           "run_lockstep", "run_wallclock", "socketcan_pair", "virtual_pair"]
 
 
 @dataclass
@@ -60,6 +61,9 @@ class HILConfig:
     rate_hz: float = 1000.0
     record: bool = True
     reply_timeout_s: float = 1.0
+    #: wall-clock modes: run the tick loop and the bus threads (and the controller process)
+    #: under SCHED_FIFO with this priority (1..99) if the OS permits; None: normal scheduling
+    rt_priority: int | None = None
 
 
 @dataclass
@@ -117,6 +121,66 @@ class StampedReader(can.BufferedReader):
 
     def on_error(self, exc: Exception) -> None:
         self.error = exc
+
+
+class realtime_priority:
+    """Context manager: SCHED_FIFO at ``priority`` for this thread and the threads and
+    processes it starts, restored on exit. ``None`` or an OS refusal: no change
+    (``self.active`` tells which). Linux RT throttling (95 % by default) still applies,
+    and every loop here sleeps or blocks between ticks."""
+
+    def __init__(self, priority: int | None) -> None:
+        self.priority = priority
+        self.active = False
+
+    def __enter__(self):
+        import os
+
+        if self.priority is None or not hasattr(os, "sched_setscheduler"):
+            return self
+        try:
+            self._old = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.priority)))
+            self.active = True
+        except (OSError, ValueError):
+            self.active = False
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import os
+
+        if self.active:
+            try:
+                os.sched_setscheduler(0, self._old[0], self._old[1])
+            except OSError:  # pragma: no cover
+                pass
+
+
+class gc_paused:
+    """Context manager: no cyclic garbage collection during a run.
+
+    The per-tick objects (frames, lists) are acyclic and freed by reference counting;
+    a full collection of the interpreter's heap (numpy, scipy, python-control loaded)
+    takes 10-25 ms here and showed up as bursts of deadline misses at fixed ticks.
+    ``gc.freeze()`` moves the existing objects out of the collector's view and the
+    collector is disabled until exit.
+    """
+
+    def __enter__(self):
+        import gc
+
+        self._was = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import gc
+
+        gc.unfreeze()
+        if self._was:
+            gc.enable()
 
 
 def make_codec(signals: HILSignals) -> tuple[str, HILCodec]:
@@ -221,6 +285,7 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
     handle, on_msg, tick, poll = node.handle, target.on_message, target.tick, node.poll
     has = target.inp.has
     perf = time.perf_counter
+    gcp = gc_paused().__enter__()
     c0 = time.process_time()
     t0 = perf()
     try:
@@ -251,6 +316,7 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
         wall = perf() - t0
         cpu = time.process_time() - c0
     finally:
+        gcp.__exit__()
         tgt_bus.shutdown()
         ctrl_bus.shutdown()
     # CPU time of this (single-threaded) loop: the figure that does not depend on how busy
@@ -326,6 +392,9 @@ def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILCon
     controller.reset()
     target, node = _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus,
                           None, realtime=True, clock=time.perf_counter)
+    node.warm_up()
+    gcp = gc_paused().__enter__()
+    rt = realtime_priority(cfg.rt_priority).__enter__()
     reader = StampedReader()
     n_tgt = can.Notifier(tgt_bus, [reader], timeout=0.05)
     n_ctrl = can.Notifier(ctrl_bus, [node], timeout=0.05)
@@ -348,6 +417,9 @@ def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILCon
         n_tgt.stop()
         tgt_bus.shutdown()
         ctrl_bus.shutdown()
+        rt.__exit__()
+        gcp.__exit__()
+    timing["rt_priority"] = cfg.rt_priority if rt.active else None
     faults = _fault_report(("actuator", ctrl_bus), ("sensor", tgt_bus))
     return _result("wallclock", transport, cfg, target, node, reference, timing, faults,
                    dbc_text)
