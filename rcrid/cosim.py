@@ -1270,12 +1270,14 @@ def setup_for_study(study, workdir: str | Path, controller=None, *, versions=(2,
 def embed_block_controller(C_block, block, fbw_hz: float):
     """6x6 decoupled controller: ``C_block`` on the DOFs ``block``, C_exp on the others.
 
-    ``C_block`` (n x n, continuous) acts on the decoupled DOFs named in ``block`` (e.g.
-    z, Rx, Ry), in that order; the remaining DOFs get the diagonal experimental controller
-    at ``fbw_hz`` designed on the decoupled plant.
+    ``C_block`` (n x n, continuous StateSpace or a codegen delta-form DiscreteController)
+    acts on the decoupled DOFs named in ``block`` (e.g. z, Rx, Ry), in that order; the
+    remaining DOFs get the diagonal experimental controller at ``fbw_hz`` designed on the
+    decoupled plant (discretized like ``C_block`` when that is discrete).
     """
     import control
 
+    from codegen.discretize import DiscreteController as CGDiscrete
     from rcrid.controllers import experimental_controller
     from rcrid.plants import reticle_stage
     from rcrid.study import RETICLE_DOFS
@@ -1286,12 +1288,28 @@ def embed_block_controller(C_block, block, fbw_hz: float):
         return C_block
     Pd = reticle_stage().decoupled()
     C_rest = experimental_controller(fbw_hz, Pd[rest, rest])
-    C = control.append(control.ss(C_block), control.ss(C_rest))
     order = idx + rest  # position in C of each DOF
     perm = np.zeros((6, 6))
     for pos, dof in enumerate(order):
         perm[dof, pos] = 1.0
     # u_dof = perm u_C,  e_C = perm^T e_dof
+    if isinstance(C_block, CGDiscrete):
+        # discrete (delta-operator) block controller: discretize C_exp the same way and
+        # assemble in delta form (no shift-form round trip)
+        from codegen.discretize import discretize
+
+        Dr = discretize(C_rest, C_block.fs, "tustin", prewarp_hz=C_block.prewarp_hz)
+        A = scipy.linalg.block_diag(C_block.A, Dr.A)
+        B = scipy.linalg.block_diag(C_block.B, Dr.B)
+        Cm = scipy.linalg.block_diag(C_block.C, Dr.C)
+        D = scipy.linalg.block_diag(C_block.D, Dr.D)
+        return CGDiscrete(A, B @ perm.T, perm @ Cm, perm @ D @ perm.T, C_block.ts,
+                          method=C_block.method, prewarp_hz=C_block.prewarp_hz,
+                          info={"embedded_block": list(block), "rest": "C_exp"})
+    if isinstance(C_block, control.StateSpace) and C_block.isdtime():
+        raise InputError("embed a discrete block controller as a codegen DiscreteController "
+                         "(delta form), or pass the continuous one")
+    C = control.append(control.ss(C_block), control.ss(C_rest))
     return control.ss(C.A, C.B @ perm.T, perm @ C.C, perm @ C.D @ perm.T)
 
 

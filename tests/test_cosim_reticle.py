@@ -109,3 +109,22 @@ def test_embed_block_controller_equals_full_diagonal():
     C = embed_block_controller(C_block, ("z", "Rx", "Ry"), 20.0)
     f = np.array([0.5, 5.0, 20.0, 200.0])
     assert np.allclose(freqresp(C, f), freqresp(full, f), rtol=1e-10, atol=0)
+
+
+def test_embed_discrete_block_controller():
+    """A delta-form discrete block controller is embedded in delta form; the result equals
+    the discretized full diagonal C_exp."""
+    from codegen.discretize import discretize
+    from rcrid.controllers import experimental_controller
+    from rcrid.cosim import embed_block_controller
+    from rcrid.plants import reticle_stage
+
+    Pd = reticle_stage().decoupled()
+    blk = [2, 3, 4]
+    D_block = discretize(experimental_controller(20.0, Pd[blk, blk]), 1e4, "tustin",
+                         prewarp_hz=17.0)
+    C = embed_block_controller(D_block, ("z", "Rx", "Ry"), 20.0)
+    full = discretize(experimental_controller(20.0, Pd), 1e4, "tustin", prewarp_hz=17.0)
+    f = np.array([0.5, 5.0, 20.0, 200.0, 2000.0])
+    assert C.ts == 1e-4 and C.nstates == 18
+    assert np.allclose(C.freqresp(f), full.freqresp(f), rtol=1e-9, atol=0)
