@@ -381,7 +381,7 @@ def _cluster_terms(T11, B1, C1, s, rtol=1e-9):
     z = 1.0 / den
     F = np.cumprod(np.repeat(z[:, None], Q.shape[0], axis=1), axis=1)
     order = np.argsort(np.abs(den))
-    idx = np.unique(np.r_[order[:4], order[-2:], order[:: max(1, s.size // 6)]])
+    idx = np.unique(np.r_[order[:3], order[-1:], order[:: max(1, s.size // 3)]])
     Hb = _backsub(T11, B1, s[idx], C1)
     Hc = (F[idx] @ Q).reshape(Hb.shape)
     scale = np.maximum(np.abs(Hb).max(axis=(1, 2)), np.finfo(float).tiny)
@@ -414,24 +414,32 @@ def _clusters(lam, delta):
     return groups
 
 
-def _terms(T, Bt, Ct, s, delta, out_terms, out_explicit):
-    """Split triangular T into clusters + well-separated rest; append evaluation terms."""
+def _terms(T, Bt, Ct, s, delta, out_terms, out_explicit, triangular=True):
+    """Split T (upper triangular, or general if ``triangular`` is False) into clusters of
+    (near-)multiple eigenvalues and a well-separated rest; append the evaluation terms."""
     n = T.shape[0]
-    lam = np.diag(T).copy()
+    lam = np.diag(T).copy() if triangular else scipy.linalg.eigvals(T)
     groups = _clusters(lam, delta)
     if not groups:
         mt = _modal_terms(T, Bt, Ct, s)
         if mt is None:
+            if not triangular:
+                T, U = scipy.linalg.schur(T.astype(complex), output="complex")
+                Bt, Ct = U.conj().T @ Bt, Ct @ U
             out_explicit.append(_backsub(T, Bt, s, Ct))
         else:
             out_terms.append(mt)
         return
+    if not triangular:
+        T, U = scipy.linalg.schur(T.astype(complex), output="complex")
+        Bt, Ct = U.conj().T @ Bt, Ct @ U
+        lam = np.diag(T).copy()
     centre = lam[groups[0]]
-
-    def in_first(x):
-        return bool(np.min(np.abs(centre - x)) < delta)
-
-    T, U, k = scipy.linalg.schur(T, output="complex", sort=in_first)
+    select = (np.min(np.abs(lam[:, None] - centre[None, :]), axis=1) < delta).astype(np.int32)
+    T, U, _, k, _, _, info = scipy.linalg.lapack.ztrsen(select, T, np.eye(n, dtype=complex),
+                                                         job="N")
+    if info != 0:  # pragma: no cover - LAPACK reordering failed (ill-conditioned swap)
+        k = 0
     Bt = U.conj().T @ Bt
     Ct = Ct @ U
     if k == 0 or k != len(groups[0]):  # ordering did not isolate the cluster: be safe
@@ -442,7 +450,12 @@ def _terms(T, Bt, Ct, s, delta, out_terms, out_explicit):
         (out_explicit if isinstance(res, np.ndarray) else out_terms).append(res)
         return
     T11, T12, T22 = T[:k, :k], T[:k, k:], T[k:, k:]
-    X = scipy.linalg.solve_sylvester(T11, -T22, -T12)
+    # T11 X - X T22 = -T12 (both triangular: LAPACK ztrsyl directly)
+    X, scale, info = scipy.linalg.lapack.ztrsyl(T11, T22, -T12, isgn=-1)
+    if info == 0 and scale != 0:
+        X = X / scale
+    else:
+        X = np.full_like(T12, np.nan)
     if not np.all(np.isfinite(X)) or np.linalg.norm(X, 1) > 1e8 * max(1.0, np.linalg.norm(T12, 1)):
         out_explicit.append(_backsub(T, Bt, s, Ct))
         return
@@ -495,15 +508,14 @@ def _ss_freqresp(A, B, C, D, s, method):
     Ab, Tb = scipy.linalg.matrix_balance(A, permute=True)
     Bb = np.linalg.solve(Tb, B)
     Cb = C @ Tb
-    T, U = scipy.linalg.schur(Ab.astype(complex), output="complex")
-    Bt = U.conj().T @ Bb
-    Ct = Cb @ U
     if method == "schur":
-        out = _backsub(T, Bt, s, Ct)
+        T, U = scipy.linalg.schur(Ab.astype(complex), output="complex")
+        out = _backsub(T, U.conj().T @ Bb, s, Cb @ U)
     else:
         terms, explicit = [], []
         delta = 1e-3 * max(1.0, np.linalg.norm(Ab, 1))
-        _terms(T, Bt, Ct, s, delta, terms, explicit)
+        _terms(Ab, Bb.astype(complex), Cb.astype(complex), s, delta, terms, explicit,
+               triangular=False)
         if terms:
             F = np.hstack([t[0] for t in terms]) if len(terms) > 1 else terms[0][0]
             Q = np.vstack([t[1] for t in terms]) if len(terms) > 1 else terms[0][1]
