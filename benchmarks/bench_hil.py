@@ -11,7 +11,9 @@ Lock-step (python-can ``virtual``, the in-process default):
 
 Wall-clock (1 kHz for 10 s, three-mass, C controller):
   in-process (controller node on the Notifier thread of its virtual bus) and with the
-  controller node in its own process over the 127.0.0.1 socket bus. Latency = sensor set
+  controller node in its own process over the 127.0.0.1 socket bus, each with normal
+  scheduling and with SCHED_FIFO priority 20 (``--rt-priority``; skipped if refused).
+  Latency = sensor set
   sent -> complete actuator set received; jitter = tick start lateness; deadline miss =
   no on-time reply at the next tick (target < 0.1 %). Baselines: a loop that only sleeps
   to the same absolute deadlines (OS wake-up lateness, p99), and a Python thread
@@ -157,33 +159,39 @@ def run() -> list[dict]:
     nw = 10000
     rw = np.zeros((nw, 1))
     rw[1000:, 0] = 1e-4
-    cfg = HILConfig(Ts=TS, n_ticks=nw, quant=1e-9, rate_hz=1000.0, record=False)
-    res = run_wallclock(ZOHPlant(P, TS), CControllerStep(cc.spawn()), sig, rw, cfg)
-    tm = res.timing
     from hil.remote import run_socket
 
     lib = {"c_library": cc.lib_path}
-    res_s = run_socket(ZOHPlant(P, TS), lib, sig, rw, cfg, mode="wallclock")
-    ts_ = res_s.timing
-    for label, t in (("in-process", tm), ("controller process, socket", ts_)):
+    runs = []
+    for prio in (None, 20):
+        cfg = HILConfig(Ts=TS, n_ticks=nw, quant=1e-9, rate_hz=1000.0, record=False,
+                        rt_priority=prio)
+        res = run_wallclock(ZOHPlant(P, TS), CControllerStep(cc.spawn()), sig, rw, cfg)
+        res_s = run_socket(ZOHPlant(P, TS), lib, sig, rw, cfg, mode="wallclock")
+        for where, t in (("in-process", res.timing), ("ctrl process/socket", res_s.timing)):
+            sched = "SCHED_FIFO" if t.get("rt_priority") else "normal"
+            if prio is not None and not t.get("rt_priority"):
+                continue  # the OS refused real-time priority: nothing new to report
+            runs.append((f"{where}, {sched}", t))
+    for label, t in runs:
         rows += [
-            {"name": f"HIL wall-clock 1 kHz 10 s {label}: latency p50", "unit": "us",
+            {"name": f"HIL 1 kHz 10 s {label}: latency p50", "unit": "us",
              "value": t["latency_p50_us"], "baseline_name": "thread ping-pong p50",
              "baseline": pingpong, "ratio": t["latency_p50_us"] / pingpong,
              "target": "(report)"},
-            {"name": f"HIL wall-clock 1 kHz 10 s {label}: latency p99", "unit": "us",
+            {"name": f"HIL 1 kHz 10 s {label}: latency p99", "unit": "us",
              "value": t["latency_p99_us"], "baseline_name": "thread ping-pong p50",
              "baseline": pingpong, "ratio": t["latency_p99_us"] / pingpong,
              "target": "< 1000 us (period)"},
-            {"name": f"HIL wall-clock 1 kHz 10 s {label}: latency max", "unit": "us",
+            {"name": f"HIL 1 kHz 10 s {label}: latency max", "unit": "us",
              "value": t["latency_max_us"], "baseline_name": "thread ping-pong p50",
              "baseline": pingpong, "ratio": t["latency_max_us"] / pingpong,
              "target": "(report)"},
-            {"name": f"HIL wall-clock 1 kHz 10 s {label}: tick jitter p99", "unit": "us",
+            {"name": f"HIL 1 kHz 10 s {label}: tick jitter p99", "unit": "us",
              "value": t["jitter_p99_us"], "baseline_name": "sleep-only loop lateness p99",
              "baseline": sleep_p99, "ratio": t["jitter_p99_us"] / sleep_p99,
              "target": "(report)"},
-            {"name": f"HIL wall-clock 1 kHz 10 s {label}: deadline misses", "unit": "%",
+            {"name": f"HIL 1 kHz 10 s {label}: deadline misses", "unit": "%",
              "value": 100 * t["deadline_miss_rate"], "baseline_name": "target",
              "baseline": 0.1, "ratio": t["deadline_miss_rate"] * 100 / 0.1,
              "target": "< 0.1 %"},

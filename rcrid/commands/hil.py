@@ -55,6 +55,9 @@ def register(subparsers) -> None:
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf",
                    help="python-can log format of the CAN traffic")
     p.add_argument("--vcan", default="vcan0", help="socketcan interface (default vcan0)")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="wall-clock mode: run the tick loop, bus threads and controller process "
+                        "under SCHED_FIFO priority N (1-99) if the OS permits")
     p.set_defaults(func=run)
 
 
@@ -83,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (hs.duration_s or None)
     if duration is not None and not duration > 0:
         raise InputError(f"--duration must be > 0, got {duration}")
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        raise InputError(f"--rt-priority must be in 1..99, got {args.rt_priority}")
     if transport == "socket" and args.controller != "c":
         raise InputError("the socket transport runs the generated C controller in its own "
                          "process; use --controller c")
@@ -126,7 +131,8 @@ def _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd, scena
     signals = _signals(loop, fd, study.name)
     cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
                     quant=sc.quant, wd_timeout=study.hil.watchdog_ticks,
-                    wd_recover=study.hil.recover_frames, rate_hz=rate)
+                    wd_recover=study.hil.recover_frames, rate_hz=rate,
+                    rt_priority=args.rt_priority)
     pp = setup.plant_ports
     plant = (FMUPlant(setup.plant_fmus[args.fmi], loop.Ts, inputs=pp.inputs, outputs=pp.outputs,
                       start=pp.start) if args.plant == "fmu"
@@ -197,6 +203,7 @@ def _print_table(s: dict, name: str, out: str) -> None:
              f"{fmt(s['jitter_p50_us'])} / {fmt(s['jitter_p99_us'])} / "
              f"{fmt(s['jitter_max_us'])} us"),
             ("deadline-miss rate", f"{100 * s['deadline_miss_rate']:.3f} %"),
+            ("real-time priority", str(s.get("rt_priority") or "off (normal scheduling)")),
         ]
     rows.append(("results", out))
     w = max(len(r[0]) for r in rows)
