@@ -45,6 +45,7 @@ from rcrid.frf import ss_freqresp
 __all__ = [
     "GenPlant",
     "generalized_plant",
+    "generalized_plant_lcf",
     "stack",
     "lft_lower_ss",
     "lft_lower_frf",
@@ -53,6 +54,7 @@ __all__ = [
     "rcr_factors",
     "from_modelset",
     "ss_data",
+    "balanced_ss",
     "ExactModelSet",
     "exact_model_set",
     "delta_o",
@@ -76,12 +78,30 @@ def ss_data(sys, what="system"):
     return out
 
 
+def balanced_ss(A, B, C, D) -> control.StateSpace:
+    """StateSpace with ``A`` balanced by a diagonal similarity of powers of 2 (exact).
+
+    Shaped motion-control plants mix corner frequencies over many decades, so their
+    interconnections have ``||A||`` up to ~1e9; balancing brings it to the size of the poles,
+    which the H-infinity Riccati solvers and the rank tests need.
+    """
+    if A.size == 0:
+        return control.ss(A, B, C, D)
+    _, T = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    t = np.asarray(T[0] if isinstance(T, tuple) else T, float).ravel()
+    Ab = A * (1.0 / t)[:, None] * t[None, :]
+    return control.ss(Ab, B / t[:, None], C * t[None, :], D)
+
+
 def stack(top, bottom) -> control.StateSpace:
     """Joint realization of ``[top; bottom]`` (common input), minimal if possible."""
     At, Bt, Ct, Dt = ss_data(top, "top")
     Ab, Bb, Cb, Db = ss_data(bottom, "bottom")
     if Bt.shape[1] != Bb.shape[1]:
         raise InputError("stacked systems need the same number of inputs")
+    if At.shape == Ab.shape and np.array_equal(At, Ab) and np.array_equal(Bt, Bb):
+        # one realization shared by both (e.g. coprime factors from one state feedback)
+        return control.ss(At, Bt, np.vstack([Ct, Cb]), np.vstack([Dt, Db]))
     A = scipy.linalg.block_diag(At, Ab)
     B = np.vstack([Bt, Bb])
     C = scipy.linalg.block_diag(Ct, Cb)
@@ -224,8 +244,82 @@ def generalized_plant(Ns, Ds, Ncs, Dcs, gamma: float) -> GenPlant:
     De = np.hstack([-(Dy @ Dnc + Ddc), Iy, -Dy, -Dy])
     C = np.vstack([Cq, Czy, Czu, Ce])
     D = np.vstack([Dq, Dzy, Dzu, De])
-    G = control.ss(A, B, C, D)
-    return GenPlant(G=G, ny=ny, nu=nu, gamma=float(gamma))
+    return GenPlant(G=balanced_ss(A, B, C, D), ny=ny, nu=nu, gamma=float(gamma))
+
+
+def _hstack_shared(left, right):
+    """Joint realization of ``[left, right]`` (common output)."""
+    Al, Bl, Cl, Dl = ss_data(left, "left")
+    Ar, Br, Cr, Dr = ss_data(right, "right")
+    if Al.shape == Ar.shape and np.array_equal(Al, Ar) and np.array_equal(Cl, Cr):
+        return Al, np.hstack([Bl, Br]), Cl, np.hstack([Dl, Dr])
+    A = scipy.linalg.block_diag(Al, Ar)
+    B = scipy.linalg.block_diag(Bl, Br)
+    return A, B, np.hstack([Cl, Cr]), np.hstack([Dl, Dr])
+
+
+def generalized_plant_lcf(Ps, Ne2, De, Ncs, Dcs, gamma: float) -> GenPlant:
+    """G of (6.12) from the shaped nominal model and the co-inner LCF of ``[Cs, I]``.
+
+    When the nominal factors follow Theorem 1, ``[Ns; Ds] = [Ps; I](De + Ne2 Ps)^-1``, then
+    ``Ds^-1 = De + Ne2 Ps`` is a series/parallel connection and needs no inversion. This keeps
+    the poles of ``Ps`` exactly where its realization has them: inverting ``Ds`` numerically
+    (``A - B Dd^-1 C``) perturbs the triple pole at ``s = 0`` of a shaped rigid-body plant by
+    ``eps^(1/3)`` (about 1e-2 rad/s at fBW = 345 Hz), which puts spurious unstable modes in G.
+
+    Parameters
+    ----------
+    Ps : control.StateSpace (ny x nu)     shaped nominal model
+    Ne2, De : control.StateSpace          ``[Cs, I] = De^-1 [Ne2, De]`` (nu x ny, nu x nu)
+    Ncs, Dcs : control.StateSpace         normalized RCF of the shaped controller
+    gamma : float
+    """
+    if not (np.isfinite(gamma) and gamma >= 0):
+        raise InputError(f"gamma must be finite and >= 0, got {gamma}")
+    Ap, Bp, Cp, Dp = ss_data(Ps, "Ps")
+    ny, nu = Dp.shape
+    Ae, Be, Ce, De_ = _hstack_shared(Ne2, De)  # input [y_hat (ny); v (nu)] -> xi (nu)
+    if Be.shape[1] != ny + nu or Ce.shape[0] != nu:
+        raise InputError(f"[Ne2, De] must map ny + nu = {ny + nu} inputs to nu = {nu} outputs")
+    Ac, Bc, Cc, Dc = ss_data(stack(Ncs, Dcs), "[Ncs; Dcs]")
+    if Bc.shape[1] != ny or Cc.shape[0] != nu + ny:
+        raise InputError(f"[Ncs; Dcs] must map ny={ny} inputs to nu + ny = {nu + ny} outputs")
+    for name, A in (("[Ne2, De]", Ae), ("[Ncs; Dcs]", Ac)):
+        if A.size and np.max(np.linalg.eigvals(A).real) >= 0:
+            raise InputError(f"coprime factors {name} must be stable (RH-infinity)")
+    Bey, Bev = Be[:, :ny], Be[:, ny:]
+    Dey, Dev = De_[:, :ny], De_[:, ny:]
+    Cnc, Cdc = Cc[:nu], Cc[nu:]
+    Dnc, Ddc = Dc[:nu], Dc[nu:]
+    n_p, n_e, n_c = Ap.shape[0], Ae.shape[0], Ac.shape[0]
+    # signals: v = Cnc xc + Dnc p + w1 + u ;  y_hat = Cp xp + Dp v
+    #          xi = Ce xe + Dey y_hat + Dev v
+    # state-to-v and input-to-v maps (inputs [p, w2, w1, u])
+    Vx = np.hstack([np.zeros((nu, n_p + n_e)), Cnc])
+    Vu = np.hstack([Dnc, np.zeros((nu, ny)), np.eye(nu), np.eye(nu)])
+    Yx = np.hstack([Cp, np.zeros((ny, n_e + n_c))]) + Dp @ Vx
+    Yu = Dp @ Vu
+    Xix = np.hstack([np.zeros((nu, n_p)), Ce, np.zeros((nu, n_c))]) + Dey @ Yx + Dev @ Vx
+    Xiu = Dey @ Yu + Dev @ Vu
+    A = np.zeros((n_p + n_e + n_c,) * 2)
+    B = np.zeros((n_p + n_e + n_c, ny + ny + nu + nu))
+    sp, se, sc = slice(0, n_p), slice(n_p, n_p + n_e), slice(n_p + n_e, None)
+    A[sp] = Bp @ Vx
+    A[sp, sp] += Ap
+    B[sp] = Bp @ Vu
+    A[se] = Bey @ Yx + Bev @ Vx
+    A[se, se] += Ae
+    B[se] = Bey @ Yu + Bev @ Vu
+    A[sc, sc] = Ac
+    B[sc, :ny] = Bc
+    Czy = Yx + np.hstack([np.zeros((ny, n_p + n_e)), Cdc])
+    Dzy = Yu + np.hstack([Ddc, np.zeros((ny, ny + 2 * nu))])
+    Czu = np.zeros((nu, A.shape[0]))
+    Dzu = np.hstack([np.zeros((nu, 2 * ny)), np.eye(nu), np.eye(nu)])
+    De2 = np.hstack([np.zeros((ny, ny)), np.eye(ny), np.zeros((ny, 2 * nu))]) - Dzy
+    C = np.vstack([gamma * Xix, Czy, Czu, -Czy])
+    D = np.vstack([gamma * Xiu, Dzy, Dzu, De2])
+    return GenPlant(G=balanced_ss(A, B, C, D), ny=ny, nu=nu, gamma=float(gamma))
 
 
 # --------------------------------------------------------------------------------------------
@@ -385,6 +479,9 @@ def from_modelset(ms, gamma: float | None = None) -> GenPlant:
             f"model set object lacks {missing}: expected shaped factors Ns, Ds, Ncs, Dcs and gamma"
         )
     g = ms.gamma if gamma is None else gamma
+    if all(getattr(ms, a, None) is not None for a in ("Ps_hat", "Ne2", "De")):
+        # Theorem 1 factors: Ds^-1 = De + Ne2 Ps_hat, no numerical inversion of Ds
+        return generalized_plant_lcf(ms.Ps_hat, ms.Ne2, ms.De, ms.Ncs, ms.Dcs, float(g))
     return generalized_plant(ms.Ns, ms.Ds, ms.Ncs, ms.Dcs, float(g))
 
 
@@ -416,11 +513,19 @@ class ExactModelSet:
     gamma: float
     f_hz: np.ndarray
     delta_sigma: np.ndarray
+    Ne2: control.StateSpace | None = None
+    De: control.StateSpace | None = None
 
     def genplant(self, gamma: float | None = None) -> GenPlant:
         """G of (6.12) for this model set (optionally with another gamma)."""
-        return generalized_plant(self.ND, None, self.NDc, None,
-                                 self.gamma if gamma is None else gamma)
+        g = self.gamma if gamma is None else gamma
+        if self.Ne2 is not None and self.De is not None:
+            nu = self.Cs_exp.noutputs
+            A, B, C, D = ss_data(self.NDc)
+            return generalized_plant_lcf(self.Ps_hat, self.Ne2, self.De,
+                                         control.ss(A, B, C[:nu], D[:nu]),
+                                         control.ss(A, B, C[nu:], D[nu:]), g)
+        return generalized_plant(self.ND, None, self.NDc, None, g)
 
 
 def delta_o(Pos_frf, ND_frf, NDc_frf):
@@ -469,5 +574,6 @@ def exact_model_set(Po, P_hat, C_exp, weights, f_hz=None) -> ExactModelSet:
         f = np.asarray(f_hz, float)
     D = delta_o(freqresp(Pos, f), freqresp(ND, f), freqresp(NDc, f))
     sig = np.linalg.norm(D, ord=2, axis=(1, 2))
+    Ne2, De = normalized_lcf(Cs)
     return ExactModelSet(Ps_hat=Ps, Cs_exp=Cs, ND=ND, NDc=NDc, gamma=float(sig.max()),
-                         f_hz=f, delta_sigma=sig)
+                         f_hz=f, delta_sigma=sig, Ne2=Ne2, De=De)

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
+import scipy.linalg
 
 from rcrid.errors import SynthesisError
 from rcrid.frf import ss_freqresp
@@ -95,6 +96,11 @@ def _pbh_unstable(A, X, side, tol):
     """Modes of A with Re >= -tol that are uncontrollable (side='B') / unobservable ('C')."""
     if A.size == 0:
         return []
+    # diagonal (power-of-2) balancing first: the rank test is scale dependent
+    _, T = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    t = np.asarray(T[0], float).ravel()
+    A = A * (1.0 / t)[:, None] * t[None, :]
+    X = X / t[:, None] if side == "B" else X * t[None, :]
     ev = np.linalg.eigvals(A)
     bad = []
     n = A.shape[0]
@@ -162,24 +168,31 @@ def gamma_lower_bound(P, nmeas: int, ncon: int, w: np.ndarray | None = None) -> 
     A, B, C, D, m1, p1 = _partition(P, nmeas, ncon)
     if w is None:
         ev = np.abs(np.linalg.eigvals(A)) if A.size else np.ones(1)
-        ev = ev[ev > 0]
-        lo = max(ev.min() / 100, 1e-6) if ev.size else 1e-2
+        ev = ev[ev > 1e-6 * max(ev.max(), 1.0)]  # (numerically) zero poles carry no scale
+        lo = ev.min() / 100 if ev.size else 1e-2
         hi = ev.max() * 100 if ev.size else 1e2
         w = np.geomspace(lo, hi, 400)
     Gf = ss_freqresp(A, B, C, D, 1j * np.asarray(w, float))
     Dinf = D[None]
     out = 0.0
+    eps = np.finfo(float).eps
     for H in (Gf, Dinf):
         G11, G12, G21 = H[:, :p1, :m1], H[:, :p1, m1:], H[:, p1:, :m1]
+        # a projected value is only trusted where it is well above the rounding level of the
+        # projection (near integrators |G| is huge and the complement is pure rounding)
+        scale = np.linalg.norm(H, ord=2, axis=(1, 2))
         U, _, _ = np.linalg.svd(G12)
         Uperp = U[:, :, ncon:]
         if Uperp.shape[2]:
-            out = max(out, float(np.max(np.linalg.norm(
-                np.conj(np.swapaxes(Uperp, 1, 2)) @ G11, ord=2, axis=(1, 2)))))
+            v = np.linalg.norm(np.conj(np.swapaxes(Uperp, 1, 2)) @ G11, ord=2, axis=(1, 2))
+            v = np.where(v > 1e6 * eps * scale, v, 0.0)
+            out = max(out, float(np.max(v)))
         _, _, Vh = np.linalg.svd(G21)
         Vperp = np.conj(np.swapaxes(Vh[:, nmeas:, :], 1, 2))
         if Vperp.shape[2]:
-            out = max(out, float(np.max(np.linalg.norm(G11 @ Vperp, ord=2, axis=(1, 2)))))
+            v = np.linalg.norm(G11 @ Vperp, ord=2, axis=(1, 2))
+            v = np.where(v > 1e6 * eps * scale, v, 0.0)
+            out = max(out, float(np.max(v)))
     return out
 
 
@@ -305,8 +318,13 @@ def hinfsyn(
             f"(lower bound {glo:.4g}); SLICOT SB10AD reported {last or _INFO.get(info, msg)}"
         )
     log.append(f"gamma upper bound {ghi:.6g}")
-    # bisection on log gamma
+    # bisection on log gamma; the lower end must be infeasible (guards the bound's numerics)
     lo = max(glo, ghi * 1e-8)
+    if lo < ghi and _feasible(P, nmeas, ncon, lo)[0]:
+        log.append(f"lower bound {lo:.6g} is feasible (inaccurate bound): lowering it")
+        glo_cert = 0.0
+        while lo > ghi * 1e-8 and _feasible(P, nmeas, ncon, lo)[0]:
+            ghi, lo = lo, lo / 4
     hi = ghi
     n_bis = 0
     while hi / lo > 1 + gtol and n_bis < 60:
