@@ -152,3 +152,37 @@ def test_estimation_bad_input(sim):
     bad[0, 5, 0] = np.nan
     with pytest.raises(InputError, match="non-finite"):
         estimate_four_block(r, bad, FS, NPER, ms.bins, 1, 1)
+
+
+def test_mimo_orthogonal_estimation_two_mass():
+    """2x2 plant, 4 excitation channels [r2 (2), r1 (2)], orthogonal multisines."""
+    from rcrid.plants import two_mass
+
+    fs, N = 400.0, 800
+    P = two_mass("general")
+    C = experimental_controller([50.0, 60.0], P)
+    Pd = control.c2d(P, 1 / fs, "zoh")
+    Cd = control.c2d(C, 1 / fs, "tustin")
+    T = four_block_ss(Pd, Cd)
+    ms = design_multisine(fs, N, 1.0, 120.0, n_lines=30, n_channels=4, mode="orthogonal",
+                          phases="random", seed=5)
+    r = ms.periods(12) * np.array([1e-6, 1e-6, 0.1, 0.1])
+    rng = np.random.default_rng(11)
+    A, B, Cm, D = (np.asarray(x) for x in (T.A, T.B, T.C, T.D))
+    zs = []
+    for e in range(4):
+        v = 2e-9 * rng.standard_normal((r.shape[1], 2))
+        rin = r[e].copy()
+        rin[:, :2] -= v
+        _, z, _ = sg.dlsim((A, B, Cm, D, 1 / fs), rin)
+        z = z.copy()
+        z[:, :2] += v
+        zs.append(z)
+    est = estimate_four_block(r, np.array(zs), fs, N, ms.bins, 2, 2, n_transient=2)
+    f = est.T.f_hz
+    err = np.abs(est.T.H - freqresp(T, f))
+    sd = np.sqrt(est.T.noise_var)
+    assert np.mean(err <= 3 * sd) >= 0.95
+    assert 0.4 <= np.mean(err <= sd) <= 0.85
+    errP = np.abs(est.Po.H - freqresp(Pd, f))
+    assert np.mean(errP <= 3 * np.sqrt(est.Po.noise_var)) >= 0.95
