@@ -170,7 +170,6 @@ class gc_paused:
         import gc
 
         self._was = gc.isenabled()
-        gc.collect()
         gc.freeze()
         gc.disable()
         return self
