@@ -489,15 +489,15 @@ def _stage_cosim(ctx: Context, p: dict) -> dict:
 
 
 def _stage_hil(ctx: Context, p: dict) -> dict:
-    from types import SimpleNamespace
-
+    from rcrid.cli import build_parser
     from rcrid.commands.hil import _rehearse
     from rcrid.cosim import scenario_from_study
 
     s = ctx.study
     _require_deployable(s)
     setup = p["artifacts"]["setup"]
-    args = SimpleNamespace(plant="fmu", fmi=2, controller="c", vcan="vcan0")
+    # the options of `rcrid hil` with their defaults: plant FMU, generated C controller
+    args = build_parser().parse_args(["hil", s.name, "--out", str(ctx.run.path)])
     duration = s.hil.duration_s or None
     res = _rehearse(args, ctx.run, s, setup, "virtual", "lockstep", s.hil.rate_hz, duration,
                     bool(s.hil.can_fd), scenario_from_study)
@@ -535,7 +535,9 @@ STAGES: list[StageDef] = [
              ("cosim",), ("artifacts",), _stage_cosim),
     StageDef("hil", "lock-step HIL rehearsal on the virtual CAN bus",
              ("cosim", "hil"), ("artifacts",), _stage_hil),
-    StageDef("report", "self-contained HTML report", (), (), _stage_report, cached=False),
+    StageDef("report", "self-contained HTML report", ("study",),
+             ("frf", "experimental", "identification", "synthesis", "discretization",
+              "artifacts", "cosim", "hil"), _stage_report, cached=False),
 ]
 
 
@@ -625,16 +627,15 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
         cache_dir = run.path / "cache"
         n = len(STAGES)
         for i, st in enumerate(STAGES, 1):
-            blocked = [d for d in st.needs if d in skipped]
+            # the report shows whatever exists; every other stage needs all its inputs
+            blocked = [d for d in st.needs if d in skipped] if st.name != "report" else []
             if blocked:
                 skipped[st.name] = f"needs {', '.join(blocked)}"
                 run.results["stages"][st.name] = {"status": "not applicable",
                                                   "reason": skipped[st.name]}
                 say(f"[{i}/{n}] {st.name}: not applicable ({skipped[st.name]})")
                 continue
-            inputs = {d: payloads[d] for d in st.needs}
-            if st.name == "report":
-                inputs = dict(payloads)
+            inputs = {d: payloads[d] for d in st.needs if d in payloads}
             cpath = cache_dir / f"{st.name}.pkl"
             payload = _load_cache(cpath, keys[st.name]) if st.cached else None
             if payload is not None:

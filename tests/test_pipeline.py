@@ -1,0 +1,169 @@
+"""The one-command pipeline: every stage, results.json keys, caching, failures, bad output."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rcrid import pipeline
+from rcrid.errors import RunFolderError
+from rcrid.study import loads_study
+
+SMALL = """
+[study]
+name = "pipe_small"
+[plant]
+kind = "three_mass"
+[frf]
+n_points = 400
+[design]
+fbw_hz = 3.5
+orders = [2, 4]
+[synthesis]
+dk_max_iter = 2
+d_order = 2
+[cosim]
+duration_s = 0.3
+move_time_s = 0.1
+[hil]
+duration_s = 0.05
+"""
+
+RESULT_KEYS = ("fbw_hz", "fs_hz", "orders", "phi", "selected_order", "experimental", "robust",
+               "discrete", "cosim", "hil", "artifacts", "versions", "schema_version")
+ORDER_KEYS = ("nx", "gamma", "J_nominal", "J_worst_case", "J_wc_bound", "cost_W")
+CTRL_KEYS = ("bandwidth_hz", "J_true", "J_nominal", "J_worst_case", "order")
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pipe") / "run"
+    study = loads_study(SMALL)
+    res = pipeline.run_pipeline(study, out, echo=None)
+    return study, out, res
+
+
+def test_every_stage_runs_and_results_have_the_documented_keys(small_run):
+    _, out, res = small_run
+    for k in RESULT_KEYS:
+        assert k in res, k
+    assert all(res["stages"][s.name]["status"] == "ok" for s in pipeline.STAGES)
+    for o in res["orders"]:
+        for k in ORDER_KEYS:
+            assert k in o
+    for who in ("experimental", "robust"):
+        for k in CTRL_KEYS:
+            assert res[who][k] is not None, (who, k)
+    for k in ("order_full", "order_reduced", "dk_iterations"):
+        assert res["robust"][k] is not None
+    assert res["discrete"]["closed_loop_stable"] is True
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["selected_order"] == res["selected_order"]
+    for key, rel in res["artifacts"].items():
+        assert (out / rel).is_file(), key
+    for key in ("controller", "frf", "dbc", "report", "controller_fmu_fmi2",
+                "controller_fmu_fmi3", "plant_fmu_fmi2", "plant_fmu_fmi3"):
+        assert key in res["artifacts"], key
+
+
+def test_results_are_consistent_with_the_theory(small_run):
+    _, _, res = small_run
+    # Theorem 1/2 bounds hold for C_exp at every order, and gamma does not increase with nx
+    for o in res["orders"]:
+        assert o["bounds_hold"] is True
+        assert o["J_worst_case"] <= o["J_wc_bound"] * (1 + 1e-9)
+        assert o["cost_W"] == pytest.approx(o["gamma"] + res["phi"] * o["nx"])
+    gam = [o["gamma"] for o in res["orders"]]
+    assert gam == sorted(gam, reverse=True)
+    costs = {o["nx"]: o["cost_W"] for o in res["orders"]}
+    assert res["selected_order"] == min(costs, key=costs.get)
+    # the robust controller improves the worst case and is stable with the true plant
+    assert res["robust"]["J_worst_case"] < res["experimental"]["J_worst_case"]
+    assert res["robust"]["stable_with_Po"] is True
+    assert res["robust"]["J_true"] <= res["robust"]["J_worst_case"] * (1 + 1e-6)
+    assert res["theorem_checks"]["holds_321"] and res["theorem_checks"]["holds_323"]
+    # co-simulation through the FMUs agrees with the pure-Python loop
+    assert res["cosim"]["max_rel_deviation_from_reference"] < 1e-9
+
+
+def test_rerun_recomputes_only_what_a_change_affects(small_run, tmp_path):
+    study, out, _ = small_run
+    changed = study.replace({"cosim.noise_std": 2e-9})
+    res = pipeline.run_pipeline(changed, out, force=True, echo=None)
+    st = {k: v["status"] for k, v in res["stages"].items()}
+    for name in ("frf", "experimental", "identification", "synthesis", "discretization",
+                 "artifacts"):
+        assert st[name] == "cached", (name, st)
+    for name in ("cosim", "hil", "report"):
+        assert st[name] == "ok", (name, st)
+    assert res["selected_order"] is not None and res["robust"]["J_worst_case"] is not None
+
+
+def test_stage_keys_follow_their_inputs():
+    s = loads_study(SMALL)
+    k0 = pipeline.stage_keys(s)
+    k1 = pipeline.stage_keys(s.replace({"synthesis.dk_max_iter": 3}))
+    same = [n for n in k0 if k0[n] == k1[n]]
+    assert same == ["frf", "experimental", "identification"]  # report: always rebuilt
+    k2 = pipeline.stage_keys(s.replace({"design.fbw_hz": 3.0}))
+    assert k2["frf"] == k0["frf"] and k2["experimental"] != k0["experimental"]
+
+
+def test_failed_stage_is_named_and_finished_stages_are_kept(tmp_path, monkeypatch):
+    def boom(ctx, p):
+        raise RuntimeError("synthetic failure")
+
+    stages = [s if s.name != "identification" else
+              pipeline.StageDef(s.name, s.what, s.sections, s.needs, boom)
+              for s in pipeline.STAGES]
+    monkeypatch.setattr(pipeline, "STAGES", stages)
+    out = tmp_path / "run"
+    with pytest.raises(pipeline.PipelineError, match="identification"):
+        pipeline.run_pipeline(loads_study(SMALL), out, echo=None)
+    res = json.loads((out / "results.json").read_text())
+    assert res["failed_stage"] == "identification"
+    assert res["stages"]["frf"]["status"] == "ok"
+    assert res["stages"]["identification"]["status"] == "failed"
+    assert (out / res["artifacts"]["frf"]).is_file()
+    assert (out / "cache" / "frf.pkl").is_file()
+
+
+def test_non_deployable_plant_skips_deployment_honestly(tmp_path):
+    study = loads_study(SMALL.replace('kind = "three_mass"', 'kind = "two_mass"\n'
+                                      'setting = "general"')
+                        .replace("orders = [2, 4]", "orders = [4, 6]\nnx0 = 4\nnx1 = 6\n"
+                                 "rigid_body_modes = 0"))
+    keys = pipeline.stage_keys(study)
+    assert set(keys) == {s.name for s in pipeline.STAGES}
+    with pytest.raises(pipeline.NotApplicable):
+        pipeline._require_deployable(study)
+
+
+def test_unwritable_output_is_reported_before_any_work(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(RunFolderError):
+        pipeline.run_pipeline(loads_study(SMALL), blocker / "run", echo=None)
+    assert not (blocker.parent / "run").exists()
+
+
+def test_cli_run_refuses_existing_folder_and_names_errors(tmp_path, small_run):
+    _, out, _ = small_run
+    env = dict(os.environ, RCRID_PROGRESS="0")
+    study = tmp_path / "s.toml"
+    study.write_text(SMALL)
+    p = subprocess.run([sys.executable, "-m", "rcrid.cli", "run", str(study), "--out",
+                        str(out)], capture_output=True, text=True, env=env, timeout=60)
+    assert p.returncode != 0 and "not empty" in p.stderr and "Traceback" not in p.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL.replace("orders = [2, 4]", "orders = [2, 3]"))
+    p = subprocess.run([sys.executable, "-m", "rcrid.cli", "run", str(bad), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, env=env,
+                       timeout=60)
+    assert p.returncode != 0 and "design.orders" in p.stderr
+    assert not Path(tmp_path / "o").exists()
