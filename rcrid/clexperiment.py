@@ -3,7 +3,8 @@
 The experimental controller C_exp (Table 7.1), exported as a controller FMU, runs in
 closed loop with the plant FMU (compiled co-simulation runner by default). A periodic
 random-phase multisine (:mod:`rcrid.multisine`) is added to the plant input after the
-DAC (the ``r1`` excitation); seeded white noise is added to the sensor. From the
+DAC (the ``r1`` excitation; with ``channels = "r2r1"`` a second experiment excites the
+reference, ``r2``); seeded white noise is added to the sensor. From the
 steady-state periods the FRF is estimated at the excited lines with the FRF estimator
 (:func:`rcrid.estimation.estimate_four_block`, ``channels="r1"``): the indirect closed-loop
 estimate ``Po = T_{y r1} T_{u r1}^-1``, i.e. ``mean_p Y_p / mean_p U_p`` per line for a SISO
@@ -48,7 +49,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -63,12 +64,11 @@ __all__ = [
     "ExperimentResult",
     "excited_lines",
     "multisine",
-    "experiment_scenario",
+    "run_experiments",
     "estimate_frf",
     "weighted_distance",
     "closed_loop_identification",
     "benchmark_rows",
-    "estimate_frf_mimo",
     "reticle_frf_experiment",
     "frf_from_experiment",
     "excitation",
@@ -92,7 +92,12 @@ class ExperimentConfig:
     periods, transient_periods : int
         Steady-state periods used and leading periods discarded.
     amplitude : float
-        RMS of the multisine at the plant input (V).
+        RMS of the multisine at the plant input (V), the ``r1`` excitation.
+    channels : {"r1", "r2r1"}
+        ``"r1"``: one experiment per plant input (Po only); ``"r2r1"``: also one experiment
+        per reference (``r2``, added to the reference) -- the full four-block T(Po, C_exp).
+    amplitude_r2 : float
+        RMS of the ``r2`` multisine (m or rad).
     noise_std : float
         Sensor noise standard deviation (m).
     seed : int
@@ -114,6 +119,8 @@ class ExperimentConfig:
     periods: int = 4
     transient_periods: int = 1
     amplitude: float = 1.0
+    channels: str = "r1"
+    amplitude_r2: float = 1e-6
     noise_std: float = 1e-9
     seed: int = 0
     fs_hz: float = 10000.0
@@ -129,8 +136,10 @@ class ExperimentConfig:
             raise InputError("need 0 < f_min_hz < f_max_hz < fs/2")
         if self.periods < 1 or self.transient_periods < 0 or self.n_lines < 3:
             raise InputError("need periods >= 1, transient_periods >= 0, n_lines >= 3")
-        if not self.amplitude > 0 or self.noise_std < 0:
-            raise InputError("amplitude must be > 0 and noise_std >= 0")
+        if not self.amplitude > 0 or self.noise_std < 0 or not self.amplitude_r2 > 0:
+            raise InputError("amplitudes must be > 0 and noise_std >= 0")
+        if self.channels not in ("r1", "r2r1"):
+            raise InputError(f"channels must be 'r1' or 'r2r1', got {self.channels!r}")
 
     @property
     def period(self) -> float:
@@ -154,6 +163,8 @@ class ExperimentConfig:
                   f_max_hz=study.frf.f_max_hz, n_lines=study.frf.n_points,
                   period_s=ex.period_s, periods=ex.periods,
                   transient_periods=ex.transient_periods, amplitude=ex.amplitude,
+                  channels=getattr(ex, "channels", "r1"),
+                  amplitude_r2=getattr(ex, "amplitude_r2", 1e-6),
                   noise_std=ex.noise_std, seed=ex.seed, fs_hz=study.deploy.fs_hz,
                   k_act=study.deploy.actuator_gain_N_per_V, orders=tuple(study.design.orders),
                   alpha=study.design.alpha, nx0=study.design.nx0, nx1=study.design.nx1)
@@ -230,46 +241,87 @@ def excitation(cfg: ExperimentConfig, n_channels: int = 1):
     return sig, bins, "inverse-FFT synthesis (long period)"
 
 
-def _estimate(r, z, cfg: ExperimentConfig, bins, ny: int, nu: int):
-    """Plant FRF and its variance from the per-input experiments (rcrid.estimation)."""
-    try:
-        from rcrid.estimation import estimate_four_block
-    except ImportError:  # pragma: no cover
-        estimate_four_block = None
-    if estimate_four_block is not None:
-        est = estimate_four_block(r, z, cfg.fs_hz, cfg.samples_per_period, bins, ny, nu,
-                                  n_transient=cfg.transient_periods, channels="r1")
-        return est.Po.H, est.Po.noise_var
-    if nu == 1:
-        H, var = estimate_frf(z[0, :, ny], z[0, :, 0], cfg, bins)
-        return H.reshape(-1, 1, 1), var.reshape(-1, 1, 1)
-    return estimate_frf_mimo([z[e, :, ny:] for e in range(nu)],
-                             [z[e, :, :ny] for e in range(nu)], cfg, bins)
+def run_experiments(setup, cfg: ExperimentConfig, idx, *, engine: str = "c",
+                    fmi_version: int = 2) -> dict:
+    """The closed-loop multisine experiments on the controlled coordinates ``idx``.
 
+    One experiment per excitation channel (``per_input``): for ``channels = "r2r1"``
+    first the references ``r2`` of ``idx`` (RMS ``amplitude_r2``), then the plant inputs
+    ``r1``; for ``"r1"`` only the latter. ``r1`` of coordinate ``j`` is added after the DAC:
+    to plant input ``j`` for a SISO loop, as ``Tu[:, j] x`` (a decoupled input) with ``Tu``,
+    scaled so that the most-driven actuator channel has RMS ``amplitude``. Recorded per
+    experiment: ``z = [y, u]`` with ``y`` the measured coordinates (``Ty`` of the noisy
+    sensors) and ``u`` the plant input applied (``Tu^+`` of it with ``Tu``). The FRF comes
+    from :func:`rcrid.estimation.estimate_four_block`.
 
-def experiment_scenario(cfg: ExperimentConfig, n_in: int = 1, n_out: int = 1,
-                        channel: int = 0) -> tuple[Scenario, np.ndarray]:
-    """Scenario (zero reference, multisine at plant input ``channel``, sensor noise)."""
+    Returns
+    -------
+    dict with ``estimate`` (FourBlockEstimate, in loop units: V -> m/rad), ``bins``,
+    ``f_hz``, ``multisine`` (how it was synthesized), ``results`` (per-experiment
+    co-simulation summaries) and the last ``cosim`` result.
+    """
+    from rcrid.estimation import estimate_four_block
     from rcrid.scenarios import sensor_noise
 
-    sig, lines, how = excitation(cfg, 1)
-    x = sig[0, :, 0]
-    reps = cfg.periods + cfg.transient_periods
+    loop = setup.loop
+    idx = list(idx)
+    nb = len(idx)
+    n_r = 2 * nb if cfg.channels == "r2r1" else nb
+    sig, bins, how = excitation(replace(cfg, amplitude=1.0), n_r)
+    Tu = loop.Tu
+    Tu_pinv = None if Tu is None else np.linalg.pinv(Tu)
     N = cfg.n_steps
-    d_in = np.zeros((N, n_in))
-    d_in[:, channel] = np.tile(x, reps)
-    noise = sensor_noise(N, n_out, cfg.noise_std, cfg.seed + 1)
-    sc = Scenario(Ts=1.0 / cfg.fs_hz, r=np.zeros((N, 1)), d_in=d_in,
-                  d_out=np.zeros((N, n_out)), noise=noise, name="cl-experiment",
-                  meta={"n_lines": int(lines.size), "period_s": cfg.period,
-                        "periods": cfg.periods, "transient_periods": cfg.transient_periods,
-                        "amplitude_rms": cfg.amplitude, "seed": cfg.seed,
-                        "multisine": how})
-    return sc, lines
+    reps = cfg.periods + cfg.transient_periods
+    r_all = np.zeros((n_r, N, n_r))
+    z_all = np.zeros((n_r, N, 2 * nb))
+    runner = setup.runner(fmi_version) if engine == "c" else None
+    summaries, res = [], None
+    for e in range(n_r):
+        x = np.tile(sig[e, :, e], reps)
+        r = np.zeros((N, loop.n_ref))
+        d_in = np.zeros((N, loop.n_in))
+        if cfg.channels == "r2r1" and e < nb:
+            x = x * cfg.amplitude_r2
+            r[:, idx[e]] = x
+            what = f"r2[{idx[e]}]"
+        else:
+            j = idx[e - (n_r - nb)]
+            if Tu is None:
+                x = x * cfg.amplitude
+                d_in[:, j] = x
+            else:
+                col = Tu[:, j]
+                x = x * (cfg.amplitude / np.max(np.abs(col)))
+                d_in = np.outer(x, col)
+            what = f"r1[{j}]"
+        r_all[e, :, e] = x
+        noise = sensor_noise(N, loop.n_out, cfg.noise_std, cfg.seed + 100 + e)
+        sc = Scenario(Ts=loop.Ts, r=r, d_in=d_in, d_out=np.zeros((N, loop.n_out)),
+                      noise=noise, name=f"cl-experiment {what}",
+                      meta={"excited": what, "period_s": cfg.period, "multisine": how})
+        t1 = time.perf_counter()
+        res = runner.run(sc) if runner is not None else setup.run(sc, engine, fmi_version)
+        if res.sat.any():
+            raise InputError(
+                f"experiment {what}: the DAC clamped {int(res.sat.sum())} samples; the "
+                "closed-loop estimate needs an unclamped loop: lower the excitation amplitude")
+        z_all[e, :, :nb] = res.m[:, idx]
+        u = res.u_plant if Tu_pinv is None else res.u_plant @ Tu_pinv.T
+        z_all[e, :, nb:] = u[:, idx]
+        summaries.append({"excited": what, "steps": res.n_steps,
+                          "seconds": time.perf_counter() - t1,
+                          "realtime_factor_cpu": res.realtime_factor_cpu})
+    est = estimate_four_block(r_all, z_all, cfg.fs_hz, cfg.samples_per_period, bins, nb, nb,
+                              n_transient=cfg.transient_periods, channels=cfg.channels)
+    return {"estimate": est, "bins": bins, "f_hz": bins / cfg.period, "multisine": how,
+            "results": summaries, "cosim": res, "r": r_all, "z": z_all}
 
 
 def estimate_frf(u: np.ndarray, y: np.ndarray, cfg: ExperimentConfig, lines: np.ndarray):
-    """Indirect closed-loop FRF estimate from the steady-state periods.
+    """Indirect closed-loop SISO FRF estimate from the steady-state periods.
+
+    A small independent implementation (ratio of period-averaged spectra), used in the
+    tests to cross-check :func:`rcrid.estimation.estimate_four_block`.
 
     Parameters
     ----------
@@ -329,6 +381,7 @@ class ExperimentResult:
     d_zoh: float
     cosim: object = field(repr=False, default=None)
     timings: dict = field(default_factory=dict)
+    experiments: dict = field(repr=False, default_factory=dict)
 
     def gamma_table(self) -> list[dict]:
         rows = []
@@ -407,24 +460,16 @@ def closed_loop_identification(cfg: ExperimentConfig, workdir: str | Path, *,
                        k_act=cfg.k_act, name="cexp", versions=(fmi_version,),
                        plant_fmus=plant_fmus)
     timings["build_fmus"] = time.perf_counter() - t0
-    sc, lines = experiment_scenario(cfg, setup.loop.n_in, setup.loop.n_out)
     t0 = time.perf_counter()
-    res = setup.run(sc, engine=engine, fmi_version=fmi_version)
+    exp = run_experiments(setup, cfg, [0], engine=engine, fmi_version=fmi_version)
+    res = exp["cosim"]
     timings["cosim"] = time.perf_counter() - t0
-    if res.sat.any():
-        log.warning("the experiment saturated the actuator in %d samples; lower the amplitude",
-                    int(res.sat.sum()))
-    t0 = time.perf_counter()
-    # r1 = the multisine, z = [measured sensor signal (noise included), plant input]
-    r = sc.d_in[None, :, :1]
-    z = np.stack([res.m[:, 0], res.u_plant[:, 0]], axis=1)[None]
-    H_V, var_V = (a[:, 0, 0] for a in _estimate(r, z, cfg, lines, 1, 1))
-    f = lines / cfg.period
-    H_est = H_V * (1.0 / cfg.k_act)  # V -> N with the actuator constant
-    var_est = var_V / cfg.k_act**2
+    f = exp["f_hz"]
+    Po = exp["estimate"].Po
+    H_est = Po.H[:, 0, 0] * (1.0 / cfg.k_act)  # V -> N with the actuator constant
+    var_est = Po.noise_var[:, 0, 0] / cfg.k_act**2
     H_zoh = _zoh_frf(P, f, 1.0 / cfg.fs_hz)
     H_cont = freqresp(P, f)[:, 0, 0]
-    timings["estimate"] = time.perf_counter() - t0
     d_noise = float(np.max(weighted_distance(H_est, H_zoh, C_N, weights, f)))
     d3 = float(np.max(weighted_distance(H_est + 3 * np.sqrt(var_est), H_est, C_N, weights, f)))
     d_zoh = float(np.max(weighted_distance(H_zoh, H_cont, C_N, weights, f)))
@@ -443,7 +488,8 @@ def closed_loop_identification(cfg: ExperimentConfig, workdir: str | Path, *,
     sel_exact = select_order(FRF.from_system(P, fb), C_N, weights, cfg.orders, **kw)
     timings["identify_exact_benchmark_grid"] = time.perf_counter() - t0
     return ExperimentResult(cfg, f, H_est, var_est, H_zoh, H_cont, sel_exp, sel_ref,
-                            sel_exact, d_noise, d3, d_zoh, cosim=res, timings=timings)
+                            sel_exact, d_noise, d3, d_zoh, cosim=res, timings=timings,
+                            experiments=exp)
 
 
 def benchmark_rows(work: Path) -> list[dict]:
@@ -491,103 +537,50 @@ def _dof_index(dof: str) -> int:
     return RETICLE_DOFS.index(dof)
 
 
-def estimate_frf_mimo(U_list, Y_list, cfg: ExperimentConfig, lines: np.ndarray):
-    """MIMO indirect estimate from ``n`` experiments (one excited input each).
-
-    ``U_list[j]`` (N, n) inputs and ``Y_list[j]`` (N, ny) outputs of experiment j.
-    Returns ``H (L, ny, n) = Ybar Ubar^-1`` per line (period-averaged spectra) and the
-    per-entry variance from the per-period estimates.
-    """
-    n = cfg.samples_per_period
-    P = cfg.periods
-    s0 = cfg.transient_periods * n
-
-    def spec(X):
-        X = np.asarray(X[s0:s0 + P * n])
-        return np.fft.rfft(X.reshape(P, n, X.shape[1]), axis=1)[:, lines, :]  # (P, L, ch)
-
-    Us = np.stack([spec(U) for U in U_list], axis=-1)  # (P, L, n, n_exp)
-    Ys = np.stack([spec(Y) for Y in Y_list], axis=-1)  # (P, L, ny, n_exp)
-    H = Ys.mean(axis=0) @ np.linalg.inv(Us.mean(axis=0))
-    if P > 1:
-        Hp = Ys @ np.linalg.inv(Us)
-        var = np.sum(np.abs(Hp - Hp.mean(axis=0)) ** 2, axis=0) / (P - 1) / P
-    else:
-        var = np.zeros(H.shape)
-    return H, var
-
-
 def reticle_frf_experiment(cfg: ExperimentConfig, workdir: str | Path,
                            dofs=("z", "Rx", "Ry"), *, engine: str = "c",
                            fmi_version: int = 2, plant_fmus: dict | None = None,
                            setup=None):
     """FRF of the decoupled reticle stage ``Ty P Tu`` (block ``dofs``) from closed-loop
-    experiments through the FMUs.
+    experiments through the FMUs (:func:`run_experiments`).
 
     The diagonal C_exp (``cfg.fbw_hz`` per DOF) closes all six DOFs (``setup``: a
-    prebuilt :func:`rcrid.cosim.reticle_setup`, e.g. to reuse its FMUs). Experiment ``j``
-    adds ``Tu[:, dof_j] x_j(t)`` to the 14 actuator inputs (a multisine on decoupled
-    input ``dof_j``, scaled so that the most-driven actuator channel has RMS
-    ``cfg.amplitude`` V; phases seeded with ``cfg.seed + j``). The decoupled input applied
-    is ``Tu^+ u_plant`` (exact while no DAC channel clamps) and the measured decoupled
-    output is ``Ty (y + noise)``; ``H = Ybar Ubar^-1`` per line.
+    prebuilt :func:`rcrid.cosim.reticle_setup`, e.g. to reuse its FMUs). The ``r1``
+    experiment of DOF ``j`` adds ``Tu[:, j] x_j(t)`` to the 14 actuator inputs (a multisine
+    on decoupled input ``j``, scaled so that the most-driven actuator channel has RMS
+    ``cfg.amplitude`` V). The decoupled input applied is ``Tu^+ u_plant`` (exact while no
+    DAC channel clamps) and the measured decoupled output is ``Ty (y + noise)``.
 
     Returns
     -------
     frf : rcrid.frf.FRF
-        (L, n, n), inputs V (decoupled), outputs m / rad.
+        (L, n, n), inputs V (decoupled), outputs m / rad, with ``noise_var``.
     info : dict
-        Per-experiment co-simulation summaries and timings.
+        Per-experiment co-simulation summaries, the four-block estimate (``T``, when
+        ``channels = "r2r1"``) and timings.
     """
     from rcrid.cosim import reticle_setup
     from rcrid.frf import FRF
-    from rcrid.scenarios import sensor_noise
 
     idx = [_dof_index(d) for d in dofs]
     t0 = time.perf_counter()
     if setup is None:
         setup = reticle_setup(workdir, fbw_hz=cfg.fbw_hz, versions=(fmi_version,),
                               plant_fmus=plant_fmus)
-    info: dict = {"build_s": time.perf_counter() - t0, "experiments": []}
-    loop = setup.loop
-    Tu = loop.Tu
-    Tu_pinv = np.linalg.pinv(Tu)
-    nb = len(idx)
-    sig, lines, how = excitation(cfg, nb)
-    info["multisine"] = how
-    N = cfg.n_steps
-    reps = cfg.periods + cfg.transient_periods
-    r_all = np.zeros((nb, N, nb))
-    z_all = np.zeros((nb, N, 2 * nb))
-    runner = setup.runner(fmi_version) if engine == "c" else None
-    for j, dj in enumerate(idx):
-        col = Tu[:, dj]
-        x = np.tile(sig[j, :, j], reps) / np.max(np.abs(col))
-        r_all[j, :, j] = x
-        d_in = np.outer(x, col)
-        noise = sensor_noise(N, loop.n_out, cfg.noise_std, cfg.seed + 100 + j)
-        sc = Scenario(Ts=loop.Ts, r=np.zeros((N, loop.n_ref)), d_in=d_in,
-                      d_out=np.zeros((N, loop.n_out)), noise=noise,
-                      name=f"cl-experiment-{dofs[j]}")
-        t1 = time.perf_counter()
-        res = runner.run(sc) if runner is not None else setup.run(sc, engine, fmi_version)
-        if res.sat.any():
-            raise InputError(
-                f"experiment {dofs[j]}: the DAC clamped {int(res.sat.sum())} samples; the "
-                "indirect estimate needs an unclamped loop: lower frf.experiment.amplitude")
-        z_all[j, :, :nb] = res.m[:, idx]
-        z_all[j, :, nb:] = (res.u_plant @ Tu_pinv.T)[:, idx]
-        info["experiments"].append({"dof": dofs[j], "steps": res.n_steps,
-                                    "seconds": time.perf_counter() - t1,
-                                    "realtime_factor_cpu": res.realtime_factor_cpu})
-    H, var = _estimate(r_all, z_all, cfg, lines, nb, nb)
-    f = lines / cfg.period
+    info: dict = {"build_s": time.perf_counter() - t0}
+    exp = run_experiments(setup, cfg, idx, engine=engine, fmi_version=fmi_version)
+    info.update(multisine=exp["multisine"], experiments=exp["results"],
+                channels=cfg.channels)
+    Po = exp["estimate"].Po
+    if cfg.channels == "r2r1":
+        info["T"] = exp["estimate"].T
     units = {"x": "m", "y": "m", "z": "m", "Rx": "rad", "Ry": "rad", "Rz": "rad"}
-    frf = FRF(f, H, input_units=("V",) * len(dofs), output_units=tuple(units[d] for d in dofs),
-              noise_var=var, input_names=tuple(f"F_{d}" for d in dofs),
-              output_names=tuple(dofs),
+    frf = FRF(Po.f_hz, Po.H, input_units=("V",) * len(dofs),
+              output_units=tuple(units[d] for d in dofs), noise_var=Po.noise_var,
+              input_names=tuple(f"F_{d}" for d in dofs), output_names=tuple(dofs),
               meta={"source": "closed-loop experiment through the plant FMU",
-                    "controller": f"diagonal C_exp at {cfg.fbw_hz:g} Hz"})
+                    "controller": f"diagonal C_exp at {cfg.fbw_hz:g} Hz",
+                    "channels": cfg.channels})
     return frf, info
 
 
@@ -614,12 +607,13 @@ def frf_from_experiment(study, workdir: str | Path, *, engine: str = "c",
     C_V = experimental_controller(cfg.fbw_hz, three_mass() * cfg.k_act)
     setup = make_setup("three_mass", C_V, workdir, fs_hz=cfg.fs_hz, k_act=cfg.k_act,
                        name="cexp", versions=(2,), plant_fmus=plant_fmus)
-    sc, lines = experiment_scenario(cfg, 1, 1)
-    res = setup.run(sc, engine=engine)
-    z = np.stack([res.m[:, 0], res.u_plant[:, 0]], axis=1)[None]
-    H, var = _estimate(sc.d_in[None, :, :1], z, cfg, lines, 1, 1)
-    f = lines / cfg.period
-    frf = FRF(f, H / cfg.k_act, input_units=("N",), output_units=("m",),
-              noise_var=var / cfg.k_act**2,
-              meta={"source": "closed-loop experiment through the plant FMU"})
-    return frf, {"steps": res.n_steps, "realtime_factor_cpu": res.realtime_factor_cpu}
+    exp = run_experiments(setup, cfg, [0], engine=engine)
+    Po = exp["estimate"].Po
+    frf = FRF(Po.f_hz, Po.H / cfg.k_act, input_units=("N",), output_units=("m",),
+              noise_var=Po.noise_var / cfg.k_act**2,
+              meta={"source": "closed-loop experiment through the plant FMU",
+                    "channels": cfg.channels})
+    res = exp["cosim"]
+    return frf, {"experiments": exp["results"], "multisine": exp["multisine"],
+                 "channels": cfg.channels, "steps": res.n_steps,
+                 "realtime_factor_cpu": res.realtime_factor_cpu}

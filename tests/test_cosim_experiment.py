@@ -68,6 +68,15 @@ def test_multisine_and_estimator_properties():
     z = np.exp(-2j * np.pi * k / cfg.samples_per_period)
     assert np.allclose(H, 0.5 + 0.25 * z, rtol=1e-10)
     assert np.all(var < 1e-20)
+    # the project's FRF estimator gives the same on the same data (r1 channel, u = r1)
+    from rcrid.estimation import estimate_four_block
+
+    rng = np.random.default_rng(0)
+    yn = y + 1e-3 * rng.standard_normal(y.size)
+    est = estimate_four_block(u[None, :, None], np.stack([yn, u], axis=1)[None], cfg.fs_hz,
+                              cfg.samples_per_period, k, 1, 1, n_transient=0, channels="r1")
+    H2, _ = estimate_frf(u, yn, cfg, k)
+    assert np.allclose(est.Po.H[:, 0, 0], H2, rtol=1e-12)
     with pytest.raises(InputError):
         ExperimentConfig(f_min_hz=10.0, f_max_hz=5.0)
 

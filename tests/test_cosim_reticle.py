@@ -80,11 +80,17 @@ def test_reticle_closed_loop_frf_experiment(setup):
 
     cfg = ExperimentConfig(fbw_hz=20.0, f_min_hz=2.0, f_max_hz=1000.0, n_lines=60, periods=2,
                            transient_periods=1, amplitude=0.5, noise_std=1e-9, seed=7,
-                           k_act=1.0)
+                           k_act=1.0, channels="r2r1", amplitude_r2=1e-6)
     frf, info = reticle_frf_experiment(cfg, None, ("z", "Rx", "Ry"), fmi_version=3,
                                        setup=setup)
     assert frf.H.shape == (frf.f_hz.size, 3, 3)
-    assert [e["steps"] for e in info["experiments"]] == [15000] * 3
+    assert [e["steps"] for e in info["experiments"]] == [15000] * 6
+    assert [e["excited"] for e in info["experiments"]] == [
+        "r2[2]", "r2[3]", "r2[4]", "r1[2]", "r1[3]", "r1[4]"]
+    T = info["T"].H  # four-block [y; u] / [r2, r1]: its (u, r1) block is Si = (I + C P)^-1
+    assert T.shape == (frf.f_hz.size, 6, 6)
+    Si = T[:, 3:, 3:]
+    assert np.allclose(T[:, :3, 3:], frf.H @ Si, rtol=1e-8, atol=1e-20)
     Pb = reticle_stage().decoupled()[[2, 3, 4], [2, 3, 4]]
     Hz = freqresp(control.sample_system(Pb, TS, "zoh"), frf.f_hz)
     scale = np.max(np.abs(Hz), axis=(1, 2), keepdims=True)
