@@ -27,9 +27,14 @@ Numerics
   iteration with the current scalar weight ``sqrt(w_k) ||M_k^-1|| ||G_k Wd_k||``; in GN the
   basis of the last SK iterate is kept. The basis maps to state space without monomial
   coefficients (:func:`rcrid.rmfd.to_statespace`).
-* Every linear least-squares problem is solved by an SVD-based solver (LAPACK gelsd) on the
-  stacked ``[Re; Im]`` matrix after scaling its columns to unit norm; the normal equations
-  are never formed. The reported condition number is that of the column-scaled matrix.
+* Every linear least-squares problem is solved on the stacked ``[Re; Im]`` matrix after
+  scaling its columns to unit norm: Householder QR of ``[J, r]`` (the tall matrix is
+  touched once), then an SVD of the small triangular factor (rank decision with ``rcond``,
+  and all Levenberg-Marquardt trial steps of one GN iteration from the same SVD). The normal
+  equations are never formed. The reported condition number is that of the column-scaled
+  matrix (= that of R).
+* Residuals are projected on an orthonormal basis of ``null([Ne2, De])`` (the error always
+  lies there), which halves the rows without changing any norm.
 
 Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
 linearized cost is below ``sk_tol``; GN when the relative cost decrease is below ``gn_tol``;
@@ -162,11 +167,23 @@ def _stack(Z):
     return np.concatenate([Z.real, Z.imag])
 
 
+def _qr_reduce(J, r):
+    """Householder QR of ``[J, r]``: returns ``R`` (p x p) and ``c = Q^T r`` (p,).
+
+    ``min ||J x - r|| = min ||R x - c||`` (plus a constant); the tall matrix is touched once,
+    by a backward-stable orthogonal factorization (no normal equations).
+    """
+    p = J.shape[1]
+    Ra = np.linalg.qr(np.column_stack([J, r]), mode="r")
+    return Ra[:p, :p], Ra[:p, p]
+
+
 def _lstsq(J, r, rcond):
-    """Solve ``min ||J x - r||`` by SVD of the column-scaled matrix; return x, cond."""
+    """Solve ``min ||J x - r||`` by QR of the column-scaled matrix, then SVD of R."""
     cn = np.linalg.norm(J, axis=0)
     cn[cn == 0] = 1.0
-    x, _, rank, sv = np.linalg.lstsq(J / cn, r, rcond=rcond)
+    R, c = _qr_reduce(J / cn, r)
+    x, _, rank, sv = np.linalg.lstsq(R, c, rcond=rcond)
     cond = float(sv[0] / sv[-1]) if sv.size and sv[-1] > 0 else np.inf
     return x / cn, cond, rank
 
@@ -337,9 +354,10 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
             accepted = False
             # one thin SVD per GN iteration; every damped trial step is then O(p^2):
             # d = V diag(s / (s^2 + lam)) U^T (-r)  (LM on the column-scaled problem)
-            U, sv, Vt = np.linalg.svd(Js, full_matrices=False)
+            R, c = _qr_reduce(Js, -r)
+            U, sv, Vt = np.linalg.svd(R)
             cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
-            Utr = U.T @ (-r)
+            Utr = U.T @ c
             keep = sv > opt.rcond * sv[0]
             for _ in range(12):
                 filt = np.where(keep, sv / (sv**2 + lam * sv[0] ** 2), 0.0)

@@ -35,7 +35,13 @@ from rcrid.coprime import ControllerFactors, controller_factors, data_factors, p
 from rcrid.errors import FRFError, IdentificationError, InputError, StabilityError
 from rcrid.fit import FitOptions, FitProblem, FitResult, fit, model_factors
 from rcrid.frf import FRF, freqresp
-from rcrid.rmfd import RMFDStructure, generic_indices, specific_indices, to_statespace
+from rcrid.rmfd import (
+    RMFDStructure,
+    check_admissible,
+    generic_indices,
+    specific_indices,
+    to_statespace,
+)
 
 __all__ = ["ModelSet", "identify", "mobius_disc", "prepare_problem", "resolve_indices"]
 
@@ -188,6 +194,13 @@ class ModelSet:
     sigma: np.ndarray
     gamma: float
     factors: ControllerFactors = field(repr=False, default=None)
+    _grid: dict = field(repr=False, default=None)
+
+    def grid_factors(self) -> dict:
+        """Controller factors on the grid (cached): Cs, Ne2, De, NC (=Ncs), DC (=Dcs)."""
+        if self._grid is None:
+            self._grid = self.factors.on_grid(self.f_hz)
+        return self._grid
 
     # ------------------------------------------------------------------ convenience
     @property
@@ -249,7 +262,7 @@ class ModelSet:
         """
         Fh = self.F_hat
         Ns, Ds = Fh[:, : self.ny, :], Fh[:, self.ny :, :]
-        g = self.factors.on_grid(self.f_hz)
+        g = self.grid_factors()
         num = Ns + g["DC"] @ Delta
         den = Ds - g["NC"] @ Delta
         Ps = num @ np.linalg.inv(den)
@@ -268,7 +281,7 @@ class ModelSet:
         if self.ny != 1 or self.nu != 1:
             raise InputError("magnitude_bounds is defined for SISO model sets")
         gam = self.gamma if gamma is None else float(gamma)
-        g = self.factors.on_grid(self.f_hz)
+        g = self.grid_factors()
         a = self.F_hat[:, 0, 0]
         c = self.F_hat[:, 1, 0]
         b = g["DC"][:, 0, 0]
@@ -304,7 +317,7 @@ def _unshape_factors(ND, weights, ny, nu):
 
 def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body: bool = True,
              reldeg2: bool = True, options: FitOptions | None = None, warm=None,
-             check_stability: bool = True, problem=None) -> ModelSet:
+             check_stability: bool = True, problem=None, admissible_for=None) -> ModelSet:
     """Identify the robust-control-relevant model set of order ``nx``.
 
     Parameters
@@ -329,6 +342,9 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
         start the fit (order sweeps).
     problem : tuple, optional
         Output of :func:`prepare_problem` to reuse (saves the factorizations in sweeps).
+    admissible_for : StateSpace, optional
+        A realization (prior model) for which the indices must be admissible
+        (:func:`rcrid.rmfd.check_admissible`, SVD rank of C_r with tolerance 1e-9).
 
     Raises
     ------
@@ -347,6 +363,8 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
         raise InputError(f"C_exp must be {nu}x{ny} for a {ny}x{nu} FRF")
     mu = resolve_indices(indices, nx, nu)
     struct = RMFDStructure(mu, ny, reldeg2=reldeg2, rigid_body=rigid_body)
+    if admissible_for is not None:
+        check_admissible(admissible_for, mu)
     if problem is None:
         problem = prepare_problem(frf, C_exp, weights, check_stability=check_stability)
     prob, fac, g = problem
@@ -391,5 +409,5 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
         theta=res.theta, basis=res.basis, fit=res, P_hat=P_hat, Ps_hat=Ps_hat, Cs=fac.Cs,
         Ns=Ns, Ds=Ds, N_hat=N_hat, D_hat=D_hat, Ncs=fac.NC, Dcs=fac.DC, Ne2=fac.Ne2,
         De=fac.De, Fo=prob.Fo, F_hat=F_hat, delta_o=delta, sigma=sig, gamma=float(sig.max()),
-        factors=fac,
+        factors=fac, _grid=g,
     )

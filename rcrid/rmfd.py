@@ -58,6 +58,7 @@ __all__ = [
     "PolyBasis",
     "RMFDStructure",
     "admissible",
+    "check_admissible",
     "controllability_submatrix",
     "evaluate",
     "from_frequency_response",
@@ -158,6 +159,30 @@ def admissible(sys, mu, tol: float = RANK_TOL) -> tuple[bool, float]:
     sv = np.linalg.svd(Cr / nrm, compute_uv=False)
     ratio = float(sv[-1] / sv[0])
     return ratio > tol, ratio
+
+
+def check_admissible(sys, mu, tol: float = RANK_TOL) -> float:
+    """Raise :class:`InputError` if ``mu`` is inadmissible for ``sys`` (see :func:`admissible`).
+
+    Returns the ratio ``sigma_min / sigma_max`` when admissible.
+    """
+    ok, ratio = admissible(sys, mu, tol)
+    if not ok:
+        nx, nu = sum(mu), len(mu)
+        alt = []
+        for name, fn in (("generic", generic_indices), ("specific", specific_indices)):
+            try:
+                cand = fn(nx, nu)
+            except InputError:
+                continue
+            if cand != tuple(mu) and admissible(sys, cand, tol)[0]:
+                alt.append(f"{name} indices {cand}")
+        hint = ("; use " + " or ".join(alt)) if alt else "; choose other indices or another nx"
+        raise InputError(
+            f"p.c.c. indices {tuple(mu)} are inadmissible for this system: C_r is rank "
+            f"deficient (sigma_min/sigma_max = {ratio:.2e} <= tol {tol:.0e}){hint}"
+        )
+    return ratio
 
 
 # ----------------------------------------------------------------------------- basis

@@ -63,7 +63,7 @@ def test_lawson_reduces_peak_error():
                                  loop_shaping_weights(345.0, P))
     st = RMFDStructure((4,), 1, reldeg2=True, rigid_body=True)
     l2 = fit(prob, st, FitOptions(lawson=False))
-    linf = fit(prob, st, FitOptions(lawson_patience=8))
+    linf = fit(prob, st, FitOptions(lawson_patience=8, max_lawson=12))
     assert linf.gamma < 0.95 * l2.gamma
 
 
