@@ -106,3 +106,27 @@ def test_gamma_tolerance_bound_holds_for_a_known_perturbation():
     dg = np.abs(s1.gamma - s2.gamma)
     assert np.all(dg <= d + 1e-3 * s1.gamma), (dg, d)
     assert np.max(dg) > 0.05 * d  # the perturbation does move gamma: the bound is not vacuous
+
+
+def test_frf_from_experiment_for_a_study(tmp_path, plant_fmus):
+    """The pipeline entry: the study's [frf.experiment] table (channels r2r1 by default),
+    shortened by overrides; the FRF is in N -> m and close to the sampled plant."""
+    import control
+
+    from rcrid.clexperiment import frf_from_experiment
+    from rcrid.frf import freqresp
+    from rcrid.plants import three_mass
+    from rcrid.study import load_study
+
+    study = load_study("three_mass_3p5hz")
+    # 4 s periods, two discarded: the slow closed-loop pole (C_exp's integrator zero at
+    # 0.3 Hz) must have decayed, or its transient leaks into every line
+    frf, info = frf_from_experiment(study, tmp_path, f_min_hz=0.25, n_lines=40, periods=2,
+                                    transient_periods=2, noise_std=1e-9,
+                                    plant_fmus={2: plant_fmus[("three_mass", 2)]})
+    assert info["channels"] == study.frf.experiment.channels == "r2r1"
+    assert [e["excited"] for e in info["experiments"]] == ["r2[0]", "r1[0]"]
+    assert frf.input_units == ("N",) and frf.output_units == ("m",)
+    Hz = freqresp(control.sample_system(three_mass(), 1e-4, "zoh"), frf.f_hz)
+    rel = np.abs(frf.H - Hz) / np.abs(Hz)
+    assert np.median(rel) < 1e-4
