@@ -274,7 +274,8 @@ def _loop_values(P, C, f_hz):
     return np.asarray(f, float), Pf @ Cf
 
 
-def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True) -> np.ndarray:
+def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True,
+              extend: bool = True) -> np.ndarray:
     """Closed-loop bandwidth(s) per Definition 20 (thesis (6.1)).
 
     Parameters
@@ -288,17 +289,27 @@ def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True) -
     refine : bool
         For LTI P and C, refine each crossing between grid points by Brent's method on the
         exact response (to about 1e-13 relative).
+    extend : bool
+        For LTI P and C, also search four decades below the grid (the smallest crossing
+        may lie below it, e.g. for fBW near the grid start).
 
     Returns
     -------
     f_bw : ndarray, shape (n,)
-        Bandwidth per loop in Hz; ``nan`` where the loop gain does not cross 1 on the grid.
+        Bandwidth per loop in Hz; ``nan`` where the loop gain does not cross 1 on the
+        (extended) grid.
     """
     if mode not in ("diagonal", "sv"):
         raise InputError(f"mode must be 'diagonal' or 'sv', got {mode!r}")
     if f_hz is None:
         f_hz = _default_grid(P, C)
     f, L = _loop_values(P, C, np.asarray(f_hz, float))
+    lti = _is_lti(P) and _is_lti(C)
+    if lti and extend:
+        # the smallest crossing may lie below the grid: prepend four decades (LTI only)
+        f_lo = np.geomspace(f[0] * 1e-4, f[0], 201)[:-1]
+        L = np.concatenate([freqresp(P, f_lo) @ freqresp(C, f_lo), L])
+        f = np.concatenate([f_lo, f])
 
     def qvals(Lk):
         if mode == "diagonal":
@@ -308,7 +319,6 @@ def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True) -
     q = qvals(L)  # (N, n)
     n = q.shape[1]
     out = np.full(n, np.nan)
-    lti = _is_lti(P) and _is_lti(C)
     for i in range(n):
         above = q[:, i] >= 1
         idx = np.flatnonzero(above[:-1] != above[1:])

@@ -235,3 +235,11 @@ def test_shape_unshape_round_trip_mimo():
     ref = freqresp(Cs0, f)
     assert np.max(np.abs(freqresp(Cs1, f) - ref)) < 1e-8 * np.max(np.abs(ref))
     assert Cs1.nstates == 5  # integrators of W1 and poles of W2 cancelled
+
+
+def test_bandwidth_below_grid_start(P):
+    # fBW = 0.01 Hz: C_exp crosses at 0.0085 Hz, below the 0.01 Hz grid start
+    C = experimental_controller(0.01, P)
+    assert bandwidth(P, C)[0] == pytest.approx(0.0085, rel=1e-9)
+    f = benchmark_grid()
+    assert np.isnan(bandwidth(FRF(f, freqresp(P, f)), FRF(f, freqresp(C, f)))[0])
