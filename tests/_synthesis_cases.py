@@ -48,3 +48,27 @@ def case(fbw: float):
 def dk_case(fbw: float):
     c = case(fbw)
     return dk_iteration(c["gp"], c["ms"].Cs_exp, 2 * np.pi * c["f"], show_progress=False)
+
+
+@cache
+def identified_case(fbw: float):
+    """Model set identified from the exact FRF of Po at the order selected by (7.3)-(7.4)."""
+    from rcrid.frf import FRF
+    from rcrid.genplant import from_modelset
+    from rcrid.ordersel import select_order
+
+    Po = three_mass()
+    f = benchmark_grid()
+    frf = FRF.from_system(Po, f)
+    C = experimental_controller(fbw, frf)
+    W = loop_shaping_weights(fbw, frf)
+    sel = select_order(frf, C, W, progress_bar=False)
+    ms = sel.model_sets[sel.selected]
+    return {"Po": Po, "Ph": ms.P_hat, "C": C, "W": W, "ms": ms, "gp": from_modelset(ms),
+            "f": f, "nx": sel.selected, "Cs": ms.Cs}
+
+
+@cache
+def dk_identified(fbw: float):
+    c = identified_case(fbw)
+    return dk_iteration(c["gp"], c["Cs"], 2 * np.pi * c["f"], show_progress=False)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
-from _synthesis_cases import CASES, case, dk_case
+from _synthesis_cases import CASES, dk_identified, identified_case
 
 from rcrid.closedloop import check_closed_loop_stable
 from rcrid.dk import dk_iteration, fit_dscale, nominal_stable
@@ -54,8 +54,9 @@ def test_fit_rejects_data_that_no_stable_minimum_phase_scale_fits(bad):
 
 @pytest.mark.parametrize("fbw", CASES)
 def test_dk_three_mass(fbw):
-    c = case(fbw)
-    res = dk_case(fbw)
+    """Done criteria on the identified model sets at their selected orders."""
+    c = identified_case(fbw)
+    res = dk_identified(fbw)
     gp, W = c["gp"], c["W"]
     # the best iterate is kept (non-monotone iteration)
     mus = [h.mu for h in res.history[1:]]
@@ -68,7 +69,7 @@ def test_dk_three_mass(fbw):
     assert nominal_stable(gp, res.Cs)
     # J_WC(C_RP) < J_WC(C_exp) on the refined grid
     pk_rp = worst_case(gp, res.Cs, c["f"])
-    pk_exp = worst_case(gp, c["ms"].Cs_exp, c["f"])
+    pk_exp = worst_case(gp, c["Cs"], c["f"])
     assert pk_rp.converged and pk_exp.converged
     assert pk_rp.jwc < pk_exp.jwc
     # upper and lower bounds agree at the peak

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _synthesis_cases import CASES, case
+from _synthesis_cases import CASES, case, identified_case
 
 from rcrid.evaluate import evaluate_controller, theorem_checks
 
 
+@pytest.mark.parametrize("source", ["identified", "exact-model"])
 @pytest.mark.parametrize("fbw", CASES)
-def test_theorem_bounds_hold_for_cexp(fbw):
-    c = case(fbw)
+def test_theorem_bounds_hold_for_cexp(fbw, source):
+    c = identified_case(fbw) if source == "identified" else case(fbw)
     ev = evaluate_controller(c["C"], c["Po"], c["Ph"], c["gp"], c["W"], c["f"], name="C_exp")
     assert ev.stable_Po and np.all(ev.poles_Po.real < 0)
     assert ev.rel_gap <= 1e-4

@@ -5,7 +5,7 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
-from _synthesis_cases import case, dk_case
+from _synthesis_cases import dk_identified, identified_case
 
 from rcrid.closedloop import check_closed_loop_stable
 from rcrid.errors import InputError
@@ -30,8 +30,8 @@ def test_balanced_truncation_keeps_unstable_part_exactly():
 
 
 def test_reduce_dk_controller_three_mass():
-    c = case(3.5)
-    res = dk_case(3.5)
+    c = identified_case(3.5)
+    res = dk_identified(3.5)
     red = reduce_controller(res.Cs, c["gp"], c["W"], c["f"])
     assert red.order < red.full_order
     assert red.cs_order < red.cs_full_order
