@@ -6,11 +6,16 @@ Conventions
 * A response array has shape ``(N, ny, nu)``: frequency first, then output, then input.
   ``H[k, i, j]`` is the response from input ``j`` to output ``i`` at ``f_hz[k]``.
 * ``freqresp`` evaluates an LTI model exactly (to rounding) on a grid without a Python
-  loop over frequencies: the state matrix is reduced once to complex Schur form
-  ``A = U T U^H`` and the triangular systems ``(sI - T) X = U^H B`` are solved for all
-  frequencies at once by back substitution (a loop over the *states*, vectorized over the
-  frequencies). Schur reduction is backward stable, unlike an eigendecomposition, so
-  rigid-body modes (defective double eigenvalues at 0) and lightly damped modes are fine.
+  loop over frequencies (see :func:`ss_freqresp`): after balancing, clusters of
+  (near-)multiple eigenvalues -- the defective double eigenvalue 0 of every rigid-body
+  mode -- are split off with an ordered complex Schur form and a Sylvester equation and
+  evaluated through their nilpotent part (verified against triangular back
+  substitution); the well-separated rest is evaluated in modal form when its eigenvector
+  matrix is well conditioned. Everything then is one matrix product over all
+  frequencies. ``ss_freqresp(..., method="schur")`` is the plain, always accurate back
+  substitution on the Schur form (a loop over the states, vectorized over frequencies).
+* ``noise_var`` is the variance of the estimate per line and entry, ``E|H_hat - H|^2``.
+* File formats: see :func:`save_frf` and :data:`_CSV_DOC`.
 """
 
 from __future__ import annotations
