@@ -4,11 +4,14 @@ Cost (3.24)-(3.25): ``W(nx) = gamma(nx) + phi * nx``. Tuning (7.3)-(7.4): increa
 order from ``nx0`` to ``nx1`` must improve the Theorem 2 bound ``J(Po, C_exp) + 2 gamma`` by at
 least the fraction ``alpha``; that gives
 
-    phi = alpha * (J(Po, C_exp) + 2 gamma(nx0)) / (nx1 - nx0).
+    phi = alpha * (J(Po, C_exp) + 2 gamma(nx0)) / (nx1 - nx0)          (7.4, rule="thesis")
 
-(The thesis prints (7.4) without the factor 2 of (7.3) being carried anywhere else; the
-formula above is what (7.3) gives when solved for the break-even slope of W, and it is the
-one printed in (7.4).) ``J(Po, C_exp)`` is the grid value from the FRF.
+Note on (7.3) vs (7.4): W(nx1) <= W(nx0) means ``gamma0 - gamma1 >= phi (nx1 - nx0)``, while
+(7.3) means ``2 (gamma0 - gamma1) >= alpha (J + 2 gamma0)``. The two agree only with half the
+printed phi, ``alpha (J + 2 gamma0) / (2 (nx1 - nx0))`` (``rule="break_even"``). The printed
+(7.4) is the default (it is what the thesis' order selection used); with it an order increase
+must improve the Theorem 2 bound by ``2 alpha`` rather than ``alpha``. ``J(Po, C_exp)`` is the
+grid value from the FRF.
 
 :func:`select_order` runs a list of orders, each warm-started from the previous one (its
 denominator weighting and Lawson weights). :func:`sweep_fbw` repeats it over bandwidths
@@ -29,13 +32,16 @@ __all__ = ["OrderSelection", "phi_from_alpha", "select_order", "sweep_fbw", "swe
 
 
 def phi_from_alpha(J_o: float, gamma_nx0: float, nx0: int = 2, nx1: int = 4,
-                   alpha: float = 0.05) -> float:
-    """Regularization slope phi of (7.4)."""
+                   alpha: float = 0.05, rule: str = "thesis") -> float:
+    """Regularization slope phi of (7.4) (``rule="thesis"``) or the (7.3) break-even slope."""
     if not 0 <= alpha <= 1:
         raise InputError(f"alpha must be in [0, 1], got {alpha}")
     if nx1 <= nx0:
         raise InputError(f"nx1={nx1} must exceed nx0={nx0}")
-    return float(alpha * (J_o + 2 * gamma_nx0) / (nx1 - nx0))
+    if rule not in ("thesis", "break_even"):
+        raise InputError(f"rule must be 'thesis' or 'break_even', got {rule!r}")
+    phi = alpha * (J_o + 2 * gamma_nx0) / (nx1 - nx0)
+    return float(phi if rule == "thesis" else phi / 2)
 
 
 @dataclass
@@ -87,7 +93,7 @@ class OrderSelection:
 def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.05,
                  nx0: int = 2, nx1: int = 4, indices="generic", rigid_body: bool = True,
                  reldeg2: bool = True, options=None, progress_bar: bool = True,
-                 keep_models: bool = True) -> OrderSelection:
+                 keep_models: bool = True, rule: str = "thesis") -> OrderSelection:
     """Identify P_RCR(nx) for each order and select ``argmin W(nx)``.
 
     ``nx0`` must be one of ``orders`` (phi needs gamma(nx0)). Orders are run in increasing
@@ -127,7 +133,7 @@ def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.0
         raise IdentificationError(
             f"no valid model set at nx0={nx0} ({errors.get(nx0)}); phi (7.4) cannot be formed"
         )
-    phi = phi_from_alpha(J_o, g0, nx0, nx1, alpha)
+    phi = phi_from_alpha(J_o, g0, nx0, nx1, alpha, rule)
     W = gam + phi * np.asarray(orders, float)
     sel = orders[int(np.argmin(W))]
     return OrderSelection(orders, gam, W, phi, J_o, sel, models, errors, times)
