@@ -12,6 +12,7 @@ Implementations:
   the error ``e = r - y`` (same arithmetic as :class:`rcrid.cosim.DiscreteController`);
 * :class:`CControllerStep` -- the generated C controller through ctypes
   (``codegen.cbinding.CController``, ``.step(r, y) -> (u, status)``);
+* :class:`ReferenceStepperStep` -- the Python reference of the generated C step;
 * :class:`MappedController` -- wraps another step with the sensor map ``Ty``
   (sensors -> controlled coordinates) and the actuator map ``Tu``;
 * :class:`StallingController` -- fault injection: sleeps once for a given time.
@@ -31,6 +32,7 @@ __all__ = [
     "CControllerStep",
     "ControllerStep",
     "MappedController",
+    "ReferenceStepperStep",
     "StallingController",
     "StateSpaceController",
 ]
@@ -121,6 +123,28 @@ class CControllerStep:
 
     def reset(self) -> None:
         self.c.reset()
+
+
+class ReferenceStepperStep:
+    """Adapter for ``codegen.realization.ReferenceStepper`` (the Python reference of the
+    generated C step, ``step(r, y) -> (u, saturated, fault)``): returns ``u`` and keeps
+    the last ``saturated`` flags and fault code (faults counted in :attr:`faults`)."""
+
+    def __init__(self, stepper) -> None:
+        self.s = stepper
+        self.saturated = None
+        self.fault = 0
+        self.faults = 0
+
+    def step(self, r, y):
+        u, sat, fault = self.s.step(r, y)
+        self.saturated, self.fault = sat, fault
+        if fault:
+            self.faults += 1
+        return np.asarray(u, float).tolist()
+
+    def reset(self) -> None:
+        self.s.reset()
 
 
 class MappedController:

@@ -188,3 +188,43 @@ def test_blocking_lockstep_path_equals_draining_path(loop):
     np.testing.assert_array_equal(a.y, b.y)
     np.testing.assert_array_equal(a.v, b.v)
     assert b.target["missed"] == 0
+
+
+class _FrameQuantized:
+    """Reference-side model of the actuator frame: clamp to +-10 V, 0.305 mV steps."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def step(self, r, y):
+        u = np.asarray(self.inner.step(r, y), float)  # (ReferenceStepperStep returns u only)
+        return np.clip(np.rint(np.clip(u, -10.0, 10.0) / LSB), -32767, 32767) * LSB
+
+    def reset(self):
+        self.inner.reset()
+
+
+def test_lockstep_equals_cosim_reference_with_codegen_stepper_and_saturation(loop):
+    """Against the co-simulation's own reference loop, with the generated code's stepper
+    (anti-windup, saturation): identical once the actuator frame quantization is modeled."""
+    from codegen.discretize import discretize
+    from codegen.realization import ReferenceStepper, realize
+    from hil.controller import ReferenceStepperStep
+
+    P, _, _ = loop
+    # controller output limited to +-2 V inside the generated code (anti-windup active)
+    real = realize(discretize(experimental_controller(20.0, P), 1 / TS, method="tustin",
+                              plant=P), u_min=-2.0, u_max=2.0)
+    sc = make_scenario(Ts=TS, duration=0.08, n_ref=1, n_in=1, n_out=1,
+                       move={"distance": 5e-3, "duration": 0.008}, noise_sigma=1e-9, seed=1,
+                       quant=1e-9)
+    ref = simulate_reference(P, _FrameQuantized(ReferenceStepperStep(ReferenceStepper(real))), sc,
+                             LoopConfig(Ts=TS, n_in=1, n_out=1))
+    assert np.sum(np.abs(ref.v) > 2.0 - LSB) > 20  # the controller saturated
+    res = run_lockstep(ZOHPlant(P, TS), ReferenceStepperStep(ReferenceStepper(real)),
+                       HILSignals.default(1, 1),
+                       sc.r, HILConfig(Ts=TS, n_ticks=sc.n_steps, quant=1e-9),
+                       w=sc.d_out + sc.noise, d_in=sc.d_in)
+    assert res.node["clamp_counts"] == [0] and res.target["sat_counts"] == [0]
+    np.testing.assert_array_equal(res.y, ref.y)
+    np.testing.assert_array_equal(res.v[1:], ref.v_dac[:-1])

@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd, scenario_from_study):
-    from hil.controller import CControllerStep, MappedController
+    from hil.controller import CControllerStep, MappedController, ReferenceStepperStep
     from hil.plant import FMUPlant, ZOHPlant
     from hil.runner import HILConfig, run_lockstep, run_wallclock, socketcan_pair
 
@@ -150,7 +150,7 @@ def _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd, scena
             c_lib = cc.lib_path
             inner = CControllerStep(cc)
     else:
-        inner = setup.reference_stepper()
+        inner = ReferenceStepperStep(setup.reference_stepper())
     ctrl = (inner if loop.Ty is None and loop.Tu is None
             else MappedController(inner, Ty=loop.Ty, Tu=loop.Tu))
     w = sc.d_out + sc.noise
