@@ -30,9 +30,12 @@ install: $(STAMP_BASE)
 demo: $(STAMP_BASE)
 	$(BIN)/rcrid demo --out $(DEMO_OUT) --force
 
+# ruff and pytest both run, so that one report shows every problem; either failing fails.
 test: $(STAMP_TEST)
-	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	@lint=0; $(BIN)/ruff check . || lint=1; \
+	$(BIN)/python -m pytest -q; tests=$$?; \
+	if [ $$lint -ne 0 ]; then echo "make test: ruff found problems (see above)"; fi; \
+	if [ $$tests -ne 0 ]; then exit $$tests; fi; exit $$lint
 
 bench: $(STAMP_TEST)
 	$(BIN)/python -m benchmarks
