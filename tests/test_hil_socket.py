@@ -8,6 +8,8 @@ import can
 import control
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hil.controller import StateSpaceController
 from hil.dbc import HILSignals
@@ -102,3 +104,53 @@ def test_socketcan_vcan():
         pytest.skip("no vcan0 interface on this machine (needs the vcan kernel module)")
     bus = can.Bus(interface="socketcan", channel="vcan0")  # pragma: no cover - needs vcan
     bus.shutdown()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=64),
+                          st.booleans()), min_size=1, max_size=12),
+       st.lists(st.integers(1, 40), min_size=1, max_size=30))
+def test_socketbus_parser_reassembles_any_tcp_segmentation(frames, cuts):
+    """Records split at arbitrary byte boundaries (TCP segments) decode to the same frames."""
+    import struct
+
+    from hil.socketbus import _LEN, _REC
+
+    stream = b""
+    for fid, data, fd in frames:
+        rec = _REC.pack(fid, 2 if fd else 0, len(data), 0.25) + data
+        stream += struct.pack("<H", len(rec)) + rec
+    assert _LEN.size == 2
+    bus = SocketBus.__new__(SocketBus)  # parser state only, no socket
+    bus._buf, bus._frames = bytearray(), __import__("collections").deque()
+    bus.channel_info = "test"
+    pos, i = 0, 0
+    while pos < len(stream):
+        step = cuts[i % len(cuts)]
+        bus._buf += stream[pos:pos + step]
+        bus._parse_buffer()
+        pos += step
+        i += 1
+    got = list(bus._frames)
+    assert len(got) == len(frames) and not bus._buf
+    for (fid, data, fd), m in zip(frames, got, strict=True):
+        assert m.arbitration_id == fid and bytes(m.data) == data and m.is_fd == fd
+        assert m.timestamp == 0.25
+
+
+def test_realtime_priority_and_gc_pause_restore_state():
+    import gc
+
+    from hil.runner import gc_paused, realtime_priority
+
+    before = os.sched_getscheduler(0)
+    with realtime_priority(None) as rt:
+        assert not rt.active and os.sched_getscheduler(0) == before
+    with realtime_priority(1) as rt:
+        if rt.active:
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+    assert os.sched_getscheduler(0) == before
+    was = gc.isenabled()
+    with gc_paused():
+        assert not gc.isenabled()
+    assert gc.isenabled() == was
