@@ -1,0 +1,164 @@
+"""Identification solver: speed against scipy.optimize.least_squares, MIMO time, conditioning.
+
+Rows
+----
+1. SISO three-mass, fBW = 3.5 Hz, nx = 6 on the 1000-line benchmark grid: full
+   Lawson-SK-GN fit vs ``scipy.optimize.least_squares`` (trf, 2-point Jacobian) on the same
+   RMFD parametrization (Popov form, rigid body, relative degree 2, orthonormal basis) and
+   the same criterion (coprime-factor error, uniform weights), started at theta = 0.
+2. The same baseline with the analytic Jacobian (a stronger baseline, for honesty).
+3. gamma of our fit vs gamma of the baseline.
+4. Reticle z/Rx/Ry 3x3 block, nx = 12, 1000 lines: time of :func:`rcrid.modelset.identify`.
+5. Condition number of the solver's least-squares matrix, nx = 12 over 5 decades
+   (synthetic 12th-order plant, modes 0.05..500 Hz), max over the final SK step and all GN
+   steps, against the same matrix in scaled monomials.
+"""
+
+from __future__ import annotations
+
+import time
+
+import control
+import numpy as np
+import scipy.optimize
+
+from rcrid.controllers import experimental_controller
+from rcrid.fit import FitOptions, _Design, _stack, fit, model_factors
+from rcrid.frf import FRF, benchmark_grid
+from rcrid.modelset import identify, prepare_problem
+from rcrid.plants import reticle_stage, three_mass
+from rcrid.rmfd import PolyBasis, RMFDStructure
+from rcrid.weights import loop_shaping_weights
+
+
+def _best(fn, repeat=3):
+    best, out = np.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def _siso_rows():
+    f = benchmark_grid()
+    P = three_mass()
+    frf = FRF.from_system(P, f)
+    prob, _, _ = prepare_problem(frf, experimental_controller(3.5, P), loop_shaping_weights(3.5, P))
+    st = RMFDStructure((6,), 1, reldeg2=True, rigid_body=True)
+    t_ours, res = _best(lambda: fit(prob, st))
+
+    basis = PolyBasis.arnoldi(prob.s, np.ones(f.size), st.max_degree, rigid=True)
+    des = _Design(st, basis.evaluate(prob.s))
+    sw = np.full(f.size, 1 / np.sqrt(f.size))
+
+    def resid(th):
+        F, _, _ = model_factors(prob, st, basis, th, design=des)
+        return _stack((prob.QnH @ (prob.Fo - F)) * sw[:, None, None])
+
+    def jac(th):
+        F, _, Minv = model_factors(prob, st, basis, th, design=des)
+        IFE = prob.QnH - (prob.QnH @ F) @ prob.E
+        return _stack(-des.sandwich(IFE * (prob.wd * sw[:, None])[:, None, :], Minv))
+
+    th0 = np.zeros(st.n_params)
+
+    def gamma_of(th):
+        F, _, _ = model_factors(prob, st, basis, th, design=des)
+        return float(np.linalg.norm(prob.Fo - F, 2, axis=(1, 2)).max())
+
+    t_sp, sp = _best(lambda: scipy.optimize.least_squares(resid, th0, method="trf",
+                                                          x_scale="jac"), repeat=1)
+    t_spj, spj = _best(lambda: scipy.optimize.least_squares(resid, th0, jac=jac, method="trf",
+                                                            x_scale="jac"), repeat=1)
+    g_sp, g_spj = gamma_of(sp.x), gamma_of(spj.x)
+    # baseline started from our first SK estimate (in the same fixed basis), tight tolerances
+    r1 = fit(prob, st, FitOptions(max_lawson=1, max_sk=1, max_gn=0))
+    from rcrid.frf import freqresp
+    from rcrid.rmfd import from_frequency_response, to_statespace
+
+    G1 = freqresp(to_statespace(st, r1.basis, r1.theta), f)
+    th_sk, _ = from_frequency_response(st, basis, prob.s, G1)
+    t_sk, spk = _best(lambda: scipy.optimize.least_squares(
+        resid, th_sk, method="trf", x_scale="jac", ftol=1e-15, xtol=1e-15, gtol=1e-15), repeat=1)
+    g_spk = gamma_of(spk.x)
+    return [
+        {"name": "SISO nx=6 fit, 1000 lines (Lawson-SK-GN)", "value": t_ours, "unit": "s",
+         "baseline_name": "scipy least_squares trf 2-point", "baseline": t_sp,
+         "ratio": t_ours / t_sp, "target": "< 0.5 s and ratio <= 0.1"},
+        {"name": "SISO nx=6 fit vs analytic-Jacobian baseline", "value": t_ours, "unit": "s",
+         "baseline_name": "scipy least_squares trf analytic jac", "baseline": t_spj,
+         "ratio": t_ours / t_spj, "target": "informational"},
+        {"name": f"SISO nx=6 vs baseline from our SK start (its gamma {g_spk:.1e})",
+         "value": t_ours, "unit": "s", "baseline_name": "scipy trf 2-point, tol 1e-15",
+         "baseline": t_sk, "ratio": t_ours / t_sk, "target": "informational"},
+        {"name": "SISO nx=6 gamma (ours)", "value": res.gamma, "unit": "-",
+         "baseline_name": "gamma scipy 2-point / analytic", "baseline": min(g_sp, g_spj),
+         "ratio": res.gamma / max(min(g_sp, g_spj), 1e-300),
+         "target": "ratio <= 1 (gamma no worse)"},
+    ]
+
+
+def _reticle_row(t_siso):
+    f = benchmark_grid()
+    D = reticle_stage().decoupled()
+    P = D[[2, 3, 4], [2, 3, 4]]
+    frf = FRF.from_system(P, f)
+    fb = [40.0, 40.0, 40.0]
+    C = experimental_controller(fb, frf)
+    w = loop_shaping_weights(fb, frf)
+    t, ms = _best(lambda: identify(frf, C, w, 12, indices="generic", rigid_body=True), repeat=1)
+    return [{"name": f"3x3 reticle z/Rx/Ry nx=12 identify (gamma {ms.gamma:.1e})", "value": t,
+             "unit": "s", "baseline_name": "SISO nx=6 fit", "baseline": t_siso,
+             "ratio": t / t_siso, "target": "< 10 s"}]
+
+
+def _cond_row():
+    f = benchmark_grid()  # 0.01 .. 1000 Hz, 5 decades
+    wn = 2 * np.pi * np.array([0.05, 0.5, 5.0, 50.0, 500.0])
+    num, den = [1.0], [1.0, 0.0, 0.0]
+    for w in wn:
+        z = 0.02
+        den = np.polymul(den, [1 / w**2, 2 * z / w, 1.0])
+        wz = w * 0.75
+        num = np.polymul(num, [1 / wz**2, 2 * z / wz, 1.0])
+    P = control.ss(control.tf(num, den))
+    frf = FRF.from_system(P, f)
+    C = experimental_controller(1.0, frf)
+    w = loop_shaping_weights(1.0, frf)
+    prob, _, _ = prepare_problem(frf, C, w)
+    st = RMFDStructure((12,), 1, reldeg2=True, rigid_body=True)
+    res = fit(prob, st, FitOptions(max_lawson=3))
+    last_j = max(h["lawson"] for h in res.history)
+    hist = [h for h in res.history if h["lawson"] == last_j]
+    sk = [h["cond"] for h in hist if h["stage"] == "sk"]
+    cond = float(max([sk[-1]] + [h["cond"] for h in hist if h["stage"] == "gn"]))
+    cond_all = float(max(h["cond"] for h in res.history if h["stage"] in ("sk", "gn")))
+    # same SK matrix at the final iterate in scaled monomials (scale = geometric mean of the grid)
+    _, _, Minv = model_factors(prob, st, res.basis, res.theta)
+    mono = PolyBasis.monomial(st.max_degree, float(np.sqrt(prob.s.imag.min() * prob.s.imag.max())))
+    des = _Design(st, mono.evaluate(prob.s))
+    sw = np.sqrt(res.weights)
+    J = _stack(des.sandwich(prob.QGW * sw[:, None, None], Minv))
+    cn = np.linalg.norm(J, axis=0)
+    sv = np.linalg.svd(J / cn, compute_uv=False)
+    cmono = float(sv[0] / sv[-1])
+    return [{"name": f"LS condition number nx=12, 5 decades (gamma {res.gamma:.1e})",
+             "value": cond, "unit": "-", "baseline_name": "scaled monomials, same matrix",
+             "baseline": cmono, "ratio": cond / cmono, "target": "<= 1e8"},
+            {"name": "LS condition number nx=12, incl. first (Levy) SK step", "value": cond_all,
+             "unit": "-", "baseline_name": "final-iterate value", "baseline": cond,
+             "ratio": cond_all / cond, "target": "informational"}]
+
+
+def run() -> list[dict]:
+    rows = _siso_rows()
+    rows += _reticle_row(rows[0]["value"])
+    rows += _cond_row()
+    return rows
+
+
+if __name__ == "__main__":
+    for r in run():
+        print(f"{r['name']:60s} {r['value']:.4g} {r['unit']}  baseline {r['baseline']:.4g} "
+              f"ratio {r['ratio']:.3g}  target {r['target']}")
