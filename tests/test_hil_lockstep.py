@@ -228,3 +228,33 @@ def test_lockstep_equals_cosim_reference_with_codegen_stepper_and_saturation(loo
     assert res.node["clamp_counts"] == [0] and res.target["sat_counts"] == [0]
     np.testing.assert_array_equal(res.y, ref.y)
     np.testing.assert_array_equal(res.v[1:], ref.v_dac[:-1])
+
+
+def test_reticle_stage_lockstep_exact():
+    """14 sensors / 14 actuators (7 + 5 classic frames per tick), maps Ty/Tu, C_exp per DOF."""
+    from rcrid.plants import reticle_stage
+
+    rs = reticle_stage()
+    Cd = control.sample_system(experimental_controller(20.0, rs.decoupled()), TS,
+                               method="tustin")
+    n = 400
+    r = np.zeros((n, 6))
+    r[50:, 0], r[80:, 5] = 1e-6, 2e-6
+
+    def ctrl():
+        return MappedController(StateSpaceController(Cd, TS), Ty=rs.Ty, Tu=rs.Tu)
+
+    res = run_lockstep(ZOHPlant(rs.P, TS), ctrl(), HILSignals.default(14, 14), r,
+                       HILConfig(Ts=TS, n_ticks=n, quant=1e-9))
+    assert res.target["missed"] == 0 and res.target["incomplete"] == 0
+    y, s, v = reference_loop(rs.P, ctrl(), r, TS, n, quant=1e-9, u_lsb=LSB)
+    np.testing.assert_array_equal(res.y, y)
+    np.testing.assert_array_equal(res.v, v)
+    assert np.abs(res.v).max() > 0
+    # one dropped frame out of the five actuator frames of a set: the whole set is held
+    res = run_lockstep(ZOHPlant(rs.P, TS), ctrl(), HILSignals.default(14, 14), r,
+                       HILConfig(Ts=TS, n_ticks=n, quant=1e-9),
+                       act_faults={"ids": [0x112], "at": {"drop": [100]}})
+    assert res.target["missed"] == 1 and res.target["incomplete"] == 1
+    y, s, v = reference_loop(rs.P, ctrl(), r, TS, n, quant=1e-9, u_lsb=LSB, hold=[100])
+    np.testing.assert_array_equal(res.v, v)
