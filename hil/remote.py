@@ -29,6 +29,7 @@ import can
 import numpy as np
 
 from hil.ctrlproc import save_controller
+from hil.faults import FaultyBus
 from hil.runner import (
     HILConfig,
     StampedReader,
@@ -57,7 +58,8 @@ class _RemoteNode:
 
 def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: str = "lockstep",
                d_in=None, w=None, die_after: int | None = None, stall_at: int | None = None,
-               stall_s: float = 0.0, connect_timeout: float = 120.0) -> object:
+               stall_s: float = 0.0, connect_timeout: float = 120.0,
+               sen_faults: dict | None = None) -> object:
     """Run the rehearsal with the controller node in its own process.
 
     Parameters
@@ -71,6 +73,10 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
         The controller process exits abruptly after this many sensor sets.
     stall_at, stall_s : optional
         The controller sleeps ``stall_s`` seconds in its ``stall_at``-th step.
+    sen_faults : dict, optional
+        :class:`hil.faults.FaultyBus` arguments applied to the frames the target sends
+        (sensor frames). In lock-step the reply wait is then capped at 50 ms, since a
+        lost sensor set gets no reply.
 
     Returns
     -------
@@ -105,7 +111,8 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
     try:
         server.accept(timeout=connect_timeout)
         plant.reset()
-        target = TargetEmulator(plant, codec, server, cfg.n_ticks, u_min=cfg.u_min,
+        tbus = FaultyBus(server, **sen_faults) if sen_faults else server
+        target = TargetEmulator(plant, codec, tbus, cfg.n_ticks, u_min=cfg.u_min,
                                 u_max=cfg.u_max, quant=cfg.quant, d_in=d_in, w=w,
                                 wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
                                 hb_period=cfg.hb_period, record=cfg.record, realtime=realtime)
@@ -115,7 +122,8 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
         if realtime:
             timing = pace_and_run(target, reader, cfg, cfg.n_ticks)
         else:
-            timing = _lockstep_remote(target, reader, server, cfg)
+            timing = _lockstep_remote(target, reader, server, cfg,
+                                      0.05 if sen_faults else cfg.reply_timeout_s)
         timing["peer_closed"] = bool(server.peer_closed)
         timing["send_errors"] = target.send_errors
     finally:
@@ -134,7 +142,10 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
         timing["rt_priority"] = cfg.rt_priority if rt.active else None
     node = _load_node(d, proc.returncode, err)
     tmp.cleanup()
-    res = _result(mode, "socket", cfg, target, node, reference, timing, {}, dbc_text)
+    faults = {}
+    if sen_faults:
+        faults["sensor"] = {"injected": dict(tbus.injected), "events": list(tbus.events)}
+    res = _result(mode, "socket", cfg, target, node, reference, timing, faults, dbc_text)
     return res
 
 
@@ -151,7 +162,7 @@ def _wait_ready(target, reader, server, timeout: float) -> None:
             target.on_message(item[1], 0.0, item[0])
 
 
-def _lockstep_remote(target, reader, server, cfg):
+def _lockstep_remote(target, reader, server, cfg, reply_timeout_s):
     Ts = cfg.Ts
     perf = time.perf_counter
     timeouts = 0
@@ -161,7 +172,7 @@ def _lockstep_remote(target, reader, server, cfg):
         target.tick(k, k * Ts)
         c = k & 0xFF
         half = (k + 0.5) * Ts
-        deadline = perf() + cfg.reply_timeout_s
+        deadline = perf() + reply_timeout_s
         while not has(c):
             if server.peer_closed:
                 item = get(0.0)

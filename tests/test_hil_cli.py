@@ -15,13 +15,15 @@ from rcrid.cli import main
 def test_cli_hil_lockstep_three_mass(tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(["--quiet", "hil", "three_mass_3p5hz", "--out", str(out), "--duration", "0.1",
-               "--log-format", "asc"])
+               "--log-format", "asc", "--fault", "drop=0.03", "--fault-seed", "3"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "rcrid hil: three_mass_3p5hz" in text and "deadline misses" in text
     res = json.loads((out / "results.json").read_text())
     h = res["hil"]
-    assert h["ticks"] == 1000 and h["missed"] == 0 and h["final_state"] == "run"
+    dropped = h["faults_injected"]["actuator"]["drop"]
+    assert dropped > 10 and "faults injected (actuator)" in text
+    assert h["ticks"] == 1000 and h["missed"] == dropped and h["final_state"] == "run"
     assert h["mode"] == "lockstep" and h["transport"] == "virtual"
     arts = res["artifacts"]
     for key in ("hil_dbc", "hil_traffic", "hil_npz", "hil_csv", "hil_summary"):
@@ -42,5 +44,7 @@ def test_cli_hil_errors(tmp_path, capsys):
     rc = main(["hil", "three_mass_3p5hz", "--out", str(tmp_path / "b"), "--transport", "socket",
                "--controller", "python"])
     assert rc == 2 and "--controller c" in capsys.readouterr().err
+    rc = main(["hil", "three_mass_3p5hz", "--out", str(tmp_path / "d"), "--fault", "drop=2"])
+    assert rc == 2 and "[0, 1]" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["hil", "three_mass_3p5hz", "--out", str(tmp_path / "c"), "--transport", "udp"])

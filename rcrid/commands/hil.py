@@ -55,6 +55,12 @@ def register(subparsers) -> None:
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf",
                    help="python-can log format of the CAN traffic")
     p.add_argument("--vcan", default="vcan0", help="socketcan interface (default vcan0)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND=P",
+                   help="inject a fault with per-frame probability P (repeatable); KIND is "
+                        "drop, duplicate, corrupt, stale, reorder or delay. Applied to the "
+                        "actuator frames (virtual, socketcan) or to the sensor frames "
+                        "(socket transport: the target side of the link)")
+    p.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injection")
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="wall-clock mode: run the tick loop, bus threads and controller process "
                         "under SCHED_FIFO priority N (1-99) if the OS permits")
@@ -86,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (hs.duration_s or None)
     if duration is not None and not duration > 0:
         raise InputError(f"--duration must be > 0, got {duration}")
+    rates = _parse_faults(args.fault)
     if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
         raise InputError(f"--rt-priority must be in 1..99, got {args.rt_priority}")
     if transport == "socket" and args.controller != "c":
@@ -105,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
                                     versions=(args.fmi,))
         res = _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd,
-                        scenario_from_study)
+                        scenario_from_study, rates)
         with rf.stage("save"):
             from hil.record import save_result
 
@@ -116,12 +123,34 @@ def run(args: argparse.Namespace) -> int:
         summ["controller"] = c_src or f"C_exp at f_BW = {study.design.fbw_hz:g} Hz"
         summ["plant"] = args.plant
         summ["controller_impl"] = args.controller
+        summ["faults_injected"] = {side: f["injected"] for side, f in res.faults.items()}
         rf.results["hil"] = summ
     _print_table(summ, study.name, args.out)
     return 0
 
 
-def _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd, scenario_from_study):
+def _parse_faults(specs: list[str]) -> dict[str, float]:
+    from hil.faults import FAULT_KINDS
+
+    rates: dict[str, float] = {}
+    for spec in specs:
+        kind, sep, val = spec.partition("=")
+        kind = kind.strip()
+        if not sep or kind not in FAULT_KINDS:
+            raise InputError(f"--fault {spec!r}: use KIND=P with KIND one of "
+                             f"{', '.join(FAULT_KINDS)}")
+        try:
+            p = float(val)
+        except ValueError:
+            raise InputError(f"--fault {spec!r}: P must be a number") from None
+        if not 0.0 <= p <= 1.0:
+            raise InputError(f"--fault {spec!r}: P must be in [0, 1]")
+        rates[kind] = p
+    return rates
+
+
+def _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd, scenario_from_study,
+              rates):
     from hil.controller import CControllerStep, MappedController, ReferenceStepperStep
     from hil.plant import FMUPlant, ZOHPlant
     from hil.runner import HILConfig, run_lockstep, run_wallclock, socketcan_pair
@@ -155,6 +184,11 @@ def _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd, scena
             else MappedController(inner, Ty=loop.Ty, Tu=loop.Tu))
     w = sc.d_out + sc.noise
     kw = dict(d_in=sc.d_in, w=w)
+    from hil.dbc import ACT_BASE, SEN_BASE
+
+    if rates and transport != "socket":
+        kw["act_faults"] = {"rates": rates, "seed": args.fault_seed,
+                            "ids": range(ACT_BASE, ACT_BASE + 0x40)}
     log.info("hil: %d ticks of %g us, %s over %s", sc.n_steps, loop.Ts * 1e6, mode, transport)
     with rf.stage("hil"):
         if transport == "virtual":
@@ -170,7 +204,9 @@ def _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd, scena
         from hil.remote import run_socket
 
         spec = {"c_library": c_lib, "Ty": loop.Ty, "Tu": loop.Tu}
-        return run_socket(plant, spec, signals, sc.r, cfg, mode=mode, **kw)
+        sen = ({"rates": rates, "seed": args.fault_seed, "ids": range(SEN_BASE, SEN_BASE + 0x40)}
+               if rates else None)
+        return run_socket(plant, spec, signals, sc.r, cfg, mode=mode, sen_faults=sen, **kw)
 
 
 def _print_table(s: dict, name: str, out: str) -> None:
@@ -205,6 +241,9 @@ def _print_table(s: dict, name: str, out: str) -> None:
             ("deadline-miss rate", f"{100 * s['deadline_miss_rate']:.3f} %"),
             ("real-time priority", str(s.get("rt_priority") or "off (normal scheduling)")),
         ]
+    for side, inj in (s.get("faults_injected") or {}).items():
+        nz = ", ".join(f"{k} {v}" for k, v in inj.items() if v) or "none"
+        rows.append((f"faults injected ({side})", nz))
     rows.append(("results", out))
     w = max(len(r[0]) for r in rows)
     print(f"rcrid hil: {name}")
