@@ -212,11 +212,35 @@ def plant_models(study: Study) -> dict[str, Any]:
         Po = plants.two_mass(setting=study.plant.setting)
     else:
         stage = defn if defn is not None else plants.reticle_stage()
-        P6 = stage.decoupled()
-        idx = _block_index(study)
-        Po = P6[idx, idx]
+        Po = reticle_block_plant(stage.decoupled(), _block_index(study), study.design.fbw_hz)
     Po = control.ss(Po.A, Po.B, Po.C, Po.D)
     return {"Po": Po, "definition": defn, "block": _block_index(study)}
+
+
+def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
+    """The plant seen by a controller on the DOFs ``idx`` of the decoupled reticle stage.
+
+    The other DOFs are closed by the diagonal experimental controller (Table 7.1 at
+    ``fbw_hz``), as they are in the closed-loop experiment and on the deployed stage; the
+    result is the map from the block's inputs to its outputs with those loops closed. (A
+    plain slice ``P6[idx, idx]`` would keep the other DOFs' rigid-body modes as
+    uncontrollable poles at s = 0, which no block controller can stabilize.)
+    """
+    import control
+
+    from rcrid.controllers import experimental_controller
+
+    n = P6.ninputs
+    if len(idx) == n:
+        return P6
+    rest = [i for i in range(n) if i not in idx]
+    Co = experimental_controller(fbw_hz, P6[rest, rest])
+    # K acts on the other DOFs only: u_rest = -Co y_rest
+    S = np.zeros((n, len(rest)))
+    S[rest, range(len(rest))] = 1.0
+    K = control.ss(Co.A, Co.B @ S.T, S @ Co.C, S @ Co.D @ S.T)
+    cl = control.feedback(P6, K)
+    return cl[idx, idx]
 
 
 # --------------------------------------------------------------------------------------------
@@ -404,11 +428,11 @@ def _deploy_controller(s: Study, p: dict):
     if len(idx) == len(RETICLE_DOFS):
         return C
     P6 = reticle_stage().decoupled()
-    C6 = experimental_controller(s.design.fbw_hz, P6)
     # block-diagonal: robust controller on the block DOFs, C_exp per axis on the others
+    # (the same controller that closes them in reticle_block_plant)
     rest = [i for i in range(len(RETICLE_DOFS)) if i not in idx]
-    parts = [C] + [C6[i, i] for i in rest]
-    Cb = control.append(*parts)
+    Co = experimental_controller(s.design.fbw_hz, P6[rest, rest])
+    Cb = control.append(C, Co)
     order = idx + rest
     perm = np.zeros((len(order), len(order)))
     for new, old in enumerate(order):
