@@ -345,19 +345,88 @@ def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True,
     return out
 
 
+def _integrators_lti(X) -> int:
+    """Number of poles at s = 0 (z = 1) of an LTI system: eigenvalues within 1e-5 of the
+    spectral radius of the origin. A rigid-body Jordan block splits into +-sqrt(eps ||A||)
+    in floating point (about 1e-8 relative), far inside this tolerance."""
+    S = _ss(X, "system")
+    if S.nstates == 0:
+        return 0
+    lam = np.linalg.eigvals(np.asarray(S.A, float))
+    if S.isctime():
+        scale = max(1e-300, float(np.max(np.abs(lam))))
+        return int(np.sum(np.abs(lam) <= 1e-5 * scale))
+    return int(np.sum(np.abs(lam - 1) <= 1e-5))
+
+
+def _integrators_frf(f, H, tol, what):
+    """Order of the pole at 0 of det H from the low-frequency log-log slope."""
+    d = np.abs(np.linalg.det(H[:3]))
+    if np.any(d == 0):
+        raise InputError(f"det {what} is zero at the lowest lines; pass n_integrators")
+    slope = float(np.polyfit(np.log(f[:3]), np.log(d), 1)[0])
+    m = int(round(-slope))
+    if abs(-slope - m) > tol or m < 0:
+        raise InputError(
+            f"cannot infer the number of integrators of {what} from its low-frequency slope "
+            f"{slope:.3f} (not near an integer); pass n_integrators"
+        )
+    return m
+
+
+def _extrapolate_low(f, H, f_lo, tol, what):
+    """Continue FRF data below f_min by its low-frequency asymptote, entry by entry:
+    H_ij(f) = H_ij(f_min) (f_min / f)^m_ij, m_ij the (integer) log-log slope at the lowest
+    lines (a real-rational asymptote c s^-m has a constant phase)."""
+    H3 = H[:3]
+    mag = np.abs(H3)
+    big = mag[0] > 1e-8 * max(float(mag[0].max()), np.finfo(float).tiny)
+    out = np.zeros((f_lo.size,) + H.shape[1:], complex)
+    lf = np.log(f[:3])
+    for i, j in zip(*np.nonzero(big), strict=True):
+        slope = float(np.polyfit(lf, np.log(mag[:, i, j]), 1)[0])
+        m = int(round(-slope))
+        if abs(slope + m) > tol:
+            raise InputError(
+                f"{what}[{i},{j}] has the non-integer low-frequency slope {slope:.3f}: the data "
+                "do not start in their asymptotic (integrator or static) region; lower f_min "
+                "or pass n_integrators and check stability on the state-space model"
+            )
+        out[:, i, j] = H[0, i, j] * (f[0] / f_lo) ** m
+    return out
+
+
 def check_nyquist(P, C, f_hz=None, *, n_unstable: int = 0, n_integrators: int | None = None,
                   tol: float = 0.25) -> int:
     """Generalized Nyquist test of the loop L = P C on FRF data.
 
-    The closed loop is stable iff det(I + L(s)) encircles the origin ``n_unstable`` times
-    counter-clockwise along the Nyquist contour (indented to the right around the open-loop
-    poles at s = 0). From data on 0 < f_min..f_max: by conjugate symmetry the phase change
-    on the full contour is ``2 * dphi - m pi``, with dphi the continuous phase change of
-    det(I + L) from f_min to f_max and m the order of its pole at s = 0, which is estimated
-    from the low-frequency log-log slope of |det(I + L)| unless ``n_integrators`` is given.
-    Assumes f_min lies below and f_max above all dynamics (det(I+L) -> det(I+L(inf)) with no
-    further winding), and a grid dense enough that the phase does not jump by more than pi
-    between lines.
+    The closed loop is stable iff g(s) = det(I + L(s)) encircles the origin ``n_unstable``
+    times counter-clockwise along the Nyquist contour (up the imaginary axis, indented to
+    the right around the open-loop poles at s = 0, closed through the right half-plane).
+    With m the order of the pole of g at 0 (the number of open-loop integrators) and theta
+    the continuous phase of g(j w), conjugate symmetry gives the total phase change
+
+        2 (theta(inf) - theta(0+)) - m pi  =  2 pi (n_unstable - Z),
+
+    Z the number of closed-loop poles in the closed right half-plane. From data on
+    [f_min, f_max]:
+
+    * ``theta(0+)``: near s = 0, g ~ c s^-m with c real, so theta(0+) = arg c - m pi/2 is
+      the value of that form closest to theta(f_min) (requires the phase at f_min to be
+      within pi/2 of its asymptote);
+    * ``theta(inf)``: if sigma_max(L) < 1 from f_max on (checked at f_max, assumed beyond:
+      the loop has rolled off), every eigenvalue of I + L stays in the disc |z - 1| < 1, so
+      theta(inf) = theta(f_max) - sum_i arg(1 + lambda_i(L(f_max))) + sum_i arg(1 +
+      lambda_i(L(inf))), with L(inf) = 0 for strictly proper data (D_P D_C for LTI P, C);
+    * m: declared (``n_integrators``), else counted for LTI P or C (eigenvalues at 0) and,
+      for FRF data, from the low-frequency log-log slope of |det P| (or |det C|).
+
+    To reach the low-frequency asymptote, the loop is continued three decades below the
+    grid: LTI parts exactly, FRF data by their power-law asymptote (each entry's integer
+    log-log slope at the lowest lines, constant phase), which assumes the data start in
+    the asymptotic region (e.g. the rigid-body line of a motion system). Two LTI parts are
+    also evaluated three decades above the grid. The grid must be dense enough that the
+    phase of g changes by less than pi between lines.
 
     Parameters
     ----------
@@ -377,14 +446,37 @@ def check_nyquist(P, C, f_hz=None, *, n_unstable: int = 0, n_integrators: int | 
     StabilityError
         If the encirclement count differs from ``n_unstable`` (closed loop unstable) or the
         curve passes through the origin.
+    InputError
+        If the data cannot decide (loop gain not below 1 at f_max, low-frequency phase far
+        from its asymptote, grid too coarse, integrators not inferable).
     """
     if int(n_unstable) != n_unstable or n_unstable < 0:
         raise InputError(f"n_unstable must be a non-negative integer, got {n_unstable!r}")
     if f_hz is None:
         f_hz = P.f_hz if isinstance(P, FRF) else (C.f_hz if isinstance(C, FRF) else None)
-    f, L = _loop_values(P, C, None if f_hz is None else np.asarray(f_hz, float))
+    if f_hz is None:
+        raise InputError("check_nyquist needs a frequency grid f_hz")
+    f = np.asarray(f_hz, float)
     if f.size < 3:
         raise InputError("the Nyquist test needs at least 3 frequency lines")
+    both_lti = _is_lti(P) and _is_lti(C)
+    f_data = f
+    if both_lti:
+        f = np.concatenate([np.geomspace(f[0] * 1e-3, f[0], 300)[:-1], f,
+                            np.geomspace(f[-1], f[-1] * 1e3, 300)[1:]])
+        f, L = _loop_values(P, C, f)
+    else:
+        # three decades below f_min: LTI parts exactly, data by its power-law asymptote
+        f_lo = np.geomspace(f[0] * 1e-3, f[0], 300)[:-1]
+        parts = []
+        for X, what in ((P, "P"), (C, "C")):
+            _, Xf = _as_array(X, f, what)
+            Xlo = freqresp(X, f_lo) if _is_lti(X) else _extrapolate_low(f, Xf, f_lo, tol, what)
+            parts.append(np.concatenate([Xlo, Xf]))
+        f = np.concatenate([f_lo, f])
+        if parts[0].shape[2] != parts[1].shape[1] or parts[0].shape[1] != parts[1].shape[2]:
+            raise InputError(f"P is {parts[0].shape[1:]} but C is {parts[1].shape[1:]}")
+        L = parts[0] @ parts[1]
     n = L.shape[1]
     g = np.linalg.det(np.eye(n)[None] + L)
     if np.any(np.abs(g) < 1e-9):
@@ -396,28 +488,43 @@ def check_nyquist(P, C, f_hz=None, *, n_unstable: int = 0, n_integrators: int | 
     ph = np.unwrap(np.angle(g))
     if np.any(np.abs(np.diff(ph)) > np.pi * 0.9):
         raise InputError("the grid is too coarse for the Nyquist test (phase jumps near pi)")
-    if n_integrators is None:
-        slope = (np.log(np.abs(g[1])) - np.log(np.abs(g[0]))) / (np.log(f[1]) - np.log(f[0]))
-        m = int(round(-slope))
-        if abs(-slope - m) > tol or m < 0:
-            raise InputError(
-                f"cannot infer the number of integrators from the low-frequency slope "
-                f"{slope:.3f} of det(I+L); pass n_integrators"
-            )
-    else:
+    # m: number of integrators
+    if n_integrators is not None:
         m = int(n_integrators)
-    total = 2 * (ph[-1] - ph[0]) - m * np.pi
-    # phase change along the (clockwise) contour is -2 pi (Z - P_ol) -> ccw encirclements
-    ccw = total / (2 * np.pi)
-    # the clockwise D-contour maps to counter-clockwise encirclements N_ccw = P_ol - Z
-    # total phase change along clockwise contour = 2 pi (P_ol - Z)... with our orientation
-    # (upwards along jw, indentation to the right), Z = P_ol - ccw.
-    ccw_int = int(round(ccw))
-    if abs(ccw - ccw_int) > 0.1:
+    else:
+        m = 0
+        for X, what in ((P, "P"), (C, "C")):
+            if _is_lti(X):
+                m += _integrators_lti(X)
+            else:
+                _, Xf = _as_array(X, f_data, what)
+                m += _integrators_frf(f_data, Xf, tol, what)
+    # low end: asymptote arg c - m pi/2 with c real
+    k0 = np.round((ph[0] + m * np.pi / 2) / np.pi)
+    th0 = k0 * np.pi - m * np.pi / 2
+    if abs(ph[0] - th0) > 0.45 * np.pi:
         raise InputError(
-            f"encirclement count {ccw:.3f} is not an integer: the grid does not cover the "
-            "dynamics (f_min too high or f_max too low)"
+            f"the phase of det(I + L) at f_min = {f[0]:.4g} Hz is {abs(ph[0] - th0):.2f} rad "
+            "from its low-frequency asymptote: lower f_min or declare n_integrators correctly"
         )
+    # high end: the loop must have rolled off
+    Lmax = L[-1]
+    smax = float(np.linalg.norm(Lmax, 2))
+    if smax >= 1:
+        raise InputError(
+            f"the loop gain sigma_max(L) = {smax:.3g} at f_max = {f[-1]:.4g} Hz is not below 1: "
+            "the data do not show the loop rolling off; extend the grid"
+        )
+    L_inf = np.zeros((n, n))
+    if both_lti:
+        L_inf = np.asarray(_ss(P, "P").D, float) @ np.asarray(_ss(C, "C").D, float)
+    th_inf = (ph[-1] - np.sum(np.angle(1 + np.linalg.eigvals(Lmax)))
+              + np.sum(np.angle(1 + np.linalg.eigvals(L_inf))))
+    total = 2 * (th_inf - th0) - m * np.pi
+    ccw = total / (2 * np.pi)
+    ccw_int = int(round(ccw))
+    if abs(ccw - ccw_int) > 0.05:  # pragma: no cover - guarded by the checks above
+        raise InputError(f"encirclement count {ccw:.3f} is not an integer")
     Z = int(n_unstable) - ccw_int
     if Z != 0:
         raise StabilityError(

@@ -243,3 +243,30 @@ def test_bandwidth_below_grid_start(P):
     assert bandwidth(P, C)[0] == pytest.approx(0.0085, rel=1e-9)
     f = benchmark_grid()
     assert np.isnan(bandwidth(FRF(f, freqresp(P, f)), FRF(f, freqresp(C, f)))[0])
+
+
+@pytest.mark.parametrize("fbw", [0.01, 0.2, 38.88155180308085, 1000.0])
+def test_nyquist_frf_plant_matches_state_space(P, fbw):
+    """FRF plant data + LTI controller (the identification use): the Nyquist verdict equals
+    the state-space verdict across the bandwidth sweep, including C_exp's unstable case."""
+    C = experimental_controller(fbw, P)
+    f = benchmark_grid()
+    Pf = FRF(f, freqresp(P, f))
+    try:
+        check_closed_loop_stable(P, C)
+        stable = True
+    except StabilityError:
+        stable = False
+    if stable:
+        assert check_nyquist(Pf, C) == 0
+    else:
+        with pytest.raises(StabilityError, match="right half-plane"):
+            check_nyquist(Pf, C)
+    assert stable == (fbw != 38.88155180308085)
+
+
+def test_nyquist_rejects_undecidable_data(P):
+    f = np.logspace(-2, 1, 400)  # ends before the loop rolls off
+    C = experimental_controller(3.5, P)
+    with pytest.raises(InputError, match="not below 1"):
+        check_nyquist(FRF(f, freqresp(P, f)), FRF(f, freqresp(C * 1e6, f)))
