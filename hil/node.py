@@ -32,6 +32,7 @@ from hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID
 from hil.e2e import AliveChecker, check_crc, protect
 from hil.layout import HILCodec
 from hil.target import RUN, SAFE, SetAssembler
+from rcrid.errors import InputError
 
 __all__ = ["ControllerNode"]
 
@@ -67,9 +68,12 @@ class ControllerNode(can.Listener):
                  hb_period: int = 100, clock=None, stall=None, die_after=None, on_die=None,
                  log: bool = True) -> None:
         self.ctrl, self.codec, self.bus = controller, codec, bus
-        self.ref = np.atleast_2d(np.asarray(reference, float))
-        if self.ref.shape[0] == 1 and self.ref.shape[1] != 1 and np.ndim(reference) == 1:
-            self.ref = self.ref.T
+        ref = np.asarray(reference, float)
+        if ref.ndim == 1:
+            ref = ref[:, None]
+        if ref.ndim != 2 or ref.shape[0] < 1 or not np.all(np.isfinite(ref)):
+            raise InputError(f"reference must be a finite (N, n_r) array, got shape {ref.shape}")
+        self.ref = ref
         self.Ts = float(Ts)
         self.wd_timeout_s = float(wd_timeout_s) if wd_timeout_s else wd_timeout * self.Ts
         self.wd_recover = int(wd_recover)

@@ -65,6 +65,26 @@ class HILConfig:
     #: under SCHED_FIFO with this priority (1..99) if the OS permits; None: normal scheduling
     rt_priority: int | None = None
 
+    def __post_init__(self) -> None:
+        import math
+
+        from rcrid.errors import InputError
+
+        if not (math.isfinite(self.Ts) and self.Ts > 0):
+            raise InputError(f"HILConfig.Ts must be a positive sample time in s, got {self.Ts}")
+        if int(self.n_ticks) != self.n_ticks or self.n_ticks < 1:
+            raise InputError(f"HILConfig.n_ticks must be a positive integer, got {self.n_ticks}")
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise InputError(f"HILConfig.rate_hz must be > 0, got {self.rate_hz}")
+        if self.wd_timeout < 1 or self.wd_recover < 1 or self.hb_period < 1:
+            raise InputError("HILConfig.wd_timeout, wd_recover and hb_period must be >= 1")
+        if not (math.isfinite(self.quant) and self.quant >= 0):
+            raise InputError(f"HILConfig.quant must be >= 0 (m), got {self.quant}")
+        if self.rt_priority is not None and not 1 <= int(self.rt_priority) <= 99:
+            raise InputError(f"HILConfig.rt_priority must be in 1..99, got {self.rt_priority}")
+        if not self.reply_timeout_s > 0:
+            raise InputError("HILConfig.reply_timeout_s must be > 0")
+
 
 @dataclass
 class HILResult:

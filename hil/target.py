@@ -45,6 +45,7 @@ import numpy as np
 from hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID
 from hil.e2e import AliveChecker, check_crc, protect
 from hil.layout import HILCodec
+from rcrid.errors import InputError
 
 __all__ = ["RUN", "SAFE", "ActuatorInput", "SetAssembler", "TargetEmulator"]
 
@@ -111,7 +112,7 @@ class ActuatorInput:
     def __init__(self, codec: HILCodec, u_min, u_max, wd_timeout: int = 10,
                  wd_recover: int = 5) -> None:
         if wd_timeout < 1 or wd_recover < 1:
-            raise ValueError("wd_timeout and wd_recover must be >= 1")
+            raise InputError("wd_timeout and wd_recover must be >= 1")
         self.n = codec.n_act
         self.asm = SetAssembler(codec.actuators, codec.act_bases, self.n)
         self.u_min = [float(x) for x in np.broadcast_to(np.asarray(u_min, float), (self.n,))]
@@ -245,7 +246,7 @@ class TargetEmulator:
                  wd_timeout: int = 10, wd_recover: int = 5, hb_period: int = 100,
                  record: bool = True, realtime: bool = False) -> None:
         if plant.n_u != codec.n_act or plant.n_y != codec.n_sen:
-            raise ValueError(f"plant is {plant.n_y}x{plant.n_u} but the DBC has "
+            raise InputError(f"plant is {plant.n_y}x{plant.n_u} but the DBC has "
                              f"{codec.n_sen} sensors and {codec.n_act} actuators")
         self.plant, self.codec, self.bus = plant, codec, bus
         self.n_ticks = int(n_ticks)

@@ -258,3 +258,21 @@ def test_reticle_stage_lockstep_exact():
     assert res.target["missed"] == 1 and res.target["incomplete"] == 1
     y, s, v = reference_loop(rs.P, ctrl(), r, TS, n, quant=1e-9, u_lsb=LSB, hold=[100])
     np.testing.assert_array_equal(res.v, v)
+
+
+def test_bad_configuration_is_rejected(loop):
+    P, Cd, sc = loop
+    for kw, msg in (({"Ts": 0.0}, "Ts"), ({"n_ticks": 0}, "n_ticks"), ({"rate_hz": -1.0}, "rate"),
+                    ({"wd_timeout": 0}, "wd_timeout"), ({"quant": -1e-9}, "quant"),
+                    ({"rt_priority": 200}, "rt_priority")):
+        with pytest.raises(InputError, match=msg):
+            HILConfig(**kw)
+    cfg = HILConfig(Ts=TS, n_ticks=10)
+    with pytest.raises(InputError, match="sensors"):
+        run_lockstep(ZOHPlant(P, TS), StateSpaceController(Cd, TS), HILSignals.default(2, 1),
+                     sc.r, cfg)
+    with pytest.raises(InputError, match="reference"):
+        run_lockstep(ZOHPlant(P, TS), StateSpaceController(Cd, TS), HILSignals.default(1, 1),
+                     np.full((5, 1), np.nan), cfg)
+    with pytest.raises(InputError, match="discrete"):
+        StateSpaceController(three_mass())
