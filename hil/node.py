@@ -74,6 +74,7 @@ class ControllerNode(can.Listener):
         if ref.ndim != 2 or ref.shape[0] < 1 or not np.all(np.isfinite(ref)):
             raise InputError(f"reference must be a finite (N, n_r) array, got shape {ref.shape}")
         self.ref = ref
+        self._ref_rows = ref.tolist()  # per-tick rows as Python floats (fast indexing)
         self.Ts = float(Ts)
         self.wd_timeout_s = float(wd_timeout_s) if wd_timeout_s else wd_timeout * self.Ts
         self.wd_recover = int(wd_recover)
@@ -158,8 +159,8 @@ class ControllerNode(can.Listener):
             self.state = RUN
             self.ctrl.reset()
             self.resets += 1
-        ref = self.ref
-        r = ref[tick] if tick < ref.shape[0] else ref[-1]
+        rows = self._ref_rows
+        r = rows[tick] if tick < len(rows) else rows[-1]
         v = self.ctrl.step(r, s)
         if not isinstance(v, list):
             v = np.asarray(v, float).tolist()

@@ -38,6 +38,7 @@ where they are clamped, in the controller node).
 from __future__ import annotations
 
 import math
+from math import floor
 
 import can
 import numpy as np
@@ -50,6 +51,14 @@ from rcrid.errors import InputError
 __all__ = ["RUN", "SAFE", "ActuatorInput", "SetAssembler", "TargetEmulator"]
 
 INIT, RUN, SAFE = 0, 1, 2
+
+
+def _quantize(x: float, q: float) -> float:
+    """``q * floor(x / q + 1/2)`` in IEEE double, as numpy computes it (inf/NaN propagate)."""
+    t = x / q + 0.5
+    if t - t == 0.0:  # finite
+        return q * float(floor(t))
+    return q * t
 
 
 class SetAssembler:
@@ -254,6 +263,7 @@ class TargetEmulator:
         self.quant = float(quant)
         self.d_in = None if d_in is None else np.asarray(d_in, float)
         self.w = None if w is None else np.asarray(w, float)
+        self._w = None if w is None else self.w.tolist()
         self.hb_period = max(1, int(hb_period))
         self.record = record
         self.realtime = realtime
@@ -318,11 +328,14 @@ class TargetEmulator:
             plant.write(np.asarray(v) + self.d_in[k])
         else:
             plant.write(v)
-        s = y if self.w is None else y + self.w[k]
+        # sensor path on Python floats (the same IEEE operations as numpy, bit for bit)
+        sl = y.tolist()
+        if self._w is not None:
+            wk = self._w[k]
+            sl = [a + b for a, b in zip(sl, wk, strict=True)]
         q = self.quant
         if q > 0:
-            s = q * np.floor(s / q + 0.5)
-        sl = s.tolist()
+            sl = [_quantize(x, q) for x in sl]
         alive = k & 0xFF
         send = self.bus.send
         fd = self._fd
