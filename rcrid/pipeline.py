@@ -415,29 +415,14 @@ def _require_deployable(s: Study) -> None:
 
 
 def _deploy_controller(s: Study, p: dict):
-    """The controller that is deployed: for the reticle block, padded to 6 DOFs with C_exp."""
-    import control
-
+    """The controller that is deployed: for the reticle block, embedded in the 6 DOFs with
+    C_exp on the other DOFs (the controller that closes them in :func:`reticle_block_plant`)."""
     C = p["synthesis"]["C_deploy"]
-    if s.plant.kind != "reticle_stage":
+    if s.plant.kind != "reticle_stage" or len(_block_index(s)) == len(RETICLE_DOFS):
         return C
-    from rcrid.controllers import experimental_controller
-    from rcrid.plants import reticle_stage
+    from rcrid.cosim import embed_block_controller
 
-    idx = _block_index(s)
-    if len(idx) == len(RETICLE_DOFS):
-        return C
-    P6 = reticle_stage().decoupled()
-    # block-diagonal: robust controller on the block DOFs, C_exp per axis on the others
-    # (the same controller that closes them in reticle_block_plant)
-    rest = [i for i in range(len(RETICLE_DOFS)) if i not in idx]
-    Co = experimental_controller(s.design.fbw_hz, P6[rest, rest])
-    Cb = control.append(C, Co)
-    order = idx + rest
-    perm = np.zeros((len(order), len(order)))
-    for new, old in enumerate(order):
-        perm[old, new] = 1.0  # maps block position -> DOF index
-    return control.ss(Cb.A, Cb.B @ perm.T, perm @ Cb.C, perm @ Cb.D @ perm.T)
+    return embed_block_controller(C, tuple(s.design.block), s.design.fbw_hz)
 
 
 def _stage_discretization(ctx: Context, p: dict) -> dict:
