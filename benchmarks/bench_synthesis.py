@@ -162,14 +162,19 @@ def run() -> list[dict]:
         stable = np.max(np.linalg.eigvals(lft_lower_ss(Gc, Kd, 1, 1).A).real) < 0
         sk_d = worst_case(gpc_, Kd, f).peak_upper if stable else np.inf
         std_d = _std_mu_peak(gpc_, Kd, f) if stable else np.inf
+        fast_d = float(np.max(np.abs(np.linalg.eigvals(Kd.A)))) if Kd.nstates else 0.0
     else:
-        t_dkpy = sk_d = std_d = np.nan
+        t_dkpy = sk_d = std_d = fast_d = np.nan
+    fast_o = float(np.max(np.abs(np.linalg.eigvals(ours.Cs.A))))
     rows.append(_row("DK common plant: standard-mu peak (standard-mu DK)", std_ours, "-",
                      "dkpy DkIterFixedOrder" + note, std_d, std_ours / std_d,
                      "ratio <= 1 (no worse)"))
     rows.append(_row("DK common plant: skewed-mu peak J_WC/beta0 (skewed DK)", sk_ours, "-",
                      "dkpy DkIterFixedOrder" + note, sk_d, sk_ours / sk_d,
                      "ratio <= 1 (no worse)"))
+    rows.append(_row("DK common plant: fastest controller pole (skewed DK)", fast_o, "rad/s",
+                     "dkpy DkIterFixedOrder" + note, fast_d, fast_d / fast_o,
+                     "ratio > 1 (ours better conditioned)"))
     rows.append(_row("DK common plant: time (skewed DK)", t_ours_dk, "s",
                      "dkpy DkIterFixedOrder" + note, t_dkpy, t_dkpy / t_ours_dk, "speed-up > 1"))
     return rows

@@ -405,6 +405,7 @@ def dk_iteration(
     backoff: float = 1.005,
     show_progress: bool = True,
     objective: str = "skewed",
+    gtol: float | None = None,
 ) -> DKResult:
     """Skewed-mu DK-iteration starting from the stabilizing shaped controller ``Cs0``.
 
@@ -431,6 +432,9 @@ def dk_iteration(
     objective : {"skewed", "standard"}
         Minimize the skewed-mu peak (J_WC; Km updated every iteration, the thesis' algorithm)
         or the standard mu peak (Km = I fixed; for comparison with standard mu-synthesis).
+    gtol : float, optional
+        Relative accuracy of the gamma_opt bisection in each K-step; default
+        ``min(5e-3, max((backoff - 1) / 4, 1e-4))`` so that it is finer than the back-off.
 
     Returns
     -------
@@ -441,6 +445,8 @@ def dk_iteration(
     if objective not in ("skewed", "standard"):
         raise InputError(f"objective must be 'skewed' or 'standard', got {objective!r}")
     std = objective == "standard"
+    if gtol is None:
+        gtol = min(5e-3, max((backoff - 1) / 4, 1e-4))
 
     def lower_of(r):
         if r is None:
@@ -464,15 +470,24 @@ def dk_iteration(
         its = progress(its, desc="DK-iteration", unit="it")
     for it in its:
         t1 = time.perf_counter()
-        sig, dd = scaled_norm_min_d(cur_M, gp.nq, gp.np_, beta, n_golden=40)
-        fit = fit_dscale(w, dd, order_max=d_order, weights=(sig / sig.max()) ** 2 + 0.02)
-        Gsc = scale_plant(gp, fit.D, beta)
-        from rcrid.closedloop import hinf_norm
-        from rcrid.genplant import lft_lower_ss
+        try:
+            sig, dd = scaled_norm_min_d(cur_M, gp.nq, gp.np_, beta, n_golden=40)
+            fit = fit_dscale(w, dd, order_max=d_order, weights=(sig / sig.max()) ** 2 + 0.02)
+            Gsc = scale_plant(gp, fit.D, beta)
+            from rcrid.closedloop import hinf_norm
+            from rcrid.genplant import lft_lower_ss
 
-        gup = float(hinf_norm(lft_lower_ss(Gsc, cur_Cs, gp.nmeas, gp.ncon))[0])
-        hres = hinfsyn(Gsc, gp.nmeas, gp.ncon, gamma_upper=gup * 1.001 if np.isfinite(gup)
-                       else None, backoff=backoff, w=w)
+            gup = float(hinf_norm(lft_lower_ss(Gsc, cur_Cs, gp.nmeas, gp.ncon))[0])
+            hres = hinfsyn(Gsc, gp.nmeas, gp.ncon,
+                           gamma_upper=gup * 1.001 if np.isfinite(gup) else None,
+                           backoff=backoff, gtol=gtol, w=w)
+        except SynthesisError as exc:
+            if best is None:
+                raise
+            # keep the best iterate found so far; report why the iteration stopped
+            stop = f"iteration {it} failed ({exc}); best iterate kept"
+            log.warning("DK %d: %s", it, stop)
+            break
         K = hres.K
         mu_k, res_k, M_k = analyze(gp, K, w, Gf, objective)
         lower_k = lower_of(res_k)

@@ -323,7 +323,9 @@ def hinfsyn(
     if lo < ghi and _feasible(P, nmeas, ncon, lo)[0]:
         log.append(f"lower bound {lo:.6g} is feasible (inaccurate bound): lowering it")
         glo_cert = 0.0
-        while lo > ghi * 1e-8 and _feasible(P, nmeas, ncon, lo)[0]:
+        for _ in range(40):
+            if not _feasible(P, nmeas, ncon, lo)[0]:
+                break
             ghi, lo = lo, lo / 4
     hi = ghi
     n_bis = 0
