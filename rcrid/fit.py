@@ -37,7 +37,8 @@ Numerics
   lies there), which halves the rows without changing any norm.
 
 Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
-linearized cost is below ``sk_tol``; GN when the relative cost decrease is below ``gn_tol``;
+linearized cost is below ``sk_tol`` or the true cost has not improved on the best SK iterate
+for ``sk_patience`` iterations; GN when the relative cost decrease is below ``gn_tol``;
 Lawson when ``gamma`` is below ``gamma_abs_tol * max(1, max_k sigma_max(Fo_k))`` (rounding
 level: the data are reproduced) or has not improved by ``lawson_tol``
 (relative) in ``lawson_patience`` iterations.
@@ -62,6 +63,7 @@ class FitOptions:
 
     max_lawson: int = 30
     max_sk: int = 20
+    sk_patience: int = 3
     max_gn: int = 30
     sk_tol: float = 1e-6
     gn_tol: float = 1e-10
@@ -303,6 +305,7 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
         sw = np.sqrt(w)
         # ------------------------------------------------------------- SK iterations
         sk_best = None
+        sk_stall = 0
         prev_lin = np.inf
         for i in range(opt.max_sk):
             bw = sw * gnorm * np.linalg.norm(Minv, axis=(1, 2))
@@ -326,6 +329,11 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
                                 lam=np.nan))
             if np.isfinite(cost) and (sk_best is None or cost < sk_best[0]):
                 sk_best = (cost, theta, basis, des, Minv_new)
+                sk_stall = 0
+            else:
+                sk_stall += 1
+                if sk_stall >= opt.sk_patience:  # SK is not monotone: stop when it stalls
+                    break
             if not np.all(np.isfinite(Minv_new)) or np.max(np.abs(Minv_new)) > 1e150:
                 break
             Minv = Minv_new
