@@ -21,6 +21,7 @@ the same formulas give ``[Po Si; Si]`` and ``Po``.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,8 @@ from rcrid.errors import FRFError, InputError
 from rcrid.frf import FRF
 
 __all__ = ["FourBlockEstimate", "estimate_four_block", "period_spectra"]
+
+log = logging.getLogger(__name__)
 
 
 def period_spectra(x: np.ndarray, n_period: int, bins: np.ndarray, n_transient: int):
@@ -80,6 +83,11 @@ class FourBlockEstimate:
         Plant estimate (lines, ny, nu) with ``noise_var``.
     n_periods : int
         Periods averaged.
+    transient_fraction : float
+        Transient check: the fraction of (line, entry) pairs of T where the means of the
+        first and the second half of the kept periods differ by more than 4 standard
+        deviations of their difference, the noise taken from the second half (about 0
+        for a decayed transient; a warning is logged above 5 %: discard more periods).
     """
 
     T: FRF
@@ -87,6 +95,7 @@ class FourBlockEstimate:
     n_periods: int
     ny: int
     nu: int
+    transient_fraction: float = 0.0
 
 
 def estimate_four_block(r, z, fs_hz: float, n_period: int, bins, ny: int, nu: int, *,
@@ -152,6 +161,18 @@ def estimate_four_block(r, z, fs_hz: float, n_period: int, bins, ny: int, nu: in
     Tp = Zm @ np.linalg.pinv(Rm)  # (P, K, nz, n_r)
     T = Tp.mean(axis=0)
     varT = np.sum(np.abs(Tp - T) ** 2, axis=0) / (P - 1) / P
+    frac = 0.0
+    if P >= 4:
+        h = P // 2
+        a, b = Tp[:h], Tp[P - h:]
+        # the later half is the steady-state reference (a transient also inflates the spread
+        # of the early periods, so their own variance would hide it)
+        vb = np.sum(np.abs(b - b.mean(0)) ** 2, axis=0) / (h - 1) / h
+        d = np.abs(a.mean(0) - b.mean(0))
+        frac = float(np.mean(d > 4 * np.sqrt(2 * vb)))
+        if frac > 0.05:
+            log.warning("transient not decayed: %.0f %% of the lines differ between the first "
+                        "and the second half of the periods; discard more periods", 100 * frac)
     # plant from the r1 columns
     c1 = slice(ny, ny + nu) if channels == "r2r1" else slice(0, nu)
     Ty1 = T[:, :ny, c1]
@@ -174,4 +195,5 @@ def estimate_four_block(r, z, fs_hz: float, n_period: int, bins, ny: int, nu: in
                output_names=tuple(f"y{i + 1}" for i in range(ny)) + tuple(
                    f"u{j + 1}" for j in range(nu)))
     Pfrf = FRF(f, Po, input_units=in_u, output_units=out_u, noise_var=varPo)
-    return FourBlockEstimate(T=Tfrf, Po=Pfrf, n_periods=P, ny=ny, nu=nu)
+    return FourBlockEstimate(T=Tfrf, Po=Pfrf, n_periods=P, ny=ny, nu=nu,
+                             transient_fraction=frac)

@@ -103,14 +103,15 @@ def _simulate(channels="r2r1", n_periods=23, noise=1e-9, seed=42):
 
 @pytest.fixture(scope="module")
 def sim():
-    return _simulate()
+    return _simulate(n_periods=28)
 
 
 def test_four_block_and_plant_within_predicted_std(sim):
     ms, r, z, T, Pd = sim
-    est = estimate_four_block(r, z, FS, NPER, ms.bins, 1, 1, n_transient=3,
+    est = estimate_four_block(r, z, FS, NPER, ms.bins, 1, 1, n_transient=8,
                               input_units=("N",), output_units=("m",))
     assert est.n_periods == 20
+    assert est.transient_fraction < 0.05
     f = est.T.f_hz
     Tt = freqresp(T, f)
     err = np.abs(est.T.H - Tt)
@@ -186,3 +187,21 @@ def test_mimo_orthogonal_estimation_two_mass():
     assert 0.4 <= np.mean(err <= sd) <= 0.85
     errP = np.abs(est.Po.H - freqresp(Pd, f))
     assert np.mean(errP <= 3 * np.sqrt(est.Po.noise_var)) >= 0.95
+
+
+def test_transient_check(sim):
+    ms, r, z, T, Pd = sim
+    # the closed loop's slowest mode (about -1.8 rad/s) is still visible at this SNR after
+    # 3 periods (6 s), gone after 8
+    assert estimate_four_block(r, z, FS, NPER, ms.bins, 1, 1,
+                               n_transient=3).transient_fraction > 0.05
+    good = estimate_four_block(r, z, FS, NPER, ms.bins, 1, 1, n_transient=8)
+    assert good.transient_fraction < 0.05
+    # a slowly decaying initial-condition response (time constant 2 periods) on y and u
+    t = np.arange(z.shape[1]) / FS
+    zt = z + np.exp(-t / (2 * NPER / FS))[None, :, None] * np.array([1e-6, 1e-3])
+    bad = estimate_four_block(r, zt, FS, NPER, ms.bins, 1, 1, n_transient=0)
+    assert bad.transient_fraction > 0.2
+    # discarding enough periods removes it again
+    ok = estimate_four_block(r, zt, FS, NPER, ms.bins, 1, 1, n_transient=18)
+    assert ok.transient_fraction < 0.05
