@@ -143,12 +143,15 @@ def test_mimo_with_maps_and_fd_frames():
     assert all(len(m.data) == 64 for m in res.traffic if m.arbitration_id < 0x700)
 
 
-@pytest.mark.parametrize("fmt", ["blf", "asc"])
-def test_log_replay_reproduces_signals(tmp_path, loop, fmt):
+@pytest.mark.parametrize("fmt,variant", [("blf", "classic"), ("asc", "classic"),
+                                         ("blf", "fd")])
+def test_log_replay_reproduces_signals(tmp_path, loop, fmt, variant):
     P, Cd, sc = loop
     short = sc.truncated(800)
-    res = run_lockstep(ZOHPlant(P, TS), StateSpaceController(Cd, TS), HILSignals.default(1, 1),
-                       short.r, HILConfig(Ts=TS, n_ticks=800, quant=1e-9),
+    q = 1e-9 if variant == "classic" else 1e-10  # ADC step = sensor LSB: lossless frames
+    res = run_lockstep(ZOHPlant(P, TS), StateSpaceController(Cd, TS),
+                       HILSignals.default(1, 1, variant=variant),
+                       short.r, HILConfig(Ts=TS, n_ticks=800, quant=q),
                        w=short.d_out + short.noise,
                        act_faults={"rates": {"drop": 0.05, "corrupt": 0.02}, "seed": 5,
                                    "ids": [0x110]})
