@@ -104,39 +104,36 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
         cmd += ["--die-after", str(int(die_after))]
     if stall_at is not None:
         cmd += ["--stall-at", str(int(stall_at)), "--stall-s", repr(float(stall_s))]
-    gcp = gc_paused().__enter__()
-    rt = realtime_priority(cfg.rt_priority if realtime else None).__enter__()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    notifier = None
-    try:
-        server.accept(timeout=connect_timeout)
-        plant.reset()
-        tbus = FaultyBus(server, **sen_faults) if sen_faults else server
-        target = TargetEmulator(plant, codec, tbus, cfg.n_ticks, u_min=cfg.u_min,
-                                u_max=cfg.u_max, quant=cfg.quant, d_in=d_in, w=w,
-                                wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
-                                hb_period=cfg.hb_period, record=cfg.record, realtime=realtime)
-        reader = StampedReader()
-        notifier = can.Notifier(server, [reader], timeout=0.05)
-        _wait_ready(target, reader, server, connect_timeout)
-        if realtime:
-            timing = pace_and_run(target, reader, cfg, cfg.n_ticks)
-        else:
-            timing = _lockstep_remote(target, reader, server, cfg,
-                                      0.05 if sen_faults else cfg.reply_timeout_s)
-        timing["peer_closed"] = bool(server.peer_closed)
-        timing["send_errors"] = target.send_errors
-    finally:
-        if notifier is not None:
-            notifier.stop()
-        server.shutdown()
-        rt.__exit__()
-        gcp.__exit__()
+    with gc_paused(), realtime_priority(cfg.rt_priority if realtime else None) as rt:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        notifier = None
         try:
-            out, err = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, err = proc.communicate()
+            server.accept(timeout=connect_timeout)
+            plant.reset()
+            tbus = FaultyBus(server, **sen_faults) if sen_faults else server
+            target = TargetEmulator(plant, codec, tbus, cfg.n_ticks, u_min=cfg.u_min,
+                                    u_max=cfg.u_max, quant=cfg.quant, d_in=d_in, w=w,
+                                    wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
+                                    hb_period=cfg.hb_period, record=cfg.record, realtime=realtime)
+            reader = StampedReader()
+            notifier = can.Notifier(server, [reader], timeout=0.05)
+            _wait_ready(target, reader, server, connect_timeout)
+            if realtime:
+                timing = pace_and_run(target, reader, cfg, cfg.n_ticks)
+            else:
+                timing = _lockstep_remote(target, reader, server, cfg,
+                                          0.05 if sen_faults else cfg.reply_timeout_s)
+            timing["peer_closed"] = bool(server.peer_closed)
+            timing["send_errors"] = target.send_errors
+        finally:
+            if notifier is not None:
+                notifier.stop()
+            server.shutdown()
+            try:
+                out, err = proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out, err = proc.communicate()
     timing["controller_exit_code"] = proc.returncode
     if realtime:
         timing["rt_priority"] = cfg.rt_priority if rt.active else None

@@ -412,11 +412,6 @@ def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILCon
     target, node = _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus,
                           None, realtime=True, clock=time.perf_counter)
     node.warm_up()
-    gcp = gc_paused().__enter__()
-    rt = realtime_priority(cfg.rt_priority).__enter__()
-    reader = StampedReader()
-    n_tgt = can.Notifier(tgt_bus, [reader], timeout=0.05)
-    n_ctrl = can.Notifier(ctrl_bus, [node], timeout=0.05)
     stop = threading.Event()
 
     def supervise():
@@ -425,19 +420,24 @@ def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILCon
             with node._lock:
                 node.poll(time.perf_counter())
 
+    reader = StampedReader()
+    notifiers: list[can.Notifier] = []
     sup = threading.Thread(target=supervise, name="hil-node-watchdog", daemon=True)
-    sup.start()
-    try:
-        timing = pace_and_run(target, reader, cfg, cfg.n_ticks)
-    finally:
-        stop.set()
-        sup.join()
-        n_ctrl.stop()
-        n_tgt.stop()
-        tgt_bus.shutdown()
-        ctrl_bus.shutdown()
-        rt.__exit__()
-        gcp.__exit__()
+    with gc_paused(), realtime_priority(cfg.rt_priority) as rt:
+        try:
+            # threads started here inherit the real-time policy
+            notifiers.append(can.Notifier(tgt_bus, [reader], timeout=0.05))
+            notifiers.append(can.Notifier(ctrl_bus, [node], timeout=0.05))
+            sup.start()
+            timing = pace_and_run(target, reader, cfg, cfg.n_ticks)
+        finally:
+            stop.set()
+            if sup.is_alive():
+                sup.join()
+            for nt in reversed(notifiers):
+                nt.stop()
+            tgt_bus.shutdown()
+            ctrl_bus.shutdown()
     timing["rt_priority"] = cfg.rt_priority if rt.active else None
     faults = _fault_report(("actuator", ctrl_bus), ("sensor", tgt_bus))
     return _result("wallclock", transport, cfg, target, node, reference, timing, faults,
