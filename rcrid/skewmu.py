@@ -82,6 +82,15 @@ def _lmax_herm(H: np.ndarray) -> np.ndarray:
     return np.linalg.eigvalsh(0.5 * (H + _herm(H)))[..., -1]
 
 
+def _smax(F: np.ndarray) -> np.ndarray:
+    """Largest singular value of a batch (..., m, n) via the smaller Gram matrix."""
+    if F.shape[-2] <= F.shape[-1]:
+        g = F @ _herm(F)
+    else:
+        g = _herm(F) @ F
+    return np.sqrt(np.maximum(_lmax_herm(g), 0.0))
+
+
 def _check_blocks(M: np.ndarray, nq: int, np_: int) -> np.ndarray:
     M = np.asarray(M)
     if M.ndim == 2:
@@ -251,6 +260,7 @@ def skewed_mu(
     upper = np.full(N, np.inf)
     d = np.full(N, np.nan)
     ok = np.flatnonzero(pc.rs_ok)
+    sel = None if ok.size == N else ok  # avoid fancy-index copies when all are stable
     if ok.size:
         tmax = pc.tmax[ok]
         finite = np.isfinite(tmax)
@@ -263,15 +273,15 @@ def skewed_mu(
         a, b = xlo, xhi
         c = b - _GOLD * (b - a)
         e = a + _GOLD * (b - a)
-        fc = pc.beta2(np.exp(c), ok)
-        fe = pc.beta2(np.exp(e), ok)
+        fc = pc.beta2(np.exp(c), sel)
+        fe = pc.beta2(np.exp(e), sel)
         for _ in range(n_golden):
             left = fc <= fe  # minimum in [a, e]
             b = np.where(left, e, b)
             a = np.where(left, a, c)
             c_new = np.where(left, b - _GOLD * (b - a), e)
             e_new = np.where(left, c, a + _GOLD * (b - a))
-            fneed = pc.beta2(np.exp(np.where(left, c_new, e_new)), ok)
+            fneed = pc.beta2(np.exp(np.where(left, c_new, e_new)), sel)
             fc, fe = np.where(left, fneed, fe), np.where(left, fc, fneed)
             c, e = c_new, e_new
         x = np.where(fc <= fe, c, e)
@@ -297,7 +307,7 @@ def _lower_bound(M, nq, np_, upper, d, n_power):
     lower = np.zeros(N)
     ok = np.isfinite(upper) & np.isfinite(d) & (upper > 0)
     # trivial lower bound with Delta = 0
-    lower[:] = np.linalg.norm(M[:, nq:, np_:], ord=2, axis=(1, 2))
+    lower[:] = _smax(M[:, nq:, np_:])
     if not np.any(ok):
         return lower, delta
     Mo = M[ok]
@@ -326,13 +336,20 @@ def _lower_bound(M, nq, np_, upper, d, n_power):
         v = np.where(indef[:, None], vmix, v)
     u = (X @ v[:, :, None])[:, :, 0]
     dl = _rank_one_delta(v[:, :np_], u[:, :nq])
-    best_val = np.linalg.norm(fu(Mo, dl, nq, np_), ord=2, axis=(1, 2))
+    best_val = _smax(fu(Mo, dl, nq, np_))
     best_dl = dl
-    # power-type polish: Delta <- (L^H a)(R b)^H / norms
+    # power-type polish where the construction left a gap: Delta <- (L^H a)(R b)^H / norms
+    need = np.flatnonzero(best_val < bb * (1 - 1e-13))
+    if need.size == 0 or n_power == 0:
+        lower[ok] = np.maximum(lower[ok], best_val)
+        delta[ok] = best_dl
+        return lower, delta
+    Mo_all, best_all, dl_all = Mo, best_val, best_dl
+    Mo, best_val, best_dl = Mo[need], best_val[need], best_dl[need]
     M11, M12 = Mo[:, :nq, :np_], Mo[:, :nq, np_:]
     M21 = Mo[:, nq:, :np_]
     Iq, Ip = np.eye(nq), np.eye(np_)
-    cur = dl
+    cur = best_dl
     for _ in range(n_power):
         R = np.linalg.solve(Iq - M11 @ cur, M12)
         L = M21 @ np.linalg.inv(Ip - cur @ M11)
@@ -343,12 +360,15 @@ def _lower_bound(M, nq, np_, upper, d, n_power):
         ell = (_herm(L) @ a[:, :, None])[:, :, 0]
         r = (R @ b[:, :, None])[:, :, 0]
         cur = _rank_one_delta(ell, r)
-        val = np.linalg.norm(fu(Mo, cur, nq, np_), ord=2, axis=(1, 2))
+        val = _smax(fu(Mo, cur, nq, np_))
         imp = val > best_val
         best_val = np.where(imp, val, best_val)
         best_dl = np.where(imp[:, None, None], cur, best_dl)
-    lower[ok] = np.maximum(lower[ok], best_val)
-    delta[ok] = best_dl
+    best_all[need] = best_val
+    dl_all[need] = best_dl
+    del Mo_all
+    lower[ok] = np.maximum(lower[ok], best_all)
+    delta[ok] = dl_all
     return lower, delta
 
 
