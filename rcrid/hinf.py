@@ -43,6 +43,8 @@ _INFO = {
     9: "the determinant of Im2 + Tu*D11HAT*Ty*D22 is zero",
     10: "numerical problems estimating singular values of D11 blocks",
     11: "the matrix needed to compute the controller is singular",
+    12: "a stabilizing controller cannot be found at this gamma (the X/Y-Riccati solutions "
+    "are not admissible: gamma is below the optimum)",
 }
 
 
@@ -206,9 +208,9 @@ def _sb10(P, nmeas, ncon, gamma):
         out = slycot.sb10ad(n, m, p, ncon, nmeas, gamma, A, B, C, D, job=4)
     except SlycotArithmeticError as exc:
         info = getattr(exc, "info", None)
-        return None, info, str(exc)
+        return None, info, " ".join(str(exc).split())
     except (SlycotParameterError, ValueError) as exc:
-        return None, -1, str(exc)
+        return None, -1, " ".join(str(exc).split())
     _, Ak, Bk, Ck, Dk, Ac, Bc, Cc, Dc, rcond = out
     return (Ak, Bk, Ck, Dk, Ac, rcond), 0, ""
 

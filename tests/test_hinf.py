@@ -55,7 +55,7 @@ def test_gamma_upper_bracket_from_stabilizing_controller(plant):
 def test_fixed_gamma_below_optimum_reports_riccati_failure(plant):
     P, gp = plant
     res = hinfsyn(P, gp.nmeas, gp.ncon)
-    with pytest.raises(SynthesisError, match=r"SB10AD info=\d+|not stable"):
+    with pytest.raises(SynthesisError, match=r"SB10AD info=\d+: .*(Riccati|gamma)|not stable"):
         hinf_at_gamma(P, gp.nmeas, gp.ncon, 0.5 * res.gamma_opt)
     K, rcond = hinf_at_gamma(P, gp.nmeas, gp.ncon, 1.1 * res.gamma_opt)
     assert K.nstates == P.nstates and rcond.shape == (4,)
