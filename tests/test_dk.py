@@ -111,3 +111,30 @@ def test_dk_mimo(which):
     assert pk_rp.jwc < pk_exp.jwc
     assert pk_rp.rel_gap <= 1e-4 and pk_exp.rel_gap <= 1e-4
     check_closed_loop_stable(Po, W.unshape_controller(res.Cs))
+
+
+def test_dk_keeps_best_iterate_when_a_later_step_fails(monkeypatch):
+    import rcrid.dk as dkm
+
+    c = identified_case(3.5)
+    real = dkm.hinfsyn
+    calls = {"n": 0}
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise SynthesisError("injected Riccati failure")
+        return real(*a, **k)
+
+    monkeypatch.setattr(dkm, "hinfsyn", flaky)
+    res = dk_iteration(c["gp"], c["Cs"], 2 * np.pi * c["f"], show_progress=False)
+    assert res.best_iteration == 1 and len(res.history) == 2
+    assert "injected" in res.stop_reason
+    assert res.mu < res.history[0].mu
+
+
+def test_dk_rejects_a_destabilizing_initial_controller():
+    c = identified_case(3.5)
+    bad = control.ss(c["Cs"]) * (-1.0)
+    with pytest.raises(SynthesisError, match="does not stabilize"):
+        dk_iteration(c["gp"], bad, 2 * np.pi * c["f"], show_progress=False)
