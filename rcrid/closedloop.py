@@ -375,9 +375,24 @@ def _integrators_frf(f, H, tol, what):
 
 
 def _extrapolate_low(f, H, f_lo, tol, what):
-    """Continue FRF data below f_min by its low-frequency asymptote, entry by entry:
-    H_ij(f) = H_ij(f_min) (f_min / f)^m_ij, m_ij the (integer) log-log slope at the lowest
-    lines (a real-rational asymptote c s^-m has a constant phase)."""
+    """Continue FRF data below f_min by its low-frequency asymptote.
+
+    Square MIMO data whose determinant falls with an integer slope ``n k`` (``n`` channels,
+    e.g. ``k = 2`` for the rigid-body line of a decoupled motion system) are continued as
+    one matrix, ``H(f) = H(f_min) (f_min / f)^k``: the small coupling entries keep their
+    ratio to the diagonal. (Their own slopes at the lowest lines are those of weak,
+    often noisy couplings; continuing each of them with its own power law would let them
+    outgrow the diagonal within a few decades.) Otherwise entry by entry:
+    ``H_ij(f) = H_ij(f_min) (f_min / f)^m_ij``, ``m_ij`` the integer log-log slope at the
+    lowest lines. A real-rational asymptote ``c s^-m`` has a constant phase.
+    """
+    n = H.shape[1]
+    if n > 1 and H.shape[2] == n:
+        d = np.abs(np.linalg.det(H[:3]))
+        if np.all(d > 0):
+            k = -float(np.polyfit(np.log(f[:3]), np.log(d), 1)[0]) / n
+            if abs(k - round(k)) <= tol / n:
+                return H[0][None] * ((f[0] / f_lo) ** round(k))[:, None, None]
     H3 = H[:3]
     mag = np.abs(H3)
     big = mag[0] > 1e-8 * max(float(mag[0].max()), np.finfo(float).tiny)

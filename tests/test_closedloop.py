@@ -270,3 +270,26 @@ def test_nyquist_rejects_undecidable_data(P):
     C = experimental_controller(3.5, P)
     with pytest.raises(InputError, match="not below 1"):
         check_nyquist(FRF(f, freqresp(P, f)), FRF(f, freqresp(C * 1e6, f)))
+
+
+def test_nyquist_mimo_data_continued_as_one_matrix_below_f_min():
+    """Weak couplings with steep slopes must not outgrow the diagonal when the data are
+    continued below f_min: the reticle z/Rx/Ry block (x, y, Rz closed by C_exp) from 0.1 Hz
+    gets the state-space verdict."""
+    from rcrid.pipeline import reticle_block_plant
+    from rcrid.plants import reticle_stage
+
+    Po = reticle_block_plant(reticle_stage().decoupled(), [2, 3, 4], 20.0)
+    f = np.arange(1, 10001) * 0.1
+    f = f[np.unique(np.round(np.geomspace(1, f.size, 160)).astype(int)) - 1]
+    C = experimental_controller(20.0, Po)
+    check_closed_loop_stable(Po, C)
+    assert check_nyquist(FRF(f, freqresp(Po, f)), C, f) == 0
+    # the sampled plant, as a closed-loop experiment measures it, gives the same verdict
+    Pz = control.sample_system(Po, 1e-4, "zoh")
+    assert check_nyquist(FRF(f, freqresp(Pz, f)), C, f) == 0
+    # and a destabilizing gain is caught on the same data, as in state space
+    with pytest.raises(StabilityError):
+        check_closed_loop_stable(Po, 30 * C)
+    with pytest.raises(StabilityError):
+        check_nyquist(FRF(f, freqresp(Po, f)), 30 * C, f)
