@@ -15,8 +15,9 @@ fed directly (``handle``) by the single-threaded lock-step runner.
   ``clamp_counts``.
 * Its own watchdog: if no complete sensor set arrived for ``wd_timeout * Ts``
   seconds (checked in :meth:`poll`), the node goes ``safe``: it stops sending
-  and resets the controller state (no wind-up on stale data). It resumes after
-  ``wd_recover`` consecutive complete sets, with a freshly reset controller.
+  and resets the controller state (no wind-up on stale data). It resumes with the
+  ``wd_recover``-th complete set received after that, with a freshly reset controller
+  (a renewed outage trips the watchdog again and restarts the count).
 * Every ``hb_period`` sets it sends HB_CTRL (state, number of sets processed).
 """
 
@@ -204,8 +205,12 @@ class ControllerNode(can.Listener):
     # watchdog -------------------------------------------------------------------------
     def poll(self, now: float) -> None:
         """Check the sensor watchdog at time ``now`` (node clock)."""
-        if (self.state == RUN and self.last_set_time is not None
-                and now - self.last_set_time > self.wd_timeout_s):
+        if self.last_set_time is None or now - self.last_set_time <= self.wd_timeout_s:
+            return
+        if self.state == SAFE:
+            self._good = 0  # outage again while recovering: start counting anew
+            return
+        if self.state == RUN:
             self.state = SAFE
             self.wd_trips += 1
             self._good = 0

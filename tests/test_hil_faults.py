@@ -195,3 +195,12 @@ def test_status_and_heartbeat_frames_carry_counters(sys):
     assert pages[0]["STATE"] == RUN
     assert hb["HB_TGT_TICK"] == (N - 1) // 100 * 100
     assert res.target["hb_ctrl_seen"] == N // 100 and res.target["hb_ctrl_bad"] == 0
+
+
+def test_node_recovery_count_restarts_on_a_renewed_outage(sys):
+    out = list(range(600, 640)) + list(range(642, 671))  # sets 640, 641 get through
+    res = run(sys, sen_faults={"ids": [SEN_BASE], "at": {"drop": out}})
+    nd = res.node
+    assert nd["wd_trips"] == 1 and nd["state"] == "run"
+    # 640 and 641 counted towards recovery, then the second outage reset the count
+    assert res.node_tick[res.node_tick > 600].min() == 671 + REC - 1
