@@ -54,7 +54,7 @@ import numpy as np
 from rcrid.errors import IdentificationError, InputError
 from rcrid.rmfd import PolyBasis, RMFDStructure
 
-__all__ = ["FitOptions", "FitProblem", "FitResult", "fit", "model_factors"]
+__all__ = ["FitOptions", "FitProblem", "FitResult", "embed", "fit", "model_factors"]
 
 
 @dataclass
@@ -257,7 +257,7 @@ def _check(prob: FitProblem, struct: RMFDStructure):
 
 # ----------------------------------------------------------------------------- solver
 def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = None, *,
-        init_Minv=None, init_weights=None, accept=None) -> FitResult:
+        init_Minv=None, init_weights=None, accept=None, init_theta=None) -> FitResult:
     """Identify ``theta`` by Algorithm 4 (Lawson outer loop, SK then GN inner loops).
 
     Parameters
@@ -270,6 +270,10 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
         identity if omitted.
     init_weights : ndarray (N,), optional
         Initial Lawson weights (default ``1/N``, Algorithm 1).
+    init_theta : tuple (theta, basis), optional
+        A candidate of this structure (e.g. the previous order's model embedded with a
+        cancelling stable factor, :func:`embed`): it is the first iterate, so the result is
+        never worse than it (if accepted), and it sets the initial SK weighting.
     accept : callable(theta, basis) -> bool, optional
         Admissibility of a Lawson iterate (e.g. "C_exp stabilizes the model"); the best
         *accepted* iterate is returned, and the best unaccepted one only if none is accepted
@@ -300,6 +304,20 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     n_accepted = 0
     best_ok = False
     gtol = opt.gamma_abs_tol * max(1.0, float(_sigma(prob.Fo).max()))
+    if init_theta is not None:
+        th_c, basis_c = init_theta
+        F_c, _, Minv_c = model_factors(prob, struct, basis_c, th_c)
+        if np.all(np.isfinite(Minv_c)) and np.max(np.abs(Minv_c)) < 1e150:
+            sig_c = _sigma(prob.Fo - F_c)
+            ok_c = True if accept is None else bool(accept(th_c, basis_c))
+            cost_c = float(np.sum(w * np.sum(np.abs(prob.Fo - F_c) ** 2, axis=(1, 2))))
+            history.append(dict(stage="init", lawson=-1, it=0, cost=cost_c,
+                                gamma=float(sig_c.max()), cond=np.nan, lam=np.nan))
+            Minv = Minv_c
+            if ok_c:
+                best = (float(sig_c.max()), np.asarray(th_c, float).copy(), basis_c, cost_c,
+                        sig_c, w.copy())
+                best_minv, best_ok, n_accepted = Minv_c.copy(), True, 1
     n_lawson = opt.max_lawson if opt.lawson else 1
     for j in range(n_lawson):
         sw = np.sqrt(w)
@@ -392,7 +410,7 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
         gam = float(sig.max())
         history.append(dict(stage="lawson", lawson=j, it=0, cost=cost, gamma=gam,
                             cond=np.nan, lam=np.nan))
-        if best is None or gam < best[0] * (1 - opt.lawson_tol):
+        if best is None or gam < best[0] * (1 - opt.lawson_tol) or not best_ok:
             since_improve = 0
         else:
             since_improve += 1
@@ -418,3 +436,51 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     return FitResult(theta=theta, basis=basis, struct=struct, gamma=gam, cost=cost, weights=wb,
                      sigma=sig, history=history, time_s=time.perf_counter() - t0,
                      accepted=best_ok)
+
+
+def embed(prob: FitProblem, struct_prev: RMFDStructure, basis_prev: PolyBasis, theta_prev,
+          struct: RMFDStructure):
+    """Express a lower-order model in a higher-order structure (warm start of order sweeps).
+
+    ``[B; A] -> [B; A] diag(q_j)`` with ``deg q_j = mu_j - mu_prev_j`` and stable roots at the
+    geometric mean of the grid (``q = s^2 + 1.4 w0 s + w0^2`` or ``s + w0``), which leaves
+    ``B A^-1`` unchanged. The new theta is the least-squares fit of that matrix in a new
+    Arnoldi basis (exact when the product lies in the new structure, e.g. SISO).
+
+    Returns
+    -------
+    (theta, basis) or None if the structures are not nested (an index decreases).
+    """
+    if struct.nu != struct_prev.nu or struct.ny != struct_prev.ny:
+        return None
+    inc = np.array(struct.mu) - np.array(struct_prev.mu)
+    if np.any(inc < 0) or np.any(inc > 2):
+        return None
+    s = prob.s
+    w0 = float(np.sqrt(np.abs(s).min() * np.abs(s).max()))
+    qv = {0: np.ones_like(s), 1: s + w0, 2: s**2 + 1.4 * w0 * s + w0**2}
+    Xp = _Design(struct_prev, basis_prev.evaluate(s)).X(np.asarray(theta_prev, float))
+    Xt = Xp * np.stack([qv[int(d)] for d in inc], axis=1)[:, None, :]
+    # accuracy where it matters: the weight of the SK problem at the embedded model
+    Minv = np.linalg.inv(prob.E @ (prob.wd[:, :, None] * Xt))
+    bw = np.linalg.norm(prob.G * prob.wd[:, None, :], axis=(1, 2)) * np.linalg.norm(
+        Minv, axis=(1, 2))
+    if not np.all(np.isfinite(bw)):
+        return None
+    bw = np.maximum(bw / bw.max(), 1e-300)
+    basis = PolyBasis.arnoldi(s, bw, struct.max_degree, rigid=struct.rigid_body)
+    des = _Design(struct, basis.evaluate(s))
+    # unknowns: theta and one scale c_j per column (the leading coefficient is fixed to 1):
+    # b + Phi theta = Xt diag(c)
+    N, q, nu = Xt.shape
+    p = struct.n_params
+    A = np.zeros((N, q, nu, p + nu), complex)
+    A[..., :p] = des.sandwich(np.broadcast_to(np.eye(q), (N, q, q)),
+                              np.broadcast_to(np.eye(nu), (N, nu, nu)))
+    for j in range(nu):
+        A[:, :, j, p + j] = -Xt[:, :, j]
+    scale = bw * np.max(np.abs(prob.wd), axis=1)
+    A = A * scale[:, None, None, None]
+    rhs = -des.b * scale[:, None, None]
+    x, _, _ = _lstsq(_stack(A), _stack(rhs), 1e-14)
+    return x[:p], basis

@@ -33,7 +33,7 @@ import numpy as np
 
 from rcrid.coprime import ControllerFactors, controller_factors, data_factors, plant_factors
 from rcrid.errors import FRFError, IdentificationError, InputError, StabilityError
-from rcrid.fit import FitOptions, FitProblem, FitResult, fit, model_factors
+from rcrid.fit import FitOptions, FitProblem, FitResult, embed, fit, model_factors
 from rcrid.frf import FRF, freqresp
 from rcrid.rmfd import (
     RMFDStructure,
@@ -368,14 +368,13 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
     if problem is None:
         problem = prepare_problem(frf, C_exp, weights, check_stability=check_stability)
     prob, fac, g = problem
-    init_Minv = init_w = None
+    init_Minv = init_w = init_theta = None
     if warm is not None:
-        Xw = warm.F_hat
+        # previous model: its SK weighting M^-1 and Lawson weights, and (if the structures
+        # are nested) the previous model itself embedded in this structure as first iterate
         init_w = warm.fit.weights
-        # M^-1 of the previous model = its shaped denominator factor times (Wd A)^-1 is not
-        # needed: M^-1 = Ds_prev (W1^-1 A_prev)^-1 ... use M^-1 = inv(E Xs) via model_factors
         _, _, init_Minv = model_factors(prob, warm.struct, warm.basis, warm.theta)
-        del Xw
+        init_theta = embed(prob, warm.struct, warm.basis, warm.theta, struct)
     Cs_ss = fac.Cs
 
     def stabilized(theta, basis):
@@ -384,7 +383,7 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
         return A.size == 0 or bool(np.max(np.linalg.eigvals(A).real) < 0)
 
     res = fit(prob, struct, options, init_Minv=init_Minv, init_weights=init_w,
-              accept=stabilized)
+              accept=stabilized, init_theta=init_theta)
     P_hat = to_statespace(struct, res.basis, res.theta)
     Ps_hat = weights.shaped_plant(P_hat)
     try:

@@ -190,3 +190,28 @@ def sweep_fbw(fbw_list, plant, orders=(2, 4, 6, 8), *, executor=None, f_hz=None,
                 for fb in progress(fbw_list, desc="fBW sweep", unit="case")]
     futures = [executor.submit(sweep_case, fb, plant, orders, f_hz, **kw) for fb in fbw_list]
     return [fu.result() for fu in futures]
+
+
+def main(argv=None) -> int:
+    """``python -m rcrid.ordersel [fBW ...]``: order selection on the three-mass benchmark."""
+    import argparse
+
+    from rcrid.plants import three_mass
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("fbw", nargs="*", type=float, default=[0.45, 3.5, 345.0])
+    ap.add_argument("--orders", default="2,4,6,8")
+    ap.add_argument("--rule", default="thesis", choices=["thesis", "break_even"])
+    a = ap.parse_args(argv)
+    orders = [int(x) for x in a.orders.split(",")]
+    for fb in a.fbw:
+        r = sweep_case(fb, three_mass(), orders, rule=a.rule)
+        print(f"three-mass, fBW = {fb:g} Hz, rule = {a.rule}")
+        print(r.format())
+        for nx, msg in r.errors.items():
+            print(f"  nx={nx}: {msg}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
