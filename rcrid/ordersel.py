@@ -142,13 +142,18 @@ def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.0
 def sweep_case(fbw_hz, plant, orders=(2, 4, 6, 8), f_hz=None, **kw) -> OrderSelection:
     """Order selection for one bandwidth (module-level so that it pickles for executors).
 
-    ``plant`` is an FRF or a StateSpace (then evaluated on ``f_hz``, default the benchmark
-    grid). The experimental controller and the weights follow Table 7.1 and (7.5)-(7.6).
+    ``plant`` is an FRF, a StateSpace or a tuple ``(A, B, C, D)`` (then evaluated on
+    ``f_hz``, default the benchmark grid). The experimental controller and the weights
+    follow Table 7.1 and (7.5)-(7.6).
     """
     from rcrid.controllers import experimental_controller
     from rcrid.frf import FRF, benchmark_grid
     from rcrid.weights import loop_shaping_weights
 
+    if isinstance(plant, tuple):  # (A, B, C, D): picklable form used by sweep_fbw
+        import control
+
+        plant = control.ss(*plant)
     frf = plant if isinstance(plant, FRF) else FRF.from_system(
         plant, benchmark_grid() if f_hz is None else f_hz)
     C = experimental_controller(fbw_hz, frf)
@@ -188,6 +193,8 @@ def sweep_fbw(fbw_list, plant, orders=(2, 4, 6, 8), *, executor=None, f_hz=None,
 
         return [sweep_case(fb, plant, orders, f_hz, **kw)
                 for fb in progress(fbw_list, desc="fBW sweep", unit="case")]
+    if hasattr(plant, "A") and hasattr(plant, "B"):  # StateSpace does not pickle
+        plant = tuple(np.asarray(x, float) for x in (plant.A, plant.B, plant.C, plant.D))
     futures = [executor.submit(sweep_case, fb, plant, orders, f_hz, **kw) for fb in fbw_list]
     return [fu.result() for fu in futures]
 

@@ -74,3 +74,12 @@ def test_sweep_with_executor_matches_serial():
         np.testing.assert_allclose(a.gamma, b.gamma, rtol=1e-10)
         assert a.selected == b.selected
         assert a.model_sets == {}
+
+
+def test_sweep_on_process_pool():
+    """StateSpace does not pickle: sweep_fbw ships (A, B, C, D) to the workers."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1) as ex:
+        r = sweep_fbw([3.5], three_mass(), (2, 4), f_hz=F, executor=ex)
+    assert r[0].fbw_hz == 3.5 and r[0].selected in (2, 4) and r[0].gamma[1] < r[0].gamma[0]
