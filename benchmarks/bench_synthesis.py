@@ -22,6 +22,10 @@ Rows
   standard-mu peak (rcrid standard-mode vs dkpy) and the skewed-mu peak (= J_WC / beta0, rcrid
   skewed-mode vs dkpy).
 
+* thesis-table figures for the three three-mass cases on identified model sets at the
+  orders selected by (7.3)-(7.4): J_WC(P_RCR, C_RP) (reduced controller) against
+  J_WC(P_RCR, C_exp), with the full/reduced controller orders, bandwidth and J(Po, C_RP).
+
 dkpy is optional (not a dependency of rcrid): ``pip install dkpy`` (pulls cvxpy). Without it the
 dkpy rows are reported with ``nan`` baselines and a note in the target column.
 """
@@ -177,7 +181,43 @@ def run() -> list[dict]:
                      "ratio > 1 (ours better conditioned)"))
     rows.append(_row("DK common plant: time (skewed DK)", t_ours_dk, "s",
                      "dkpy DkIterFixedOrder" + note, t_dkpy, t_dkpy / t_ours_dk, "speed-up > 1"))
+    rows.extend(_thesis_cases())
     return rows
+
+
+def _thesis_cases() -> list[dict]:
+    from rcrid.controllers import experimental_controller
+    from rcrid.evaluate import evaluate_controller
+    from rcrid.frf import FRF
+    from rcrid.genplant import from_modelset
+    from rcrid.ordersel import select_order
+    from rcrid.plants import three_mass
+    from rcrid.reduction import reduce_controller
+    from rcrid.weights import loop_shaping_weights
+
+    out = []
+    Po = three_mass()
+    f = benchmark_grid()
+    frf = FRF.from_system(Po, f)
+    for fbw in (0.45, 3.5, 345.0):
+        C = experimental_controller(fbw, frf)
+        W = loop_shaping_weights(fbw, frf)
+        sel = select_order(frf, C, W, progress_bar=False)
+        ms = sel.model_sets[sel.selected]
+        gp = from_modelset(ms)
+        t0 = time.perf_counter()
+        dk = dk_iteration(gp, ms.Cs, 2 * np.pi * f, show_progress=False)
+        red = reduce_controller(dk.Cs, gp, W, f)
+        t = time.perf_counter() - t0
+        ev_e = evaluate_controller(C, Po, ms.P_hat, gp, W, f, name="C_exp")
+        ev_r = evaluate_controller(red.C, Po, ms.P_hat, gp, W, f, name="C_RP")
+        out.append(_row(
+            f"three-mass {fbw:g} Hz nx={sel.selected}: J_WC(C_RP) order {red.full_order}->"
+            f"{red.order}, fBW {ev_r.bandwidth_hz[0]:.4g} Hz, J(Po) {ev_r.J_Po:.4g}, "
+            f"stable={ev_r.stable_Po}, DK+red {t:.1f} s",
+            ev_r.J_WC, "-", f"J_WC(C_exp) (J(Po) {ev_e.J_Po:.4g})", ev_e.J_WC,
+            ev_r.J_WC / ev_e.J_WC, "ratio < 1"))
+    return out
 
 
 if __name__ == "__main__":
