@@ -455,7 +455,7 @@ def _deploy_plant(s: Study):
 
 
 def _stage_artifacts(ctx: Context, p: dict) -> dict:
-    from rcrid.commands.hil import _signals
+    from hil.rehearsal import hil_signals
     from rcrid.cosim import setup_for_study
 
     s = ctx.study
@@ -464,7 +464,7 @@ def _stage_artifacts(ctx: Context, p: dict) -> dict:
     setup = setup_for_study(s, ctx.run.artifact("deploy"), controller=dctrl)
     from hil.dbc import write_dbc
 
-    dbc = write_dbc(_signals(setup.loop, bool(s.hil.can_fd), s.name),
+    dbc = write_dbc(hil_signals(setup.loop, bool(s.hil.can_fd), s.name),
                     ctx.run.artifact("deploy/can.dbc"))
     arts = {"dbc": dbc}
     for v, path in setup.controller_fmus.items():
@@ -498,18 +498,13 @@ def _stage_cosim(ctx: Context, p: dict) -> dict:
 
 
 def _stage_hil(ctx: Context, p: dict) -> dict:
-    from rcrid.cli import build_parser
-    from rcrid.commands.hil import _rehearse
-    from rcrid.cosim import scenario_from_study
+    from hil.rehearsal import rehearse
 
     s = ctx.study
     _require_deployable(s)
     setup = p["artifacts"]["setup"]
-    # the options of `rcrid hil` with their defaults: plant FMU, generated C controller
-    args = build_parser().parse_args(["hil", s.name, "--out", str(ctx.run.path)])
-    duration = s.hil.duration_s or None
-    res = _rehearse(args, ctx.run, s, setup, "virtual", "lockstep", s.hil.rate_hz, duration,
-                    bool(s.hil.can_fd), scenario_from_study)
+    # lock-step on the virtual bus: plant FMU, generated C controller through ctypes
+    res = rehearse(s, setup, ctx.run.artifact("hil/c"), transport="virtual", mode="lockstep")
     from hil.record import save_result
 
     paths = save_result(res, ctx.run.artifact("hil"), log_format="blf")

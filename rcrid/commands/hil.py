@@ -67,19 +67,10 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _signals(loop, fd: bool, study_name: str):
-    from hil.dbc import HILSignals, SignalSpec
-
-    lim = float(max(abs(float(min(loop.u_min))), abs(float(max(loop.u_max)))))
-    return HILSignals(
-        sensors=[SignalSpec(n, "m") for n in loop.output_names],
-        actuators=[SignalSpec(n, "V", limit=lim) for n in loop.input_names],
-        variant="fd" if fd else "classic", study=study_name)
-
-
 def run(args: argparse.Namespace) -> int:
+    from hil.rehearsal import rehearse
     from rcrid.commands.cosim import _resolve, _run_controller
-    from rcrid.cosim import scenario_from_study, setup_for_study
+    from rcrid.cosim import setup_for_study
     from rcrid.runfolder import RunFolder
 
     study, run_dir = _resolve(args.target)
@@ -111,8 +102,12 @@ def run(args: argparse.Namespace) -> int:
         with rf.stage("build"):
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
                                     versions=(args.fmi,))
-        res = _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd,
-                        scenario_from_study, rates)
+        with rf.stage("hil"):
+            res = rehearse(study, setup, rf.artifact("c"), transport=transport, mode=mode,
+                           rate_hz=rate, duration_s=duration, fd=fd, plant=args.plant,
+                           fmi=args.fmi, controller=args.controller,
+                           rt_priority=args.rt_priority, fault_rates=rates,
+                           fault_seed=args.fault_seed, vcan=args.vcan)
         with rf.stage("save"):
             from hil.record import save_result
 
@@ -147,66 +142,6 @@ def _parse_faults(specs: list[str]) -> dict[str, float]:
             raise InputError(f"--fault {spec!r}: P must be in [0, 1]")
         rates[kind] = p
     return rates
-
-
-def _rehearse(args, rf, study, setup, transport, mode, rate, duration, fd, scenario_from_study,
-              rates):
-    from hil.controller import CControllerStep, MappedController, ReferenceStepperStep
-    from hil.plant import FMUPlant, ZOHPlant
-    from hil.runner import HILConfig, run_lockstep, run_wallclock, socketcan_pair
-
-    loop = setup.loop
-    sc = scenario_from_study(study, setup, duration_s=duration)
-    signals = _signals(loop, fd, study.name)
-    cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
-                    quant=sc.quant, wd_timeout=study.hil.watchdog_ticks,
-                    wd_recover=study.hil.recover_frames, rate_hz=rate,
-                    rt_priority=args.rt_priority)
-    pp = setup.plant_ports
-    plant = (FMUPlant(setup.plant_fmus[args.fmi], loop.Ts, inputs=pp.inputs, outputs=pp.outputs,
-                      start=pp.start) if args.plant == "fmu"
-             else ZOHPlant(setup.plant_ss, loop.Ts))
-    if plant.n_u != loop.n_in or plant.n_y != loop.n_out:
-        raise HILError(f"plant is {plant.n_y}x{plant.n_u}, loop expects {loop.n_out}x{loop.n_in}")
-    c_lib = None
-    if args.controller == "c":
-        from codegen.cbinding import CController
-        from codegen.csource import generate_c
-
-        with rf.stage("codegen"):
-            srcs = generate_c(setup.realization, f"{study.deploy.name}_hil", rf.artifact("c"))
-            cc = CController(srcs)
-            c_lib = cc.lib_path
-            inner = CControllerStep(cc)
-    else:
-        inner = ReferenceStepperStep(setup.reference_stepper())
-    ctrl = (inner if loop.Ty is None and loop.Tu is None
-            else MappedController(inner, Ty=loop.Ty, Tu=loop.Tu))
-    w = sc.d_out + sc.noise
-    kw = dict(d_in=sc.d_in, w=w)
-    from hil.dbc import ACT_BASE, SEN_BASE
-
-    if rates and transport != "socket":
-        kw["act_faults"] = {"rates": rates, "seed": args.fault_seed,
-                            "ids": range(ACT_BASE, ACT_BASE + 0x40)}
-    log.info("hil: %d ticks of %g us, %s over %s", sc.n_steps, loop.Ts * 1e6, mode, transport)
-    with rf.stage("hil"):
-        if transport == "virtual":
-            fn = run_lockstep if mode == "lockstep" else run_wallclock
-            return fn(plant, ctrl, signals, sc.r, cfg, **kw)
-        if transport == "socketcan":
-            buses = socketcan_pair(signals, args.vcan)
-            if mode == "lockstep":
-                return run_lockstep(plant, ctrl, signals, sc.r, cfg, buses=buses, wait_s=1.0,
-                                    transport="socketcan", **kw)
-            return run_wallclock(plant, ctrl, signals, sc.r, cfg, buses=buses,
-                                 transport="socketcan", **kw)
-        from hil.remote import run_socket
-
-        spec = {"c_library": c_lib, "Ty": loop.Ty, "Tu": loop.Tu}
-        sen = ({"rates": rates, "seed": args.fault_seed, "ids": range(SEN_BASE, SEN_BASE + 0x40)}
-               if rates else None)
-        return run_socket(plant, spec, signals, sc.r, cfg, mode=mode, sen_faults=sen, **kw)
 
 
 def _print_table(s: dict, name: str, out: str) -> None:
