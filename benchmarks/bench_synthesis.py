@@ -152,6 +152,11 @@ def run() -> list[dict]:
     sk_ours = worst_case(gpc_, ours.Cs, f).peak_upper
     ours_std = dk_iteration(gpc_, Cs, w, show_progress=False, objective="standard")
     std_ours = _std_mu_peak(gpc_, ours_std.Cs, f)
+    # the same near gamma_opt (dkpy designs at the estimated optimum, without back-off)
+    ours_tight = dk_iteration(gpc_, Cs, w, show_progress=False, objective="standard",
+                              backoff=1.0005, gtol=1e-4)
+    std_tight = _std_mu_peak(gpc_, ours_tight.Cs, f)
+    fast_tight = float(np.max(np.abs(np.linalg.eigvals(ours_tight.Cs.A))))
     if dkpy is not None:
         dk_iter = dkpy.DkIterFixedOrder(
             controller_synthesis=dkpy.HinfSynSlicot(),
@@ -172,6 +177,10 @@ def run() -> list[dict]:
     fast_o = float(np.max(np.abs(np.linalg.eigvals(ours.Cs.A))))
     rows.append(_row("DK common plant: standard-mu peak (standard-mu DK)", std_ours, "-",
                      "dkpy DkIterFixedOrder" + note, std_d, std_ours / std_d,
+                     "ratio <= 1 (no worse)"))
+    rows.append(_row(f"DK common plant: standard-mu peak (standard-mu DK, back-off 1.0005, "
+                     f"fastest pole {fast_tight:.3g} rad/s)", std_tight, "-",
+                     "dkpy DkIterFixedOrder" + note, std_d, std_tight / std_d,
                      "ratio <= 1 (no worse)"))
     rows.append(_row("DK common plant: skewed-mu peak J_WC/beta0 (skewed DK)", sk_ours, "-",
                      "dkpy DkIterFixedOrder" + note, sk_d, sk_ours / sk_d,
