@@ -21,6 +21,25 @@ DATE_FORMAT = "%Y-%m-%dT%H:%M:%S"
 _CONSOLE_TAG = "_rcrid_console"
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at the time of each record.
+
+    A handler that kept the stream object of the moment it was made would write into a
+    closed stream after ``sys.stderr`` was swapped (test capture, redirection).
+    """
+
+    def __init__(self):
+        super().__init__()
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):  # StreamHandler.__init__ and setStream assign it: ignore
+        pass
+
+
 def setup_logging(quiet: bool = False, debug: bool = False, stream=None) -> logging.Handler:
     """Configure the console handler on the root logger (idempotent).
 
@@ -42,7 +61,7 @@ def setup_logging(quiet: bool = False, debug: bool = False, stream=None) -> logg
     for h in list(root.handlers):
         if getattr(h, _CONSOLE_TAG, False):
             root.removeHandler(h)
-    handler = logging.StreamHandler(stream if stream is not None else sys.stderr)
+    handler = logging.StreamHandler(stream) if stream is not None else _StderrHandler()
     setattr(handler, _CONSOLE_TAG, True)
     handler.setFormatter(logging.Formatter(CONSOLE_FORMAT))
     handler.setLevel(logging.DEBUG if debug else logging.WARNING if quiet else logging.INFO)

@@ -72,3 +72,21 @@ def test_setup_logging_is_idempotent_and_levels(tmp_path):
         for x in list(root.handlers):
             if x not in before:
                 root.removeHandler(x)
+
+
+def test_console_handler_follows_sys_stderr(monkeypatch):
+    root = logging.getLogger()
+    before = list(root.handlers)
+    try:
+        first = io.StringIO()
+        monkeypatch.setattr("sys.stderr", first)
+        logsetup.setup_logging()
+        first.close()  # e.g. a test's captured stream, gone after the test
+        second = io.StringIO()
+        monkeypatch.setattr("sys.stderr", second)
+        logging.getLogger("rcrid.x").warning("after the swap")
+        assert "after the swap" in second.getvalue()
+    finally:
+        for x in list(root.handlers):
+            if x not in before:
+                root.removeHandler(x)
