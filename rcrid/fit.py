@@ -292,7 +292,11 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     if w.shape != (N,) or np.any(~np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
         raise InputError("init_weights must be (N,) non-negative and finite")
     w = w / w.sum()
-    eye = np.broadcast_to(np.eye(nu, dtype=complex), (N, nu, nu)).copy()
+    # default SK start: M^-1 = I / (max|Wd| (1 + |s|/w0)^mu_max), the inverse growth of a
+    # degree-mu_max denominator (w0 = geometric-mean grid frequency), instead of Levy's I
+    w0 = float(np.sqrt(np.abs(prob.s).min() * np.abs(prob.s).max()))
+    g0 = np.max(np.abs(prob.wd), axis=1) * (1 + np.abs(prob.s) / w0) ** struct.max_degree
+    eye = np.eye(nu, dtype=complex)[None] / g0[:, None, None]
     Minv = eye if init_Minv is None else np.asarray(init_Minv, complex)
     if Minv.shape != (N, nu, nu) or not np.all(np.isfinite(Minv)) or np.max(np.abs(Minv)) > 1e150:
         Minv = eye

@@ -76,7 +76,8 @@ def test_plant_factors_bezout_and_ratio(case):
     np.testing.assert_allclose(g["De"] @ Ds + g["Ne2"] @ Ns, 1.0, atol=1e-9)
     # Ns Ds^-1 = Ps, normwise backward error relative to (1 + |Ps|) ||[Ns; Ds]||
     Pg = freqresp(Ps, F)
-    berr = np.abs(Ns - Pg @ Ds)[:, 0, 0] / ((1 + np.abs(Pg[:, 0, 0])) * np.linalg.norm(Fg, axis=(1, 2)))
+    scale = (1 + np.abs(Pg[:, 0, 0])) * np.linalg.norm(Fg, axis=(1, 2))
+    berr = np.abs(Ns - Pg @ Ds)[:, 0, 0] / scale
     assert berr.max() < 1e-9
     # equals the data formula (3.15) evaluated pointwise
     Fo = data_factors(Pg, g["Ne2"], g["De"])
