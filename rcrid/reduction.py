@@ -164,7 +164,10 @@ def reduce_controller(Cs, gp: GenPlant, weights, f_hz=None, tol: float = 0.01,
     def best_at(order):
         best = None
         for meth, Cr in candidates(order):
-            j, _, _ = analyze(gp, Cr, w, Gf)
+            try:
+                j, _, _ = analyze(gp, Cr, w, Gf)
+            except (SynthesisError, InputError, np.linalg.LinAlgError):
+                j = np.inf  # ill-posed loop: not admissible
             table.append((order, meth, float(j)))
             if best is None or j < best[2]:
                 best = (meth, Cr, float(j))
