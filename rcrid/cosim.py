@@ -235,16 +235,14 @@ def quantize(x: float, q: float) -> float:
 def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretization ``(Ad, Bd)`` of ``dx/dt = A x + B u`` with step ``h``.
 
-    Computed from one matrix exponential of ``[[A, B], [0, 0]] * h``.
+    The same computation the plant FMU is built with
+    (:func:`codegen.plantfmu.zoh_matrices`: one matrix exponential of
+    ``[[A, B], [0, 0]] * h``), so the reference and the FMU integrate identically.
     """
+    from codegen.plantfmu import zoh_matrices
+
     A = np.atleast_2d(np.asarray(A, float))
-    B = np.asarray(B, float).reshape(A.shape[0], -1)
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n] = A * h
-    M[:n, n:] = B * h
-    E = scipy.linalg.expm(M)
-    return E[:n, :n], E[:n, n:]
+    return zoh_matrices(A, np.asarray(B, float).reshape(A.shape[0], -1), h)
 
 
 class DiscreteController:
