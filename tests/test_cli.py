@@ -238,3 +238,13 @@ def test_demo_stages_succeed_on_every_shipped_study(name, tmp_path, capsys):
         # (not the two-mass suspension axis) cross there first
         if name != "two_mass":
             assert all(abs(b / (0.85 * results["fbw_hz"]) - 1) < 1e-3 for b in bws), bws
+
+
+def test_foundation_commands_import_no_heavy_modules():
+    """``rcrid --help`` imports every command module: these stay light."""
+    code = ("import sys, rcrid.cli, rcrid.commands.demo, rcrid.commands.study;"
+            "heavy = [m for m in ('control', 'scipy', 'matplotlib', 'fmpy', 'numpy')"
+            " if m in sys.modules]; print(heavy); sys.exit(1 if heavy else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr

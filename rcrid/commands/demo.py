@@ -16,9 +16,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import control
-import numpy as np
-
 from rcrid.progress import progress
 from rcrid.runfolder import RunFolder
 from rcrid.study import Study, load_study
@@ -95,7 +92,9 @@ def _plant_function(kind: str) -> str:
             "reticle_stage": "reticle_stage"}[kind]
 
 
-def _grid(study: Study) -> np.ndarray:
+def _grid(study: Study):
+    import numpy as np
+
     f = study.frf
     return np.logspace(np.log10(f.f_min_hz), np.log10(f.f_max_hz), f.n_points)
 
@@ -105,6 +104,9 @@ def _model(study: Study):
 
     The reticle stage is returned decoupled (Ty P Tu), restricted to ``design.block``.
     """
+    import control
+    import numpy as np
+
     import rcrid.plants as plants
 
     kind = study.plant.kind
@@ -168,6 +170,8 @@ def _stage_frf(ctx: Context) -> str:
 
 
 def _stage_experimental(ctx: Context) -> str:
+    import numpy as np
+
     from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
     from rcrid.controllers import experimental_controller
     from rcrid.weights import loop_shaping_weights
@@ -200,6 +204,8 @@ def _stage_experimental(ctx: Context) -> str:
 
 
 def _plot_frf(frf, path):
+    import numpy as np
+
     try:
         from matplotlib.figure import Figure
     except ImportError:  # pragma: no cover - matplotlib is a dependency
@@ -225,6 +231,7 @@ def _plot_frf(frf, path):
 
 
 def _plot_loop(P, C, W, f, path):
+    import numpy as np
     from matplotlib.figure import Figure
 
     from rcrid.frf import freqresp
