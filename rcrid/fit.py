@@ -50,6 +50,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 from rcrid.errors import IdentificationError, InputError
 from rcrid.rmfd import PolyBasis, RMFDStructure
@@ -176,7 +177,10 @@ def _qr_reduce(J, r):
     by a backward-stable orthogonal factorization (no normal equations).
     """
     p = J.shape[1]
-    Ra = np.linalg.qr(np.column_stack([J, r]), mode="r")
+    M = np.column_stack([J, r])
+    M[np.abs(M) < 1e-280] = 0.0  # subnormal numbers make LAPACK orders of magnitude slower
+    (qr, _tau), _ = scipy.linalg.qr(M, mode="raw", overwrite_a=True, check_finite=False)
+    Ra = np.triu(qr[: p + 1])
     return Ra[:p, :p], Ra[:p, p]
 
 
