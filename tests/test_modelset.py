@@ -153,3 +153,18 @@ def test_bad_input():
     w2 = loop_shaping_weights([5.0, 5.0], frf2)
     with pytest.raises(InputError, match="inadmissible"):
         identify(frf2, C2, w2, 6, indices="generic", rigid_body=False, admissible_for=P2)
+
+
+def test_generalized_plant_from_model_set(three_mass_sets):
+    """Consumer check (issue 5 adapter): M = Fl(G, Cs) has M11 = 0, M22 = T(Ps_hat, Cs)."""
+    from rcrid import genplant
+
+    frf, out = three_mass_sets
+    ms = out[3.5][4]
+    G = genplant.from_modelset(ms)
+    M = G.m_frf(2 * np.pi * F, freqresp(ms.Cs, F))
+    assert np.abs(M[:, 0, 0]).max() < 1e-9
+    sig22 = np.linalg.norm(M[:, 1:, 1:], 2, axis=(1, 2))
+    assert sig22.max() == pytest.approx(ms.J_hat(exact=False).grid, rel=1e-9)
+    # gamma is absorbed in the uncertainty channel: peak of M12 equals gamma
+    assert np.linalg.norm(M[:, :1, 1:], 2, axis=(1, 2)).max() == pytest.approx(ms.gamma, rel=1e-6)
