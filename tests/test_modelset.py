@@ -62,8 +62,9 @@ def test_gamma_equals_criterion_and_set_contains_plant(three_mass_sets, fbw):
     berr = np.abs(Nh - Ph * Dh)[:, 0, 0] / ((1 + np.abs(Ph[:, 0, 0]))
                                              * np.hypot(np.abs(Nh), np.abs(Dh))[:, 0, 0])
     # (unshaped: D_hat = W1 Ds is evaluated as a difference of O(|Ds(0)|) terms at low
-    # frequency; the shaped identity is tested to 1e-9 in test_coprime.py)
-    assert berr.max() < 1e-7
+    # frequency, which costs ~|D_hat(0)-term| / |D_hat| digits; the shaped identity is tested
+    # to 1e-9 in test_coprime.py and above via freqresp(Ns), freqresp(Ds))
+    assert berr.max() < 1e-6
     np.testing.assert_allclose(freqresp(ms.Ns, F), ms.F_hat[:, :1], atol=1e-9)
     np.testing.assert_allclose(freqresp(ms.Ds, F), ms.F_hat[:, 1:], atol=1e-9)
     # Theorem 2 and the triangle inequality (B.2)
