@@ -412,7 +412,7 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
             sig = _sigma(err)
             history.append(dict(stage="gn", lawson=j, it=i, cost=cost, gamma=float(sig.max()),
                                 cond=cond, lam=lam))
-            if rel < opt.gn_tol:
+            if rel < opt.gn_tol or history[-1]["gamma"] <= gtol:
                 break
         sig = _sigma(err)
         gam = float(sig.max())

@@ -94,7 +94,8 @@ def test_synthetic_high_order_over_five_decades():
     res = fit(prob, st, FitOptions(max_lawson=4))
     assert res.gamma < 1e-6
     conds = [h["cond"] for h in res.history if h["stage"] in ("sk", "gn")]
-    assert max(conds[-5:]) < 1e10  # monomials would be ~1e30 here
+    # after the first SK step (crude start weighting) the basis is adapted to the problem
+    assert len(conds) >= 2 and max(conds[1:]) < 1e10  # monomials would be ~1e30 here
     Ph = to_statespace(st, res.basis, res.theta)
     assert np.max(np.abs(freqresp(Ph, f) - H) / np.abs(H)) < 1e-4
 
