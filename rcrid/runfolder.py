@@ -361,9 +361,17 @@ class RunFolder:
         self.write_results()
 
     def close(self, error: BaseException | None = None) -> None:
-        """Record the end time and status, write both JSON files, detach the log file."""
-        status = "ok" if error is None else "interrupted" if isinstance(
-            error, KeyboardInterrupt) else "failed"
+        """Record the end time and status, write both JSON files, detach the log file.
+
+        The status is ``"ok"``, or ``"failed"`` when ``error`` is given or a stage recorded
+        by :meth:`stage` failed (even if the caller went on), or ``"interrupted"``.
+        """
+        failed_stages = [n for n, e in self.results["stages"].items()
+                         if isinstance(e, dict) and e.get("status") == "failed"]
+        if error is None:
+            status = "failed" if failed_stages else "ok"
+        else:
+            status = "interrupted" if isinstance(error, KeyboardInterrupt) else "failed"
         self.results["status"] = status
         self.manifest["status"] = status
         if error is not None:
@@ -371,6 +379,10 @@ class RunFolder:
             self.manifest["error"] = message
             self.results["error"] = message
             log.error("run %s: %s", status, message)
+        elif failed_stages:
+            message = "stage(s) failed: " + ", ".join(failed_stages)
+            self.manifest["error"] = message
+            self.results["error"] = message
         self.manifest["end_time"] = _now()
         if self._t0 is not None:
             self.manifest["duration_s"] = round(time.perf_counter() - self._t0, 3)

@@ -153,3 +153,19 @@ def test_to_jsonable_is_strict():
     json.dumps(out, allow_nan=False)
     with pytest.raises(TypeError, match="cannot write"):
         to_jsonable(object())
+
+
+def test_a_caught_stage_failure_still_marks_the_run_failed(tmp_path):
+    out = tmp_path / "run"
+    with RunFolder(out, command="test") as run:
+        try:
+            with run.stage("flaky"):
+                raise RuntimeError("no convergence")
+        except RuntimeError:
+            pass  # the command goes on with the other stages
+        with run.stage("after"):
+            pass
+    r = _read(out / "results.json")
+    assert r["status"] == "failed" and "flaky" in r["error"]
+    assert r["stages"]["after"]["status"] == "ok"
+    assert _read(out / "manifest.json")["status"] == "failed"
