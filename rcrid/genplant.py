@@ -39,6 +39,7 @@ import control
 import numpy as np
 import scipy.linalg
 
+from rcrid import coprime as _coprime
 from rcrid.errors import InputError, SynthesisError
 from rcrid.frf import ss_freqresp
 
@@ -367,57 +368,22 @@ def lft_lower_frf(Gf: np.ndarray, Kf: np.ndarray, nmeas: int, ncon: int) -> np.n
 # --------------------------------------------------------------------------------------------
 # normalized coprime factors (used to build exact-model model sets and the C_exp factors)
 # --------------------------------------------------------------------------------------------
-def normalized_rcf(K) -> tuple[control.StateSpace, control.StateSpace]:
-    """Normalized right coprime factorization ``K = N D^-1`` with ``[N; D]`` inner.
+def _riccati_guard(fn, what):
+    def wrapped(K):
+        try:
+            return fn(K)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise SynthesisError(f"{what}: Riccati equation failed ({exc})") from None
 
-    Zhou, Doyle & Glover (1996), Sec. 13.8; ``K`` (p x m) with ``(A, B)`` stabilizable and
-    ``(C, A)`` detectable.
-
-    Returns
-    -------
-    N : StateSpace (p x m), D : StateSpace (m x m), sharing one realization.
-    """
-    A, B, C, D = ss_data(K, "K")
-    p, m = D.shape
-    R = np.eye(m) + D.T @ D
-    Rt = np.eye(p) + D @ D.T
-    Ri = np.linalg.inv(R)
-    Ax = A - B @ Ri @ D.T @ C
-    try:
-        X = scipy.linalg.solve_continuous_are(Ax, B, C.T @ np.linalg.solve(Rt, C), R)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise SynthesisError(f"normalized RCF: Riccati equation failed ({exc})") from None
-    F = -Ri @ (B.T @ X + D.T @ C)
-    Rih = np.real(scipy.linalg.sqrtm(Ri))
-    Af = A + B @ F
-    N = control.ss(Af, B @ Rih, C + D @ F, D @ Rih)
-    Dd = control.ss(Af, B @ Rih, F, Rih)
-    return N, Dd
+    wrapped.__doc__ = fn.__doc__
+    wrapped.__name__ = fn.__name__
+    return wrapped
 
 
-def normalized_lcf(K) -> tuple[control.StateSpace, control.StateSpace]:
-    """Normalized left coprime factorization ``K = Mt^-1 Nt`` with ``[Nt, Mt]`` co-inner.
-
-    Returns
-    -------
-    Nt : StateSpace (p x m), Mt : StateSpace (p x p), sharing one realization.
-    """
-    A, B, C, D = ss_data(K, "K")
-    p, m = D.shape
-    R = np.eye(m) + D.T @ D
-    Rt = np.eye(p) + D @ D.T
-    Rti = np.linalg.inv(Rt)
-    Ay = A - B @ D.T @ Rti @ C
-    try:
-        Y = scipy.linalg.solve_continuous_are(Ay.T, C.T, B @ np.linalg.solve(R, B.T), Rt)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise SynthesisError(f"normalized LCF: Riccati equation failed ({exc})") from None
-    L = -(B @ D.T + Y @ C.T) @ Rti
-    Rtih = np.real(scipy.linalg.sqrtm(Rti))
-    Al = A + L @ C
-    Nt = control.ss(Al, B + L @ D, Rtih @ C, Rtih @ D)
-    Mt = control.ss(Al, L, Rtih @ C, Rtih)
-    return Nt, Mt
+#: normalized coprime factorizations of :mod:`rcrid.coprime`, with a failed Riccati solve
+#: reported as a :class:`SynthesisError`
+normalized_rcf = _riccati_guard(_coprime.normalized_rcf, "normalized RCF")
+normalized_lcf = _riccati_guard(_coprime.normalized_lcf, "normalized LCF")
 
 
 def rcr_factors(Ps, Cs):
@@ -431,31 +397,10 @@ def rcr_factors(Ps, Cs):
     This is the exact construction for a *known* nominal model (tests, model sets built from
     exact models); identified model sets come from :mod:`rcrid.modelset`.
     """
-    Ap, Bp, Cp, Dp = ss_data(Ps, "Ps")
-    Nt, Mt = normalized_lcf(Cs)
-    Ak, Bk, Ck, Dk = ss_data(Nt, "Nt")  # Nt and Mt share (Ak, Ck)
-    _, L, _, Dm = ss_data(Mt, "Mt")
-    ny = Dp.shape[0]
-    # Cs is nu x ny, so Mt is nu x nu and Nt is nu x ny; X = Mt + Nt Ps is nu x nu.
-    # X u = Mt u + Nt Ps u with states [xp; xk]:
-    #   xp' = Ap xp + Bp u ;  xk' = Ak xk + L u + Bk (Cp xp + Dp u)
-    #   X u = Ck xk + Dm u + Dk (Cp xp + Dp u)
-    Ax = np.block([[Ap, np.zeros((Ap.shape[0], Ak.shape[0]))], [Bk @ Cp, Ak]])
-    Bx = np.vstack([Bp, L + Bk @ Dp])
-    Cx = np.hstack([Dk @ Cp, Ck])
-    Dx = Dm + Dk @ Dp
-    if np.linalg.cond(Dx) > 1e12:
-        raise SynthesisError("Mt + Nt Ps is not biproper: cannot form the nominal factors")
-    Dxi = np.linalg.inv(Dx)
-    # inverse of X: xi' = (Ax - Bx Dxi Cx) x + Bx Dxi v ; u = -Dxi Cx x + Dxi v
-    Ai = Ax - Bx @ Dxi @ Cx
-    Bi = Bx @ Dxi
-    Cu, Du = -Dxi @ Cx, Dxi
-    # [Ns; Ds] = [Ps u; u] with xp inside x: Ps u = Cp xp + Dp u
-    Cpx = np.hstack([Cp, np.zeros((ny, Ak.shape[0]))])
-    Cn = Cpx + Dp @ Cu
-    Dn = Dp @ Du
-    ND = control.ss(Ai, Bi, np.vstack([Cn, Cu]), np.vstack([Dn, Du]))
+    try:
+        ND = _coprime.plant_factors(control.ss(Ps), control.ss(Cs))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SynthesisError(f"nominal factors: Riccati equation failed ({exc})") from None
     ND = control.minreal(ND, verbose=False) if ND.nstates else ND
     Nc, Dc = normalized_rcf(Cs)
     A_, B_, C1, D1 = ss_data(Nc, "Nc")
