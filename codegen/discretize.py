@@ -25,6 +25,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from rcrid.errors import CodegenError, InputError
+from rcrid.lti import ss_matrices as _ss_matrices
 
 __all__ = [
     "DiscreteController",
@@ -37,26 +38,6 @@ __all__ = [
     "freqresp_error",
     "zoh_delta",
 ]
-
-
-def _ss_matrices(sys, what="controller"):
-    """Return float (A, B, C, D) of a python-control system, validated."""
-    if isinstance(sys, control.TransferFunction):
-        sys = control.ss(sys)
-    if not isinstance(sys, control.StateSpace):
-        raise InputError(f"{what} must be a python-control StateSpace or TransferFunction, "
-                         f"got {type(sys).__name__}")
-    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (sys.A, sys.B, sys.C, sys.D))
-    n = sys.nstates
-    if n == 0:
-        A = np.zeros((0, 0))
-        B = np.zeros((0, sys.ninputs))
-        C = np.zeros((sys.noutputs, 0))
-    D = D.reshape(sys.noutputs, sys.ninputs)
-    for nm, M in zip("ABCD", (A, B, C, D), strict=True):
-        if not np.all(np.isfinite(M)):
-            raise InputError(f"{what} matrix {nm} contains NaN or Inf")
-    return A, B, C, D
 
 
 @dataclass

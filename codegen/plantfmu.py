@@ -47,6 +47,7 @@ from codegen.fmu import (
     render_template,
 )
 from rcrid.errors import CodegenError, InputError
+from rcrid.lti import ss_matrices as _ss_matrices
 
 __all__ = [
     "PlantModel",
@@ -172,11 +173,6 @@ def zoh_matrices(A, B, h: float) -> tuple[np.ndarray, np.ndarray]:
     M[:nx, nx:] = B * h
     E = scipy.linalg.expm(M)
     return E[:nx, :nx].copy(), E[:nx, nx:].copy()
-
-
-def _ss_matrices(sys):
-    return (np.asarray(sys.A, float), np.asarray(sys.B, float), np.asarray(sys.C, float),
-            np.asarray(sys.D, float))
 
 
 def three_mass_model(k_act: float = 10.0) -> PlantModel:

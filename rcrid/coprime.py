@@ -41,6 +41,7 @@ import scipy.linalg
 
 from rcrid.errors import StabilityError
 from rcrid.frf import ss_freqresp
+from rcrid.lti import ss_matrices as _mats
 
 __all__ = [
     "ControllerFactors",
@@ -50,11 +51,6 @@ __all__ = [
     "normalized_rcf",
     "plant_factors",
 ]
-
-
-def _mats(sys):
-    return (np.asarray(sys.A, float), np.asarray(sys.B, float), np.asarray(sys.C, float),
-            np.asarray(sys.D, float))
 
 
 def _sqrtm_inv(R):

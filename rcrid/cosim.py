@@ -49,6 +49,7 @@ import numpy as np
 import scipy.linalg
 
 from rcrid.errors import InputError, RcridError, StabilityError
+from rcrid.lti import ss_matrices as _plant_matrices
 from rcrid.scenarios import Scenario, make_scenario
 
 __all__ = [
@@ -286,11 +287,6 @@ class DiscreteController:
         if self.u_max is not None:
             u = np.minimum(u, self.u_max)
         return u
-
-
-def _plant_matrices(plant):
-    A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (plant.A, plant.B, plant.C, plant.D))
-    return A, B, C, D
 
 
 def simulate_reference(

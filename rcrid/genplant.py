@@ -42,6 +42,7 @@ import scipy.linalg
 from rcrid import coprime as _coprime
 from rcrid.errors import InputError, SynthesisError
 from rcrid.frf import ss_freqresp
+from rcrid.lti import ss_matrices
 
 __all__ = [
     "GenPlant",
@@ -64,19 +65,7 @@ __all__ = [
 
 def ss_data(sys, what="system"):
     """(A, B, C, D) float arrays of a continuous-time StateSpace/TransferFunction."""
-    if isinstance(sys, control.TransferFunction):
-        sys = control.ss(sys)
-    if not isinstance(sys, control.StateSpace):
-        raise InputError(f"{what} must be a python-control StateSpace, got {type(sys).__name__}")
-    if not sys.isctime():
-        raise InputError(f"{what} must be continuous time (got dt={sys.dt})")
-    out = tuple(np.asarray(x, float).reshape(s) for x, s in zip(
-        (sys.A, sys.B, sys.C, sys.D),
-        ((sys.nstates, sys.nstates), (sys.nstates, sys.ninputs),
-         (sys.noutputs, sys.nstates), (sys.noutputs, sys.ninputs)), strict=True))
-    if not all(np.all(np.isfinite(x)) for x in out):
-        raise InputError(f"{what} has non-finite matrices")
-    return out
+    return ss_matrices(sys, what, continuous=True)
 
 
 def balanced_ss(A, B, C, D) -> control.StateSpace:
