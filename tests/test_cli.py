@@ -159,31 +159,33 @@ def test_study_command(capsys):
     assert cli.main(["study"]) == 2
 
 
-def test_demo_runs_honestly_and_refuses_to_overwrite(tmp_path, capsys):
+def test_demo_is_the_pipeline_on_the_3p5hz_study(tmp_path, monkeypatch, capsys):
+    from rcrid import pipeline
+
+    seen = {}
+
+    def fake(study, out, *, force, command, echo):
+        seen.update(study=study.name, out=str(out), force=force, command=command)
+        return {"command": command, "study": study.name, "stages": {}, "artifacts": {}}
+
+    monkeypatch.setattr(pipeline, "run_pipeline", fake)
     out = tmp_path / "demo"
     assert cli.main(["--quiet", "demo", "--out", str(out)]) == 0
-    text = capsys.readouterr().out
-    results = json.loads((out / "results.json").read_text())
-    assert results["schema_version"] == 1 and results["status"] == "ok"
-    assert results["fbw_hz"] == 3.5 and results["fs_hz"] == 10000.0
-    stages = {s["stage"]: s["status"] for s in results["demo"]["stages"]}
-    assert stages["study"] == "done"
-    # every stage the demo says it ran is recorded as run, and nothing else
-    ran = {n for n, s in stages.items() if s == "done"}
-    assert ran == {n for n, e in results["stages"].items() if e["status"] == "ok"}
-    not_run = [n for n, s in stages.items() if s != "done"]
-    if not_run:
-        assert "not yet available in the demo: " + ", ".join(not_run) in text
-    else:
-        assert "all stages ran" in text
-    if stages.get("frf") == "done":
-        assert (out / results["artifacts"]["frf"]).is_file()
-    for name in ("manifest.json", "log.txt", "figures", "artifacts"):
-        assert (out / name).exists()
-    # a second run into the same folder is refused, unless --force
+    assert seen == {"study": "three_mass_3p5hz", "out": str(out), "force": False,
+                    "command": "demo"}
+    assert cli.main(["--quiet", "demo", "--out", str(out), "--force", "--study",
+                     "three_mass_345hz"]) == 0
+    assert seen["study"] == "three_mass_345hz" and seen["force"] is True
+
+
+def test_demo_refuses_a_non_empty_folder_before_work(tmp_path, capsys):
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
     assert cli.main(["--quiet", "demo", "--out", str(out)]) == 2
-    assert "not empty" in capsys.readouterr().err
-    assert cli.main(["--quiet", "demo", "--out", str(out), "--force"]) == 0
+    err = capsys.readouterr().err
+    assert "not empty" in err and "Traceback" not in err
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
 
 
 def test_demo_reports_unwritable_output_before_work(tmp_path, capsys):
@@ -194,56 +196,11 @@ def test_demo_reports_unwritable_output_before_work(tmp_path, capsys):
     assert "cannot write to output folder" in err and "Traceback" not in err
 
 
-def test_demo_stage_failure_names_the_stage_and_keeps_earlier_ones(tmp_path, monkeypatch,
-                                                                   capsys):
-    from rcrid.commands import demo
-
-    def boom(ctx):
-        raise RuntimeError("solver diverged")
-
-    def fake_stages(study):
-        return [
-            demo.Stage("study", "load", ("rcrid.study:load_study",), demo._stage_study),
-            demo.Stage("broken", "fails", ("rcrid.study",), boom, ("study",)),
-            demo.Stage("after", "needs broken", ("rcrid.study",), demo._stage_study,
-                       ("broken",)),
-            demo.Stage("absent", "not there", ("rcrid.no_such_module",)),
-        ]
-
-    monkeypatch.setattr(demo, "stages_for", fake_stages)
-    out = tmp_path / "demo"
-    assert cli.main(["--quiet", "demo", "--out", str(out)]) == 1
-    text = capsys.readouterr().out
-    assert "stage 'broken' failed" in text and "solver diverged" in text
-    results = json.loads((out / "results.json").read_text())
-    assert results["stages"]["study"]["status"] == "ok"
-    assert results["stages"]["broken"]["status"] == "failed"
-    status = {s["stage"]: s["status"] for s in results["demo"]["stages"]}
-    assert status == {"study": "done", "broken": "FAILED", "after": "skipped",
-                      "absent": "not yet available"}
-
-
-@pytest.mark.parametrize("name", ["three_mass_0p45hz", "three_mass_345hz", "two_mass",
-                                  "reticle_stage"])
-def test_demo_stages_succeed_on_every_shipped_study(name, tmp_path, capsys):
-    """The shipped studies are consistent: C_exp stabilizes each plant at its f_BW."""
-    assert cli.main(["--quiet", "demo", "--study", name, "--out", str(tmp_path / name)]) == 0
-    results = json.loads((tmp_path / name / "results.json").read_text())
-    assert all(e["status"] == "ok" for e in results["stages"].values())
-    if "experimental" in results:
-        bw = results["experimental"]["bandwidth_hz"]
-        bws = bw if isinstance(bw, list) else [bw]
-        assert all(b > 0 for b in bws), bws
-        # C_exp is tuned to cross over at 0.85 f_BW; plants with a rigid body in every loop
-        # (not the two-mass suspension axis) cross there first
-        if name != "two_mass":
-            assert all(abs(b / (0.85 * results["fbw_hz"]) - 1) < 1e-3 for b in bws), bws
-
-
 def test_foundation_commands_import_no_heavy_modules():
     """``rcrid --help`` imports every command module: these stay light."""
-    code = ("import sys, rcrid.cli, rcrid.commands.demo, rcrid.commands.study;"
-            "heavy = [m for m in ('control', 'scipy', 'matplotlib', 'fmpy', 'numpy')"
+    code = ("import sys, rcrid.cli; rcrid.cli.build_parser();"
+            "heavy = [m for m in ('control', 'scipy', 'matplotlib', 'fmpy', 'numpy', 'can',"
+            " 'cantools', 'jinja2')"
             " if m in sys.modules]; print(heavy); sys.exit(1 if heavy else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60)

@@ -167,3 +167,22 @@ def test_cli_run_refuses_existing_folder_and_names_errors(tmp_path, small_run):
                        timeout=60)
     assert p.returncode != 0 and "design.orders" in p.stderr
     assert not Path(tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("name", ["three_mass_0p45hz", "three_mass_3p5hz", "three_mass_345hz",
+                                  "two_mass", "reticle_stage"])
+def test_shipped_studies_start_from_a_stabilizing_c_exp(name, tmp_path, monkeypatch):
+    """Each shipped study is consistent: C_exp stabilizes its plant at its f_BW, and the loops
+    that have a rigid body cross over at 0.85 f_BW (Table 7.1)."""
+    from rcrid.study import load_study
+
+    study = load_study(name)
+    if study.frf.source == "experiment":  # the experiment itself runs in the reticle study
+        study = study.replace({"frf.source": "model"})
+    monkeypatch.setattr(pipeline, "STAGES", pipeline.STAGES[:2])
+    res = pipeline.run_pipeline(study, tmp_path / name, echo=None)
+    assert all(e["status"] == "ok" for e in res["stages"].values())
+    bw = res["experimental"]["bandwidth_hz"]
+    bws = bw if isinstance(bw, list) else [bw]
+    if name != "two_mass":  # the suspension axis of the two-mass plant crosses earlier
+        assert all(abs(b / (0.85 * res["fbw_hz"]) - 1) < 1e-3 for b in bws), bws

@@ -15,12 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 
-import numpy as np
-
-from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
-from rcrid.controllers import experimental_controller
 from rcrid.errors import InputError
-from rcrid.frf import benchmark_grid
 
 DEFAULT_CASES = (0.45, 3.5, 345.0)
 PLANTS = ("three_mass", "two_mass", "reticle_stage")
@@ -51,6 +46,11 @@ def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None
     dict with keys plant, fbw_hz, k_c (list), bandwidth_hz (list, per loop),
     J_grid, J_exact, f_peak_grid_hz, f_peak_hz, closed_loop_poles_max_real.
     """
+    import numpy as np
+
+    from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
+    from rcrid.controllers import experimental_controller
+    from rcrid.frf import benchmark_grid
     from rcrid.weights import loop_shaping_weights
 
     P = _plant(plant_kind, setting, plant_file)

@@ -16,9 +16,6 @@ import logging
 import re
 from pathlib import Path
 
-import control
-import numpy as np
-
 from rcrid.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -36,6 +33,9 @@ def load_controller_any(path):
     names : tuple
         ``(input_names, output_names)`` or ``(None, None)``.
     """
+    import control
+    import numpy as np
+
     p = Path(path)
     if not p.is_file():
         raise InputError(f"controller file {p} does not exist")
