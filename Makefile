@@ -6,6 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP_BASE := $(VENV)/.installed-base
 STAMP_TEST := $(VENV)/.installed-test
+STAMP_BENCH := $(VENV)/.installed-bench
 DEMO_OUT ?= runs/demo
 
 .PHONY: demo test bench lint install clean
@@ -37,7 +38,11 @@ test: $(STAMP_TEST)
 	if [ $$lint -ne 0 ]; then echo "make test: ruff found problems (see above)"; fi; \
 	if [ $$tests -ne 0 ]; then exit $$tests; fi; exit $$lint
 
-bench: $(STAMP_TEST)
+$(STAMP_BENCH): $(STAMP_TEST)
+	$(BIN)/python -m pip install --quiet -e ".[test,dask,bench]"
+	touch $@
+
+bench: $(STAMP_BENCH)
 	$(BIN)/python -m benchmarks
 
 lint: $(STAMP_TEST)
