@@ -525,7 +525,8 @@ class DeploySpec:
     method: str = _opt(_Enum("tustin", "zoh"), default="tustin", doc="discretization method")
     prewarp: bool = _opt(_Bool(), default=True, doc="tustin: prewarp at prewarp_hz")
     prewarp_hz: float | None = _opt(
-        _Float(gt=0, unit="Hz"), default=None, doc="prewarp frequency; default design.fbw_hz"
+        _Float(gt=0, unit="Hz"), default=None,
+        doc="prewarp frequency; default: the crossover of the loop with the deployed plant",
     )
     precision: str = _opt(
         _Enum("double", "float32"), default="double", doc="arithmetic of the generated C code"
@@ -672,11 +673,6 @@ class Study:
         """Resolve a path given in the study (relative to the study file's folder)."""
         p = Path(path).expanduser()
         return p if p.is_absolute() else self.base_dir / p
-
-    @property
-    def prewarp_hz(self) -> float:
-        """The prewarp frequency actually used: ``deploy.prewarp_hz`` or ``design.fbw_hz``."""
-        return self.deploy.prewarp_hz if self.deploy.prewarp_hz is not None else self.design.fbw_hz
 
     @property
     def hil_duration_s(self) -> float:
