@@ -11,9 +11,11 @@ order and ``DIR/figures/order_vs_fbw.png`` shows the selected order against fBW 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import json
 import logging
 import math
+import multiprocessing
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -94,9 +96,32 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
     }
 
 
+#: environment of worker processes: one BLAS thread each, so that ``workers`` processes
+#: share the cores instead of oversubscribing them (each would otherwise start one BLAS
+#: thread per core, and two workers on two cores ran slower than one)
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextlib.contextmanager
+def _worker_env():
+    """Set :data:`WORKER_ENV` while worker processes are started (they inherit it)."""
+    old = {k: os.environ.get(k) for k in WORKER_ENV}
+    os.environ.update(WORKER_ENV)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _make_executor(kind: str, workers: int, scheduler: str | None):
     if kind == "local":
-        return cf.ProcessPoolExecutor(max_workers=workers), None
+        # spawned (not forked) workers start a fresh interpreter that reads WORKER_ENV
+        ctx = multiprocessing.get_context("spawn")
+        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx), None
     if kind == "dask":
         try:
             from distributed import Client, LocalCluster
@@ -167,9 +192,10 @@ def run_sweep(
     t0 = time.perf_counter()
     failed: dict[str, str] = {}
     if todo:
-        pool, cluster = _make_executor(executor, workers, scheduler)
-        try:
+        with _worker_env():
+            pool, cluster = _make_executor(executor, workers, scheduler)
             futures = {pool.submit(point_fn, study, fbw): fbw for fbw in todo}
+        try:
             bar = progress(total=len(todo), desc="sweep", unit="point")
             for fut in _as_completed(executor, list(futures)):
                 fbw = futures[fut]

@@ -39,19 +39,22 @@ def test_bandwidth_grid_validation():
 
 def _fake_point(study, fbw):
     return {"fbw_hz": fbw, "selected_order": 2 if fbw < 10 else 4, "gamma": {"2": 1.0 / fbw},
-            "pid": os.getpid()}
+            "pid": os.getpid(), "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
 
 
 def test_run_sweep_local_and_resume(tmp_path):
     study = loads_study(SMALL)
     fbw = bandwidth_grid(1, 100, 5)
+    env_before = os.environ.get("OPENBLAS_NUM_THREADS")
     res = run_sweep(study, fbw, tmp_path, workers=2, point_fn=_fake_point)
     assert res["computed"] == 5 and res["reused"] == 0
     sweep = json.loads((tmp_path / "sweep.json").read_text())
     assert [p["fbw_hz"] for p in sweep] == sorted(fbw.tolist())
     assert (tmp_path / "figures" / "order_vs_fbw.png").stat().st_size > 0
-    # the points ran in worker processes, not in this one
+    # the points ran in worker processes, not in this one, each with one BLAS thread
     assert all(p["pid"] != os.getpid() for p in sweep)
+    assert all(p["blas_threads"] == "1" for p in sweep)
+    assert os.environ.get("OPENBLAS_NUM_THREADS") == env_before  # parent env restored
     # remove one point: only that one is recomputed
     point_file(tmp_path, fbw[2]).unlink()
     res2 = run_sweep(study, fbw, tmp_path, workers=1, point_fn=_fake_point)
