@@ -240,8 +240,22 @@ def model_factors(prob: FitProblem, struct: RMFDStructure, basis: PolyBasis, the
 
 
 def _sigma(err):
-    return np.linalg.norm(err, ord=2, axis=(1, 2)) if err.shape[2] > 1 or err.shape[1] > 1 \
-        else np.abs(err[:, 0, 0])
+    """Largest singular value of ``err[k]`` for every line k, ``err`` of shape (N, p, m).
+
+    A single row or column: its Euclidean norm. Otherwise the largest eigenvalue of the Gram
+    matrix of the smaller side (relative accuracy ~ eps for the largest singular value, and
+    much cheaper than N small SVDs).
+    """
+    p, m = err.shape[1:]
+    # scale each line by its largest entry so that squaring cannot over- or underflow
+    scale = np.max(np.abs(err), axis=(1, 2))
+    safe = np.where(scale > 0, scale, 1.0)
+    x = err / safe[:, None, None]
+    if p == 1 or m == 1:
+        return scale * np.sqrt(np.sum(x.real**2 + x.imag**2, axis=(1, 2)))
+    xh = np.conj(np.swapaxes(x, 1, 2))
+    gram = xh @ x if m <= p else x @ xh
+    return scale * np.sqrt(np.maximum(np.linalg.eigvalsh(gram)[:, -1], 0.0))
 
 
 def _check(prob: FitProblem, struct: RMFDStructure):

@@ -116,3 +116,17 @@ def test_warm_start_and_too_few_lines(problem35):
     bad[3] = np.nan
     with pytest.raises(InputError, match="non-finite"):
         FitProblem(prob.f_hz, bad, prob.E, prob.wd)
+
+
+@pytest.mark.parametrize("shape", [(50, 1, 1), (50, 2, 1), (50, 1, 3), (50, 4, 2), (50, 3, 5),
+                                   (50, 6, 3)])
+def test_sigma_is_the_largest_singular_value(shape):
+    from rcrid.fit import _sigma
+
+    rng = np.random.default_rng(sum(shape))
+    X = rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
+    X[0] *= 1e-200  # tiny and huge lines stay accurate (no over- or underflow)
+    X[1] *= 1e200
+    X[2] = 0.0
+    ref = np.linalg.norm(X, ord=2, axis=(1, 2))
+    np.testing.assert_allclose(_sigma(X), ref, rtol=1e-12)
