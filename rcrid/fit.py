@@ -46,6 +46,7 @@ level: the data are reproduced) or has not improved by ``lawson_tol``
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -274,9 +275,35 @@ def _check(prob: FitProblem, struct: RMFDStructure):
 
 
 # ----------------------------------------------------------------------------- solver
+_BLAS = None
+
+
+def _one_blas_thread():
+    """Context limiting BLAS/LAPACK to one thread (threadpoolctl), or a no-op without it.
+
+    The solver's least-squares matrices are tall and thin (2 N rows, tens to hundreds of
+    columns): on them a multi-threaded BLAS spends more time starting and joining threads
+    than computing. Measured on 2 cores: SISO nx = 6 on 1000 lines 7.0 -> 2.6 ms, the 3x3
+    reticle block at nx = 12 0.24 -> 0.13 s.
+    """
+    global _BLAS
+    if _BLAS is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+
+            _BLAS = ThreadpoolController()
+        except Exception:  # noqa: BLE001 - optional speed-up only
+            _BLAS = False
+    if _BLAS is False:
+        return contextlib.nullcontext()
+    return _BLAS.limit(limits=1, user_api="blas")
+
+
 def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = None, *,
         init_Minv=None, init_weights=None, accept=None, init_theta=None) -> FitResult:
     """Identify ``theta`` by Algorithm 4 (Lawson outer loop, SK then GN inner loops).
+
+    BLAS runs single-threaded inside (see :func:`_one_blas_thread`).
 
     Parameters
     ----------
@@ -301,6 +328,11 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     -------
     FitResult
     """
+    with _one_blas_thread():
+        return _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta)
+
+
+def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> FitResult:
     t0 = time.perf_counter()
     opt = options or FitOptions()
     _check(prob, struct)
