@@ -378,7 +378,7 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
                       d_order=syn.d_order, backoff=syn.gamma_backoff)
     t_dk = time.perf_counter() - t0
     if syn.reduce:
-        red = reduce_controller(dk.Cs, gp, W, f, tol=0.01)
+        red = reduce_controller(dk.Cs, gp, W, f, tol=0.01, min_order=syn.reduce_order or 0)
         C_rp, order_full, order_red = red.C, red.full_order, red.order
         red_info = {"method": red.method, "jwc_full": red.jwc_full_verified,
                     "jwc_reduced": red.jwc_verified, "n_kept_exact": red.n_kept_exact}

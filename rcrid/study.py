@@ -512,8 +512,8 @@ class SynthesisSpec:
     reduce_order: int | None = _opt(
         _Int(ge=1),
         default=None,
-        doc="order of the reduced controller; default: the lowest that keeps the "
-        "worst-case performance",
+        doc="lowest order tried for the reduced (shaped) controller; default: the lowest "
+        "that keeps the worst-case performance within 1 %",
     )
 
 
