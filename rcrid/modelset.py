@@ -26,6 +26,7 @@ identification criterion (5.3) at its optimum. Both are computed and compared.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import control
@@ -47,7 +48,14 @@ __all__ = ["ModelSet", "identify", "mobius_disc", "prepare_problem", "resolve_in
 
 
 def resolve_indices(indices, nx: int, nu: int) -> tuple:
-    """``'generic'`` (4.34), ``'specific'`` (4.39) or an explicit tuple of p.c.c. indices."""
+    """``'generic'`` (4.34), ``'specific'`` (4.39) or an explicit tuple of p.c.c. indices.
+
+    A mapping ``{nx: indices}`` chooses per order (order sweeps); orders it does not name
+    use the generic indices.
+    """
+    if isinstance(indices, Mapping):
+        chosen = indices.get(int(nx))
+        return resolve_indices("generic" if chosen is None else chosen, nx, nu)
     if isinstance(indices, str):
         if indices == "generic":
             return generic_indices(nx, nu)

@@ -310,8 +310,10 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
     if weights is None:
         weights = loop_shaping_weights(d.fbw_hz, frf)
     rigid = d.rigid_body_modes > 0
+    # design.pcc_indices: explicit index sets replace the generic ones of their order
+    indices = {sum(mu): tuple(mu) for mu in d.pcc_indices} if d.pcc_indices else "generic"
     sel = select_order(frf, C_exp, weights, d.orders, alpha=d.alpha, nx0=d.nx0, nx1=d.nx1,
-                       rigid_body=rigid, reldeg2=d.min_relative_degree >= 2,
+                       indices=indices, rigid_body=rigid, reldeg2=d.min_relative_degree >= 2,
                        progress_bar=progress_bar, keep_models=keep_models)
     J_true = float(criterion_J(Po, C_exp, weights, frf.f_hz).exact) if Po is not None else None
     rows = [{"nx": int(n), "gamma": _num(g), "cost_W": _num(w)}

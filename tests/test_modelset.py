@@ -169,3 +169,13 @@ def test_generalized_plant_from_model_set(three_mass_sets):
     assert sig22.max() == pytest.approx(ms.J_hat(exact=False).grid, rel=1e-9)
     # gamma is absorbed in the uncertainty channel: peak of M12 equals gamma
     assert np.linalg.norm(M[:, :1, 1:], 2, axis=(1, 2)).max() == pytest.approx(ms.gamma, rel=1e-6)
+
+
+def test_indices_per_order_mapping():
+    from rcrid.modelset import resolve_indices
+    from rcrid.rmfd import generic_indices
+
+    assert resolve_indices({6: (4, 2)}, 6, 2) == (4, 2)
+    assert resolve_indices({6: (4, 2)}, 4, 2) == generic_indices(4, 2)
+    with pytest.raises(InputError):
+        resolve_indices({6: (3, 2)}, 6, 2)  # does not sum to nx

@@ -186,3 +186,20 @@ def test_shipped_studies_start_from_a_stabilizing_c_exp(name, tmp_path, monkeypa
     bws = bw if isinstance(bw, list) else [bw]
     if name != "two_mass":  # the suspension axis of the two-mass plant crosses earlier
         assert all(abs(b / (0.85 * res["fbw_hz"]) - 1) < 1e-3 for b in bws), bws
+
+
+def test_pcc_indices_from_the_study_reach_the_true_order():
+    """Section 4.3: with proportional damping the generic indices {3, 3} cannot represent the
+    two-mass plant at its true order 6, the specific indices {4, 2} (``design.pcc_indices``)
+    reproduce it."""
+    from rcrid.study import load_study
+
+    base = load_study("two_mass").replace({"plant.setting": "proportional",
+                                           "frf.n_points": 400})
+    generic = pipeline.identification_table(base)
+    specific = pipeline.identification_table(base.replace({"design.pcc_indices": [[4, 2]]}))
+    g_gen = {o["nx"]: o["gamma"] for o in generic["orders"]}
+    g_spec = {o["nx"]: o["gamma"] for o in specific["orders"]}
+    assert g_spec[6] < 1e-8
+    assert g_gen[6] > 1e-2  # structurally inadmissible: no exact fit at the true order
+    assert specific["selected_order"] == 6
