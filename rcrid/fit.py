@@ -236,7 +236,8 @@ def model_factors(prob: FitProblem, struct: RMFDStructure, basis: PolyBasis, the
     X = design.X(np.asarray(theta, float))
     Xs = prob.wd[:, :, None] * X
     M = prob.E @ Xs
-    Minv = np.linalg.inv(M)
+    # SISO (nu = 1): a 1x1 inverse is a division (N batched LAPACK calls cost 0.15 ms)
+    Minv = 1.0 / M if M.shape[1] == 1 else np.linalg.inv(M)
     return Xs @ Minv, Xs, Minv
 
 
