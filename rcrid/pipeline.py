@@ -30,6 +30,13 @@ and a fingerprint of rcrid's own source files. A rerun into the same folder
 change of, say, ``[cosim]`` reruns only ``cosim`` and ``report``. The cache files are
 written by rcrid and read back only by rcrid (pickle); delete ``DIR/cache`` to start over.
 
+True system
+-----------
+Identification uses only the FRF. The evaluation figures that need the true system (J(Po, C)
+exactly, closed-loop poles, bandwidth) and the verification stages (plant FMU) use the
+study's plant model ``[plant]``, also when the FRF comes from a file or from the experiment:
+it is the reference the controller is verified against.
+
 Units
 -----
 The three-mass plant is identified and controlled in force units (N -> m), as in the thesis.
