@@ -270,10 +270,9 @@ def _stage_frf(ctx: Context, _: dict) -> dict:
         frf = FRF.from_system(pm["Po"], _grid(s))
     frf.validate()
     path = save_frf(frf, ctx.run.artifact("frf.npz"))
-    ctx.run.add_artifact("frf", path)
     info.update(n_points=int(frf.f_hz.size), ny=int(frf.ny), nu=int(frf.nu),
                 f_min_hz=float(frf.f_hz[0]), f_max_hz=float(frf.f_hz[-1]))
-    return {"frf": frf, "Po": pm["Po"], "info": info}
+    return {"frf": frf, "Po": pm["Po"], "info": info, "files": {"frf": path}}
 
 
 def _stage_experimental(ctx: Context, p: dict) -> dict:
@@ -406,10 +405,10 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
             "order": int(C_deploy.nstates), "J_WC": ev_rp.J_WC, "nx": ms.nx,
             "gain_N_per_V_removed": k}
     path = save_controller(ctx.run.artifact("controller.npz"), C_deploy, meta)
-    ctx.run.add_artifact("controller", path)
-    return {"dk": dk, "C_rp": C_rp, "C_deploy": C_deploy, "order_full": int(order_full),
-            "order_reduced": int(order_red), "reduction": red_info, "eval_exp": ev_exp,
-            "eval_rp": ev_rp, "theorem": th, "dk_seconds": t_dk}
+    return {"files": {"controller": path}, "dk": dk, "C_rp": C_rp, "C_deploy": C_deploy,
+            "order_full": int(order_full), "order_reduced": int(order_red),
+            "reduction": red_info, "eval_exp": ev_exp, "eval_rp": ev_rp, "theorem": th,
+            "dk_seconds": t_dk}
 
 
 def _deploy_gain(s: Study) -> float:
@@ -483,9 +482,7 @@ def _stage_artifacts(ctx: Context, p: dict) -> dict:
     src = Path(setup.controller_fmus[min(setup.controller_fmus)]).parent
     for c in sorted(src.glob("*.[ch]")):
         arts[f"c_{c.suffix[1:]}_{c.stem}"] = c
-    for key, path in arts.items():
-        ctx.run.add_artifact(key, path)
-    return {"setup": setup, "artifacts": {k: str(v) for k, v in arts.items()}}
+    return {"setup": setup, "files": arts}
 
 
 def _stage_cosim(ctx: Context, p: dict) -> dict:
@@ -499,11 +496,10 @@ def _stage_cosim(ctx: Context, p: dict) -> dict:
     ref = setup.reference(sc)
     dev = float(np.max(np.abs(res.m - ref.m)) / max(float(np.max(np.abs(ref.m))), 1e-300))
     paths = save_results(res, ctx.run.artifact("cosim"), figures_dir=ctx.run.figures_dir)
-    for k, pth in paths.items():
-        ctx.run.add_artifact(f"cosim_{k}", pth)
     summ = res.summary()
     summ["max_rel_deviation_from_reference"] = dev
-    return {"summary": summ, "result": res}
+    return {"summary": summ, "result": res,
+            "files": {f"cosim_{k}": pth for k, pth in paths.items()}}
 
 
 def _stage_hil(ctx: Context, p: dict) -> dict:
@@ -517,17 +513,15 @@ def _stage_hil(ctx: Context, p: dict) -> dict:
     from hil.record import save_result
 
     paths = save_result(res, ctx.run.artifact("hil"), log_format="blf")
-    for k, pth in paths.items():
-        ctx.run.add_artifact(f"hil_{k}", pth)
-    return {"summary": res.summary(), "result": res}
+    return {"summary": res.summary(), "result": res,
+            "files": {f"hil_{k}": pth for k, pth in paths.items()}}
 
 
 def _stage_report(ctx: Context, p: dict) -> dict:
     from rcrid.report import build_report
 
     path = build_report(ctx.study, ctx.run, p)
-    ctx.run.add_artifact("report", path)
-    return {"path": str(path)}
+    return {"path": str(path), "files": {"report": path}}
 
 
 STAGES: list[StageDef] = [
@@ -698,7 +692,13 @@ def _eval_row(ev, order: int | None = None) -> dict:
 
 
 def _record(run: RunFolder, name: str, payload: dict) -> None:
-    """Copy a stage's figures into results.json (the keys of docs/results.md)."""
+    """Copy a stage's files and figures into results.json (the keys of docs/results.md).
+
+    Called for computed and for cached stages alike, so that a rerun lists every file.
+    """
+    for key, path in payload.get("files", {}).items():
+        if Path(path).is_file():
+            run.add_artifact(key, path)
     r = run.results
     if name == "frf":
         r["frf"] = payload["info"]
@@ -736,9 +736,5 @@ def _record(run: RunFolder, name: str, payload: dict) -> None:
         r["discrete"] = {"max_rel_response_error": rep.get("freqresp_max_rel_err"),
                          "closed_loop_stable": rep.get("closed_loop_stable"),
                          **to_jsonable(rep)}
-    elif name == "artifacts":
-        for k, v in payload["artifacts"].items():
-            if Path(v).is_file():
-                run.add_artifact(k, v)
     elif name in ("cosim", "hil"):
         r[name] = to_jsonable(payload["summary"])

@@ -92,9 +92,12 @@ def test_results_are_consistent_with_the_theory(small_run):
 
 
 def test_rerun_recomputes_only_what_a_change_affects(small_run, tmp_path):
-    study, out, _ = small_run
+    study, out, first = small_run
+    before = dict(first["artifacts"])
     changed = study.replace({"cosim.noise_std": 2e-9})
     res = pipeline.run_pipeline(changed, out, force=True, echo=None)
+    # cached stages still list their files
+    assert res["artifacts"] == before
     st = {k: v["status"] for k, v in res["stages"].items()}
     for name in ("frf", "experimental", "identification", "synthesis", "discretization",
                  "artifacts"):
