@@ -293,27 +293,18 @@ def hinfsyn(
     # upper end of the bracket
     last = ""
     if gamma_upper is not None and np.isfinite(gamma_upper) and gamma_upper > 0:
-        ghi = max(float(gamma_upper), glo * (1 + 10 * gtol))
-        ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
-        tries = 0
-        while not ok and tries < 30:
-            last = f"info={info}: {_INFO.get(info, msg)}"
-            if info in (1, 2, 3, 4, 5):
-                break
-            ghi *= 2
-            tries += 1
-            ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
+        ghi, max_doublings = max(float(gamma_upper), glo * (1 + 10 * gtol)), 30
     else:
-        ghi = max(glo, 1e-6) * 2
+        ghi, max_doublings = max(glo, 1e-6) * 2, 60
+    ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
+    tries = 0
+    while not ok and tries < max_doublings:
+        last = f"info={info}: {_INFO.get(info, msg)}"
+        if info in (1, 2, 3, 4, 5):  # structural failures: a larger gamma does not help
+            break
+        ghi *= 2
+        tries += 1
         ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
-        tries = 0
-        while not ok and tries < 60:
-            last = f"info={info}: {_INFO.get(info, msg)}"
-            if info in (1, 2, 3, 4, 5):
-                break
-            ghi *= 2
-            tries += 1
-            ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
     if not ok:
         raise SynthesisError(
             f"H-infinity synthesis failed: no admissible controller found up to gamma={ghi:.4g} "
