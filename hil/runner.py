@@ -222,8 +222,18 @@ def _wrap(bus, faults):
     return bus if not faults else FaultyBus(bus, **faults)
 
 
-def _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus, stall,
-           realtime, clock=None):
+def _build(plant, controller, signals, reference, cfg, d_in, w, buses, sen_faults, act_faults,
+           stall, realtime, clock=None):
+    """Codec, buses (fault-injecting where asked), reset plant and controller, and the two
+    nodes of a rehearsal. Returns ``(dbc_text, tgt_bus, ctrl_bus, target, node)``."""
+    dbc_text, codec = make_codec(signals)
+    if buses is None:
+        tb, cb = virtual_pair(codec.is_fd, preserve_timestamps=True)
+    else:
+        tb, cb = buses
+    tgt_bus, ctrl_bus = _wrap(tb, sen_faults), _wrap(cb, act_faults)
+    plant.reset()
+    controller.reset()
     target = TargetEmulator(plant, codec, tgt_bus, cfg.n_ticks, u_min=cfg.u_min,
                             u_max=cfg.u_max, quant=cfg.quant, d_in=d_in, w=w,
                             wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
@@ -232,7 +242,7 @@ def _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus,
                           wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
                           hb_period=cfg.hb_period, stall=stall, clock=clock,
                           wd_timeout_s=(cfg.wd_timeout / cfg.rate_hz) if realtime else None)
-    return target, node
+    return dbc_text, tgt_bus, ctrl_bus, target, node
 
 
 def _result(mode, transport, cfg, target, node, reference, timing, faults, dbc_text):
@@ -289,16 +299,9 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
         ``wait_s`` for the node to receive sensor set ``k`` and for the target to
         receive its complete reply.
     """
-    dbc_text, codec = make_codec(signals)
-    if buses is None:
-        tb, cb = virtual_pair(codec.is_fd, preserve_timestamps=True)
-    else:
-        tb, cb = buses
-    tgt_bus, ctrl_bus = _wrap(tb, sen_faults), _wrap(cb, act_faults)
-    plant.reset()
-    controller.reset()
-    target, node = _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus,
-                          stall, realtime=False)
+    dbc_text, tgt_bus, ctrl_bus, target, node = _build(
+        plant, controller, signals, reference, cfg, d_in, w, buses, sen_faults, act_faults,
+        stall, realtime=False)
     Ts = cfg.Ts
     tgt_recv, ctrl_recv = tgt_bus.recv, ctrl_bus.recv
     handle, on_msg, tick, poll = node.handle, target.on_message, target.tick, node.poll
@@ -401,16 +404,9 @@ def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILCon
     The controller node runs on its bus's Notifier thread; a supervisor thread
     checks its sensor watchdog every half watchdog period.
     """
-    dbc_text, codec = make_codec(signals)
-    if buses is None:
-        tb, cb = virtual_pair(codec.is_fd, preserve_timestamps=True)
-    else:
-        tb, cb = buses
-    tgt_bus, ctrl_bus = _wrap(tb, sen_faults), _wrap(cb, act_faults)
-    plant.reset()
-    controller.reset()
-    target, node = _build(plant, controller, codec, reference, cfg, d_in, w, tgt_bus, ctrl_bus,
-                          None, realtime=True, clock=time.perf_counter)
+    dbc_text, tgt_bus, ctrl_bus, target, node = _build(
+        plant, controller, signals, reference, cfg, d_in, w, buses, sen_faults, act_faults,
+        None, realtime=True, clock=time.perf_counter)
     node.warm_up()
     stop = threading.Event()
 
