@@ -59,7 +59,8 @@ def _siso_rows():
     def jac(th):
         F, _, Minv = model_factors(prob, st, basis, th, design=des)
         IFE = prob.QnH - (prob.QnH @ F) @ prob.E
-        return _stack(-des.sandwich(IFE * (prob.wd * sw[:, None])[:, None, :], Minv))
+        Z = des.sandwich(IFE * (prob.wd * sw[:, None])[:, None, :], Minv)  # (p, N, a, c)
+        return _stack(-np.moveaxis(Z, 0, -1))
 
     th0 = np.zeros(st.n_params)
 
@@ -68,9 +69,9 @@ def _siso_rows():
         return float(np.linalg.norm(prob.Fo - F, 2, axis=(1, 2)).max())
 
     t_sp, sp = _best(lambda: scipy.optimize.least_squares(resid, th0, method="trf",
-                                                          x_scale="jac"), repeat=1)
+                                                          x_scale="jac"))
     t_spj, spj = _best(lambda: scipy.optimize.least_squares(resid, th0, jac=jac, method="trf",
-                                                            x_scale="jac"), repeat=1)
+                                                            x_scale="jac"))
     g_sp, g_spj = gamma_of(sp.x), gamma_of(spj.x)
     # baseline started from our first SK estimate (in the same fixed basis), tight tolerances
     r1 = fit(prob, st, FitOptions(max_lawson=1, max_sk=1, max_gn=0))
@@ -80,7 +81,7 @@ def _siso_rows():
     G1 = freqresp(to_statespace(st, r1.basis, r1.theta), f)
     th_sk, _ = from_frequency_response(st, basis, prob.s, G1)
     t_sk, spk = _best(lambda: scipy.optimize.least_squares(
-        resid, th_sk, method="trf", x_scale="jac", ftol=1e-15, xtol=1e-15, gtol=1e-15), repeat=1)
+        resid, th_sk, method="trf", x_scale="jac", ftol=1e-15, xtol=1e-15, gtol=1e-15))
     g_spk = gamma_of(spk.x)
     return [
         {"name": "SISO nx=6 fit, 1000 lines (Lawson-SK-GN)", "value": t_ours, "unit": "s",
@@ -139,7 +140,7 @@ def _cond_row():
     mono = PolyBasis.monomial(st.max_degree, float(np.sqrt(prob.s.imag.min() * prob.s.imag.max())))
     des = _Design(st, mono.evaluate(prob.s))
     sw = np.sqrt(res.weights)
-    J = _stack(des.sandwich(prob.QGW * sw[:, None, None], Minv))
+    J = _stack(np.moveaxis(des.sandwich(prob.QGW * sw[:, None, None], Minv), 0, -1))
     cn = np.linalg.norm(J, axis=0)
     sv = np.linalg.svd(J / cn, compute_uv=False)
     cmono = float(sv[0] / sv[-1])

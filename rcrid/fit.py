@@ -47,6 +47,7 @@ level: the data are reproduced) or has not improved by ``lawson_tol``
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -118,6 +119,19 @@ class FitProblem:
         _, _, Vh = np.linalg.svd(self.E)
         self.QnH = Vh[:, nu:, :]  # (N, ny, q), rows orthonormal, E QnH^H = 0
         self.QGW = self.QnH @ self.G * self.wd[:, None, :]
+        # per-line constants of the solver, computed once per problem
+        self.gnorm = np.linalg.norm(self.G * self.wd[:, None, :], axis=(1, 2))
+        self.fo_scale = max(1.0, float(_sigma(self.Fo).max()))
+        abs_s = np.abs(self.s)
+        self.w0 = float(np.sqrt(abs_s.min() * abs_s.max()))  # geometric-mean grid frequency
+        self._growth = np.max(np.abs(self.wd), axis=1), abs_s / self.w0
+
+    def default_minv(self, degree: int) -> np.ndarray:
+        """``I / (max|Wd| (1 + |s|/w0)^degree)``: the inverse growth of a degree-``degree``
+        denominator, the default SK start (instead of Levy's ``M = I``)."""
+        wdmax, x = self._growth
+        g0 = wdmax * (1.0 + x) ** degree
+        return np.eye(self.nu, dtype=complex)[None] / g0[:, None, None]
 
     @property
     def nu(self) -> int:
@@ -166,59 +180,147 @@ class FitResult:
 
 # ----------------------------------------------------------------------------- helpers
 def _stack(Z):
-    """(N, q, nu, p) complex -> (2 N q nu, p) real ``[Re; Im]``."""
+    """(N, q, nu, p) complex -> (2 N q nu, p) real ``[Re; Im]``; (N, q, nu) -> (2 N q nu,)."""
     Z = Z.reshape(-1, Z.shape[-1]) if Z.ndim == 4 else Z.reshape(-1)
     return np.concatenate([Z.real, Z.imag])
 
 
-def _qr_reduce(J, r):
-    """Householder QR of ``[J, r]``: returns ``R`` (p x p) and ``c = Q^T r`` (p,).
+def _bmm(a, b):
+    """Batched product of small matrices ``a[k] @ b[k]`` (einsum: 2-3x faster than matmul on
+    (N, <=12, <=12) stacks, which numpy does not send to BLAS)."""
+    return np.einsum("kij,kjl->kil", a, b)
 
-    ``min ||J x - r|| = min ||R x - c||`` (plus a constant); the tall matrix is touched once,
-    by a backward-stable orthogonal factorization (no normal equations).
+
+def _ls_rows(Z, r):
+    """Rows of the real least-squares system ``[J, r]^T`` from complex parts.
+
+    Parameters
+    ----------
+    Z : (p, ...) complex, the ``p`` columns of the complex Jacobian (parameter axis first)
+    r : (...) complex, the residual (same trailing shape)
+
+    Returns
+    -------
+    MT : (p+1, 2 h) real, C-contiguous; ``MT.T = [J, r]`` with ``J = [Re; Im]`` stacked
     """
-    p = J.shape[1]
-    M = np.column_stack([J, r])
-    M[np.abs(M) < 1e-280] = 0.0  # subnormal numbers make LAPACK orders of magnitude slower
-    (qr, _tau), _ = scipy.linalg.qr(M, mode="raw", overwrite_a=True, check_finite=False)
-    Ra = np.triu(qr[: p + 1])
-    return Ra[:p, :p], Ra[:p, p]
+    p = Z.shape[0]
+    Zf = Z.reshape(p, -1)
+    h = Zf.shape[1]
+    MT = np.empty((p + 1, 2 * h))
+    MT[:p, :h] = Zf.real
+    MT[:p, h:] = Zf.imag
+    rf = r.reshape(-1)
+    MT[p, :h] = rf.real
+    MT[p, h:] = rf.imag
+    return MT
+
+
+_GEQRF = scipy.linalg.get_lapack_funcs("geqrf", dtype=np.float64)
+
+
+def _qr_rows(MT):
+    """Householder QR of ``[J / cn, r] = MT.T`` with the columns of J scaled to unit norm.
+
+    ``MT`` (p+1, m) is overwritten. ``min ||J x - r|| = min ||R (cn x) - c||`` plus ``rho^2``:
+    the tall matrix is touched once, by a backward-stable orthogonal factorization (LAPACK
+    ``dgeqrf`` on ``MT.T``, which is already in LAPACK's column-major layout); the normal
+    equations are never formed.
+
+    Returns
+    -------
+    R : (p, p) upper triangular, c : (p,), rho : float (norm of r outside range(J)),
+    cn : (p,) column norms of J
+    """
+    p = MT.shape[0] - 1
+    m = MT.shape[1]
+    J = MT[:p]
+    cn = np.sqrt(np.einsum("ij,ij->i", J, J))
+    cn[cn == 0] = 1.0
+    J *= (1.0 / cn)[:, None]
+    MT[np.abs(MT) < 1e-280] = 0.0  # subnormal numbers make LAPACK orders of magnitude slower
+    qr, _tau, _work, info = _GEQRF(MT.T, overwrite_a=True)
+    if info != 0:
+        raise IdentificationError(f"QR factorization failed (LAPACK dgeqrf info {info})")
+    k = min(m, p + 1)
+    Ra = np.triu(qr[:k])
+    if k <= p:  # fewer rows than columns: pad R (rank deficient, handled by the SVD)
+        Ra = np.vstack([Ra, np.zeros((p + 1 - k, p + 1))])
+    return Ra[:p, :p], Ra[:p, p], float(abs(Ra[p, p])), cn
+
+
+def _svd_solve(R, c, rcond):
+    """Minimum-norm solution of ``R x = c`` with singular values below ``rcond * s_max``
+    treated as zero (as LAPACK gelsd). Returns ``x``, the condition number and the rank."""
+    U, sv, Vt = np.linalg.svd(R)
+    if sv.size == 0 or sv[0] == 0:
+        return np.zeros(R.shape[1]), np.inf, 0
+    keep = sv > rcond * sv[0]
+    x = Vt[keep].T @ ((U.T @ c)[keep] / sv[keep])
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
+    return x, cond, int(keep.sum())
+
+
+def _lstsq_rows(MT, rcond):
+    """Solve ``min ||J x - r||`` for ``MT.T = [J, r]`` (overwritten): QR of the column-scaled
+    matrix, then an SVD of R.
+
+    Returns
+    -------
+    x, cond, rank, res2 : solution, condition number of the column-scaled matrix, numerical
+        rank and the squared residual norm ``||J x - r||^2`` (from the factors).
+    """
+    R, c, rho, cn = _qr_rows(MT)
+    x, cond, rank = _svd_solve(R, c, rcond)
+    e = R @ x - c
+    return x / cn, cond, rank, float(e @ e + rho * rho)
 
 
 def _lstsq(J, r, rcond):
-    """Solve ``min ||J x - r||`` by QR of the column-scaled matrix, then SVD of R."""
-    cn = np.linalg.norm(J, axis=0)
-    cn[cn == 0] = 1.0
-    R, c = _qr_reduce(J / cn, r)
-    x, _, rank, sv = np.linalg.lstsq(R, c, rcond=rcond)
-    cond = float(sv[0] / sv[-1]) if sv.size and sv[-1] > 0 else np.inf
-    return x / cn, cond, rank
+    """:func:`_lstsq_rows` for a real matrix ``J`` (m, p) and right-hand side ``r`` (m,)."""
+    MT = np.empty((J.shape[1] + 1, J.shape[0]))
+    MT[:-1] = J.T
+    MT[-1] = r
+    return _lstsq_rows(MT, rcond)
+
+
+@functools.lru_cache(maxsize=256)
+def _sparsity(struct: RMFDStructure):
+    """Parameter positions of Theorem 9 and the selection matrix ``S^T`` (p, q nu)."""
+    rows, cols, ks = struct.param_index()
+    q, nu = struct.ny + struct.nu, struct.nu
+    ST = np.zeros((ks.size, q * nu))
+    ST[np.arange(ks.size), rows * nu + cols] = 1.0
+    for a in (rows, cols, ks, ST):
+        a.setflags(write=False)
+    return rows, cols, ks, ST
 
 
 class _Design:
     """Sparse Theorem 9 for one basis: ``[B; A] = b + sum_t theta_t p_{k_t} e_{r_t} e_{c_t}^T``."""
 
     def __init__(self, struct: RMFDStructure, P):
-        self.rows, self.cols, self.ks = struct.param_index()
+        self.rows, self.cols, self.ks, self.ST = _sparsity(struct)
         self.Pk = P[:, self.ks]  # (N, p)
+        self.PkT = np.ascontiguousarray(self.Pk.T)  # (p, N)
         q, nu = struct.ny + struct.nu, struct.nu
         self.b = np.zeros((P.shape[0], q, nu), complex)
         for j, m in enumerate(struct.mu):
             self.b[:, struct.ny + j, j] = P[:, m]
-        S = np.zeros((q * nu, self.ks.size))
-        S[self.rows * nu + self.cols, np.arange(self.ks.size)] = 1.0
-        self.S = S
         self.shape = (q, nu)
 
     def X(self, theta):
+        """``[B; A]`` on the grid, (N, ny+nu, nu)."""
         N = self.Pk.shape[0]
-        return self.b + ((self.Pk * theta) @ self.S.T).reshape(N, *self.shape)
+        return self.b + (self.Pk @ (self.ST * theta[:, None])).reshape(N, *self.shape)
 
     def sandwich(self, L, R):
-        """``L_k (dX/dtheta_t) R_k``: L (N, a, q), R (N, nu, c) -> (N, a, c, p)."""
-        Lr = L[:, :, self.rows] * self.Pk[:, None, :]  # (N, a, p)
-        Rc = np.swapaxes(R[:, self.cols, :], 1, 2)  # (N, c, p)
-        return Lr[:, :, None, :] * Rc[:, None, :, :]
+        """``L_k (dX/dtheta_t) R_k``: L (N, a, q), R (N, nu, c) -> (p, N, a, c)."""
+        Lr = np.moveaxis(L[:, :, self.rows], 2, 0)  # (p, N, a)
+        Rc = np.moveaxis(R[:, self.cols, :], 1, 0)  # (p, N, c)
+        p, N, a = Lr.shape
+        out = np.empty((p, N, a, Rc.shape[2]), complex)
+        np.multiply((Lr * self.PkT[:, :, None])[:, :, :, None], Rc[:, :, None, :], out=out)
+        return out
 
 
 def model_factors(prob: FitProblem, struct: RMFDStructure, basis: PolyBasis, theta, Pb=None,
@@ -235,10 +337,12 @@ def model_factors(prob: FitProblem, struct: RMFDStructure, basis: PolyBasis, the
         design = _Design(struct, basis.evaluate(prob.s) if Pb is None else Pb)
     X = design.X(np.asarray(theta, float))
     Xs = prob.wd[:, :, None] * X
-    M = prob.E @ Xs
-    # SISO (nu = 1): a 1x1 inverse is a division (N batched LAPACK calls cost 0.15 ms)
-    Minv = 1.0 / M if M.shape[1] == 1 else np.linalg.inv(M)
-    return Xs @ Minv, Xs, Minv
+    M = _bmm(prob.E, Xs)
+    if M.shape[1] == 1:  # SISO: a 1x1 inverse is a division (N LAPACK calls cost 0.15 ms)
+        Minv = 1.0 / M
+        return Xs * Minv, Xs, Minv
+    Minv = np.linalg.inv(M)
+    return _bmm(Xs, Minv), Xs, Minv
 
 
 def _sigma(err):
@@ -249,7 +353,14 @@ def _sigma(err):
     much cheaper than N small SVDs).
     """
     p, m = err.shape[1:]
-    # scale each line by its largest entry so that squaring cannot over- or underflow
+    if p == 1 or m == 1:
+        return _line_stats(err)[0]
+    return _sigma_scaled(err)
+
+
+def _sigma_scaled(err):
+    """:func:`_sigma` with every line scaled by its largest entry (no over- or underflow)."""
+    p, m = err.shape[1:]
     scale = np.max(np.abs(err), axis=(1, 2))
     safe = np.where(scale > 0, scale, 1.0)
     x = err / safe[:, None, None]
@@ -258,6 +369,32 @@ def _sigma(err):
     xh = np.conj(np.swapaxes(x, 1, 2))
     gram = xh @ x if m <= p else x @ xh
     return scale * np.sqrt(np.maximum(np.linalg.eigvalsh(gram)[:, -1], 0.0))
+
+
+def _line_stats(err, w=None):
+    """Per-line ``sigma_max`` and the weighted cost ``sum_k w_k ||err_k||_F^2`` of (5.6).
+
+    The squared Frobenius norms are computed once and serve both (for a single row or column
+    ``sigma_max`` is the Frobenius norm). Lines whose squares leave the normal range
+    (``|err| < 1e-145`` or ``> 1e150``) are recomputed with scaling.
+
+    Returns
+    -------
+    sigma : ndarray (N,)
+    cost : float or None (None without ``w``)
+    """
+    N, p, m = err.shape
+    ef = np.ascontiguousarray(err).reshape(N, p * m).view(float)
+    sq = np.einsum("ij,ij->i", ef, ef)
+    cost = None if w is None else float(w @ sq)
+    if p == 1 or m == 1:
+        sig = np.sqrt(sq)
+        bad = ~((sq > 1e-290) & (sq < 1e300))
+        if bad.any():
+            sig[bad] = _sigma_scaled(err[bad])
+    else:
+        sig = _sigma_scaled(err)
+    return sig, cost
 
 
 def _check(prob: FitProblem, struct: RMFDStructure):
@@ -279,25 +416,49 @@ def _check(prob: FitProblem, struct: RMFDStructure):
 _BLAS = None
 
 
-def _one_blas_thread():
-    """Context limiting BLAS/LAPACK to one thread (threadpoolctl), or a no-op without it.
+class _OneBlasThread:
+    """Context limiting the loaded BLAS/LAPACK libraries to one thread, and restoring them.
 
     The solver's least-squares matrices are tall and thin (2 N rows, tens to hundreds of
     columns): on them a multi-threaded BLAS spends more time starting and joining threads
     than computing. Measured on 2 cores: SISO nx = 6 on 1000 lines 7.0 -> 2.6 ms, the 3x3
-    reticle block at nx = 12 0.24 -> 0.13 s.
+    reticle block at nx = 12 0.24 -> 0.13 s. The library handles are looked up once
+    (threadpoolctl); entering and leaving costs a few microseconds (``threadpool_limits``
+    re-inspects every library on each use, about 20 us).
     """
+
+    def __init__(self, libs):
+        self.libs = libs
+        self.saved = []
+
+    def __enter__(self):
+        self.saved = [lib.get_num_threads() for lib in self.libs]
+        for lib, n in zip(self.libs, self.saved, strict=True):
+            if n != 1:
+                lib.set_num_threads(1)
+        return self
+
+    def __exit__(self, *exc):
+        for lib, n in zip(self.libs, self.saved, strict=True):
+            if n != 1:
+                lib.set_num_threads(n)
+        return False
+
+
+def _one_blas_thread():
+    """A :class:`_OneBlasThread` context, or a no-op where threadpoolctl is unavailable."""
     global _BLAS
     if _BLAS is None:
         try:
             from threadpoolctl import ThreadpoolController
 
-            _BLAS = ThreadpoolController()
+            libs = ThreadpoolController().select(user_api="blas").lib_controllers
+            _BLAS = list(libs) if libs else False
         except Exception:  # noqa: BLE001 - optional speed-up only
             _BLAS = False
     if _BLAS is False:
         return contextlib.nullcontext()
-    return _BLAS.limit(limits=1, user_api="blas")
+    return _OneBlasThread(_BLAS)
 
 
 def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = None, *,
@@ -339,33 +500,30 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
     _check(prob, struct)
     N = prob.f_hz.size
     nu = prob.nu
-    w = np.full(N, 1.0 / N) if init_weights is None else np.asarray(init_weights, float).copy()
-    if w.shape != (N,) or np.any(~np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-        raise InputError("init_weights must be (N,) non-negative and finite")
-    w = w / w.sum()
-    # default SK start: M^-1 = I / (max|Wd| (1 + |s|/w0)^mu_max), the inverse growth of a
-    # degree-mu_max denominator (w0 = geometric-mean grid frequency), instead of Levy's I
-    w0 = float(np.sqrt(np.abs(prob.s).min() * np.abs(prob.s).max()))
-    g0 = np.max(np.abs(prob.wd), axis=1) * (1 + np.abs(prob.s) / w0) ** struct.max_degree
-    eye = np.eye(nu, dtype=complex)[None] / g0[:, None, None]
+    if init_weights is None:
+        w = np.full(N, 1.0 / N)
+    else:
+        w = np.asarray(init_weights, float).copy()
+        if w.shape != (N,) or np.any(~np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+            raise InputError("init_weights must be (N,) non-negative and finite")
+        w = w / w.sum()
+    eye = prob.default_minv(struct.max_degree)
     Minv = eye if init_Minv is None else np.asarray(init_Minv, complex)
-    if Minv.shape != (N, nu, nu) or not np.all(np.isfinite(Minv)) or np.max(np.abs(Minv)) > 1e150:
+    if Minv.shape != (N, nu, nu) or not _usable(Minv):
         Minv = eye
     best_minv = Minv
     history: list = []
     best = None  # (gamma, theta, basis, cost, sigma, w)
-    gnorm = np.linalg.norm(prob.G * prob.wd[:, None, :], axis=(1, 2))
     since_improve = 0
     n_accepted = 0
     best_ok = False
-    gtol = opt.gamma_abs_tol * max(1.0, float(_sigma(prob.Fo).max()))
+    gtol = opt.gamma_abs_tol * prob.fo_scale
     if init_theta is not None:
         th_c, basis_c = init_theta
         F_c, _, Minv_c = model_factors(prob, struct, basis_c, th_c)
-        if np.all(np.isfinite(Minv_c)) and np.max(np.abs(Minv_c)) < 1e150:
-            sig_c = _sigma(prob.Fo - F_c)
+        if _usable(Minv_c):
+            sig_c, cost_c = _line_stats(prob.Fo - F_c, w)
             ok_c = True if accept is None else bool(accept(th_c, basis_c))
-            cost_c = float(np.sum(w * np.sum(np.abs(prob.Fo - F_c) ** 2, axis=(1, 2))))
             history.append(dict(stage="init", lawson=-1, it=0, cost=cost_c,
                                 gamma=float(sig_c.max()), cond=np.nan, lam=np.nan))
             Minv = Minv_c
@@ -380,34 +538,30 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
         sk_best = None
         sk_stall = 0
         prev_lin = np.inf
+        GW = prob.QGW * sw[:, None, None]
         for i in range(opt.max_sk):
-            bw = sw * gnorm * np.linalg.norm(Minv, axis=(1, 2))
-            bw = bw / np.max(bw)  # the scale of the weight only sets the scale of theta
-            bw = np.maximum(bw, 1e-300)
-            basis = PolyBasis.arnoldi(prob.s, bw, struct.max_degree, rigid=struct.rigid_body)
-            des = _Design(struct, basis.evaluate(prob.s))
-            GW = prob.QGW * sw[:, None, None]
-            r0 = GW @ des.b @ Minv
-            Jc = des.sandwich(GW, Minv)
-            J = _stack(Jc)
-            rr = -_stack(r0)
-            theta, cond, _ = _lstsq(J, rr, opt.rcond)
-            lin = float(np.sum((J @ theta - rr) ** 2))
+            bw = sw * prob.gnorm * np.linalg.norm(Minv.reshape(N, -1), axis=1)
+            bw = np.maximum(bw * (1.0 / np.max(bw)), 1e-300)  # scale of bw = scale of theta
+            basis, Pb = PolyBasis.arnoldi(prob.s, bw, struct.max_degree,
+                                          rigid=struct.rigid_body, values=True)
+            des = _Design(struct, Pb)
+            # Theorem 9: G Xs(theta) M^-1 = G Wd b M^-1 + sum_t theta_t G Wd Phi_t M^-1
+            MT = _ls_rows(des.sandwich(GW, Minv), -_bmm(_bmm(GW, des.b), Minv))
+            theta, cond, _, lin = _lstsq_rows(MT, opt.rcond)
             F, Xs, Minv_new = model_factors(prob, struct, basis, theta, design=des)
             err = prob.Fo - F
-            sig = _sigma(err)
-            cost = float(np.sum(w * np.sum(np.abs(err) ** 2, axis=(1, 2))))
+            sig, cost = _line_stats(err, w)
             gam = float(sig.max())
             history.append(dict(stage="sk", lawson=j, it=i, cost=cost, gamma=gam, cond=cond,
                                 lam=np.nan))
             if np.isfinite(cost) and (sk_best is None or cost < sk_best[0]):
-                sk_best = (cost, theta, basis, des, Minv_new)
+                sk_best = (cost, theta, basis, des, F, Minv_new, err, sig)
                 sk_stall = 0
             else:
                 sk_stall += 1
                 if sk_stall >= opt.sk_patience:  # SK is not monotone: stop when it stalls
                     break
-            if not np.all(np.isfinite(Minv_new)) or np.max(np.abs(Minv_new)) > 1e150:
+            if not _usable(Minv_new):
                 break
             Minv = Minv_new
             if abs(prev_lin - lin) <= opt.sk_tol * max(lin, 1e-300) or gam <= gtol:
@@ -418,24 +572,22 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
                 "SK iterations produced no finite model; check that C_exp stabilizes the data "
                 "and that the FRF is finite"
             )
-        cost, theta, basis, des, Minv = sk_best
+        cost, theta, basis, des, F, Minv, err, sig = sk_best
         # ------------------------------------------------------------- GN / LM iterations
+        # (skipped when SK already reproduces the data to rounding level, gamma <= gtol)
         lam = opt.lm_lambda0
-        F, Xs, Minv = model_factors(prob, struct, basis, theta, design=des)
-        err = prob.Fo - F
-        cost = float(np.sum(w * np.sum(np.abs(err) ** 2, axis=(1, 2))))
-        for i in range(opt.max_gn):
-            IFE = prob.QnH - (prob.QnH @ F) @ prob.E
-            Jc = -des.sandwich(IFE * (prob.wd * sw[:, None])[:, None, :], Minv)
-            J = _stack(Jc)
-            r = _stack((prob.QnH @ err) * sw[:, None, None])
-            cn = np.linalg.norm(J, axis=0)
-            cn[cn == 0] = 1.0
-            Js = J / cn
+        n_gn = opt.max_gn if sig.max() > gtol else 0
+        QnH, E = prob.QnH, prob.E
+        wds = prob.wd * sw[:, None]
+        for i in range(n_gn):
+            IFE = QnH - _bmm(_bmm(QnH, F), E)
+            # one QR and one SVD of R per GN iteration; every damped trial step is then
+            # O(p^2): d = V diag(s / (s^2 + lam)) U^T c (LM on the column-scaled problem;
+            # the error's derivative is -J, so the step solves J d = r)
+            MT = _ls_rows(des.sandwich(IFE * wds[:, None, :], Minv),
+                          _bmm(QnH, err) * sw[:, None, None])
+            R, c, _, cn = _qr_rows(MT)
             accepted = False
-            # one thin SVD per GN iteration; every damped trial step is then O(p^2):
-            # d = V diag(s / (s^2 + lam)) U^T (-r)  (LM on the column-scaled problem)
-            R, c = _qr_reduce(Js, -r)
             U, sv, Vt = np.linalg.svd(R)
             cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
             Utr = U.T @ c
@@ -444,9 +596,9 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
                 filt = np.where(keep, sv / (sv**2 + lam * sv[0] ** 2), 0.0)
                 d = Vt.T @ (filt * Utr)
                 th_new = theta + d / cn
-                F_new, Xs_new, Minv_new = model_factors(prob, struct, basis, th_new, design=des)
+                F_new, _, Minv_new = model_factors(prob, struct, basis, th_new, design=des)
                 err_new = prob.Fo - F_new
-                c_new = float(np.sum(w * np.sum(np.abs(err_new) ** 2, axis=(1, 2))))
+                sig_new, c_new = _line_stats(err_new, w)
                 if np.isfinite(c_new) and c_new < cost:
                     accepted = True
                     break
@@ -454,14 +606,12 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             if not accepted:
                 break
             rel = (cost - c_new) / max(cost, 1e-300)
-            theta, F, Minv, err, cost = th_new, F_new, Minv_new, err_new, c_new
+            theta, F, Minv, err, cost, sig = th_new, F_new, Minv_new, err_new, c_new, sig_new
             lam = max(lam / 3.0, 1e-12)
-            sig = _sigma(err)
             history.append(dict(stage="gn", lawson=j, it=i, cost=cost, gamma=float(sig.max()),
                                 cond=cond, lam=lam))
             if rel < opt.gn_tol or history[-1]["gamma"] <= gtol:
                 break
-        sig = _sigma(err)
         gam = float(sig.max())
         history.append(dict(stage="lawson", lawson=j, it=0, cost=cost, gamma=gam,
                             cond=np.nan, lam=np.nan))
@@ -482,7 +632,7 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
         w = w * sig
         if not np.all(np.isfinite(w)) or w.sum() <= 0:
             break
-        if not np.all(np.isfinite(Minv)) or np.max(np.abs(Minv)) > 1e150:
+        if not _usable(Minv):
             Minv = best_minv
         w = w / w.sum()
         w = np.maximum(w, opt.lawson_floor * w.max())
@@ -491,6 +641,13 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
     return FitResult(theta=theta, basis=basis, struct=struct, gamma=gam, cost=cost, weights=wb,
                      sigma=sig, history=history, time_s=time.perf_counter() - t0,
                      accepted=best_ok)
+
+
+def _usable(Minv) -> bool:
+    """A finite SK weighting ``M^-1`` without overflow-sized entries."""
+    a = np.abs(Minv.reshape(-1).view(float))
+    m = a.max()
+    return bool(m <= 1e150)  # NaN compares False
 
 
 def embed(prob: FitProblem, struct_prev: RMFDStructure, basis_prev: PolyBasis, theta_prev,
@@ -530,12 +687,12 @@ def embed(prob: FitProblem, struct_prev: RMFDStructure, basis_prev: PolyBasis, t
     N, q, nu = Xt.shape
     p = struct.n_params
     A = np.zeros((N, q, nu, p + nu), complex)
-    A[..., :p] = des.sandwich(np.broadcast_to(np.eye(q), (N, q, q)),
-                              np.broadcast_to(np.eye(nu), (N, nu, nu)))
+    A[..., :p] = np.moveaxis(des.sandwich(np.broadcast_to(np.eye(q), (N, q, q)),
+                                          np.broadcast_to(np.eye(nu), (N, nu, nu))), 0, -1)
     for j in range(nu):
         A[:, :, j, p + j] = -Xt[:, :, j]
     scale = bw * np.max(np.abs(prob.wd), axis=1)
     A = A * scale[:, None, None, None]
     rhs = -des.b * scale[:, None, None]
-    x, _, _ = _lstsq(_stack(A), _stack(rhs), 1e-14)
+    x = _lstsq(_stack(A), _stack(rhs), 1e-14)[0]
     return x[:p], basis

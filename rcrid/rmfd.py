@@ -217,7 +217,7 @@ class PolyBasis:
         return cls(H, 1.0, rigid=True)
 
     @classmethod
-    def arnoldi(cls, s, weight, n: int, rigid: bool = False) -> PolyBasis:
+    def arnoldi(cls, s, weight, n: int, rigid: bool = False, values: bool = False):
         """Real polynomials orthonormal for ``<f, g> = Re sum_k w_k^2 f(s_k) conj(g(s_k))``.
 
         Parameters
@@ -232,56 +232,80 @@ class PolyBasis:
             If True, ``p_2, ..., p_n`` are ``s^2`` times polynomials orthonormal for the
             weight ``w |s|^2`` (so that ``alpha_{ij0} = alpha_{ij1} = 0`` imposes ``s^2 | A``);
             ``p_0, p_1`` are the normalized ``1`` and ``s``.
+        values : bool
+            Also return ``P = basis.evaluate(s)``, obtained from the orthonormalized vectors
+            (equal to :meth:`evaluate` up to rounding, at a fraction of the cost).
+
+        Returns
+        -------
+        PolyBasis, or (PolyBasis, ndarray (N, n+1) complex) with ``values=True``
+
+        Notes
+        -----
+        Classical Gram-Schmidt with a second pass when the first removes more than half of
+        the squared norm (the Daniel-Gragg-Kaufman-Stewart criterion of ARPACK), on the
+        real view ``[Re, Im]`` of the complex vectors, so every projection is one real
+        matrix-vector product.
         """
-        s = np.asarray(s, complex)
-        w = np.asarray(weight, float)
-        if np.any(~np.isfinite(w)) or np.any(w <= 0):
+        s = np.asarray(s, complex).ravel()
+        w = np.asarray(weight, float).ravel()
+        if w.shape != s.shape:
+            raise InputError(f"weight has shape {w.shape}, expected {s.shape}")
+        if not (w.min() > 0 and w.max() < np.inf):  # also catches NaN
             raise IdentificationError("Arnoldi weights must be positive and finite")
         N = s.size
         if 2 * N < n + 1:
             raise InputError(f"{N} frequencies cannot support a degree-{n} polynomial basis")
-        V = np.zeros((N, n + 1), complex)
+        V = np.zeros((n + 1, N), complex)  # row k: w p_k(s)
+        Vf = V.view(float)  # (n+1, 2N) interleaved [Re, Im]: real inner products are dots
         H = np.zeros((n + 1, n))
-
-        def rnorm(v):
-            return np.sqrt(np.sum(v.real**2 + v.imag**2))
-
-        def rdot(a, b):
-            return np.sum(a.real * b.real + a.imag * b.imag)
-
-        nrm = rnorm(w)
+        nrm = float(np.sqrt(w @ w))
         c0 = 1.0 / nrm
-        V[:, 0] = w / nrm
+        V[0] = w * c0
         for k in range(n):
-            v = s * V[:, k]
-            lo = 2 if (rigid and k >= 2) else 0
-            if rigid and k == 1:
-                lo = k + 1  # p_2 = c s^2: no orthogonalization (keeps s^2 | p_2)
-            for _ in range(2):
-                for i in range(lo, k + 1):
-                    h = rdot(V[:, i], v)
-                    H[i, k] += h
-                    v = v - h * V[:, i]
-            if rigid and k <= 1:
-                H[: k + 1, k] = 0.0  # exact: <p_0, s p_0> = 0 on the imaginary axis
-                v = s * V[:, k]
-            hk = rnorm(v)
+            v = s * V[k]
+            vf = v.view(float)
+            # rigid: p_1 = c s and p_2 = c s^2 (no orthogonalization keeps s^2 | p_k);
+            # <p_0, s p_0> = 0 on the imaginary axis anyway
+            if not (rigid and k <= 1):
+                lo = 2 if rigid else 0
+                before = vf @ vf
+                for _ in range(2):
+                    h = Vf[lo: k + 1] @ vf
+                    H[lo: k + 1, k] += h
+                    vf -= h @ Vf[lo: k + 1]
+                    after = vf @ vf
+                    # DGKS: a second pass only if the first removed most of the vector
+                    if after > 0.5 * before:
+                        break
+                    before = after
+            hk = float(np.sqrt(vf @ vf))
             if hk == 0 or not np.isfinite(hk):
                 raise IdentificationError("Arnoldi basis broke down (degenerate grid)")
             H[k + 1, k] = hk
-            V[:, k + 1] = v / hk
-        return cls(H, c0, rigid=rigid)
+            V[k + 1] = v * (1.0 / hk)  # complex / real divides as complex: slower
+        basis = cls(H, c0, rigid=rigid)
+        if not values:
+            return basis
+        # V = diag(w) P line by line (the recurrence is linear and acts per line, so the
+        # division only adds rounding); lines with tiny weights are evaluated directly
+        P = V.T * (1.0 / w)[:, None]
+        tiny = w < 1e-100 * w.max()
+        if tiny.any():
+            P[tiny] = basis.evaluate(s[tiny])
+        return basis, P
 
     def evaluate(self, s) -> np.ndarray:
         """Values ``p_k(s_i)``, shape (N, n+1)."""
         s = np.asarray(s, complex).ravel()
         n = self.degree
-        P = np.zeros((s.size, n + 1), complex)
-        P[:, 0] = self.c0
+        P = np.zeros((n + 1, s.size), complex)  # row k: p_k(s)
+        Pf = P.view(float)  # real H times complex P, as one real product on the view
+        P[0] = self.c0
         for k in range(n):
-            v = s * P[:, k] - P[:, : k + 1] @ self.H[: k + 1, k]
-            P[:, k + 1] = v / self.H[k + 1, k]
-        return P
+            hP = (self.H[: k + 1, k] @ Pf[: k + 1]).view(complex)
+            P[k + 1] = (s * P[k] - hP) * (1.0 / self.H[k + 1, k])
+        return P.T
 
     def monomial_coeffs(self) -> np.ndarray:
         """Coefficients ``T`` with ``p_k(s) = sum_m T[m, k] s^m`` (ascending powers).

@@ -130,3 +130,82 @@ def test_sigma_is_the_largest_singular_value(shape):
     X[2] = 0.0
     ref = np.linalg.norm(X, ord=2, axis=(1, 2))
     np.testing.assert_allclose(_sigma(X), ref, rtol=1e-12)
+
+
+@pytest.mark.parametrize("shape", [(60, 2, 1), (60, 1, 3), (60, 4, 2)])
+def test_line_stats_cost_and_sigma_share_one_pass(shape):
+    from rcrid.fit import _line_stats
+
+    rng = np.random.default_rng(7 + sum(shape))
+    X = rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
+    X[5] *= 1e-170  # squares underflow: recomputed with scaling
+    X[6] *= 1e160   # squares overflow
+    w = rng.random(shape[0])
+    sig, cost = _line_stats(X, w)
+    np.testing.assert_allclose(sig, np.linalg.norm(X, ord=2, axis=(1, 2)), rtol=1e-12)
+    keep = np.ones(shape[0], bool)
+    keep[6] = False  # its square is infinite by definition of the cost
+    _, c_keep = _line_stats(X[keep], w[keep])
+    ref = float(np.sum(w[keep] * np.sum(np.abs(X[keep]) ** 2, axis=(1, 2))))
+    assert c_keep == pytest.approx(ref, rel=1e-13)
+    assert _line_stats(X, None)[1] is None
+
+
+def _lsq_case(rng, m, p, rank=None):
+    J = rng.standard_normal((m, p)) * np.logspace(0, 6, p)  # badly scaled columns
+    if rank is not None:
+        J[:, rank:] = J[:, :rank] @ rng.standard_normal((rank, p - rank))
+    r = rng.standard_normal(m)
+    return J, r
+
+
+@pytest.mark.parametrize("m,p,rank", [(200, 7, None), (40, 12, None), (300, 9, 5), (5, 8, None)])
+def test_qr_least_squares_matches_an_svd_solution(m, p, rank):
+    """QR of the column-scaled [J, r] then SVD of R against numpy's SVD-based lstsq."""
+    from rcrid.fit import _lstsq
+
+    rng = np.random.default_rng(m + p)
+    J, r = _lsq_case(rng, m, p, rank)
+    x, cond, rk, res2 = _lstsq(J, r, 1e-12)
+    cn = np.linalg.norm(J, axis=0)
+    x_ref, _, rk_ref, sv = np.linalg.lstsq(J / cn, r, rcond=1e-12)
+    x_ref = x_ref / cn
+    assert rk == rk_ref == (min(m, p) if rank is None else rank)
+    np.testing.assert_allclose(J @ x, J @ x_ref, rtol=1e-9, atol=1e-9 * np.linalg.norm(r))
+    np.testing.assert_allclose(x * cn, x_ref * cn, rtol=1e-8, atol=1e-8 * np.abs(x_ref * cn).max())
+    if rank is None and m >= p:
+        assert cond == pytest.approx(sv[0] / sv[-1], rel=1e-8)
+    else:  # parameters not identifiable: infinite (or rounding-level) condition number
+        assert cond > 1e10
+    assert res2 == pytest.approx(float(np.sum((J @ x - r) ** 2)), rel=1e-9, abs=1e-20)
+
+
+def test_solver_keeps_blas_thread_settings():
+    """BLAS runs single-threaded inside the solver and is restored afterwards."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from rcrid import fit as fitmod
+
+    before = [i["num_threads"] for i in threadpoolctl.threadpool_info()
+              if i["user_api"] == "blas"]
+    with fitmod._one_blas_thread():
+        inside = [i["num_threads"] for i in threadpoolctl.threadpool_info()
+                  if i["user_api"] == "blas"]
+        with pytest.raises(RuntimeError):  # restored on an exception, too
+            with fitmod._one_blas_thread():
+                raise RuntimeError
+    after = [i["num_threads"] for i in threadpoolctl.threadpool_info()
+             if i["user_api"] == "blas"]
+    assert after == before
+    assert all(n == 1 for n in inside)
+
+
+def test_gauss_newton_runs_only_while_above_rounding_level(problem35):
+    _, _, prob = problem35
+    exact = fit(prob, RMFDStructure((6,), 1, reldeg2=True, rigid_body=True))
+    stages = [h["stage"] for h in exact.history]
+    assert "gn" not in stages and exact.gamma <= 1e-10 * prob.fo_scale
+    approx = fit(prob, RMFDStructure((4,), 1, reldeg2=True, rigid_body=True),
+                 FitOptions(max_lawson=1))
+    gn = [h for h in approx.history if h["stage"] == "gn"]
+    sk = [h for h in approx.history if h["stage"] == "sk"]
+    assert gn and gn[-1]["cost"] < min(h["cost"] for h in sk)

@@ -164,3 +164,39 @@ def test_arnoldi_basis_orthonormal_and_rigid():
     T = basis.monomial_coeffs()
     # p_k, k >= 2, divisible by s^2
     assert np.all(np.abs(T[:2, 2:]) <= 1e-10 * np.abs(T[:, 2:]).max(axis=0))
+
+
+@pytest.mark.parametrize("rigid", [False, True])
+@pytest.mark.parametrize("n", [6, 20])
+def test_arnoldi_values_equal_evaluate(rigid, n):
+    """The values returned with the basis agree with the recurrence (relative to the size of
+    the recurrence's terms on each line), and the basis is orthonormal in the weighted norm."""
+    for wk in (np.abs(1 / (S + 3.0)) + 0.1, np.abs(S) ** -3 / np.abs(S).min() ** -3,
+               np.geomspace(1e-12, 1.0, S.size)):
+        basis, P = PolyBasis.arnoldi(S, wk, n, rigid=rigid, values=True)
+        Pe = basis.evaluate(S)
+        terms = np.maximum.accumulate(np.abs(Pe), axis=1)
+        assert np.max(np.abs(P - Pe) / terms) < 1e-10
+        V = wk[:, None] * Pe
+        G = (V.conj().T @ V).real
+        lo = 2 if rigid else 0
+        np.testing.assert_allclose(G[lo:, lo:], np.eye(n + 1 - lo), atol=1e-12)
+
+
+def test_arnoldi_values_on_lines_with_negligible_weight():
+    """Lines weighted below 1e-100 of the largest are evaluated by the recurrence itself."""
+    w = np.ones(S.size)
+    w[::7] = 1e-250
+    basis, P = PolyBasis.arnoldi(S, w, 8, rigid=True, values=True)
+    np.testing.assert_array_equal(P[::7], basis.evaluate(S[::7]))
+    assert np.all(np.isfinite(P))
+
+
+def test_arnoldi_rejects_bad_weights():
+    from rcrid.errors import IdentificationError
+
+    for bad in (np.zeros(S.size), np.full(S.size, np.nan), np.full(S.size, np.inf)):
+        with pytest.raises(IdentificationError, match="positive and finite"):
+            PolyBasis.arnoldi(S, bad, 4)
+    with pytest.raises(InputError, match="shape"):
+        PolyBasis.arnoldi(S, np.ones(S.size - 1), 4)
