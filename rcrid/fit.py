@@ -41,7 +41,13 @@ linearized cost is below ``sk_tol`` or the true cost has not improved on the bes
 for ``sk_patience`` iterations; GN when the relative cost decrease is below ``gn_tol``;
 Lawson when ``gamma`` is below ``gamma_abs_tol * max(1, max_k sigma_max(Fo_k))`` (rounding
 level: the data are reproduced) or has not improved by ``lawson_tol``
-(relative) in ``lawson_patience`` iterations.
+(relative) in ``lawson_patience`` iterations. Any loop stops as soon as ``gamma`` reaches the
+rounding level; GN does not start when SK has reached it.
+
+Cost: per SK or GN iteration one Arnoldi basis (SK only), one Householder QR of the
+``2 N ny nu x (p + 1)`` matrix, one ``p x p`` SVD and a few evaluations of the model on the
+grid. Small per-line matrix products use ``einsum`` and per-problem constants are computed
+once in :class:`FitProblem`, so a SISO fit on 1000 lines spends most of its time in LAPACK.
 """
 
 from __future__ import annotations
