@@ -621,13 +621,15 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
         gam = float(sig.max())
         history.append(dict(stage="lawson", lawson=j, it=0, cost=cost, gamma=gam,
                             cond=np.nan, lam=np.nan))
-        if best is None or gam < best[0] * (1 - opt.lawson_tol) or not best_ok:
-            since_improve = 0
-        else:
-            since_improve += 1
         ok = True if accept is None else bool(accept(theta, basis))
         if ok:
             n_accepted += 1
+        # progress = a better *accepted* iterate (or none accepted yet): iterates that are
+        # rejected (e.g. not stabilized by C_exp) do not keep the Lawson loop running
+        if best is None or not best_ok or (ok and gam < best[0] * (1 - opt.lawson_tol)):
+            since_improve = 0
+        else:
+            since_improve += 1
         if (ok or n_accepted == 0) and (best is None or gam < best[0] or (ok and not best_ok)):
             best = (gam, theta.copy(), basis, cost, sig.copy(), w.copy())
             best_minv = Minv.copy()

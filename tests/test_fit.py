@@ -209,3 +209,21 @@ def test_gauss_newton_runs_only_while_above_rounding_level(problem35):
     gn = [h for h in approx.history if h["stage"] == "gn"]
     sk = [h for h in approx.history if h["stage"] == "sk"]
     assert gn and gn[-1]["cost"] < min(h["cost"] for h in sk)
+
+
+def test_rejected_iterates_do_not_keep_the_lawson_loop_running(problem35):
+    """Once an accepted iterate exists, rejected ones count as no progress (patience)."""
+    _, _, prob = problem35
+    st = RMFDStructure((4,), 1, reldeg2=True, rigid_body=True)
+    first = fit(prob, st, FitOptions(max_lawson=1))
+    calls = []
+
+    def accept(theta, basis):  # only the initial candidate is admissible
+        calls.append(1)
+        return len(calls) == 1
+
+    res = fit(prob, st, FitOptions(max_lawson=30, lawson_patience=3),
+              init_theta=(first.theta, first.basis), accept=accept)
+    assert len([h for h in res.history if h["stage"] == "lawson"]) == 3
+    assert res.accepted
+    np.testing.assert_array_equal(res.theta, first.theta)
