@@ -12,7 +12,8 @@ Rows
 2. gamma of our fit vs gamma of the baseline, per case.
 3. At 3.5 Hz, two stronger baselines (informational): scipy with the analytic Jacobian, and
    scipy started from our first SK estimate with tolerances 1e-15.
-4. Reticle z/Rx/Ry 3x3 block, nx = 12, 1000 lines: time of :func:`rcrid.modelset.identify`.
+4. Reticle z/Rx/Ry 3x3 block, nx = 12, 1000 lines: time of :func:`rcrid.modelset.identify`;
+   the full decoupled 6x6 at nx = 12 (its rigid-body order) on the same grid.
 5. Condition number of the solver's least-squares matrix, nx = 12 over 5 decades
    (synthetic 12th-order plant, modes 0.05..500 Hz), max over the final SK step and all GN
    steps, against the same matrix in scaled monomials.
@@ -126,9 +127,20 @@ def _reticle_row(t_siso):
     C = experimental_controller(fb, frf)
     w = loop_shaping_weights(fb, frf)
     t, ms = _best(lambda: identify(frf, C, w, 12, indices="generic", rigid_body=True), repeat=1)
-    return [{"name": f"3x3 reticle z/Rx/Ry nx=12 identify (gamma {ms.gamma:.1e})", "value": t,
+    rows = [{"name": f"3x3 reticle z/Rx/Ry nx=12 identify (gamma {ms.gamma:.1e})", "value": t,
              "unit": "s", "baseline_name": "SISO nx=6 fit", "baseline": t_siso,
              "ratio": t / t_siso, "target": "< 10 s"}]
+    # the full decoupled 6x6 at its rigid-body order (12 poles at 0; the flexible modes are
+    # left to gamma: at nx = 22 the generic and specific indices are inadmissible for it)
+    frf6 = FRF.from_system(D, f)
+    C6 = experimental_controller([40.0] * 6, frf6)
+    w6 = loop_shaping_weights([40.0] * 6, frf6)
+    t6, ms6 = _best(lambda: identify(frf6, C6, w6, 12, indices="generic", rigid_body=True),
+                    repeat=1)
+    rows.append({"name": f"6x6 reticle nx=12 identify (gamma {ms6.gamma:.2f})", "value": t6,
+                 "unit": "s", "baseline_name": "3x3 block nx=12", "baseline": t,
+                 "ratio": t6 / t, "target": "< 10 s (the 3x3 target)"})
+    return rows
 
 
 def _cond_row():

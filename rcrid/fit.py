@@ -192,9 +192,15 @@ def _stack(Z):
 
 
 def _bmm(a, b):
-    """Batched product of small matrices ``a[k] @ b[k]`` (einsum: 2-3x faster than matmul on
-    (N, <=12, <=12) stacks, which numpy does not send to BLAS)."""
-    return np.einsum("kij,kjl->kil", a, b)
+    """Batched product of small matrices ``a[k] @ b[k]``.
+
+    For tiny matrices (SISO and 2x2 plants: at most 16 multiply-adds per entry block)
+    ``einsum`` is 2-3x faster than ``matmul``; from about 3x6x3 on ``matmul`` is as fast or
+    faster (3x at 6x12x6, the full reticle).
+    """
+    if a.shape[1] * a.shape[2] * b.shape[2] <= 16:
+        return np.einsum("kij,kjl->kil", a, b)
+    return a @ b
 
 
 def _ls_rows(Z, r):

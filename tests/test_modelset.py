@@ -130,6 +130,27 @@ def test_reticle_zrxry_block():
     assert np.sum(np.abs(ev) < 1e-6) == 6 and np.all(ev[np.abs(ev) >= 1e-6].real < 0)
 
 
+def test_reticle_full_six_by_six_rigid_body_order():
+    """The full decoupled 6x6 reticle at nx = 12: a rigid-body model set (12 poles at 0, the
+    low-frequency FRF reproduced), with the unmodelled flexible modes inside gamma."""
+    D = reticle_stage().decoupled()
+    frf = FRF.from_system(D, F[::4])
+    fb = [40.0] * 6
+    C = experimental_controller(fb, frf)
+    w = loop_shaping_weights(fb, frf)
+    ms = identify(frf, C, w, 12, indices="generic", rigid_body=True)
+    assert ms.struct.mu == (2,) * 6 and ms.fit.accepted
+    ev = np.linalg.eigvals(ms.P_hat.A)
+    assert ms.P_hat.nstates == 12 and np.all(np.abs(ev) < 1e-6)
+    lo = frf.f_hz < 30.0
+    H = freqresp(ms.P_hat, frf.f_hz[lo])
+    rel = np.linalg.norm(H - frf.H[lo], 2, axis=(1, 2)) / np.linalg.norm(frf.H[lo], 2, axis=(1, 2))
+    assert rel.max() < 0.02
+    # gamma is the peak coprime-factor error, at a flexible mode (first one near 210 Hz)
+    f_peak = frf.f_hz[np.argmax(ms.sigma)]
+    assert 100.0 < f_peak < 600.0 and 0.1 < ms.gamma < 5.0
+
+
 def test_bad_input():
     P = three_mass()
     frf = FRF.from_system(P, F)
