@@ -16,7 +16,8 @@ Rows
    the full decoupled 6x6 at nx = 12 (its rigid-body order) on the same grid.
 5. Condition number of the solver's least-squares matrix, nx = 12 over 5 decades
    (synthetic 12th-order plant, modes 0.05..500 Hz), max over the final SK step and all GN
-   steps, against the same matrix in scaled monomials.
+   steps, against the same matrix in scaled monomials; and the max over every step,
+   including the first one from the default start weighting.
 """
 
 from __future__ import annotations
@@ -176,9 +177,9 @@ def _cond_row():
     return [{"name": f"LS condition number nx=12, 5 decades (gamma {res.gamma:.1e})",
              "value": cond, "unit": "-", "baseline_name": "scaled monomials, same matrix",
              "baseline": cmono, "ratio": cond / cmono, "target": "<= 1e8"},
-            {"name": "LS condition number nx=12, incl. first (Levy) SK step", "value": cond_all,
+            {"name": "LS condition number nx=12, every SK and GN step", "value": cond_all,
              "unit": "-", "baseline_name": "final-iterate value", "baseline": cond,
-             "ratio": cond_all / cond, "target": "informational"}]
+             "ratio": cond_all / cond, "target": "<= 1e8"}]
 
 
 def run() -> list[dict]:

@@ -108,6 +108,10 @@ class FitProblem:
         self.E = np.asarray(self.E, complex)
         self.wd = np.asarray(self.wd, complex)
         N = self.f_hz.size
+        if self.f_hz.ndim != 1 or N == 0 or not np.all(np.isfinite(self.f_hz)) \
+                or np.any(self.f_hz <= 0):
+            raise InputError("f_hz must be a non-empty 1-D array of positive, finite "
+                             "frequencies in Hz")
         if self.Fo.ndim != 3 or self.Fo.shape[0] != N:
             raise InputError(f"Fo must have shape (N, ny+nu, nu) with N={N}")
         q, nu = self.Fo.shape[1:]
@@ -130,14 +134,24 @@ class FitProblem:
         self.fo_scale = max(1.0, float(_sigma(self.Fo).max()))
         abs_s = np.abs(self.s)
         self.w0 = float(np.sqrt(abs_s.min() * abs_s.max()))  # geometric-mean grid frequency
-        self._growth = np.max(np.abs(self.wd), axis=1), abs_s / self.w0
+        self._wdmax = np.max(np.abs(self.wd), axis=1)
 
     def default_minv(self, degree: int) -> np.ndarray:
-        """``I / (max|Wd| (1 + |s|/w0)^degree)``: the inverse growth of a degree-``degree``
-        denominator, the default SK start (instead of Levy's ``M = I``)."""
-        wdmax, x = self._growth
-        g0 = wdmax * (1.0 + x) ** degree
-        return np.eye(self.nu, dtype=complex)[None] / g0[:, None, None]
+        """Default SK start ``M^-1 = I / (max|Wd| prod_i (1 + |s| / w_i))``, (N, nu, nu).
+
+        The inverse magnitude of a generic degree-``degree`` denominator whose roots ``w_i``
+        are spread log-uniformly over the measured band (instead of Levy's ``M = I``, or all
+        roots at one frequency). Motion systems have their modes spread over the band; with
+        all roots at the grid's geometric mean, the first SK matrix of a 12th-order system
+        with modes over 5 decades has condition number 8e8, with the spread roots 9e5.
+        Computed in logarithms (no overflow for high degrees; underflow is harmless).
+        """
+        a = np.abs(self.s)
+        logg = np.log(self._wdmax)
+        if degree > 0:
+            wi = np.geomspace(a.min(), a.max(), degree + 2)[1:-1]
+            logg = logg + np.log1p(a[:, None] / wi[None, :]).sum(axis=1)
+        return np.eye(self.nu, dtype=complex)[None] * np.exp(-logg)[:, None, None]
 
     @property
     def nu(self) -> int:

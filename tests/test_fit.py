@@ -94,8 +94,9 @@ def test_synthetic_high_order_over_five_decades():
     res = fit(prob, st, FitOptions(max_lawson=4))
     assert res.gamma < 1e-6
     conds = [h["cond"] for h in res.history if h["stage"] in ("sk", "gn")]
-    # after the first SK step (crude start weighting) the basis is adapted to the problem
-    assert len(conds) >= 2 and max(conds[1:]) < 1e10  # monomials would be ~1e30 here
+    # every step, the first one from the default start weighting included (4.6e11 with all
+    # start roots at the grid's geometric mean; monomials would be ~1e30 here)
+    assert len(conds) >= 2 and max(conds) < 1e9
     Ph = to_statespace(st, res.basis, res.theta)
     assert np.max(np.abs(freqresp(Ph, f) - H) / np.abs(H)) < 1e-4
 
@@ -116,6 +117,10 @@ def test_warm_start_and_too_few_lines(problem35):
     bad[3] = np.nan
     with pytest.raises(InputError, match="non-finite"):
         FitProblem(prob.f_hz, bad, prob.E, prob.wd)
+    f0 = prob.f_hz.copy()
+    f0[0] = 0.0
+    with pytest.raises(InputError, match="positive"):
+        FitProblem(f0, prob.Fo, prob.E, prob.wd)
 
 
 @pytest.mark.parametrize("shape", [(50, 1, 1), (50, 2, 1), (50, 1, 3), (50, 4, 2), (50, 3, 5),
@@ -227,3 +232,21 @@ def test_rejected_iterates_do_not_keep_the_lawson_loop_running(problem35):
     assert len([h for h in res.history if h["stage"] == "lawson"]) == 3
     assert res.accepted
     np.testing.assert_array_equal(res.theta, first.theta)
+
+
+def test_twelfth_order_over_five_decades_is_well_conditioned_from_the_first_step():
+    """The benchmark case of the conditioning target: nx = 12, modes 0.05..500 Hz on the
+    5-decade grid, loop-shaped C_exp; every least-squares matrix <= 1e8 (measured 9e5)."""
+    num, den = [1.0], [1.0, 0.0, 0.0]
+    for w in 2 * np.pi * np.array([0.05, 0.5, 5.0, 50.0, 500.0]):
+        den = np.polymul(den, [1 / w**2, 0.04 / w, 1.0])
+        wz = 0.75 * w
+        num = np.polymul(num, [1 / wz**2, 0.04 / wz, 1.0])
+    P = control.ss(control.tf(num, den))
+    frf = FRF.from_system(P, F)
+    prob, _, _ = prepare_problem(frf, experimental_controller(1.0, frf),
+                                 loop_shaping_weights(1.0, frf))
+    res = fit(prob, RMFDStructure((12,), 1, reldeg2=True, rigid_body=True))
+    conds = [h["cond"] for h in res.history if h["stage"] in ("sk", "gn")]
+    assert max(conds) <= 1e8
+    assert res.gamma <= 1e-9
