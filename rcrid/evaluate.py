@@ -21,7 +21,7 @@ import control
 import numpy as np
 
 from rcrid.dk import nominal_stable
-from rcrid.errors import StabilityError
+from rcrid.errors import InputError, StabilityError
 from rcrid.frf import benchmark_grid, ss_freqresp
 from rcrid.genplant import GenPlant, ss_data
 from rcrid.skewmu import PeakResult, skewed_mu_peak
@@ -30,18 +30,39 @@ __all__ = ["ControllerEvaluation", "worst_case", "evaluate_controller", "Theorem
            "theorem_checks"]
 
 
-def worst_case(gp: GenPlant, Cs, f_hz=None, refine: bool = True, rtol: float = 1e-7) -> PeakResult:
-    """J_WC(P_RCR, Cs) = max_w mu_s(Fl(G, Cs)(jw)) for a shaped controller ``Cs``.
+def worst_case(gp: GenPlant, Cs, f_hz=None, refine: bool = True, rtol: float = 1e-7,
+               extend_decades: float = 3.0) -> PeakResult:
+    """J_WC(P_RCR, Cs) = sup_w mu_s(Fl(G, Cs)(jw)) for a shaped controller ``Cs``.
 
-    ``inf`` (with ``converged=True``) when Fl(G, Cs) is unstable.
+    Parameters
+    ----------
+    gp : GenPlant
+    Cs : control.StateSpace     shaped controller
+    f_hz : ndarray, optional    analysis grid in Hz (default: the benchmark grid)
+    refine : bool               refine around peaks and lightly damped poles
+    rtol : float                relative tolerance of the refined peak
+    extend_decades : float
+        The grid is extended by this many decades below its lowest and above its highest
+        frequency (4 points per decade), so that ``J_WC`` is a supremum over all
+        frequencies like the exact norms ``J(Po, C)`` and ``J(P_hat, C)``. With integrating
+        weights the performance plateau often lies below the identification grid (the
+        0.45 Hz three-mass case: J(P_hat, C_exp) = 6.66 near DC, 6.48 at 0.01 Hz). ``0``
+        keeps the grid as given.
+
+    Returns
+    -------
+    PeakResult
+        ``inf`` (with ``converged=True``) when Fl(G, Cs) is unstable.
     """
     f = benchmark_grid() if f_hz is None else np.asarray(f_hz, float)
+    if extend_decades < 0 or not np.isfinite(extend_decades):
+        raise InputError(f"extend_decades must be finite and >= 0, got {extend_decades}")
+    if extend_decades > 0 and f.size:
+        n = max(1, int(round(4 * extend_decades)))
+        lo = np.geomspace(f.min() * 10.0 ** -extend_decades, f.min(), n + 1)[:-1]
+        hi = np.geomspace(f.max(), f.max() * 10.0 ** extend_decades, n + 1)[1:]
+        f = np.concatenate([lo, np.sort(f), hi])
     w = 2 * np.pi * f
-    A, B, C, D = ss_data(Cs, "Cs")
-
-    def mfun(ww):
-        return gp.m_frf(ww, ss_freqresp(A, B, C, D, 1j * ww))
-
     if not nominal_stable(gp, Cs):
         from rcrid.skewmu import SkewMuResult
 
@@ -50,8 +71,16 @@ def worst_case(gp: GenPlant, Cs, f_hz=None, refine: bool = True, rtol: float = 1
                            np.zeros((n, gp.np_, gp.nq), complex))
         return PeakResult(w=w, bounds=res, peak_upper=np.inf, peak_lower=np.inf,
                           w_peak=np.nan, n_refine=0, converged=True)
+    # M from its (stable) state-space realization: the frequency-domain LFT of G(jw) and
+    # Cs(jw) cancels large terms at low frequency (|Ps| grows like w^-3 with a weight
+    # integrator) and loses digits there (up to 7e-4 at 0.01 Hz in the 345 Hz case)
     Mss = gp.closed_loop(Cs)
-    poles = np.linalg.eigvals(Mss.A) if Mss.nstates else None
+    A, B, C, D = ss_data(Mss, "M")
+
+    def mfun(ww):
+        return ss_freqresp(A, B, C, D, 1j * ww)
+
+    poles = np.linalg.eigvals(A) if Mss.nstates else None
     return skewed_mu_peak(mfun, w, gp.nq, gp.np_, poles=poles,
                           rtol=rtol, max_rounds=40 if refine else 0)
 
