@@ -9,7 +9,7 @@ A controller step maps the reference ``r`` (n_r,) and the measurement ``y``
 Implementations:
 
 * :class:`StateSpaceController` -- a discrete python-control StateSpace driven by
-  the error ``e = r - y`` (same arithmetic as :class:`rcrid.cosim.DiscreteController`);
+  the error ``e = r - y`` (same arithmetic as :class:`rcrid.cosim.StateSpaceStepper`);
 * :class:`CControllerStep` -- the generated C controller through ctypes
   (``codegen.cbinding.CController``, ``.step(r, y) -> (u, status)``);
 * :class:`ReferenceStepperStep` -- the Python reference of the generated C step;
@@ -25,7 +25,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from rcrid.cosim import DiscreteController, SparseMap
+from rcrid.cosim import SparseMap, StateSpaceStepper
 from rcrid.errors import InputError
 
 __all__ = [
@@ -47,7 +47,7 @@ class ControllerStep(Protocol):
     def reset(self) -> None: ...
 
 
-class StateSpaceController(DiscreteController):
+class StateSpaceController(StateSpaceStepper):
     """Discrete StateSpace controller ``u = C x + D e``, ``x+ = A x + B e``, ``e = r - y``.
 
     Parameters

@@ -22,11 +22,14 @@ import time
 
 import numpy as np
 
-__all__ = ["load_controller", "main", "save_controller"]
+__all__ = ["load_process_spec", "main", "save_process_spec"]
 
 
-def save_controller(path, sys_d=None, *, Ty=None, Tu=None, c_library=None) -> None:
-    """Write a controller description the process can load (npz).
+def save_process_spec(path, sys_d=None, *, Ty=None, Tu=None, c_library=None) -> None:
+    """Write the controller process' spec file (npz): what it steps, with the decouplers.
+
+    This is the process' own format, not the controller file of
+    :func:`rcrid.ctrlio.save_controller` (a continuous-time controller with metadata).
 
     Either a discrete StateSpace ``sys_d`` (stepped by
     :class:`hil.controller.StateSpaceController`) or ``c_library``, the argument of
@@ -45,8 +48,8 @@ def save_controller(path, sys_d=None, *, Ty=None, Tu=None, c_library=None) -> No
     np.savez(path, **data)
 
 
-def load_controller(path):
-    """Inverse of :func:`save_controller`: a ControllerStep."""
+def load_process_spec(path):
+    """Inverse of :func:`save_process_spec`: a ControllerStep."""
     from types import SimpleNamespace
 
     from hil.controller import CControllerStep, MappedController, StateSpaceController
@@ -90,7 +93,7 @@ def main(argv=None) -> int:
     from hil.socketbus import LOOPBACK, SocketBus
 
     codec = HILCodec(load_dbc(a.dbc))
-    ctrl = load_controller(a.controller)
+    ctrl = load_process_spec(a.controller)
     if a.stall_at is not None:
         ctrl = StallingController(ctrl, a.stall_at, a.stall_s)
     ref = np.load(a.reference)

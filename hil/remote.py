@@ -28,7 +28,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from hil.ctrlproc import save_controller
+from hil.ctrlproc import save_process_spec
 from hil.faults import FaultyBus
 from hil.runner import (
     HILConfig,
@@ -66,7 +66,7 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
     ----------
     controller : python-control StateSpace (discrete), or dict
         The controller the child process steps: a discrete StateSpace, or a dict
-        with keys of :func:`hil.ctrlproc.save_controller` (``sys_d``, ``Ty``, ``Tu``,
+        with keys of :func:`hil.ctrlproc.save_process_spec` (``sys_d``, ``Ty``, ``Tu``,
         ``c_library``).
     mode : {"lockstep", "wallclock"}
     die_after : int, optional
@@ -89,7 +89,7 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
     d = Path(tmp.name)
     (d / "hil.dbc").write_text(dbc_text, encoding="utf-8")
     spec = controller if isinstance(controller, dict) else {"sys_d": controller}
-    save_controller(d / "ctrl.npz", spec.get("sys_d"), Ty=spec.get("Ty"), Tu=spec.get("Tu"),
+    save_process_spec(d / "ctrl.npz", spec.get("sys_d"), Ty=spec.get("Ty"), Tu=spec.get("Tu"),
                     c_library=spec.get("c_library"))
     np.save(d / "ref.npy", np.atleast_2d(np.asarray(reference, float)))
     realtime = mode == "wallclock"

@@ -55,7 +55,7 @@ from rcrid.scenarios import Scenario, make_scenario
 __all__ = [
     "LoopConfig",
     "SparseMap",
-    "DiscreteController",
+    "StateSpaceStepper",
     "CosimResult",
     "zoh",
     "simulate_reference",
@@ -246,7 +246,7 @@ def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]
     return zoh_matrices(A, np.asarray(B, float).reshape(A.shape[0], -1), h)
 
 
-class DiscreteController:
+class StateSpaceStepper:
     """Discrete state-space controller ``u = C x + D e``, ``x+ = A x + B e``, ``e = r - y``.
 
     A minimal reference stepper (no anti-windup; output optionally clamped) used
@@ -306,7 +306,7 @@ def simulate_reference(
         Plant from the plant inputs (after the DAC) to the sensors, ``n_out x n_in``.
         It is discretized exactly (ZOH) with internal step ``Ts / substeps``.
     controller : object with ``step(r, y) -> u`` and ``reset()``
-        Discrete controller stepper at ``Ts`` (e.g. :class:`DiscreteController`).
+        Discrete controller stepper at ``Ts`` (e.g. :class:`StateSpaceStepper`).
     scenario : Scenario
     loop : LoopConfig
     x0 : array (nx,), optional

@@ -10,9 +10,9 @@ from hypothesis import strategies as st
 
 from rcrid.cosim import (
     CosimResult,
-    DiscreteController,
     LoopConfig,
     SparseMap,
+    StateSpaceStepper,
     check_stable,
     closed_loop_poles,
     load_results,
@@ -152,7 +152,7 @@ def test_reference_matches_independent_linear_loop(plant_v):
                        input_steps=[{"t": 0.1, "amplitude": 0.02}],
                        output_steps=[{"t": 0.2, "amplitude": 2e-6}],
                        noise_sigma=1e-8, seed=11)
-    res = simulate_reference(plant_v, DiscreteController(Cd), sc, loop)
+    res = simulate_reference(plant_v, StateSpaceStepper(Cd), sc, loop)
     Pd = ct.sample_system(plant_v, TS, "zoh")
     G = _linear_closed_loop(Pd, Cd)
     U = np.vstack([sc.r[:, 0], sc.d_out[:, 0] + sc.noise[:, 0], sc.d_in[:, 0]])
@@ -170,7 +170,7 @@ def test_one_sample_delay_exact(plant_v):
     r[5:] = 1.0
     sc = Scenario(Ts=TS, r=r, d_in=np.zeros((20, 1)), d_out=np.zeros((20, 1)),
                   noise=np.zeros((20, 1)))
-    res = simulate_reference(plant_v, DiscreteController(([[0.0]], [[0.0]], [[0.0]], [[g]])),
+    res = simulate_reference(plant_v, StateSpaceStepper(([[0.0]], [[0.0]], [[0.0]], [[g]])),
                              sc, loop)
     assert np.all(res.u[:5] == 0) and res.u[5, 0] == g
     assert np.all(res.u_plant[:6] == 0) and res.u_plant[6, 0] == g
@@ -184,7 +184,7 @@ def test_saturating_move_is_brief_and_clamped(plant_v):
     loop = LoopConfig(Ts=TS, n_in=1, n_out=1)
     sc = make_scenario(Ts=TS, duration=0.06, n_ref=1, n_in=1, n_out=1,
                        move={"distance": 1e-3, "duration": 0.01, "t_start": 0.005})
-    res = simulate_reference(plant_v, DiscreteController(Cd), sc, loop)
+    res = simulate_reference(plant_v, StateSpaceStepper(Cd), sc, loop)
     n_sat = int(res.sat.sum())
     assert 0 < n_sat < 50
     assert np.max(np.abs(res.v_dac)) <= 10.0 and np.max(np.abs(res.v)) > 10.0
@@ -245,7 +245,7 @@ def test_mimo_reference_with_maps():
     sc = make_scenario(Ts=TS, duration=0.2, n_ref=2, n_in=3, n_out=3,
                        move={"distance": 1e-3, "duration": 0.05, "axis": [0, 1]},
                        noise_sigma=1e-9, seed=2)
-    res = simulate_reference(Pphys, DiscreteController(Cd), sc, loop)
+    res = simulate_reference(Pphys, StateSpaceStepper(Cd), sc, loop)
     # independent: decoupled loop per axis (Ty P Tu = Pdec), noise mapped through Ty
     Pd = ct.sample_system(Pdec, TS, "zoh")
     G = _mimo_linear(Pd, Cd)
@@ -276,7 +276,7 @@ def test_results_writer_roundtrip(tmp_path, plant_v):
     loop = LoopConfig(Ts=TS, n_in=1, n_out=1)
     sc = make_scenario(Ts=TS, duration=0.03, n_ref=1, n_in=1, n_out=1,
                        move={"distance": 1e-3, "duration": 0.01, "t_start": 0.002})
-    res = simulate_reference(plant_v, DiscreteController(Cd), sc, loop)
+    res = simulate_reference(plant_v, StateSpaceStepper(Cd), sc, loop)
     paths = save_results(res, tmp_path, csv_max_rows=100)
     for key in ("npz", "csv", "summary", "plot_error", "plot_voltage", "plot_saturation"):
         assert paths[key].is_file() and paths[key].stat().st_size > 0

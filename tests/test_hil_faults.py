@@ -13,7 +13,7 @@ from hil.reference import reference_loop
 from hil.runner import HILConfig, run_lockstep
 from hil.target import RUN, SAFE
 from rcrid.controllers import experimental_controller
-from rcrid.cosim import DiscreteController
+from rcrid.cosim import StateSpaceStepper
 from rcrid.plants import three_mass
 
 TS = 1e-4
@@ -40,7 +40,7 @@ def run(sys, **kw):
 
 def ref(sys, hold=()):
     P, Cd, r = sys
-    return reference_loop(P, DiscreteController(Cd), r, TS, N, quant=1e-9, u_lsb=LSB, hold=hold)
+    return reference_loop(P, StateSpaceStepper(Cd), r, TS, N, quant=1e-9, u_lsb=LSB, hold=hold)
 
 
 def act(**kw):

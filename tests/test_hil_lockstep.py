@@ -16,7 +16,7 @@ from hil.reference import reference_loop
 from hil.runner import HILConfig, run_lockstep
 from hil.target import RUN
 from rcrid.controllers import experimental_controller
-from rcrid.cosim import DiscreteController, LoopConfig, simulate_reference
+from rcrid.cosim import LoopConfig, StateSpaceStepper, simulate_reference
 from rcrid.errors import InputError
 from rcrid.plants import three_mass
 from rcrid.scenarios import make_scenario
@@ -54,8 +54,8 @@ def test_zoh_plant_matches_python_control():
 def test_reference_loop_equals_cosim_reference(loop):
     """Our frame-free reference with DAC quantization off is the co-simulation reference."""
     P, Cd, sc = loop
-    ref = simulate_reference(P, DiscreteController(Cd), sc, LoopConfig(Ts=TS, n_in=1, n_out=1))
-    y, s, v = reference_loop(P, DiscreteController(Cd), sc.r, TS, sc.n_steps, quant=sc.quant,
+    ref = simulate_reference(P, StateSpaceStepper(Cd), sc, LoopConfig(Ts=TS, n_in=1, n_out=1))
+    y, s, v = reference_loop(P, StateSpaceStepper(Cd), sc.r, TS, sc.n_steps, quant=sc.quant,
                              w=sc.d_out + sc.noise, d_in=sc.d_in)
     np.testing.assert_array_equal(y, ref.y)
     np.testing.assert_array_equal(v[1:], ref.v_dac[:-1])
@@ -67,7 +67,7 @@ def test_lockstep_reproduces_reference_exactly(loop):
     assert res.target["missed"] == 0 and res.target["applied"] == sc.n_steps - 1
     assert res.target["crc_errors"] == res.target["stale"] == 0
     assert np.all(res.state == RUN)
-    y, s, v = reference_loop(P, DiscreteController(Cd), sc.r, TS, sc.n_steps, quant=sc.quant,
+    y, s, v = reference_loop(P, StateSpaceStepper(Cd), sc.r, TS, sc.n_steps, quant=sc.quant,
                              u_lsb=LSB, w=sc.d_out + sc.noise, d_in=sc.d_in)
     np.testing.assert_array_equal(res.y, y)
     np.testing.assert_array_equal(res.s, s)
@@ -75,7 +75,7 @@ def test_lockstep_reproduces_reference_exactly(loop):
     # the controller node saw the same sensor values (1 nm ADC step = frame LSB: lossless)
     np.testing.assert_array_equal(res.node_tick, np.arange(sc.n_steps))
     # and against the co-simulation itself, the difference is DAC quantization only
-    ref = simulate_reference(P, DiscreteController(Cd), sc, LoopConfig(Ts=TS, n_in=1, n_out=1))
+    ref = simulate_reference(P, StateSpaceStepper(Cd), sc, LoopConfig(Ts=TS, n_in=1, n_out=1))
     dv = np.abs(res.v[1:] - ref.v_dac[:-1])
     assert dv.max() > 0  # quantization really is there
     assert np.abs(res.y - ref.y).max() < 1e-6 * np.abs(ref.y).max() + 20e-9
@@ -101,7 +101,7 @@ def test_saturation_counted_in_node_and_dac(loop):
     clamps = res.node["clamp_counts"][0]
     assert clamps > 20
     assert clamps == int(np.sum(np.abs(res.node_v[:, 0]) > lim))
-    y, s, v = reference_loop(P, DiscreteController(Cd), big.r, TS, big.n_steps, quant=1e-9,
+    y, s, v = reference_loop(P, StateSpaceStepper(Cd), big.r, TS, big.n_steps, quant=1e-9,
                              u_lsb=lsb, u_lim=lim, u_min=-lim, u_max=lim)
     np.testing.assert_array_equal(res.v, v)
     np.testing.assert_array_equal(res.y, y)

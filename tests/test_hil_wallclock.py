@@ -13,7 +13,7 @@ from hil.reference import reference_loop
 from hil.runner import HILConfig, run_wallclock
 from hil.target import SAFE
 from rcrid.controllers import experimental_controller
-from rcrid.cosim import DiscreteController
+from rcrid.cosim import StateSpaceStepper
 from rcrid.plants import three_mass
 
 TS = 1e-4
@@ -51,7 +51,7 @@ def test_wallclock_timing_and_exact_hold_semantics(sys):
     # exactly those holds (reply k is applied at tick k+1 or never)
     hold = [k for k in range(n - 1) if not res.new[k + 1]]
     assert len(hold) == tg["missed"]
-    y, s, v = reference_loop(P, DiscreteController(Cd), r, TS, n, quant=1e-9, u_lsb=LSB, hold=hold)
+    y, s, v = reference_loop(P, StateSpaceStepper(Cd), r, TS, n, quant=1e-9, u_lsb=LSB, hold=hold)
     np.testing.assert_array_equal(res.v, v)
     np.testing.assert_array_equal(res.y, y)
 
