@@ -481,8 +481,12 @@ def ss_freqresp(A, B, C, D, s, method: str = "auto") -> np.ndarray:
     back substitution) and the well-separated rest in modal form (accepted only if its
     eigenvector matrix is well conditioned). All blocks then reduce to one matrix product
     (N x M) @ (M x ny*nu). If a check fails, that block is evaluated by back substitution
-    on its Schur form (``method="schur"`` does this for the whole system: always accurate,
-    slower, a loop over the states).
+    on its Schur form (``method="schur"`` does this for the whole system: slower, a loop
+    over the states). Finally the result is checked at three points spread over ``|s|``
+    against a dense solve on the original matrices: balancing can harm a stiff, badly scaled
+    system (a closed loop with a 1.7e9 rad/s controller pole came out 6 % off). If the two
+    differ by more than 1e-5 (relative to the largest entry), the response is computed by
+    that dense solve at every point instead.
 
     Parameters
     ----------
@@ -531,7 +535,48 @@ def _ss_freqresp(A, B, C, D, s, method):
             out += e
     if np.any(D):
         out += D
+    if not _spot_check(A, B, C, D, s, out):
+        # balancing can harm a stiff, badly scaled system (a closed loop with a controller
+        # pole at 1.7e9 rad/s: 6 % error); then solve densely on the original matrices
+        try:
+            out = _dense_freqresp(A, np.asarray(B, float), np.asarray(C, float), D, s)
+        except np.linalg.LinAlgError:  # a point exactly at an eigenvalue: keep the result
+            pass
     return out
+
+
+def _dense_freqresp(A, B, C, D, s, chunk: int = 256):
+    """``C (sI - A)^-1 B + D`` by an LU solve per point (partial pivoting, backward stable
+    for each point), in chunks of ``chunk`` points to bound the memory."""
+    n = A.shape[0]
+    eye = np.eye(n)
+    out = np.empty((s.size, C.shape[0], B.shape[1]), complex)
+    for i in range(0, s.size, chunk):
+        sk = s[i: i + chunk]
+        X = np.linalg.solve(sk[:, None, None] * eye - A, np.broadcast_to(B, (sk.size,) + B.shape))
+        out[i: i + chunk] = C @ X + D
+    return out
+
+
+def _spot_check(A, B, C, D, s, H, n_points: int = 3, rtol: float = 1e-5) -> bool:
+    """Compare ``H`` at a few points spread over ``|s|`` with a dense LU solve on the
+    original (unbalanced) matrices; True if they agree to ``rtol`` relative to each point's
+    largest entry (or the response is too small to judge)."""
+    N = s.size
+    if N == 0:
+        return True
+    idx = np.unique(np.argsort(np.abs(s))[np.linspace(0, N - 1, min(n_points, N)).astype(int)])
+    n = A.shape[0]
+    try:
+        X = np.linalg.solve(s[idx, None, None] * np.eye(n) - A,
+                            np.broadcast_to(B, (idx.size,) + B.shape))
+    except np.linalg.LinAlgError:  # a point at an eigenvalue: nothing to compare
+        return True
+    ref = C @ X + D
+    scale = np.max(np.abs(ref), axis=(1, 2))
+    err = np.max(np.abs(H[idx] - ref), axis=(1, 2))
+    judge = np.isfinite(scale) & (scale > 0)
+    return bool(np.all(err[judge] <= rtol * scale[judge]))
 
 
 def freqresp(sys, f_hz) -> np.ndarray:

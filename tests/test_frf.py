@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import control
 import numpy as np
 import pytest
@@ -193,3 +195,22 @@ def test_freqresp_property_random_systems(n, ny, nu, n_int, discrete, seed):
         tol = 1e-9 * (np.linalg.norm(C, 2) * np.linalg.norm(Rk, 2) * np.linalg.norm(B, 2)
                       + np.linalg.norm(D, 2)) * max(1.0, np.linalg.cond(s * np.eye(n) - A) * 1e-6)
         assert np.max(np.abs(H[k] - ref)) <= tol
+
+
+def test_ss_freqresp_survives_a_system_that_balancing_harms(monkeypatch):
+    """A stiff, badly scaled closed loop (the three-mass 3.5 Hz generalized plant closed with
+    a DK controller that has a 1.7e9 rad/s pole; tests/data/stiff_closed_loop.npz): diagonal
+    balancing scales it by up to 4e6 and the balanced Schur evaluation is 6 % off. The spot
+    check against a dense solve on the original matrices catches it."""
+    import rcrid.frf as frfmod
+
+    z = np.load(Path(__file__).parent / "data" / "stiff_closed_loop.npz")
+    A, B, C, D = z["A"], z["B"], z["C"], z["D"]
+    w = 2 * np.pi * np.geomspace(0.01, 100.0, 25)
+    ref = np.moveaxis(control.frequency_response(control.ss(A, B, C, D), w).complex, -1, 0)
+    ref = ref.reshape(w.size, C.shape[0], B.shape[1])
+    H = frfmod.ss_freqresp(A, B, C, D, 1j * w)
+    assert np.max(np.abs(H - ref)) <= 1e-6 * np.max(np.abs(ref))
+    monkeypatch.setattr(frfmod, "_spot_check", lambda *a, **k: True)
+    H_unchecked = frfmod.ss_freqresp(A, B, C, D, 1j * w)
+    assert np.max(np.abs(H_unchecked - ref)) > 1e-3 * np.max(np.abs(ref))
