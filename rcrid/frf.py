@@ -558,14 +558,15 @@ def _dense_freqresp(A, B, C, D, s, chunk: int = 256):
     return out
 
 
-def _spot_check(A, B, C, D, s, H, n_points: int = 3, rtol: float = 1e-5) -> bool:
-    """Compare ``H`` at a few points spread over ``|s|`` with a dense LU solve on the
-    original (unbalanced) matrices; True if they agree to ``rtol`` relative to each point's
-    largest entry (or the response is too small to judge)."""
+def _spot_check(A, B, C, D, s, H, rtol: float = 1e-5) -> bool:
+    """Compare ``H`` at the smallest and largest ``|s|`` and the middle point with a dense LU
+    solve on the original (unbalanced) matrices; True if they agree to ``rtol`` relative to
+    each point's largest entry (or the response is too small to judge)."""
     N = s.size
     if N == 0:
         return True
-    idx = np.unique(np.argsort(np.abs(s))[np.linspace(0, N - 1, min(n_points, N)).astype(int)])
+    a = np.abs(s)
+    idx = np.unique([int(np.argmin(a)), N // 2, int(np.argmax(a))])  # ends and middle
     n = A.shape[0]
     try:
         X = np.linalg.solve(s[idx, None, None] * np.eye(n) - A,
