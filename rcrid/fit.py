@@ -52,7 +52,6 @@ once in :class:`FitProblem`, so a SISO fit on 1000 lines spends most of its time
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import time
 from dataclasses import dataclass, field
@@ -60,6 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
+from rcrid.blas import one_blas_thread
 from rcrid.errors import IdentificationError, InputError
 from rcrid.rmfd import PolyBasis, RMFDStructure
 
@@ -439,59 +439,11 @@ def _check(prob: FitProblem, struct: RMFDStructure):
 
 
 # ----------------------------------------------------------------------------- solver
-_BLAS = None
-
-
-class _OneBlasThread:
-    """Context limiting the loaded BLAS/LAPACK libraries to one thread, and restoring them.
-
-    The solver's least-squares matrices are tall and thin (2 N rows, tens to hundreds of
-    columns): on them a multi-threaded BLAS spends more time starting and joining threads
-    than computing. Measured on 2 cores: SISO nx = 6 on 1000 lines 7.0 -> 2.6 ms, the 3x3
-    reticle block at nx = 12 0.24 -> 0.13 s. The library handles are looked up once
-    (threadpoolctl); entering and leaving costs a few microseconds (``threadpool_limits``
-    re-inspects every library on each use, about 20 us).
-    """
-
-    def __init__(self, libs):
-        self.libs = libs
-        self.saved = []
-
-    def __enter__(self):
-        self.saved = [lib.get_num_threads() for lib in self.libs]
-        for lib, n in zip(self.libs, self.saved, strict=True):
-            if n != 1:
-                lib.set_num_threads(1)
-        return self
-
-    def __exit__(self, *exc):
-        for lib, n in zip(self.libs, self.saved, strict=True):
-            if n != 1:
-                lib.set_num_threads(n)
-        return False
-
-
-def _one_blas_thread():
-    """A :class:`_OneBlasThread` context, or a no-op where threadpoolctl is unavailable."""
-    global _BLAS
-    if _BLAS is None:
-        try:
-            from threadpoolctl import ThreadpoolController
-
-            libs = ThreadpoolController().select(user_api="blas").lib_controllers
-            _BLAS = list(libs) if libs else False
-        except Exception:  # noqa: BLE001 - optional speed-up only
-            _BLAS = False
-    if _BLAS is False:
-        return contextlib.nullcontext()
-    return _OneBlasThread(_BLAS)
-
-
 def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = None, *,
         init_Minv=None, init_weights=None, accept=None, init_theta=None) -> FitResult:
     """Identify ``theta`` by Algorithm 4 (Lawson outer loop, SK then GN inner loops).
 
-    BLAS runs single-threaded inside (see :func:`_one_blas_thread`).
+    BLAS runs single-threaded inside (see :func:`rcrid.blas.one_blas_thread`).
 
     Parameters
     ----------
@@ -516,7 +468,7 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     -------
     FitResult
     """
-    with _one_blas_thread():
+    with one_blas_thread():
         return _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta)
 
 

@@ -20,12 +20,8 @@ Conventions
 
 from __future__ import annotations
 
-import contextlib
 import csv
-import ctypes
-import glob
 import io
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +30,7 @@ import numpy as np
 import scipy.io
 import scipy.linalg
 
+from rcrid.blas import one_blas_thread
 from rcrid.errors import FRFError, InputError
 
 __all__ = [
@@ -260,47 +257,6 @@ def _points(f_hz, dt) -> np.ndarray:
     return np.exp(1j * w * dt)
 
 
-_BLAS_LOCAL = None
-
-
-def _blas_set_threads_local():
-    """numpy's OpenBLAS ``openblas_set_num_threads_local`` (thread-local), or None."""
-    global _BLAS_LOCAL
-    if _BLAS_LOCAL is None:
-        _BLAS_LOCAL = False
-        try:
-            libdir = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
-            for path in glob.glob(os.path.join(libdir, "*openblas*.so*")):
-                lib = ctypes.CDLL(path)
-                fn = getattr(lib, "openblas_set_num_threads_local", None)
-                if fn is not None:
-                    fn.restype = ctypes.c_int
-                    fn.argtypes = [ctypes.c_int]
-                    _BLAS_LOCAL = fn
-                    break
-        except OSError:  # pragma: no cover - unusual numpy build
-            _BLAS_LOCAL = False
-    return _BLAS_LOCAL or None
-
-
-@contextlib.contextmanager
-def _one_blas_thread():
-    """Run numpy's BLAS single-threaded in this thread (no-op if not available).
-
-    The products here are small and many; OpenBLAS' thread start-up and spin-waiting cost
-    more than they save, badly so on a loaded machine.
-    """
-    fn = _blas_set_threads_local()
-    if fn is None:
-        yield
-        return
-    old = fn(1)
-    try:
-        yield
-    finally:
-        fn(old)
-
-
 def _backsub(T, Bt, s, Cl):
     """Cl (sI - T)^-1 Bt for upper-triangular T at all points s: shape (N, ny, m).
 
@@ -500,7 +456,7 @@ def ss_freqresp(A, B, C, D, s, method: str = "auto") -> np.ndarray:
     -------
     H : ndarray, complex, shape (N, ny, nu)
     """
-    with _one_blas_thread():
+    with one_blas_thread():
         return _ss_freqresp(A, B, C, D, s, method)
 
 
@@ -520,11 +476,15 @@ def _ss_freqresp(A, B, C, D, s, method):
     if method == "schur":
         T, U = scipy.linalg.schur(Ab.astype(complex), output="complex")
         out = _backsub(T, U.conj().T @ Bb, s, Cb @ U)
+        if np.any(D):
+            out += D
     else:
         terms, explicit = [], []
         delta = 1e-3 * max(1.0, np.linalg.norm(Ab, 1))
         _terms(Ab, Bb.astype(complex), Cb.astype(complex), s, delta, terms, explicit,
                triangular=False)
+        if np.any(D):  # D as one more term: a column of ones times D (no extra pass)
+            terms.append((np.ones((s.size, 1), complex), D.reshape(1, ny * nu).astype(complex)))
         if terms:
             F = np.hstack([t[0] for t in terms]) if len(terms) > 1 else terms[0][0]
             Q = np.vstack([t[1] for t in terms]) if len(terms) > 1 else terms[0][1]
@@ -533,8 +493,6 @@ def _ss_freqresp(A, B, C, D, s, method):
             out = np.zeros((s.size, ny, nu), complex)
         for e in explicit:
             out += e
-    if np.any(D):
-        out += D
     if not _spot_check(A, B, C, D, s, out):
         # balancing can harm a stiff, badly scaled system (a closed loop with a controller
         # pole at 1.7e9 rad/s: 6 % error); then solve densely on the original matrices
@@ -559,23 +517,27 @@ def _dense_freqresp(A, B, C, D, s, chunk: int = 256):
 
 
 def _spot_check(A, B, C, D, s, H, rtol: float = 1e-5) -> bool:
-    """Compare ``H`` at the smallest and largest ``|s|`` and the middle point with a dense LU
-    solve on the original (unbalanced) matrices; True if they agree to ``rtol`` relative to
-    each point's largest entry (or the response is too small to judge)."""
+    """Compare ``H v`` (one probe input ``v``) at the smallest and largest ``|s|`` and the
+    middle point with a dense LU solve on the original (unbalanced) matrices; True if they
+    agree to ``rtol`` relative to the point's largest entry times ``sum(v)`` (or the
+    response is too small to judge)."""
     N = s.size
     if N == 0:
         return True
     a = np.abs(s)
     idx = np.unique([int(np.argmin(a)), N // 2, int(np.argmax(a))])  # ends and middle
-    n = A.shape[0]
+    n, nu = B.shape
+    # one probe input v (all inputs, unequal weights) instead of every column: H v is
+    # compared, which is wrong whenever H is (generically)
+    v = 1.0 + np.arange(nu) / max(nu, 1)
     try:
-        X = np.linalg.solve(s[idx, None, None] * np.eye(n) - A,
-                            np.broadcast_to(B, (idx.size,) + B.shape))
+        x = np.linalg.solve(s[idx, None, None] * np.eye(n) - A,
+                            np.broadcast_to((B @ v)[:, None], (idx.size, n, 1)))
     except np.linalg.LinAlgError:  # a point at an eigenvalue: nothing to compare
         return True
-    ref = C @ X + D
-    scale = np.max(np.abs(ref), axis=(1, 2))
-    err = np.max(np.abs(H[idx] - ref), axis=(1, 2))
+    ref = (C @ x)[..., 0] + D @ v  # (k, ny)
+    scale = np.max(np.abs(H[idx]), axis=(1, 2)) * np.sum(v)  # ||H v|| <= ||H||max sum(v)
+    err = np.max(np.abs(H[idx] @ v - ref), axis=1)
     judge = np.isfinite(scale) & (scale > 0)
     return bool(np.all(err[judge] <= rtol * scale[judge]))
 

@@ -188,15 +188,15 @@ def test_qr_least_squares_matches_an_svd_solution(m, p, rank):
 def test_solver_keeps_blas_thread_settings():
     """BLAS runs single-threaded inside the solver and is restored afterwards."""
     threadpoolctl = pytest.importorskip("threadpoolctl")
-    from rcrid import fit as fitmod
+    from rcrid.blas import one_blas_thread
 
     before = [i["num_threads"] for i in threadpoolctl.threadpool_info()
               if i["user_api"] == "blas"]
-    with fitmod._one_blas_thread():
+    with one_blas_thread():
         inside = [i["num_threads"] for i in threadpoolctl.threadpool_info()
                   if i["user_api"] == "blas"]
         with pytest.raises(RuntimeError):  # restored on an exception, too
-            with fitmod._one_blas_thread():
+            with one_blas_thread():
                 raise RuntimeError
     after = [i["num_threads"] for i in threadpoolctl.threadpool_info()
              if i["user_api"] == "blas"]
