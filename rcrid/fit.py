@@ -146,12 +146,17 @@ class FitProblem:
         with modes over 5 decades has condition number 8e8, with the spread roots 9e5.
         Computed in logarithms (no overflow for high degrees; underflow is harmless).
         """
-        a = np.abs(self.s)
-        logg = np.log(self._wdmax)
-        if degree > 0:
-            wi = np.geomspace(a.min(), a.max(), degree + 2)[1:-1]
-            logg = logg + np.log1p(a[:, None] / wi[None, :]).sum(axis=1)
-        return np.eye(self.nu, dtype=complex)[None] * np.exp(-logg)[:, None, None]
+        cache = self.__dict__.setdefault("_minv_cache", {})
+        if degree not in cache:  # a per-problem constant: computed once per degree
+            a = np.abs(self.s)
+            logg = np.log(self._wdmax)
+            if degree > 0:
+                wi = np.geomspace(a.min(), a.max(), degree + 2)[1:-1]
+                logg = logg + np.log1p(a[:, None] / wi[None, :]).sum(axis=1)
+            m = np.eye(self.nu, dtype=complex)[None] * np.exp(-logg)[:, None, None]
+            m.setflags(write=False)
+            cache[degree] = m
+        return cache[degree]
 
     @property
     def nu(self) -> int:
