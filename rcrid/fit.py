@@ -653,15 +653,13 @@ def embed(prob: FitProblem, struct_prev: RMFDStructure, basis_prev: PolyBasis, t
     inc = np.array(struct.mu) - np.array(struct_prev.mu)
     if np.any(inc < 0) or np.any(inc > 2):
         return None
-    s = prob.s
-    w0 = float(np.sqrt(np.abs(s).min() * np.abs(s).max()))
+    s, w0 = prob.s, prob.w0
     qv = {0: np.ones_like(s), 1: s + w0, 2: s**2 + 1.4 * w0 * s + w0**2}
     Xp = _Design(struct_prev, basis_prev.evaluate(s)).X(np.asarray(theta_prev, float))
     Xt = Xp * np.stack([qv[int(d)] for d in inc], axis=1)[:, None, :]
     # accuracy where it matters: the weight of the SK problem at the embedded model
     Minv = np.linalg.inv(prob.E @ (prob.wd[:, :, None] * Xt))
-    bw = np.linalg.norm(prob.G * prob.wd[:, None, :], axis=(1, 2)) * np.linalg.norm(
-        Minv, axis=(1, 2))
+    bw = prob.gnorm * np.linalg.norm(Minv, axis=(1, 2))
     if not np.all(np.isfinite(bw)):
         return None
     bw = np.maximum(bw / bw.max(), 1e-300)
@@ -676,7 +674,7 @@ def embed(prob: FitProblem, struct_prev: RMFDStructure, basis_prev: PolyBasis, t
                                           np.broadcast_to(np.eye(nu), (N, nu, nu))), 0, -1)
     for j in range(nu):
         A[:, :, j, p + j] = -Xt[:, :, j]
-    scale = bw * np.max(np.abs(prob.wd), axis=1)
+    scale = bw * prob._wdmax
     A = A * scale[:, None, None, None]
     rhs = -des.b * scale[:, None, None]
     x = _lstsq(_stack(A), _stack(rhs), 1e-14)[0]
