@@ -526,16 +526,14 @@ def _spot_check(A, B, C, D, s, H, rtol: float = 1e-5) -> bool:
         return True
     a = np.abs(s)
     idx = np.unique([int(np.argmin(a)), N // 2, int(np.argmax(a))])  # ends and middle
-    n, nu = B.shape
+    nu = B.shape[1]
     # one probe input v (all inputs, unequal weights) instead of every column: H v is
     # compared, which is wrong whenever H is (generically)
     v = 1.0 + np.arange(nu) / max(nu, 1)
     try:
-        x = np.linalg.solve(s[idx, None, None] * np.eye(n) - A,
-                            np.broadcast_to((B @ v)[:, None], (idx.size, n, 1)))
+        ref = _dense_freqresp(A, (B @ v)[:, None], C, (D @ v)[:, None], s[idx])[..., 0]
     except np.linalg.LinAlgError:  # a point at an eigenvalue: nothing to compare
         return True
-    ref = (C @ x)[..., 0] + D @ v  # (k, ny)
     scale = np.max(np.abs(H[idx]), axis=(1, 2)) * np.sum(v)  # ||H v|| <= ||H||max sum(v)
     err = np.max(np.abs(H[idx] @ v - ref), axis=1)
     judge = np.isfinite(scale) & (scale > 0)
