@@ -22,34 +22,72 @@ from rcrid.errors import CodegenError, InputError
 __all__ = ["CController", "Status", "compile_shared", "shim_source"]
 
 _SHIM = """\
+#include <float.h>
+#include <math.h>
 #include <stddef.h>
+#include <stdint.h>
 #include "{name}.h"
 
 size_t {name}_shim_sizeof(void);
-void {name}_shim_dims(int d[4]);
+void {name}_shim_dims(int d[5]);
 double {name}_shim_ts(void);
 void {name}_shim_limits(double umin[{name}_NUM_ACT], double umax[{name}_NUM_ACT]);
+void {name}_shim_step({name}_t *c, const double *r, const double *y, double *u,
+                      {name}_status_t *st);
 void {name}_shim_run({name}_t *c, long n, const double *r, const double *y, double *u,
                      unsigned char *sat, int *fault);
 
 size_t {name}_shim_sizeof(void) {{ return sizeof({name}_t); }}
 
-void {name}_shim_dims(int d[4])
+void {name}_shim_dims(int d[5])
 {{
-    d[0] = {name}_NUM_REF;
-    d[1] = {name}_NUM_MEAS;
-    d[2] = {name}_NUM_ACT;
-    d[3] = {name}_NUM_STATES;
+    d[0] = (int){name}_NUM_REF;
+    d[1] = (int){name}_NUM_MEAS;
+    d[2] = (int){name}_NUM_ACT;
+    d[3] = (int){name}_NUM_STATES;
+    d[4] = (int)sizeof({name}_real_t);
 }}
 
-double {name}_shim_ts(void) {{ return {name}_TS; }}
+double {name}_shim_ts(void) {{ return (double){name}_TS; }}
 
 void {name}_shim_limits(double umin[{name}_NUM_ACT], double umax[{name}_NUM_ACT])
 {{
-    int i;
+    unsigned int i;
     for (i = 0; i < {name}_NUM_ACT; ++i) {{
-        umin[i] = {name}_U_MIN[i];
-        umax[i] = {name}_U_MAX[i];
+        umin[i] = (double){name}_U_MIN[i];
+        umax[i] = (double){name}_U_MAX[i];
+    }}
+}}
+
+/* double -> the controller's real type; out-of-range values become +-Inf (as IEEE does) */
+static {name}_real_t {name}_shim_real(double v)
+{{
+    if (sizeof({name}_real_t) < sizeof(double)) {{
+        if (v > (double)FLT_MAX) {{
+            return ({name}_real_t)INFINITY;
+        }}
+        if (v < -(double)FLT_MAX) {{
+            return -({name}_real_t)INFINITY;
+        }}
+    }}
+    return ({name}_real_t)v;
+}}
+
+/* one step with double I/O: NULL pointers are passed on as NULL */
+void {name}_shim_step({name}_t *c, const double *r, const double *y, double *u,
+                      {name}_status_t *st)
+{{
+    {name}_real_t rr[{name}_NUM_REF], yy[{name}_NUM_MEAS], uu[{name}_NUM_ACT];
+    unsigned int i;
+    for (i = 0; i < {name}_NUM_REF; ++i) {{
+        rr[i] = r != NULL ? {name}_shim_real(r[i]) : 0;
+        yy[i] = y != NULL ? {name}_shim_real(y[i]) : 0;
+    }}
+    {name}_step(c, r != NULL ? rr : NULL, y != NULL ? yy : NULL, u != NULL ? uu : NULL, st);
+    if (u != NULL) {{
+        for (i = 0; i < {name}_NUM_ACT; ++i) {{
+            u[i] = (double)uu[i];
+        }}
     }}
 }}
 
@@ -58,15 +96,15 @@ void {name}_shim_run({name}_t *c, long n, const double *r, const double *y, doub
                      unsigned char *sat, int *fault)
 {{
     long k;
-    int i;
+    unsigned int i;
     {name}_status_t st;
     for (k = 0; k < n; ++k) {{
-        {name}_step(c, r + k * {name}_NUM_REF, y + k * {name}_NUM_MEAS, u + k * {name}_NUM_ACT,
-                    &st);
+        {name}_shim_step(c, r + k * {name}_NUM_REF, y + k * {name}_NUM_MEAS,
+                         u + k * {name}_NUM_ACT, &st);
         for (i = 0; i < {name}_NUM_ACT; ++i) {{
             sat[k * {name}_NUM_ACT + i] = st.saturated[i];
         }}
-        fault[k] = st.fault;
+        fault[k] = (int)st.fault;
     }}
 }}
 """
@@ -116,10 +154,15 @@ def compile_shared(source, name=None, outdir=None, flags=None, extra_flags=()):
 
 @dataclass
 class Status:
-    """Per-step status: ``saturated`` (p,) bool and ``fault`` bits (0 = none)."""
+    """Per-step status: ``saturated`` (p,) bool, ``fault`` bits of this step (0 = none),
+    ``latched`` (every bit since init/reset/clear), ``count`` (faulty steps), ``safe``
+    (output is the safe value)."""
 
     saturated: np.ndarray
     fault: int
+    latched: int = 0
+    count: int = 0
+    safe: bool = False
 
 
 class CController:
@@ -161,7 +204,11 @@ class CController:
         lib, nm = self._lib, self.name
         self._f_init = getattr(lib, f"{nm}_init")
         self._f_reset = getattr(lib, f"{nm}_reset")
-        self._f_step = getattr(lib, f"{nm}_step")
+        # the double-I/O wrapper (converts for a float32 core); NAME_step itself is _f_core
+        self._f_step = getattr(lib, f"{nm}_shim_step")
+        self._f_core = getattr(lib, f"{nm}_step")
+        self._f_clear = getattr(lib, f"{nm}_clear_faults")
+        self._f_clear.argtypes, self._f_clear.restype = [ctypes.c_void_p], None
         self._f_run = getattr(lib, f"{nm}_shim_run")
         for f in (self._f_init, self._f_reset):
             f.argtypes, f.restype = [ctypes.c_void_p], None
@@ -173,9 +220,10 @@ class CController:
         self._f_run.restype = None
         getattr(lib, f"{nm}_shim_sizeof").restype = ctypes.c_size_t
         getattr(lib, f"{nm}_shim_ts").restype = ctypes.c_double
-        dims = (ctypes.c_int * 4)()
+        dims = (ctypes.c_int * 5)()
         getattr(lib, f"{nm}_shim_dims")(dims)
-        self.nref, self.nmeas, self.nact, self.nstates = list(dims)
+        self.nref, self.nmeas, self.nact, self.nstates, real_size = list(dims)
+        self.precision = "double" if real_size == 8 else "float32"
         self.ts = float(getattr(lib, f"{nm}_shim_ts")())
         self.u_min = np.zeros(self.nact)
         self.u_max = np.zeros(self.nact)
@@ -183,8 +231,10 @@ class CController:
                                           self.u_max.ctypes.data_as(dp))
         size = int(getattr(lib, f"{nm}_shim_sizeof")())
         self._inst = (ctypes.c_char * size)()
-        # NAME_status_t: unsigned char saturated[p]; int fault;
-        fields = [("saturated", ctypes.c_ubyte * self.nact), ("fault", ctypes.c_int)]
+        # NAME_status_t: uint32_t fault, latched, count; uint8_t safe, saturated[p]
+        fields = [("fault", ctypes.c_uint32), ("latched", ctypes.c_uint32),
+                  ("count", ctypes.c_uint32), ("safe", ctypes.c_uint8),
+                  ("saturated", ctypes.c_uint8 * self.nact)]
         self._Status = type("st", (ctypes.Structure,), {"_fields_": fields})
         self._f_init(ctypes.addressof(self._inst))
 
@@ -195,6 +245,10 @@ class CController:
     def reset(self):
         self._f_reset(ctypes.addressof(self._inst))
 
+    def clear_faults(self):
+        """Clear the latched fault bits."""
+        self._f_clear(ctypes.addressof(self._inst))
+
     def step(self, r, y):
         """One sample. Returns ``(u (p,), Status)``."""
         r = np.ascontiguousarray(r, dtype=float).reshape(self.nref)
@@ -204,7 +258,8 @@ class CController:
         dp = ctypes.POINTER(ctypes.c_double)
         self._f_step(ctypes.addressof(self._inst), r.ctypes.data_as(dp), y.ctypes.data_as(dp),
                      u.ctypes.data_as(dp), ctypes.addressof(st))
-        return u, Status(np.array(st.saturated[:], dtype=bool), int(st.fault))
+        return u, Status(np.array(st.saturated[:], dtype=bool), int(st.fault),
+                         int(st.latched), int(st.count), bool(st.safe))
 
     def run(self, r, y):
         """``N`` steps in one C loop. ``r``, ``y``: (N, m). Returns ``u (N, p)``,

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from codegen.csource import CORE_FILE, core_source
 from codegen.fmu import FmuSpec, FmuVariable, build_fmus, number_variables, render_template
 from rcrid.errors import InputError
 
@@ -79,7 +80,8 @@ def controller_fmu_spec(csrc) -> FmuSpec:
             expr=f"d->sat[{j}]"))
     variables.append(FmuVariable(
         "fault", "Int32", "output", "discrete",
-        description=f"fault bits of the last step ({name}_FAULT_INPUT=1, STATE=2, ARG=4)",
+        description=f"fault bits of the last step ({name}_FAULT_INPUT=1, STATE=2, ARG=4, "
+                    "RANGE=8)",
         expr="d->fault"))
     variables.append(FmuVariable(
         "n_faults", "Int32", "output", "discrete",
@@ -100,7 +102,8 @@ def controller_fmu_spec(csrc) -> FmuSpec:
                     f"Ts = {real.ts:g} s; u is computed in doStep from r, y sampled at its "
                     f"start (one sample of computational delay).",
         step=float(real.ts), variables=variables, data_fields=data_fields, model_c=model_c,
-        max_steps_per_dostep=1, extra_sources={f"{name}.h": header, f"{name}.c": source},
+        max_steps_per_dostep=1, extra_sources={f"{name}.h": header, f"{name}.c": source,
+                                                  CORE_FILE: core_source()},
         includes=[f"{name}.h"], stop_time=1000 * float(real.ts),
     )
 

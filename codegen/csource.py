@@ -1,20 +1,27 @@
-"""Render the controller C core (``NAME.h`` / ``NAME.c``) from the Jinja templates.
+"""Render the controller C core (``NAME.h``, ``NAME.c`` and the fixed ``rcrid_ctrl_core.h``).
 
-Entry point :func:`generate_c`. The generated API (see the header comment it writes)::
+Entry point :func:`generate_c`. As in the Reference FMUs, the algorithm lives in one fixed,
+hand-written C source (``templates/c/rcrid_ctrl_core.h``, copied verbatim and reviewed once);
+the Jinja templates emit only the coefficient tables, the sizes and the API header. The
+generated API (see the header comment it writes), with ``real`` = ``double`` or ``float``::
 
     typedef struct NAME_s NAME_t;            /* full definition in NAME.h, caller-owned */
     void NAME_init(NAME_t *c);
     void NAME_reset(NAME_t *c);
-    void NAME_step(NAME_t *c, const double r[NAME_NUM_REF], const double y[NAME_NUM_MEAS],
-                   double u[NAME_NUM_ACT], NAME_status_t *st);
+    void NAME_clear_faults(NAME_t *c);
+    void NAME_step(NAME_t *c, const real r[NAME_NUM_REF], const real y[NAME_NUM_MEAS],
+                   real u[NAME_NUM_ACT], NAME_status_t *st);
 
 with ``NAME_NUM_REF``, ``NAME_NUM_MEAS``, ``NAME_NUM_ACT``, ``NAME_NUM_STATES``, ``NAME_TS``,
-``NAME_U_MIN`` / ``NAME_U_MAX`` (const arrays) and ``NAME_status_t`` (``saturated[]``,
-``fault``). The controller input is ``e = r - y``.
+``NAME_U_MIN`` / ``NAME_U_MAX`` / ``NAME_U_SAFE`` / ``NAME_E_MAX`` (const arrays) and
+``NAME_status_t`` (``fault``, ``latched``, ``count``, ``safe``, ``saturated[]``). The
+controller input is ``e = r - y``. The fault policy is documented in the header and in
+``docs/fmus.md``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib.resources
 import keyword
 import re
@@ -26,11 +33,13 @@ import jinja2
 import numpy as np
 
 from codegen.discretize import DiscreteController
-from codegen.realization import DeltaRealization, realize
+from codegen.realization import DeltaRealization, check_precision, realize
 from rcrid import __version__
 from rcrid.errors import CodegenError, InputError
 
-__all__ = ["GCC_FLAGS", "CSources", "generate_c", "render_c"]
+__all__ = ["CORE_FILE", "GCC_FLAGS", "CSources", "codegen_provenance", "coefficient_checksum",
+           "core_source", "file_sha256",
+           "discretization_text", "generate_c", "render_c"]
 
 #: the warning flags the generated code is tested with
 GCC_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2"]
@@ -49,13 +58,15 @@ class CSources:
     header: Path
     source: Path
     realization: DeltaRealization
+    core: Path | None = None
 
     def __iter__(self):
         return iter((self.header, self.source))
 
     @property
-    def paths(self) -> tuple[Path, Path]:
-        return self.header, self.source
+    def paths(self) -> tuple[Path, ...]:
+        """Every file of the C core (header, tables, fixed algorithm)."""
+        return (self.header, self.source) + ((self.core,) if self.core else ())
 
 
 def _check_name(name: str) -> str:
@@ -73,12 +84,20 @@ def _env() -> jinja2.Environment:
                               autoescape=False)
 
 
+CORE_FILE = "rcrid_ctrl_core.h"
+
+
+def core_source() -> str:
+    """Text of the fixed algorithm ``rcrid_ctrl_core.h`` (copied next to every controller)."""
+    return (importlib.resources.files("rcrid.templates") / "c" / CORE_FILE).read_text()
+
+
 def _lit(x: float, precision: str) -> str:
     """C literal that round-trips exactly (shortest repr; float32: 9 digits + f)."""
     x = float(x)
     if not np.isfinite(x):
         raise CodegenError(f"non-finite coefficient {x} cannot be emitted")
-    if precision == "single":
+    if precision == "float32":
         s = f"{float(np.float32(x)):.9g}"
         if "e" not in s and "." not in s:
             s += ".0"
@@ -87,31 +106,86 @@ def _lit(x: float, precision: str) -> str:
     return s
 
 
-def _rows(M, precision):
-    M = np.atleast_2d(M)
-    return [", ".join(_lit(v, precision) for v in row) for row in M]
+def _rows(M, precision, shape):
+    """Rows of C literals of ``M`` padded with zeros to ``shape`` (C forbids empty arrays)."""
+    M = np.asarray(M, dtype=float)
+    full = np.zeros(shape)
+    if M.size:
+        full[:M.shape[0], :M.shape[1]] = M
+    return [", ".join(_lit(v, precision) for v in row) for row in full]
 
 
 def _c_comment(s: str) -> str:
     return str(s).replace("*/", "* /").replace("\n", " ")
 
 
+def discretization_text(info: dict) -> str:
+    """Human-readable discretization method of a realization's ``info``."""
+    meth = info.get("method", "?")
+    if meth == "tustin":
+        pw = info.get("prewarp_hz")
+        return (f"Tustin, prewarped at {float(pw)!r} Hz" if pw else "Tustin (no prewarping)")
+    if meth == "zoh":
+        return "zero-order hold"
+    return "given discrete system"
+
+
+def coefficient_checksum(real: DeltaRealization) -> str:
+    """SHA-256 of the emitted coefficients (the C literals of every table, in table order)."""
+    prec = real.precision
+    n, m, p = real.nstates, real.ninputs, real.noutputs
+    nd = max(n, 1)
+    parts = [_lit(real.ts, prec)]
+    for M, shape in ((real.A, (nd, nd)), (real.B, (nd, m)), (real.L, (nd, p)),
+                     (real.C, (p, nd)), (real.D, (p, m)), (real.P, (nd, p))):
+        parts.extend(_rows(M, prec, shape))
+    for v in (real.u_min, real.u_max, real.u_safe, real.e_max):
+        parts.append(", ".join(_lit(x, prec) for x in v))
+    parts.append(" ".join(str(int(v)) for v in real.row_start))
+    parts.append(str(int(real.fault_hold)))
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
+
+
+def file_sha256(path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def codegen_provenance(study_hash: str | None, controller_file=None) -> dict:
+    """Provenance keyword arguments of :func:`generate_c` for sources generated from a
+    controller file: its SHA-256 and the command that regenerates the sources from it.
+
+    The text names only the file's base name, so it is the same wherever the run folder
+    lives (the sources regenerate byte for byte from a moved or copied run).
+    """
+    if controller_file is None:
+        return {"study_hash": study_hash}
+    name = Path(controller_file).name
+    return {"study_hash": study_hash, "controller_sha256": file_sha256(controller_file),
+            "regen": f"rcrid codegen {name} --out DIR (every option from its meta 'deploy')"}
+
+
 def render_c(real: DeltaRealization, name: str, study_hash: str | None = None,
-             method_text: str | None = None) -> tuple[str, str]:
-    """Render ``(header_text, source_text)`` for a realization."""
+             method_text: str | None = None, controller_sha256: str | None = None,
+             regen: str | None = None) -> tuple[str, str]:
+    """Render ``(header_text, source_text)`` for a realization.
+
+    ``study_hash``, ``controller_sha256`` (of the controller file the realization comes
+    from) and ``regen`` (the command that regenerates the sources) go into the provenance
+    block of the header.
+    """
     name = _check_name(name)
     prec = real.precision
     n, m, p = real.nstates, real.ninputs, real.noutputs
+    nd = max(n, 1)
     info = real.info
     if method_text is None:
-        meth = info.get("method", "?")
-        if meth == "tustin":
-            pw = info.get("prewarp_hz")
-            method_text = f"Tustin, prewarped at {pw:.6g} Hz" if pw else "Tustin (no prewarping)"
-        elif meth == "zoh":
-            method_text = "zero-order hold"
-        else:
-            method_text = "given discrete system"
+        method_text = discretization_text(info)
+    pw = info.get("prewarp_hz")
     aw = info.get("antiwindup", "none")
     if aw == "observer":
         aw_text = (f"back-calculation L (u - v) into the state (observer type), corner "
@@ -120,39 +194,56 @@ def render_c(real: DeltaRealization, name: str, study_hash: str | None = None,
     else:
         aw_text = "none (naive output clamp)"
     real_t = "double" if prec == "double" else "float"
+    lit = lambda v: _lit(v, prec)  # noqa: E731
+    core = core_source()
     ctx = {
         "name": name,
         "guard": f"{name.upper()}_H_INCLUDED",
         "version": __version__,
         "study_hash": _c_comment(study_hash or "none (not generated from a study)"),
+        "controller_sha256": _c_comment(f"sha256 {controller_sha256}" if controller_sha256
+                                        else "none (not generated from a controller file)"),
+        "core_sha256": hashlib.sha256(core.encode()).hexdigest(),
+        "coef_sha256": coefficient_checksum(real),
+        "regen_text": _c_comment(regen or "generate_c() from Python (no command line)"),
+        "prewarp_text": f"; prewarp {float(pw)!r} Hz" if pw else "; no prewarp",
         "ts_repr": repr(float(real.ts)),
+        "ts_lit": lit(real.ts),
         "fs_repr": f"{1.0 / real.ts:.10g}",
         "method_text": _c_comment(method_text),
         "precision": prec,
         "real_t": real_t,
+        "real_max": "DBL_MAX" if prec == "double" else "FLT_MAX",
+        "zero_lit": lit(0.0),
         "unit_roundoff": f"{real.unit_roundoff:.3g}",
         "nstates": n,
-        "nstates_dim": max(n, 1),
+        "nstates_dim": nd,
         "n_integrators": info.get("pole_margins", {}).get("n_integrators", 0),
         "pole_margin": f"{info.get('pole_margin', float('inf')):.3g}",
         "m": m,
         "p": p,
-        "x_max_repr": repr(float(real.x_max)),
-        "umin_list": ", ".join(repr(float(v)) for v in real.u_min),
-        "umax_list": ", ".join(repr(float(v)) for v in real.u_max),
-        "inputs": [{"name": _c_comment(a), "unit": _c_comment(b)}
-                   for a, b in zip(real.input_names, real.input_units, strict=True)],
+        "hold": int(real.fault_hold),
+        "magic": hashlib.sha256(name.encode()).hexdigest()[:8].upper(),
+        "x_max_lit": lit(real.x_max),
+        "umin_list": ", ".join(lit(v) for v in real.u_min),
+        "umax_list": ", ".join(lit(v) for v in real.u_max),
+        "usafe_list": ", ".join(lit(v) for v in real.u_safe),
+        "emax_list": ", ".join(lit(v) for v in real.e_max),
+        "inputs": [{"name": _c_comment(a), "unit": _c_comment(b), "emax": f"{float(em):g}"}
+                   for a, b, em in zip(real.input_names, real.input_units, real.e_max,
+                                       strict=True)],
         "outputs": [{"name": _c_comment(a), "unit": _c_comment(b), "umin": repr(float(lo)),
-                     "umax": repr(float(hi))}
-                    for a, b, lo, hi in zip(real.output_names, real.output_units, real.u_min,
-                                            real.u_max, strict=True)],
+                     "umax": repr(float(hi)), "usafe": repr(float(us))}
+                    for a, b, lo, hi, us in zip(real.output_names, real.output_units, real.u_min,
+                                                real.u_max, real.u_safe, strict=True)],
         "aw_text": aw_text,
-        "A": _rows(real.A, prec) if n else [],
-        "B": _rows(real.B, prec) if n else [],
-        "C": _rows(real.C, prec) if n else [],
-        "D": _rows(real.D, prec),
-        "L": _rows(real.L, prec) if n else [],
-        "row_start": ", ".join(str(int(v)) + "u" for v in real.row_start),
+        "A": _rows(real.A, prec, (nd, nd)),
+        "B": _rows(real.B, prec, (nd, m)),
+        "C": _rows(real.C, prec, (p, nd)),
+        "D": _rows(real.D, prec, (p, m)),
+        "L": _rows(real.L, prec, (nd, p)),
+        "P": _rows(real.P, prec, (nd, p)),
+        "row_start": ", ".join(str(int(v)) + "u" for v in real.row_start) if n else "0u",
     }
     env = _env()
     return env.get_template("NAME.h.j2").render(**ctx), env.get_template("NAME.c.j2").render(**ctx)
@@ -160,8 +251,9 @@ def render_c(real: DeltaRealization, name: str, study_hash: str | None = None,
 
 def generate_c(dctrl, name, outdir, *, precision="double", u_min=-10.0, u_max=10.0,
                antiwindup="observer", aw_hz=None, min_margin=100.0, study_hash=None,
-               input_names=None, output_names=None, input_units=None, output_units=None):
-    """Write ``NAME.h`` and ``NAME.c`` for a discrete controller.
+               input_names=None, output_names=None, input_units=None, output_units=None,
+               max_error=None, fault_hold=None, controller_sha256=None, regen=None):
+    """Write ``NAME.h``, ``NAME.c`` and the fixed ``rcrid_ctrl_core.h`` for a controller.
 
     Parameters
     ----------
@@ -174,15 +266,18 @@ def generate_c(dctrl, name, outdir, *, precision="double", u_min=-10.0, u_max=10
     outdir : path
         Directory to write into (created if missing).
     precision, u_min, u_max, antiwindup, aw_hz, min_margin, input_names, output_names, \
-input_units, output_units
+input_units, output_units, max_error, fault_hold
         Passed to :func:`codegen.realization.realize` (ignored for a DeltaRealization).
-    study_hash : str, optional
-        Written into the header comment.
+        ``precision`` is ``"double"`` or ``"float32"``.
+    study_hash, controller_sha256, regen : str, optional
+        Provenance written into the header (study hash, SHA-256 of the controller file, the
+        command that regenerates these sources).
 
     Returns
     -------
     CSources
-        ``.header``, ``.source`` (paths), ``.realization``; unpacks as ``h, c = ...``.
+        ``.header``, ``.source``, ``.core`` (paths), ``.realization``; unpacks as
+        ``h, c = ...``.
 
     Raises
     ------
@@ -196,16 +291,19 @@ input_units, output_units
         if isinstance(dctrl, control.StateSpace) and dctrl.dt in (0, None):
             raise InputError("generate_c needs a discrete controller; discretize the continuous "
                              "one first with codegen.discretize.discretize(ctrl, fs)")
-        real = realize(dctrl, precision=precision, u_min=u_min, u_max=u_max,
+        real = realize(dctrl, precision=check_precision(precision), u_min=u_min, u_max=u_max,
                        antiwindup=antiwindup, aw_hz=aw_hz, min_margin=min_margin,
                        input_names=input_names, output_names=output_names,
-                       input_units=input_units, output_units=output_units)
+                       input_units=input_units, output_units=output_units,
+                       max_error=max_error, fault_hold=fault_hold)
     else:
         raise InputError(f"cannot generate C from {type(dctrl).__name__}")
-    h_text, c_text = render_c(real, name, study_hash=study_hash)
+    h_text, c_text = render_c(real, name, study_hash=study_hash,
+                              controller_sha256=controller_sha256, regen=regen)
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
-    h, c = out / f"{name}.h", out / f"{name}.c"
+    h, c, core = out / f"{name}.h", out / f"{name}.c", out / CORE_FILE
     h.write_text(h_text)
     c.write_text(c_text)
-    return CSources(name, h, c, real)
+    core.write_text(core_source())
+    return CSources(name, h, c, real, core)

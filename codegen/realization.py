@@ -55,13 +55,33 @@ __all__ = [
 #: precision name -> (numpy dtype, unit roundoff, state magnitude guard)
 PRECISIONS = {
     "double": (np.float64, 2.0**-53, 1e150),
-    "single": (np.float32, 2.0**-24, 1e30),
+    "float32": (np.float32, 2.0**-24, 1e30),
 }
+
+#: default plausibility limit of each controller error |r - y| (controller input units,
+#: m or rad) when none is given: beyond any stroke of a precision stage, so only values
+#: that cannot be positions (wild samples, overflowed counters) are rejected. Studies
+#: derive a tighter one from their scenario (``deploy.max_error``).
+DEFAULT_MAX_ERROR = 1.0
+#: default number of consecutive faulty samples during which the last good output is held
+#: before the output goes to the safe value (1 ms at 10 kHz)
+DEFAULT_FAULT_HOLD = 10
 
 log = logging.getLogger(__name__)
 
 FAULT_INPUT = 1  #: a reference or measurement is NaN/Inf, or e = r - y overflows
 FAULT_STATE = 2  #: the computed output or next state would be non-finite or beyond the guard
+FAULT_ARG = 4  #: a NULL argument or an uninitialized instance
+FAULT_RANGE = 8  #: a finite error |r - y| beyond its plausibility limit
+FAULT_UNINIT = 16  #: the instance was never initialized
+
+
+def check_precision(precision) -> str:
+    """``precision`` if it names a supported arithmetic, else an InputError naming the fix."""
+    if precision not in PRECISIONS:
+        raise InputError(f"precision must be one of {', '.join(sorted(PRECISIONS))}, "
+                         f"got {precision!r}")
+    return precision
 
 
 def _gamma(k, u):
@@ -83,9 +103,19 @@ class DeltaRealization:
         Actuator limits (controller output units, V by default).
     row_start : ndarray of int (n,)
         First non-zero column of each row of ``A`` (Schur structure).
-    precision : {"double", "single"}
+    precision : {"double", "float32"}
     x_max : float
         A state magnitude beyond this is treated as a fault (keeps every product finite).
+    e_max : ndarray (m,)
+        Plausibility limit of each error ``|r - y|``; beyond it a step is a range fault.
+    fault_hold : int
+        Consecutive faulty samples during which the last good output is held; afterwards the
+        output is ``u_safe``.
+    u_safe : ndarray (p,)
+        Safe output: 0 clamped into the limits.
+    P : ndarray (n, p)
+        Right inverse of ``C`` (``C P = I`` when ``C`` has full row rank): the bumpless
+        re-initialization ``x = P (u_held - D e)`` after a state fault or the safe state.
     input_names, output_names, input_units, output_units : tuple of str
     info : dict
         Margins, transformation, anti-windup poles, provenance.
@@ -107,6 +137,22 @@ class DeltaRealization:
     input_units: tuple = ()
     output_units: tuple = ()
     info: dict = field(default_factory=dict)
+    e_max: np.ndarray | None = None
+    fault_hold: int = DEFAULT_FAULT_HOLD
+    u_safe: np.ndarray | None = None
+    P: np.ndarray | None = None
+
+    def __post_init__(self):
+        m, p, n = self.D.shape[1], self.D.shape[0], self.A.shape[0]
+        if self.e_max is None:
+            self.e_max = np.full(m, DEFAULT_MAX_ERROR)
+        self.e_max = np.broadcast_to(np.asarray(self.e_max, float), (m,)).copy()
+        if self.u_safe is None:
+            self.u_safe = np.minimum(np.maximum(0.0, self.u_min), self.u_max)
+        if self.P is None:
+            dtype = PRECISIONS[self.precision][0]
+            self.P = (np.linalg.pinv(self.C).astype(dtype).astype(float) if n
+                      else np.zeros((0, p)))
 
     @property
     def nstates(self) -> int:
@@ -314,7 +360,7 @@ def _schur_scaled(A, B, C, alpha):
 
 def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="observer",
             aw_hz=None, min_margin=100.0, input_names=None, output_names=None,
-            input_units=None, output_units=None):
+            input_units=None, output_units=None, max_error=None, fault_hold=None):
     """Build the C-ready realization of a discrete controller.
 
     Parameters
@@ -322,8 +368,8 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
     dctrl : DiscreteController or discrete StateSpace
         From :func:`codegen.discretize.discretize` (preferred: exact delta matrices) or a
         shift-form discrete StateSpace.
-    precision : {"double", "single"}
-        Arithmetic of the generated C code (coefficients, states, sums).
+    precision : {"double", "float32"}
+        Arithmetic of the generated C code (inputs, outputs, coefficients, states, sums).
     u_min, u_max : float or array (p,)
         Actuator limits, controller output units (V). Default +-10 V per channel.
     antiwindup : {"observer", "none"}
@@ -338,6 +384,11 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
         Required pole-proximity margin (see :func:`pole_margins`); below it a
         :class:`~rcrid.errors.CodegenError` names the pole and the margin.
     input_names, output_names, input_units, output_units : sequence of str, optional
+    max_error : float or array (m,), optional
+        Plausibility limit of ``|r - y|`` per input (default :data:`DEFAULT_MAX_ERROR`).
+    fault_hold : int, optional
+        Faulty samples with the held output before the safe output (default
+        :data:`DEFAULT_FAULT_HOLD`).
 
     Returns
     -------
@@ -348,9 +399,7 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
     if not isinstance(dctrl, DiscreteController):
         raise InputError("realize() needs a DiscreteController or a discrete StateSpace, got "
                          f"{type(dctrl).__name__}")
-    if precision not in PRECISIONS:
-        raise InputError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
-    dtype, u, x_max = PRECISIONS[precision]
+    dtype, u, x_max = PRECISIONS[check_precision(precision)]
     A, B, C, D, ts = dctrl.A, dctrl.B, dctrl.C, dctrl.D, dctrl.ts
     n, m, p = A.shape[0], D.shape[1], D.shape[0]
     if m == 0 or p == 0:
@@ -359,6 +408,14 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
     umax = np.broadcast_to(np.asarray(u_max, dtype=float), (p,)).copy()
     if not (np.all(np.isfinite(umin)) and np.all(np.isfinite(umax)) and np.all(umin < umax)):
         raise InputError(f"actuator limits must be finite with u_min < u_max, got {umin}, {umax}")
+    emax = np.broadcast_to(np.asarray(DEFAULT_MAX_ERROR if max_error is None else max_error,
+                                      dtype=float), (m,)).copy()
+    if not (np.all(np.isfinite(emax)) and np.all(emax > 0) and np.all(emax < x_max)):
+        raise InputError(f"max_error must be positive and finite (below {x_max:g}), got {emax}")
+    hold = DEFAULT_FAULT_HOLD if fault_hold is None else fault_hold
+    if isinstance(hold, bool) or not isinstance(hold, int | np.integer) or \
+            not 0 <= int(hold) < 2**31:
+        raise InputError(f"fault_hold_samples must be an integer >= 0, got {fault_hold!r}")
 
     info: dict = {"method": dctrl.method, "prewarp_hz": dctrl.prewarp_hz,
                   "precision": precision, "unit_roundoff": u}
@@ -452,7 +509,7 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
         input_units=("m",) * m if input_units is None else names(input_units, "", m, "input_units"),
         output_units=(("V",) * p if output_units is None
                       else names(output_units, "", p, "output_units")),
-        info=info)
+        info=info, e_max=q(emax), fault_hold=int(hold))
 
 
 def realization_report(real: DeltaRealization) -> dict:
@@ -488,18 +545,24 @@ class ReferenceStepper:
 
     Arithmetic is IEEE double on Python floats, in the same operation order as the generated
     C code for ``precision="double"`` (so the two agree to the last bit on x86-64, where C99
-    does not contract to FMA). For ``precision="single"`` it is the exact-arithmetic reference
-    of the float32 code with the same stored coefficients, see :func:`roundoff_error_bound`.
+    does not contract to FMA). For ``precision="float32"`` it is the exact-arithmetic reference
+    of the float32 code with the same stored coefficients and the inputs rounded to float32
+    as the C API receives them, see :func:`roundoff_error_bound`.
 
-    Step semantics (identical to ``NAME_step``):
+    Step semantics (identical to ``NAME_step`` in ``templates/c/rcrid_ctrl_core.h``):
 
-    1. ``e = r - y``; if any ``r``, ``y`` is NaN/Inf or ``|e| > x_max``: fault 1 (input).
-    2. ``v = C x + D e``; ``|v| > x_max`` (or NaN): fault 2; ``u_sat = clamp(v)``;
+    1. ``e = r - y``; NaN/Inf: fault 1 (input); finite but ``|e| > e_max``: fault 8 (range).
+    2. good inputs after a state fault or the safe state: bumpless re-initialization
+       ``x = P (u_held - D e)``, compensation reset.
+    3. ``v = C x + D e``; ``|v| > x_max`` (or NaN): fault 2; ``u_sat = clamp(v)``;
        ``saturated[i]`` = ``v_i`` outside the limits.
-    3. ``x_new = x + Ts (A x + B e + L (u_sat - v))``; ``|x_new| > x_max`` (or NaN): fault 2.
-    4. no fault: commit ``x = x_new`` and output ``u_sat`` (remembered as held output);
-       fault: state unchanged, output the held output (last good one, initially the clamp
-       of 0), ``saturated`` all 0.
+    4. ``d = Ts (A x + B e + L (u_sat - v)) + c``, ``s = x + d``, ``c = d - (s - x)``
+       (compensated sum), ``x_new = s``; ``|x_new|`` or ``|c| > x_max`` (or NaN): fault 2.
+    5. no fault: commit and output ``u_sat`` (remembered as held output); fault: state
+       unchanged, output held, ``saturated`` all 0, the fault bits latched and counted; a
+       state fault schedules a re-initialization; after more than ``fault_hold``
+       consecutive faulty steps the held output becomes ``u_safe`` (and a re-initialization
+       is scheduled).
     """
 
     def __init__(self, real: DeltaRealization):
@@ -513,16 +576,25 @@ class ReferenceStepper:
         self._C = real.C.tolist()
         self._D = real.D.tolist()
         self._L = real.L.tolist()
+        self._P = np.asarray(real.P, float).reshape(n, p).tolist()
         self._umin = [float(v) for v in real.u_min]
         self._umax = [float(v) for v in real.u_max]
+        self._usafe = [float(v) for v in real.u_safe]
+        self._emax = [float(v) for v in real.e_max]
+        self._hold = int(real.fault_hold)
         self._ts = float(real.ts)
         self._xmax = float(real.x_max)
         self.reset()
 
     def reset(self):
         self._x = [0.0] * self._n
-        self._uh = [min(max(0.0, lo), hi) for lo, hi in zip(self._umin, self._umax, strict=True)]
+        self._xc = [0.0] * self._n
+        self._uh = list(self._usafe)
         self.fault_count = 0
+        self.fault_latch = 0
+        self.fault_run = 0
+        self.sat_count = 0
+        self._reinit = False
 
     @property
     def x(self) -> np.ndarray:
@@ -532,23 +604,47 @@ class ReferenceStepper:
     @x.setter
     def x(self, value):
         self._x = [float(v) for v in np.asarray(value, float).reshape(self._n)]
+        self._xc = [0.0] * self._n
 
     @property
     def u_hold(self) -> np.ndarray:
         return np.array(self._uh)
 
+    @property
+    def safe(self) -> bool:
+        """True while the output is the safe value (hold time exceeded)."""
+        return self.fault_run > self._hold
+
     def _step(self, r, y):
         """Core step on Python float lists; returns (u list, sat list, fault)."""
         m, p, n = self._m, self._p, self._n
         xmax = self._xmax
-        inf = float("inf")
+        big = 1.7976931348623157e308
         e = [0.0] * m
+        fault = 0
         for i in range(m):
-            ri, yi = r[i], y[i]
-            ei = ri - yi
-            if not (-inf < ri < inf and -inf < yi < inf and -xmax <= ei <= xmax):
-                return self._fault(FAULT_INPUT)
-            e[i] = ei
+            ei = r[i] - y[i]
+            lim = self._emax[i]
+            if -lim <= ei <= lim:
+                e[i] = ei
+            else:
+                fault |= FAULT_RANGE if -big <= ei <= big else FAULT_INPUT
+        if fault:
+            return self._fault(fault)
+        if self._reinit:
+            w = [0.0] * p
+            for i in range(p):
+                acc = self._uh[i]
+                for j in range(m):
+                    acc -= self._D[i][j] * e[j]
+                w[i] = acc
+            for i in range(n):
+                acc = 0.0
+                for j in range(p):
+                    acc += self._P[i][j] * w[j]
+                self._x[i] = acc if -xmax <= acc <= xmax else 0.0
+                self._xc[i] = 0.0
+            self._reinit = False
         x = self._x
         us = [0.0] * p
         du = [0.0] * p
@@ -561,7 +657,8 @@ class ReferenceStepper:
             for j in range(m):
                 acc += Di[j] * e[j]
             if not (-xmax <= acc <= xmax):
-                return self._fault(FAULT_STATE)
+                fault |= FAULT_STATE
+                acc = 0.0
             ui = acc
             if acc < self._umin[i]:
                 ui, sat[i] = self._umin[i], True
@@ -569,9 +666,13 @@ class ReferenceStepper:
                 ui, sat[i] = self._umax[i], True
             us[i] = ui
             du[i] = ui - acc
+        if fault:
+            return self._fault(fault)
         ts = self._ts
         any_sat = any(sat)
         xn = [0.0] * n
+        cn = [0.0] * n
+        xc = self._xc
         for i in range(n):
             acc = 0.0
             Ai, rs = self._A[i], self._rs[i]
@@ -583,22 +684,45 @@ class ReferenceStepper:
             if any_sat:  # as in C: u - v is exactly 0 otherwise
                 for j in range(p):
                     acc += Li[j] * du[j]
-            xi = x[i] + ts * acc
-            if not (-xmax <= xi <= xmax):
-                return self._fault(FAULT_STATE)
-            xn[i] = xi
+            d = ts * acc + xc[i]
+            s = x[i] + d
+            c = d - (s - x[i])
+            if not (-xmax <= s <= xmax and -xmax <= c <= xmax):
+                fault |= FAULT_STATE
+            xn[i], cn[i] = s, c
+        if fault:
+            return self._fault(fault)
         self._x = xn
+        self._xc = cn
         self._uh = us
+        self.fault_run = 0
+        if any_sat:
+            self.sat_count += 1
         return us, sat, 0
 
     def _fault(self, code):
         self.fault_count += 1
+        self.fault_latch |= code
+        self.fault_run += 1
+        if code & FAULT_STATE:
+            self._reinit = True
+        if self.fault_run > self._hold:
+            self._uh = list(self._usafe)
+            self._reinit = True
         return list(self._uh), [False] * self._p, code
+
+    def _io(self, v):
+        """Inputs as the C API sees them: float32 for a float32 core (+-Inf beyond its range)."""
+        v = np.asarray(v, dtype=float)
+        if self.r.precision == "float32":
+            with np.errstate(over="ignore"):
+                v = v.astype(np.float32).astype(float)
+        return v
 
     def step(self, r, y):
         """One sample. ``r``, ``y``: (m,). Returns ``(u (p,), saturated (p,) bool, fault)``."""
-        r = np.asarray(r, dtype=float).reshape(self._m).tolist()
-        y = np.asarray(y, dtype=float).reshape(self._m).tolist()
+        r = self._io(r).reshape(self._m).tolist()
+        y = self._io(y).reshape(self._m).tolist()
         u, sat, f = self._step(r, y)
         return np.array(u), np.array(sat, dtype=bool), f
 
@@ -606,8 +730,8 @@ class ReferenceStepper:
         """Run ``N`` steps; ``r``, ``y``: (N, m).
 
         Returns ``u (N, p)``, ``sat (N, p)``, ``fault (N,)``."""
-        r = np.asarray(r, dtype=float).reshape(-1, self._m).tolist()
-        y = np.asarray(y, dtype=float).reshape(-1, self._m).tolist()
+        r = self._io(r).reshape(-1, self._m).tolist()
+        y = self._io(y).reshape(-1, self._m).tolist()
         out = [self._step(rk, yk) for rk, yk in zip(r, y, strict=True)]
         U = np.array([o[0] for o in out], dtype=float).reshape(-1, self._p)
         S = np.array([o[1] for o in out], dtype=bool).reshape(-1, self._p)

@@ -1122,7 +1122,8 @@ def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 100
                u_min: float = -10.0, u_max: float = 10.0, ctrl_limit: float | None = None,
                method: str = "tustin", prewarp_hz: float | None = None,
                name: str = "ctrl", k_act: float | None = None,
-               versions=(2, 3), plant_fmus: dict | None = None) -> CosimSetup:
+               versions=(2, 3), plant_fmus: dict | None = None,
+               codegen_options: dict | None = None) -> CosimSetup:
     """Build the plant FMUs and the controller FMUs for ``controller`` in ``workdir``.
 
     Parameters
@@ -1143,6 +1144,9 @@ def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 100
         mapped by Tu before the DAC, which is the physical limit).
     plant_fmus : dict, optional
         Reuse already built plant FMUs (FMI version -> path).
+    codegen_options : dict, optional
+        Extra keyword arguments of :func:`codegen.csource.generate_c` (precision, fault
+        policy, provenance).
     """
     import control
 
@@ -1175,7 +1179,8 @@ def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 100
         raise InputError(f"cannot co-simulate a controller of type {type(controller).__name__}")
     lim = ctrl_limit if ctrl_limit is not None else (u_max if Tu is None else 1e3)
     lo = u_min if (ctrl_limit is None and Tu is None) else -lim
-    csrc = generate_c(dctrl, name, work / "controller", u_min=lo, u_max=lim)
+    csrc = generate_c(dctrl, name, work / "controller", u_min=lo, u_max=lim,
+                      **(codegen_options or {}))
     cfmus = build_controller_fmus(csrc, work / "controller", versions=versions)
     if plant_fmus is None:
         plant_fmus = build_plant_fmus(model, work / "plant", step=ts, versions=versions)
@@ -1229,21 +1234,27 @@ def reticle_setup(workdir: str | Path, *, fbw_hz: float | list[float] = 20.0,
 # studies
 
 
-def setup_for_study(study, workdir: str | Path, controller=None, *, versions=(2, 3)) -> CosimSetup:
+def setup_for_study(study, workdir: str | Path, controller=None, *, versions=(2, 3),
+                    controller_file: str | Path | None = None) -> CosimSetup:
     """The co-simulation setup of a study.
 
     ``controller`` is a continuous controller in V (plant inputs for SISO, decoupled
     inputs for the reticle stage); default: the experimental controller C_exp at
     ``design.fbw_hz`` (diagonal per DOF for the reticle stage).
     """
+    from codegen.csource import codegen_provenance
     from rcrid.controllers import experimental_controller
     from rcrid.plants import three_mass
+    from rcrid.study import deploy_max_error
 
     kind = study.plant.kind
     dep = study.deploy
+    cg = {"precision": dep.precision, "max_error": deploy_max_error(study),
+          "fault_hold": dep.fault_hold_samples,
+          **codegen_provenance(study.hash(), controller_file)}
     common = dict(fs_hz=dep.fs_hz, u_min=dep.u_min, u_max=dep.u_max, method=dep.method,
                   prewarp_hz=dep.prewarp_hz if dep.prewarp else None, name=dep.name,
-                  versions=versions)
+                  versions=versions, codegen_options=cg)
     if kind == "three_mass":
         k = dep.actuator_gain_N_per_V
         C = controller if controller is not None else experimental_controller(

@@ -165,12 +165,18 @@ def stage_keys(study: Study, stages: list[StageDef] | None = None) -> dict[str, 
     fp = code_fingerprint()
     for st in stages:
         doc = {"stage": st.name, "code": fp,
-               "study": {s: data.get(s) for s in st.sections},
+               "study": {s: _section_value(data, s) for s in st.sections},
                "plant_file": _plant_file_hash(study) if "plant" in st.sections else None,
                "needs": {n: keys[n] for n in st.needs}}
         keys[st.name] = hashlib.sha256(
             json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
     return keys
+
+
+def _section_value(data: dict, name: str):
+    """A study table (``"deploy"``) or one key of it (``"cosim.move_m"``) for a stage key."""
+    table, _, key = name.partition(".")
+    return (data.get(table) or {}).get(key) if key else data.get(table)
 
 
 def _plant_file_hash(study: Study) -> str | None:
@@ -411,6 +417,26 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
             "dk_seconds": t_dk}
 
 
+def _codegen_options(s: Study, dctrl) -> dict:
+    """Everything ``rcrid codegen`` needs to regenerate the deployed C sources byte for byte
+    (stored as meta ``deploy`` of ``artifacts/deploy/controller.npz``): the discretization
+    with the prewarp frequency actually used, the limits, the fault policy, name, study hash."""
+    from rcrid.study import deploy_max_error
+
+    dep = s.deploy
+    prewarp = dctrl.prewarp_hz
+    # the controller core's own limits, as rcrid.cosim.make_setup sets them: the DAC range
+    # for a SISO plant; +-1e3 for the decoupled reticle commands (Tu maps them to the DAC)
+    lo, hi = ((-1e3, 1e3) if s.plant.kind == "reticle_stage"
+              else (float(dep.u_min), float(dep.u_max)))
+    return {"fs_hz": float(dep.fs_hz), "method": dep.method,
+            "prewarp_hz": None if dep.method != "tustin" or prewarp is None else float(prewarp),
+            "precision": dep.precision, "u_min": lo, "u_max": hi,
+            "input_names": None, "output_names": None, "input_units": None,
+            "max_error": deploy_max_error(s), "fault_hold_samples": int(dep.fault_hold_samples),
+            "name": dep.name, "study_hash": s.hash()}
+
+
 def _deploy_gain(s: Study) -> float:
     """Model input units per volt: the actuator constant for force-input plants."""
     return float(s.deploy.actuator_gain_N_per_V) if s.plant.kind == "three_mass" else 1.0
@@ -469,12 +495,21 @@ def _stage_artifacts(ctx: Context, p: dict) -> dict:
     s = ctx.study
     _require_deployable(s)
     dctrl = p["discretization"]["dctrl"]
-    setup = setup_for_study(s, ctx.run.artifact("deploy"), controller=dctrl)
+    # the deployed (continuous) controller with the options that regenerate its C sources
+    from rcrid.ctrlio import save_controller
+
+    opts = _codegen_options(s, dctrl)
+    ctrl_file = save_controller(ctx.run.artifact("deploy/controller.npz"),
+                                p["discretization"]["controller"],
+                                {"study": s.name, "study_hash": s.hash(), "units_in": "m",
+                                 "units_out": "V", "deploy": opts})
+    setup = setup_for_study(s, ctx.run.artifact("deploy"), controller=dctrl,
+                            controller_file=ctrl_file)
     from hil.dbc import write_dbc
 
     dbc = write_dbc(hil_signals(setup.loop, bool(s.hil.can_fd), s.name),
                     ctx.run.artifact("deploy/can.dbc"))
-    arts = {"dbc": dbc}
+    arts = {"dbc": dbc, "deploy_controller": ctrl_file}
     for v, path in setup.controller_fmus.items():
         arts[f"controller_fmu_fmi{v}"] = path
     for v, path in setup.plant_fmus.items():
@@ -537,7 +572,7 @@ STAGES: list[StageDef] = [
     StageDef("discretization", "discrete controller at the target sample rate",
              ("deploy",), ("synthesis",), _stage_discretization),
     StageDef("artifacts", "C sources, controller FMUs, plant FMUs, DBC",
-             ("deploy", "hil"), ("discretization",), _stage_artifacts),
+             ("deploy", "hil", "cosim.move_m"), ("discretization",), _stage_artifacts),
     StageDef("cosim", "co-simulation of the controller FMU against the plant FMU",
              ("cosim",), ("artifacts",), _stage_cosim),
     StageDef("hil", "lock-step HIL rehearsal on the virtual CAN bus",

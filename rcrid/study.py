@@ -542,6 +542,16 @@ class DeploySpec:
     delay_samples: int = _opt(
         _Int(ge=0, le=10), default=1, doc="computational delay of the target, in samples"
     )
+    max_error: float | None = _opt(
+        _Float(gt=0, le=1e6, unit="m"), default=None,
+        doc="plausibility limit of each controller error |r - y| (m or rad): a larger one is "
+        "a fault of that sample; default: 10 x max(|cosim.move_m|, 1 mm)",
+    )
+    fault_hold_samples: int = _opt(
+        _Int(ge=0, le=1_000_000), default=10,
+        doc="consecutive faulty samples during which the last good output is held; then the "
+        "output is the safe value (0 V) until the inputs are valid again",
+    )
     name: str = _opt(
         _Str(_C_IDENT_RE, "a C identifier (letters, digits, '_', not starting with a digit)"),
         default="ctrl",
@@ -553,6 +563,20 @@ class DeploySpec:
             yield "u_max", f"a number > u_min = {self.u_min:g}"
         if self.prewarp_hz is not None and not self.prewarp_hz < self.fs_hz / 2:
             yield "prewarp_hz", f"a frequency below the Nyquist frequency {self.fs_hz / 2:g} Hz"
+
+
+def deploy_max_error(study) -> float:
+    """The plausibility limit of the controller errors of ``study`` (``deploy.max_error``).
+
+    Default: 10 x the larger of the reference move and 1 mm. The error of a loop that
+    follows its scenario never exceeds the move by much (a saturating move starts with an
+    error of at most the move); ten times it cannot come from the scenario, only from a
+    wild sample or a broken sensor. The 1 mm floor covers disturbance-only studies.
+    """
+    dep = study.deploy
+    if dep.max_error is not None:
+        return float(dep.max_error)
+    return 10.0 * max(abs(float(study.cosim.move_m)), 1e-3)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -54,8 +54,9 @@ def d345():
 @pytest.fixture(scope="module")
 def siso(tmp_path_factory, d045):
     out = tmp_path_factory.mktemp("siso")
+    # a wide plausibility limit: these tests drive the linear path with large errors
     src = generate_c(d045, "cexp", out, study_hash="abc123", input_names=["x1"],
-                     output_names=["F_cmd"])
+                     output_names=["F_cmd"], max_error=1e4)
     return src, CController(src)
 
 
@@ -63,7 +64,7 @@ def siso(tmp_path_factory, d045):
 def mimo(tmp_path_factory):
     out = tmp_path_factory.mktemp("mimo")
     d = discretize(mimo_controller(), FS, prewarp_hz=100.0)
-    src = generate_c(d, "mimo", out, u_min=[-10, -5, -1], u_max=[10, 5, 2])
+    src = generate_c(d, "mimo", out, u_min=[-10, -5, -1], u_max=[10, 5, 2], max_error=1e4)
     return src, CController(src)
 
 
@@ -71,7 +72,7 @@ def _gcc(args, **kw):
     return subprocess.run(["gcc", *args], capture_output=True, text=True, **kw)
 
 
-@pytest.mark.parametrize("precision", ["double", "single"])
+@pytest.mark.parametrize("precision", ["double", "float32"])
 def test_compiles_with_strict_flags(tmp_path, d045, precision):
     for name, dc in (("a", d045), ("b", discretize(mimo_controller(), FS, prewarp_hz=100.0)),
                      ("g", discretize(control.ss([], [], [], [[2.0, -1.0]]), FS))):
@@ -90,19 +91,27 @@ def test_compiles_with_strict_flags(tmp_path, d045, precision):
 def test_header_documents_api(siso):
     src, _ = siso
     h = src.header.read_text()
-    for s in ("Ts = 0.0001 s", "fs = 10000 Hz", "Study hash     : abc123",
+    for s in ("Ts = 0.0001 s", "fs = 10000 Hz", "Study hash      : abc123",
               f"rcrid {__version__}", "e[i] = r[i] - y[i]", "r[0], y[0] : x1 [m]",
-              "u[0]       : F_cmd [V], limits [-10.0, 10.0]", "Tustin, prewarped at 0.3825 Hz",
-              "typedef struct cexp_s cexp_t;", "cexp_NUM_REF 1", "cexp_NUM_MEAS 1",
-              "cexp_NUM_ACT 1", "cexp_NUM_STATES 3", "#define cexp_TS (0.0001)",
-              "extern const double cexp_U_MIN[cexp_NUM_ACT];", "unsigned char saturated[",
-              "int fault;", "void cexp_init(cexp_t *c);", "void cexp_reset(cexp_t *c);"):
+              "u[0]       : F_cmd [V], limits [-10.0, 10.0], safe value 0.0",
+              "Tustin, prewarped at 0.3825", "typedef struct cexp_s cexp_t;",
+              "cexp_NUM_REF 1u", "cexp_NUM_MEAS 1u", "#include <stdint.h>",
+              "cexp_NUM_ACT 1u", "cexp_NUM_STATES 3u", "#define cexp_TS (0.0001)",
+              "extern const cexp_real_t cexp_U_MIN[cexp_NUM_ACT];", "uint8_t saturated[",
+              "uint32_t fault;", "uint32_t latched;", "void cexp_init(cexp_t *c);",
+              "void cexp_reset(cexp_t *c);", "cexp_FAULT_HOLD_SAMPLES 10u",
+              "typedef double cexp_real_t;"):
         assert s in h, s
-    assert re.search(r"void cexp_step\(cexp_t \*c, const double r\[cexp_NUM_REF\],\s*"
-                     r"const double y\[cexp_NUM_MEAS\], double u\[cexp_NUM_ACT\], "
-                     r"cexp_status_t \*st\);", h)
+    assert re.search(r"void cexp_step\(cexp_t \*c, const cexp_real_t r\[cexp_NUM_REF\],\s*"
+                     r"const cexp_real_t y\[cexp_NUM_MEAS\], cexp_real_t u\[cexp_NUM_ACT\],"
+                     r"\s*cexp_status_t \*st\);", h)
+    # no platform-dependent integer widths anywhere in the generated code
+    for text in (h, src.source.read_text(), src.core.read_text()):
+        code = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
+        assert not re.search(r"\b(long|short|int|unsigned|signed|char)\b", code), code
     c = src.source.read_text()
-    assert "static const cexp_real_t cexp_A[3][3]" in c
+    assert "static const rc_real_t rc_A[RC_NX_DIM][RC_NX_DIM]" in c
+    assert '#include "rcrid_ctrl_core.h"' in c
     assert "malloc" not in c and "#include <math.h>" not in c
 
 
@@ -150,7 +159,7 @@ def notch_controller():
     return control.series(experimental_controller(3.5, P), control.ss(notch))
 
 
-@pytest.mark.parametrize("precision", ["double", "single"])
+@pytest.mark.parametrize("precision", ["double", "float32"])
 def test_back_to_back_complex_poles(tmp_path, precision):
     d = discretize(notch_controller(), FS, prewarp_hz=3.0)
     src = generate_c(d, "notch", tmp_path, precision=precision, u_min=-0.05, u_max=0.05)
@@ -305,7 +314,8 @@ def test_float32_error_bound_holds(tmp_path, d045, case):
     else:
         d, m = discretize(mimo_controller(), FS, prewarp_hz=100.0), 2
         scale = 1.0
-    src = generate_c(d, "f32", tmp_path, precision="single", u_min=-1e9, u_max=1e9)
+    src = generate_c(d, "f32", tmp_path, precision="float32", u_min=-1e9, u_max=1e9,
+                     max_error=1e3)
     cc = CController(src)
     rng = np.random.default_rng(15)
     N = 20_000 if case == "d045" else 8_000
@@ -321,7 +331,8 @@ def test_float32_error_bound_holds(tmp_path, d045, case):
           f"max |u| {np.max(np.abs(Uex)):.3g}")
     assert np.max(err) > 0  # float32 really differs from the double reference
     # and the double build is far inside its own (much smaller) bound
-    srcd = generate_c(d, "f64", tmp_path, precision="double", u_min=-1e9, u_max=1e9)
+    srcd = generate_c(d, "f64", tmp_path, precision="double", u_min=-1e9, u_max=1e9,
+                      max_error=1e3)
     U64 = CController(srcd).run(e, np.zeros_like(e))[0]
     bd, Uexd = roundoff_error_bound(srcd.realization, e)
     assert np.all(np.abs(U64 - Uexd) <= bd)
@@ -329,25 +340,28 @@ def test_float32_error_bound_holds(tmp_path, d045, case):
 
 DRIVER = r"""
 #include <stdio.h>
+#include <string.h>
 #include <float.h>
 #include "san.h"
 
-static double lcg(unsigned long *s)
+static san_real_t lcg(unsigned long *s)
 {
     *s = *s * 6364136223846793005UL + 1442695040888963407UL;
-    return ((double)(*s >> 11) / 9007199254740992.0) * 2.0 - 1.0;
+    return (san_real_t)(((double)(*s >> 11) / 9007199254740992.0) * 2.0 - 1.0);
 }
 
 int main(void)
 {
-    static const double special[] = {0.0, 1e300, -1e300, 1e308, -1e308, 1e-310, 5.0};
+    static const san_real_t special[] = {0.0f, 1e30f, -1e30f, FLT_MAX, -FLT_MAX, 1e-40f, 5.0f};
     san_t inst[3];
+    san_t garbage;
     san_status_t st;
-    double r[san_NUM_REF], y[san_NUM_MEAS], u[san_NUM_ACT];
+    san_real_t r[san_NUM_REF], y[san_NUM_MEAS], u[san_NUM_ACT];
     unsigned long s = 12345UL;
-    double inf = DBL_MAX * 2.0;
+    san_real_t inf = (san_real_t)(FLT_MAX * 2.0f);
     long k;
-    int i, j, bad = 0;
+    unsigned int i, j;
+    int bad = 0;
     for (j = 0; j < 3; ++j) {
         san_init(&inst[j]);
     }
@@ -359,7 +373,7 @@ int main(void)
             if (k % 101 == 0) y[i] = (k % 2) ? inf : -inf;
             if (k % 89 == 0) r[i] = special[k % 7];
         }
-        j = (int)(k % 3);
+        j = (unsigned int)(k % 3);
         san_step(&inst[j], r, y, u, (k % 5 == 0) ? NULL : &st);
         for (i = 0; i < san_NUM_ACT; ++i) {
             if (!(u[i] >= san_U_MIN[i] && u[i] <= san_U_MAX[i])) bad = 1;
@@ -367,6 +381,15 @@ int main(void)
     }
     san_step(NULL, r, y, u, &st);                       /* invalid arguments */
     if (st.fault != san_FAULT_ARG) bad = 1;
+    for (i = 0; i < san_NUM_ACT; ++i) {
+        if (u[i] != san_U_SAFE[i]) bad = 1;
+    }
+    memset(&garbage, 0x5a, sizeof(garbage));            /* never initialized */
+    san_step(&garbage, r, y, u, &st);
+    if (st.fault != (san_FAULT_ARG | san_FAULT_UNINIT) || !st.safe) bad = 1;
+    for (i = 0; i < san_NUM_ACT; ++i) {
+        if (u[i] != san_U_SAFE[i]) bad = 1;
+    }
     san_step(&inst[0], NULL, y, u, &st);
     if (!(st.fault & san_FAULT_ARG)) bad = 1;
     san_step(&inst[0], r, y, NULL, &st);
@@ -385,7 +408,7 @@ def test_sanitizers_clean(tmp_path, mimo):
              str(tmp_path / "probe")]).returncode != 0:
         pytest.skip("gcc sanitizer runtime (libasan/libubsan) not available")
     d = discretize(mimo_controller(), FS, prewarp_hz=100.0)
-    for prec in ("double", "single"):
+    for prec in ("double", "float32"):
         src = generate_c(d, "san", tmp_path / prec, precision=prec, u_min=-3, u_max=[1, 2, 3])
         drv = tmp_path / prec / "driver.c"
         drv.write_text(DRIVER)

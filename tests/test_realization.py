@@ -7,6 +7,7 @@ import pytest
 from codegen.discretize import discretize
 from codegen.realization import (
     FAULT_INPUT,
+    FAULT_RANGE,
     FAULT_STATE,
     pole_displacement_bound,
     pole_margins,
@@ -72,7 +73,7 @@ def test_error_analysis_justifies_delta_schur(d045):
     H0 = d045.freqresp(F)
     mu_exact = np.sort(np.linalg.eigvals(d045.A).real)
     res = {}
-    for prec, dt, u in (("single", np.float32, 2.0**-24), ("double", np.float64, 2.0**-53)):
+    for prec, dt, u in (("float32", np.float32, 2.0**-24), ("double", np.float64, 2.0**-53)):
         q = lambda M, dt=dt: np.asarray(M, float).astype(dt).astype(float)  # noqa: E731
         real = realize(d045, precision=prec)
         res[prec, "delta"] = _rel(real.freqresp(F), H0)
@@ -89,7 +90,7 @@ def test_error_analysis_justifies_delta_schur(d045):
         mu_shift = np.sort((np.linalg.eigvals(Phi).real - 1) / TS)
         disp_shift = np.max(np.abs(mu_shift[nz] - mu_exact[nz]) / np.abs(mu_exact[nz]))
         disp_delta = np.max(np.abs(mu[nz] - mu_exact[nz]) / np.abs(mu_exact[nz]))
-        if prec == "single":
+        if prec == "float32":
             assert disp_shift > 100 * max(disp_delta, u)
         cs = control.tf2ss(control.ss2tf(d045.to_statespace()))
         Pc = q(np.asarray(cs.A))
@@ -106,10 +107,10 @@ def test_error_analysis_justifies_delta_schur(d045):
         dist = np.array([abs(z_exact[np.argmin(np.abs(z_exact - wi))] - 1) for wi in w])
         assert np.max(b / np.maximum(dist, np.finfo(float).tiny)) > 1
     assert res["double", "delta"] < 1e-13
-    assert res["single", "delta"] < 1e-6
-    assert res["single", "shift"] > 100 * res["single", "delta"]
+    assert res["float32", "delta"] < 1e-6
+    assert res["float32", "shift"] > 100 * res["float32", "delta"]
     assert res["double", "shift"] > 100 * res["double", "delta"]
-    assert res["single", "companion"] > 1
+    assert res["float32", "companion"] > 1
     assert res["double", "companion"] > 1e-5
 
 
@@ -123,10 +124,10 @@ def test_pole_margin_definition_and_error():
     assert ok.info["pole_margin"] > 1e5
     np.testing.assert_allclose(pm["margin"], pm["dist"] / pm["disp"])
     assert np.all(pm["dist"] < 1e-7)  # distance to the unit circle, not to z = 1
-    with pytest.raises(CodegenError, match=r"pole-proximity margin .* < required 100.*single"):
-        realize(d, precision="single", antiwindup="none")
+    with pytest.raises(CodegenError, match=r"pole-proximity margin .* < required 100.*float32"):
+        realize(d, precision="float32", antiwindup="none")
     # the margin requirement is a parameter
-    realize(d, precision="single", antiwindup="none", min_margin=1.0)
+    realize(d, precision="float32", antiwindup="none", min_margin=1.0)
 
 
 def test_pole_margins_integrator_is_structural():
@@ -162,14 +163,16 @@ def test_reference_stepper_semantics(d045):
     u, sat, f = st.step([np.nan], [0.0])
     assert f == FAULT_INPUT and u[0] == 2e-3 and not sat[0]
     np.testing.assert_array_equal(st.x, x)
-    u, sat, f = st.step([1e300], [-1e300])  # finite inputs, but e overflows
+    u, sat, f = st.step([1e308], [-1e308])  # finite inputs, but e overflows
     assert f == FAULT_INPUT
+    u, sat, f = st.step([1e300], [-1e300])  # finite but implausible error
+    assert f == FAULT_RANGE and u[0] == 2e-3
     st.x = np.full(real.nstates, 1e300)  # a corrupted (finite) state beyond the guard
     x = st.x.copy()
     u, sat, f = st.step([0.0], [0.0])
     assert f == FAULT_STATE and np.all(np.isfinite(u)) and u[0] == 2e-3
     np.testing.assert_array_equal(st.x, x)
-    assert st.fault_count == 3
+    assert st.fault_count == 4 and st.fault_latch == FAULT_INPUT | FAULT_RANGE | FAULT_STATE
     st.reset()
     assert st.fault_count == 0 and np.all(st.x == 0)
 
@@ -194,7 +197,7 @@ def test_realization_report_is_json_and_shows_shift_form_loss(d045):
 
     from codegen.realization import realization_report
 
-    for prec in ("double", "single"):
+    for prec in ("double", "float32"):
         rep = realization_report(realize(d045, precision=prec))
         json.dumps(rep)
         assert rep["n_integrators"] == 1 and rep["nstates"] == 3
