@@ -22,9 +22,14 @@
  * copy of this algorithm bound to its own tables. Every operation is in rc_real_t, so the
  * float build contains no double arithmetic (checked with -Wdouble-promotion -Werror).
  *
- * MISRA C:2012 deviations (documented in place):
+ * MISRA C:2012 (cppcheck misra addon, tests/test_cmisra.py): no findings in this file.
+ * The deviations of the generated NAME.c / NAME.h are documented where they occur
+ * (inline suppression comments of cppcheck, each with its reason):
  *   Rule 20.1 (advisory): this file is included after the tables of NAME.c, by design --
- *   the tables are the only generated part; the algorithm is reviewed once, here.
+ *     the tables are the only generated part; the algorithm is reviewed once, here.
+ *   Rule 8.9 (advisory): the tables stay at file scope, apart from the algorithm.
+ *   Rule 8.7 (advisory): NAME_init/reset/clear_faults/step have external linkage: they
+ *     are the API, called from the application's translation units.
  */
 
 /* |v| <= lim, false for NaN (every comparison with NaN is false) */
@@ -35,8 +40,8 @@ static uint8_t rc_in_range(rc_real_t v, rc_real_t lim)
 
 static void rc_reset(rc_inst_t *c)
 {
-    uint32_t i;
     if (c != NULL) {
+        uint32_t i;
         for (i = 0u; i < rc_nx_dim; ++i) {
             c->x[i] = rc_zero;
             c->xc[i] = rc_zero;
@@ -102,27 +107,23 @@ static void rc_reinit(rc_inst_t *c, const rc_real_t e[])
     c->reinit = (uint8_t)0u;
 }
 
-static void rc_step(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[], rc_real_t u[],
-                    rc_status_t *st)
+/* one step of an initialized instance with a valid output array (see rc_step) */
+static void rc_step_valid(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[],
+                          rc_real_t u[], rc_status_t *st)
 {
     rc_real_t e[RC_NM_DIM];
     rc_real_t us[RC_NP_DIM];
     rc_real_t du[RC_NP_DIM];
     rc_real_t xn[RC_NX_DIM];
     rc_real_t cn[RC_NX_DIM];
-    uint8_t sat[RC_NP_DIM] = {0u};
-    uint32_t fault = 0u;
+    uint8_t sat[RC_NP_DIM];
+    uint32_t fault = RC_FAULT_NONE;
     uint8_t any_sat = 0u;
     uint32_t i;
     uint32_t j;
 
-    if ((c == NULL) || (u == NULL)) {
-        rc_arg_fault(u, st, RC_FAULT_ARG);
-        return;
-    }
-    if (c->magic != RC_MAGIC) {
-        rc_arg_fault(u, st, RC_FAULT_ARG | RC_FAULT_UNINIT);
-        return;
+    for (i = 0u; i < rc_np; ++i) {
+        sat[i] = 0u;
     }
     /* 1. error e = r - y: non-finite -> FAULT_INPUT, beyond e_max -> FAULT_RANGE */
     if ((r == NULL) || (y == NULL)) {
@@ -238,5 +239,18 @@ static void rc_step(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[], rc_r
         for (i = 0u; i < rc_np; ++i) {
             st->saturated[i] = (fault == 0u) ? sat[i] : (uint8_t)0u;
         }
+    }
+}
+
+static void rc_step(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[], rc_real_t u[],
+                    rc_status_t *st)
+{
+    if ((c == NULL) || (u == NULL)) {
+        rc_arg_fault(u, st, RC_FAULT_ARG);
+    } else if (c->magic != RC_MAGIC) {
+        /* never initialized (or overwritten): safe output, the instance is not touched */
+        rc_arg_fault(u, st, RC_FAULT_ARG | RC_FAULT_UNINIT);
+    } else {
+        rc_step_valid(c, r, y, u, st);
     }
 }
