@@ -63,6 +63,13 @@ PRECISIONS = {
 #: that cannot be positions (wild samples, overflowed counters) are rejected. Studies
 #: derive a tighter one from their scenario (``deploy.max_error``).
 DEFAULT_MAX_ERROR = 1.0
+#: default anti-windup corner = crossover / this. The tracking time constant of the
+#: back-calculation is set near the integral time of the loop (the Astrom-Hagglund rule
+#: T_t ~ T_i): for loops shaped like C_exp the integral corner lies 4-8x below crossover.
+#: A corner at crossover makes the state track the clamped output faster than the plant
+#: can follow, and a large saturating move then first runs the wrong way (0.2 m in 10 ms
+#: on the three-mass system: 75 mm); see docs/fmus.md "Anti-windup".
+AW_CORNER_BELOW_CROSSOVER = 6.0
 #: default number of consecutive faulty samples during which the last good output is held
 #: before the output goes to the safe value (1 ms at 10 kHz)
 DEFAULT_FAULT_HOLD = 10
@@ -377,7 +384,7 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
         naive output clamp (for comparison only).
     aw_hz : float, optional
         Anti-windup corner ``f_aw`` in Hz. Default: the prewarp (crossover) frequency if
-        known, else fs / 100. If the modes slower than it are not well observable from the
+        known, else fs / 100, divided by :data:`AW_CORNER_BELOW_CROSSOVER`. If the modes slower than it are not well observable from the
         outputs (Gramian condition > 1e13), it is halved (up to 7 times, with a logged
         warning; ``info["aw_hz"]`` is the corner used).
     min_margin : float
@@ -421,7 +428,8 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
                   "precision": precision, "unit_roundoff": u}
     if antiwindup == "observer":
         if aw_hz is None:
-            aw_hz = dctrl.prewarp_hz if dctrl.prewarp_hz is not None else dctrl.fs / 100
+            aw_hz = (dctrl.prewarp_hz if dctrl.prewarp_hz is not None
+                     else dctrl.fs / 100) / AW_CORNER_BELOW_CROSSOVER
         aw_hz = float(aw_hz)
         if not (0 < aw_hz < dctrl.fs / 4):
             raise InputError(f"aw_hz must be in (0, fs/4), got {aw_hz}")

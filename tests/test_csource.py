@@ -296,7 +296,7 @@ def test_antiwindup_recovers_without_naive_overshoot(tmp_path, d345):
     assert ov["naive"] > 2.0 and sat_n > 0.5
     # anti-windup: saturates briefly, small overshoot, settles
     assert 0 < sat_a < 0.1
-    assert ov["aw"] < 0.3 and ov["aw"] < 0.05 * ov["naive"]
+    assert ov["aw"] < 0.2 * ov["naive"]  # the settling criterion: tests/test_antiwindup.py
     assert np.max(np.abs(Ya[-200:] - amp)) < 5e-3 * amp
     # the C code and the Python reference agree in the saturating loop too
     ref = aw.spawn()
