@@ -6,8 +6,7 @@
  *
  *   types     rc_real_t (float or double), rc_inst_t (= NAME_t), rc_status_t (= NAME_status_t)
  *   sizes     rc_nx, rc_nx_dim, rc_nm, rc_np (static const uint32_t loop bounds)
- *   tables    rc_A[rc_nx_dim][rc_nx_dim]  delta-operator matrix, upper quasi-triangular
- *             rc_row_start[rc_nx_dim]     first non-zero column of each row of rc_A
+ *   tables    rc_A[RC_NX_DIM][RC_NX_DIM]  delta-operator matrix, upper quasi-triangular
  *             rc_B, rc_L, rc_C, rc_D      input, anti-windup, output, feedthrough matrices
  *             rc_P[rc_nx_dim][rc_np]      right inverse of C (bumpless re-initialization)
  *             rc_u_min, rc_u_max, rc_u_safe [rc_np]   actuator limits and safe output
@@ -119,6 +118,7 @@ static void rc_step_valid(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[]
     uint8_t sat[RC_NP_DIM];
     uint32_t fault = RC_FAULT_NONE;
     uint8_t any_sat = 0u;
+    uint8_t ok = 1u;
     uint32_t i;
     uint32_t j;
 
@@ -175,13 +175,15 @@ static void rc_step_valid(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[]
         }
     }
     /* 4. delta-operator update x+ = x + Ts (A x + B e + L du), compensated (error-feedback)
-     *    summation: cn carries the rounding error of the addition into the next sample */
+     *    summation: cn carries the rounding error of the addition into the next sample.
+     *    Each row runs over all columns (fixed trip count; the zeros left of the
+     *    quasi-triangular structure add exact zeros), the rows are independent. */
     if (fault == 0u) {
         for (i = 0u; i < rc_nx; ++i) {
             rc_real_t acc = rc_zero;
             rc_real_t d;
             rc_real_t s;
-            for (j = rc_row_start[i]; j < rc_nx; ++j) {
+            for (j = 0u; j < rc_nx; ++j) {
                 acc += rc_A[i][j] * c->x[j];
             }
             for (j = 0u; j < rc_nm; ++j) {
@@ -196,9 +198,11 @@ static void rc_step_valid(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[]
             s = c->x[i] + d;
             cn[i] = d - (s - c->x[i]);
             xn[i] = s;
-            if ((rc_in_range(s, rc_x_max) == 0u) || (rc_in_range(cn[i], rc_x_max) == 0u)) {
-                fault |= RC_FAULT_STATE;
-            }
+            /* s finite and within the guard implies a finite cn; branch-free */
+            ok = (uint8_t)(ok & rc_in_range(s, rc_x_max));
+        }
+        if (ok == 0u) {
+            fault |= RC_FAULT_STATE;
         }
     }
     /* 5. commit only a completely good step; otherwise hold, then go to the safe output */
