@@ -384,9 +384,10 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
         naive output clamp (for comparison only).
     aw_hz : float, optional
         Anti-windup corner ``f_aw`` in Hz. Default: the prewarp (crossover) frequency if
-        known, else fs / 100, divided by :data:`AW_CORNER_BELOW_CROSSOVER`. If the modes slower than it are not well observable from the
-        outputs (Gramian condition > 1e13), it is halved (up to 7 times, with a logged
-        warning; ``info["aw_hz"]`` is the corner used).
+        known, else fs / 100, divided by :data:`AW_CORNER_BELOW_CROSSOVER`. If the modes
+        slower than it are not well observable from the outputs (Gramian condition > 1e13),
+        it is halved (up to 7 times, with a logged warning; ``info["aw_hz"]`` is the corner
+        used).
     min_margin : float
         Required pole-proximity margin (see :func:`pole_margins`); below it a
         :class:`~rcrid.errors.CodegenError` names the pole and the margin.
