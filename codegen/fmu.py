@@ -64,7 +64,11 @@ __all__ = [
 ]
 
 #: compiler flags used for every FMU binary (issue 6: exactly these warnings)
-CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2", "-shared", "-fPIC"]
+#: ``-fvisibility=hidden``: only the ``fmi2*``/``fmi3*`` entry points (declared with
+#: FMI2_Export/FMI3_Export) are exported, so two FMUs loaded with RTLD_GLOBAL cannot bind
+#: each other's internal functions
+CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2", "-shared", "-fPIC",
+          "-fvisibility=hidden"]
 
 #: SI base-unit exponents of the units rcrid FMUs use
 UNITS: dict[str, dict[str, int]] = {
@@ -179,6 +183,10 @@ class FmuSpec:
         Headers included by ``config.h`` (e.g. the controller core header).
     stop_time : float
         DefaultExperiment stopTime in s.
+    feedthrough : dict
+        Output name -> input names it depends on directly (at the same communication
+        point); declared as the output's ``dependencies``. Outputs not listed depend on no
+        input directly (``dependencies=""``).
     """
 
     model_identifier: str
@@ -192,6 +200,7 @@ class FmuSpec:
     extra_sources: dict[str, str] = field(default_factory=dict)
     includes: list[str] = field(default_factory=list)
     stop_time: float = 1.0
+    feedthrough: dict[str, list[str]] = field(default_factory=dict)
 
     def __post_init__(self):
         if not _NAME_RE.match(self.model_identifier):
@@ -216,6 +225,16 @@ class FmuSpec:
                 raise InputError(f"variable {v.name}: inputs and parameters need a start value")
             v.vr = i
             v.index = i + 1
+        by_name = {v.name: v for v in self.all_variables}
+        for out, ins in self.feedthrough.items():
+            if out not in by_name or by_name[out].causality != "output":
+                raise InputError(f"feedthrough: {out!r} is not an output")
+            if any(i not in by_name or by_name[i].causality != "input" for i in ins):
+                raise InputError(f"feedthrough of {out}: {list(ins)} must all be inputs")
+        for v in self.all_variables:
+            deps = [by_name[i] for i in self.feedthrough.get(v.name, ())]
+            v.dep_index = " ".join(str(d.index) for d in deps)
+            v.dep_vr = " ".join(str(d.vr) for d in deps)
 
     @property
     def token(self) -> str:
@@ -229,6 +248,7 @@ class FmuSpec:
         for part in (self.model_identifier, repr(self.step), self.model_c, __version__,
                      repr(self.data_fields), repr(self.includes), repr(self.stop_time),
                      repr(self.max_steps_per_dostep), self.description,
+                     repr(sorted(self.feedthrough.items())),
                      *[f"{v.name}:{v.type}:{v.causality}:{v.variability}:{v.unit}:{v.start}:"
                        f"{v.description}" for v in self.all_variables],
                      repr(sorted(self.extra_sources.items()))):
@@ -392,7 +412,9 @@ def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path, *,
         token=spec.token,
         description=spec.description,
         timestamp=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        variable_step=spec.max_steps_per_dostep != 1,
+        # doStep accepts integer multiples of the internal step only: not a variable
+        # communication step size in the sense of FMI (exact fractional steps)
+        variable_step=False,
         step_repr=repr(float(spec.step)),
         stop_time=repr(float(spec.stop_time)),
         units=[{"name": u, "base": UNITS[u]}

@@ -350,11 +350,19 @@ def plant_fmu_spec(model: PlantModel, step: float = DEFAULT_STEP, *,
         noise_std_repr="0.0", noise_seed=1, quant_step_repr="0.0",
         u_max_repr=c_double(model.u_max), variables=variables,
     )
+    # direct feedthrough y = C x + D u: y_i depends on u_j where D[i, j] != 0 (q = Ty y on
+    # the union of its rows)
+    Dnz = np.atleast_2d(model.D) != 0
+    feed = {f"y{i + 1}": [f"u{j + 1}" for j in range(nu) if Dnz[i, j]] for i in range(ny)}
+    for i in range(nq):
+        rows_used = np.flatnonzero(np.asarray(model.Ty)[i] != 0)
+        feed[Q_NAMES[i][0]] = [f"u{j + 1}" for j in range(nu) if Dnz[rows_used, j].any()]
     return FmuSpec(
         model_identifier=model.name, model_name=model.name,
         description=f"{desc} Exact ZOH plant FMU, internal step {step:g} s.",
         step=step, variables=variables, data_fields=data_fields, model_c=model_c,
         max_steps_per_dostep=0, stop_time=stop_time,
+        feedthrough={k: v for k, v in feed.items() if v},
     )
 
 

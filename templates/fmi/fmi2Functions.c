@@ -172,6 +172,8 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
     }
     inst->startTime = startTime;
     inst->nSteps = 0;
+    inst->stopTimeDefined = stopTimeDefined ? 1 : 0;
+    inst->stopTime = stopTimeDefined ? stopTime : 0.0;
     return fmi2OK;
 }
 

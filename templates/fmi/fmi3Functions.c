@@ -190,6 +190,8 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
     }
     inst->startTime = startTime;
     inst->nSteps = 0;
+    inst->stopTimeDefined = stopTimeDefined ? 1 : 0;
+    inst->stopTime = stopTimeDefined ? stopTime : 0.0;
     inst->state = STATE_INITIALIZATION;
     return fmi3OK;
 }

@@ -235,6 +235,12 @@ ModelStatus common_do_step(ModelInstance *inst, const char *fn, double t, double
         return MODEL_ERROR;
     }
     n = (unsigned long long)nd;
+    if (inst->stopTimeDefined && now + dt > inst->stopTime + tol) {
+        model_log(inst, MODEL_ERROR,
+                  "%s: a step of %.17g s from %.17g s passes the stop time %.17g s", fn, dt,
+                  now, inst->stopTime);
+        return MODEL_ERROR;
+    }
     if (MAX_STEPS_PER_DOSTEP > 0 && n > (unsigned long long)MAX_STEPS_PER_DOSTEP) {
         model_log(inst, MODEL_ERROR,
                   "%s: communication step size %.17g must equal the fixed step %.17g s", fn, dt,

@@ -68,6 +68,8 @@ struct ModelInstance {
     int loggingOn;
     double startTime;
     unsigned long long nSteps;       /* time = startTime + nSteps * FIXED_STEP */
+    int stopTimeDefined;             /* set by fmi2SetupExperiment / fmi3EnterInitializationMode */
+    double stopTime;                 /* doStep past it is an error (FMI 2.0.5 / 3.0.2) */
     void *fmiEnvironment;            /* FMI 3 instanceEnvironment (FMI 2: unused) */
     /* owned by the model */
     ModelData data;
