@@ -10,7 +10,6 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-import control
 import numpy as np
 import pytest
 
