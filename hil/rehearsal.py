@@ -65,9 +65,9 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     hil.runner.HILResult
     """
     from hil.controller import CControllerStep, MappedController, ReferenceStepperStep
-    from hil.dbc import ACT_BASE, SEN_BASE
+    from hil.dbc import ACT_BASE
     from hil.plant import FMUPlant, ZOHPlant
-    from hil.runner import HILConfig, run_lockstep, run_wallclock, socketcan_pair
+    from hil.runner import HILConfig
     from rcrid.cosim import scenario_from_study
 
     hs = study.hil
@@ -96,11 +96,12 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
                        f"{loop.n_out}x{loop.n_in}")
     c_lib = None
     if controller == "c":
-        from codegen.cbinding import CController
+        from codegen.cbinding import CController, compile_shared
         from codegen.csource import generate_c
 
+        # the library goes next to its sources (the run folder), not into the system temp
         srcs = generate_c(setup.realization, f"{study.deploy.name}_hil", Path(c_dir))
-        cc = CController(srcs)
+        cc = CController(compile_shared(srcs, outdir=Path(c_dir)))
         c_lib = cc.lib_path
         inner = CControllerStep(cc)
     else:
@@ -112,6 +113,22 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
         kw["act_faults"] = {"rates": fault_rates, "seed": fault_seed,
                             "ids": range(ACT_BASE, ACT_BASE + 0x40)}
     log.info("hil: %d ticks of %g us, %s over %s", sc.n_steps, loop.Ts * 1e6, mode, transport)
+    try:
+        return _dispatch(stepper, ctrl, signals, sc, cfg, kw, transport=transport, mode=mode,
+                         vcan=vcan, c_lib=c_lib, loop=loop, fault_rates=fault_rates,
+                         fault_seed=fault_seed)
+    finally:
+        close = getattr(stepper, "close", None)
+        if close is not None:
+            close()
+
+
+def _dispatch(stepper, ctrl, signals, sc, cfg, kw, *, transport, mode, vcan, c_lib, loop,
+              fault_rates, fault_seed):
+    """Run the configured transport/mode (see :func:`rehearse`)."""
+    from hil.dbc import SEN_BASE
+    from hil.runner import run_lockstep, run_wallclock, socketcan_pair
+
     if transport == "virtual":
         fn = run_lockstep if mode == "lockstep" else run_wallclock
         return fn(stepper, ctrl, signals, sc.r, cfg, **kw)

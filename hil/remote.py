@@ -85,8 +85,16 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
     if mode not in ("lockstep", "wallclock"):
         raise HILError(f"mode must be 'lockstep' or 'wallclock', got {mode!r}")
     dbc_text, codec = make_codec(signals)
-    tmp = tempfile.TemporaryDirectory(prefix="rcrid-hil-")
-    d = Path(tmp.name)
+    # the process' files live only for the run: removed also when it fails
+    with tempfile.TemporaryDirectory(prefix="rcrid-hil-") as tmp:
+        return _run_socket(Path(tmp), dbc_text, codec, plant, controller, signals, reference,
+                           cfg, mode=mode, d_in=d_in, w=w, die_after=die_after,
+                           stall_at=stall_at, stall_s=stall_s,
+                           connect_timeout=connect_timeout, sen_faults=sen_faults)
+
+
+def _run_socket(d, dbc_text, codec, plant, controller, signals, reference, cfg, *, mode, d_in,
+                w, die_after, stall_at, stall_s, connect_timeout, sen_faults):
     (d / "hil.dbc").write_text(dbc_text, encoding="utf-8")
     spec = controller if isinstance(controller, dict) else {"sys_d": controller}
     save_process_spec(d / "ctrl.npz", spec.get("sys_d"), Ty=spec.get("Ty"), Tu=spec.get("Tu"),
@@ -138,7 +146,6 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
     if realtime:
         timing["rt_priority"] = cfg.rt_priority if rt.active else None
     node = _load_node(d, proc.returncode, err)
-    tmp.cleanup()
     faults = {}
     if sen_faults:
         faults["sensor"] = {"injected": dict(tbus.injected), "events": list(tbus.events)}

@@ -48,3 +48,70 @@ def test_cli_hil_errors(tmp_path, capsys):
     assert rc == 2 and "[0, 1]" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["hil", "three_mass_3p5hz", "--out", str(tmp_path / "c"), "--transport", "udp"])
+
+
+SMALL_RUN = """
+[study]
+name = "hil_small"
+[plant]
+kind = "three_mass"
+[frf]
+n_points = 400
+[design]
+fbw_hz = 3.5
+orders = [2, 4]
+[synthesis]
+dk_max_iter = 2
+d_order = 2
+[cosim]
+duration_s = 0.3
+move_time_s = 0.1
+[hil]
+duration_s = 0.05
+"""
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """A complete (reduced) run folder made by the pipeline, with its own HIL stage."""
+    d = tmp_path_factory.mktemp("hilrun")
+    (d / "small.toml").write_text(SMALL_RUN)
+    assert main(["--quiet", "run", str(d / "small.toml"), "--out", str(d / "run")]) == 0
+    return d / "run"
+
+
+@pytest.fixture
+def private_tmp(tmp_path, monkeypatch):
+    """A fresh, empty system temp directory for this process and its children."""
+    import tempfile
+
+    d = tmp_path / "systmp"
+    d.mkdir()
+    monkeypatch.setenv("TMPDIR", str(d))
+    monkeypatch.setattr(tempfile, "tempdir", str(d))
+    return d
+
+
+def test_cli_hil_on_a_run_folder_rehearses_the_runs_controller(small_run, tmp_path, capsys,
+                                                               private_tmp):
+    out = tmp_path / "h"
+    rc = main(["--quiet", "hil", str(small_run), "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    h = json.loads((out / "results.json").read_text())["hil"]
+    assert h["controller"].endswith("controller.npz")
+    # the same controller, scenario and settings as the run's own HIL stage: same signals
+    # (a controller in the wrong units, or C_exp instead of the run's, would differ)
+    mine = np.load(out / "artifacts" / "hil" / "signals.npz")
+    runs = np.load(small_run / "artifacts" / "hil" / "signals.npz")
+    assert mine["v"].shape == runs["v"].shape and np.any(runs["v"] != 0)
+    np.testing.assert_array_equal(mine["v"], runs["v"])
+    np.testing.assert_array_equal(mine["s"], runs["s"])
+    assert list(private_tmp.iterdir()) == []
+
+
+@pytest.mark.parametrize("transport", ["virtual", "socket"])
+def test_cli_hil_leaves_nothing_in_the_system_temp_dir(tmp_path, private_tmp, transport):
+    rc = main(["--quiet", "hil", "three_mass_3p5hz", "--out", str(tmp_path / "a"),
+               "--duration", "0.02", "--transport", transport])
+    assert rc == 0
+    assert list(private_tmp.iterdir()) == []

@@ -69,7 +69,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hil.rehearsal import rehearse
-    from rcrid.commands.cosim import _resolve, _run_controller
+    from rcrid.commands.cosim import _resolve
     from rcrid.cosim import setup_for_study
     from rcrid.runfolder import RunFolder
 
@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
             raise HILError(f"no CAN interface {args.vcan!r}: socketcan needs a vcan device "
                            f"(modprobe vcan; ip link add dev {args.vcan} type vcan; ip link set "
                            f"up {args.vcan}); use --transport virtual or socket")
-    C, c_src = _run_controller(run_dir)
+    C, c_src = _run_controller(study, run_dir)
     fd = bool(args.fd or hs.can_fd)
     with RunFolder(args.out, force=args.force, command="hil", study=study) as rf:
         with rf.stage("build"):
@@ -122,6 +122,44 @@ def run(args: argparse.Namespace) -> int:
         rf.results["hil"] = summ
     _print_table(summ, study.name, args.out)
     return 0
+
+
+def _run_controller(study, run_dir):
+    """The run folder's controller in volts, ``(StateSpace, path)``; ``(None, None)`` when
+    ``run_dir`` is None or holds no controller (then C_exp is rehearsed).
+
+    The file is the ``controller`` artifact of ``results.json`` (else
+    ``artifacts/controller.npz``), read with :func:`rcrid.ctrlio.load_controller`. A
+    controller whose metadata gives its output unit as V (``units_out``, as the pipeline
+    writes it, or ``output_unit``) is used as is; otherwise a three-mass controller is
+    taken to be in N and divided by ``deploy.actuator_gain_N_per_V``.
+    """
+    import json
+
+    from rcrid.ctrlio import load_controller
+
+    if run_dir is None:
+        return None, None
+    path = None
+    res = run_dir / "results.json"
+    if res.is_file():
+        try:
+            rel = json.loads(res.read_text(encoding="utf-8")).get("artifacts", {}).get(
+                "controller")
+        except (ValueError, AttributeError) as exc:
+            raise InputError(f"{res}: not a readable results file ({exc})") from None
+        if rel:
+            path = run_dir / rel
+    if path is None and (run_dir / "artifacts" / "controller.npz").is_file():
+        path = run_dir / "artifacts" / "controller.npz"
+    if path is None:
+        return None, None
+    C, doc = load_controller(path)
+    meta = doc.get("meta") or {}
+    unit = meta.get("units_out", meta.get("output_unit"))
+    if study.plant.kind == "three_mass" and unit != "V":
+        C = C * (1.0 / study.deploy.actuator_gain_N_per_V)
+    return C, str(path)
 
 
 def _parse_faults(specs: list[str]) -> dict[str, float]:
