@@ -112,11 +112,16 @@ def _run_socket(d, dbc_text, codec, plant, controller, signals, reference, cfg, 
         cmd += ["--die-after", str(int(die_after))]
     if stall_at is not None:
         cmd += ["--stall-at", str(int(stall_at)), "--stall-s", repr(float(stall_s))]
-    with gc_paused(), realtime_priority(cfg.rt_priority if realtime else None) as rt:
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    err_path = d / "ctrlproc.stderr"
+    with gc_paused(), realtime_priority(cfg.rt_priority if realtime else None) as rt, \
+            open(err_path, "wb") as err_file:
+        # stderr to a file: readable at any time, and a chatty child cannot block on a pipe
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file)
+        child = _Child(proc, err_path)
         notifier = None
+        ok = False
         try:
-            server.accept(timeout=connect_timeout)
+            server.accept(timeout=connect_timeout, check=child.check_alive)
             plant.reset()
             tbus = FaultyBus(server, **sen_faults) if sen_faults else server
             target = TargetEmulator(plant, codec, tbus, cfg.n_ticks, u_min=cfg.u_min,
@@ -125,7 +130,7 @@ def _run_socket(d, dbc_text, codec, plant, controller, signals, reference, cfg, 
                                     hb_period=cfg.hb_period, record=cfg.record, realtime=realtime)
             reader = StampedReader()
             notifier = can.Notifier(server, [reader], timeout=0.05)
-            _wait_ready(target, reader, server, connect_timeout)
+            _wait_ready(target, reader, server, connect_timeout, child)
             if realtime:
                 timing = pace_and_run(target, reader, cfg, cfg.n_ticks)
             else:
@@ -133,15 +138,19 @@ def _run_socket(d, dbc_text, codec, plant, controller, signals, reference, cfg, 
                                           0.05 if sen_faults else cfg.reply_timeout_s)
             timing["peer_closed"] = bool(server.peer_closed)
             timing["send_errors"] = target.send_errors
+            ok = True
         finally:
             if notifier is not None:
                 notifier.stop()
             server.shutdown()
+            if not ok and proc.poll() is None:
+                proc.kill()  # the run failed: do not wait for the child's own timeouts
             try:
-                out, err = proc.communicate(timeout=30)
+                proc.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 proc.kill()
-                out, err = proc.communicate()
+                proc.wait()
+    err = err_path.read_bytes()
     timing["controller_exit_code"] = proc.returncode
     if realtime:
         timing["rt_priority"] = cfg.rt_priority if rt.active else None
@@ -153,15 +162,50 @@ def _run_socket(d, dbc_text, codec, plant, controller, signals, reference, cfg, 
     return res
 
 
-def _wait_ready(target, reader, server, timeout: float) -> None:
-    """Wait for the controller process's first heartbeat (it is warmed up and listening)."""
+class _Child:
+    """The controller process and its stderr file: exit detection with the reason."""
+
+    def __init__(self, proc: subprocess.Popen, err_path: Path) -> None:
+        self.proc, self.err_path = proc, err_path
+
+    def tail(self, n: int = 3, width: int = 400) -> str:
+        """The last ``n`` non-empty stderr lines, on one line."""
+        try:
+            text = self.err_path.read_bytes().decode(errors="replace")
+        except OSError:  # pragma: no cover - the file is ours
+            return ""
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        out = " | ".join(lines[-n:])
+        return out if len(out) <= width else "..." + out[-width:]
+
+    def check_alive(self, when: str = "before connecting") -> None:
+        """Raise :class:`HILError` with the exit status and stderr tail if the child exited."""
+        rc = self.proc.poll()
+        if rc is not None:
+            tail = self.tail()
+            raise HILError(f"the controller process exited with exit status {rc} {when}"
+                           + (f": {tail}" if tail else " (no output on stderr)"))
+
+
+def _wait_ready(target, reader, server, timeout: float, child: _Child | None = None) -> None:
+    """Wait for the controller process's first heartbeat (it is warmed up and listening).
+
+    A child that exits meanwhile is reported at once with its exit status and stderr tail.
+    """
     end = time.perf_counter() + timeout
     while target.hb_ctrl_seen == 0:
         rem = end - time.perf_counter()
+        if child is not None:
+            if server.peer_closed:
+                try:  # the connection dropped: give the child a moment to finish exiting
+                    child.proc.wait(timeout=2.0)
+                except subprocess.TimeoutExpired:
+                    pass
+            child.check_alive("before reporting ready")
         if rem <= 0 or server.peer_closed:
-            raise HILError("the controller process did not report ready "
-                           f"(peer closed: {server.peer_closed})")
-        item = reader.get(min(rem, 0.5))
+            raise HILError(f"the controller process did not report ready within {timeout:g} s "
+                           f"(connection closed: {server.peer_closed})")
+        item = reader.get(min(rem, 0.05))
         if item is not None:
             target.on_message(item[1], 0.0, item[0])
 

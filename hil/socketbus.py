@@ -116,15 +116,27 @@ class SocketBus(can.BusABC):
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._sock = s
 
-    def accept(self, timeout: float = 30.0) -> None:
-        """Server: wait for the one peer (s); raises HILError on timeout."""
+    def accept(self, timeout: float = 30.0, check=None, poll_s: float = 0.05) -> None:
+        """Server: wait for the one peer (s); raises HILError on timeout.
+
+        ``check``, if given, is called every ``poll_s`` while waiting (e.g. to see whether
+        the peer's process is still alive); whatever it raises ends the wait at once.
+        """
         if self._ls is None:
             raise HILError("accept() is for the server side")
-        self._ls.settimeout(timeout)
-        try:
-            conn, addr = self._ls.accept()
-        except TimeoutError as exc:
-            raise HILError(f"no controller connected within {timeout:g} s") from exc
+        end = time.monotonic() + timeout
+        while True:
+            if check is not None:
+                check()
+            rem = end - time.monotonic()
+            if rem <= 0:
+                raise HILError(f"no controller connected within {timeout:g} s")
+            self._ls.settimeout(min(rem, poll_s) if check is not None else rem)
+            try:
+                conn, addr = self._ls.accept()
+                break
+            except TimeoutError:
+                continue
         if addr[0] != LOOPBACK:  # pragma: no cover - bound to loopback
             conn.close()
             raise HILError(f"refused non-loopback peer {addr}")

@@ -154,3 +154,22 @@ def test_realtime_priority_and_gc_pause_restore_state():
     with gc_paused():
         assert not gc.isenabled()
     assert gc.isenabled() == was
+
+
+def test_controller_process_that_dies_before_connecting_fails_at_once(sys, tmp_path):
+    """A child that exits before it connects is detected by polling it while waiting in
+    accept: the error names its exit status and the tail of its stderr, long before the
+    connect timeout."""
+    import time
+
+    P, Cd, r, n = sys
+    cfg = HILConfig(Ts=TS, n_ticks=n)
+    bad = {"c_library": str(tmp_path / "libmissing.so")}  # the child fails loading it
+    t0 = time.monotonic()
+    with pytest.raises(HILError, match=r"exit status 1") as ei:
+        run_socket(ZOHPlant(P, TS), bad, HILSignals.default(1, 1), r, cfg, mode="lockstep",
+                   connect_timeout=60.0)
+    assert time.monotonic() - t0 < 30.0
+    msg = str(ei.value)
+    assert "libmissing.so" in msg and "before connecting" in msg
+    assert "\n" not in msg  # one line
