@@ -42,6 +42,7 @@ above keeps it unique (checked in :func:`build_dbc`).
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,7 +60,10 @@ __all__ = [
     "STATE_NAMES",
     "HILSignals",
     "SignalSpec",
+    "SENSOR_MARGIN",
+    "DEFAULT_SENSOR_RESOLUTION_M",
     "build_dbc",
+    "choose_sensor_frames",
     "load_dbc",
     "write_dbc",
 ]
@@ -81,6 +85,88 @@ _VARIANTS = {
 }
 
 _NAME_RE = re.compile(r"[^A-Za-z0-9_]")
+
+#: factor between the scenario's sensor peak and the range the sensor frames must carry:
+#: room for what the frame-free reference does not see (plant FMU vs exact ZOH, the DAC and
+#: frame quantization, held commands after lost frames) before a value is clipped
+SENSOR_MARGIN = 2.0
+#: sensor LSB when the study has no ADC quantization (``cosim.quantization_m = 0``): the
+#: 1 nm encoder resolution of the benchmark cases
+DEFAULT_SENSOR_RESOLUTION_M = 1e-9
+
+
+def choose_sensor_frames(peak_m: float, resolution_m: float, *, fd: bool = False,
+                         margin: float = SENSOR_MARGIN) -> dict:
+    """Sensor frame variant, LSB and range that carry a scenario at its resolution.
+
+    Parameters
+    ----------
+    peak_m : float
+        Largest sensor magnitude the scenario produces (m), e.g. from the frame-free
+        reference loop.
+    resolution_m : float
+        Needed resolution (m per LSB): the ADC step, so quantized values encode exactly.
+    fd : bool
+        CAN FD was asked for; otherwise classic is used when it carries ``margin * peak_m``
+        and CAN FD when it does not.
+    margin : float
+        Required range over the peak (>= 1).
+
+    Returns
+    -------
+    dict
+        ``variant`` ("classic"/"fd"), ``sensor_bits``, ``sensor_lsb_m``, ``sensor_range_m``
+        (largest value a frame carries), ``scenario_peak_m``, ``margin``, ``needed_range_m``,
+        ``reason`` and ``description`` (one line, for the summary and the report).
+
+    Raises
+    ------
+    InputError
+        Not even a 32-bit CAN FD sensor value carries the needed range at the resolution.
+
+    Notes
+    -----
+    The LSB is never coarsened to gain range: a coarser LSB than the ADC step would alter
+    every measurement (and the rehearsal would no longer reproduce the co-simulation).
+    Width and LSB go into the generated DBC, which stays the only description of the layout.
+    """
+    peak, res = float(peak_m), float(resolution_m)
+    if not (math.isfinite(peak) and peak >= 0):
+        raise InputError(f"the scenario's sensor peak must be finite, got {peak_m} m (the "
+                         "closed loop of the scenario diverges; check the controller)")
+    if not (math.isfinite(res) and res > 0):
+        raise InputError(f"sensor resolution must be > 0 m, got {resolution_m}")
+    if not margin >= 1:
+        raise InputError(f"sensor range margin must be >= 1, got {margin}")
+    needed = margin * peak
+
+    def rng(variant):
+        bits = _VARIANTS[variant][2]
+        return bits, (2 ** (bits - 1) - 1) * res
+
+    cb, crng = rng("classic")
+    fb, frng = rng("fd")
+    if fd:
+        variant, reason = "fd", "CAN FD requested (hil.can_fd / --fd)"
+    elif needed <= crng:
+        variant, reason = "classic", "classic CAN carries the scenario at its resolution"
+    else:
+        variant = "fd"
+        reason = (f"classic CAN (int{cb}) carries only +-{crng * 1e3:.4g} mm at "
+                  f"{res * 1e9:.4g} nm/LSB; the scenario needs +-{needed * 1e3:.4g} mm")
+    bits, top = (cb, crng) if variant == "classic" else (fb, frng)
+    if needed > top:
+        raise InputError(
+            f"the scenario's sensor peak {peak * 1e3:.4g} mm (x{margin:g} margin: "
+            f"+-{needed * 1e3:.4g} mm) does not fit a {bits}-bit sensor value at "
+            f"{res * 1e9:.4g} nm/LSB (+-{top * 1e3:.4g} mm, CAN FD); shorten the move or the "
+            f"disturbances in [cosim], or coarsen cosim.quantization_m")
+    name = "CAN FD" if variant == "fd" else "classic CAN"
+    desc = (f"{name}, int{bits} at {res * 1e9:.4g} nm/LSB, range +-{top * 1e3:.4g} mm "
+            f"(scenario peak {peak * 1e3:.4g} mm x {margin:g} margin)")
+    return {"variant": variant, "sensor_bits": bits, "sensor_lsb_m": res,
+            "sensor_range_m": top, "scenario_peak_m": peak, "margin": float(margin),
+            "needed_range_m": needed, "reason": reason, "description": desc}
 
 
 def _sanitize(name: str) -> str:

@@ -15,20 +15,92 @@ from pathlib import Path
 
 from rcrid.errors import HILError, InputError
 
-__all__ = ["hil_signals", "rehearse"]
+__all__ = ["SensorRangeError", "check_sensor_range", "hil_signals", "rehearse",
+           "sensor_frame_layout", "study_signals"]
 
 log = logging.getLogger(__name__)
 
 
-def hil_signals(loop, fd: bool, study_name: str):
-    """The DBC signal list of a loop: one sensor per plant output, one actuator per input."""
+class SensorRangeError(HILError):
+    """Sensor values left the frame range during a rehearsal (they reached the controller
+    clipped). ``result`` is the :class:`hil.runner.HILResult`, kept as evidence."""
+
+    def __init__(self, message: str, result) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+def hil_signals(loop, fd: bool, study_name: str, sensor_lsb: float | None = None):
+    """The DBC signal list of a loop: one sensor per plant output, one actuator per input.
+
+    ``sensor_lsb`` (m) is the sensor resolution written to the DBC (None: the variant's
+    default, see :mod:`hil.dbc`).
+    """
     from hil.dbc import HILSignals, SignalSpec
 
     lim = float(max(abs(float(min(loop.u_min))), abs(float(max(loop.u_max)))))
     return HILSignals(
-        sensors=[SignalSpec(n, "m") for n in loop.output_names],
+        sensors=[SignalSpec(n, "m", resolution=sensor_lsb) for n in loop.output_names],
         actuators=[SignalSpec(n, "V", limit=lim) for n in loop.input_names],
         variant="fd" if fd else "classic", study=study_name)
+
+
+def sensor_frame_layout(setup, scenario, fd: bool = False) -> dict:
+    """Sensor frame layout for a scenario (:func:`hil.dbc.choose_sensor_frames`).
+
+    The peak is that of the sensor values the scenario produces in the frame-free
+    co-simulation reference (:meth:`rcrid.cosim.CosimSetup.reference`: plant output plus
+    output disturbance and noise, ADC-quantized), i.e. exactly what the target sends when
+    the rehearsal reproduces the co-simulation. The resolution is the ADC step
+    ``cosim.quantization_m`` (so quantized values encode exactly), or
+    :data:`hil.dbc.DEFAULT_SENSOR_RESOLUTION_M` when the scenario has none.
+    """
+    import numpy as np
+
+    from hil.dbc import DEFAULT_SENSOR_RESOLUTION_M, choose_sensor_frames
+
+    ref = setup.reference(scenario)
+    s = ref.y + (scenario.d_out + scenario.noise)
+    q = float(scenario.quant)
+    if q > 0:
+        s = q * np.floor(s / q + 0.5)
+    a = np.abs(s)
+    peak = float(a.max()) if np.all(np.isfinite(a)) else float("inf")
+    return choose_sensor_frames(peak, q if q > 0 else DEFAULT_SENSOR_RESOLUTION_M, fd=fd)
+
+
+def study_signals(study, setup, *, fd: bool | None = None, duration_s: float | None = None):
+    """``(HILSignals, layout)`` of a study: its loop's channels with the sensor frames sized
+    for its ``[cosim]`` scenario (over ``duration_s``, default the HIL duration)."""
+    from rcrid.cosim import scenario_from_study
+
+    fd = bool(study.hil.can_fd) if fd is None else bool(fd)
+    dur = study.hil_duration_s if duration_s is None else duration_s
+    layout = sensor_frame_layout(setup, scenario_from_study(study, setup, duration_s=dur), fd)
+    sig = hil_signals(setup.loop, layout["variant"] == "fd", study.name,
+                      sensor_lsb=layout["sensor_lsb_m"])
+    return sig, layout
+
+
+def check_sensor_range(res) -> None:
+    """Raise :class:`SensorRangeError` if any sensor value of ``res`` left the frame range.
+
+    A clipped measurement reaches the controller wrong, so such a rehearsal verifies
+    nothing; the one-line message names the channel, the count, the range and the peak.
+    """
+    bad = res.sensor_range_violations()
+    if not bad:
+        return
+    b = max(bad, key=lambda x: x["ticks"])
+    more = f" (and {len(bad) - 1} more channel(s))" if len(bad) > 1 else ""
+    first = f", first at t = {b['first_t_s']:.4g} s" if b["first_t_s"] is not None else ""
+    lay = res.layout.get("description") if res.layout else None
+    raise SensorRangeError(
+        f"HIL sensor values clipped: {b['name']} left the frame range "
+        f"+-{b['range_m'] * 1e3:.4g} mm in {b['ticks']} of {res.n_ticks} ticks (|s| up to "
+        f"{b['peak_m'] * 1e3:.4g} mm{first}){more}; the controller saw clipped "
+        f"measurements, so the rehearsal is not valid"
+        + (f" [frames: {lay}]" if lay else ""), res)
 
 
 def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
@@ -63,6 +135,15 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     Returns
     -------
     hil.runner.HILResult
+        With ``layout``, the sensor frame layout chosen for the scenario
+        (:func:`sensor_frame_layout`).
+
+    Raises
+    ------
+    SensorRangeError
+        A sensor value left the frame range during the run (the result is attached).
+    InputError
+        Not even CAN FD carries the scenario at its resolution.
     """
     from hil.controller import CControllerStep, MappedController, ReferenceStepperStep
     from hil.dbc import ACT_BASE
@@ -83,7 +164,11 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     fd = bool(hs.can_fd) if fd is None else bool(fd)
     loop = setup.loop
     sc = scenario_from_study(study, setup, duration_s=duration)
-    signals = hil_signals(loop, fd, study.name)
+    # sensor frames sized for this scenario (classic, or CAN FD where classic cannot carry it)
+    layout = sensor_frame_layout(setup, sc, fd)
+    signals = hil_signals(loop, layout["variant"] == "fd", study.name,
+                          sensor_lsb=layout["sensor_lsb_m"])
+    log.info("hil: sensor frames %s", layout["description"])
     cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
                     quant=sc.quant, wd_timeout=hs.watchdog_ticks,
                     wd_recover=hs.recover_frames, rate_hz=rate, rt_priority=rt_priority)
@@ -114,13 +199,16 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
                             "ids": range(ACT_BASE, ACT_BASE + 0x40)}
     log.info("hil: %d ticks of %g us, %s over %s", sc.n_steps, loop.Ts * 1e6, mode, transport)
     try:
-        return _dispatch(stepper, ctrl, signals, sc, cfg, kw, transport=transport, mode=mode,
-                         vcan=vcan, c_lib=c_lib, loop=loop, fault_rates=fault_rates,
-                         fault_seed=fault_seed)
+        res = _dispatch(stepper, ctrl, signals, sc, cfg, kw, transport=transport, mode=mode,
+                        vcan=vcan, c_lib=c_lib, loop=loop, fault_rates=fault_rates,
+                        fault_seed=fault_seed)
     finally:
         close = getattr(stepper, "close", None)
         if close is not None:
             close()
+    res.layout = layout
+    check_sensor_range(res)
+    return res
 
 
 def _dispatch(stepper, ctrl, signals, sc, cfg, kw, *, transport, mode, vcan, c_lib, loop,

@@ -108,6 +108,9 @@ class HILResult:
     faults: dict = field(default_factory=dict)
     traffic: list = field(default_factory=list)
     dbc_text: str = ""
+    #: sensor frame layout chosen for the scenario (:func:`hil.dbc.choose_sensor_frames`);
+    #: empty when the caller gave the signal list directly
+    layout: dict = field(default_factory=dict)
 
     @property
     def n_ticks(self) -> int:
@@ -121,8 +124,43 @@ class HILResult:
             "missed": tg["missed"], "late": tg["late"], "incomplete": tg["incomplete"],
             "crc_errors": tg["crc_errors"], "stale": tg["stale"], "wd_trips": tg["wd_trips"],
             "safe_ticks": tg["safe_ticks"], "dac_saturation": tg["sat_counts"],
-            "node_clamps": self.node.get("clamp_counts"), **self.timing,
+            "node_clamps": self.node.get("clamp_counts"),
+            "sensor_clamps": list(tg.get("sensor_clamp_counts", [])),
+            "sensor_clamps_total": int(tg.get("sensor_clamps", 0)),
+            **({"frame_layout": dict(self.layout), "sensor_frames": self.layout["description"]}
+               if self.layout else {}),
+            **self.timing,
         }
+
+    def sensor_range_violations(self) -> list[dict]:
+        """Sensor channels whose values left the frame range (were clipped in the frame).
+
+        One dict per such channel: ``channel``, ``name`` (DBC signal), ``ticks`` (count),
+        ``range_m`` (largest value the frame carries), ``peak_m`` (largest ``|s|``) and
+        ``first_t_s`` (time of the first clipped value).
+        """
+        counts = self.target.get("sensor_clamp_counts") or []
+        if not any(counts):
+            return []
+        from hil.dbc import load_dbc
+        from hil.layout import HILCodec
+
+        codec = HILCodec(load_dbc(self.dbc_text))
+        names, tops = [], []
+        for lay in codec.sensors:
+            for j, nm in enumerate(lay.names):
+                names.append(nm)
+                tops.append(lay.raw_max[j] * lay.scales[j])
+        out = []
+        for i, n in enumerate(counts):
+            if not n:
+                continue
+            col = np.abs(self.s[:, i])
+            beyond = np.flatnonzero(~(col <= tops[i]))  # NaN counts as beyond
+            out.append({"channel": i, "name": names[i], "ticks": int(n), "range_m": tops[i],
+                        "peak_m": float(np.nanmax(col)) if col.size else float("nan"),
+                        "first_t_s": float(beyond[0] * self.Ts) if beyond.size else None})
+        return out
 
 
 class StampedReader(can.BufferedReader):

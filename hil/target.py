@@ -426,7 +426,8 @@ class TargetEmulator:
     def counters(self) -> dict:
         c = self.inp.counters()
         c.update(ticks=self.ticks, state={0: "init", 1: "run", 2: "safe"}[self.inp.state],
-                 sensor_clamps=sum(self._sen_clamps), hb_ctrl_seen=self.hb_ctrl_seen,
+                 sensor_clamps=sum(self._sen_clamps),
+                 sensor_clamp_counts=list(self._sen_clamps), hb_ctrl_seen=self.hb_ctrl_seen,
                  hb_ctrl_bad=self.hb_ctrl_bad, unknown_frames=self.unknown_frames,
                  send_errors=self.send_errors)
         return c

@@ -115,3 +115,83 @@ def test_cli_hil_leaves_nothing_in_the_system_temp_dir(tmp_path, private_tmp, tr
                "--duration", "0.02", "--transport", transport])
     assert rc == 0
     assert list(private_tmp.iterdir()) == []
+
+
+def _study_with_disturbance(tmp_path, amplitude_N: float, t_s: float = 0.1) -> str:
+    """three_mass_3p5hz with a short scenario: a 1 mm move and an input step disturbance."""
+    from rcrid.study import shipped_studies
+
+    text = shipped_studies()["three_mass_3p5hz"].read_text()
+    head = text[:text.index("[cosim]")]
+    p = tmp_path / "dist.toml"
+    p.write_text(head + f"""
+[cosim]
+duration_s = 0.3
+move_m = 1e-3
+move_time_s = 0.05
+noise_std = 1e-9
+seed = 1
+quantization_m = 1e-9
+
+[[cosim.disturbances]]
+kind = "input_step"
+time_s = {t_s}
+amplitude = {amplitude_N}
+channel = 0
+
+[hil]
+duration_s = 0.3
+""")
+    return str(p)
+
+
+def test_cli_hil_sizes_the_sensor_frames_for_the_scenario(tmp_path, capsys):
+    """A 15 N disturbance drives the sensor beyond the +-8.39 mm of classic 24-bit frames
+    at 1 nm: the layout must switch to CAN FD, say so, clip nothing, and reproduce the
+    frame-free co-simulation reference."""
+    from rcrid.cosim import scenario_from_study, setup_for_study
+    from rcrid.study import load_study
+
+    path = _study_with_disturbance(tmp_path, 15.0)
+    out = tmp_path / "h"
+    rc = main(["--quiet", "hil", path, "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    h = json.loads((out / "results.json").read_text())["hil"]
+    lay = h["frame_layout"]
+    assert lay["variant"] == "fd" and lay["sensor_lsb_m"] == 1e-9
+    assert "classic" in lay["reason"] and lay["sensor_range_m"] >= lay["needed_range_m"]
+    assert h["sensor_clamps"] == [0] and h["sensor_clamps_total"] == 0
+    assert "sensor clamps" in text and "CAN FD" in text
+    sig = np.load(out / "artifacts" / "hil" / "signals.npz")
+    assert np.abs(sig["s"]).max() > 8.4e-3  # it did leave the classic range
+    assert lay["scenario_peak_m"] == pytest.approx(np.abs(sig["s"]).max(), rel=1e-3)
+    # equal to the co-simulation reference up to the DAC/frame quantization (0.3 mV steps:
+    # ~50 nm here; the clipped classic frames gave millimetres)
+    study = load_study(path)
+    setup = setup_for_study(study, tmp_path / "ref", versions=(2,))
+    ref = setup.reference(scenario_from_study(study, setup, duration_s=0.3))
+    dev = np.abs(sig["y"] - ref.y).max()
+    assert dev < 1e-5 * np.abs(ref.y).max(), dev
+
+
+def test_cli_hil_fails_when_the_sensor_leaves_the_frame_range(tmp_path, capsys, private_tmp):
+    """A controller that never answers (every actuator frame dropped) lets a 1 N disturbance
+    push the plant out of the range sized for the nominal scenario: the stage fails with
+    the reason on one line, exit 2, and the evidence (signals, counts) is kept."""
+    path = _study_with_disturbance(tmp_path, 1.0, t_s=0.0)
+    out = tmp_path / "h"
+    rc = main(["--quiet", "hil", path, "--out", str(out), "--fault", "drop=1"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]  # the final one-line error
+    assert rc == 2
+    assert err.startswith("rcrid: error:") and "frame range" in err and "clipped" in err
+    res = json.loads((out / "results.json").read_text())
+    assert res["stages"]["hil"]["status"] == "failed"
+    h = res["hil"]
+    assert h["frame_layout"]["variant"] == "classic"
+    sig = np.load(out / res["artifacts"]["hil_npz"])
+    top = h["frame_layout"]["sensor_range_m"]
+    n_out = int(np.sum(np.abs(sig["s"][:, 0]) > top))
+    assert n_out > 0 and h["sensor_clamps"] == [n_out] == [h["sensor_clamps_total"]]
+    assert f"{n_out} of {h['ticks']} ticks" in err
+    assert list(private_tmp.iterdir()) == []

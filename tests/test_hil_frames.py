@@ -164,3 +164,40 @@ def test_decoder_rejects_random_bytes_with_bad_crc(payload):
     ok = check_crc(payload, lay.data_id)
     assert (lay.decode(payload) is not None) == ok
     assert lay.decode(payload[:7]) is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0, 10.0), st.sampled_from([1e-10, 1e-9, 5e-9, 1e-8, 1e-6]),
+       st.booleans(), st.floats(1.0, 4.0))
+def test_sensor_frames_carry_the_scenario_at_its_resolution(peak, res, fd, margin):
+    """The chosen layout, once written to the DBC and loaded by cantools, has the needed
+    LSB and a range of at least margin x peak; classic unless it cannot carry that (or FD
+    was asked for); an error only when not even 32 bits can."""
+    from hil.dbc import choose_sensor_frames
+
+    classic_top, fd_top = (2 ** 23 - 1) * res, (2 ** 31 - 1) * res
+    need = margin * peak
+    if need > (fd_top if fd or need > classic_top else classic_top):
+        with pytest.raises(InputError, match="does not fit"):
+            choose_sensor_frames(peak, res, fd=fd, margin=margin)
+        return
+    ch = choose_sensor_frames(peak, res, fd=fd, margin=margin)
+    assert ch["variant"] == ("fd" if fd or need > classic_top else "classic")
+    assert ch["sensor_lsb_m"] == res and ch["needed_range_m"] == pytest.approx(need)
+    assert "\n" not in ch["description"] and ch["reason"]
+    sig = HILSignals([SignalSpec("x", "m", resolution=ch["sensor_lsb_m"])],
+                     [SignalSpec("F", "V", limit=10.0)], variant=ch["variant"])
+    db = load_dbc(build_dbc(sig))
+    s = next(x for m in db.messages if m.name == "SEN_0" for x in m.signals
+             if x.name == "y_x")
+    assert s.length == ch["sensor_bits"] and s.scale == res
+    assert s.maximum == pytest.approx(ch["sensor_range_m"], rel=1e-12)
+    assert s.minimum == pytest.approx(-ch["sensor_range_m"], rel=1e-12)
+    assert s.maximum >= need * (1 - 1e-12)
+
+
+def test_sensor_frames_reject_a_diverging_scenario():
+    from hil.dbc import choose_sensor_frames
+
+    with pytest.raises(InputError, match="diverges"):
+        choose_sensor_frames(float("inf"), 1e-9)

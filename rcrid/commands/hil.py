@@ -68,7 +68,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.rehearsal import rehearse
+    from hil.rehearsal import SensorRangeError, rehearse
     from rcrid.commands.cosim import _resolve
     from rcrid.cosim import setup_for_study
     from rcrid.runfolder import RunFolder
@@ -103,25 +103,36 @@ def run(args: argparse.Namespace) -> int:
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
                                     versions=(args.fmi,))
         with rf.stage("hil"):
-            res = rehearse(study, setup, rf.artifact("c"), transport=transport, mode=mode,
-                           rate_hz=rate, duration_s=duration, fd=fd, plant=args.plant,
-                           fmi=args.fmi, controller=args.controller,
-                           rt_priority=args.rt_priority, fault_rates=rates,
-                           fault_seed=args.fault_seed, vcan=args.vcan)
+            try:
+                res = rehearse(study, setup, rf.artifact("c"), transport=transport, mode=mode,
+                               rate_hz=rate, duration_s=duration, fd=fd, plant=args.plant,
+                               fmi=args.fmi, controller=args.controller,
+                               rt_priority=args.rt_priority, fault_rates=rates,
+                               fault_seed=args.fault_seed, vcan=args.vcan)
+            except SensorRangeError as exc:
+                # the stage fails; what the rehearsal saw is kept for the diagnosis
+                _record(rf, exc.result, study, c_src, args)
+                raise
         with rf.stage("save"):
-            from hil.record import save_result
-
-            paths = save_result(res, rf.artifact("hil"), log_format=args.log_format)
-        for k, pth in paths.items():
-            rf.add_artifact(f"hil_{k}", pth)
-        summ = res.summary()
-        summ["controller"] = c_src or f"C_exp at f_BW = {study.design.fbw_hz:g} Hz"
-        summ["plant"] = args.plant
-        summ["controller_impl"] = args.controller
-        summ["faults_injected"] = {side: f["injected"] for side, f in res.faults.items()}
-        rf.results["hil"] = summ
+            summ = _record(rf, res, study, c_src, args)
     _print_table(summ, study.name, args.out)
     return 0
+
+
+def _record(rf, res, study, c_src, args) -> dict:
+    """Save a rehearsal into ``artifacts/hil`` and its summary into ``results["hil"]``."""
+    from hil.record import save_result
+
+    paths = save_result(res, rf.artifact("hil"), log_format=args.log_format)
+    for k, pth in paths.items():
+        rf.add_artifact(f"hil_{k}", pth)
+    summ = res.summary()
+    summ["controller"] = c_src or f"C_exp at f_BW = {study.design.fbw_hz:g} Hz"
+    summ["plant"] = args.plant
+    summ["controller_impl"] = args.controller
+    summ["faults_injected"] = {side: f["injected"] for side, f in res.faults.items()}
+    rf.results["hil"] = summ
+    return summ
 
 
 def _run_controller(study, run_dir):
@@ -201,6 +212,8 @@ def _print_table(s: dict, name: str, out: str) -> None:
         ("watchdog trips / safe ticks", f"{s['wd_trips']} / {s['safe_ticks']}"),
         ("DAC saturation (ticks)", fmt(s["dac_saturation"])),
         ("controller clamps", fmt(s.get("node_clamps") or [])),
+        ("sensor frames", s.get("sensor_frames", "-")),
+        ("sensor clamps", fmt(s.get("sensor_clamps") or [])),
         ("wall time", f"{s['wall_s']:.3g} s ({s['ticks_per_s']:.0f} ticks/s)"),
     ]
     if "latency_p50_us" in s:
