@@ -53,10 +53,11 @@ def _three_mass():
 
 
 def _cctrl(Cd, tmp):
-    from codegen.cbinding import CController
+    from codegen.cbinding import CController, compile_shared
     from codegen.csource import generate_c
 
-    return CController(generate_c(Cd, "benchhil", tmp))
+    # the library next to its sources, inside the benchmark's own temporary folder
+    return CController(compile_shared(generate_c(Cd, "benchhil", tmp), outdir=tmp))
 
 
 def _ref_rate(P, ctrl, r, n) -> float:
@@ -112,8 +113,12 @@ def _thread_pingpong_p50(n: int = 2000) -> float:
 
 
 def run() -> list[dict]:
+    with tempfile.TemporaryDirectory(prefix="bench-hil-") as tmp:
+        return _run(tmp)
+
+
+def _run(tmp: str) -> list[dict]:
     rows = []
-    tmp = tempfile.mkdtemp(prefix="bench-hil-")
     # --- lock-step, three-mass, generated C controller ---------------------------------
     P, Cd = _three_mass()
     n = 20000

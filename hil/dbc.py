@@ -29,6 +29,10 @@ Variants
     actuators: 31 per frame, int16 as above;
     sensors: 15 per frame, int32, default 0.1 nm/LSB, range ±214.7 mm.
 
+The defaults above are those of a bare :class:`SignalSpec`; the rehearsal of a study sizes
+the sensor values for its scenario (:func:`choose_sensor_frames`: the LSB is the ADC step,
+classic when 24 bits carry twice the scenario's sensor peak, else CAN FD).
+
 Heartbeat and status frames are 8 bytes in both variants. TGT_STATUS pages:
 0: TICK (uint32), STATE; 1: CRC_ERRORS, STALE (uint16), WD_TRIPS (uint8);
 2: MISSED, LATE (uint16), INCOMPLETE (uint8); 3+j: SAT_<2j>, SAT_<2j+1>

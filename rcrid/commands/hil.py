@@ -10,6 +10,10 @@ python``). The scenario is the study's ``[cosim]`` table, the settings the
 ``[hil]`` table. Everything goes to the run folder ``--out``:
 ``artifacts/hil/`` holds the DBC, the CAN log, the signals (npz, csv) and
 ``summary.json``.
+
+The sensor frames are sized for the scenario (see ``hil/README.md``); a rehearsal in
+which a sensor value leaves the frame range fails (exit 2) with the reason, after its
+signals and log are saved.
 """
 
 from __future__ import annotations
@@ -51,7 +55,10 @@ def register(subparsers) -> None:
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="plant FMU version")
     p.add_argument("--controller", choices=("c", "python"), default="c",
                    help="generated C controller via ctypes (default) or its Python reference")
-    p.add_argument("--fd", action="store_true", help="CAN FD frames (default: hil.can_fd)")
+    p.add_argument("--fd", action="store_true",
+                   help="CAN FD frames (default: hil.can_fd; CAN FD is also chosen when "
+                        "classic frames cannot carry the scenario's sensor range at its "
+                        "resolution)")
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf",
                    help="python-can log format of the CAN traffic")
     p.add_argument("--vcan", default="vcan0", help="socketcan interface (default vcan0)")
