@@ -156,12 +156,18 @@ def test_realtime_priority_and_gc_pause_restore_state():
     assert gc.isenabled() == was
 
 
-def test_controller_process_that_dies_before_connecting_fails_at_once(sys, tmp_path):
+def test_controller_process_that_dies_before_connecting_fails_at_once(sys, tmp_path,
+                                                                   monkeypatch):
     """A child that exits before it connects is detected by polling it while waiting in
     accept: the error names its exit status and the tail of its stderr, long before the
     connect timeout."""
     import time
 
+    import tempfile
+
+    systmp = tmp_path / "systmp"
+    systmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(systmp))
     P, Cd, r, n = sys
     cfg = HILConfig(Ts=TS, n_ticks=n)
     bad = {"c_library": str(tmp_path / "libmissing.so")}  # the child fails loading it
@@ -173,3 +179,4 @@ def test_controller_process_that_dies_before_connecting_fails_at_once(sys, tmp_p
     msg = str(ei.value)
     assert "libmissing.so" in msg and "before connecting" in msg
     assert "\n" not in msg  # one line
+    assert list(systmp.iterdir()) == []  # the process' files are gone also on error
