@@ -122,7 +122,8 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     mode : {"lockstep", "wallclock"}
     rate_hz, duration_s, fd
         Wall-clock tick rate, rehearsal length (model time) and CAN FD; default from the
-        study's ``[hil]`` table (duration: ``hil.duration_s`` or ``cosim.duration_s``).
+        study's ``[hil]`` table (rate: ``hil.rate_hz`` or ``deploy.fs_hz``; duration:
+        ``hil.duration_s`` or ``cosim.duration_s``).
     plant : {"fmu", "python"}
         Plant FMU (FMI version ``fmi``) or the exact-ZOH Python plant.
     controller : {"c", "python"}
@@ -159,7 +160,7 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     if transport == "socket" and controller != "c":
         raise InputError("the socket transport runs the generated C controller in its own "
                          "process; use controller 'c'")
-    rate = hs.rate_hz if rate_hz is None else rate_hz
+    rate = study.hil_rate_hz if rate_hz is None else rate_hz
     duration = (hs.duration_s or None) if duration_s is None else duration_s
     fd = bool(hs.can_fd) if fd is None else bool(fd)
     loop = setup.loop

@@ -608,8 +608,10 @@ class HILSpec:
         _Enum("virtual", "socket", "socketcan"), default="virtual", doc="bus between the nodes"
     )
     mode: str = _opt(_Enum("lockstep", "wallclock"), default="lockstep", doc="pacing")
-    rate_hz: float = _opt(
-        _Float(gt=0, le=100000, unit="Hz"), default=1000.0, doc="wall-clock mode tick rate"
+    rate_hz: float | None = _opt(
+        _Float(gt=0, le=100000, unit="Hz"), default=None,
+        doc="wall-clock mode tick rate; default deploy.fs_hz (true real time), lower for "
+        "slowed-down real time",
     )
     duration_s: float | None = _opt(
         _Float(gt=0, unit="s"), default=None, doc="rehearsal length; default cosim.duration_s"
@@ -677,6 +679,11 @@ class Study:
     @property
     def hil_duration_s(self) -> float:
         return self.hil.duration_s if self.hil.duration_s is not None else self.cosim.duration_s
+
+    @property
+    def hil_rate_hz(self) -> float:
+        """Wall-clock HIL tick rate: ``hil.rate_hz``, else the target's ``deploy.fs_hz``."""
+        return self.hil.rate_hz if self.hil.rate_hz is not None else self.deploy.fs_hz
 
     # -- content and hashing ---------------------------------------------------------------
     def to_dict(self) -> dict[str, dict[str, Any]]:

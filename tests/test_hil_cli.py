@@ -195,3 +195,23 @@ def test_cli_hil_fails_when_the_sensor_leaves_the_frame_range(tmp_path, capsys, 
     assert n_out > 0 and h["sensor_clamps"] == [n_out] == [h["sensor_clamps_total"]]
     assert f"{n_out} of {h['ticks']} ticks" in err
     assert list(private_tmp.iterdir()) == []
+
+
+def test_cli_hil_wallclock_rate_defaults_to_the_target_sample_rate(tmp_path):
+    """Without hil.rate_hz the wall-clock rehearsal runs at deploy.fs_hz (true real time);
+    an explicit rate (the slowed-down mode) is kept."""
+    from rcrid.study import load_study, shipped_studies
+
+    st = load_study("three_mass_3p5hz")
+    assert st.hil.rate_hz is None and st.hil_rate_hz == st.deploy.fs_hz == 10000.0
+    out = tmp_path / "a"
+    assert main(["--quiet", "hil", "three_mass_3p5hz", "--out", str(out), "--duration", "0.02",
+                 "--mode", "wallclock"]) == 0
+    assert json.loads((out / "results.json").read_text())["hil"]["rate_hz"] == 10000.0
+    slow = tmp_path / "slow.toml"
+    slow.write_text(shipped_studies()["three_mass_3p5hz"].read_text() + "rate_hz = 1000.0\n")
+    assert load_study(slow).hil_rate_hz == 1000.0
+    out = tmp_path / "b"
+    assert main(["--quiet", "hil", str(slow), "--out", str(out), "--duration", "0.02",
+                 "--mode", "wallclock"]) == 0
+    assert json.loads((out / "results.json").read_text())["hil"]["rate_hz"] == 1000.0

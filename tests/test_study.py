@@ -50,7 +50,8 @@ def test_minimal_study_gets_every_default():
     assert s.deploy.fs_hz == 10000.0 and s.deploy.method == "tustin"
     assert (s.deploy.u_min, s.deploy.u_max, s.deploy.actuator_gain_N_per_V) == (-10, 10, 10)
     assert s.cosim.move_m == 1e-3
-    assert s.hil.rate_hz == 1000.0 and s.hil.can_fd is False
+    assert s.hil.rate_hz is None and s.hil.can_fd is False
+    assert s.hil_rate_hz == s.deploy.fs_hz  # None: true real time
     assert s.deploy.prewarp_hz is None  # None: prewarp at the loop crossover
     assert s.hil_duration_s == s.cosim.duration_s
     assert isinstance(s.deploy.fs_hz, float)  # TOML integers are normalized for float keys

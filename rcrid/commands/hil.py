@@ -46,7 +46,8 @@ def register(subparsers) -> None:
     p.add_argument("--mode", choices=("lockstep", "wallclock"), default=None,
                    help="pacing (default: the study's hil.mode)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
-                   help="wall-clock tick rate (default: hil.rate_hz, 1000)")
+                   help="wall-clock tick rate (default: hil.rate_hz, else deploy.fs_hz: true "
+                        "real time; lower: slowed-down real time)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="rehearsal length in model time (default: hil.duration_s or "
                         "cosim.duration_s)")
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     hs = study.hil
     transport = args.transport or hs.transport
     mode = args.mode or hs.mode
-    rate = args.rate if args.rate is not None else hs.rate_hz
+    rate = args.rate if args.rate is not None else study.hil_rate_hz
     if not (math.isfinite(rate) and rate > 0):
         raise InputError(f"--rate must be > 0, got {rate}")
     duration = args.duration if args.duration is not None else (hs.duration_s or None)
