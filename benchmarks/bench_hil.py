@@ -9,6 +9,17 @@ Lock-step (python-can ``virtual``, the in-process default):
   (:func:`hil.reference.reference_loop`),
   timed in this run. Target: >= 20 000 ticks/s for the three-mass loop.
 
+Wall-clock at the target's real rate (10 kHz for 10 s, three-mass, C controller):
+  the controller node in its own process over the socket bus, against a plain-C UDP
+  loopback floor measured in the same run: two C processes (``udp_pingpong.c``, built with
+  gcc here) doing the same paced exchange -- a 16-byte "sensor set" at each absolute
+  deadline, its echo awaited until the next one (a later echo is a deadline miss and is
+  discarded). Latency p50/p99/max, tick jitter p99 and the miss rate, each with normal
+  scheduling and with SCHED_FIFO 20 where permitted. The floor's latencies are those of
+  on-time echoes (the HIL's include late replies); its miss is "no echo by the next
+  scheduled deadline", the HIL's "no complete reply at the next tick start" (when a loop
+  wakes late, its catch-up ticks leave almost no time for a reply in both).
+
 Wall-clock (1 kHz for 10 s, three-mass, C controller):
   in-process (controller node on the Notifier thread of its virtual bus) and with the
   controller node in its own process over the 127.0.0.1 socket bus, each with normal
@@ -201,6 +212,97 @@ def _run(tmp: str) -> list[dict]:
              "baseline": 0.1, "ratio": t["deadline_miss_rate"] * 100 / 0.1,
              "target": "< 0.1 %"},
         ]
+    rows += _realtime_10khz(cc, P, sig, tmp)
+    return rows
+
+
+def _udp_floor(exe: str, rate_hz: float, n: int, prio: int | None, tmp: str) -> dict | None:
+    """Plain-C UDP round trip on 127.0.0.1 between two processes, paced like the target.
+
+    ``None`` if real-time priority was asked for and the OS refused it.
+    """
+    import subprocess
+    from pathlib import Path
+
+    from hil.runner import realtime_priority
+
+    portfile, out = Path(tmp) / "udp.port", Path(tmp) / "udp.lat"
+    portfile.unlink(missing_ok=True)
+    with realtime_priority(prio) as rt:  # both children inherit the policy
+        if prio is not None and not rt.active:
+            return None
+        echo = subprocess.Popen([exe, "echo", str(portfile)])
+        try:
+            t_end = time.monotonic() + 10.0
+            while not (portfile.is_file() and portfile.read_text().strip()):
+                if echo.poll() is not None or time.monotonic() > t_end:
+                    raise RuntimeError("udp_pingpong echo did not start")
+                time.sleep(0.01)
+            port = portfile.read_text().strip()
+            subprocess.run([exe, "ping", port, repr(rate_hz), str(n), str(out)], check=True,
+                           timeout=60 + 2 * n / rate_hz)
+            echo.wait(timeout=10)
+        finally:
+            if echo.poll() is None:
+                echo.kill()
+                echo.wait()
+    a = np.fromfile(out, dtype=np.float64)
+    lat, late = a[:n], a[n:]
+    ok = lat[lat >= 0]
+    return {"latency_p50_us": float(np.percentile(ok, 50)) if ok.size else float("nan"),
+            "latency_p99_us": float(np.percentile(ok, 99)) if ok.size else float("nan"),
+            "latency_max_us": float(ok.max()) if ok.size else float("nan"),
+            "jitter_p99_us": float(np.percentile(late, 99)),
+            "deadline_miss_rate": float(np.mean(lat < 0))}
+
+
+def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0) -> list[dict]:
+    """Wall-clock at the target's real rate: 10 kHz for 10 s, the controller node in its
+    own process (socket bus), against the plain-C UDP loopback floor paced the same way,
+    each with normal scheduling and with SCHED_FIFO 20 where the OS permits it."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from hil.remote import run_socket
+
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        raise RuntimeError("gcc not found: cannot build the C UDP floor")
+    exe = str(Path(tmp) / "udp_pingpong")
+    subprocess.run([gcc, "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-o", exe,
+                    str(Path(__file__).with_name("udp_pingpong.c"))], check=True)
+    rate = 10000.0
+    n = int(rate * seconds)
+    r = np.zeros((n, 1))
+    r[1000:, 0] = 1e-4
+    rows = []
+    for prio in (None, 20):
+        floor = _udp_floor(exe, rate, n, prio, tmp)
+        if floor is None:
+            continue  # the OS refused real-time priority
+        sched = "SCHED_FIFO" if prio else "normal"
+        cfg = HILConfig(Ts=TS, n_ticks=n, quant=1e-9, rate_hz=rate, record=False,
+                        rt_priority=prio)
+        t = run_socket(ZOHPlant(P, TS), {"c_library": cc.lib_path}, sig, r, cfg,
+                       mode="wallclock").timing
+        if prio is not None and not t.get("rt_priority"):
+            continue
+        lab = f"HIL 10 kHz {seconds:g} s ctrl process/socket, {sched}"
+        flab = f"C UDP loopback 10 kHz, {sched}"
+        for key, what, target in (("latency_p50_us", "latency p50", "(report)"),
+                                  ("latency_p99_us", "latency p99", "< 50 us"),
+                                  ("latency_max_us", "latency max", "(report)"),
+                                  ("jitter_p99_us", "tick jitter p99", "(report)")):
+            rows.append({"name": f"{lab}: {what}", "unit": "us", "value": t[key],
+                         "baseline_name": f"{flab} {what}", "baseline": floor[key],
+                         "ratio": t[key] / floor[key] if floor[key] > 0 else float("nan"),
+                         "target": target})
+        miss, fmiss = 100 * t["deadline_miss_rate"], 100 * floor["deadline_miss_rate"]
+        rows.append({"name": f"{lab}: deadline misses", "unit": "%", "value": miss,
+                     "baseline_name": f"{flab} deadline misses", "baseline": fmiss,
+                     "ratio": miss / fmiss if fmiss > 0 else float("inf") if miss else 1.0,
+                     "target": "< 0.1 %"})
     return rows
 
 
