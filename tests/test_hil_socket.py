@@ -161,9 +161,8 @@ def test_controller_process_that_dies_before_connecting_fails_at_once(sys, tmp_p
     """A child that exits before it connects is detected by polling it while waiting in
     accept: the error names its exit status and the tail of its stderr, long before the
     connect timeout."""
-    import time
-
     import tempfile
+    import time
 
     systmp = tmp_path / "systmp"
     systmp.mkdir()
