@@ -136,8 +136,9 @@ def coefficient_checksum(real: DeltaRealization) -> str:
     n, m, p = real.nstates, real.ninputs, real.noutputs
     nd = max(n, 1)
     parts = [_lit(real.ts, prec)]
-    for M, shape in ((real.A, (nd, nd)), (real.B, (nd, m)), (real.L, (nd, p)),
-                     (real.C, (p, nd)), (real.D, (p, m)), (real.P, (nd, p))):
+    for M, shape in ((np.asarray(real.A).T, (nd, nd)), (np.asarray(real.B).T, (m, nd)),
+                     (np.asarray(real.L).T, (p, nd)), (real.C, (p, nd)), (real.D, (p, m)),
+                     (real.P, (nd, p))):
         parts.extend(_rows(M, prec, shape))
     for v in (real.u_min, real.u_max, real.u_safe, real.e_max):
         parts.append(", ".join(_lit(x, prec) for x in v))
@@ -237,9 +238,9 @@ def render_c(real: DeltaRealization, name: str, study_hash: str | None = None,
                     for a, b, lo, hi, us in zip(real.output_names, real.output_units, real.u_min,
                                                 real.u_max, real.u_safe, strict=True)],
         "aw_text": aw_text,
-        "A": _rows(real.A, prec, (nd, nd)),
-        "B": _rows(real.B, prec, (nd, m)),
-        "L": _rows(real.L, prec, (nd, p)),
+        "AT": _rows(np.asarray(real.A).T, prec, (nd, nd)),
+        "BT": _rows(np.asarray(real.B).T, prec, (m, nd)),
+        "LT": _rows(np.asarray(real.L).T, prec, (p, nd)),
         "C": _rows(real.C, prec, (p, nd)),
         "D": _rows(real.D, prec, (p, m)),
         "P": _rows(real.P, prec, (nd, p)),

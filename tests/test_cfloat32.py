@@ -62,7 +62,7 @@ def _uncompensated(src, outdir):
     """The same controller with the error feedback of the state sum removed (the control
     experiment: what the integrator does without compensation)."""
     core = src.core.read_text()
-    patched = core.replace("d = (rc_ts * acc) + c->xc[i];", "d = rc_ts * acc;")
+    patched = core.replace("d = (rc_ts * xn[i]) + c->xc[i];", "d = rc_ts * xn[i];")
     assert patched != core
     outdir.mkdir()
     for p in (src.header, src.source):

@@ -110,7 +110,7 @@ def test_header_documents_api(siso):
         code = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
         assert not re.search(r"\b(long|short|int|unsigned|signed|char)\b", code), code
     c = src.source.read_text()
-    assert "static const rc_real_t rc_A[RC_NX_DIM][RC_NX_DIM]" in c
+    assert "static const rc_real_t rc_AT[RC_NX_DIM][RC_NX_DIM]" in c
     assert '#include "rcrid_ctrl_core.h"' in c
     assert "malloc" not in c and "#include <math.h>" not in c
 

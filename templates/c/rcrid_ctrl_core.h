@@ -6,8 +6,10 @@
  *
  *   types     rc_real_t (float or double), rc_inst_t (= NAME_t), rc_status_t (= NAME_status_t)
  *   sizes     rc_nx, rc_nx_dim, rc_nm, rc_np (static const uint32_t loop bounds)
- *   tables    rc_A[RC_NX_DIM][RC_NX_DIM]  delta-operator matrix, upper quasi-triangular
- *             rc_B, rc_L, rc_C, rc_D      input, anti-windup, output, feedthrough matrices
+ *   tables    rc_AT[RC_NX_DIM][RC_NX_DIM] transposed delta-operator matrix (A upper
+ *                                         quasi-triangular: rc_AT lower)
+ *             rc_BT, rc_LT                transposed input and anti-windup matrices
+ *             rc_C, rc_D                  output and feedthrough matrices (row-major)
  *             rc_P[rc_nx_dim][rc_np]      right inverse of C (bumpless re-initialization)
  *             rc_u_min, rc_u_max, rc_u_safe [rc_np]   actuator limits and safe output
  *             rc_e_max[rc_nm]             plausibility limit of each error e = r - y
@@ -176,29 +178,40 @@ static void rc_step_valid(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[]
     }
     /* 4. delta-operator update x+ = x + Ts (A x + B e + L du), compensated (error-feedback)
      *    summation: cn carries the rounding error of the addition into the next sample.
-     *    Each row runs over all columns (fixed trip count; the zeros left of the
-     *    quasi-triangular structure add exact zeros), the rows are independent. */
+     *    The sums run column by column over the transposed tables (one independent
+     *    accumulator per state, vectorizable). Each state's sum still adds its terms in the
+     *    order A, B, L and by ascending column; the zeros left of the quasi-triangular
+     *    structure add exact zeros. */
     if (fault == 0u) {
         for (i = 0u; i < rc_nx; ++i) {
-            rc_real_t acc = rc_zero;
-            rc_real_t d;
-            rc_real_t s;
-            for (j = 0u; j < rc_nx; ++j) {
-                acc += rc_A[i][j] * c->x[j];
+            xn[i] = rc_zero;
+        }
+        for (j = 0u; j < rc_nx; ++j) {
+            const rc_real_t xj = c->x[j];
+            for (i = 0u; i < rc_nx; ++i) {
+                xn[i] += rc_AT[j][i] * xj;
             }
-            for (j = 0u; j < rc_nm; ++j) {
-                acc += rc_B[i][j] * e[j];
+        }
+        for (j = 0u; j < rc_nm; ++j) {
+            const rc_real_t ej = e[j];
+            for (i = 0u; i < rc_nx; ++i) {
+                xn[i] += rc_BT[j][i] * ej;
             }
-            if (any_sat != 0u) { /* u - v is exactly 0 otherwise */
-                for (j = 0u; j < rc_np; ++j) {
-                    acc += rc_L[i][j] * du[j];
+        }
+        if (any_sat != 0u) { /* u - v is exactly 0 otherwise */
+            for (j = 0u; j < rc_np; ++j) {
+                const rc_real_t dj = du[j];
+                for (i = 0u; i < rc_nx; ++i) {
+                    xn[i] += rc_LT[j][i] * dj;
                 }
             }
-            d = (rc_ts * acc) + c->xc[i];
-            s = c->x[i] + d;
+        }
+        for (i = 0u; i < rc_nx; ++i) {
+            const rc_real_t d = (rc_ts * xn[i]) + c->xc[i];
+            const rc_real_t s = c->x[i] + d;
             cn[i] = d - (s - c->x[i]);
             xn[i] = s;
-            /* s finite and within the guard implies a finite cn; branch-free */
+            /* s finite and within the guard implies a finite cn */
             ok = (uint8_t)(ok & rc_in_range(s, rc_x_max));
         }
         if (ok == 0u) {
