@@ -288,7 +288,7 @@ def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True,
         ``"sv"``: smallest f with sigma_i(P C) = 1 (sigma_i descending).
     refine : bool
         For LTI P and C, refine each crossing between grid points by Brent's method on the
-        exact response (to about 1e-13 relative).
+        exact response (a dense solve per point; to about 1e-13 relative).
     extend : bool
         For LTI P and C, also search four decades below the grid (the smallest crossing
         may lie below it, e.g. for fBW near the grid start).
@@ -298,6 +298,19 @@ def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True,
     f_bw : ndarray, shape (n,)
         Bandwidth per loop in Hz; ``nan`` where the loop gain does not cross 1 on the
         (extended) grid.
+
+    Notes
+    -----
+    The crossing is located on the grid from the vectorized response
+    (:func:`rcrid.frf.freqresp`, accurate to about 1e-5 relative) and then refined on the
+    exact response. A crossing that lies on a grid line (e.g. C_exp, whose gain sets
+    ``|P_ii C_ii| = 1`` at 0.85 fBW, on the 0.1 Hz line grid of a closed-loop experiment)
+    has a grid value of 1 up to that accuracy, so the exact value can fall on the other side
+    of 1: the bracket is therefore re-established on the exact values at the lines around
+    the grid crossing (the first sign change is taken). If the exact values show no sign
+    change there, the loop gain touches 1 without crossing and the line closest to 1 is
+    returned. ``"diagonal"`` applies to decoupled square loops (e.g. the reticle block
+    z/Rx/Ry of ``Ty P Tu``): each loop's bandwidth is that of its diagonal loop gain.
     """
     if mode not in ("diagonal", "sv"):
         raise InputError(f"mode must be 'diagonal' or 'sv', got {mode!r}")
@@ -328,21 +341,54 @@ def bandwidth(P, C, f_hz=None, *, mode: str = "diagonal", refine: bool = True,
         if idx.size == 0:
             continue
         k = idx[0]
-        lo, hi = f[k], f[k + 1]
         if lti and refine:
-            from scipy.optimize import brentq
-
-            def g(lf, i=i):
-                fm = np.exp(lf)
-                Lm = freqresp(P, [fm])[0] @ freqresp(C, [fm])[0]
-                return float(np.log(qvals(Lm)[i]))
-
-            out[i] = float(np.exp(brentq(g, np.log(lo), np.log(hi), xtol=1e-14, rtol=1e-13)))
+            out[i] = _refine_crossing(P, C, f, k, lambda Lm, i=i: qvals(Lm)[i])
         else:  # log-log interpolation of the crossing
+            lo, hi = f[k], f[k + 1]
             a, b = np.log(q[k, i]), np.log(q[k + 1, i])
             t = a / (a - b)
             out[i] = float(np.exp(np.log(lo) + t * (np.log(hi) - np.log(lo))))
     return out
+
+
+def _point_response(X, f: float) -> np.ndarray:
+    """Response of an LTI system at one frequency by a dense LU solve (backward stable)."""
+    if isinstance(X, control.TransferFunction):
+        return freqresp(X, [f])[0]
+    A, B, Cm, D = (np.asarray(M, float) for M in (X.A, X.B, X.C, X.D))
+    if A.shape[0] == 0:
+        return D.astype(complex)
+    dt = X.dt
+    z = 2j * np.pi * f if dt is None or dt == 0 else np.exp(2j * np.pi * f * float(dt))
+    return Cm @ np.linalg.solve(z * np.eye(A.shape[0]) - A, B) + D
+
+
+def _refine_crossing(P, C, f, k, qfun) -> float:
+    """The smallest crossing of ``q = 1`` near the grid crossing between ``f[k]`` and
+    ``f[k + 1]``, by Brent's method on the exact loop response (see :func:`bandwidth`)."""
+    from scipy.optimize import brentq
+
+    def g(lf):
+        fm = float(np.exp(lf))
+        return float(np.log(qfun(_point_response(P, fm) @ _point_response(C, fm))))
+
+    # The grid values come from the vectorized response, accurate to about 1e-5 relative;
+    # a crossing on a grid line (|L| = 1 at that line up to that accuracy) can fall on the
+    # other side of 1 under the exact evaluation. Re-bracket with the exact values on the
+    # lines around the grid crossing, and take the first sign change among them.
+    pts = f[max(k - 1, 0): min(k + 2, f.size - 1) + 1]
+    lp = np.log(pts)
+    vals = np.array([g(x) for x in lp])
+    for j in range(pts.size - 1):
+        if vals[j] == 0.0:
+            return float(pts[j])
+        if (vals[j] >= 0) != (vals[j + 1] >= 0):
+            if vals[j + 1] == 0.0:
+                return float(pts[j + 1])
+            return float(np.exp(brentq(g, lp[j], lp[j + 1], xtol=1e-14, rtol=1e-13)))
+    # no sign change under the exact evaluation: the loop gain touches 1 there (within the
+    # grid's accuracy) without crossing; the touching point is the closest line
+    return float(pts[int(np.argmin(np.abs(vals)))])
 
 
 def _integrators_lti(X) -> int:

@@ -293,3 +293,34 @@ def test_nyquist_mimo_data_continued_as_one_matrix_below_f_min():
         check_closed_loop_stable(Po, 30 * C)
     with pytest.raises(StabilityError):
         check_nyquist(FRF(f, freqresp(Po, f)), 30 * C, f)
+
+
+def _dense_loop_diag(P, C, f):
+    """|L_ii(j 2 pi f)| of L = P C by one LU solve per system (independent of freqresp)."""
+    s = 2j * np.pi * f
+
+    def resp(X):
+        A, B, Cm, D = (np.asarray(M, float) for M in (X.A, X.B, X.C, X.D))
+        return Cm @ np.linalg.solve(s * np.eye(A.shape[0]) - A, B) + D
+
+    return np.abs(np.diag(resp(P) @ resp(C)))
+
+
+def test_bandwidth_crossing_on_a_grid_line_of_the_reticle_block():
+    """The reticle block (z, Rx, Ry of Ty P Tu, other DOFs closed by C_exp) with C_exp at
+    20 Hz crosses at 17 Hz, which lies on the 0.1 Hz line grid of the experiment: the grid
+    value there is 1 to within the accuracy of the response, and the refinement must not
+    depend on which side of 1 it falls (it used to raise from brentq)."""
+    from rcrid.pipeline import plant_models
+    from rcrid.study import load_study
+
+    Po = plant_models(load_study("reticle_stage"))["Po"]
+    C = experimental_controller(20.0, Po)
+    for f in (np.r_[1.0, 5.0, 17.0, 30.0, 100.0], np.arange(1, 2001) * 0.1):
+        bw = bandwidth(Po, C, f)
+        assert bw.shape == (3,)
+        assert bw == pytest.approx(np.full(3, 17.0), rel=1e-4)
+        for i in range(3):
+            assert _dense_loop_diag(Po, C, bw[i])[i] == pytest.approx(1.0, rel=1e-9)
+            # the smallest crossing: the loop gain is above 1 just below it
+            assert _dense_loop_diag(Po, C, bw[i] * (1 - 1e-6))[i] > 1.0
