@@ -85,8 +85,8 @@ class FourBlockEstimate:
         Periods averaged.
     transient_fraction : float
         Transient check: the fraction of (line, entry) pairs of T where the means of the
-        first and the second half of the kept periods differ by more than 4 standard
-        deviations of their difference, the noise taken from the second half (about 0
+        first and the second half of the kept periods differ beyond the 0.999 quantile
+        of their noise distribution, the noise taken from the second half (about 0.001
         for a decayed transient; a warning is logged above 5 %: discard more periods).
     """
 
@@ -96,6 +96,31 @@ class FourBlockEstimate:
     ny: int
     nu: int
     transient_fraction: float = 0.0
+
+
+def _transient_fraction(Tp: np.ndarray, alpha: float = 1e-3) -> float:
+    """Fraction of the entries of the per-period estimates ``Tp`` (P, ...) whose mean over
+    the first half of the periods differs from the mean over the second half.
+
+    The later half is the steady-state reference (a transient also inflates the spread of
+    the early periods, so their own variance would hide it). For complex Gaussian noise,
+    ``|d|^2 / (2 v_b)`` (``d`` the difference of the half means, ``v_b`` the variance of
+    the second half's mean estimated from its ``h`` periods) follows an F(2, 2(h - 1))
+    distribution, so an entry counts when that ratio exceeds its ``1 - alpha`` quantile:
+    pure noise is flagged at the rate ``alpha`` whatever the number of periods. (A fixed
+    4-sigma threshold flags 1/17, about 6 %, of pure noise lines with four periods, where
+    v_b rests on two periods only.) Needs at least 4 periods; returns 0 otherwise.
+    """
+    from scipy.stats import f as f_dist
+
+    P = Tp.shape[0]
+    if P < 4:
+        return 0.0
+    h = P // 2
+    a, b = Tp[:h], Tp[P - h:]
+    vb = np.sum(np.abs(b - b.mean(0)) ** 2, axis=0) / (h - 1) / h
+    d2 = np.abs(a.mean(0) - b.mean(0)) ** 2
+    return float(np.mean(d2 > 2 * vb * f_dist.isf(alpha, 2, 2 * (h - 1))))
 
 
 def estimate_four_block(r, z, fs_hz: float, n_period: int, bins, ny: int, nu: int, *,
@@ -161,18 +186,10 @@ def estimate_four_block(r, z, fs_hz: float, n_period: int, bins, ny: int, nu: in
     Tp = Zm @ np.linalg.pinv(Rm)  # (P, K, nz, n_r)
     T = Tp.mean(axis=0)
     varT = np.sum(np.abs(Tp - T) ** 2, axis=0) / (P - 1) / P
-    frac = 0.0
-    if P >= 4:
-        h = P // 2
-        a, b = Tp[:h], Tp[P - h:]
-        # the later half is the steady-state reference (a transient also inflates the spread
-        # of the early periods, so their own variance would hide it)
-        vb = np.sum(np.abs(b - b.mean(0)) ** 2, axis=0) / (h - 1) / h
-        d = np.abs(a.mean(0) - b.mean(0))
-        frac = float(np.mean(d > 4 * np.sqrt(2 * vb)))
-        if frac > 0.05:
-            log.warning("transient not decayed: %.0f %% of the lines differ between the first "
-                        "and the second half of the periods; discard more periods", 100 * frac)
+    frac = _transient_fraction(Tp)
+    if frac > 0.05:
+        log.warning("transient not decayed: %.0f %% of the lines differ between the first "
+                    "and the second half of the periods; discard more periods", 100 * frac)
     # plant from the r1 columns
     c1 = slice(ny, ny + nu) if channels == "r2r1" else slice(0, nu)
     Ty1 = T[:, :ny, c1]

@@ -205,3 +205,22 @@ def test_transient_check(sim):
     # discarding enough periods removes it again
     ok = estimate_four_block(r, zt, FS, NPER, ms.bins, 1, 1, n_transient=18)
     assert ok.transient_fraction < 0.05
+
+
+def test_transient_check_has_no_false_alarm_with_few_periods(sim):
+    """Four steady-state periods (the transient long gone): the first-half/second-half
+    comparison uses a variance estimated from two periods only, so its per-line threshold
+    must come from the F distribution, not a fixed 4 sigma (which flags about 6 % of pure
+    noise lines and so warned on steady-state data)."""
+    ms, r, z, T, Pd = sim
+    for nt in (24, 23, 22):  # 4, 5 and 6 periods kept
+        est = estimate_four_block(r, z, FS, NPER, ms.bins, 1, 1, n_transient=nt)
+        assert est.transient_fraction < 0.05, (nt, est.transient_fraction)
+    # pure complex noise around a constant FRF: about 0.1 % of the lines at any period count
+    rng = np.random.default_rng(5)
+    from rcrid.estimation import _transient_fraction
+
+    for P in (4, 5, 8, 20):
+        Tp = 1.0 + (rng.standard_normal((P, 4000, 1, 1))
+                    + 1j * rng.standard_normal((P, 4000, 1, 1))) * 1e-3
+        assert _transient_fraction(Tp) < 0.004, P
