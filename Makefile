@@ -9,7 +9,7 @@ STAMP_TEST := $(VENV)/.installed-test
 STAMP_BENCH := $(VENV)/.installed-bench
 DEMO_OUT ?= runs/demo
 
-.PHONY: demo test bench lint install clean
+.PHONY: demo test bench studies lint install clean
 
 $(BIN)/python:
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), sys.version' 2>/dev/null || \
@@ -44,6 +44,11 @@ $(STAMP_BENCH): $(STAMP_TEST)
 
 bench: $(STAMP_BENCH)
 	$(BIN)/python -m benchmarks
+
+# every shipped study at full size, one table of key figures against docs/results.md
+STUDIES_OUT ?= runs/studies
+studies: $(STAMP_BASE)
+	$(BIN)/python -m benchmarks.studies --out $(STUDIES_OUT)
 
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check .

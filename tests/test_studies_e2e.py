@@ -1,0 +1,228 @@
+"""Every shipped study through every pipeline stage, at reduced size, against its key figures.
+
+Each study of ``rcrid study --list`` is shrunk (fewer FRF lines and model orders, fewer DK
+iterations, shorter scenarios, a shorter experiment) by overriding keys of the shipped
+file, then run through all 9 stages. Its key figures (``benchmarks.studies.key_figures``:
+selected order, J values, bandwidth, co-simulation and HIL figures) are compared with the
+values of the reduced run recorded below, under tolerances that a real regression breaks
+(a 10x controller gain changes J(Po, C_RP) by far more than 3 %, and the test shows it).
+The full-size runs are marked ``slow`` (``pytest -m slow``) and compared with the
+expectations documented in docs/results.md, as ``make studies`` does.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import studies as bs
+from rcrid import pipeline
+from rcrid.study import load_study, shipped_studies, study_from_dict
+
+#: per study: dotted keys (list items by index) replaced in the shipped file
+REDUCED = {
+    "three_mass_0p45hz": {"frf.n_points": 300, "design.orders": [2, 4],
+                          "synthesis.dk_max_iter": 3, "cosim.duration_s": 2.0,
+                          "cosim.move_time_s": 1.0, "hil.duration_s": 0.3},
+    "three_mass_3p5hz": {"frf.n_points": 300, "design.orders": [2, 4, 6],
+                         "synthesis.dk_max_iter": 3, "cosim.duration_s": 1.2,
+                         "cosim.move_time_s": 0.3, "cosim.disturbances.0.time_s": 0.8,
+                         "hil.duration_s": 0.1},
+    "three_mass_345hz": {"frf.n_points": 300, "design.orders": [2, 4],
+                         "synthesis.dk_max_iter": 3, "cosim.duration_s": 0.03,
+                         "hil.duration_s": 0.02},
+    "two_mass": {"frf.n_points": 300, "synthesis.dk_max_iter": 3, "cosim.duration_s": 0.3,
+                 "hil.duration_s": 0.05},
+    # 2 s periods: lines on a 0.5 Hz grid, so C_exp still crosses over on a line (17 Hz)
+    "reticle_stage": {"frf.n_points": 60, "frf.experiment.period_s": 2.0,
+                      "frf.experiment.periods": 2, "design.orders": [6, 8],
+                      "synthesis.dk_max_iter": 2, "cosim.duration_s": 0.08,
+                      "cosim.move_time_s": 0.03, "hil.duration_s": 0.03},
+}
+
+#: tolerance of each key figure (see benchmarks.studies.within)
+TOL = {
+    "stages_ok": "exact", "selected_order": "exact", "gamma_selected": "rel 0.05",
+    "J_exp_true": "rel 0.005", "J_exp_wc": "rel 0.01", "J_rp_true": "rel 0.03",
+    "J_rp_wc": "rel 0.03", "bw_rp_hz": "rel 0.05", "order_rp": "abs 2",
+    "discrete_stable": "exact", "cosim_peak_error_m": "rel 0.1",
+    "cosim_peak_command_V": "rel 0.1", "cosim_saturation": "abs 2",
+    "cosim_ref_deviation": "max", "hil_ticks": "exact", "hil_faults": "exact",
+    "hil_peak_command_V": "rel 0.1",
+}
+
+_DEPLOYED = {"discrete_stable": 1, "cosim_ref_deviation": 1e-9, "hil_faults": 0}
+
+#: key figures of the reduced runs (measured; the tolerances are in TOL)
+EXPECTED = {
+    "three_mass_0p45hz": {
+        "stages_ok": 9, "selected_order": 2, "gamma_selected": 0.04241, "J_exp_true": 6.662,
+        "J_exp_wc": 6.703, "J_rp_true": 3.430, "J_rp_wc": 3.441, "bw_rp_hz": 0.4423,
+        "order_rp": 6, "cosim_peak_error_m": 5.739e-4, "cosim_peak_command_V": 1.164e-3,
+        "cosim_saturation": 0, "hil_ticks": 3000, "hil_peak_command_V": 3.052e-4,
+        **_DEPLOYED},
+    "three_mass_3p5hz": {
+        "stages_ok": 9, "selected_order": 4, "gamma_selected": 0.2379, "J_exp_true": 8.510,
+        "J_exp_wc": 8.731, "J_rp_true": 3.544, "J_rp_wc": 3.573, "bw_rp_hz": 3.403,
+        "order_rp": 8, "cosim_peak_error_m": 3.011e-4, "cosim_peak_command_V": 0.03067,
+        "cosim_saturation": 0, "hil_ticks": 1000, "hil_peak_command_V": 0.01709,
+        **_DEPLOYED},
+    "three_mass_345hz": {
+        "stages_ok": 9, "selected_order": 2, "gamma_selected": 0.1149, "J_exp_true": 6.663,
+        "J_exp_wc": 6.777, "J_rp_true": 3.535, "J_rp_wc": 3.532, "bw_rp_hz": 335.9,
+        "order_rp": 6, "cosim_peak_error_m": 3.527e-5, "cosim_peak_command_V": 9.383,
+        "cosim_saturation": 0, "hil_ticks": 200, "hil_peak_command_V": 9.384,
+        **_DEPLOYED},
+    # deployment (stages 5-8) is not applicable yet: no plant FMU for the two-mass plant
+    "two_mass": {
+        "stages_ok": 5, "selected_order": 6, "gamma_selected": 0.2567, "J_exp_true": 8.223,
+        "J_exp_wc": 8.478, "J_rp_true": 3.426, "J_rp_wc": 3.480, "bw_rp_hz": 1.157,
+        "order_rp": 14},
+    "reticle_stage": {
+        "stages_ok": 9, "selected_order": 6, "gamma_selected": 0.2315, "J_exp_true": 6.656,
+        "J_exp_wc": 6.885, "J_rp_true": 3.604, "J_rp_wc": 3.668, "bw_rp_hz": 19.24,
+        "order_rp": 18, "cosim_peak_error_m": 4.689e-5, "cosim_peak_command_V": 0.07729,
+        "cosim_saturation": 0, "hil_ticks": 300, "hil_peak_command_V": 0.06897,
+        **_DEPLOYED},
+}
+
+NAMES = list(shipped_studies())
+
+
+def _drop_none(obj):
+    if isinstance(obj, dict):
+        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
+    if isinstance(obj, list):
+        return [_drop_none(v) for v in obj]
+    return obj
+
+
+def reduced_study(name: str, overrides: dict):
+    """The shipped study ``name`` with the dotted keys of ``overrides`` replaced (list items
+    by index, e.g. ``cosim.disturbances.0.time_s``), re-validated like a study file."""
+    base = load_study(name)
+    data = base.to_dict()
+    for dotted, value in overrides.items():
+        *path, last = dotted.split(".")
+        node = data
+        for key in path:
+            node = node[int(key)] if isinstance(node, list) else node[key]
+        if isinstance(node, dict) and last not in node:
+            raise KeyError(f"{dotted}: no such key in study {name!r}")
+        node[last] = value
+    return study_from_dict(_drop_none(data), source=base.source)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Reduced runs, made on first use: ``runs(name) -> (run folder, results.json)``."""
+    done: dict[str, tuple] = {}
+
+    def get(name):
+        if name not in done:
+            out = tmp_path_factory.mktemp("studies") / name
+            res = pipeline.run_pipeline(reduced_study(name, REDUCED[name]), out, echo=None)
+            done[name] = (out, res)
+        return done[name]
+
+    return get
+
+
+def test_every_shipped_study_has_a_reduced_size_and_expected_figures():
+    assert set(NAMES) == set(REDUCED) == set(EXPECTED), (
+        "a shipped study needs an entry in REDUCED and EXPECTED of this module")
+    assert set(TOL) == set(bs.FIGURES)
+    for name in NAMES:
+        reduced_study(name, REDUCED[name])  # every override names an existing key
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_reduced_study_key_figures(name, runs):
+    out, res = runs(name)
+    assert res["status"] == "ok", res.get("error")
+    figs = bs.key_figures(res, out)
+    exp = EXPECTED[name]
+    unexpected = {k: v for k, v in figs.items() if v is not None and k not in exp}
+    assert not unexpected, f"{name}: figures without an expected value: {unexpected}"
+    bad = {k: (figs.get(k), e, TOL[k]) for k, e in exp.items()
+           if not bs.within(figs.get(k), e, TOL[k])}
+    assert not bad, f"{name}: (value, expected, tolerance) {bad}; all figures: {figs}"
+    # results.json on disk is the one returned
+    assert json.loads((out / "results.json").read_text())["selected_order"] == \
+        res["selected_order"]
+
+
+@pytest.mark.parametrize(
+    "name",
+    [pytest.param(n, marks=pytest.mark.xfail(strict=True, raises=AssertionError,
+                                              reason="no plant FMU for two_mass"))
+     if n == "two_mass" else n for n in NAMES])
+def test_reduced_study_runs_every_stage(name, runs):
+    out, res = runs(name)
+    status = {s.name: res["stages"].get(s.name, {}).get("status") for s in pipeline.STAGES}
+    assert all(v == "ok" for v in status.values()), status
+    for key in ("controller", "frf", "report", "controller_fmu_fmi2", "controller_fmu_fmi3",
+                "plant_fmu_fmi2", "plant_fmu_fmi3", "cosim_npz", "hil_npz"):
+        assert (out / res["artifacts"][key]).is_file(), key
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_key_figure_tolerance_catches_a_10x_controller_gain(name, runs):
+    """The J(Po, C_RP) check fails for the robust controller scaled by 10 or by 0.1."""
+    from rcrid.closedloop import criterion_J
+    from rcrid.ctrlio import load_controller
+    from rcrid.frf import load_frf
+    from rcrid.weights import loop_shaping_weights
+
+    out, res = runs(name)
+    study = reduced_study(name, REDUCED[name])
+    Po = pipeline.plant_models(study)["Po"]
+    frf = load_frf(out / res["artifacts"]["frf"])
+    W = loop_shaping_weights(study.design.fbw_hz, frf)
+    C_V, doc = load_controller(out / res["artifacts"]["controller"])
+    C = C_V * float(doc["meta"]["gain_N_per_V_removed"])  # back to the model's input units
+    J = float(criterion_J(Po, C, W, np.logspace(-2, 3, 50)).exact)
+    assert J == pytest.approx(res["robust"]["J_true"], rel=1e-9)  # the recorded figure
+    for k in (10.0, 0.1):
+        Jk = float(criterion_J(Po, C * k, W, np.logspace(-2, 3, 50)).exact)
+        assert not bs.within(Jk, EXPECTED[name]["J_rp_true"], TOL["J_rp_true"]), (k, Jk)
+
+
+def test_documented_expectations_cover_every_shipped_study():
+    """docs/results.md lists the full-size expectations that ``make studies`` checks."""
+    doc = bs.parse_expectations()
+    assert set(doc) == set(NAMES)
+    for name, figs in doc.items():
+        assert {"stages_ok", "selected_order", "J_exp_true", "J_rp_true", "J_rp_wc"} <= set(
+            figs), name
+        for e in figs.values():
+            assert bs.within(e["expected"], e["expected"], e["tol"])  # the tolerance text parses
+
+
+def test_checker_verdicts():
+    assert bs.within(3, 3, "exact") and not bs.within(3, 4, "exact")
+    assert bs.within(1.04, 1.0, "rel 0.05") and not bs.within(1.06, 1.0, "rel 0.05")
+    assert bs.within(0.5, 0.0, "abs 0.5") and not bs.within(0.6, 0.0, "abs 0.5")
+    assert bs.within(1e-12, 1e-9, "max") and not bs.within(2e-9, 1e-9, "max")
+    assert not bs.within(None, 1.0, "rel 0.1") and not bs.within(float("inf"), 1.0, "max")
+    assert bs.within(None, None, "exact")
+    with pytest.raises(ValueError):
+        bs.within(1.0, 1.0, "approx")
+    exp = {"a": {"expected": 1.0, "tol": "rel 0.1", "xfail": False, "note": ""},
+           "b": {"expected": 9, "tol": "exact", "xfail": True, "note": "xfail: pending"}}
+    rows = {r["figure"]: r["verdict"] for r in bs.check("s", {"a": 1.5, "b": 5}, exp)}
+    assert rows == {"a": "FAIL", "b": "xfail"}
+    rows = {r["figure"]: r["verdict"] for r in bs.check("s", {"a": 1.0, "b": 9}, exp)}
+    assert rows == {"a": "ok", "b": "XPASS"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_full_study_matches_documented_expectations(name, tmp_path):
+    """The full-size shipped study (as ``make studies`` runs it) against docs/results.md."""
+    res, _ = bs.run_study(name, tmp_path / name)
+    rows = bs.check(name, bs.key_figures(res, tmp_path / name), bs.parse_expectations()[name])
+    bad = [r for r in rows if r["verdict"] in ("FAIL", "XPASS")]
+    assert not bad, bad
