@@ -35,8 +35,9 @@ REDUCED = {
                          "hil.duration_s": 0.02},
     "two_mass": {"frf.n_points": 300, "synthesis.dk_max_iter": 3, "cosim.duration_s": 0.3,
                  "hil.duration_s": 0.05},
-    # 2 s periods: lines on a 0.5 Hz grid, so C_exp still crosses over on a line (17 Hz)
-    "reticle_stage": {"frf.n_points": 60, "frf.experiment.period_s": 2.0,
+    # 2 s periods: lines on a 0.5 Hz grid; 59 points keep 17 Hz among the 50 lines, so C_exp
+    # crosses over on a line as in the full study (the case that made the bandwidth fail)
+    "reticle_stage": {"frf.n_points": 59, "frf.experiment.period_s": 2.0,
                       "frf.experiment.periods": 2, "design.orders": [6, 8],
                       "synthesis.dk_max_iter": 2, "cosim.duration_s": 0.08,
                       "cosim.move_time_s": 0.03, "hil.duration_s": 0.03},
@@ -81,10 +82,10 @@ EXPECTED = {
         "J_exp_wc": 8.478, "J_rp_true": 3.426, "J_rp_wc": 3.480, "bw_rp_hz": 1.157,
         "order_rp": 14},
     "reticle_stage": {
-        "stages_ok": 9, "selected_order": 6, "gamma_selected": 0.2315, "J_exp_true": 6.656,
-        "J_exp_wc": 6.885, "J_rp_true": 3.604, "J_rp_wc": 3.668, "bw_rp_hz": 19.24,
-        "order_rp": 18, "cosim_peak_error_m": 4.689e-5, "cosim_peak_command_V": 0.07729,
-        "cosim_saturation": 0, "hil_ticks": 300, "hil_peak_command_V": 0.06897,
+        "stages_ok": 9, "selected_order": 6, "gamma_selected": 0.2818, "J_exp_true": 6.656,
+        "J_exp_wc": 6.934, "J_rp_true": 3.656, "J_rp_wc": 3.736, "bw_rp_hz": 19.09,
+        "order_rp": 18, "cosim_peak_error_m": 4.739e-5, "cosim_peak_command_V": 0.07656,
+        "cosim_saturation": 0, "hil_ticks": 300, "hil_peak_command_V": 0.06867,
         **_DEPLOYED},
 }
 
@@ -166,6 +167,10 @@ def test_reduced_study_runs_every_stage(name, runs):
     for key in ("controller", "frf", "report", "controller_fmu_fmi2", "controller_fmu_fmi3",
                 "plant_fmu_fmi2", "plant_fmu_fmi3", "cosim_npz", "hil_npz"):
         assert (out / res["artifacts"][key]).is_file(), key
+    if name == "reticle_stage":  # the reduced experiment keeps C_exp's crossover on a line
+        from rcrid.frf import load_frf
+
+        assert np.any(np.isclose(load_frf(out / res["artifacts"]["frf"]).f_hz, 17.0))
 
 
 @pytest.mark.parametrize("name", NAMES)
