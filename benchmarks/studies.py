@@ -192,17 +192,30 @@ def check(study: str, figures: dict, expected: dict[str, dict]) -> list[dict]:
     return rows
 
 
-def run_study(name: str, out: Path) -> tuple[dict, float]:
-    """Run a shipped study into ``out`` (``--force``); return results.json and wall seconds."""
+def _cpu_seconds() -> float:
+    """CPU time of this process and its finished child processes (compilers, runners)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def run_study(name: str, out: Path) -> tuple[dict, dict]:
+    """Run a shipped study into ``out`` (``--force``).
+
+    Returns results.json and ``{"wall_s", "cpu_s"}`` (CPU time of this process and its
+    children, which tells the work apart from waiting on a shared machine).
+    """
     from rcrid.pipeline import PipelineError, run_pipeline
     from rcrid.study import load_study
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_seconds()
     try:
         res = run_pipeline(load_study(name), out, force=True, echo=None)
     except PipelineError:
         res = json.loads((out / "results.json").read_text())
-    return res, time.perf_counter() - t0
+    return res, {"wall_s": time.perf_counter() - t0, "cpu_s": _cpu_seconds() - c0}
 
 
 def _fmt(v) -> str:
@@ -213,11 +226,13 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def format_table(rows: list[dict], times: dict[str, float]) -> str:
+def format_table(rows: list[dict], times: dict[str, dict]) -> str:
+    """The rows as one text table; ``times`` (by study) adds the measured run times."""
     cols = ("study", "figure", "value", "expected", "tol", "verdict")
     cells = [[_fmt(r[c]) for c in cols] for r in rows]
-    for name, sec in times.items():
-        cells.append([name, "runtime_s", f"{sec:.1f}", "-", "-", "(measured)"])
+    for name, t in times.items():
+        for key in ("wall_s", "cpu_s"):
+            cells.append([name, f"runtime {key}", f"{t[key]:.1f}", "-", "-", "(measured)"])
     w = [max(len(c), *(len(r[i]) for r in cells)) for i, c in enumerate(cols)]
     lines = ["  ".join(c.ljust(w[i]) for i, c in enumerate(cols)),
              "  ".join("-" * x for x in w)]
@@ -244,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     names = args.only or names
     rows: list[dict] = []
-    times: dict[str, float] = {}
+    times: dict[str, dict] = {}
     for name in names:
         run_dir = Path(args.out) / name
         if args.check:
@@ -252,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"running {name} ...", flush=True)
             res, times[name] = run_study(name, run_dir)
+            print(f"  {res.get('status')} in {times[name]['wall_s']:.1f} s "
+                  f"(CPU {times[name]['cpu_s']:.1f} s)", flush=True)
         if res.get("status") != "ok":
             print(f"{name}: run {res.get('status')}: {res.get('error')}", flush=True)
         if name not in expected:

@@ -223,6 +223,24 @@ def test_checker_verdicts():
     assert rows == {"a": "ok", "b": "XPASS"}
 
 
+def test_studies_script_checks_run_folders(runs, capsys, tmp_path):
+    """``python -m benchmarks.studies --check`` on a reduced run: the table shows every
+    documented figure, and the exit status is 1 since a reduced run differs from the
+    full-size expectations (fewer HIL ticks, for one); an unknown study exits 2."""
+    out, _ = runs("three_mass_345hz")
+    js = tmp_path / "rows.json"
+    rc = bs.main(["--check", "--out", str(out.parent), "--only", "three_mass_345hz",
+                  "--json", str(js)])
+    text = capsys.readouterr().out
+    assert rc == 1
+    rows = {r["figure"]: r for r in json.loads(js.read_text())["rows"]}
+    assert set(rows) == set(bs.parse_expectations()["three_mass_345hz"])
+    assert rows["hil_ticks"]["verdict"] == "FAIL" and rows["hil_ticks"]["value"] == 200
+    assert rows["selected_order"]["verdict"] == "ok"
+    assert "three_mass_345hz.hil_ticks" in text
+    assert bs.main(["--check", "--only", "no_such_study"]) == 2
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_full_study_matches_documented_expectations(name, tmp_path):
