@@ -73,8 +73,8 @@ EXPECTED = {
     "three_mass_345hz": {
         "stages_ok": 9, "selected_order": 2, "gamma_selected": 0.1149, "J_exp_true": 6.663,
         "J_exp_wc": 6.777, "J_rp_true": 3.535, "J_rp_wc": 3.532, "bw_rp_hz": 335.9,
-        "order_rp": 6, "cosim_peak_error_m": 3.527e-5, "cosim_peak_command_V": 9.383,
-        "cosim_saturation": 0, "hil_ticks": 200, "hil_peak_command_V": 9.384,
+        "order_rp": 6, "cosim_peak_error_m": 4.045e-5, "cosim_peak_command_V": 10.0,
+        "cosim_saturation": 5, "hil_ticks": 200, "hil_peak_command_V": 10.0,
         **_DEPLOYED},
     # deployment (stages 5-8) is not applicable yet: no plant FMU for the two-mass plant
     "two_mass": {
@@ -193,6 +193,17 @@ def test_key_figure_tolerance_catches_a_10x_controller_gain(name, runs):
     for k in (10.0, 0.1):
         Jk = float(criterion_J(Po, C * k, W, np.logspace(-2, 3, 50)).exact)
         assert not bs.within(Jk, EXPECTED[name]["J_rp_true"], TOL["J_rp_true"]), (k, Jk)
+
+
+def test_the_345hz_move_saturates_the_actuator_briefly(runs):
+    """The benchmark's anti-windup test: at least one case saturates the actuator briefly.
+    The deployed robust controller of the 345 Hz study clamps on a few samples of the 1 mm
+    move, in the co-simulation and in the HIL rehearsal, and still tracks."""
+    out, res = runs("three_mass_345hz")
+    assert 1 <= res["cosim"]["saturation_total"] <= 20
+    assert 1 <= sum(res["hil"]["dac_saturation"]) <= 20
+    assert res["cosim"]["peak_command"]["u1"] == pytest.approx(10.0)
+    assert max(res["cosim"]["peak_error"].values()) < 0.1 * 1e-3  # < 10 % of the move
 
 
 def test_documented_expectations_cover_every_shipped_study():
