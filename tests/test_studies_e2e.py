@@ -8,6 +8,7 @@ values of the reduced run recorded below, under tolerances that a real regressio
 (a 10x controller gain changes J(Po, C_RP) by far more than 3 %, and the test shows it).
 The full-size runs are marked ``slow`` (``pytest -m slow``) and compared with the
 expectations documented in docs/results.md, as ``make studies`` does.
+``PYTHONPATH=. python tests/test_studies_e2e.py [NAME ...]`` prints the reduced figures.
 """
 
 from __future__ import annotations
@@ -260,3 +261,17 @@ def test_full_study_matches_documented_expectations(name, tmp_path):
     rows = bs.check(name, bs.key_figures(res, tmp_path / name), bs.parse_expectations()[name])
     bad = [r for r in rows if r["verdict"] in ("FAIL", "XPASS")]
     assert not bad, bad
+
+
+if __name__ == "__main__":  # print the key figures of the reduced runs (to review EXPECTED)
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in sys.argv[1:] or NAMES:
+            out = Path(tmp) / name
+            res = pipeline.run_pipeline(reduced_study(name, REDUCED[name]), out, echo=None)
+            figs = {k: (float(f"{v:.4g}") if isinstance(v, float) else v)
+                    for k, v in bs.key_figures(res, out).items() if v is not None}
+            print(f"{name!r}: {figs},")
