@@ -38,15 +38,19 @@ log = logging.getLogger(__name__)
 
 
 def _add_common(parser: argparse.ArgumentParser, suppress: bool) -> None:
-    """--debug/--quiet, accepted before and after the subcommand."""
+    """--debug/--verbose/--quiet, accepted before and after the subcommand."""
     default = argparse.SUPPRESS if suppress else False
     parser.add_argument(
         "--debug", action="store_true", default=default,
         help="show debug messages, and the traceback on errors",
     )
     parser.add_argument(
+        "--verbose", action="store_true", default=default,
+        help="also show the INFO log lines (always in a run folder's log.txt)",
+    )
+    parser.add_argument(
         "--quiet", action="store_true", default=default,
-        help="no progress bars; only warnings and errors",
+        help="no progress bars and no stage lines; only warnings and errors",
     )
 
 
@@ -95,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     debug = bool(getattr(args, "debug", False))
     quiet = bool(getattr(args, "quiet", False))
-    setup_logging(quiet=quiet, debug=debug)
+    verbose = bool(getattr(args, "verbose", False))
+    setup_logging(quiet=quiet, debug=debug, verbose=verbose)
     set_quiet(quiet)
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)

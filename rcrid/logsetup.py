@@ -2,8 +2,10 @@
 
 rcrid logs through the standard :mod:`logging` module, each module with
 ``logging.getLogger(__name__)`` (so under the ``rcrid`` logger). The console handler
-shows INFO (WARNING with ``--quiet``, DEBUG with ``--debug``); a run folder's ``log.txt``
-always records DEBUG from rcrid and INFO from everything else, plus Python warnings.
+shows warnings and errors (INFO with ``--verbose``, DEBUG with ``--debug``); a run folder's
+``log.txt`` always records DEBUG from rcrid and INFO from everything else, plus Python
+warnings. Records logged with ``extra=FILE_ONLY`` (a failed stage, the end of a failed run)
+go to the log file only: the CLI prints the error once, as its last line.
 """
 
 from __future__ import annotations
@@ -12,13 +14,19 @@ import logging
 import sys
 from pathlib import Path
 
-__all__ = ["setup_logging", "attach_file", "detach_file", "FILE_FORMAT"]
+__all__ = ["setup_logging", "attach_file", "detach_file", "FILE_FORMAT", "FILE_ONLY"]
 
 CONSOLE_FORMAT = "%(levelname)s %(name)s: %(message)s"
 FILE_FORMAT = "%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s"
 DATE_FORMAT = "%Y-%m-%dT%H:%M:%S"
 
 _CONSOLE_TAG = "_rcrid_console"
+#: ``extra=`` of a record meant for the log file only (the CLI reports the error itself)
+FILE_ONLY = {"rcrid_file_only": True}
+
+
+def _not_file_only(record: logging.LogRecord) -> bool:
+    return not getattr(record, "rcrid_file_only", False)
 
 
 class _StderrHandler(logging.StreamHandler):
@@ -40,15 +48,19 @@ class _StderrHandler(logging.StreamHandler):
         pass
 
 
-def setup_logging(quiet: bool = False, debug: bool = False, stream=None) -> logging.Handler:
+def setup_logging(quiet: bool = False, debug: bool = False, stream=None,
+                  verbose: bool = False) -> logging.Handler:
     """Configure the console handler on the root logger (idempotent).
 
     Parameters
     ----------
     quiet : bool
-        Only warnings and errors on the console.
+        Only warnings and errors on the console (the default level too; ``quiet`` is kept
+        for callers that set it, the CLI's ``--quiet`` also silences progress output).
     debug : bool
-        Everything down to DEBUG on the console (wins over ``quiet``).
+        Everything down to DEBUG on the console (wins over ``quiet`` and ``verbose``).
+    verbose : bool
+        INFO records on the console too (wins over ``quiet``).
     stream : file-like, optional
         Console stream, default ``sys.stderr``.
 
@@ -64,7 +76,8 @@ def setup_logging(quiet: bool = False, debug: bool = False, stream=None) -> logg
     handler = logging.StreamHandler(stream) if stream is not None else _StderrHandler()
     setattr(handler, _CONSOLE_TAG, True)
     handler.setFormatter(logging.Formatter(CONSOLE_FORMAT))
-    handler.setLevel(logging.DEBUG if debug else logging.WARNING if quiet else logging.INFO)
+    handler.addFilter(_not_file_only)
+    handler.setLevel(logging.DEBUG if debug else logging.INFO if verbose else logging.WARNING)
     root.addHandler(handler)
     # rcrid's own records reach every handler; third-party libraries stay at INFO
     root.setLevel(min(root.level or logging.WARNING, logging.INFO))

@@ -23,12 +23,17 @@ report          report.html (always rebuilt; cheap)
 
 Caching
 -------
-Every stage but the report is cached in ``DIR/cache/<stage>.pkl`` under a key: the SHA-256
-of the stage name, the study tables the stage reads, the keys of the stages it depends on,
+Every stage but the report is cached in ``DIR/cache/<stage>.npz`` under a key: the SHA-256
+of the stage name, the study tables the stage reads, the content (SHA-256) of every input
+file those tables name (``plant.file``, ``frf.file``), the keys of the stages it depends on,
 and a fingerprint of rcrid's own source files. A rerun into the same folder
 (``--force``) loads every stage whose key is unchanged and recomputes the others, so a
-change of, say, ``[cosim]`` reruns only ``cosim`` and ``report``. The cache files are
-written by rcrid and read back only by rcrid (pickle); delete ``DIR/cache`` to start over.
+change of, say, ``[cosim]`` reruns only ``cosim`` and ``report``, and an edited FRF file
+reruns everything from ``frf`` on. The cache files hold data only (:mod:`rcrid.cachefile`:
+arrays and JSON, read with ``allow_pickle=False``); a file that is not valid is refused and
+its stage recomputed. Paths inside the run folder are stored relative to it, so a run
+folder can be moved or copied and rerun from its cache. Delete ``DIR/cache`` to start
+over.
 
 True system
 -----------
@@ -52,7 +57,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import pickle
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -158,26 +162,36 @@ def _walk(root):
 
 
 def stage_keys(study: Study, stages: list[StageDef] | None = None) -> dict[str, str]:
-    """Cache key of every stage for ``study``."""
+    """Cache key of every stage for ``study``.
+
+    A key covers the stage's study tables, the content of every input file those tables
+    name (:meth:`Study.input_files`, hashed by content, so an edit in place changes it), the
+    keys of the stages it needs and :func:`code_fingerprint`.
+    """
     stages = STAGES if stages is None else stages
     keys: dict[str, str] = {}
     data = study.to_dict()
     fp = code_fingerprint()
+    hashes = {k: _file_hash(p) for k, p in study.input_files().items()}
     for st in stages:
+        files = {k: h for k, h in hashes.items() if k.split(".")[0] in st.sections}
         doc = {"stage": st.name, "code": fp,
                "study": {s: data.get(s) for s in st.sections},
-               "plant_file": _plant_file_hash(study) if "plant" in st.sections else None,
+               "input_files": files,
                "needs": {n: keys[n] for n in st.needs}}
         keys[st.name] = hashlib.sha256(
             json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
     return keys
 
 
-def _plant_file_hash(study: Study) -> str | None:
-    if study.plant.file:
-        p = study.resolve(study.plant.file)
-        return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
-    return None
+def _file_hash(p: Path) -> str | None:
+    """SHA-256 of a file's content, or None when it is not a readable regular file."""
+    from rcrid.runfolder import file_sha256
+
+    try:
+        return file_sha256(p) if p.is_file() else None
+    except OSError:
+        return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -551,51 +565,27 @@ STAGES: list[StageDef] = [
 # --------------------------------------------------------------------------------------------
 # driver
 # --------------------------------------------------------------------------------------------
-def _load_cache(path: Path, key: str):
+def _load_cache(path: Path, key: str, root: Path):
+    """The cached payload of a stage, or None (missing, other key, or refused)."""
+    from rcrid.cachefile import CacheRefused, read_cache
+
     if not path.is_file():
         return None
     try:
-        with path.open("rb") as fh:
-            doc = pickle.load(fh)
-    except Exception as exc:  # an unreadable cache entry is recomputed, never trusted
-        log.warning("cache %s unreadable (%s): recomputing", path.name, exc)
+        return read_cache(path, key, root)
+    except CacheRefused as exc:  # never trusted: recomputed
+        log.warning("cache %s refused (%s): recomputing", path.name, exc)
         return None
-    if not isinstance(doc, dict) or doc.get("key") != key:
-        return None
-    return doc["payload"]
 
 
-def _rebuild_ss(A, B, C, D, dt, inputs, outputs, name):
-    import control
+def _store_cache(path: Path, key: str, payload: dict, root: Path) -> None:
+    from rcrid.cachefile import CacheEncodeError, write_cache
 
-    return control.ss(A, B, C, D, dt, inputs=inputs, outputs=outputs, name=name)
-
-
-def _reduce_ss(sys):
-    return _rebuild_ss, (np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C),
-                         np.asarray(sys.D), sys.dt, list(sys.input_labels),
-                         list(sys.output_labels), sys.name)
-
-
-class _CachePickler(pickle.Pickler):
-    """Pickler for cache payloads: python-control StateSpace objects hold lambdas, so they
-    are stored by their matrices, sample time and signal names."""
-
-    def reducer_override(self, obj):
-        import control
-
-        if isinstance(obj, control.StateSpace):
-            return _reduce_ss(obj)
-        return NotImplemented
-
-
-def _store_cache(path: Path, key: str, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("wb") as fh:
-        _CachePickler(fh, protocol=pickle.HIGHEST_PROTOCOL).dump(
-            {"key": key, "payload": payload})
-    tmp.replace(path)
+    try:
+        write_cache(path, key, payload, root)
+    except CacheEncodeError as exc:
+        log.warning("stage %s is not cached: %s", path.stem, exc)
+        path.unlink(missing_ok=True)
 
 
 def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
@@ -611,7 +601,8 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
     command : str
         Recorded in results.json/manifest.json.
     echo : callable or None
-        Receives one line per stage (start, cached, done, not applicable).
+        Receives one line per stage (start, cached, done, not applicable); not called when
+        progress output is off (``--quiet``, :func:`rcrid.progress.set_quiet`).
 
     Returns
     -------
@@ -623,7 +614,9 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
     PipelineError
         A stage failed; results.json names it and every finished stage's artifacts stay.
     """
-    say = echo or (lambda _m: None)
+    from rcrid.progress import is_quiet
+
+    say = echo if echo is not None and not is_quiet() else (lambda _m: None)
     keys = stage_keys(study)
     payloads: dict[str, dict] = {}
     skipped: dict[str, str] = {}
@@ -643,8 +636,8 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
                 say(f"[{i}/{n}] {st.name}: not applicable ({skipped[st.name]})")
                 continue
             inputs = {d: payloads[d] for d in st.needs if d in payloads}
-            cpath = cache_dir / f"{st.name}.pkl"
-            payload = _load_cache(cpath, keys[st.name]) if st.cached else None
+            cpath = cache_dir / f"{st.name}.npz"
+            payload = _load_cache(cpath, keys[st.name], run.path) if st.cached else None
             if payload is not None:
                 payloads[st.name] = payload
                 run.results["stages"][st.name] = {"status": "cached", "key": keys[st.name]}
@@ -661,6 +654,9 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
                         entry["reason"] = str(exc)
                         payload = None
                     entry["key"] = keys[st.name]
+            except KeyboardInterrupt:
+                run.results["interrupted_stage"] = st.name
+                raise
             except Exception as exc:
                 run.results["failed_stage"] = st.name
                 raise PipelineError(st.name, exc) from exc
@@ -671,7 +667,7 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
                 continue
             payloads[st.name] = payload
             if st.cached:
-                _store_cache(cpath, keys[st.name], payload)
+                _store_cache(cpath, keys[st.name], payload, run.path)
             _record(run, st.name, payload)
             run.write_results()
             say(f"[{i}/{n}] {st.name}: done in {time.perf_counter() - t0:.1f} s")

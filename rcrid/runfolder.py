@@ -16,6 +16,15 @@ the command line); with ``force`` it writes its files over the old ones and dele
 nothing. The folder is checked (created and probed for writing) when the
 :class:`RunFolder` is constructed, i.e. before any work starts.
 
+A :class:`RunFolder` holds an exclusive lock on ``DIR/.rcrid.lock`` (``fcntl.flock``) from
+its construction, before it writes anything into the folder, until :meth:`RunFolder.close`:
+a second run into the same folder fails at once with "in use by another rcrid run" and
+changes nothing. The operating system releases the lock when the process ends, also on
+SIGKILL; the lock file stays, and a folder holding only it counts as empty.
+
+JSON files are written atomically (temporary file and rename) with the permissions of any
+normal file (``0666`` less the umask).
+
 Examples
 --------
 >>> with RunFolder("runs/x", command="demo", study=study) as run:   # doctest: +SKIP
@@ -30,12 +39,14 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as _dt
+import fcntl
 import hashlib
 import json
 import logging
 import math
 import os
 import platform
+import secrets
 import subprocess
 import sys
 import tempfile
@@ -47,7 +58,7 @@ from typing import Any
 
 from rcrid import __version__
 from rcrid.errors import RunFolderError
-from rcrid.logsetup import attach_file, detach_file
+from rcrid.logsetup import FILE_ONLY, attach_file, detach_file
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -81,6 +92,8 @@ MANIFEST_PACKAGES = (
 #: the entries of a run folder that rcrid itself writes
 LAYOUT_FILES = ("results.json", "manifest.json", "log.txt")
 LAYOUT_DIRS = ("figures", "artifacts")
+#: the lock file of a run folder (held with fcntl.flock while a run writes into it)
+LOCK_NAME = ".rcrid.lock"
 
 
 def _now() -> str:
@@ -174,11 +187,15 @@ def to_jsonable(obj: Any) -> Any:
 
 
 def write_json(path: str | Path, data: Any) -> None:
-    """Write ``data`` as indented strict JSON, atomically (temporary file + rename)."""
+    """Write ``data`` as indented strict JSON, atomically (temporary file + rename).
+
+    The file gets the permissions of a normally created file (``0666`` less the umask).
+    """
     path = Path(path)
     text = json.dumps(to_jsonable(data), indent=2, sort_keys=False, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
         os.replace(tmp, path)
@@ -186,6 +203,49 @@ def write_json(path: str | Path, data: Any) -> None:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def _non_empty(p: Path) -> bool:
+    """Whether the folder holds anything but the lock file."""
+    try:
+        return any(e.name != LOCK_NAME for e in p.iterdir())
+    except OSError as exc:
+        raise RunFolderError(f"cannot read output folder {str(p)!r}: {exc.strerror}") from exc
+
+
+def _refuse_early(path: str | Path, force: bool) -> Path:
+    """The checks that need no write: a file in the way, a folder in use or not empty."""
+    p = Path(path).expanduser()
+    if p.exists() and not p.is_dir():
+        raise RunFolderError(f"output path {str(p)!r} exists and is not a folder")
+    if p.is_dir():
+        holder = _lock_holder(p)
+        if holder is not None:
+            raise _in_use(p, holder)
+        if _non_empty(p) and not force:
+            raise RunFolderError(
+                f"output folder {str(p)!r} exists and is not empty; choose a new folder or "
+                f"pass --force to write into it"
+            )
+    return p
+
+
+def _probe(p: Path) -> None:
+    try:
+        fd, probe = tempfile.mkstemp(dir=p, prefix=".rcrid-write-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise RunFolderError(f"cannot write to output folder {str(p)!r}: {reason}") from exc
+
+
+def _mkdir(p: Path) -> None:
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise RunFolderError(f"cannot write to output folder {str(p)!r}: {reason}") from exc
 
 
 def check_output_dir(path: str | Path, force: bool = False) -> Path:
@@ -208,31 +268,78 @@ def check_output_dir(path: str | Path, force: bool = False) -> Path:
     Raises
     ------
     RunFolderError
-        The path is a file, the folder is not empty and ``force`` is false, or the folder
-        cannot be created or written to.
+        The path is a file, the folder is not empty and ``force`` is false, another rcrid
+        run holds its lock, or the folder cannot be created or written to.
     """
-    p = Path(path).expanduser()
-    if p.exists() and not p.is_dir():
-        raise RunFolderError(f"output path {str(p)!r} exists and is not a folder")
-    if p.is_dir():
-        try:
-            non_empty = any(p.iterdir())
-        except OSError as exc:
-            raise RunFolderError(f"cannot read output folder {str(p)!r}: {exc.strerror}") from exc
-        if non_empty and not force:
-            raise RunFolderError(
-                f"output folder {str(p)!r} exists and is not empty; choose a new folder or "
-                f"pass --force to write into it"
-            )
+    p = _refuse_early(path, force)
+    _mkdir(p)
+    _probe(p)
+    return p
+
+
+# --------------------------------------------------------------------------------------------
+# the run-folder lock
+# --------------------------------------------------------------------------------------------
+def _in_use(p: Path, holder: str) -> RunFolderError:
+    who = f" (pid {holder})" if holder else ""
+    return RunFolderError(
+        f"output folder {str(p)!r} is in use by another rcrid run{who}; wait for it to end "
+        f"or choose another folder"
+    )
+
+
+def _lock_holder(p: Path) -> str | None:
+    """The pid text of the process holding the folder's lock, or None when it is free.
+
+    Opens an existing lock file read-only and writes nothing.
+    """
+    lock = p / LOCK_NAME
     try:
-        p.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=p, prefix=".rcrid-write-probe-")
-        os.close(fd)
-        os.unlink(probe)
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return _read_pid(fd)
+        except OSError:
+            return None
+        return None
+    finally:
+        os.close(fd)  # releases the probe's shared lock, if taken
+
+
+def _read_pid(fd: int) -> str:
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+    except OSError:
+        return ""
+    return text if text.isdigit() else ""
+
+
+def _acquire_lock(p: Path) -> int:
+    """Take the exclusive lock of run folder ``p``; return the lock file's descriptor."""
+    try:
+        fd = os.open(p / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError as exc:
         reason = exc.strerror or str(exc)
         raise RunFolderError(f"cannot write to output folder {str(p)!r}: {reason}") from exc
-    return p
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _read_pid(fd)
+        os.close(fd)
+        raise _in_use(p, holder) from None
+    except OSError as exc:  # a file system without locks: go on unlocked, say so
+        log.warning("cannot lock run folder %s: %s", p, exc.strerror or exc)
+    return fd
+
+
+def _write_pid(fd: int) -> None:
+    with contextlib.suppress(OSError):
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
 
 
 class RunFolder:
@@ -270,7 +377,23 @@ class RunFolder:
         study: Any = None,
         argv: list[str] | None = None,
     ):
-        self.path = check_output_dir(path, force=force)
+        p = _refuse_early(path, force)
+        _mkdir(p)
+        # the lock comes before any write into the folder; the emptiness check is repeated
+        # under it (another run may have filled the folder in the meantime)
+        self._lock_fd: int | None = _acquire_lock(p)
+        try:
+            if not force and _non_empty(p):
+                raise RunFolderError(
+                    f"output folder {str(p)!r} exists and is not empty; choose a new folder "
+                    f"or pass --force to write into it"
+                )
+            _probe(p)
+        except BaseException:
+            self._release()
+            raise
+        _write_pid(self._lock_fd)
+        self.path = p
         self.command = command
         self.study = study
         self._t0: float | None = None
@@ -375,10 +498,11 @@ class RunFolder:
         self.results["status"] = status
         self.manifest["status"] = status
         if error is not None:
-            message = f"{type(error).__name__}: {error}"
+            message = ("interrupted" if status == "interrupted"
+                       else f"{type(error).__name__}: {error}")
             self.manifest["error"] = message
             self.results["error"] = message
-            log.error("run %s: %s", status, message)
+            log.error("run %s: %s", status, message, extra=FILE_ONLY)
         elif failed_stages:
             message = "stage(s) failed: " + ", ".join(failed_stages)
             self.manifest["error"] = message
@@ -393,6 +517,17 @@ class RunFolder:
             if self._log_handler is not None:
                 detach_file(self._log_handler)
                 self._log_handler = None
+            self._release()
+
+    def _release(self) -> None:
+        """Release the run-folder lock (closing the descriptor releases the flock)."""
+        fd, self._lock_fd = getattr(self, "_lock_fd", None), None
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def __del__(self):
+        self._release()
 
     def write_results(self) -> None:
         """Write ``results`` to results.json now (atomically)."""
@@ -402,9 +537,10 @@ class RunFolder:
     def stage(self, name: str) -> Iterator[dict[str, Any]]:
         """Time and record one stage in ``results["stages"][name]``.
 
-        The stage's entry gets ``status`` ("ok" or "failed"), ``seconds`` and, on failure,
-        ``error``; the exception propagates. results.json is rewritten after each stage,
-        so finished stages stay recorded when a later one fails.
+        The stage's entry gets ``status`` ("ok", "failed" or, on KeyboardInterrupt,
+        "interrupted"), ``seconds`` and, on failure, ``error``; the exception propagates.
+        results.json is rewritten after each stage, so finished stages stay recorded when a
+        later one fails.
         """
         entry: dict[str, Any] = {"status": "running", "seconds": None}
         self.results["stages"][name] = entry
@@ -412,10 +548,15 @@ class RunFolder:
         log.info("stage %s: start", name)
         try:
             yield entry
+        except KeyboardInterrupt:
+            entry["status"] = "interrupted"
+            log.warning("stage %s interrupted", name, extra=FILE_ONLY)
+            raise
         except BaseException as exc:
             entry["status"] = "failed"
             entry["error"] = f"{type(exc).__name__}: {exc}"
-            log.error("stage %s failed: %s", name, entry["error"])
+            # the command prints the error once; the log file keeps the record
+            log.error("stage %s failed: %s", name, entry["error"], extra=FILE_ONLY)
             raise
         else:
             entry["status"] = "ok"
@@ -439,10 +580,12 @@ class RunFolder:
         }
         if source and Path(source).is_file():
             info["file_sha256"] = file_sha256(source)
-        for rel in (study.plant.file, study.frf.file):
-            if rel:
-                p = study.resolve(rel)
-                info["input_files"][rel] = file_sha256(p) if p.is_file() else None
+        files = study.input_files() if hasattr(study, "input_files") else {}
+        for key, p in files.items():
+            try:
+                info["input_files"][key] = file_sha256(p) if p.is_file() else None
+            except OSError:
+                info["input_files"][key] = None
         return info
 
     def _write_study(self) -> None:

@@ -171,6 +171,17 @@ class _Str(_Check):
         return value
 
 
+class _FilePath(_Str):
+    """A path to an input file, relative to the study file's folder.
+
+    Study keys with this check are input files: their content reaches the cache keys of
+    the stages that read their table (:meth:`Study.input_files`).
+    """
+
+    def __init__(self):
+        super().__init__(what="a file path (relative to the study file)", allow_empty=False)
+
+
 class _Enum(_Check):
     def __init__(self, *choices: str):
         self.choices = choices
@@ -358,7 +369,7 @@ class PlantSpec:
         doc="three_mass (SISO), two_mass (2x2) or reticle_stage (MIMO, 14x14)",
     )
     file: str | None = _opt(
-        _Str(what="a file path (relative to the study file)", allow_empty=False),
+        _FilePath(),
         default=None,
         doc="plant data file (TOML, see fmus/); default: the shipped data of `kind`",
     )
@@ -427,7 +438,7 @@ class FRFSpec:
         "plant FMU",
     )
     file: str | None = _opt(
-        _Str(what="a file path (relative to the study file)", allow_empty=False),
+        _FilePath(),
         default=None,
         doc="FRF file (.npz, .csv or .mat) for source = \"file\"",
     )
@@ -674,6 +685,25 @@ class Study:
         p = Path(path).expanduser()
         return p if p.is_absolute() else self.base_dir / p
 
+    def input_files(self, *sections: str) -> dict[str, Path]:
+        """Every input file the study names, by dotted key (``{"frf.file": Path}``).
+
+        Parameters
+        ----------
+        *sections : str
+            Tables to look in; default: all.
+
+        Returns
+        -------
+        dict
+            Dotted key -> resolved path, for every file-valued key that is set (keys whose
+            check is a file path, in nested tables and arrays of tables too).
+        """
+        out: dict[str, Path] = {}
+        for name in sections or tuple(_SECTIONS):
+            _collect_files(getattr(self, name), name, self, out)
+        return out
+
     @property
     def hil_duration_s(self) -> float:
         return self.hil.duration_s if self.hil.duration_s is not None else self.cosim.duration_s
@@ -714,6 +744,22 @@ class Study:
                 )
             data[table][key] = _plain(value)
         return study_from_dict(_drop_none(data), source=self.source)
+
+
+def _collect_files(obj: Any, path: str, study: Study, out: dict[str, Path]) -> None:
+    if obj is None or not dataclasses.is_dataclass(obj):
+        return
+    for f in dataclasses.fields(obj):
+        check = f.metadata.get("check")
+        value = getattr(obj, f.name)
+        key = _dotted(path, f.name)
+        if isinstance(check, _FilePath) and value is not None:
+            out[key] = study.resolve(value)
+        elif isinstance(check, _Table):
+            _collect_files(value, key, study, out)
+        elif isinstance(check, _TableArray):
+            for i, item in enumerate(value or ()):
+                _collect_files(item, f"{key}[{i}]", study, out)
 
 
 def _plain(obj: Any) -> Any:

@@ -133,7 +133,7 @@ def test_failed_stage_is_named_and_finished_stages_are_kept(tmp_path, monkeypatc
     assert res["stages"]["frf"]["status"] == "ok"
     assert res["stages"]["identification"]["status"] == "failed"
     assert (out / res["artifacts"]["frf"]).is_file()
-    assert (out / "cache" / "frf.pkl").is_file()
+    assert (out / "cache" / "frf.npz").is_file()
 
 
 def test_non_deployable_plant_skips_deployment_honestly(tmp_path):
