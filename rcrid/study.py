@@ -63,6 +63,12 @@ __all__ = [
     "schema_reference",
     "PLANT_KINDS",
     "RETICLE_DOFS",
+    "MAX_FRF_POINTS",
+    "MAX_SAMPLES",
+    "MAX_FRF_FILE_BYTES",
+    "MAX_DEPLOY_NAME",
+    "check_samples",
+    "deploy_name_problem",
 ]
 
 #: plant kinds known to rcrid (see :mod:`rcrid.plants`)
@@ -71,6 +77,39 @@ PLANT_KINDS = ("three_mass", "two_mass", "reticle_stage")
 RETICLE_DOFS = ("x", "y", "z", "Rx", "Ry", "Rz")
 #: damping settings of the two-mass plant
 TWO_MASS_SETTINGS = ("proportional", "general")
+
+#: at most this many FRF grid points / lines (frf.n_points, and lines in an FRF file): the
+#: identification solves dense least-squares problems with 2 n_points ny nu rows per fit,
+#: and 1e5 lines keep one fit of the largest shipped case within a few GB
+MAX_FRF_POINTS = 100_000
+#: at most this many samples in one co-simulation, HIL rehearsal or identification
+#: experiment: every signal is kept for every sample (8 bytes per channel and sample),
+#: 1e7 samples (1000 s at 10 kHz) stay below a few GB also for the 14-channel reticle stage
+MAX_SAMPLES = 10_000_000
+#: largest FRF file read (bytes): the file is read whole, and 256 MiB of text is already
+#: a few million lines, far beyond MAX_FRF_POINTS
+MAX_FRF_FILE_BYTES = 256 * 2**20
+#: largest plant data file read (bytes): a TOML parameter file; 16 MiB is generous
+MAX_PLANT_FILE_BYTES = 16 * 2**20
+#: C guarantees 63 significant characters in an identifier; the generated code appends up
+#: to ``DEPLOY_NAME_SUFFIX`` characters to deploy.name (``_hil`` + ``_NUM_STATES_DIM``)
+C_SIGNIFICANT_CHARS = 63
+DEPLOY_NAME_SUFFIX = 19
+MAX_DEPLOY_NAME = C_SIGNIFICANT_CHARS - DEPLOY_NAME_SUFFIX
+#: keywords of C89 to C23: not usable as deploy.name
+C_KEYWORDS = frozenset("""
+auto break case char const continue default do double else enum extern float for goto if
+inline int long register restrict return short signed sizeof static struct switch typedef
+union unsigned void volatile while _Alignas _Alignof _Atomic _Bool _Complex _Generic
+_Imaginary _Noreturn _Static_assert _Thread_local alignas alignof bool constexpr false
+nullptr static_assert thread_local true typeof typeof_unqual _BitInt _Decimal32 _Decimal64
+_Decimal128
+""".split())
+#: file names Windows reserves (an FMU's binary is named after its model identifier)
+_WINDOWS_DEVICES = frozenset(["con", "prn", "aux", "nul"] + [f"com{i}" for i in range(1, 10)]
+                             + [f"lpt{i}" for i in range(1, 10)])
+#: number of (references, plant inputs, plant outputs) of each plant kind's deployed loop
+_LOOP_DIMS = {"three_mass": (1, 1, 1), "two_mass": (2, 2, 2), "reticle_stage": (6, 14, 14)}
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _C_IDENT_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -445,7 +484,7 @@ class FRFSpec:
     f_min_hz: float = _opt(_Float(gt=0, unit="Hz"), default=0.01, doc="lowest grid frequency")
     f_max_hz: float = _opt(_Float(gt=0, unit="Hz"), default=1000.0, doc="highest grid frequency")
     n_points: int = _opt(
-        _Int(ge=2),
+        _Int(ge=2, le=MAX_FRF_POINTS),
         default=1000,
         doc="number of log-spaced grid points (experiment: at most this many excited lines)",
     )
@@ -556,12 +595,16 @@ class DeploySpec:
     name: str = _opt(
         _Str(_C_IDENT_RE, "a C identifier (letters, digits, '_', not starting with a digit)"),
         default="ctrl",
-        doc="name of the generated controller (C prefix, FMU model name)",
+        doc="name of the generated controller (C prefix, FMU model name): a C identifier "
+        "of at most 44 characters, no C keyword, no leading '_', no 'fmi' prefix",
     )
 
     def _check(self):
         if not self.u_max > self.u_min:
             yield "u_max", f"a number > u_min = {self.u_min:g}"
+        problem = deploy_name_problem(self.name)
+        if problem:
+            yield "name", problem
         if self.prewarp_hz is not None and not self.prewarp_hz < self.fs_hz / 2:
             yield "prewarp_hz", f"a frequency below the Nyquist frequency {self.fs_hz / 2:g} Hz"
 
@@ -822,6 +865,14 @@ def study_from_dict(data: Mapping[str, Any], source: str | None = None) -> Study
         errors.extend(_cross_checks(built))
     if errors:
         _raise(errors, source)
+    study = _finish(built, source)
+    errors.extend(_environment_checks(study))
+    if errors:
+        _raise(errors, source)
+    return study
+
+
+def _finish(built: dict[str, Any], source: str | None) -> Study:
     info: StudyInfo = built["study"]
     if not info.name:
         stem = Path(source).stem if source else "study"
@@ -830,8 +881,7 @@ def study_from_dict(data: Mapping[str, Any], source: str | None = None) -> Study
     plant: PlantSpec = built["plant"]
     if plant.kind == "two_mass" and plant.setting is None:
         plant = dataclasses.replace(plant, setting="general")
-    built.update(study=info, plant=plant)
-    return Study(**built, source=source)
+    return Study(**{**built, "study": info, "plant": plant}, source=source)
 
 
 def _cross_checks(b: dict[str, Any]) -> list[str]:
@@ -859,6 +909,224 @@ def _cross_checks(b: dict[str, Any]) -> list[str]:
     return errs
 
 
+def deploy_name_problem(name: str) -> str | None:
+    """What is wrong with ``name`` as the generated controller's name, or None.
+
+    The name prefixes every C identifier of the generated code and is the FMU's model
+    identifier (also the file name of its binary): a C identifier, no C keyword, not a name
+    C reserves (leading underscore), no ``fmi`` prefix (the FMI standard's functions and
+    types: ``fmi2...``, ``fmi3...``), no Windows device name, and short enough that every
+    generated identifier keeps within C's 63 significant characters.
+    """
+    fix = "; choose another deploy.name"
+    if not _C_IDENT_RE.match(name):
+        return "a C identifier (letters, digits, '_', not starting with a digit)"
+    if name in C_KEYWORDS:
+        return f"a name that is not a C keyword ({name!r} is one){fix}"
+    if name.startswith("_"):
+        return f"a name without a leading underscore (reserved in C){fix}"
+    if name.lower().startswith("fmi"):
+        return (f"a name without the prefix 'fmi' (reserved for the FMI standard's functions "
+                f"and types, fmi2.../fmi3...){fix}")
+    if name.lower() in _WINDOWS_DEVICES:
+        return f"a name that is not a Windows device name (the FMU binary is named after it){fix}"
+    if len(name) > MAX_DEPLOY_NAME:
+        return (f"a name of at most {MAX_DEPLOY_NAME} characters, got {len(name)} (C keeps "
+                f"{C_SIGNIFICANT_CHARS} significant characters, and the generated identifiers "
+                f"append up to {DEPLOY_NAME_SUFFIX})")
+    return None
+
+
+def check_samples(duration_s: float, rate_hz: float, key: str) -> None:
+    """Refuse a simulated duration whose number of samples exceeds :data:`MAX_SAMPLES`.
+
+    Raises
+    ------
+    StudyError
+        Naming ``key`` and the largest duration allowed at ``rate_hz``.
+    """
+    problem = _samples_problem(duration_s, rate_hz)
+    if problem:
+        raise StudyError(f"{key} = {duration_s:g}: {problem}")
+
+
+def _samples_problem(duration_s: float, rate_hz: float) -> str | None:
+    n = duration_s * rate_hz
+    if not math.isfinite(n) or n > MAX_SAMPLES:
+        return (f"expected at most {MAX_SAMPLES:.0e} samples at {rate_hz:g} Hz, i.e. a duration "
+                f"<= {MAX_SAMPLES / rate_hz:g} s (every sample of every signal is kept in "
+                f"memory)")
+    return None
+
+
+def _environment_checks(study: Study) -> list[str]:
+    """Checks that need the input files or the plant's dimensions."""
+    errs: list[str] = []
+    errs.extend(_file_checks(study))
+    errs.extend(_channel_checks(study))
+    errs.extend(_duration_checks(study))
+    if not errs:
+        errs.extend(_grid_checks(study))
+    return errs
+
+
+def _file_checks(study: Study) -> list[str]:
+    import os
+    import stat
+
+    errs = []
+    limits = {"frf.file": MAX_FRF_FILE_BYTES, "plant.file": MAX_PLANT_FILE_BYTES}
+    for key, path in study.input_files().items():
+        shown = f"{key} = {_show(_get(study, key))}"
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:
+            errs.append(f"{shown}: no such file ({path}); paths are relative to the study "
+                        f"file's folder")
+            continue
+        except OSError as exc:
+            errs.append(f"{shown}: cannot read {path}: {exc.strerror or exc}")
+            continue
+        if stat.S_ISDIR(st.st_mode):
+            errs.append(f"{shown}: {path} is a folder; expected a data file")
+            continue
+        if not stat.S_ISREG(st.st_mode):
+            errs.append(f"{shown}: {path} is not a regular file (a device, pipe or socket); "
+                        f"expected a data file")
+            continue
+        limit = limits.get(key, MAX_FRF_FILE_BYTES)
+        if st.st_size > limit:
+            errs.append(f"{shown}: {path} has {st.st_size / 2**20:.1f} MiB; at most "
+                        f"{limit / 2**20:g} MiB are read (the file is read whole into memory)")
+            continue
+        if not os.access(path, os.R_OK):
+            errs.append(f"{shown}: {path} is not readable")
+    return errs
+
+
+def _get(study: Study, dotted: str) -> Any:
+    table, _, key = dotted.partition(".")
+    return getattr(getattr(study, table), key)
+
+
+def _channel_checks(study: Study) -> list[str]:
+    n_ref, n_in, n_out = _LOOP_DIMS[study.plant.kind]
+    if study.plant.kind == "reticle_stage" and study.design.block:
+        n_ref = len(study.design.block)
+    errs = []
+    cs = study.cosim
+    what = "design.block" if study.plant.kind == "reticle_stage" and study.design.block else \
+        f'the {n_ref} controlled output(s) of kind = "{study.plant.kind}"'
+    if cs.move_channel >= n_ref:
+        errs.append(f"cosim.move_channel = {cs.move_channel}: expected a channel in "
+                    f"0..{n_ref - 1} ({what})")
+    for i, d in enumerate(cs.disturbances):
+        n = n_in if d.kind == "input_step" else n_out
+        side = "inputs" if d.kind == "input_step" else "outputs"
+        if d.channel >= n:
+            errs.append(f"cosim.disturbances[{i}].channel = {d.channel}: expected a channel in "
+                        f"0..{n - 1} (the {n} plant {side} of kind = \"{study.plant.kind}\")")
+    return errs
+
+
+def _duration_checks(study: Study) -> list[str]:
+    fs = study.deploy.fs_hz
+    errs = []
+    p = _samples_problem(study.cosim.duration_s, fs)
+    if p:
+        errs.append(f"cosim.duration_s = {study.cosim.duration_s:g}: {p}")
+    h = study.hil
+    rate = h.rate_hz if h.mode == "wallclock" else fs
+    key = "hil.duration_s" if h.duration_s is not None else "cosim.duration_s (the HIL length)"
+    p = _samples_problem(study.hil_duration_s, max(rate, fs))
+    if p:
+        errs.append(f"{key} = {study.hil_duration_s:g}: {p}")
+    if study.frf.source == "experiment":
+        ex = study.frf.experiment
+        period = ex.period_s if ex.period_s is not None else 1.0 / study.frf.f_min_hz
+        length = period * (ex.periods + ex.transient_periods)
+        p = _samples_problem(length, fs)
+        if p:
+            errs.append(f"frf.experiment.periods = {ex.periods}: the experiment lasts "
+                        f"{length:g} s ((periods + transient_periods) x period); {p}")
+    return errs
+
+
+_GRID_CACHE: dict[tuple, tuple[float, float, int, tuple[int, int]] | str] = {}
+
+
+def _file_grid(path: Path) -> tuple[float, float, int, tuple[int, int]] | str:
+    """(f_min, f_max, n_lines, (ny, nu)) of an FRF file, or the reason it cannot be read."""
+    st = path.stat()
+    key = (str(path), st.st_size, st.st_mtime_ns)
+    if key not in _GRID_CACHE:
+        from rcrid.errors import RcridError
+        from rcrid.frf import load_frf
+
+        try:
+            frf = load_frf(path)
+            _GRID_CACHE[key] = (float(frf.f_hz[0]), float(frf.f_hz[-1]), int(frf.f_hz.size),
+                                (int(frf.ny), int(frf.nu)))
+        except (RcridError, OSError, ValueError, MemoryError) as exc:
+            _GRID_CACHE[key] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if len(_GRID_CACHE) > 32:
+            _GRID_CACHE.pop(next(iter(_GRID_CACHE)))
+    return _GRID_CACHE[key]
+
+
+def _grid_checks(study: Study) -> list[str]:
+    """f_BW against the FRF grid: the identification needs the FRF at 0.85 f_BW (the
+    crossover of C_exp, Table 7.1) and at f_BW (the loop-shaping weights (7.5)-(7.6));
+    the FRF is interpolated there and never extrapolated."""
+    fr, fbw = study.frf, study.design.fbw_hz
+    if fr.source == "file":
+        got = _file_grid(study.resolve(fr.file))
+        if isinstance(got, str):
+            return [f"frf.file = {_show(fr.file)}: {got}"]
+        lo, hi, n, dims = got
+        where = f"the grid of frf.file {lo:g}..{hi:g} Hz"
+        errs = []
+        if n > MAX_FRF_POINTS:
+            errs.append(f"frf.file = {_show(fr.file)}: {n} lines; at most {MAX_FRF_POINTS} "
+                        f"are identified (dense least-squares fits); decimate the data")
+        want = _frf_dims(study)
+        if dims != want:
+            errs.append(f"frf.file = {_show(fr.file)}: a {dims[0]}x{dims[1]} FRF; kind = "
+                        f'"{study.plant.kind}" needs {want[0]}x{want[1]} (outputs x inputs)')
+        if errs:
+            return errs
+    elif fr.source == "experiment":
+        ex = fr.experiment
+        period = ex.period_s if ex.period_s is not None else 1.0 / fr.f_min_hz
+        df = 1.0 / period
+        lo = max(math.ceil(fr.f_min_hz / df - 1e-9), 1) * df
+        hi = math.floor(fr.f_max_hz / df + 1e-9) * df
+        nyq = study.deploy.fs_hz / 2
+        if not fr.f_max_hz < nyq:
+            return [f"frf.f_max_hz = {fr.f_max_hz:g}: expected a frequency below the Nyquist "
+                    f"frequency deploy.fs_hz / 2 = {nyq:g} Hz (the experiment samples at fs)"]
+        where = f"the excited lines {lo:g}..{hi:g} Hz (frf.f_min_hz, frf.f_max_hz, period)"
+    else:
+        lo, hi = fr.f_min_hz, fr.f_max_hz
+        where = f"the FRF grid frf.f_min_hz..frf.f_max_hz = {lo:g}..{hi:g} Hz"
+    tol = 1e-12
+    if 0.85 * fbw < lo * (1 - tol) or fbw > hi * (1 + tol):
+        return [f"design.fbw_hz = {fbw:g}: expected a bandwidth with 0.85 f_BW and f_BW "
+                f"inside {where}, i.e. {lo / 0.85:.6g} <= f_BW <= {hi:.6g} Hz (C_exp crosses "
+                f"over at 0.85 f_BW and the weights are set at f_BW from the FRF, never "
+                f"extrapolated); change design.fbw_hz or the grid"]
+    return []
+
+
+def _frf_dims(study: Study) -> tuple[int, int]:
+    if study.plant.kind == "three_mass":
+        return (1, 1)
+    if study.plant.kind == "two_mass":
+        return (2, 2)
+    n = len(study.design.block) or len(RETICLE_DOFS)
+    return (n, n)
+
+
 def _raise(errors: list[str], source: str | None):
     where = f"{source}: " if source else ""
     if len(errors) == 1:
@@ -872,6 +1140,8 @@ def _raise(errors: list[str], source: str | None):
 
 def loads_study(text: str, source: str | None = None) -> Study:
     """Parse and validate a study from TOML text (see :func:`study_from_dict`)."""
+    if text.startswith("\ufeff"):  # a UTF-8 byte-order mark (some editors write one)
+        text = text[1:]
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -116,6 +116,61 @@ BAD_CASES = [
     ("pcc indices sum", '[plant]\nkind = "two_mass"\n[design]\nfbw_hz = 2\n'
      "pcc_indices = [[4, 1]]\n", "design.pcc_indices[0]", "summing"),
     ("enum wrong type", MINIMAL + "[deploy]\nmethod = 3\n", "deploy.method", '"tustin"'),
+    # f_BW against the FRF grid (0.85 f_BW and f_BW must lie inside it)
+    ("fbw below grid", MINIMAL.replace("3.5", "0.001"), "design.fbw_hz", "0.85 f_BW"),
+    ("fbw 0.85 below grid", MINIMAL.replace("3.5", "0.0115"), "design.fbw_hz",
+     "0.0117647 <= f_BW"),
+    ("fbw above grid", MINIMAL.replace("3.5", "1200"), "design.fbw_hz", "<= 1000 Hz"),
+    ("fbw above a short grid", MINIMAL + "[frf]\nf_max_hz = 3\n", "design.fbw_hz", "grid"),
+    ("fbw below the experiment lines", MINIMAL.replace("3.5", "0.5") + '[frf]\nsource = '
+     '"experiment"\nf_min_hz = 0.01\n[frf.experiment]\nperiod_s = 1.0\n', "design.fbw_hz",
+     "excited lines 1.."),
+    ("experiment above Nyquist", MINIMAL + '[frf]\nsource = "experiment"\nf_max_hz = 6000\n',
+     "frf.f_max_hz", "Nyquist"),
+    # deploy.name
+    ("C keyword name", MINIMAL + '[deploy]\nname = "int"\n', "deploy.name", "C keyword"),
+    ("C23 keyword name", MINIMAL + '[deploy]\nname = "constexpr"\n', "deploy.name", "keyword"),
+    ("fmi2 prefix", MINIMAL + '[deploy]\nname = "fmi2Step"\n', "deploy.name", "fmi"),
+    ("fmi3 prefix", MINIMAL + '[deploy]\nname = "fmi3ctrl"\n', "deploy.name", "fmi"),
+    ("reserved underscore", MINIMAL + '[deploy]\nname = "_Ctrl"\n', "deploy.name",
+     "underscore"),
+    ("windows device", MINIMAL + '[deploy]\nname = "con"\n', "deploy.name", "device"),
+    ("name too long", MINIMAL + f'[deploy]\nname = "{"c" * 64}"\n', "deploy.name",
+     "at most 44 characters"),
+    ("name over 44", MINIMAL + f'[deploy]\nname = "{"c" * 45}"\n', "deploy.name", "63"),
+    ("not an identifier", MINIMAL + '[deploy]\nname = "my-ctrl"\n', "deploy.name",
+     "C identifier"),
+    # channels
+    ("move channel", MINIMAL + "[cosim]\nmove_channel = 1\n", "cosim.move_channel",
+     "0..0"),
+    ("move channel outside block", '[plant]\nkind = "reticle_stage"\n[design]\nfbw_hz = 20\n'
+     'block = ["z", "Rx", "Ry"]\n[cosim]\nmove_channel = 3\n', "cosim.move_channel",
+     "design.block"),
+    ("move channel reticle", '[plant]\nkind = "reticle_stage"\n[design]\nfbw_hz = 20\n'
+     "[cosim]\nmove_channel = 6\n", "cosim.move_channel", "0..5"),
+    ("disturbance channel", MINIMAL + '[[cosim.disturbances]]\nkind = "input_step"\n'
+     "time_s = 0.1\namplitude = 1\nchannel = 1\n", "cosim.disturbances[0].channel",
+     "plant inputs"),
+    ("output disturbance channel", '[plant]\nkind = "reticle_stage"\n[design]\nfbw_hz = 20\n'
+     '[[cosim.disturbances]]\nkind = "output_step"\ntime_s = 0.1\namplitude = 1\n'
+     "channel = 14\n", "cosim.disturbances[0].channel", "0..13"),
+    # limits
+    ("too many points", MINIMAL + "[frf]\nn_points = 100001\n", "frf.n_points", "<= 100000"),
+    ("cosim too long", MINIMAL + "[cosim]\nduration_s = 1e9\n", "cosim.duration_s",
+     "at most 1e+07 samples"),
+    ("hil too long", MINIMAL + "[hil]\nduration_s = 1001\n", "hil.duration_s",
+     "<= 1000 s"),
+    ("experiment too long", MINIMAL + '[frf]\nsource = "experiment"\nf_min_hz = 1e-4\n',
+     "frf.experiment.periods", "samples"),
+    # files (relative to the study folder; "bad.toml" lives in the working directory)
+    ("missing file", MINIMAL + '[frf]\nsource = "file"\nfile = "no/such/frf.npz"\n',
+     "frf.file", "no such file"),
+    ("plant file is a folder", MINIMAL.replace('kind = "three_mass"',
+     'kind = "three_mass"\nfile = "."'), "plant.file", "is a folder"),
+    ("plant file is a device", MINIMAL.replace('kind = "three_mass"',
+     'kind = "three_mass"\nfile = "/dev/null"'), "plant.file", "not a regular file"),
+    ("frf file is a device", MINIMAL + '[frf]\nsource = "file"\nfile = "/dev/zero"\n',
+     "frf.file", "not a regular file"),
 ]
 
 
@@ -191,7 +246,8 @@ def test_replace_revalidates():
 
 @settings(max_examples=40, deadline=None)
 @given(
-    fbw=st.floats(min_value=1e-3, max_value=4000, allow_nan=False),
+    # inside the default FRF grid 0.01..1000 Hz (0.85 f_BW >= 0.01 Hz, f_BW <= 1000 Hz)
+    fbw=st.floats(min_value=0.012, max_value=1000, allow_nan=False),
     orders=st.lists(st.integers(1, 10), min_size=2, max_size=5, unique=True),
     alpha=st.floats(min_value=1e-6, max_value=0.999),
 )
@@ -285,3 +341,113 @@ def test_docs_study_reference_is_current():
     assert "```\n" + schema_reference() + "```\n" in text, (
         "docs/study-reference.md is stale: regenerate it from `rcrid study --schema`"
     )
+
+
+# -- input files, limits and the byte-order mark -------------------------------------------
+def _frf_study(tmp_path, frf, fbw=3.5, kind="three_mass"):
+    from rcrid.frf import save_frf
+
+    save_frf(frf, tmp_path / "m.npz")
+    p = tmp_path / "s.toml"
+    p.write_text(f'[plant]\nkind = "{kind}"\n[design]\nfbw_hz = {fbw}\n'
+                 '[frf]\nsource = "file"\nfile = "m.npz"\n')
+    return p
+
+
+def test_fbw_is_checked_against_the_grid_of_an_frf_file(tmp_path):
+    import numpy as np
+
+    from rcrid.frf import FRF
+
+    f = np.logspace(-2, 1, 50)  # 0.01 .. 10 Hz
+    ok = _frf_study(tmp_path, FRF(f, 1 / (2j * np.pi * f) ** 2), fbw=3.5)
+    assert load_study(ok).design.fbw_hz == 3.5
+    with pytest.raises(StudyError,
+                       match=r"design\.fbw_hz = 12: .*grid of frf\.file 0\.01\.\.10 Hz"):
+        load_study(_frf_study(tmp_path, FRF(f, 1 / (2j * np.pi * f) ** 2), fbw=12))
+    # 0.85 f_BW below the file's first line
+    g = np.logspace(0, 2, 50)
+    with pytest.raises(StudyError, match=r"design\.fbw_hz = 1.1: .*1\.17647 <= f_BW"):
+        load_study(_frf_study(tmp_path, FRF(g, 1 / (2j * np.pi * g) ** 2), fbw=1.1))
+
+
+def test_an_frf_file_of_the_wrong_size_or_shape_is_refused_at_validation(tmp_path):
+    import numpy as np
+
+    from rcrid.frf import FRF
+
+    f = np.logspace(-2, 3, 40)
+    H = np.ones((40, 2, 2), complex)
+    with pytest.raises(StudyError, match=r"frf\.file = \"m\.npz\": a 2x2 FRF; kind = "
+                                         r"\"three_mass\" needs 1x1"):
+        load_study(_frf_study(tmp_path, FRF(f, H)))
+    bad = tmp_path / "m.npz"
+    bad.write_bytes(b"PK\x03\x04 not really")
+    with pytest.raises(StudyError, match=r"frf\.file"):
+        load_study(tmp_path / "s.toml")
+
+
+def test_frf_file_size_is_checked_before_reading(tmp_path, monkeypatch):
+    import rcrid.frf
+    import rcrid.study as study_mod
+
+    p = _frf_study(tmp_path, rcrid.frf.FRF([1.0, 2.0], [1.0, 1.0]))
+    with open(tmp_path / "m.npz", "r+b") as fh:  # a sparse file over the limit
+        fh.truncate(study_mod.MAX_FRF_FILE_BYTES + 1)
+
+    def no_read(*a, **k):
+        raise AssertionError("the FRF file was read")
+
+    monkeypatch.setattr(rcrid.frf, "load_frf", no_read)
+    with pytest.raises(StudyError, match=r"frf\.file = \"m\.npz\": .*256 MiB"):
+        load_study(p)
+
+
+def test_plant_file_missing_and_valid(tmp_path):
+    plant = tmp_path / "three_mass.toml"
+    plant.write_bytes((REPO / "fmus" / "three_mass.toml").read_bytes())
+    p = tmp_path / "s.toml"
+    p.write_text('[plant]\nkind = "three_mass"\nfile = "three_mass.toml"\n'
+                 "[design]\nfbw_hz = 3.5\n")
+    assert load_study(p).input_files() == {"plant.file": plant}
+    plant.unlink()
+    with pytest.raises(StudyError, match=r"plant\.file = \"three_mass\.toml\": no such file"):
+        load_study(p)
+
+
+def test_a_byte_order_mark_is_ignored(tmp_path):
+    p = tmp_path / "bom.toml"
+    p.write_bytes(b"\xef\xbb\xbf" + MINIMAL.encode())
+    assert load_study(p).design.fbw_hz == 3.5
+    assert loads_study("\ufeff" + MINIMAL).design.fbw_hz == 3.5
+
+
+def test_deploy_name_limit_leaves_room_for_every_generated_identifier():
+    """The longest identifier the templates and the HIL build make from deploy.name stays
+    within C's 63 significant characters at the longest allowed name."""
+    import re
+
+    from rcrid.study import C_SIGNIFICANT_CHARS, MAX_DEPLOY_NAME
+
+    suffixes = []
+    for f in list((REPO / "templates").rglob("*")) + list((REPO / "codegen").rglob("*.py")):
+        if f.is_file():
+            suffixes += re.findall(r"\{\{\s*name\s*\}\}([A-Za-z0-9_]*)", f.read_text())
+    assert suffixes
+    longest = max(len(x) for x in suffixes) + len("_hil")  # hil builds "<name>_hil"
+    assert MAX_DEPLOY_NAME + longest <= C_SIGNIFICANT_CHARS
+    good = loads_study(MINIMAL + f'[deploy]\nname = "{"c" * MAX_DEPLOY_NAME}"\n')
+    assert len(good.deploy.name) == MAX_DEPLOY_NAME
+
+
+@pytest.mark.parametrize("cmd", ["cosim", "hil"])
+def test_cli_duration_is_bounded(cmd, tmp_path, capsys):
+    from rcrid import cli
+
+    out = tmp_path / "out"
+    code = cli.main([cmd, "three_mass_3p5hz", "--out", str(out), "--duration", "1e9",
+                     *(["--controller", "exp"] if cmd == "cosim" else [])])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, err
+    assert len(err) == 1 and "--duration = 1e+09" in err[0] and "samples" in err[0], err
+    assert not out.exists()  # nothing written

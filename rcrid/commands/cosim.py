@@ -107,6 +107,10 @@ def run(args: argparse.Namespace) -> int:
     C = None if loaded is None else _to_volts(study, *loaded)
     if args.duration is not None and not args.duration > 0:
         raise InputError(f"--duration must be > 0, got {args.duration}")
+    if args.duration is not None:
+        from rcrid.study import check_samples
+
+        check_samples(args.duration, study.deploy.fs_hz, "--duration")
     with RunFolder(args.out, force=args.force, command="cosim", study=study) as rf:
         with rf.stage("build"):
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,

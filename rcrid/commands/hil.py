@@ -83,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (hs.duration_s or None)
     if duration is not None and not duration > 0:
         raise InputError(f"--duration must be > 0, got {duration}")
+    if args.duration is not None:
+        from rcrid.study import check_samples
+
+        check_samples(args.duration, max(study.deploy.fs_hz, rate), "--duration")
     rates = _parse_faults(args.fault)
     if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
         raise InputError(f"--rt-priority must be in 1..99, got {args.rt_priority}")
