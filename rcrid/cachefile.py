@@ -28,13 +28,29 @@ What the encoding covers, and how:
 
 Anything else (a function, an open file, a third-party object) raises
 :class:`CacheEncodeError`: the stage is then simply not cached.
+
+Data only is not enough for a run folder received from someone else: a cached payload
+names files of the folder, such as the FMUs a later stage loads and runs. Every cache file
+therefore carries an HMAC-SHA256 over its document and arrays under a per-user key that
+lives outside any run folder (``$RCRID_CACHE_KEY_FILE``, default
+``$XDG_CONFIG_HOME/rcrid/cache-key`` or ``~/.config/rcrid/cache-key``, created on first use
+with mode 0600). A file written under another key (another user, another machine) is
+refused like a corrupt one, so the stages are recomputed and their files written anew; a
+folder moved or copied by the same user keeps its cache. When the key cannot be created or
+read, nothing is cached (a warning says why).
+
+Only dataclasses of rcrid's packages, and classes of those packages without ``__del__``,
+are rebuilt: no finalizer ever runs on data read from a file.
 """
 
 from __future__ import annotations
 
 import base64
 import contextlib
+import dataclasses
 import enum
+import hashlib
+import hmac
 import importlib
 import io
 import json
@@ -47,7 +63,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CacheEncodeError", "CacheRefused", "write_cache", "read_cache", "FORMAT", "VERSION"]
+__all__ = ["CacheEncodeError", "CacheRefused", "CacheKeyError", "write_cache", "read_cache",
+           "key_file", "FORMAT", "VERSION"]
 
 FORMAT = "rcrid-stage-cache"
 VERSION = 1
@@ -71,6 +88,63 @@ class CacheEncodeError(TypeError):
 
 class CacheRefused(ValueError):
     """A cache file is not a valid rcrid cache file (it is ignored and recomputed)."""
+
+
+class CacheKeyError(OSError):
+    """The per-user cache key cannot be created or read (nothing is cached)."""
+
+
+# --------------------------------------------------------------------------------------------
+# the per-user key
+# --------------------------------------------------------------------------------------------
+def key_file() -> Path:
+    """Where the per-user cache key lives (see the module notes)."""
+    env = os.environ.get("RCRID_CACHE_KEY_FILE", "").strip()
+    if env:
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CONFIG_HOME", "").strip()
+    root = Path(base).expanduser() if base else Path.home() / ".config"
+    return root / "rcrid" / "cache-key"
+
+
+def _user_key() -> bytes:
+    path = key_file()
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        data = b""
+    except OSError as exc:
+        raise CacheKeyError(f"cannot read the cache key {path}: {exc.strerror or exc}") from None
+    if not data:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(secrets.token_hex(32).encode("ascii"))
+        except FileExistsError:
+            pass  # another process made it first
+        except OSError as exc:
+            raise CacheKeyError(f"cannot create the cache key {path}: "
+                                f"{exc.strerror or exc}") from None
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise CacheKeyError(f"cannot read the cache key {path}: "
+                                f"{exc.strerror or exc}") from None
+    data = data.strip()
+    if len(data) < 32:
+        raise CacheKeyError(f"the cache key {path} is too short; delete it to make a new one")
+    return data
+
+
+def _mac(key: bytes, members: dict[str, np.ndarray]) -> str:
+    h = hmac.new(key, digestmod=hashlib.sha256)
+    for name in sorted(members):
+        a = np.ascontiguousarray(members[name])
+        head = f"{name}|{a.dtype.str}|{list(a.shape)}|{a.nbytes}|".encode()
+        h.update(hashlib.sha256(head).digest())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 # --------------------------------------------------------------------------------------------
@@ -149,7 +223,9 @@ class _Encoder:
             doc["data"] = base64.b64encode(bytes(o.data)).decode("ascii")
             return {"__t": "can", "v": doc}
         cls = type(o)
-        if cls.__module__.split(".")[0] in TRUSTED_PACKAGES:
+        if cls.__module__.split(".")[0] in TRUSTED_PACKAGES and not _has_finalizer(cls):
+            if not dataclasses.is_dataclass(cls) and not hasattr(o, "__dict__"):
+                raise CacheEncodeError(f"cannot cache a {cls.__qualname__} (no attributes)")
             return {"__t": "obj", "cls": self._cls_name(cls), "v": self._state(o)}
         raise CacheEncodeError(f"cannot cache a {cls.__module__}.{cls.__qualname__}")
 
@@ -359,6 +435,8 @@ class _Decoder:
             obj = getattr(obj, part, None)
         if not isinstance(obj, type) or obj.__module__.split(".")[0] not in TRUSTED_PACKAGES:
             raise CacheRefused(f"{name!r} is not a class of rcrid's")
+        if _has_finalizer(obj):
+            raise CacheRefused(f"{name!r} has a finalizer and is never rebuilt from a file")
         return obj
 
     # plain checks
@@ -406,6 +484,10 @@ class _Decoder:
         return dt
 
 
+def _has_finalizer(cls: type) -> bool:
+    return any("__del__" in vars(k) for k in cls.__mro__ if k is not object)
+
+
 def _is_slot(cls: type, name: str) -> bool:
     return any(name in getattr(k, "__slots__", ()) for k in cls.__mro__)
 
@@ -431,6 +513,8 @@ def write_cache(path: str | Path, key: str, payload: Any, root: str | Path) -> N
     ------
     CacheEncodeError
         The payload holds something the format cannot store; nothing is written.
+    CacheKeyError
+        The per-user key cannot be created or read; nothing is written.
     """
     path = Path(path)
     enc = _Encoder(Path(root))
@@ -438,6 +522,8 @@ def write_cache(path: str | Path, key: str, payload: Any, root: str | Path) -> N
     text = json.dumps(doc, separators=(",", ":"), allow_nan=True).encode("utf-8")
     members = dict(enc.arrays)
     members["__doc__"] = np.frombuffer(text, dtype=np.uint8)
+    members["__mac__"] = np.frombuffer(_mac(_user_key(), members).encode("ascii"),
+                                       dtype=np.uint8)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     # os.open with 0o666: the file gets the permissions of any normal file (umask applies)
@@ -462,8 +548,9 @@ def read_cache(path: str | Path, key: str, root: str | Path) -> Any:
     ------
     CacheRefused
         The file is not a valid cache file of this format (including a pickle, an object
-        array, a class outside rcrid's packages, a path leaving the run folder), or it refers
-        to a file of the run folder that no longer exists.
+        array, a class outside rcrid's packages, a path leaving the run folder), was not
+        written under this user's key, or refers to a file of the run folder that no longer
+        exists.
     """
     path = Path(path)
     try:
@@ -472,19 +559,28 @@ def read_cache(path: str | Path, key: str, root: str | Path) -> Any:
         if magic != b"PK\x03\x04":
             raise CacheRefused("not an npz archive")
         with np.load(path, allow_pickle=False) as z:
-            if not isinstance(z, np.lib.npyio.NpzFile) or "__doc__" not in z.files:
+            if (not isinstance(z, np.lib.npyio.NpzFile) or "__doc__" not in z.files
+                    or "__mac__" not in z.files):
                 raise CacheRefused("no cache document in the archive")
-            raw = z["__doc__"]
-            if raw.dtype != np.uint8 or raw.ndim != 1:
+            members = _Members(z)
+            arrays = {n: members[n] for n in z.files if n != "__mac__"}
+            raw, mac = arrays["__doc__"], members["__mac__"]
+            if raw.dtype != np.uint8 or raw.ndim != 1 or mac.dtype != np.uint8:
                 raise CacheRefused("malformed cache document")
+            try:
+                key_bytes = _user_key()
+            except CacheKeyError as exc:
+                raise CacheRefused(str(exc)) from None
+            if not hmac.compare_digest(mac.tobytes(), _mac(key_bytes, arrays).encode("ascii")):
+                raise CacheRefused("not written under this user's cache key (written by "
+                                   "someone else, or altered)")
             doc = json.loads(raw.tobytes().decode("utf-8"))
             if (not isinstance(doc, dict) or doc.get("format") != FORMAT
                     or doc.get("version") != VERSION):
                 raise CacheRefused("not an rcrid stage cache of this version")
             if doc.get("key") != key:
                 return None
-            members = _Members(z)
-            dec = _Decoder(Path(root), members)
+            dec = _Decoder(Path(root), arrays)
             payload = dec.dec(doc.get("payload"))
     except CacheRefused:
         raise

@@ -31,9 +31,11 @@ and a fingerprint of rcrid's own source files. A rerun into the same folder
 change of, say, ``[cosim]`` reruns only ``cosim`` and ``report``, and an edited FRF file
 reruns everything from ``frf`` on. The cache files hold data only (:mod:`rcrid.cachefile`:
 arrays and JSON, read with ``allow_pickle=False``); a file that is not valid is refused and
-its stage recomputed. Paths inside the run folder are stored relative to it, so a run
-folder can be moved or copied and rerun from its cache. Delete ``DIR/cache`` to start
-over.
+its stage recomputed. Each file is authenticated with a per-user key kept outside the run
+folder, so the cache of a run folder received from someone else is refused too and its
+stages (and their files, e.g. FMU binaries) are made anew. Paths inside the run folder are
+stored relative to it, so a run folder can be moved or copied and rerun from its cache.
+Delete ``DIR/cache`` to start over.
 
 True system
 -----------
@@ -579,11 +581,11 @@ def _load_cache(path: Path, key: str, root: Path):
 
 
 def _store_cache(path: Path, key: str, payload: dict, root: Path) -> None:
-    from rcrid.cachefile import CacheEncodeError, write_cache
+    from rcrid.cachefile import CacheEncodeError, CacheKeyError, write_cache
 
     try:
         write_cache(path, key, payload, root)
-    except CacheEncodeError as exc:
+    except (CacheEncodeError, CacheKeyError) as exc:
         log.warning("stage %s is not cached: %s", path.stem, exc)
         path.unlink(missing_ok=True)
 

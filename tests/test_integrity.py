@@ -170,8 +170,13 @@ def test_garbage_cache_files_are_refused(tmp_path, content):
 
 
 def _write_doc(path: Path, doc, **arrays):
-    text = json.dumps(doc).encode()
-    np.savez(path, __doc__=np.frombuffer(text, dtype=np.uint8), **arrays)
+    """A cache file with a valid MAC under this user's key (the decoder must still refuse
+    what it holds)."""
+    from rcrid.cachefile import _mac, _user_key
+
+    members = {"__doc__": np.frombuffer(json.dumps(doc).encode(), dtype=np.uint8), **arrays}
+    mac = _mac(_user_key(), members)
+    np.savez(path, __mac__=np.frombuffer(mac.encode(), dtype=np.uint8), **members)
 
 
 @pytest.mark.parametrize("payload", [
@@ -188,8 +193,9 @@ def _write_doc(path: Path, doc, **arrays):
 def test_crafted_cache_documents_are_refused(tmp_path, payload):
     p = tmp_path / "x.npz"
     _write_doc(p, {"format": "rcrid-stage-cache", "version": 1, "key": "k", "payload": payload})
-    with pytest.raises(CacheRefused):
+    with pytest.raises(CacheRefused) as info:
         read_cache(p, "k", tmp_path)
+    assert "cache key" not in str(info.value)  # refused by the decoder, not only the MAC
 
 
 def test_object_arrays_in_a_cache_file_are_refused(tmp_path):
@@ -197,7 +203,7 @@ def test_object_arrays_in_a_cache_file_are_refused(tmp_path):
     doc = {"format": "rcrid-stage-cache", "version": 1, "key": "k",
            "payload": {"__t": "nd", "dtype": "<f8", "shape": [1], "ref": "a0"}}
     text = json.dumps(doc).encode()
-    np.savez(p, __doc__=np.frombuffer(text, dtype=np.uint8),
+    np.savez(p, __doc__=np.frombuffer(text, dtype=np.uint8), __mac__=np.zeros(64, np.uint8),
              a0=np.array([_Evil(tmp_path / "m")], dtype=object))
     with pytest.raises(CacheRefused):
         read_cache(p, "k", tmp_path)
@@ -414,3 +420,41 @@ def test_json_files_get_normal_permissions(tmp_path, umask):
     assert want == 0o666 & ~umask
     for name in ("results.json", "manifest.json", "study.json", "log.txt"):
         assert stat.S_IMODE((out / name).stat().st_mode) == want, name
+
+
+def test_a_cache_written_under_another_users_key_is_refused(tmp_path, monkeypatch):
+    _only(monkeypatch, "frf")
+    study = loads_study(SMALL)
+    out = tmp_path / "run"
+    monkeypatch.setenv("RCRID_CACHE_KEY_FILE", str(tmp_path / "their-key"))
+    pipeline.run_pipeline(study, out, echo=None)  # "someone else" made this folder
+    assert (tmp_path / "their-key").is_file()
+    assert stat.S_IMODE((tmp_path / "their-key").stat().st_mode) == 0o600
+    monkeypatch.setenv("RCRID_CACHE_KEY_FILE", str(tmp_path / "my-key"))
+    res = pipeline.run_pipeline(study, out, force=True, echo=None)
+    assert res["stages"]["frf"]["status"] == "ok"  # refused, recomputed
+    assert "cache key" in (out / "log.txt").read_text()
+    res = pipeline.run_pipeline(study, out, force=True, echo=None)
+    assert res["stages"]["frf"]["status"] == "cached"  # now under my key
+    # an altered array (same document) is refused as well
+    p = out / "cache" / "frf.npz"
+    with np.load(p) as z:
+        members = {n: z[n] for n in z.files}
+    big = next(n for n in members if n.startswith("a"))
+    members[big] = members[big] * 2
+    np.savez(p, **members)
+    with pytest.raises(CacheRefused, match="cache key"):
+        read_cache(p, pipeline.stage_keys(study)["frf"], out)
+
+
+def test_classes_with_a_finalizer_are_never_rebuilt(tmp_path):
+    from rcrid.cachefile import _mac, _user_key
+
+    doc = {"format": "rcrid-stage-cache", "version": 1, "key": "k",
+           "payload": {"__t": "obj", "cls": "rcrid.runfolder:RunFolder",
+                       "v": {"_lock_fd": 0}}}
+    text = np.frombuffer(json.dumps(doc).encode(), dtype=np.uint8)
+    mac = np.frombuffer(_mac(_user_key(), {"__doc__": text}).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "x.npz", __doc__=text, __mac__=mac)
+    with pytest.raises(CacheRefused, match="finalizer"):
+        read_cache(tmp_path / "x.npz", "k", tmp_path)
