@@ -576,6 +576,7 @@ class RunFolder:
             "path": str(Path(source).resolve()) if source else None,
             "file_sha256": None,
             "content_hash": study.hash(),
+            "base_dir": str(study.base_dir) if hasattr(study, "base_dir") else None,
             "input_files": {},
         }
         if source and Path(source).is_file():

@@ -712,6 +712,7 @@ class Study:
     cosim: CosimSpec
     hil: HILSpec
     source: str | None = field(default=None, compare=False)
+    base: str | None = field(default=None, compare=False)
 
     # -- derived values --------------------------------------------------------------------
     @property
@@ -721,6 +722,8 @@ class Study:
     @property
     def base_dir(self) -> Path:
         """Folder that relative paths in the study are resolved against."""
+        if self.base:
+            return Path(self.base)
         return Path(self.source).resolve().parent if self.source else Path.cwd()
 
     def resolve(self, path: str | Path) -> Path:
@@ -786,7 +789,7 @@ class Study:
                     + ", ".join(_SECTIONS)
                 )
             data[table][key] = _plain(value)
-        return study_from_dict(_drop_none(data), source=self.source)
+        return study_from_dict(_drop_none(data), source=self.source, base=self.base)
 
 
 def _collect_files(obj: Any, path: str, study: Study, out: dict[str, Path]) -> None:
@@ -825,7 +828,8 @@ def _drop_none(obj: Any) -> Any:
 # ----------------------------------------------------------------------------------------
 # loading
 # ----------------------------------------------------------------------------------------
-def study_from_dict(data: Mapping[str, Any], source: str | None = None) -> Study:
+def study_from_dict(data: Mapping[str, Any], source: str | None = None,
+                    base: str | None = None) -> Study:
     """Validate parsed TOML content and build a :class:`Study`.
 
     Parameters
@@ -834,6 +838,9 @@ def study_from_dict(data: Mapping[str, Any], source: str | None = None) -> Study
         The parsed TOML document (tables as dicts).
     source : str, optional
         File name used in error messages and to resolve relative paths.
+    base : str, optional
+        Folder that relative paths are resolved against instead of the folder of
+        ``source`` (the study copy in a run folder resolves against the original's).
 
     Raises
     ------
@@ -865,14 +872,14 @@ def study_from_dict(data: Mapping[str, Any], source: str | None = None) -> Study
         errors.extend(_cross_checks(built))
     if errors:
         _raise(errors, source)
-    study = _finish(built, source)
+    study = _finish(built, source, base)
     errors.extend(_environment_checks(study))
     if errors:
         _raise(errors, source)
     return study
 
 
-def _finish(built: dict[str, Any], source: str | None) -> Study:
+def _finish(built: dict[str, Any], source: str | None, base: str | None) -> Study:
     info: StudyInfo = built["study"]
     if not info.name:
         stem = Path(source).stem if source else "study"
@@ -881,7 +888,7 @@ def _finish(built: dict[str, Any], source: str | None) -> Study:
     plant: PlantSpec = built["plant"]
     if plant.kind == "two_mass" and plant.setting is None:
         plant = dataclasses.replace(plant, setting="general")
-    return Study(**{**built, "study": info, "plant": plant}, source=source)
+    return Study(**{**built, "study": info, "plant": plant}, source=source, base=base)
 
 
 def _cross_checks(b: dict[str, Any]) -> list[str]:
@@ -1138,7 +1145,7 @@ def _raise(errors: list[str], source: str | None):
     raise exc
 
 
-def loads_study(text: str, source: str | None = None) -> Study:
+def loads_study(text: str, source: str | None = None, base: str | None = None) -> Study:
     """Parse and validate a study from TOML text (see :func:`study_from_dict`)."""
     if text.startswith("\ufeff"):  # a UTF-8 byte-order mark (some editors write one)
         text = text[1:]
@@ -1146,7 +1153,25 @@ def loads_study(text: str, source: str | None = None) -> Study:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{source or '<study>'}: not valid TOML: {exc}") from exc
-    return study_from_dict(data, source=source)
+    return study_from_dict(data, source=source, base=base)
+
+
+def _run_folder_base(p: Path) -> str | None:
+    """For the ``study.toml`` copy in a run folder: the folder its relative paths meant.
+
+    A run folder records it in ``manifest.json`` (``study.base_dir``, else the folder of
+    ``study.path``); None for any other file.
+    """
+    if p.name != "study.toml":
+        return None
+    try:
+        doc = json.loads((p.parent / "manifest.json").read_text(encoding="utf-8"))
+        info = doc["study"]
+        base = info.get("base_dir") or (str(Path(info["path"]).parent) if info.get("path")
+                                         else None)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return base if isinstance(base, str) and base else None
 
 
 def load_study(path: str | Path) -> Study:
@@ -1156,6 +1181,12 @@ def load_study(path: str | Path) -> Study:
     ----------
     path : str or Path
         A ``.toml`` file, or the name of a shipped study (see :func:`find_study`).
+
+    Notes
+    -----
+    Relative paths in the study resolve against the study file's folder; for the copy of
+    a study in a run folder (``DIR/study.toml``), against the folder of the original study
+    (recorded in ``DIR/manifest.json``).
 
     Raises
     ------
@@ -1171,7 +1202,7 @@ def load_study(path: str | Path) -> Study:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise StudyError(f"{p}: not UTF-8 text (byte {exc.start})") from exc
-    return loads_study(text, source=str(p))
+    return loads_study(text, source=str(p), base=_run_folder_base(p))
 
 
 def shipped_studies() -> dict[str, Path]:

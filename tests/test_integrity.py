@@ -458,3 +458,18 @@ def test_classes_with_a_finalizer_are_never_rebuilt(tmp_path):
     np.savez(tmp_path / "x.npz", __doc__=text, __mac__=mac)
     with pytest.raises(CacheRefused, match="finalizer"):
         read_cache(tmp_path / "x.npz", "k", tmp_path)
+
+
+def test_the_study_copy_in_a_run_folder_resolves_paths_like_the_original(tmp_path, monkeypatch):
+    from rcrid.study import load_study
+
+    _only(monkeypatch, "frf")
+    study, path = _frf_file_study(tmp_path)
+    out = tmp_path / "runs" / "one"
+    pipeline.run_pipeline(study, out, echo=None)
+    again = load_study(out / "study.toml")  # relative "data/meas.npz" of the original
+    assert again.input_files() == {"frf.file": path} and again == study
+    # a run of the copy records the original folder again
+    out2 = tmp_path / "runs" / "two"
+    pipeline.run_pipeline(again, out2, echo=None)
+    assert load_study(out2 / "study.toml").input_files() == {"frf.file": path}
