@@ -39,7 +39,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as _dt
-import fcntl
 import hashlib
 import json
 import logging
@@ -58,6 +57,11 @@ from typing import Any
 
 from rcrid import __version__
 from rcrid.errors import RunFolderError
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: run folders are not locked
+    fcntl = None
 from rcrid.logsetup import FILE_ONLY, attach_file, detach_file
 
 __all__ = [
@@ -294,6 +298,8 @@ def _lock_holder(p: Path) -> str | None:
     Opens an existing lock file read-only and writes nothing.
     """
     lock = p / LOCK_NAME
+    if fcntl is None:  # pragma: no cover
+        return None
     try:
         fd = os.open(lock, os.O_RDONLY)
     except OSError:
@@ -325,6 +331,9 @@ def _acquire_lock(p: Path) -> int:
     except OSError as exc:
         reason = exc.strerror or str(exc)
         raise RunFolderError(f"cannot write to output folder {str(p)!r}: {reason}") from exc
+    if fcntl is None:  # pragma: no cover
+        log.warning("run folder %s is not locked (no fcntl on this platform)", p)
+        return fd
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

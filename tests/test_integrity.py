@@ -15,6 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from rcrid import cli, pipeline, progress
 from rcrid.cachefile import CacheEncodeError, CacheRefused, read_cache, write_cache
@@ -473,3 +476,53 @@ def test_the_study_copy_in_a_run_folder_resolves_paths_like_the_original(tmp_pat
     out2 = tmp_path / "runs" / "two"
     pipeline.run_pipeline(again, out2, echo=None)
     assert load_study(out2 / "study.toml").input_files() == {"frf.file": path}
+
+
+# --------------------------------------------------------------------------------------------
+# the cache encoding, property-tested
+# --------------------------------------------------------------------------------------------
+_ROOT = Path("/nonexistent-run-root")
+_scalars = st.one_of(
+    st.none(), st.booleans(), st.integers(-2**70, 2**70),
+    st.floats(allow_nan=False), st.text(max_size=8), st.binary(max_size=8),
+    st.complex_numbers(allow_nan=False),
+    st.builds(lambda parts: Path("/elsewhere", *parts),
+              st.lists(st.sampled_from(["a", "b c", "d.e"]), max_size=3)),
+)
+_arrays = hnp.arrays(
+    dtype=st.sampled_from([np.float64, np.float32, np.int64, np.uint8, np.bool_,
+                           np.complex128, np.dtype("<U3")]),
+    shape=hnp.array_shapes(min_dims=0, max_dims=3, max_side=9),
+)
+_values = st.recursive(
+    st.one_of(_scalars, _arrays),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4),
+        st.lists(inner, max_size=4).map(tuple),
+        st.dictionaries(st.text(max_size=4), inner, max_size=4),
+        st.dictionaries(st.integers(-5, 5), inner, max_size=3),
+    ),
+    max_leaves=12,
+)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray):
+        return (isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape
+                and bool(np.all((a == b) | ((a != a) & (b != b)))))
+    if isinstance(a, dict):
+        return (type(b) is dict and list(a) == list(b)
+                and all(_same(a[k], b[k]) for k in a))
+    if isinstance(a, list | tuple):
+        return type(a) is type(b) and len(a) == len(b) and all(map(_same, a, b))
+    return type(a) is type(b) and a == b
+
+
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(value=_values)
+def test_cache_encoding_round_trips_any_supported_value(tmp_path, value):
+    p = tmp_path / "v.npz"
+    write_cache(p, "k", {"v": value}, _ROOT)
+    back = read_cache(p, "k", _ROOT)
+    assert _same(value, back["v"]), (value, back["v"])
