@@ -269,7 +269,8 @@ def test_what_the_format_cannot_hold_is_not_cached(tmp_path):
 # run folders can be moved and copied
 # --------------------------------------------------------------------------------------------
 def test_a_moved_or_copied_run_folder_reruns_from_its_cache(tmp_path, monkeypatch):
-    # every stage but the (uncached, slow) report
+    # every stage but the (uncached, slow) report; the report once, at the end
+    full = list(pipeline.STAGES)
     _only(monkeypatch, *[s.name for s in pipeline.STAGES if s.name != "report"])
     study = loads_study(SMALL)
     first = tmp_path / "first"
@@ -282,9 +283,14 @@ def test_a_moved_or_copied_run_folder_reruns_from_its_cache(tmp_path, monkeypatc
     assert res1["artifacts"] == res0["artifacts"]
     copy = tmp_path / "copy"
     subprocess.run(["cp", "-a", str(moved), str(copy)], check=True)
+    # with the report: it is rebuilt (never cached) from the cached payloads of the copy
+    monkeypatch.setattr(pipeline, "STAGES", full)
     res2 = pipeline.run_pipeline(study, copy, force=True, echo=None)
-    assert set(_status(res2).values()) == {"cached"}, _status(res2)
+    st2 = _status(res2)
+    assert st2.pop("report") == "ok" and set(st2.values()) == {"cached"}, st2
+    assert res2["artifacts"].pop("report") == "report.html"
     assert res2["artifacts"] == res0["artifacts"]
+    assert str(moved) not in (copy / "report.html").read_text()
     # a changed scenario reruns cosim with the FMUs of the copy (cached artifacts stage)
     res3 = pipeline.run_pipeline(study.replace({"cosim.noise_std": 1e-9}), copy, force=True,
                                  echo=None)
