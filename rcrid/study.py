@@ -1070,6 +1070,10 @@ def _file_grid(path: Path) -> tuple[float, float, int, tuple[int, int]] | str:
         from rcrid.errors import RcridError
         from rcrid.frf import load_frf
 
+        n = _count_lines(path)
+        if n is not None and n > MAX_FRF_POINTS:
+            return (f"more than {MAX_FRF_POINTS} lines; at most {MAX_FRF_POINTS} are "
+                    f"identified (dense least-squares fits); decimate the data")
         try:
             frf = load_frf(path)
             _GRID_CACHE[key] = (float(frf.f_hz[0]), float(frf.f_hz[-1]), int(frf.f_hz.size),
@@ -1079,6 +1083,38 @@ def _file_grid(path: Path) -> tuple[float, float, int, tuple[int, int]] | str:
         if len(_GRID_CACHE) > 32:
             _GRID_CACHE.pop(next(iter(_GRID_CACHE)))
     return _GRID_CACHE[key]
+
+
+def _count_lines(path: Path) -> int | None:
+    """Number of frequency lines of an FRF file without parsing it (None: not known).
+
+    CSV: data rows, counted in blocks and only up to just past the limit; npz: the length
+    of ``f_hz`` from its array header. Either way the file is not read into memory.
+    """
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".csv":
+            rows = 0
+            with open(path, "rb") as fh:
+                while block := fh.read(1 << 20):
+                    rows += block.count(b"\n")
+                    if rows > MAX_FRF_POINTS + 2:
+                        break
+            return max(rows - 1, 0)  # the header row
+        if suffix == ".npz":
+            import zipfile
+
+            import numpy as np
+
+            with zipfile.ZipFile(path) as z, z.open("f_hz.npy") as fh:
+                fmt = np.lib.format
+                major, _ = fmt.read_magic(fh)
+                read = fmt.read_array_header_1_0 if major == 1 else fmt.read_array_header_2_0
+                shape, _, _ = read(fh)
+            return int(shape[0]) if len(shape) >= 1 else None
+    except Exception:  # not countable here: the reader reports what is wrong
+        return None
+    return None
 
 
 def _grid_checks(study: Study) -> list[str]:

@@ -451,3 +451,26 @@ def test_cli_duration_is_bounded(cmd, tmp_path, capsys):
     assert code == 2, err
     assert len(err) == 1 and "--duration = 1e+09" in err[0] and "samples" in err[0], err
     assert not out.exists()  # nothing written
+
+
+def test_an_frf_file_with_too_many_lines_is_refused_without_parsing(tmp_path, monkeypatch):
+    import numpy as np
+
+    import rcrid.frf
+    from rcrid.study import MAX_FRF_POINTS
+
+    def no_read(*a, **k):
+        raise AssertionError("the FRF file was parsed")
+
+    n = MAX_FRF_POINTS + 1
+    f = np.linspace(1.0, 2.0, n)
+    np.savez(tmp_path / "big.npz", f_hz=f, H=np.ones((n, 1, 1), complex))
+    csv = tmp_path / "big.csv"
+    csv.write_text("f_hz,re_y1_u1,im_y1_u1\n" + "1,1,0\n" * n)
+    monkeypatch.setattr(rcrid.frf, "load_frf", no_read)
+    for name in ("big.npz", "big.csv"):
+        p = tmp_path / f"{name}.toml"
+        p.write_text('[plant]\nkind = "three_mass"\n[design]\nfbw_hz = 1.5\n'
+                     f'[frf]\nsource = "file"\nfile = "{name}"\n')
+        with pytest.raises(StudyError, match=rf'frf\.file = "{name}": more than 100000 lines'):
+            load_study(p)
