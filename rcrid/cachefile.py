@@ -355,7 +355,9 @@ class _Decoder:
     # paths
     def _t_path(self, o):
         if "rel" in o:
-            return self._inside(self._str(o["rel"]))
+            p = self._inside(self._str(o["rel"]))
+            self.referenced.append(p)  # a file a later stage may use: it must still exist
+            return p
         return Path(self._str(o["abs"]))
 
     def _t_rstr(self, o):
@@ -365,9 +367,7 @@ class _Decoder:
         parts = PurePosixPath(rel).parts
         if rel.startswith("/") or ".." in parts or "\\" in rel:
             raise CacheRefused(f"path {rel!r} leaves the run folder")
-        p = self.root.joinpath(*parts) if rel != "." else self.root
-        self.referenced.append(p)
-        return p
+        return self.root.joinpath(*parts) if rel != "." else self.root
 
     # objects
     def _t_ss(self, o):
