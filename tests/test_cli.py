@@ -205,3 +205,34 @@ def test_foundation_commands_import_no_heavy_modules():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+HOSTILE_STUDIES = {
+    # name: (extra [plant] lines, the rest of the study, the key the error must name)
+    "fbw below the grid": ("", "[design]\nfbw_hz = 0.001\n", "design.fbw_hz"),
+    "C keyword name": ("", '[design]\nfbw_hz = 3.5\n[deploy]\nname = "int"\n', "deploy.name"),
+    "fmi prefix": ("", '[design]\nfbw_hz = 3.5\n[deploy]\nname = "fmi2Ctrl"\n', "deploy.name"),
+    "move channel": ("", "[design]\nfbw_hz = 3.5\n[cosim]\nmove_channel = 3\n",
+                     "cosim.move_channel"),
+    "plant file is a folder": ('file = "."\n', "[design]\nfbw_hz = 3.5\n", "plant.file"),
+    "frf file is a device": ("", '[design]\nfbw_hz = 3.5\n[frf]\nsource = "file"\n'
+                             'file = "/dev/zero"\n', "frf.file"),
+    "huge grid": ("", "[design]\nfbw_hz = 3.5\n[frf]\nn_points = 10000000\n", "frf.n_points"),
+    "huge duration": ("", "[design]\nfbw_hz = 3.5\n[cosim]\nduration_s = 1e9\n",
+                      "cosim.duration_s"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE_STUDIES))
+@pytest.mark.parametrize("command", ["study", "run"])
+def test_hostile_studies_exit_2_with_one_line_and_write_nothing(case, command, tmp_path,
+                                                                capsys):
+    plant, rest, key = HOSTILE_STUDIES[case]
+    study = tmp_path / "hostile.toml"
+    study.write_text(f'[plant]\nkind = "three_mass"\n{plant}{rest}')
+    out = tmp_path / "out"
+    args = [command, str(study)] + (["--out", str(out)] if command == "run" else [])
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rcrid: error:") and key in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hostile.toml"]  # nothing written
