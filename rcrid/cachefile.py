@@ -118,11 +118,18 @@ def _user_key() -> bytes:
     if not data:
         try:
             path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(secrets.token_hex(32).encode("ascii"))
-        except FileExistsError:
-            pass  # another process made it first
+            # written in full under a temporary name, then linked into place: a reader never
+            # sees a partial key, and of two processes making it at once one key wins
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}")
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            try:
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(secrets.token_hex(32).encode("ascii"))
+                with contextlib.suppress(FileExistsError):  # another process made it first
+                    os.link(tmp, path)
+            finally:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
         except OSError as exc:
             raise CacheKeyError(f"cannot create the cache key {path}: "
                                 f"{exc.strerror or exc}") from None
