@@ -567,16 +567,25 @@ STAGES: list[StageDef] = [
 # --------------------------------------------------------------------------------------------
 # driver
 # --------------------------------------------------------------------------------------------
-def _load_cache(path: Path, key: str, root: Path):
-    """The cached payload of a stage, or None (missing, other key, or refused)."""
+def _load_cache(path: Path, key: str, root: Path, refused: list[str] | None = None):
+    """The cached payload of a stage, or None (missing, other key, or refused).
+
+    A refusal is a warning the first time in a run (``refused`` collects them); the
+    others go to the log file only.
+    """
     from rcrid.cachefile import CacheRefused, read_cache
+    from rcrid.logsetup import FILE_ONLY
 
     if not path.is_file():
         return None
     try:
         return read_cache(path, key, root)
     except CacheRefused as exc:  # never trusted: recomputed
-        log.warning("cache %s refused (%s): recomputing", path.name, exc)
+        first = not refused
+        if refused is not None:
+            refused.append(path.stem)
+        log.warning("cache %s refused (%s): recomputing", path.name, exc,
+                    extra=None if first else FILE_ONLY)
         return None
 
 
@@ -622,6 +631,7 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
     keys = stage_keys(study)
     payloads: dict[str, dict] = {}
     skipped: dict[str, str] = {}
+    refused: list[str] = []
     with RunFolder(out, force=force, command=command, study=study) as run:
         ctx = Context(study, run)
         run.results["fbw_hz"] = study.design.fbw_hz
@@ -639,7 +649,8 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
                 continue
             inputs = {d: payloads[d] for d in st.needs if d in payloads}
             cpath = cache_dir / f"{st.name}.npz"
-            payload = _load_cache(cpath, keys[st.name], run.path) if st.cached else None
+            payload = (_load_cache(cpath, keys[st.name], run.path, refused) if st.cached
+                       else None)
             if payload is not None:
                 payloads[st.name] = payload
                 run.results["stages"][st.name] = {"status": "cached", "key": keys[st.name]}

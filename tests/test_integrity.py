@@ -532,3 +532,19 @@ def test_cache_encoding_round_trips_any_supported_value(tmp_path, value):
     write_cache(p, "k", {"v": value}, _ROOT)
     back = read_cache(p, "k", _ROOT)
     assert _same(value, back["v"]), (value, back["v"])
+
+
+def test_a_refused_cache_warns_once_on_the_console(tmp_path, monkeypatch, capsys):
+    _only(monkeypatch, "frf", "experimental")
+    toml = tmp_path / "s.toml"
+    toml.write_text(SMALL)
+    out = tmp_path / "run"
+    monkeypatch.setenv("RCRID_CACHE_KEY_FILE", str(tmp_path / "their-key"))
+    assert cli.main(["--quiet", "run", str(toml), "--out", str(out)]) == 0
+    monkeypatch.setenv("RCRID_CACHE_KEY_FILE", str(tmp_path / "my-key"))
+    capsys.readouterr()
+    assert cli.main(["--quiet", "run", str(toml), "--out", str(out), "--force"]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "refused" in ln]
+    assert len(err) == 1 and "frf.npz" in err[0], err
+    log = (out / "log.txt").read_text()
+    assert "frf.npz refused" in log and "experimental.npz refused" in log
