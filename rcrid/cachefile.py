@@ -52,7 +52,6 @@ import enum
 import hashlib
 import hmac
 import importlib
-import io
 import json
 import os
 import re
@@ -147,7 +146,7 @@ def _user_key() -> bytes:
 def _mac(key: bytes, members: dict[str, np.ndarray]) -> str:
     h = hmac.new(key, digestmod=hashlib.sha256)
     for name in sorted(members):
-        a = np.ascontiguousarray(members[name])
+        a = _contiguous(members[name])
         head = f"{name}|{a.dtype.str}|{list(a.shape)}|{a.nbytes}|".encode()
         h.update(hashlib.sha256(head).digest())
         h.update(a.tobytes())
@@ -273,7 +272,7 @@ class _Encoder:
                 flat = [[z.real, z.imag] for z in flat]
             return {"__t": "nd", "dtype": a.dtype.str, "shape": list(a.shape), "v": flat}
         name = f"a{len(self.arrays)}"
-        self.arrays[name] = np.ascontiguousarray(a)
+        self.arrays[name] = _contiguous(a)
         return {"__t": "nd", "dtype": a.dtype.str, "shape": list(a.shape), "ref": name}
 
 
@@ -491,6 +490,11 @@ class _Decoder:
         return dt
 
 
+def _contiguous(a: np.ndarray) -> np.ndarray:
+    """``a`` in C order with its shape kept (``np.ascontiguousarray`` makes 0-d arrays 1-d)."""
+    return a if a.flags.c_contiguous else a.copy(order="C")
+
+
 def _has_finalizer(cls: type) -> bool:
     return any("__del__" in vars(k) for k in cls.__mro__ if k is not object)
 
@@ -565,6 +569,11 @@ def read_cache(path: str | Path, key: str, root: str | Path) -> Any:
             magic = fh.read(4)
         if magic != b"PK\x03\x04":
             raise CacheRefused("not an npz archive")
+        with zipfile.ZipFile(path) as zf:
+            # rcrid writes members uncompressed: a compressed member (a possible zip bomb)
+            # is refused before anything is read into memory
+            if any(i.compress_type != zipfile.ZIP_STORED for i in zf.infolist()):
+                raise CacheRefused("compressed members (rcrid writes none)")
         with np.load(path, allow_pickle=False) as z:
             if (not isinstance(z, np.lib.npyio.NpzFile) or "__doc__" not in z.files
                     or "__mac__" not in z.files):
@@ -591,8 +600,7 @@ def read_cache(path: str | Path, key: str, root: str | Path) -> Any:
             payload = dec.dec(doc.get("payload"))
     except CacheRefused:
         raise
-    except (OSError, ValueError, KeyError, TypeError, EOFError, RecursionError,
-            zipfile.BadZipFile, UnicodeDecodeError, io.UnsupportedOperation) as exc:
+    except Exception as exc:  # whatever else a malformed file provokes: refused, not raised
         raise CacheRefused(f"{type(exc).__name__}: {exc}") from None
     missing = [p for p in dec.referenced if not p.exists()]
     if missing:

@@ -548,3 +548,10 @@ def test_a_refused_cache_warns_once_on_the_console(tmp_path, monkeypatch, capsys
     assert len(err) == 1 and "frf.npz" in err[0], err
     log = (out / "log.txt").read_text()
     assert "frf.npz refused" in log and "experimental.npz refused" in log
+
+
+def test_a_compressed_cache_file_is_refused_before_reading(tmp_path):
+    p = tmp_path / "bomb.npz"
+    np.savez_compressed(p, __doc__=np.zeros(10**6, np.uint8), __mac__=np.zeros(64, np.uint8))
+    with pytest.raises(CacheRefused, match="compressed"):
+        read_cache(p, "k", tmp_path)
