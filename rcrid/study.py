@@ -1050,7 +1050,8 @@ def _duration_checks(study: Study) -> list[str]:
     if p:
         errs.append(f"cosim.duration_s = {study.cosim.duration_s:g}: {p}")
     h = study.hil
-    rate = h.rate_hz if h.mode == "wallclock" else fs
+    # lock-step ticks at fs; wall-clock at hil.rate_hz (default fs); the plant steps at fs
+    rate = study.hil_rate_hz if h.mode == "wallclock" else fs
     key = "hil.duration_s" if h.duration_s is not None else "cosim.duration_s (the HIL length)"
     p = _samples_problem(study.hil_duration_s, max(rate, fs))
     if p:

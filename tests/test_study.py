@@ -161,6 +161,10 @@ BAD_CASES = [
      "at most 1e+07 samples"),
     ("hil too long", MINIMAL + "[hil]\nduration_s = 1001\n", "hil.duration_s",
      "<= 1000 s"),
+    ("wall-clock hil too long", MINIMAL + '[hil]\nmode = "wallclock"\nduration_s = 1001\n',
+     "hil.duration_s", "<= 1000 s"),
+    ("fast wall-clock hil too long", MINIMAL + '[hil]\nmode = "wallclock"\nrate_hz = 1e5\n'
+     "duration_s = 101\n", "hil.duration_s", "<= 100 s"),
     ("experiment too long", MINIMAL + '[frf]\nsource = "experiment"\nf_min_hz = 1e-4\n',
      "frf.experiment.periods", "samples"),
     # files (relative to the study folder; "bad.toml" lives in the working directory)
