@@ -59,7 +59,7 @@ def test_header_names_its_provenance(run):
     assert f"sha256 {hashlib.sha256(core).hexdigest()}" in h
     assert "Discretization  : Tustin, prewarped at " in h and "fs = 10000 Hz; prewarp " in h
     assert "Coefficients    : sha256 " in h
-    assert "pctl_FAULT_HOLD_SAMPLES 7u" in h
+    assert "pctl_FAULT_HOLD 7u" in h
     # default plausibility limit: 10 x max(|move|, 1 mm) = 10 mm
     assert "|r - y| <= 0.01 (plausibility limit)" in h
 

@@ -99,7 +99,7 @@ def test_header_documents_api(siso):
               "cexp_NUM_ACT 1u", "cexp_NUM_STATES 3u", "#define cexp_TS (0.0001)",
               "extern const cexp_real_t cexp_U_MIN[cexp_NUM_ACT];", "uint8_t saturated[",
               "uint32_t fault;", "uint32_t latched;", "void cexp_init(cexp_t *c);",
-              "void cexp_reset(cexp_t *c);", "cexp_FAULT_HOLD_SAMPLES 10u",
+              "void cexp_reset(cexp_t *c);", "cexp_FAULT_HOLD 10u",
               "typedef double cexp_real_t;"):
         assert s in h, s
     assert re.search(r"void cexp_step\(cexp_t \*c, const cexp_real_t r\[cexp_NUM_REF\],\s*"
