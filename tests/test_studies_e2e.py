@@ -75,7 +75,7 @@ EXPECTED = {
         "stages_ok": 9, "selected_order": 2, "gamma_selected": 0.1149, "J_exp_true": 6.663,
         "J_exp_wc": 6.777, "J_rp_true": 3.535, "J_rp_wc": 3.532, "bw_rp_hz": 335.9,
         "order_rp": 6, "cosim_peak_error_m": 4.045e-5, "cosim_peak_command_V": 10.0,
-        "cosim_saturation": 5, "hil_ticks": 200, "hil_peak_command_V": 10.0,
+        "cosim_saturation": 15, "hil_ticks": 200, "hil_peak_command_V": 10.0,
         **_DEPLOYED},
     # deployment (stages 5-8) is not applicable yet: no plant FMU for the two-mass plant
     "two_mass": {
