@@ -1,15 +1,34 @@
-"""Save and load a controller: continuous-time state space plus metadata, in one ``.npz`` file.
+"""The controller file: one ``.npz`` format and one reader for every command that takes a controller.
 
 Layout (``numpy.savez``, no pickles): arrays ``A``, ``B``, ``C``, ``D`` (float64), and
 ``meta_json`` (a 0-d unicode array holding a JSON object). The JSON carries
-``format = "rcrid-controller"``, ``version = 1``, the signal names and whatever metadata the
-caller passes (fBW, model order, J values, DK history, ...). Loading validates everything and
-raises :class:`rcrid.errors.InputError` with the reason.
+``format = "rcrid-controller"``, ``version = 1``, the signal names, the signal units
+(``input_units``, ``output_units``; ``""`` = not stated) and whatever metadata the caller
+passes (fBW, model order, J values, DK history, ...). The pipeline writes it
+(``artifacts/controller.npz``); ``rcrid cosim``, ``rcrid hil`` and ``rcrid codegen`` read it
+with :func:`load_controller`, and :func:`load_for_study` converts it to the volts the
+deployed controller outputs. A plain ``.npz`` with arrays ``A, B, C, D`` and optionally
+``Ts`` (> 0: discrete, shift form) is read too, with no names, units or metadata.
+
+Notes
+-----
+Units. A controller designed on the three-mass model outputs force (N); the deployed one
+outputs volts, ``C_V = C_N / k_act`` with ``deploy.actuator_gain_N_per_V``. The output unit
+is read from ``output_units`` (files written before units were part of the format: from
+``meta["units_out"]``). A three-mass controller whose output unit is not stated is taken
+to be in the plant model's unit (N), with a warning; any other unit is refused. The reticle
+stage's decoupled commands are mapped to the actuators by ``Tu`` and are used as stored.
+
+Loading never unpickles (``allow_pickle=False``) and turns every way a file can be wrong
+(missing, a folder, empty, truncated, not a zip archive, object arrays, wrong shapes,
+non-finite entries) into one :class:`rcrid.errors.InputError` naming the file.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 from pathlib import Path
 
 import control
@@ -17,10 +36,15 @@ import numpy as np
 
 from rcrid.errors import InputError
 
-__all__ = ["save_controller", "load_controller", "FORMAT", "VERSION"]
+__all__ = ["save_controller", "load_controller", "load_for_study", "controller_in_volts",
+           "output_unit", "find_run_controller", "read_npz", "FORMAT", "VERSION"]
+
+log = logging.getLogger(__name__)
 
 FORMAT = "rcrid-controller"
 VERSION = 1
+#: largest controller file read (bytes): a controller of a few hundred states is < 10 MB
+MAX_BYTES = 64 * 2**20
 
 
 def _jsonable(x):
@@ -43,11 +67,24 @@ def _jsonable(x):
         return {"real": x.real, "imag": x.imag}
     if x is None or isinstance(x, (str, int, bool)):
         return x
+    if isinstance(x, os.PathLike):
+        return os.fspath(x)
     raise InputError(f"metadata value of type {type(x).__name__} is not JSON-serializable")
 
 
+def _strings(vals, n, what, default):
+    if vals is None:
+        return [default(i) for i in range(n)]
+    if isinstance(vals, str):
+        vals = [vals] * n
+    out = [str(v) for v in vals]
+    if len(out) != n:
+        raise InputError(f"need {n} {what}, got {len(out)}")
+    return out
+
+
 def save_controller(path, C, meta: dict | None = None, input_names=None,
-                    output_names=None) -> Path:
+                    output_names=None, *, input_units=None, output_units=None) -> Path:
     """Write a continuous-time controller and its metadata to ``path`` (``.npz``).
 
     Parameters
@@ -60,6 +97,10 @@ def save_controller(path, C, meta: dict | None = None, input_names=None,
         JSON-serializable metadata (numpy scalars/arrays are converted).
     input_names, output_names : sequence of str, optional
         Signal names (default ``e0..``, ``u0..``).
+    input_units, output_units : str or sequence of str, optional
+        Units of the controller inputs (errors, e.g. ``"m"``) and outputs (``"V"`` for a
+        deployable controller, ``"N"`` for one in three-mass model units); a single string
+        applies to every signal. Default: not stated (``""``).
     """
     if isinstance(C, control.TransferFunction):
         C = control.ss(C)
@@ -72,64 +113,266 @@ def save_controller(path, C, meta: dict | None = None, input_names=None,
         if not np.all(np.isfinite(v)):
             raise InputError(f"controller matrix {k} has non-finite entries")
     nu, ny = mats["D"].shape
-    ins = list(input_names) if input_names is not None else [f"e{i}" for i in range(ny)]
-    outs = list(output_names) if output_names is not None else [f"u{i}" for i in range(nu)]
-    if len(ins) != ny or len(outs) != nu:
-        raise InputError(f"need {ny} input names and {nu} output names")
-    doc = {"format": FORMAT, "version": VERSION, "input_names": ins, "output_names": outs,
+    doc = {"format": FORMAT, "version": VERSION,
+           "input_names": _strings(input_names, ny, "input names", lambda i: f"e{i}"),
+           "output_names": _strings(output_names, nu, "output names", lambda i: f"u{i}"),
+           "input_units": _strings(input_units, ny, "input units", lambda i: ""),
+           "output_units": _strings(output_units, nu, "output units", lambda i: ""),
            "nstates": int(mats["A"].shape[0]), "meta": _jsonable(meta or {})}
     p = Path(path)
     if p.suffix != ".npz":
         p = p.with_name(p.name + ".npz")
     p.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(p, **mats, meta_json=np.array(json.dumps(doc)))
+    tmp = p.with_name(f".{p.name}.part")
+    with open(tmp, "wb") as fh:  # a file object: savez must not append another ".npz"
+        np.savez(fh, **mats, meta_json=np.array(json.dumps(doc)))
+    os.replace(tmp, p)
     return p
 
 
+def read_npz(path, what: str, *, max_bytes: int = MAX_BYTES) -> dict:
+    """All arrays of an ``.npz`` file, read without unpickling.
+
+    Raises :class:`InputError` naming ``path`` (described as ``what``) when the file is
+    missing, a folder, empty, larger than ``max_bytes``, not a complete zip archive, a
+    ``.npy`` array instead of an archive, or holds object arrays.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{what} {p} is a folder, not a file")
+    if not p.exists():
+        raise InputError(f"{what} {p} does not exist")
+    if not p.is_file():
+        raise InputError(f"{what} {p} is not a regular file")
+    size = p.stat().st_size
+    if size == 0:
+        raise InputError(f"{what} {p} is empty")
+    if size > max_bytes:
+        raise InputError(f"{what} {p} has {size / 2**20:.1f} MiB, more than the "
+                         f"{max_bytes / 2**20:.0f} MiB a {what} can reasonably need; refused "
+                         "rather than read into memory")
+    try:
+        z = np.load(p, allow_pickle=False)
+    except ValueError as exc:
+        if "pickle" in str(exc):
+            with open(p, "rb") as fh:
+                pickled = fh.read(1) == b"\x80"
+            raise InputError(f"{p}: cannot read: "
+                             + ("a pickled Python object, not an .npz archive of arrays "
+                                "(rcrid never unpickles input files)" if pickled else
+                                "not an .npz archive (no zip signature)")) from None
+        raise InputError(f"{p}: cannot read as .npz ({exc})") from None
+    except MemoryError:
+        raise InputError(f"{p}: out of memory reading the file") from None
+    except Exception as exc:  # zipfile.BadZipFile, EOFError, OSError, ...
+        raise InputError(f"{p}: cannot read as .npz "
+                         f"({type(exc).__name__}: {exc or 'truncated'})") from None
+    if isinstance(z, np.ndarray):
+        raise InputError(f"{p}: a single .npy array, not an .npz archive with named arrays")
+    try:
+        with z:
+            out = {}
+            for k in z.files:
+                try:
+                    out[k] = np.asarray(z[k])
+                except ValueError as exc:
+                    if "allow_pickle" in str(exc) or "Object arrays" in str(exc):
+                        raise InputError(f"{p}: array '{k}' is an object array (pickled Python "
+                                         "objects), which rcrid does not load; store numbers "
+                                         "and strings only") from None
+                    raise
+            return out
+    except InputError:
+        raise
+    except MemoryError:
+        raise InputError(f"{p}: out of memory reading the file") from None
+    except Exception as exc:  # a truncated or corrupted member
+        raise InputError(f"{p}: cannot read as .npz "
+                         f"({type(exc).__name__}: {exc or 'truncated'})") from None
+
+
+def _matrix(p, k, m, *, strict_float):
+    if m.dtype.kind not in ("f", "i", "u") or (strict_float and m.dtype.kind != "f"):
+        raise InputError(f"{p}: array '{k}' must hold real numbers, got dtype {m.dtype}")
+    return np.asarray(m, dtype=float)
+
+
+def _check_shapes(p, A, B, Cm, D):
+    n = A.shape[0]
+    if A.shape != (n, n) or B.shape[0] != n or Cm.shape[1] != n or \
+            D.shape != (Cm.shape[0], B.shape[1]):
+        raise InputError(f"{p}: inconsistent shapes A{A.shape} B{B.shape} C{Cm.shape} D{D.shape}")
+    for k, m in zip("ABCD", (A, B, Cm, D), strict=True):
+        if not np.all(np.isfinite(m)):
+            raise InputError(f"{p}: non-finite entries in matrix {k}")
+
+
 def load_controller(path) -> tuple[control.StateSpace, dict]:
-    """Read a controller written by :func:`save_controller`.
+    """Read a controller file (the rcrid format or a plain ``A, B, C, D[, Ts]`` ``.npz``).
 
     Returns
     -------
-    C : control.StateSpace (continuous time)
-    doc : dict  with keys ``format``, ``version``, ``input_names``, ``output_names``, ``meta``
+    C : control.StateSpace
+        Continuous time for rcrid files and plain files without ``Ts`` (or ``Ts = 0``),
+        discrete (``dt = Ts``) for a plain file with ``Ts > 0``.
+    doc : dict
+        ``format`` (``"rcrid-controller"`` or ``"plain"``), ``version``, ``input_names``,
+        ``output_names`` (lists, ``None`` for a plain file), ``input_units``,
+        ``output_units`` (lists of str, ``""`` = not stated), ``meta`` (dict) and ``path``.
 
     Raises
     ------
     InputError
-        Missing file, not an rcrid controller file, unsupported version, inconsistent shapes or
-        non-finite matrices.
+        Missing file, a folder, empty or truncated file, object arrays, not a controller
+        file, unsupported version, inconsistent shapes or non-finite matrices.
     """
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"controller file {p} does not exist")
+    z = read_npz(p, "controller file")
+    if "meta_json" not in z:
+        return _plain(p, z)
+    missing = {"A", "B", "C", "D"} - set(z)
+    if missing:
+        raise InputError(f"{p}: not an rcrid controller file (missing {sorted(missing)})")
     try:
-        with np.load(p, allow_pickle=False) as z:
-            files = set(z.files)
-            missing = {"A", "B", "C", "D", "meta_json"} - files
-            if missing:
-                raise InputError(f"{p}: not an rcrid controller file (missing {sorted(missing)})")
-            mats = {k: np.asarray(z[k]) for k in "ABCD"}
-            doc = json.loads(str(z["meta_json"]))
-    except InputError:
-        raise
-    except (OSError, ValueError, json.JSONDecodeError) as exc:
-        raise InputError(f"{p}: cannot read controller file ({exc})") from None
+        doc = json.loads(str(z["meta_json"]))
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"{p}: metadata 'meta_json' is not valid JSON ({exc})") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise InputError(f"{p}: format tag is not '{FORMAT}'")
     if doc.get("version") != VERSION:
         raise InputError(f"{p}: unsupported controller file version {doc.get('version')!r}")
-    A, B, Cm, D = (mats[k] for k in "ABCD")
-    if any(m.ndim != 2 for m in (A, B, Cm, D)) or any(
-            not np.issubdtype(m.dtype, np.floating) for m in (A, B, Cm, D)):
+    mats = {k: z[k] for k in "ABCD"}
+    if any(m.ndim != 2 for m in mats.values()):
         raise InputError(f"{p}: matrices must be 2-D float arrays")
-    n = A.shape[0]
+    A, B, Cm, D = (_matrix(p, k, mats[k], strict_float=True) for k in "ABCD")
+    _check_shapes(p, A, B, Cm, D)
     nu, ny = D.shape
-    if A.shape != (n, n) or B.shape != (n, ny) or Cm.shape != (nu, n):
-        raise InputError(f"{p}: inconsistent shapes A{A.shape} B{B.shape} C{Cm.shape} D{D.shape}")
-    if not all(np.all(np.isfinite(m)) for m in (A, B, Cm, D)):
-        raise InputError(f"{p}: non-finite matrix entries")
-    if len(doc.get("input_names", [])) != ny or len(doc.get("output_names", [])) != nu:
-        raise InputError(f"{p}: signal names do not match the matrix sizes")
+    for key, n in (("input_names", ny), ("output_names", nu)):
+        v = doc.get(key)
+        if not isinstance(v, list) or len(v) != n or not all(isinstance(s, str) for s in v):
+            raise InputError(f"{p}: '{key}' must list {n} names to match the matrix sizes")
+    for key, n in (("input_units", ny), ("output_units", nu)):
+        v = doc.get(key)
+        if v is None:
+            doc[key] = [""] * n
+        elif not isinstance(v, list) or len(v) != n or not all(isinstance(s, str) for s in v):
+            raise InputError(f"{p}: '{key}' must list {n} units to match the matrix sizes")
+    if not isinstance(doc.get("meta", {}), dict):
+        raise InputError(f"{p}: 'meta' must be a JSON object")
+    doc.setdefault("meta", {})
+    doc["path"] = str(p)
     C = control.ss(A, B, Cm, D, inputs=doc["input_names"], outputs=doc["output_names"])
     return C, doc
+
+
+def _plain(p: Path, z: dict):
+    missing = [k for k in ("A", "B", "C", "D") if k not in z]
+    if missing:
+        raise InputError(f"{p}: controller .npz is missing array(s) {', '.join(missing)} (an rcrid "
+                         "controller file, or a plain .npz with A, B, C, D and optionally Ts)")
+    A, B, Cm, D = (np.atleast_2d(_matrix(p, k, z[k], strict_float=False)) for k in "ABCD")
+    if any(m.ndim != 2 for m in (A, B, Cm, D)):
+        raise InputError(f"{p}: matrices must be 2-D")
+    _check_shapes(p, A, B, Cm, D)
+    ts = 0.0
+    if "Ts" in z:
+        t = z["Ts"]
+        if t.size != 1 or t.dtype.kind not in "fiu":
+            raise InputError(f"{p}: Ts must be one number (s; 0: continuous)")
+        ts = float(t.ravel()[0])
+    if not np.isfinite(ts) or ts < 0:
+        raise InputError(f"{p}: Ts must be >= 0 (0: continuous), got {ts}")
+    sys = control.ss(A, B, Cm, D, ts) if ts > 0 else control.ss(A, B, Cm, D)
+    nu, ny = D.shape
+    doc = {"format": "plain", "version": None, "input_names": None, "output_names": None,
+           "input_units": [""] * ny, "output_units": [""] * nu, "meta": {}, "path": str(p)}
+    return sys, doc
+
+
+def output_unit(doc: dict) -> str:
+    """The unit of the controller outputs (``""`` when the file does not state it).
+
+    Raises :class:`InputError` when the outputs have different units.
+    """
+    units = {u for u in doc.get("output_units") or [] if u}
+    if not units:
+        legacy = (doc.get("meta") or {}).get("units_out")
+        units = {legacy} if isinstance(legacy, str) and legacy else set()
+    if len(units) > 1:
+        raise InputError(f"{doc.get('path', 'controller file')}: controller outputs have "
+                         f"different units {sorted(units)}; expected one actuator unit")
+    return units.pop() if units else ""
+
+
+def controller_in_volts(C, doc: dict, *, model_unit: str | None, actuator_gain: float | None):
+    """The controller with outputs in V.
+
+    ``model_unit`` is the plant model's input unit for which ``actuator_gain`` (model unit
+    per V) converts (``"N"`` for the three-mass system); ``None``: the controller is used as
+    stored. See the module Notes.
+    """
+    unit = output_unit(doc)
+    src = doc.get("path", "controller file")
+    if model_unit is None or unit == "V":
+        return C
+    if unit == "":
+        log.warning("%s does not state its output unit; taken as %s (plant model units) and "
+                    "divided by the actuator gain %g %s/V", src, model_unit, actuator_gain,
+                    model_unit)
+        unit = model_unit
+    if unit != model_unit:
+        raise InputError(f"{src}: controller outputs are in {unit!r}; expected 'V' or "
+                         f"{model_unit!r} (converted with the actuator gain)")
+    if not (actuator_gain and np.isfinite(actuator_gain) and actuator_gain > 0):
+        raise InputError(f"{src}: controller outputs are in {unit!r}; converting them to V "
+                         "needs a positive actuator gain")
+    return C * (1.0 / float(actuator_gain))
+
+
+def load_for_study(path, study) -> tuple[control.StateSpace, dict]:
+    """Read a controller file for a study: outputs in V, sizes checked against the plant.
+
+    Three-mass studies take a 1x1 controller (outputs in V, or N converted with
+    ``deploy.actuator_gain_N_per_V``); reticle-stage studies a 6x6 decoupled controller or
+    one on the study's ``design.block`` DOFs.
+    """
+    C, doc = load_controller(path)
+    kind = study.plant.kind
+    ny, nu = C.ninputs, C.noutputs
+    if kind == "three_mass":
+        if (ny, nu) != (1, 1):
+            raise InputError(f"{path}: controller is {nu}x{ny} (outputs x inputs), but the "
+                             f"three-mass study {study.name!r} is 1x1 (one force, one position)")
+        C = controller_in_volts(C, doc, model_unit="N",
+                                actuator_gain=study.deploy.actuator_gain_N_per_V)
+    elif kind == "reticle_stage":
+        block = tuple(study.design.block or ())
+        ok = {6} | ({len(block)} if block else set())
+        if ny != nu or ny not in ok:
+            raise InputError(f"{path}: controller is {nu}x{ny} (outputs x inputs), but the "
+                             f"reticle-stage study {study.name!r} expects "
+                             f"{' or '.join(f'{k}x{k}' for k in sorted(ok))} (decoupled DOFs)")
+    if not C.isctime():
+        raise InputError(f"{path}: a discrete controller (Ts = {C.dt}) cannot be used for "
+                         "a study (it is discretized at deploy.fs_hz); store it in continuous "
+                         "time")
+    return C, doc
+
+
+def find_run_controller(run_dir) -> Path | None:
+    """The controller file of a run folder: artifact ``controller`` of ``results.json``,
+    else ``artifacts/controller.npz``; ``None`` when the run has none."""
+    run_dir = Path(run_dir)
+    res = run_dir / "results.json"
+    if res.is_file():
+        try:
+            arts = json.loads(res.read_text(encoding="utf-8")).get("artifacts") or {}
+        except (ValueError, AttributeError, UnicodeDecodeError) as exc:
+            raise InputError(f"{res}: not a valid results file ({exc})") from None
+        rel = arts.get("controller") if isinstance(arts, dict) else None
+        if isinstance(rel, str) and rel and (run_dir / rel).is_file():
+            return run_dir / rel
+        if isinstance(rel, str) and rel and not (run_dir / "artifacts/controller.npz").is_file():
+            raise InputError(f"{res} names the controller file {rel}, which does not exist")
+    p = run_dir / "artifacts" / "controller.npz"
+    return p if p.is_file() else None

@@ -404,7 +404,8 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
     meta = {"study": s.name, "study_hash": s.hash(), "units_in": "m", "units_out": "V",
             "order": int(C_deploy.nstates), "J_WC": ev_rp.J_WC, "nx": ms.nx,
             "gain_N_per_V_removed": k}
-    path = save_controller(ctx.run.artifact("controller.npz"), C_deploy, meta)
+    path = save_controller(ctx.run.artifact("controller.npz"), C_deploy, meta,
+                           output_units="V")
     return {"files": {"controller": path}, "dk": dk, "C_rp": C_rp, "C_deploy": C_deploy,
             "order_full": int(order_full), "order_reduced": int(order_red),
             "reduction": red_info, "eval_exp": ev_exp, "eval_rp": ev_rp, "theorem": th,

@@ -52,7 +52,7 @@ def test_cli_cosim_controller_file_in_newtons(tmp_path, capsys):
     from rcrid.plants import three_mass
 
     C_N = experimental_controller(345.0, three_mass())
-    path = save_controller(tmp_path / "c.npz", C_N)
+    path = save_controller(tmp_path / "c.npz", C_N, output_units="N")
     out = tmp_path / "run"
     args = _parse(["three_mass_345hz", "--out", str(out), "--duration", "0.03",
                    "--controller-file", str(path), "--engine", "reference"])
@@ -75,3 +75,48 @@ def test_cli_cosim_bad_input(tmp_path):
     args = _parse([str(d), "--out", str(tmp_path / "r2")])
     with pytest.raises(InputError, match="not a run folder"):
         args.func(args)
+
+
+RUN_SMALL = """
+[study]
+name = "cosim_of_run"
+[plant]
+kind = "three_mass"
+[frf]
+n_points = 300
+[design]
+fbw_hz = 3.5
+orders = [2, 4]
+[synthesis]
+dk_max_iter = 1
+d_order = 2
+[cosim]
+duration_s = 0.2
+move_time_s = 0.1
+[hil]
+duration_s = 0.02
+"""
+
+
+def test_cosim_of_a_run_folder_equals_the_runs_own_cosim(tmp_path):
+    """``rcrid cosim RUN`` reads the run's controller file (outputs in V) and reproduces the
+    pipeline's own co-simulation stage to rounding; the controller is not rescaled again."""
+    import subprocess
+    import sys
+
+    study = tmp_path / "s.toml"
+    study.write_text(RUN_SMALL)
+    run = tmp_path / "run"
+    subprocess.run([sys.executable, "-m", "rcrid", "--quiet", "run", str(study), "--out",
+                    str(run)], check=True, capture_output=True)
+    out = tmp_path / "again"
+    subprocess.run([sys.executable, "-m", "rcrid", "--quiet", "cosim", str(run), "--out",
+                    str(out)], check=True, capture_output=True)
+    own = json.loads((run / "results.json").read_text())
+    again = json.loads((out / "results.json").read_text())
+    a = np.load(run / own["artifacts"]["cosim_npz"])
+    b = np.load(out / again["artifacts"]["cosim_npz"])
+    for k in ("y", "u", "v", "e"):
+        scale = max(float(np.max(np.abs(a[k]))), 1e-300)
+        assert np.max(np.abs(a[k] - b[k])) <= 1e-9 * scale, k
+    assert again["cosim"]["controller"].endswith("controller.npz")

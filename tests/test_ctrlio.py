@@ -57,3 +57,76 @@ def test_errors(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(InputError, match="cannot read"):
         load_controller(tmp_path / "junk.npz")
+
+
+def _three_mass_study():
+    from rcrid.study import load_study
+
+    return load_study("three_mass_345hz")
+
+
+def test_units_round_trip_and_conversion_to_volts(tmp_path, caplog):
+    """One reader: outputs in V are used as stored, in N divided by the actuator gain once;
+    files without a stated unit are taken in model units (N) with a warning."""
+    from rcrid.ctrlio import load_for_study, output_unit
+
+    st = _three_mass_study()
+    k = st.deploy.actuator_gain_N_per_V
+    C = control.ss([[-2.0]], [[1.0]], [[3.0]], [[0.5]])
+    pv = save_controller(tmp_path / "v", C, output_units="V", input_units="m")
+    Cv, doc = load_for_study(pv, st)
+    assert output_unit(doc) == "V" and doc["input_units"] == ["m"]
+    np.testing.assert_array_equal(Cv.D, C.D)
+    pn = save_controller(tmp_path / "n", C, output_units=["N"])
+    np.testing.assert_allclose(load_for_study(pn, st)[0].D, C.D / k, rtol=1e-15)
+    pu = save_controller(tmp_path / "u", C)
+    with caplog.at_level("WARNING"):
+        np.testing.assert_allclose(load_for_study(pu, st)[0].D, C.D / k, rtol=1e-15)
+    assert "does not state its output unit" in caplog.text
+    # files written before units were part of the format: meta["units_out"]
+    pl = save_controller(tmp_path / "legacy", C, {"units_out": "V"})
+    np.testing.assert_array_equal(load_for_study(pl, st)[0].D, C.D)
+    pa = save_controller(tmp_path / "a", C, output_units="A")
+    with pytest.raises(InputError, match="'A'"):
+        load_for_study(pa, st)
+
+
+def test_size_mismatch_names_both_sizes(tmp_path):
+    from rcrid.ctrlio import load_for_study
+
+    C2 = control.ss(-np.eye(2), np.eye(2), np.eye(2), np.zeros((2, 2)))
+    p = save_controller(tmp_path / "c2", C2, output_units="V")
+    with pytest.raises(InputError, match=r"controller is 2x2.*three_mass_345hz.*1x1"):
+        load_for_study(p, _three_mass_study())
+
+
+@pytest.mark.parametrize("case", ["empty", "truncated", "object", "npy", "folder", "pickle",
+                                  "complex", "text_json"])
+def test_hostile_files_are_input_errors(tmp_path, case):
+    import pickle
+
+    C = control.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]])
+    good = save_controller(tmp_path / "good", C)
+    p = tmp_path / "bad.npz"
+    if case == "empty":
+        p.write_bytes(b"")
+    elif case == "truncated":
+        p.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    elif case == "object":
+        np.savez(p, A=np.array([None, 1], dtype=object), B=[[1.0]], C=[[1.0]], D=[[0.0]])
+    elif case == "npy":
+        np.save(tmp_path / "a.npy", np.zeros(3))
+        (tmp_path / "a.npy").rename(p)
+    elif case == "folder":
+        p.mkdir()
+    elif case == "pickle":
+        p.write_bytes(pickle.dumps({"A": 1}))
+    elif case == "complex":
+        np.savez(p, A=np.array([[1j]]), B=[[1.0]], C=[[1.0]], D=[[0.0]])
+    elif case == "text_json":
+        with np.load(good) as z:
+            d = dict(z)
+        np.savez(p, **{**d, "meta_json": np.array("{not json")})
+    with pytest.raises(InputError, match=str(p.name)) as ei:
+        load_controller(p)
+    assert "\n" not in str(ei.value)

@@ -2,8 +2,9 @@
 
 ``STUDY_OR_RUN`` is a study file / shipped study name, or a run folder (with
 ``study.toml``). The controller is the run's robust controller when the run folder holds
-one (``results.json`` artifact ``controller``, read with :mod:`rcrid.ctrlio`), else the
-experimental controller C_exp of the study's bandwidth. The scenario is the study's
+one (``results.json`` artifact ``controller``, read with :mod:`rcrid.ctrlio` and converted
+to volts as documented there), else the experimental controller C_exp of the study's
+bandwidth. The scenario is the study's
 ``[cosim]`` table. Results (``cosim.npz``, ``cosim.csv``, summary, plots, the C sources
 and FMUs) go to the run folder ``--out``.
 """
@@ -58,39 +59,27 @@ def _resolve(target: str):
     return load_study(target), None
 
 
-def _run_controller(run_dir: Path | None):
-    """The controller file of a run folder: artifact ``controller`` in results.json, else
-    ``artifacts/controller.npz``; ``(None, None)`` when there is none."""
+def _run_controller(run_dir: Path | None, study=None):
+    """The controller of a run folder, in V (:func:`rcrid.ctrlio.load_for_study`), and its
+    path: artifact ``controller`` in results.json, else ``artifacts/controller.npz``;
+    ``(None, None)`` when there is none (or no run folder)."""
+    from rcrid.ctrlio import find_run_controller
+
     if run_dir is None:
         return None, None
-    path = None
-    res = run_dir / "results.json"
-    if res.is_file():
-        rel = json.loads(res.read_text()).get("artifacts", {}).get("controller")
-        if rel:
-            path = run_dir / rel
-    if path is None and (run_dir / "artifacts" / "controller.npz").is_file():
-        path = run_dir / "artifacts" / "controller.npz"
+    path = find_run_controller(run_dir)
     if path is None:
         return None, None
-    return _load(path), str(path)
+    if study is None:
+        study, _ = _resolve(str(run_dir))
+    return _load(path, study), str(path)
 
 
-def _load(path):
-    from rcrid.ctrlio import load_controller
+def _load(path, study):
+    """A controller file for ``study``, outputs in V (see :mod:`rcrid.ctrlio`)."""
+    from rcrid.ctrlio import load_for_study
 
-    C, doc = load_controller(path)
-    return C, doc
-
-
-def _to_volts(study, C, doc):
-    """Controllers are stored in plant-model units: N for the three-mass system (converted
-    to V with deploy.actuator_gain_N_per_V), V for the reticle stage. A controller whose
-    metadata says ``output_unit = "V"`` is used as is."""
-    unit = (doc.get("meta") or {}).get("output_unit")
-    if study.plant.kind == "three_mass" and unit != "V":
-        return C * (1.0 / study.deploy.actuator_gain_N_per_V)
-    return C
+    return load_for_study(path, study)[0]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -99,12 +88,11 @@ def run(args: argparse.Namespace) -> int:
 
     study, run_dir = _resolve(args.target)
     if args.controller_file:
-        loaded, c_src = _load(args.controller_file), str(args.controller_file)
+        C, c_src = _load(args.controller_file, study), str(args.controller_file)
     elif args.controller == "exp":
-        loaded, c_src = None, None
+        C, c_src = None, None
     else:
-        loaded, c_src = _run_controller(run_dir)
-    C = None if loaded is None else _to_volts(study, *loaded)
+        C, c_src = _run_controller(run_dir, study)
     if args.duration is not None and not args.duration > 0:
         raise InputError(f"--duration must be > 0, got {args.duration}")
     with RunFolder(args.out, force=args.force, command="cosim", study=study) as rf:

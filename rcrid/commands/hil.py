@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
             raise HILError(f"no CAN interface {args.vcan!r}: socketcan needs a vcan device "
                            f"(modprobe vcan; ip link add dev {args.vcan} type vcan; ip link set "
                            f"up {args.vcan}); use --transport virtual or socket")
-    C, c_src = _run_controller(run_dir)
+    C, c_src = _run_controller(run_dir, study)
     fd = bool(args.fd or hs.can_fd)
     with RunFolder(args.out, force=args.force, command="hil", study=study) as rf:
         with rf.stage("build"):
