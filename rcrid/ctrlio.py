@@ -1,4 +1,4 @@
-"""The controller file: one ``.npz`` format and one reader for every command that takes a controller.
+"""The controller file: one ``.npz`` format and one reader for all commands that take one.
 
 Layout (``numpy.savez``, no pickles): arrays ``A``, ``B``, ``C``, ``D`` (float64), and
 ``meta_json`` (a 0-d unicode array holding a JSON object). The JSON carries
@@ -268,8 +268,9 @@ def load_controller(path) -> tuple[control.StateSpace, dict]:
 def _plain(p: Path, z: dict):
     missing = [k for k in ("A", "B", "C", "D") if k not in z]
     if missing:
-        raise InputError(f"{p}: controller .npz is missing array(s) {', '.join(missing)} (an rcrid "
-                         "controller file, or a plain .npz with A, B, C, D and optionally Ts)")
+        raise InputError(f"{p}: controller .npz lacks array(s) {', '.join(missing)} (missing "
+                         "for an rcrid controller file, or a plain .npz with A, B, C, D and "
+                         "optionally Ts)")
     A, B, Cm, D = (np.atleast_2d(_matrix(p, k, z[k], strict_float=False)) for k in "ABCD")
     if any(m.ndim != 2 for m in (A, B, Cm, D)):
         raise InputError(f"{p}: matrices must be 2-D")

@@ -22,7 +22,7 @@ log = logging.getLogger(__name__)
 
 
 def load_controller_any(path):
-    """Read a controller file.
+    """Read a controller file with :func:`rcrid.ctrlio.load_controller`.
 
     Returns
     -------
@@ -33,38 +33,42 @@ def load_controller_any(path):
     names : tuple
         ``(input_names, output_names)`` or ``(None, None)``.
     """
-    import control
+    from rcrid.ctrlio import load_controller
+
+    sys, doc = load_controller(path)
+    return sys, dict(doc.get("meta") or {}), (doc.get("input_names"), doc.get("output_names"))
+
+
+def unstable_poles(sys):
+    """Poles of a controller outside the stability region (open right half-plane for a
+    continuous one, outside the unit circle for a discrete one), worst first.
+
+    Poles on the boundary (integrators, ``z = 1``) count as stable up to a relative
+    tolerance of 1e-9.
+    """
     import numpy as np
 
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"controller file {p} does not exist")
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            files = set(z.files)
-            plain = {k: np.asarray(z[k]) for k in files if k in ("A", "B", "C", "D", "Ts")}
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{p}: cannot read controller file ({exc})") from None
-    if "meta_json" in files:
-        from rcrid.ctrlio import load_controller
+    A = np.atleast_2d(np.asarray(sys.A, float))
+    if A.size == 0:
+        return np.zeros(0, complex)
+    p = np.linalg.eigvals(A)
+    scale = max(1.0, float(np.max(np.abs(p))))
+    if sys.isdtime(strict=True):
+        bad = p[np.abs(p) > 1.0 + 1e-9 * scale]
+        return bad[np.argsort(-np.abs(bad))]
+    bad = p[p.real > 1e-9 * scale]
+    return bad[np.argsort(-bad.real)]
 
-        sys, doc = load_controller(p)
-        return sys, dict(doc.get("meta", {})), (doc.get("input_names"), doc.get("output_names"))
-    missing = [k for k in ("A", "B", "C", "D") if k not in plain]
-    if missing:
-        raise InputError(f"{p}: controller .npz lacks array(s) {', '.join(missing)}")
-    A, B, C, D = (np.atleast_2d(np.asarray(plain[k], dtype=float)) for k in "ABCD")
-    n = A.shape[0]
-    if A.shape != (n, n) or B.shape[0] != n or C.shape[1] != n or \
-            D.shape != (C.shape[0], B.shape[1]):
-        raise InputError(f"{p}: inconsistent shapes A{A.shape} B{B.shape} C{C.shape} D{D.shape}")
-    if not all(np.all(np.isfinite(M)) for M in (A, B, C, D)):
-        raise InputError(f"{p}: non-finite matrix entries")
-    ts = float(plain["Ts"]) if "Ts" in plain else 0.0
-    if not np.isfinite(ts) or ts < 0:
-        raise InputError(f"{p}: Ts must be >= 0 (0: continuous), got {ts}")
-    sys = control.ss(A, B, C, D, ts) if ts > 0 else control.ss(A, B, C, D)
-    return sys, {}, (None, None)
+
+def _pole_text(poles, discrete: bool) -> str:
+    def one(z):
+        return f"{z.real:.4g}" if abs(z.imag) <= 1e-12 * abs(z) else \
+            f"{z.real:.4g}{z.imag:+.4g}j"
+
+    shown = [one(z) for z in poles if z.imag >= 0][:6]
+    more = "" if len(poles) <= 6 else ", ..."
+    where = "outside the unit circle (|z| > 1)" if discrete else "in the right half-plane (rad/s)"
+    return f"{len(poles)} pole(s) {where}: {', '.join(shown)}{more}"
 
 
 def _c_name(stem: str) -> str:
@@ -74,12 +78,36 @@ def _c_name(stem: str) -> str:
     return name[:41]
 
 
+def check_output_folder(out, force: bool) -> Path:
+    """Refuse ``out`` before any work: a file, a non-empty folder without ``force``, or a
+    location that cannot be created or written."""
+    import os
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise InputError(f"--out {out} is not empty; use --force to write into it (files of "
+                         "the same name are replaced)")
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"--out {out}: {probe} is not a writable folder")
+    return out
+
+
 def generate_controller_artifacts(controller_path, out_dir, *, name: str | None = None,
                                   fs: float | None = None, method: str = "tustin",
                                   prewarp_hz: float | None = None, plant=None,
                                   u_max: float = 10.0, input_units=None,
-                                  versions=(2, 3)) -> dict:
+                                  versions=(2, 3), allow_unstable: bool = False,
+                                  model_unit: str | None = None,
+                                  actuator_gain: float | None = None) -> dict:
     """Discretize (if continuous), generate the C core and build the controller FMUs.
+
+    Everything is generated in a temporary folder and moved into ``out_dir`` only when all
+    of it succeeded: a failure leaves ``out_dir`` as it was.
 
     Parameters
     ----------
@@ -102,17 +130,50 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
         Units of the controller inputs (measurements/references), e.g. ``("m", "rad")``;
         they become the units of ``r_i``/``y_i`` in the FMUs.
     versions : tuple of int
+    allow_unstable : bool
+        Generate a controller with unstable poles (with a warning) instead of refusing it.
+    model_unit, actuator_gain : str and float, optional
+        The plant model's input unit (``"N"``) and its actuator constant (N per V): the
+        controller is converted to V with :func:`rcrid.ctrlio.controller_in_volts` (a
+        controller that does not state its output unit is taken in model units). Without
+        them the controller is taken to output V (one stating another unit is refused).
 
     Returns
     -------
     dict
-        ``header``, ``source``, ``fmus`` (version -> path), ``report`` (dict), ``report_path``.
+        ``header``, ``source``, ``fmus`` (version -> path), ``report`` (dict), ``report_path``,
+        ``unstable_poles``.
     """
-    from codegen.controllerfmu import build_controller_fmus
-    from codegen.csource import generate_c
-    from codegen.discretize import DiscreteController, discretization_report, discretize
+    import shutil
+    import tempfile
 
-    sys, meta, (in_names, out_names) = load_controller_any(controller_path)
+    from codegen.controllerfmu import build_controller_fmus
+    from codegen.csource import _check_name, generate_c
+    from codegen.discretize import DiscreteController, discretization_report, discretize
+    from rcrid.ctrlio import controller_in_volts, load_controller, output_unit
+
+    sys, doc = load_controller(controller_path)
+    meta = dict(doc.get("meta") or {})
+    in_names, out_names = doc.get("input_names"), doc.get("output_names")
+    if model_unit is not None:
+        sys = controller_in_volts(sys, doc, model_unit=model_unit, actuator_gain=actuator_gain)
+    elif output_unit(doc) not in ("", "V"):
+        raise InputError(f"{controller_path}: controller outputs are in {output_unit(doc)!r}, "
+                         "the generated code outputs V; give --plant with the actuator "
+                         "constant (N/V) to convert")
+    bad = unstable_poles(sys)
+    if bad.size:
+        msg = f"{controller_path}: controller is unstable, " + \
+            _pole_text(bad, sys.isdtime(strict=True))
+        if not allow_unstable:
+            raise InputError(msg + "; pass --allow-unstable to generate it anyway (for a "
+                             "controller that the closed loop stabilizes)")
+        log.warning("%s (generated because of --allow-unstable)", msg)
+    if name is not None:
+        try:
+            _check_name(name)
+        except InputError as exc:
+            raise InputError(f"--name: {exc}") from None
     name = name or _c_name(Path(controller_path).stem)
     out = Path(out_dir)
     if sys.isdtime(strict=True):
@@ -124,15 +185,29 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
         if prewarp_hz is None and plant is None and method == "tustin":
             log.warning("no prewarp frequency and no plant given: plain Tustin")
         dctrl = discretize(sys, fs, method=method, prewarp_hz=prewarp_hz, plant=plant)
-    csrc = generate_c(dctrl, name, out, u_min=-u_max, u_max=u_max,
-                      input_names=in_names, output_names=out_names,
-                      input_units=tuple(input_units) if input_units else None)
-    fmus = build_controller_fmus(csrc, out, versions=versions)
-    report = discretization_report(dctrl, plant=plant)
-    report_path = out / f"{name}_report.json"
-    report_path.write_text(json.dumps(report, indent=2, default=float) + "\n")
-    return {"header": csrc.header, "source": csrc.source, "fmus": fmus, "report": report,
-            "report_path": report_path}
+    stage = Path(tempfile.mkdtemp(prefix="rcrid-codegen-"))
+    try:
+        csrc = generate_c(dctrl, name, stage, u_min=-u_max, u_max=u_max,
+                          input_names=in_names, output_names=out_names,
+                          input_units=tuple(input_units) if input_units else None)
+        fmus = build_controller_fmus(csrc, stage, versions=versions)
+        report = discretization_report(dctrl, plant=plant)
+        report["unstable_poles"] = [[float(z.real), float(z.imag)] for z in bad]
+        (stage / f"{name}_report.json").write_text(
+            json.dumps(report, indent=2, default=float) + "\n")
+        out.mkdir(parents=True, exist_ok=True)
+        moved = {}
+        for f in sorted(stage.iterdir()):
+            dst = out / f.name
+            if dst.is_dir():
+                shutil.rmtree(dst)
+            shutil.move(str(f), str(dst))
+            moved[f.name] = dst
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return {"header": moved[csrc.header.name], "source": moved[csrc.source.name],
+            "fmus": {v: moved[Path(p).name] for v, p in fmus.items()}, "report": report,
+            "report_path": moved[f"{name}_report.json"], "unstable_poles": bad}
 
 
 def register(subparsers) -> None:
@@ -140,24 +215,39 @@ def register(subparsers) -> None:
         "codegen",
         help="generate the controller C core (.c/.h) and its FMI 2.0/3.0 FMUs",
         description="Discretize a controller (if continuous), write NAME.h and NAME.c, "
-                    "build NAME_fmi2.fmu and NAME_fmi3.fmu, and a discretization report.",
+                    "build NAME_fmi2.fmu and NAME_fmi3.fmu, and a discretization report. "
+                    "A controller with unstable poles is refused unless --allow-unstable. "
+                    "Nothing is written unless all of it succeeds.",
     )
     p.add_argument("controller", type=Path, metavar="CONTROLLER",
                    help="controller file (rcrid.ctrlio .npz, or .npz with A, B, C, D[, Ts])")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output directory (new or empty, unless --force)")
+    p.add_argument("--force", action="store_true",
+                   help="write into a non-empty output directory (replacing files of the "
+                        "same name)")
     p.add_argument("--name", default=None, help="C identifier (default: from the file name)")
     p.add_argument("--fs", type=float, default=None, help="sample rate in Hz (default 10000)")
     p.add_argument("--method", choices=("tustin", "zoh"), default="tustin")
     p.add_argument("--prewarp", type=float, default=None, help="Tustin prewarp frequency, Hz")
     p.add_argument("--plant", type=Path, default=None,
-                   help="plant data file (fmus/*.toml) for the crossover and the closed-loop check")
+                   help="plant data file (fmus/*.toml) for the crossover, the closed-loop check "
+                        "and the actuator constant (a controller in N is converted to V)")
     p.add_argument("--u-max", type=float, default=10.0, help="actuator limit in V (default 10)")
     p.add_argument("--fmi", type=int, nargs="+", choices=(2, 3), default=[2, 3])
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="generate a controller with unstable poles (reported as a warning)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    plant, units = None, None
+    import math
+
+    check_output_folder(args.out, args.force)
+    for opt, val in (("--u-max", args.u_max), ("--fs", args.fs), ("--prewarp", args.prewarp)):
+        if val is not None and not (math.isfinite(val) and val > 0):
+            raise InputError(f"{opt} must be positive and finite, got {val}")
+    plant, units, model_unit, gain = None, None, None, None
     if args.plant is not None:
         from rcrid.plants import load_plant_file
 
@@ -166,12 +256,15 @@ def run(args) -> int:
             plant, units = defn.decoupled(), getattr(defn, "dof_units", None)
         else:
             plant, units = defn.ss, defn.output_units
-    if not (args.u_max > 0):
-        raise InputError(f"--u-max must be positive, got {args.u_max}")
+            if defn.k_act and set(defn.input_units) == {"N"}:
+                # the generated controller outputs V: the loop sees plant * k_act
+                model_unit, gain = "N", float(defn.k_act)
+                plant = plant * gain
     res = generate_controller_artifacts(
         args.controller, args.out, name=args.name, fs=args.fs, method=args.method,
         prewarp_hz=args.prewarp, plant=plant, u_max=args.u_max, input_units=units,
-        versions=tuple(args.fmi))
+        versions=tuple(args.fmi), allow_unstable=args.allow_unstable, model_unit=model_unit,
+        actuator_gain=gain)
     print(f"C header : {res['header']}")
     print(f"C source : {res['source']}")
     for v, path in res["fmus"].items():

@@ -12,7 +12,6 @@ and FMUs) go to the run folder ``--out``.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 from pathlib import Path
 
