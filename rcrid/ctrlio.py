@@ -130,65 +130,12 @@ def save_controller(path, C, meta: dict | None = None, input_names=None,
     return p
 
 
-def read_npz(path, what: str, *, max_bytes: int = MAX_BYTES) -> dict:
-    """All arrays of an ``.npz`` file, read without unpickling.
+def read_npz(path, what: str = "controller file", *, max_bytes: int = MAX_BYTES) -> dict:
+    """All arrays of an ``.npz`` file (:func:`rcrid.safeio.read_npz`, no unpickling)."""
+    from rcrid.safeio import read_npz as _read
 
-    Raises :class:`InputError` naming ``path`` (described as ``what``) when the file is
-    missing, a folder, empty, larger than ``max_bytes``, not a complete zip archive, a
-    ``.npy`` array instead of an archive, or holds object arrays.
-    """
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{what} {p} is a folder, not a file")
-    if not p.exists():
-        raise InputError(f"{what} {p} does not exist")
-    if not p.is_file():
-        raise InputError(f"{what} {p} is not a regular file")
-    size = p.stat().st_size
-    if size == 0:
-        raise InputError(f"{what} {p} is empty")
-    if size > max_bytes:
-        raise InputError(f"{what} {p} has {size / 2**20:.1f} MiB, more than the "
-                         f"{max_bytes / 2**20:.0f} MiB a {what} can reasonably need; refused "
-                         "rather than read into memory")
-    try:
-        z = np.load(p, allow_pickle=False)
-    except ValueError as exc:
-        if "pickle" in str(exc):
-            with open(p, "rb") as fh:
-                pickled = fh.read(1) == b"\x80"
-            raise InputError(f"{p}: cannot read: "
-                             + ("a pickled Python object, not an .npz archive of arrays "
-                                "(rcrid never unpickles input files)" if pickled else
-                                "not an .npz archive (no zip signature)")) from None
-        raise InputError(f"{p}: cannot read as .npz ({exc})") from None
-    except MemoryError:
-        raise InputError(f"{p}: out of memory reading the file") from None
-    except Exception as exc:  # zipfile.BadZipFile, EOFError, OSError, ...
-        raise InputError(f"{p}: cannot read as .npz "
-                         f"({type(exc).__name__}: {exc or 'truncated'})") from None
-    if isinstance(z, np.ndarray):
-        raise InputError(f"{p}: a single .npy array, not an .npz archive with named arrays")
-    try:
-        with z:
-            out = {}
-            for k in z.files:
-                try:
-                    out[k] = np.asarray(z[k])
-                except ValueError as exc:
-                    if "allow_pickle" in str(exc) or "Object arrays" in str(exc):
-                        raise InputError(f"{p}: array '{k}' is an object array (pickled Python "
-                                         "objects), which rcrid does not load; store numbers "
-                                         "and strings only") from None
-                    raise
-            return out
-    except InputError:
-        raise
-    except MemoryError:
-        raise InputError(f"{p}: out of memory reading the file") from None
-    except Exception as exc:  # a truncated or corrupted member
-        raise InputError(f"{p}: cannot read as .npz "
-                         f"({type(exc).__name__}: {exc or 'truncated'})") from None
+    return _read(path, what, max_bytes=max_bytes,
+                 reason="a controller of a few hundred states takes well under 10 MiB")
 
 
 def _matrix(p, k, m, *, strict_float):

@@ -21,7 +21,7 @@ Conventions
 from __future__ import annotations
 
 import csv
-import io
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -619,10 +619,21 @@ _CSV_DOC = """CSV layout (one header row, one row per frequency line):
 
 Column names are exactly ``f_hz``, ``re_<out>_<in>``, ``im_<out>_<in>`` (and optionally
 ``var_<out>_<in>``), with <out>, <in> the 1-based indices ``y<i>`` and ``u<j>``, output
-index varying slowest. Lines starting with ``#`` before the header carry metadata
-``# input_units: V,V`` / ``# output_units: m`` / ``# input_names: ...`` /
-``# output_names: ...`` (comma-separated).
+index varying slowest. Lines starting with ``#`` before the header carry metadata as
+JSON lists of strings, ``# input_units: ["V", "V"]`` / ``# output_units: ["m"]`` /
+``# input_names: [...]`` / ``# output_names: [...]`` (any text: empty strings, commas,
+unicode). A plain comma-separated list (``# input_units: V,V``, files of older versions)
+is read too; there an empty value means "no unit" for every signal.
+The file is UTF-8 (a byte-order mark is accepted) and at most 256 MiB.
 """
+
+#: largest FRF file read (bytes). A 14x14 FRF takes about 10 kB per line as CSV and 3 kB as
+#: npz/mat, so this holds some 25 000 CSV lines of the largest benchmark plant (the
+#: benchmark grids have 1 000 to 10 000); a file beyond it is refused before it is read.
+MAX_FRF_BYTES = 256 * 2**20
+_SIZE_REASON = ("a 14x14 FRF on 25 000 lines fits in it; a larger file is almost surely "
+                "not an FRF and would be read into memory whole")
+_META_KEYS = ("input_units", "output_units", "input_names", "output_names")
 
 
 def save_frf(frf: FRF, path) -> Path:
@@ -649,11 +660,6 @@ def save_frf(frf: FRF, path) -> Path:
             **extra,
         )
     elif suffix == ".csv":
-        for key in ("input_units", "output_units", "input_names", "output_names"):
-            bad = [v for v in getattr(frf, key) if "," in v or "\n" in v]
-            if bad:
-                raise FRFError(f"{key} entry {bad[0]!r} contains a comma or newline; "
-                               "not representable in the CSV metadata")
         ny, nu = frf.ny, frf.nu
         header = ["f_hz"]
         for i in range(ny):
@@ -671,9 +677,9 @@ def save_frf(frf: FRF, path) -> Path:
         if frf.noise_var is not None:
             cols.append(frf.noise_var.reshape(N, ny * nu))
         data = np.hstack(cols)
-        with open(path, "w", newline="") as fh:
-            for key in ("input_units", "output_units", "input_names", "output_names"):
-                fh.write(f"# {key}: {','.join(getattr(frf, key))}\n")
+        with open(path, "w", newline="", encoding="utf-8") as fh:
+            for key in _META_KEYS:
+                fh.write(f"# {key}: {json.dumps(list(getattr(frf, key)), ensure_ascii=False)}\n")
             w = csv.writer(fh)
             w.writerow(header)
             for row in data:
@@ -725,77 +731,149 @@ def load_frf(path) -> FRF:
     Raises
     ------
     FRFError
-        For a missing file, an empty or malformed file, a missing field, a wrong shape,
-        or complex data stored as text; the message names the file and the field.
+        For a missing file, a folder, an empty, oversized (> :data:`MAX_FRF_BYTES`, checked
+        before reading), binary, truncated or malformed file, object arrays, a missing
+        field, a wrong shape, complex data stored as text, and degenerate data (see
+        :func:`check_degenerate`); the message is one line naming the file and the field.
     """
+    from rcrid.safeio import check_input_file
+
     path = Path(path)
-    if not path.exists():
-        raise FRFError(f"FRF file {path} does not exist")
-    if path.stat().st_size == 0:
-        raise FRFError(f"FRF file {path} is empty")
     suffix = path.suffix.lower()
-    if suffix == ".npz":
-        return _load_npz(path)
-    if suffix == ".csv":
-        return _load_csv(path)
-    if suffix == ".mat":
-        return _load_mat(path)
-    raise FRFError(f"unknown FRF file type {path.suffix!r} for {path}; use .npz, .csv or .mat")
+    if suffix not in (".npz", ".csv", ".mat"):
+        if path.is_dir():
+            raise FRFError(f"FRF file {path} is a folder, not a file")
+        if not path.exists():
+            raise FRFError(f"FRF file {path} does not exist")
+        raise FRFError(f"unknown FRF file type {path.suffix!r} for {path}; use .npz, .csv or "
+                       ".mat")
+    size = check_input_file(path, "FRF file", max_bytes=MAX_FRF_BYTES, reason=_SIZE_REASON,
+                            error=FRFError)
+    loader = {".npz": _load_npz, ".csv": _load_csv, ".mat": _load_mat}[suffix]
+    try:
+        frf = loader(path)
+    except MemoryError:
+        raise FRFError(f"{path}: not enough memory to read the file "
+                       f"({size / 2**20:.1f} MiB)") from None
+    check_degenerate(frf, str(path))
+    return frf
+
+
+def check_degenerate(frf: FRF, source: str = "FRF") -> FRF:
+    """Refuse data that no identification can use: H zero at every line, or an input
+    (column) or output (row) whose response is zero at every line.
+
+    Non-finite entries are refused by :meth:`FRF.validate`.
+    """
+    H = frf.H
+    if not np.any(H):
+        raise FRFError(f"{source}: the FRF is zero at every frequency line (all "
+                       f"{frf.n_lines} lines, {frf.ny}x{frf.nu}); not a measured response")
+    zero_in = np.flatnonzero(~np.any(H, axis=(0, 1)))
+    if zero_in.size:
+        j = int(zero_in[0])
+        raise FRFError(f"{source}: input {j + 1} ({frf.input_names[j]!r}) has a response that "
+                       "is zero at every frequency line (column of H); it excites nothing")
+    zero_out = np.flatnonzero(~np.any(H, axis=(0, 2)))
+    if zero_out.size:
+        i = int(zero_out[0])
+        raise FRFError(f"{source}: output {i + 1} ({frf.output_names[i]!r}) has a response "
+                       "that is zero at every frequency line (row of H); it measures nothing")
+    return frf
+
+
+def load_frf_for(path, ny: int | None = None, nu: int | None = None, *, key: str = "frf.file",
+                 plant: str = "the plant") -> FRF:
+    """:func:`load_frf`, then check that the FRF has the plant's size ``ny x nu``.
+
+    The error names the study key, the file, both sizes and ``plant`` (a description such
+    as ``"the three_mass plant of study 'x'"``).
+    """
+    frf = load_frf(path)
+    if (ny is not None and frf.ny != ny) or (nu is not None and frf.nu != nu):
+        raise FRFError(f"{key} = {str(path)!r}: the FRF is {frf.ny}x{frf.nu} (outputs x "
+                       f"inputs) but {plant} is {ny}x{nu}; give the FRF of its {ny} output(s) "
+                       f"x {nu} input(s)")
+    return frf
 
 
 def _load_npz(path: Path) -> FRF:
-    try:
-        z = np.load(path, allow_pickle=False)
-    except Exception as exc:  # zipfile / pickle / value errors
-        raise FRFError(f"{path}: not a readable .npz file ({exc})") from None
-    with z:
-        for key in ("f_hz", "H"):
-            if key not in z.files:
-                raise FRFError(f"{path}: missing field '{key}' (fields present: {z.files})")
-        f = _real_array(z["f_hz"], "f_hz", path)
-        H = _real_array(z["H"], "H", path)
-        if H.ndim != 3:
-            raise FRFError(f"{path}: field 'H' must have shape (N, ny, nu), got {H.shape}")
-        kw = {}
-        for key in ("input_units", "output_units", "input_names", "output_names"):
-            if key in z.files:
-                kw[key] = tuple(str(v) for v in z[key].ravel())
-        if "noise_var" in z.files:
-            kw["noise_var"] = _real_array(z["noise_var"], "noise_var", path)
+    from rcrid.safeio import read_npz
+
+    z = read_npz(path, "FRF file", max_bytes=MAX_FRF_BYTES, reason=_SIZE_REASON,
+                 error=FRFError)
+    for key in ("f_hz", "H"):
+        if key not in z:
+            raise FRFError(f"{path}: missing field '{key}' (fields present: {sorted(z)})")
+    f = _real_array(z["f_hz"], "f_hz", path)
+    H = _real_array(z["H"], "H", path)
+    if H.ndim != 3:
+        raise FRFError(f"{path}: field 'H' must have shape (N, ny, nu), got {H.shape}")
+    kw = {}
+    for key in _META_KEYS:
+        if key in z:
+            kw[key] = tuple(str(v) for v in z[key].ravel())
+    if "noise_var" in z:
+        kw["noise_var"] = _real_array(z["noise_var"], "noise_var", path)
     try:
         return FRF(f, H, **kw)
     except FRFError as exc:
         raise FRFError(f"{path}: {exc}") from None
 
 
+def _csv_meta(path: Path, key: str, val: str):
+    """A metadata value: a JSON list of strings, or (older files) a comma-separated list,
+    where an empty value is returned as ``None`` (filled with ``""`` once the size is known)."""
+    v = val.strip()
+    if v.startswith("["):
+        try:
+            out = json.loads(v)
+        except ValueError as exc:
+            raise FRFError(f"{path}: metadata '# {key}:' is not a JSON list ({exc})") from None
+        if not isinstance(out, list) or not all(isinstance(x, str) for x in out):
+            raise FRFError(f"{path}: metadata '# {key}:' must be a JSON list of strings")
+        return tuple(out)
+    if not v:
+        return None
+    return tuple(x.strip() for x in v.split(","))
+
+
 def _load_csv(path: Path) -> FRF:
-    text = path.read_text()
+    from rcrid.safeio import read_text
+
+    text = read_text(path, "FRF file", max_bytes=MAX_FRF_BYTES, reason=_SIZE_REASON,
+                     error=FRFError)
     meta = {}
-    lines = text.splitlines()
     body = []
-    for ln in lines:
+    for ln in text.splitlines():
         if ln.startswith("#"):
             if ":" in ln:
                 key, _, val = ln[1:].partition(":")
-                meta[key.strip()] = tuple(v.strip() for v in val.split(",")) if val.strip() else ()
+                key = key.strip()
+                if key in _META_KEYS:
+                    meta[key] = _csv_meta(path, key, val)
         elif ln.strip():
             body.append(ln)
+    del text
     if not body:
         raise FRFError(f"{path}: no header row and no data (empty file)")
-    rows = list(csv.reader(io.StringIO("\n".join(body))))
-    header = [h.strip() for h in rows[0]]
-    data_rows = rows[1:]
-    if not data_rows:
+    rows = csv.reader(body)
+    header = [h.strip() for h in next(rows)]
+    if len(body) < 2:
         raise FRFError(f"{path}: header present but no data rows")
     if not header or header[0] != "f_hz":
-        raise FRFError(f"{path}: first column must be 'f_hz', got {header[:1]}\n{_CSV_DOC}")
+        raise FRFError(f"{path}: first column must be 'f_hz', got {header[:1]}; "
+                       + _CSV_DOC.split("\n\n")[0].strip().rstrip(":"))
     re_cols = [h for h in header if h.startswith("re_")]
     if not re_cols:
-        raise FRFError(f"{path}: missing 're_y<i>_u<j>' columns\n{_CSV_DOC}")
+        raise FRFError(f"{path}: missing 're_y<i>_u<j>' columns (see the CSV layout of "
+                       "rcrid.frf.save_frf)")
     try:
         pairs = [tuple(int(p[1:]) for p in h[3:].split("_")) for h in re_cols]
+        if any(len(p) != 2 for p in pairs):
+            raise ValueError
     except ValueError:
-        raise FRFError(f"{path}: column names must be re_y<i>_u<j>, got {re_cols}") from None
+        raise FRFError(f"{path}: column names must be re_y<i>_u<j>, got {re_cols[:4]}") from None
     ny = max(p[0] for p in pairs)
     nu = max(p[1] for p in pairs)
     idx = {h: k for k, h in enumerate(header)}
@@ -806,9 +884,9 @@ def _load_csv(path: Path) -> FRF:
                 if name not in idx:
                     raise FRFError(f"{path}: missing column '{name}' for a {ny}x{nu} FRF")
     has_var = any(h.startswith("var_") for h in header)
-    N = len(data_rows)
+    N = len(body) - 1
     vals = np.empty((N, len(header)))
-    for r, row in enumerate(data_rows):
+    for r, row in enumerate(rows):
         if len(row) != len(header):
             raise FRFError(
                 f"{path}: data row {r + 1} has {len(row)} columns, header has {len(header)}"
@@ -818,9 +896,10 @@ def _load_csv(path: Path) -> FRF:
                 vals[r, c] = float(cell)
             except ValueError:
                 raise FRFError(
-                    f"{path}: row {r + 1}, column '{header[c]}': {cell!r} is not a real number "
-                    "(store complex values as separate re_/im_ columns)"
+                    f"{path}: row {r + 1}, column '{header[c]}': {cell[:40]!r} is not a real "
+                    "number (store complex values as separate re_/im_ columns)"
                 ) from None
+    del body
     H = np.empty((N, ny, nu), dtype=complex)
     var = np.empty((N, ny, nu)) if has_var else None
     for i in range(ny):
@@ -833,8 +912,12 @@ def _load_csv(path: Path) -> FRF:
                 if name not in idx:
                     raise FRFError(f"{path}: missing column '{name}' (some var_ columns present)")
                 var[:, i, j] = vals[:, idx[name]]
-    kw = {k: v for k, v in meta.items() if k in
-          ("input_units", "output_units", "input_names", "output_names")}
+    kw = {}
+    for key, n in (("input_units", nu), ("output_units", ny), ("input_names", nu),
+                   ("output_names", ny)):
+        if key in meta:
+            v = meta[key]
+            kw[key] = ("",) * n if v is None and key.endswith("units") else v
     try:
         return FRF(vals[:, 0], H, noise_var=var, **kw)
     except FRFError as exc:

@@ -55,7 +55,7 @@ def test_errors(tmp_path):
     with pytest.raises(InputError, match="inconsistent shapes"):
         load_controller(tmp_path / "s.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(InputError, match="cannot read"):
+    with pytest.raises(InputError, match="not a readable .npz"):
         load_controller(tmp_path / "junk.npz")
 
 
