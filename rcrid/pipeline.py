@@ -253,14 +253,22 @@ def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
 # --------------------------------------------------------------------------------------------
 # stages
 # --------------------------------------------------------------------------------------------
+def _load_study_frf(s: Study, Po):
+    """The study's FRF file, checked for the design plant's size (names ``frf.file``)."""
+    from rcrid.frf import load_frf_for
+
+    return load_frf_for(s.resolve(s.frf.file), Po.noutputs, Po.ninputs, key="frf.file",
+                        plant=f"the {s.plant.kind} plant of study {s.name!r}")
+
+
 def _stage_frf(ctx: Context, _: dict) -> dict:
-    from rcrid.frf import FRF, load_frf, save_frf
+    from rcrid.frf import FRF, save_frf
 
     s = ctx.study
     pm = plant_models(s)
     info: dict[str, Any] = {"source": s.frf.source}
     if s.frf.source == "file":
-        frf = load_frf(s.resolve(s.frf.file))
+        frf = _load_study_frf(s, pm["Po"])
     elif s.frf.source == "experiment":
         from rcrid.clexperiment import frf_from_experiment
 
@@ -625,6 +633,8 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
         A stage failed; results.json names it and every finished stage's artifacts stay.
     """
     say = echo or (lambda _m: None)
+    if study.frf.source == "file":  # a bad data file is a user error: refuse before writing
+        _load_study_frf(study, plant_models(study)["Po"])
     keys = stage_keys(study)
     payloads: dict[str, dict] = {}
     skipped: dict[str, str] = {}

@@ -12,6 +12,7 @@ states ``[q; dq/dt]`` (generalized positions first, then velocities) unless stat
 from __future__ import annotations
 
 import importlib.resources
+import keyword
 import math
 import re
 import tomllib
@@ -198,6 +199,16 @@ class _Reader:
     def err(self, where: str, msg: str) -> InputError:
         return InputError(f"{self.path.name}: field '{where}': {msg}")
 
+    def only(self, tbl: dict, allowed, where: str) -> dict:
+        """Refuse keys of ``tbl`` not in ``allowed`` (a misspelt key must not be ignored)."""
+        if not isinstance(tbl, dict):
+            return tbl
+        unknown = sorted(set(tbl) - set(allowed))
+        if unknown:
+            raise self.err(f"{where}{unknown[0]}",
+                           f"unknown key; known here: {', '.join(sorted(allowed))}")
+        return tbl
+
     def table(self, parent: dict, key: str, where: str) -> dict:
         if key not in parent:
             raise self.err(f"{where}{key}", "missing")
@@ -224,6 +235,7 @@ class _Reader:
         ent = parent[key]
         if not isinstance(ent, dict) or "value" not in ent:
             raise self.err(full, "must be a table {value = ..., unit = ..., why = ...}")
+        self.only(ent, ("value", "unit", "why"), f"{full}.")
         for k in ("unit", "why"):
             if k not in ent:
                 raise self.err(full, f"missing '{k}' (every number needs a unit and a reason)")
@@ -262,6 +274,7 @@ class _Reader:
         for i, e in enumerate(lst):
             if not isinstance(e, dict) or "name" not in e or "unit" not in e:
                 raise self.err(f"{where}[{i}]", "needs 'name' and 'unit'")
+            self.only(e, ("name", "unit"), f"{where}[{i}].")
             names.append(str(e["name"]))
             units.append(str(e["unit"]))
         if len(set(names)) != len(names):
@@ -298,11 +311,13 @@ def load_plant_file(path, setting: str | None = None) -> PlantDefinition:
     InputError
         Naming the file and the missing or inconsistent field.
     """
+    from rcrid.safeio import read_text
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"plant file {path} does not exist")
+    text = read_text(path, "plant file", max_bytes=MAX_PLANT_FILE_BYTES,
+                     reason="a plant data file is a few kB of TOML")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path.name}: not valid TOML ({exc})") from None
     r = _Reader(path, data)
@@ -315,10 +330,37 @@ def load_plant_file(path, setting: str | None = None) -> PlantDefinition:
     }
     if kind not in builders:
         raise r.err("model.kind", f"unknown kind {kind!r}; known: {sorted(builders)}")
+    r.only(data, _TABLES[kind], "")
+    r.only(model, ("name", "kind", "description", "inputs", "outputs", "representative"),
+           "model.")
+    _check_name(r, r.string(model, "name", "model."))
     if kind != "two_mass_diagonal_damper" and setting is not None:
         raise InputError(f"{path.name}: 'setting' only applies to the two-mass model")
     return builders[kind](r, model, setting) if kind == "two_mass_diagonal_damper" else \
         builders[kind](r, model)
+
+
+#: top-level tables of a plant data file, per model kind
+_TABLES = {
+    "three_mass_chain": ("model", "parameters", "deployment"),
+    "two_mass_diagonal_damper": ("model", "parameters", "settings", "deployment"),
+    "rigid_flexible_6dof": ("model", "plate", "actuators", "sensors", "modes",
+                            "damping_coupling", "amplifier", "realtime"),
+}
+#: largest plant data file read (bytes)
+MAX_PLANT_FILE_BYTES = 4 * 2**20
+#: the model name becomes the FMU model identifier and a C symbol prefix
+_PLANT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,47}$")
+
+
+def _check_name(r: _Reader, name: str) -> str:
+    from codegen.csource import _C_KEYWORDS
+
+    if not _PLANT_NAME.match(name) or name in _C_KEYWORDS or keyword.iskeyword(name):
+        raise r.err("model.name", f"{name!r} must be a C identifier (a letter, then letters, "
+                    "digits or _, at most 48 characters, not a keyword): it names the FMU, "
+                    "its shared library and its C symbols")
+    return name
 
 
 def _deployment(r: _Reader, data: dict) -> dict:
@@ -326,6 +368,7 @@ def _deployment(r: _Reader, data: dict) -> dict:
     out = {}
     spec = {"sample_rate": "Hz", "actuator_constant": "N/V", "input_range": "V",
             "quantization": "m"}
+    r.only(dep, spec, "deployment.")
     for key, unit in spec.items():
         if key in dep:
             out[key] = r.num(dep, key, "deployment.", unit, nonneg=True)
@@ -333,7 +376,8 @@ def _deployment(r: _Reader, data: dict) -> dict:
 
 
 def _build_three_mass(r: _Reader, model: dict) -> PlantDefinition:
-    prm = r.table(r.data, "parameters", "")
+    prm = r.only(r.table(r.data, "parameters", ""), ("m1", "m2", "m3", "k1", "k2", "d1", "d2"),
+                 "parameters.")
     m = [r.num(prm, f"m{i}", "parameters.", "kg", positive=True) for i in (1, 2, 3)]
     k = [r.num(prm, f"k{i}", "parameters.", "N/m", positive=True) for i in (1, 2)]
     d = [r.num(prm, f"d{i}", "parameters.", "N s/m", nonneg=True) for i in (1, 2)]
@@ -361,7 +405,8 @@ def _build_three_mass(r: _Reader, model: dict) -> PlantDefinition:
 
 
 def _build_two_mass(r: _Reader, model: dict, setting: str | None) -> PlantDefinition:
-    prm = r.table(r.data, "parameters", "")
+    prm = r.only(r.table(r.data, "parameters", ""), ("m1", "m2", "k1", "d1", "k2", "d2"),
+                 "parameters.")
     m1 = r.num(prm, "m1", "parameters.", "kg", positive=True)
     m2 = r.num(prm, "m2", "parameters.", "kg", positive=True)
     k1 = r.num(prm, "k1", "parameters.", "N/m", positive=True)
@@ -369,13 +414,15 @@ def _build_two_mass(r: _Reader, model: dict, setting: str | None) -> PlantDefini
     k2 = r.num(prm, "k2", "parameters.", "N/m", positive=True)
     d2 = r.num(prm, "d2", "parameters.", "N s/m", nonneg=True)
     settings = r.table(r.data, "settings", "")
-    dep = r.data.get("deployment", {})
+    dep = r.only(r.data.get("deployment", {}), ("default_setting",), "deployment.")
     if setting is None:
         setting = dep.get("default_setting", "general")
     if setting not in settings:
         raise InputError(
             f"{r.path.name}: unknown setting {setting!r}; available: {sorted(settings)}"
         )
+    for key, val in settings.items():
+        r.only(val, ("theta", "d3"), f"settings.{key}.")
     st = r.table(settings, setting, "settings.")
     theta = r.num(st, "theta", f"settings.{setting}.", "deg", lo=-180, hi=180)
     d3 = r.num(st, "d3", f"settings.{setting}.", "N s/m", nonneg=True)
@@ -463,6 +510,7 @@ def _points(r: _Reader, sect: dict, where: str, a: float, b: float):
         for k in ("name", "axis", "position"):
             if k not in e:
                 raise r.err(f"{w}.{k}", "missing")
+        r.only(e, ("name", "axis", "position"), f"{w}.")
         if e["axis"] not in _AXIS:
             raise r.err(f"{w}.axis", f"must be 'x', 'y' or 'z', got {e['axis']!r}")
         p = e["position"]
@@ -483,7 +531,8 @@ def _points(r: _Reader, sect: dict, where: str, a: float, b: float):
 
 
 def _build_reticle(r: _Reader, model: dict) -> ReticleStage:
-    plate = r.table(r.data, "plate", "")
+    plate = r.only(r.table(r.data, "plate", ""),
+                   ("mass", "length_x", "width_y", "thickness", "Jx", "Jy", "Jz"), "plate.")
     m = r.num(plate, "mass", "plate.", "kg", positive=True)
     a = r.num(plate, "length_x", "plate.", "m", positive=True)
     b = r.num(plate, "width_y", "plate.", "m", positive=True)
@@ -493,11 +542,14 @@ def _build_reticle(r: _Reader, model: dict) -> ReticleStage:
         if J[i] + J[j] < J[k] * (1 - 1e-9):
             raise r.err(f"plate.J{'xyz'[k]}", f"violates the triangle inequality "
                         f"J{'xyz'[i]} + J{'xyz'[j]} >= J{'xyz'[k]} of a rigid body")
-    act = r.table(r.data, "actuators", "")
+    act = r.only(r.table(r.data, "actuators", ""),
+                 ("force_constant", "input_range", "list", "position_unit", "why_positions"),
+                 "actuators.")
     kf = r.num(act, "force_constant", "actuators.", "N/V", positive=True)
     umax = r.num(act, "input_range", "actuators.", "V", positive=True)
     an, aax, apos = _points(r, act, "actuators", a, b)
-    sen = r.table(r.data, "sensors", "")
+    sen = r.only(r.table(r.data, "sensors", ""), ("list", "position_unit", "why_positions"),
+                 "sensors.")
     sn, sax, spos = _points(r, sen, "sensors", a, b)
 
     def rigid_row(axis, p):
@@ -562,6 +614,7 @@ def _build_reticle(r: _Reader, model: dict) -> ReticleStage:
             i1, i2 = (mnames.index(x) for x in pair)
         except ValueError:
             raise r.err(f"{w}modes", f"unknown mode in {pair}; modes are {mnames}") from None
+        r.only(cp, ("modes", "kappa"), w)
         kap = r.num(cp, "kappa", w, "1", lo=-0.999, hi=0.999)
         Deta[i1, i2] = Deta[i2, i1] = kap * np.sqrt(dii[i1] * dii[i2])
     if np.min(np.linalg.eigvalsh(Deta)) < 0:
@@ -573,7 +626,7 @@ def _build_reticle(r: _Reader, model: dict) -> ReticleStage:
     D[6:, 6:] = Deta
     Bq = np.vstack([G, Bf]) * kf
     Cq = np.hstack([S, Cf])
-    amp = r.data.get("amplifier", {})
+    amp = r.only(r.data.get("amplifier", {}), ("enabled", "bandwidth"), "amplifier.")
     enabled = bool(amp.get("enabled", False))
     if not isinstance(amp.get("enabled", False), bool):
         raise r.err("amplifier.enabled", "must be true or false")
@@ -590,7 +643,8 @@ def _build_reticle(r: _Reader, model: dict) -> ReticleStage:
     ss = control.ss(mech.A, mech.B, mech.C, mech.D, inputs=an, outputs=sn, name=name)
     Tu = np.linalg.pinv(kf * G)  # nu x 6, minimum-norm right inverse
     Ty = np.linalg.pinv(S)  # 6 x ny, least-squares left inverse
-    rt = r.data.get("realtime", {})
+    rt = r.only(r.data.get("realtime", {}), ("sample_rate", "delay_samples", "quantization"),
+                "realtime.")
     dep = {}
     for key, unit in (("sample_rate", "Hz"), ("delay_samples", "1"), ("quantization", "m")):
         if key in rt:

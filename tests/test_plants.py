@@ -1,3 +1,4 @@
+import re
 import shutil
 
 import control
@@ -243,3 +244,67 @@ def test_reticle_amplifier_option(tmp_path):
     _edit(p, "value = 5000.0", "value = 500.0")
     with pytest.raises(InputError, match="amplifier.bandwidth"):
         load_plant_file(p)
+
+
+# ------------------------------------------------------------------ unknown keys, bad names
+_UNKNOWN = [
+    ("three_mass", "[parameters]\n", '[parameters]\nm4 = { value = 2.0, unit = "kg", why = "x" }\n',
+     "parameters.m4"),
+    ("three_mass", "[deployment]\n", "[deployment]\nsampel_rate = 1\n", "deployment.sampel_rate"),
+    ("three_mass", "[model]\n", '[model]\ncolour = "red"\n', "model.colour"),
+    ("three_mass", 'm1 = { value = 1.0, unit = "kg",',
+     'm1 = { value = 1.0, unti = "s", unit = "kg",', "parameters.m1.unti"),
+    ("three_mass", "[deployment]\n", "[extra]\nx = 1\n\n[deployment]\n", "extra"),
+    ("two_mass", "[settings.general]\n", "[settings.general]\nd4 = 1\n", "settings.general.d4"),
+    ("two_mass", "[deployment]\n", "[deployment]\ndefault_seting = 1\n",
+     "deployment.default_seting"),
+    ("reticle_stage", "[plate]\n", "[plate]\nmas = 4\n", "plate.mas"),
+    ("reticle_stage", "[amplifier]\n", "[amplifier]\nenable = true\n", "amplifier.enable"),
+    ("reticle_stage", "[realtime]\n", "[realtime]\nrate = 1\n", "realtime.rate"),
+    ("reticle_stage", '{ name = "ax1", axis = "x",', '{ name = "ax1", axes = "x", axis = "x",',
+     "actuators.list[0].axes"),
+]
+
+
+@pytest.mark.parametrize("name, old, new, key", _UNKNOWN)
+def test_plant_file_unknown_key_is_an_error_naming_it(tmp_path, name, old, new, key):
+    from rcrid.plants import load_plant_file, plant_file
+
+    text = plant_file(name).read_text()
+    assert old in text
+    p = tmp_path / f"{name}.toml"
+    p.write_text(text.replace(old, new, 1))
+    with pytest.raises(InputError, match=rf"'{re.escape(key)}'.*unknown"):
+        load_plant_file(p)
+
+
+@pytest.mark.parametrize("bad", ["../evil", "a b", "3mass", "x" * 64, "int", ""])
+def test_plant_name_must_be_a_safe_identifier(tmp_path, bad):
+    from rcrid.plants import load_plant_file, plant_file
+
+    p = tmp_path / "p.toml"
+    p.write_text(plant_file("three_mass").read_text().replace('name = "three_mass"',
+                                                              f'name = "{bad}"'))
+    with pytest.raises(InputError, match=r"model.name"):
+        load_plant_file(p)
+
+
+@pytest.mark.parametrize("content, match", [(b"", "empty"), (b"\x00\x01\x02" * 100, "binary"),
+                                            (b"[model]\nname = \"\xff\"\n", "UTF-8")])
+def test_plant_file_not_text(tmp_path, content, match):
+    from rcrid.plants import load_plant_file
+
+    p = tmp_path / "p.toml"
+    p.write_bytes(content)
+    with pytest.raises(InputError, match=match):
+        load_plant_file(p)
+    with pytest.raises(InputError, match="folder"):
+        load_plant_file(tmp_path)
+
+
+def test_plant_file_with_byte_order_mark(tmp_path):
+    from rcrid.plants import load_plant_file, plant_file
+
+    p = tmp_path / "bom.toml"
+    p.write_bytes(b"\xef\xbb\xbf" + plant_file("three_mass").read_bytes())
+    assert load_plant_file(p).name == "three_mass"
