@@ -76,6 +76,7 @@ __all__ = [
     "stage_keys",
     "identification_table",
     "plant_models",
+    "check_study_inputs",
     "code_fingerprint",
 ]
 
@@ -259,6 +260,14 @@ def _load_study_frf(s: Study, Po):
 
     return load_frf_for(s.resolve(s.frf.file), Po.noutputs, Po.ninputs, key="frf.file",
                         plant=f"the {s.plant.kind} plant of study {s.name!r}")
+
+
+def check_study_inputs(study: Study) -> None:
+    """Read the study's data files (plant file, FRF file) and check them against each other,
+    so that a bad file is refused before anything is written (raises an InputError)."""
+    Po = plant_models(study)["Po"]
+    if study.frf.source == "file":
+        _load_study_frf(study, Po)
 
 
 def _stage_frf(ctx: Context, _: dict) -> dict:
@@ -633,8 +642,7 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
         A stage failed; results.json names it and every finished stage's artifacts stay.
     """
     say = echo or (lambda _m: None)
-    if study.frf.source == "file":  # a bad data file is a user error: refuse before writing
-        _load_study_frf(study, plant_models(study)["Po"])
+    check_study_inputs(study)
     keys = stage_keys(study)
     payloads: dict[str, dict] = {}
     skipped: dict[str, str] = {}

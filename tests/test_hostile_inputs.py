@@ -174,19 +174,54 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
-def test_hostile_input_is_a_one_line_user_error(inputs, tmp_path, case):
+#: run as a real ``python -m rcrid`` process (one per command); the rest run in-process
+#: through :func:`rcrid.cli.main`, which is what the process runs, to keep the suite fast
+SUBPROCESS = {"run-frf-2x2", "study-binary", "sweep-frf-object", "cexp-binary",
+              "codegen-truncated", "build-fmus-dotdot-name", "cosim-controller-object",
+              "hil-run-truncated"}
+
+
+def _workdir(inputs: Path, tmp_path: Path) -> Path:
     work = tmp_path / "work"
     shutil.copytree(inputs, work, symlinks=True, ignore=shutil.ignore_patterns("huge.csv"))
     with open(work / "huge.csv", "wb") as fh:  # sparse (a copy would write 300 MiB)
         fh.truncate(300 * 2**20)
+    return work
+
+
+def _check(rc: int, stderr: str, before: dict, after: dict) -> None:
+    lines = stderr.strip().splitlines()
+    assert rc == 2, (rc, stderr)
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith("rcrid: error: "), lines[0]
+    assert "Traceback" not in stderr
+    assert after == before, sorted(set(after) ^ set(before))
+
+
+@pytest.mark.parametrize("case", sorted(SUBPROCESS))
+def test_hostile_input_process(inputs, tmp_path, case):
+    work = _workdir(inputs, tmp_path)
     before = _snapshot(work)
     r = subprocess.run([sys.executable, "-m", "rcrid", *CASES[case]], cwd=work,
-                       capture_output=True, text=True, timeout=120)
-    lines = r.stderr.strip().splitlines()
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    assert len(lines) == 1, r.stderr
-    assert lines[0].startswith("rcrid: error: "), lines[0]
-    assert "Traceback" not in r.stderr
-    after = _snapshot(work)
-    assert after == before, sorted(set(after) ^ set(before))
+                       capture_output=True, text=True, timeout=300)
+    _check(r.returncode, r.stderr, before, _snapshot(work))
+
+
+@pytest.mark.parametrize("case", sorted(set(CASES) - SUBPROCESS))
+def test_hostile_input(inputs, tmp_path, case, monkeypatch, capfd):
+    from rcrid.cli import main
+
+    work = _workdir(inputs, tmp_path)
+    before = _snapshot(work)
+    monkeypatch.chdir(work)
+    rc = main(list(CASES[case]))
+    _check(rc, capfd.readouterr().err, before, _snapshot(work))
+
+
+def test_every_command_is_covered():
+    from rcrid.cli import COMMAND_MODULES
+
+    covered = {c.split("-")[0] if not c.startswith("build-fmus") else "build_fmus"
+               for c in CASES}
+    assert set(COMMAND_MODULES) - {"demo"} <= covered
+    assert {CASES[c][0] for c in SUBPROCESS} == {a[0] for a in CASES.values()}

@@ -49,6 +49,9 @@ def run(args: argparse.Namespace) -> int:
     from rcrid.sweep import bandwidth_grid, run_sweep
 
     study = load_study(args.study)
+    from rcrid.pipeline import check_study_inputs
+
+    check_study_inputs(study)
     fbw = bandwidth_grid(args.fbw_min, args.fbw_max, args.n)
     if args.workers < 1:
         raise RunFolderError(f"--workers must be >= 1, got {args.workers}")
