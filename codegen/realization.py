@@ -270,12 +270,14 @@ def _aw_gain(A, C, alpha, ts, k):
             f"anti-windup gain: {k} controller mode(s) slower than {alpha / 2 / np.pi:.3g} Hz "
             "are (nearly) unobservable from the outputs (Gramian condition "
             f"{w[-1] / max(w[0], 1e-300):.3g}); reduce the controller to a minimal realization "
-            "or use antiwindup='none'")
+            "or generate it without anti-windup (rcrid codegen --antiwindup none; "
+            "antiwindup='none' in codegen.csource.generate_c)")
     L[:k] = np.linalg.solve(X, C1.T)
     mu = np.linalg.eigvals(A - L @ C)
     if np.any(2 * mu.real + ts * np.abs(mu) ** 2 >= 0):
         raise CodegenError("anti-windup loop x+ = x + Ts (A - L C) x is not stable at this "
-                           f"sample rate (f_aw = {alpha / 2 / np.pi:.3g} Hz too high); lower aw_hz")
+                           f"sample rate (f_aw = {alpha / 2 / np.pi:.3g} Hz too high); lower it "
+                           "(rcrid codegen --aw-hz; aw_hz in codegen.csource.generate_c)")
     return L
 
 

@@ -117,3 +117,17 @@ def test_controller_in_newtons_is_converted_with_the_plant_file(tmp_path):
     xa, xb = (np.array([float(x) for x in nums.findall(t)]) for t in body)
     assert xa.size > 0 and xa.shape == xb.shape
     np.testing.assert_allclose(xa, xb, rtol=1e-12, atol=1e-300)
+
+
+def test_antiwindup_hint_points_to_an_existing_option(tmp_path):
+    """A controller whose slow mode is unobservable cannot get the observer anti-windup; the
+    error names the --antiwindup option, and that option exists and works."""
+    C = control.ss(np.diag([-1.0, -2.0]), [[1.0], [1.0]], [[1.0, 0.0]], [[0.5]])
+    p = save_controller(tmp_path / "unobs", C, {"prewarp_hz": 50.0}, output_units="V")
+    r = _rcrid("codegen", p, "--out", tmp_path / "o", "--fmi", "2")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "--antiwindup none" in r.stderr
+    assert not (tmp_path / "o").exists()
+    r = _rcrid("codegen", p, "--out", tmp_path / "o", "--fmi", "2", "--antiwindup", "none")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "o" / "unobs_fmi2.fmu").is_file()

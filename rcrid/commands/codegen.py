@@ -103,7 +103,9 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
                                   u_max: float = 10.0, input_units=None,
                                   versions=(2, 3), allow_unstable: bool = False,
                                   model_unit: str | None = None,
-                                  actuator_gain: float | None = None) -> dict:
+                                  actuator_gain: float | None = None,
+                                  antiwindup: str = "observer",
+                                  aw_hz: float | None = None) -> dict:
     """Discretize (if continuous), generate the C core and build the controller FMUs.
 
     Everything is generated in a temporary folder and moved into ``out_dir`` only when all
@@ -137,6 +139,9 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
         controller is converted to V with :func:`rcrid.ctrlio.controller_in_volts` (a
         controller that does not state its output unit is taken in model units). Without
         them the controller is taken to output V (one stating another unit is refused).
+    antiwindup, aw_hz
+        Anti-windup scheme (``"observer"`` or ``"none"``) and corner frequency, see
+        :func:`codegen.realization.realize`.
 
     Returns
     -------
@@ -189,7 +194,8 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
     try:
         csrc = generate_c(dctrl, name, stage, u_min=-u_max, u_max=u_max,
                           input_names=in_names, output_names=out_names,
-                          input_units=tuple(input_units) if input_units else None)
+                          input_units=tuple(input_units) if input_units else None,
+                          antiwindup=antiwindup, aw_hz=aw_hz)
         fmus = build_controller_fmus(csrc, stage, versions=versions)
         report = discretization_report(dctrl, plant=plant)
         report["unstable_poles"] = [[float(z.real), float(z.imag)] for z in bad]
@@ -235,6 +241,11 @@ def register(subparsers) -> None:
                         "and the actuator constant (a controller in N is converted to V)")
     p.add_argument("--u-max", type=float, default=10.0, help="actuator limit in V (default 10)")
     p.add_argument("--fmi", type=int, nargs="+", choices=(2, 3), default=[2, 3])
+    p.add_argument("--antiwindup", choices=("observer", "none"), default="observer",
+                   help="observer: back-calculation anti-windup (default); none: plain output "
+                        "clamp (for controllers whose slow modes are not observable)")
+    p.add_argument("--aw-hz", type=float, default=None, metavar="HZ",
+                   help="anti-windup corner frequency (default: the prewarp frequency)")
     p.add_argument("--allow-unstable", action="store_true",
                    help="generate a controller with unstable poles (reported as a warning)")
     p.set_defaults(func=run)
@@ -244,7 +255,8 @@ def run(args) -> int:
     import math
 
     check_output_folder(args.out, args.force)
-    for opt, val in (("--u-max", args.u_max), ("--fs", args.fs), ("--prewarp", args.prewarp)):
+    for opt, val in (("--u-max", args.u_max), ("--fs", args.fs), ("--prewarp", args.prewarp),
+                     ("--aw-hz", args.aw_hz)):
         if val is not None and not (math.isfinite(val) and val > 0):
             raise InputError(f"{opt} must be positive and finite, got {val}")
     plant, units, model_unit, gain = None, None, None, None
@@ -264,7 +276,7 @@ def run(args) -> int:
         args.controller, args.out, name=args.name, fs=args.fs, method=args.method,
         prewarp_hz=args.prewarp, plant=plant, u_max=args.u_max, input_units=units,
         versions=tuple(args.fmi), allow_unstable=args.allow_unstable, model_unit=model_unit,
-        actuator_gain=gain)
+        actuator_gain=gain, antiwindup=args.antiwindup, aw_hz=args.aw_hz)
     print(f"C header : {res['header']}")
     print(f"C source : {res['source']}")
     for v, path in res["fmus"].items():
