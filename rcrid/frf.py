@@ -891,14 +891,17 @@ def _load_csv(path: Path) -> FRF:
             raise FRFError(
                 f"{path}: data row {r + 1} has {len(row)} columns, header has {len(header)}"
             )
-        for c, cell in enumerate(row):
-            try:
-                vals[r, c] = float(cell)
-            except ValueError:
-                raise FRFError(
-                    f"{path}: row {r + 1}, column '{header[c]}': {cell[:40]!r} is not a real "
-                    "number (store complex values as separate re_/im_ columns)"
-                ) from None
+        try:
+            vals[r] = [float(cell) for cell in row]
+        except ValueError:
+            for c, cell in enumerate(row):
+                try:
+                    float(cell)
+                except ValueError:
+                    raise FRFError(
+                        f"{path}: row {r + 1}, column '{header[c]}': {cell[:40]!r} is not a "
+                        "real number (store complex values as separate re_/im_ columns)"
+                    ) from None
     del body
     H = np.empty((N, ny, nu), dtype=complex)
     var = np.empty((N, ny, nu)) if has_var else None
