@@ -124,6 +124,10 @@ CASES = {
     "study-empty": ["study", "empty.toml"],
     "study-binary": ["study", "binary.toml"],
     "study-folder": ["study", "folder.toml"],
+    "study-frf-2x2": ["study", "study_two_by_two.toml"],
+    "study-frf-object": ["study", "study_object_frf.toml"],
+    "study-frf-missing": ["study", "study_missing.toml"],
+    "study-plant-unknown-param": ["study", "study_plant_unknown.toml"],
     # rcrid sweep STUDY
     "sweep-missing": ["sweep", "missing.toml", "--fbw-min", "1", "--fbw-max", "2", "--n", "2",
                       "--out", OUT],

@@ -37,6 +37,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.study:
         raise InputError("give a STUDY file or name, or --list / --schema")
     s = load_study(args.study)
+    from rcrid.pipeline import check_study_inputs
+
+    check_study_inputs(s)  # the data files it names: readable, consistent with the plant
     if args.json:
         print(json.dumps({"source": s.source, "hash": s.hash(), **s.to_dict()}, indent=2))
         return 0
