@@ -94,6 +94,10 @@ def run(args: argparse.Namespace) -> int:
         C, c_src = _run_controller(run_dir, study)
     if args.duration is not None and not args.duration > 0:
         raise InputError(f"--duration must be > 0, got {args.duration}")
+    if args.duration is not None:
+        from rcrid.study import check_samples
+
+        check_samples(args.duration, study.deploy.fs_hz, "--duration")
     with RunFolder(args.out, force=args.force, command="cosim", study=study) as rf:
         with rf.stage("build"):
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
