@@ -122,7 +122,8 @@ def test_controller_in_newtons_is_converted_with_the_plant_file(tmp_path):
 def test_antiwindup_hint_points_to_an_existing_option(tmp_path):
     """A controller whose slow mode is unobservable cannot get the observer anti-windup; the
     error names the --antiwindup option, and that option exists and works."""
-    C = control.ss(np.diag([-1.0, -2.0]), [[1.0], [1.0]], [[1.0, 0.0]], [[0.5]])
+    # the slowest mode (0.01 rad/s, below every corner tried) is unobservable
+    C = control.ss(np.diag([-0.01, -2.0]), [[1.0], [1.0]], [[0.0, 1.0]], [[0.5]])
     p = save_controller(tmp_path / "unobs", C, {"prewarp_hz": 50.0}, output_units="V")
     r = _rcrid("codegen", p, "--out", tmp_path / "o", "--fmi", "2")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
