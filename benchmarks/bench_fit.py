@@ -13,7 +13,9 @@ Rows
 3. At 3.5 Hz, two stronger baselines (informational): scipy with the analytic Jacobian, and
    scipy started from our first SK estimate with tolerances 1e-15.
 4. Reticle z/Rx/Ry 3x3 block, nx = 12, 1000 lines: time of :func:`rcrid.modelset.identify`;
-   the full decoupled 6x6 at nx = 12 (its rigid-body order) on the same grid.
+   the full decoupled 6x6 at nx = 12 (its rigid-body order) on the same grid, and at its
+   true order nx = 22 with its Kronecker indices (wall and CPU time, gamma, the largest
+   condition number and the smallest rank of the least-squares matrices).
 5. Condition number of the solver's least-squares matrix, nx = 12 over 5 decades
    (synthetic 12th-order plant, modes 0.05..500 Hz), max over the final SK step and all GN
    steps, against the same matrix in scaled monomials; and the max over every step,
@@ -141,6 +143,21 @@ def _reticle_row(t_siso):
     rows.append({"name": f"6x6 reticle nx=12 identify (gamma {ms6.gamma:.2f})", "value": t6,
                  "unit": "s", "baseline_name": "3x3 block nx=12", "baseline": t,
                  "ratio": t6 / t, "target": "< 10 s (the 3x3 target)"})
+    # the full 6x6 at its true order with its Kronecker indices (2, 2, 4, 4, 4, 6); CPU time
+    # of this process as well, since the wall time depends on the load of the machine
+    c0 = time.process_time()
+    t22, ms22 = _best(lambda: identify(frf6, C6, w6, 22, indices="kronecker", admissible_for=D),
+                      repeat=1)
+    c22 = time.process_time() - c0
+    fit22 = ms22.fit
+    tag = (f"indices {ms22.struct.mu}, gamma {ms22.gamma:.1e}, max cond {fit22.max_cond:.1e}, "
+           f"min rank {fit22.min_rank}/{ms22.struct.n_params}")
+    rows.append({"name": f"6x6 reticle nx=22 identify, wall ({tag})", "value": t22,
+                 "unit": "s", "baseline_name": "3x3 block nx=12", "baseline": t,
+                 "ratio": t22 / t, "target": "< 60 s and gamma <= 1e-6"})
+    rows.append({"name": "6x6 reticle nx=22 identify, CPU time of the process", "value": c22,
+                 "unit": "s", "baseline_name": "wall time of the same run", "baseline": t22,
+                 "ratio": c22 / t22, "target": "< 60 s"})
     return rows
 
 

@@ -180,8 +180,10 @@ class FitResult:
     cost : float         Lawson-weighted cost (5.6) of the returned iterate
     weights : ndarray (N,) final Lawson weights
     sigma : ndarray (N,) per-frequency ``sigma_max`` of the error of the returned iterate
-    history : list of dict with keys ``stage`` ('sk'|'gn'|'lawson'), ``lawson``, ``it``,
-        ``cost``, ``gamma``, ``cond`` (column-scaled LS matrix), ``lam`` (GN damping)
+    history : list of dict with keys ``stage`` ('init'|'sk'|'gn'|'lawson'), ``lawson``,
+        ``it``, ``cost``, ``gamma``, ``cond`` (column-scaled LS matrix), ``lam`` (GN
+        damping), ``rank`` (numerical rank of the LS matrix at ``rcond``, the number of
+        singular directions the minimum-norm step used; -1 for entries without a step)
     time_s : float
     accepted : bool      whether the returned iterate passed the ``accept`` test
     """
@@ -201,6 +203,13 @@ class FitResult:
     def max_cond(self) -> float:
         c = [h["cond"] for h in self.history if np.isfinite(h.get("cond", np.nan))]
         return float(max(c)) if c else float("nan")
+
+    @property
+    def min_rank(self) -> int:
+        """Smallest numerical rank of the least-squares matrix over all SK and GN steps
+        (``struct.n_params`` = full rank at every step; -1 if no step was taken)."""
+        r = [h["rank"] for h in self.history if h.get("rank", -1) >= 0]
+        return int(min(r)) if r else -1
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -508,7 +517,7 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             sig_c, cost_c = _line_stats(prob.Fo - F_c, w)
             ok_c = True if accept is None else bool(accept(th_c, basis_c))
             history.append(dict(stage="init", lawson=-1, it=0, cost=cost_c,
-                                gamma=float(sig_c.max()), cond=np.nan, lam=np.nan))
+                                gamma=float(sig_c.max()), cond=np.nan, lam=np.nan, rank=-1))
             Minv = Minv_c
             if ok_c:
                 best = (float(sig_c.max()), np.asarray(th_c, float).copy(), basis_c, cost_c,
@@ -530,13 +539,13 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             des = _Design(struct, Pb)
             # Theorem 9: G Xs(theta) M^-1 = G Wd b M^-1 + sum_t theta_t G Wd Phi_t M^-1
             MT = _ls_rows(des.sandwich(GW, Minv), -_bmm(_bmm(GW, des.b), Minv))
-            theta, cond, _, lin = _lstsq_rows(MT, opt.rcond)
+            theta, cond, rank, lin = _lstsq_rows(MT, opt.rcond)
             F, Xs, Minv_new = model_factors(prob, struct, basis, theta, design=des)
             err = prob.Fo - F
             sig, cost = _line_stats(err, w)
             gam = float(sig.max())
             history.append(dict(stage="sk", lawson=j, it=i, cost=cost, gamma=gam, cond=cond,
-                                lam=np.nan))
+                                lam=np.nan, rank=rank))
             if np.isfinite(cost) and (sk_best is None or cost < sk_best[0]):
                 sk_best = (cost, theta, basis, des, F, Minv_new, err, sig)
                 sk_stall = 0
@@ -575,6 +584,7 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
             Utr = U.T @ c
             keep = sv > opt.rcond * sv[0]
+            rank = int(keep.sum())
             for _ in range(12):
                 filt = np.where(keep, sv / (sv**2 + lam * sv[0] ** 2), 0.0)
                 d = Vt.T @ (filt * Utr)
@@ -592,12 +602,12 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             theta, F, Minv, err, cost, sig = th_new, F_new, Minv_new, err_new, c_new, sig_new
             lam = max(lam / 3.0, 1e-12)
             history.append(dict(stage="gn", lawson=j, it=i, cost=cost, gamma=float(sig.max()),
-                                cond=cond, lam=lam))
+                                cond=cond, lam=lam, rank=rank))
             if rel < opt.gn_tol or history[-1]["gamma"] <= gtol:
                 break
         gam = float(sig.max())
         history.append(dict(stage="lawson", lawson=j, it=0, cost=cost, gamma=gam,
-                            cond=np.nan, lam=np.nan))
+                            cond=np.nan, lam=np.nan, rank=-1))
         ok = True if accept is None else bool(accept(theta, basis))
         if ok:
             n_accepted += 1

@@ -40,6 +40,7 @@ from rcrid.rmfd import (
     RMFDStructure,
     check_admissible,
     generic_indices,
+    kronecker_indices,
     specific_indices,
     to_statespace,
 )
@@ -47,21 +48,34 @@ from rcrid.rmfd import (
 __all__ = ["ModelSet", "identify", "mobius_disc", "prepare_problem", "resolve_indices"]
 
 
-def resolve_indices(indices, nx: int, nu: int) -> tuple:
-    """``'generic'`` (4.34), ``'specific'`` (4.39) or an explicit tuple of p.c.c. indices.
+def resolve_indices(indices, nx: int, nu: int, prior=None) -> tuple:
+    """``'generic'`` (4.34), ``'specific'`` (4.39), ``'kronecker'`` or a tuple of p.c.c. indices.
 
-    A mapping ``{nx: indices}`` chooses per order (order sweeps); orders it does not name
-    use the generic indices.
+    ``'kronecker'`` takes the ordered controllability indices of the realization ``prior``
+    (:func:`rcrid.rmfd.kronecker_indices`), admissible for it by construction; their sum must
+    be ``nx``. A mapping ``{nx: indices}`` chooses per order (order sweeps); orders it does
+    not name use the generic indices.
     """
     if isinstance(indices, Mapping):
         chosen = indices.get(int(nx))
-        return resolve_indices("generic" if chosen is None else chosen, nx, nu)
+        return resolve_indices("generic" if chosen is None else chosen, nx, nu, prior)
     if isinstance(indices, str):
         if indices == "generic":
             return generic_indices(nx, nu)
         if indices == "specific":
             return specific_indices(nx, nu)
-        raise InputError(f"indices must be 'generic', 'specific' or a tuple, got {indices!r}")
+        if indices == "kronecker":
+            if prior is None:
+                raise InputError("indices='kronecker' needs a prior realization "
+                                 "(admissible_for=...) to read the indices from")
+            mu = kronecker_indices(prior)
+            if len(mu) != nu or sum(mu) != nx:
+                raise InputError(
+                    f"the Kronecker indices {mu} of the prior model sum to {sum(mu)}, not to "
+                    f"nx={nx}: use nx={sum(mu)} or explicit indices for this order")
+            return mu
+        raise InputError(f"indices must be 'generic', 'specific', 'kronecker' or a tuple, "
+                         f"got {indices!r}")
     mu = tuple(int(m) for m in indices)
     if len(mu) != nu or sum(mu) != nx:
         raise InputError(f"indices {mu} must have {nu} entries summing to nx={nx}")
@@ -338,8 +352,9 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
         Loop-shaping weights W1, W2.
     nx : int
         Model order (McMillan degree).
-    indices : 'generic' | 'specific' | tuple
-        p.c.c. indices (SISO: ``(nx,)``).
+    indices : 'generic' | 'specific' | 'kronecker' | tuple | mapping
+        p.c.c. indices (SISO: ``(nx,)``), see :func:`resolve_indices`; ``'kronecker'``
+        reads them from ``admissible_for``.
     rigid_body : bool
         Enforce nu rigid-body modes (Theorem 5); needs even nx.
     reldeg2 : bool
@@ -352,7 +367,8 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
         Output of :func:`prepare_problem` to reuse (saves the factorizations in sweeps).
     admissible_for : StateSpace, optional
         A realization (prior model) for which the indices must be admissible
-        (:func:`rcrid.rmfd.check_admissible`, SVD rank of C_r with tolerance 1e-9).
+        (:func:`rcrid.rmfd.check_admissible`, SVD rank of C_r with tolerance 1e-9), and the
+        source of ``indices='kronecker'``.
 
     Raises
     ------
@@ -369,7 +385,7 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
     nu, ny = frf.nu, frf.ny
     if C_exp.ninputs != ny or C_exp.noutputs != nu:
         raise InputError(f"C_exp must be {nu}x{ny} for a {ny}x{nu} FRF")
-    mu = resolve_indices(indices, nx, nu)
+    mu = resolve_indices(indices, nx, nu, admissible_for)
     struct = RMFDStructure(mu, ny, reldeg2=reldeg2, rigid_body=rigid_body)
     if admissible_for is not None:
         check_admissible(admissible_for, mu)

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
+import scipy.linalg
 
 from rcrid.errors import IdentificationError, InputError
 
@@ -64,6 +65,7 @@ __all__ = [
     "from_frequency_response",
     "from_statespace",
     "generic_indices",
+    "kronecker_indices",
     "phi_b",
     "polynomial_matrices",
     "specific_indices",
@@ -135,30 +137,108 @@ def controllability_submatrix(A, B, mu) -> np.ndarray:
     return np.column_stack(cols) if cols else np.zeros((n, 0))
 
 
+def _krylov_frame(sys):
+    """``(A_s, B_s)`` for rank decisions on Krylov matrices: ``A`` balanced by a diagonal
+    similarity (LAPACK ``gebal``, no permutation) and divided by its 2-norm, ``B`` in the
+    balanced coordinates. Both change ``C_r`` only by nonsingular factors (a similarity on
+    the left, a diagonal on the right), so exact ranks are unchanged."""
+    A = np.asarray(sys.A, float)
+    B = np.asarray(sys.B, float)
+    if A.size == 0:
+        return A, B
+    Ab, (sc, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    nrm = np.linalg.norm(Ab, 2)
+    return Ab / (nrm if nrm > 0 else 1.0), B / sc[:, None]
+
+
 def admissible(sys, mu, tol: float = RANK_TOL) -> tuple[bool, float]:
     """Admissibility of p.c.c. indices for a state-space system (Definition 15).
 
-    The numerical rank of C_r is decided by the SVD of C_r after scaling the time axis
-    (``A -> A / rho(A)``) and normalizing each column to unit length (both change C_r only by
-    nonsingular diagonal factors, so the exact rank is unchanged): the indices are admissible
-    iff ``sigma_min / sigma_max > tol``.
+    The numerical rank of C_r is decided by the SVD of C_r built from the balanced state
+    matrix divided by its 2-norm (:func:`_krylov_frame`) with every Krylov column
+    ``A_s^k b_j`` divided by ``||b_j||`` (an input scaling): the indices are admissible iff
+    ``sigma_min / sigma_max > tol``.
+
+    Notes
+    -----
+    The columns are *not* normalized one by one. A column that is zero in exact arithmetic
+    but computed as rounding noise (``A^2 b_j`` of an input that drives only a rigid body,
+    e.g. ``x`` of the decoupled reticle stage, whose flexible part is ~1e-18) would become a
+    unit vector of noise and pass as a new direction: per-column normalization calls the
+    index set (6, 2, 4, 4, 4, 2) of that plant admissible (ratio 4e-8), this test gives 4e-21.
+    With ``||A_s|| = 1`` a genuine column keeps its size relative to ``||b_j||``, so a
+    weakly controllable mode (the 140 Hz torsion of that plant, reached only through
+    non-proportional damping) still counts: (2, 2, 4, 4, 4, 6) gives 4.5e-8.
 
     Returns
     -------
     ok : bool
     ratio : float
-        ``sigma_min / sigma_max`` of the normalized C_r (a distance to inadmissibility).
+        ``sigma_min / sigma_max`` of the scaled C_r (a distance to inadmissibility).
     """
-    A = np.asarray(sys.A, float)
-    B = np.asarray(sys.B, float)
-    rho = max(np.max(np.abs(np.linalg.eigvals(A))) if A.size else 0.0, 1e-300)
-    Cr = controllability_submatrix(A / rho, B, mu)
-    nrm = np.linalg.norm(Cr, axis=0)
-    if np.any(nrm == 0):
-        return False, 0.0
-    sv = np.linalg.svd(Cr / nrm, compute_uv=False)
-    ratio = float(sv[-1] / sv[0])
+    As, Bs = _krylov_frame(sys)
+    Cr = controllability_submatrix(As, Bs, mu)
+    nb = np.linalg.norm(Bs, axis=0)
+    if any(m > 0 and n == 0 for m, n in zip(mu, nb, strict=True)):
+        return False, 0.0  # an input that acts on nothing spans no direction
+    scale = np.repeat(np.where(nb > 0, nb, 1.0), [int(m) for m in mu])
+    if Cr.shape[1] == 0:
+        return True, 1.0
+    sv = np.linalg.svd(Cr / scale, compute_uv=False)
+    ratio = float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0
     return ratio > tol, ratio
+
+
+def kronecker_indices(sys, tol: float = RANK_TOL) -> tuple[int, ...]:
+    """Ordered controllability (Kronecker) indices: admissible p.c.c. indices of a system.
+
+    The columns of ``[B, A B, A^2 B, ...]`` are scanned in this (crate) order and a column
+    ``A^k b_j`` is kept iff its part orthogonal to the kept ones exceeds
+    ``tol * ||b_j||`` (in the frame of :func:`_krylov_frame`, twice-orthogonalized Gram-Schmidt);
+    once a column of input ``j`` is dependent, all later ones are (``A`` maps the kept span
+    into itself plus the next columns), so ``mu_j`` is the number of kept columns of input j.
+    The kept columns form ``C_r`` of these indices, which is therefore nonsingular:
+    the indices are admissible by construction, and they are the unique ones whose Popov
+    form exists (Kronecker indices in the input order).
+
+    For a plant that decouples into blocks (Theorem 7), they follow the McMillan degrees of
+    the blocks: the decoupled reticle stage has ``(2, 2, 4, 4, 4, 6)`` (x and y rigid bodies,
+    z/Rx/Ry sharing three plate modes, Rz with the in-plane shear and the torsion it couples
+    to through the damping), neither generic nor specific.
+
+    Returns
+    -------
+    mu : tuple of int (one per input; the sum is the dimension of the controllable subspace)
+
+    Raises
+    ------
+    InputError
+        If ``sys`` has no inputs.
+    """
+    As, Bs = _krylov_frame(sys)
+    n, nu = Bs.shape
+    if nu == 0:
+        raise InputError("the system has no inputs")
+    scale = np.linalg.norm(Bs, axis=0)
+    Q = np.zeros((n, 0))
+    mu = [0] * nu
+    active = [bool(s > 0) for s in scale]
+    V = Bs.copy()
+    while Q.shape[1] < n and any(active):
+        for j in range(nu):
+            if not active[j] or Q.shape[1] == n:
+                continue
+            v = V[:, j]
+            r = v - Q @ (Q.T @ v)
+            r = r - Q @ (Q.T @ r)
+            nr = float(np.linalg.norm(r))
+            if nr > tol * scale[j]:
+                Q = np.column_stack([Q, r / nr])
+                mu[j] += 1
+                V[:, j] = As @ v
+            else:
+                active[j] = False
+    return tuple(mu)
 
 
 def check_admissible(sys, mu, tol: float = RANK_TOL) -> float:
@@ -177,6 +257,9 @@ def check_admissible(sys, mu, tol: float = RANK_TOL) -> float:
                 continue
             if cand != tuple(mu) and admissible(sys, cand, tol)[0]:
                 alt.append(f"{name} indices {cand}")
+        kron = kronecker_indices(sys, tol)
+        if sum(kron) == nx and kron != tuple(mu) and f"{kron}" not in " ".join(alt):
+            alt.append(f"the Kronecker indices {kron} (indices='kronecker')")
         hint = ("; use " + " or ".join(alt)) if alt else "; choose other indices or another nx"
         raise InputError(
             f"p.c.c. indices {tuple(mu)} are inadmissible for this system: C_r is rank "

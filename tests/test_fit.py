@@ -250,3 +250,48 @@ def test_twelfth_order_over_five_decades_is_well_conditioned_from_the_first_step
     conds = [h["cond"] for h in res.history if h["stage"] in ("sk", "gn")]
     assert max(conds) <= 1e8
     assert res.gamma <= 1e-9
+
+
+def test_full_reticle_6x6_at_its_true_order():
+    """The decoupled 6x6 reticle stage at nx = 22 with its Kronecker indices (2, 2, 4, 4, 4, 6):
+    the noise-free data are reproduced (gamma <= 1e-6), the least-squares matrix has full rank
+    at every step, and the identified model matches the true plant off the grid (frequency
+    response by an independent state-space evaluation, and its poles)."""
+    from rcrid.modelset import identify
+    from rcrid.plants import reticle_stage
+
+    D = reticle_stage().decoupled()
+    f = np.geomspace(0.01, 1000.0, 300)  # reduced grid (the benchmark uses 1000 lines)
+    frf = FRF.from_system(D, f)
+    fb = [40.0] * 6
+    ms = identify(frf, experimental_controller(fb, frf), loop_shaping_weights(fb, frf), 22,
+                  indices="kronecker", admissible_for=D)
+    assert ms.struct.mu == (2, 2, 4, 4, 4, 6)
+    assert ms.gamma <= 1e-6 and ms.fit.gamma <= 1e-6
+    assert ms.fit.min_rank == ms.struct.n_params  # full rank at every SK / GN step
+    assert np.isfinite(ms.fit.max_cond) and ms.fit.max_cond < 1e13
+    fc = np.geomspace(0.013, 900.0, 211)  # off the identification grid
+    H0 = freqresp(D, fc)
+    H = freqresp(ms.P_hat, fc)
+    rel = np.linalg.norm(H - H0, 2, axis=(1, 2)) / np.linalg.norm(H0, 2, axis=(1, 2))
+    assert rel.max() < 1e-6
+    # every flexible mode, the weakly controllable 140 Hz torsion included
+    ev0 = np.linalg.eigvals(np.asarray(D.A))
+    ev = np.linalg.eigvals(np.asarray(ms.P_hat.A))
+    flex0 = np.sort_complex(ev0[np.abs(ev0) > 1.0])
+    flex = np.sort_complex(ev[np.abs(ev) > 1.0])
+    assert flex.size == flex0.size == 10
+    np.testing.assert_allclose(flex, flex0, rtol=5e-5)
+
+
+def test_kronecker_indices_need_a_prior_model_of_the_order():
+    from rcrid.modelset import resolve_indices
+    from rcrid.plants import reticle_stage
+
+    D = reticle_stage().decoupled()
+    assert resolve_indices("kronecker", 22, 6, D) == (2, 2, 4, 4, 4, 6)
+    assert resolve_indices({22: "kronecker"}, 22, 6, D) == (2, 2, 4, 4, 4, 6)
+    with pytest.raises(InputError, match="prior realization"):
+        resolve_indices("kronecker", 22, 6)
+    with pytest.raises(InputError, match="sum to 22, not to nx=20"):
+        resolve_indices("kronecker", 20, 6, D)

@@ -200,3 +200,78 @@ def test_arnoldi_rejects_bad_weights():
             PolyBasis.arnoldi(S, bad, 4)
     with pytest.raises(InputError, match="shape"):
         PolyBasis.arnoldi(S, np.ones(S.size - 1), 4)
+
+
+def _crate_order_indices(A, B):
+    """Reference: scan [B, AB, A^2 B, ...] column by column (crate order) and keep a column
+    iff it raises the rank (exact-arithmetic definition, fine for well-scaled small cases)."""
+    n, nu = B.shape
+    kept = np.zeros((n, 0))
+    mu = [0] * nu
+    done = [False] * nu
+    V = B.copy()
+    for _ in range(n):
+        for j in range(nu):
+            if done[j]:
+                continue
+            cand = np.column_stack([kept, V[:, j]])
+            if np.linalg.matrix_rank(cand, tol=1e-8 * np.linalg.norm(cand)) > kept.shape[1]:
+                kept = cand
+                mu[j] += 1
+                V[:, j] = A @ V[:, j]
+            else:
+                done[j] = True
+    return tuple(mu)
+
+
+def test_kronecker_indices_follow_the_block_degrees():
+    """Theorem 7: a decoupled plant has the McMillan degrees of its blocks as indices (in the
+    input order), which here are neither generic nor specific; a coupled random system has
+    the generic ones; an uncontrollable part does not count."""
+    from rcrid.rmfd import kronecker_indices
+
+    rng = np.random.default_rng(11)
+    sizes = (2, 6, 2, 4)
+    blocks = [rng.standard_normal((m, m)) - 2 * np.eye(m) for m in sizes]
+    A = np.zeros((14, 14))
+    B = np.zeros((14, 4))
+    o = 0
+    for j, (m, Aj) in enumerate(zip(sizes, blocks, strict=True)):
+        A[o:o + m, o:o + m] = Aj
+        B[o:o + m, j] = rng.standard_normal(m)
+        o += m
+    sys = control.ss(A, B, np.eye(14), 0)
+    assert kronecker_indices(sys) == sizes == _crate_order_indices(A, B)
+    assert admissible(sys, sizes)[0]
+    assert not admissible(sys, generic_indices(14, 4))[0]  # (4, 4, 3, 3)
+    coupled = control.ss(rng.standard_normal((9, 9)), rng.standard_normal((9, 2)),
+                         np.eye(9), 0)
+    assert kronecker_indices(coupled) == generic_indices(9, 2) == (5, 4)
+    # an uncontrollable mode: the indices sum to the controllable dimension
+    A2 = np.zeros((5, 5))
+    A2[:4, :4] = rng.standard_normal((4, 4))
+    A2[4, 4] = -1.0
+    B2 = np.vstack([rng.standard_normal((4, 2)), np.zeros((1, 2))])
+    mu2 = kronecker_indices(control.ss(A2, B2, np.eye(5), 0))
+    assert sum(mu2) == 4 and mu2 == _crate_order_indices(A2, B2)
+
+
+def test_decoupled_reticle_stage_indices_and_noise_columns():
+    """The decoupled reticle stage: x and y drive only their rigid bodies, z/Rx/Ry share three
+    plate modes, Rz drives the in-plane shear and, through the non-proportional damping, the
+    torsion. Columns that are rounding noise (A^2 b_x ~ 1e-18) must not count as directions."""
+    from rcrid.plants import reticle_stage
+    from rcrid.rmfd import check_admissible, kronecker_indices
+
+    D = reticle_stage().decoupled()
+    mu = kronecker_indices(D)
+    assert mu == (2, 2, 4, 4, 4, 6)
+    ok, ratio = admissible(D, mu)
+    assert ok and ratio > 1e-8  # the weakly controllable torsion: ~4.5e-8
+    # the same multiset with the 6 on x: x has no flexible mode (per-column normalization
+    # of C_r turned its noise columns into directions and called this admissible)
+    for bad in ((6, 2, 4, 4, 4, 2), generic_indices(22, 6), specific_indices(22, 6)):
+        ok, ratio = admissible(D, bad)
+        assert not ok and ratio < 1e-15, (bad, ratio)
+    with pytest.raises(InputError, match=r"Kronecker indices \(2, 2, 4, 4, 4, 6\)"):
+        check_admissible(D, (6, 2, 4, 4, 4, 2))
