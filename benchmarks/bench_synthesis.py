@@ -191,7 +191,44 @@ def run() -> list[dict]:
     rows.append(_row("DK common plant: time (skewed DK)", t_ours_dk, "s",
                      "dkpy DkIterFixedOrder" + note, t_dkpy, t_dkpy / t_ours_dk, "speed-up > 1"))
     rows.extend(_thesis_cases())
+    rows.extend(_reticle_6x6())
     return rows
+
+
+def _reticle_6x6() -> list[dict]:
+    """Full decoupled 6x6 reticle stage: skewed-mu DK (two full complex 6x6 blocks) on the
+    model set identified at nx = 22 with the Kronecker indices, fBW = 20 Hz per DOF, noise-free
+    FRF on 200 lines 0.1..1000 Hz (the shipped study's grid); full-order controller."""
+    from rcrid.controllers import experimental_controller
+    from rcrid.dk import dk_iteration
+    from rcrid.evaluate import worst_case
+    from rcrid.frf import FRF
+    from rcrid.genplant import from_modelset
+    from rcrid.modelset import identify
+    from rcrid.plants import reticle_stage
+    from rcrid.weights import loop_shaping_weights
+
+    D = reticle_stage().decoupled()
+    f = np.geomspace(0.1, 1000.0, 200)
+    frf = FRF.from_system(D, f)
+    fb = [20.0] * 6
+    C = experimental_controller(fb, frf)
+    W = loop_shaping_weights(fb, frf)
+    ms = identify(frf, C, W, 22, indices="kronecker", admissible_for=D)
+    gp = from_modelset(ms)
+    t0, c0 = time.perf_counter(), time.process_time()
+    dk = dk_iteration(gp, ms.Cs, 2 * np.pi * f, max_iter=6, tol=0.01, d_order=2,
+                      backoff=1.01, show_progress=False)
+    t_dk, c_dk = time.perf_counter() - t0, time.process_time() - c0
+    j_exp = worst_case(gp, ms.Cs, f).peak_upper
+    j_rp = worst_case(gp, dk.Cs, f).peak_upper
+    tag = f"nx=22 gamma {ms.gamma:.0e}, {len(dk.history) - 1} it, Cs order {dk.Cs.nstates}"
+    return [
+        _row(f"6x6 reticle J_WC(C_RP) full order ({tag})", j_rp, "-", "J_WC(C_exp)", j_exp,
+             j_rp / j_exp, "ratio < 1"),
+        _row("6x6 reticle DK wall time", t_dk, "s", "CPU time of the same run", c_dk,
+             t_dk / max(c_dk, 1e-9), "informational (machine load)"),
+    ]
 
 
 def _thesis_cases() -> list[dict]:

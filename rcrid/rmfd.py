@@ -33,6 +33,13 @@ strictly proper: ``A = [[s^4, a s^3], [0, s^2]]``, ``B = [[0, 0], [0, s^2]]`` gi
 unequal indices (``A -> A [[1, 0], [c, 1]]``). The admissibility test of C_r (Definition 15)
 is independent of this choice.
 
+Index choice: the generic (4.34) and specific (4.39) indices need index differences of at
+most 1 or 2; a plant that decouples into blocks of unequal McMillan degree (Theorem 7) has
+neither. :func:`kronecker_indices` reads the ordered controllability indices of a prior
+realization (admissible by construction); for the decoupled reticle stage they are
+``(2, 2, 4, 4, 4, 6)``. The Popov form above does not need sorted indices (``Gamma`` is then a
+permuted unit triangular matrix).
+
 Rigid-body constraint (Theorem 5, ``no = nu``): ``alpha_{ijk} = 0`` for ``k = 0, 1`` in a
 basis whose ``p_k`` for ``k >= 2`` are divisible by ``s^2``; then ``A(s) = s^2 Abar(s)`` and
 ``P`` has ``nu`` rigid-body modes (double poles at 0). Both basis builders guarantee it.

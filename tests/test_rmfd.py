@@ -90,7 +90,8 @@ CASES = [((6,), 1, True), ((4, 2), 2, False), ((3, 3), 2, False), ((4, 4, 4), 3,
 # scaled monomials only at low degree (companion forms are ill-conditioned, see lessons.md)
 @pytest.mark.parametrize("mu,ny,rigid,kind",
                          [c + (k,) for c in CASES for k in ("monomial", "arnoldi")]
-                         + [((12,), 1, True, "arnoldi"), ((6, 6), 2, True, "arnoldi")])
+                         + [((12,), 1, True, "arnoldi"), ((6, 6), 2, True, "arnoldi"),
+                            ((2, 4, 2, 6), 3, True, "arnoldi")])  # unsorted: Kronecker order
 def test_conversions_agree(mu, ny, rigid, kind):
     rng = np.random.default_rng(sum(mu) + ny)
     st = RMFDStructure(mu, ny, reldeg2=True, rigid_body=rigid)
