@@ -31,8 +31,11 @@ Numerics
   scaling its columns to unit norm: Householder QR of ``[J, r]`` (the tall matrix is
   touched once), then an SVD of the small triangular factor (rank decision with ``rcond``,
   and all Levenberg-Marquardt trial steps of one GN iteration from the same SVD). The normal
-  equations are never formed. The reported condition number is that of the column-scaled
-  matrix (= that of R).
+  equations are never formed. The step is the minimum-norm solution on the numerical rank
+  (truncated SVD); the condition number of the column-scaled matrix (= that of R) and the
+  rank are recorded per step (``history``, :attr:`FitResult.max_cond`,
+  :attr:`FitResult.min_rank`). A rank below the number of parameters means the index set
+  does not fit the data's structure (e.g. inadmissible p.c.c. indices).
 * Residuals are projected on an orthonormal basis of ``null([Ne2, De])`` (the error always
   lies there), which halves the rows without changing any norm.
 
