@@ -107,8 +107,19 @@ class ReductionResult:
 
 
 def _unshape(Cs, weights):
+    """``C = W1 Cs W2``, minimal if ``control.minreal`` removes states, else the series
+    realization itself.
+
+    The evaluation re-shapes ``C`` (``W1^-1 C W2^-1``), which cancels the integrators of W1
+    structurally. The series realization has them as exact modes; the similarity
+    transformation of ``minreal`` does not, and for a 6x6 controller the re-shaped one then
+    kept poles at s = 0 (its worst case became infinite) although ``minreal`` had removed
+    nothing."""
     C = weights.unshape_controller(Cs)
-    return control.minreal(C, verbose=False) if C.nstates else C
+    if not C.nstates:
+        return C
+    Cm = control.minreal(C, verbose=False)
+    return Cm if Cm.nstates < C.nstates else C
 
 
 def reduce_controller(Cs, gp: GenPlant, weights, f_hz=None, tol: float = 0.01,

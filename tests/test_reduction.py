@@ -45,3 +45,27 @@ def test_reduce_dk_controller_three_mass():
     # lower orders were tried and rejected (lowest admissible order is chosen)
     lower = [j for (o, _, j) in red.table if o < red.cs_order]
     assert all(j > red.jwc_full * 1.01 for j in lower)
+
+
+def test_unshaped_6x6_controller_reshapes_without_integrator_modes():
+    """The reduced controller C = W1 Cs W2 is fed back through Cs = W1^-1 C W2^-1 when it
+    is evaluated; the integrators of W1 must cancel again. A 6x6 reduced DK controller of the
+    reticle stage (shaped order 30, stored data): after a similarity transformation of the
+    series realization (control.minreal without removing a state) the re-shaped controller
+    kept poles at s = 0 and its worst case was reported as infinite."""
+    from pathlib import Path
+
+    from rcrid.frf import freqresp
+    from rcrid.plants import reticle_stage
+    from rcrid.reduction import _unshape
+    from rcrid.weights import loop_shaping_weights
+
+    d = np.load(Path(__file__).parent / "data" / "reticle6_cs_reduced.npz")
+    Cs = control.ss(d["A"], d["B"], d["C"], d["D"])
+    W = loop_shaping_weights([20.0] * 6, reticle_stage().decoupled())
+    C = _unshape(Cs, W)
+    Cs2 = W.shaped_controller(C)
+    assert np.max(np.linalg.eigvals(np.asarray(Cs2.A)).real) < -1e-3
+    f = np.geomspace(0.1, 1000.0, 60)
+    H, H2 = freqresp(Cs, f), freqresp(Cs2, f)
+    assert np.max(np.abs(H2 - H)) < 1e-7 * np.max(np.abs(H))
