@@ -49,6 +49,9 @@ class FrameLayout:
     raw_min, raw_max : tuple of int
         Raw limits after clamping (from the DBC minimum/maximum, never wider
         than the integer type).
+    starts, bits, signed : tuple
+        First byte, width in bits and signedness of each value signal (the compiled
+        nodes' frame tables, :mod:`hil.compiled`, are generated from these).
     struct : struct.Struct
         The compiled byte layout.
     source : str
@@ -70,6 +73,7 @@ class FrameLayout:
         fmt = "<BB"
         pos = 16
         names, scales, offsets, rmin, rmax, kinds = [], [], [], [], [], []
+        starts, signed = [], []
         for s in sigs[2:]:
             if s.byte_order != "little_endian" or s.start % 8 or s.length not in (8, 16, 24, 32):
                 raise HILError(
@@ -95,6 +99,8 @@ class FrameLayout:
             rmin.append(max(lo_int, lo))
             rmax.append(min(hi_int, hi))
             kinds.append(s.length)
+            starts.append(s.start // 8)
+            signed.append(bool(s.is_signed))
         if pos > 8 * self.length:
             raise HILError(f"frame {self.name}: signals exceed the frame length {self.length}")
         fmt += "x" * (self.length - pos // 8)
@@ -107,6 +113,9 @@ class FrameLayout:
         self.raw_min = tuple(rmin)
         self.raw_max = tuple(rmax)
         self._kinds = tuple(kinds)
+        self.bits = tuple(kinds)
+        self.starts = tuple(starts)
+        self.signed = tuple(signed)
         self.source = self._generate()
         ns: dict = {"_pack": self.struct.pack, "_unpack": self.struct.unpack,
                     "_T": CRC8H2F_TABLE, "_slow": self._slow_raws}

@@ -108,7 +108,8 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
              duration_s: float | None = None, fd: bool | None = None, plant: str = "fmu",
              fmi: int = 2, controller: str = "c", rt_priority: int | None = None,
              fault_rates: dict[str, float] | None = None, fault_seed: int = 0,
-             vcan: str = "vcan0"):
+             vcan: str = "vcan0", nodes: str = "python", act_faults: dict | None = None,
+             sen_faults: dict | None = None, stall=None):
     """Rehearse the study's controller against the target emulator.
 
     Parameters
@@ -132,6 +133,13 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
         Real-time scheduling priority for wall-clock runs.
     fault_rates : dict, optional
         Fault-injection probabilities per kind (:data:`hil.faults.FAULT_KINDS`).
+    nodes : {"python", "compiled"}
+        The Python nodes (:mod:`hil.target`, :mod:`hil.node`; the reference) or the
+        compiled nodes (:mod:`hil.compiled`: lock-step, plant FMU, generated C controller).
+    act_faults, sen_faults, stall : optional
+        Lock-step fault injection in :class:`hil.faults.FaultyBus` form (explicit ``at``
+        indices or ``rates``/``seed``) on the actuator / sensor data frames, and a
+        controller that skips the sensor sets of ticks ``[stall[0], stall[0] + stall[1])``.
 
     Returns
     -------
@@ -157,6 +165,12 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
         raise InputError(f"transport must be virtual, socket or socketcan, got {transport!r}")
     if mode not in ("lockstep", "wallclock"):
         raise InputError(f"mode must be lockstep or wallclock, got {mode!r}")
+    if nodes not in ("python", "compiled"):
+        raise InputError(f"nodes must be python or compiled, got {nodes!r}")
+    if nodes == "compiled" and (mode != "lockstep" or transport != "virtual" or plant != "fmu"
+                                or controller != "c"):
+        raise InputError("the compiled nodes run lock-step with the plant FMU and the "
+                         "generated C controller (mode lockstep, plant fmu, controller c)")
     if transport == "socket" and controller != "c":
         raise InputError("the socket transport runs the generated C controller in its own "
                          "process; use controller 'c'")
@@ -174,6 +188,9 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
                     quant=sc.quant, wd_timeout=hs.watchdog_ticks,
                     wd_recover=hs.recover_frames, rate_hz=rate, rt_priority=rt_priority)
     pp = setup.plant_ports
+    if nodes == "compiled":
+        return _rehearse_compiled(study, setup, c_dir, signals, sc, cfg, layout, fmi,
+                                  fault_rates, fault_seed, act_faults, sen_faults, stall)
     stepper = (FMUPlant(setup.plant_fmus[fmi], loop.Ts, inputs=pp.inputs, outputs=pp.outputs,
                         start=pp.start) if plant == "fmu"
                else ZOHPlant(setup.plant_ss, loop.Ts))
@@ -198,6 +215,11 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     if fault_rates and transport != "socket":
         kw["act_faults"] = {"rates": fault_rates, "seed": fault_seed,
                             "ids": range(ACT_BASE, ACT_BASE + 0x40)}
+    if act_faults or sen_faults or stall:
+        if mode != "lockstep" or transport == "socket":
+            raise InputError("act_faults/sen_faults/stall are lock-step fault injection")
+        kw.update(act_faults=act_faults or kw.get("act_faults"), sen_faults=sen_faults,
+                  stall=stall)
     log.info("hil: %d ticks of %g us, %s over %s", sc.n_steps, loop.Ts * 1e6, mode, transport)
     try:
         res = _dispatch(stepper, ctrl, signals, sc, cfg, kw, transport=transport, mode=mode,
@@ -207,6 +229,29 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
         close = getattr(stepper, "close", None)
         if close is not None:
             close()
+    res.layout = layout
+    check_sensor_range(res)
+    return res
+
+
+def _rehearse_compiled(study, setup, c_dir, signals, sc, cfg, layout, fmi, fault_rates,
+                       fault_seed, act_faults, sen_faults, stall):
+    """:func:`rehearse` through the compiled nodes (lock-step)."""
+    from codegen.csource import generate_c
+    from hil.compiled import plant_fmu_info, run_compiled_lockstep
+    from hil.dbc import ACT_BASE
+
+    loop = setup.loop
+    pp = setup.plant_ports
+    plant = plant_fmu_info(setup.plant_fmus[fmi], pp.inputs, pp.outputs, pp.start)
+    srcs = generate_c(setup.realization, f"{study.deploy.name}_hil", Path(c_dir))
+    if fault_rates and not act_faults:
+        act_faults = {"rates": fault_rates, "seed": fault_seed,
+                      "ids": range(ACT_BASE, ACT_BASE + 0x40)}
+    res = run_compiled_lockstep(plant, srcs, signals, sc.r, cfg, Ty=loop.Ty, Tu=loop.Tu,
+                                d_in=sc.d_in, w=sc.d_out + sc.noise, act_faults=act_faults,
+                                sen_faults=sen_faults, stall=stall,
+                                build_dir=Path(c_dir) / "hil_nodes")
     res.layout = layout
     check_sensor_range(res)
     return res

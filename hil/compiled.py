@@ -1,0 +1,444 @@
+"""Compiled HIL nodes: the target emulator and the controller node as one generated C program.
+
+:func:`render_nodes` renders ``templates/hil/hil_node.c.j2`` for one rehearsal
+configuration: the frame layout tables are *data* taken from the
+:class:`hil.layout.FrameLayout` objects compiled from the loaded DBC (identifiers,
+lengths, byte offsets, widths, signedness, scales, offsets, raw limits; heartbeat and
+status fields from the same DBC messages), the Tu/Ty maps are the multiply-add lists of
+:class:`rcrid.cosim.SparseMap`, and the controller is the generated C core
+(``codegen.csource.generate_c``, used through the public ``NAME_init/NAME_reset/NAME_step``
+API of ``NAME.h`` at one call site). :func:`build_nodes` compiles it with gcc;
+:func:`run_compiled_lockstep` writes the run's inputs (reference, disturbances, the
+fault schedules), starts the program, reads what the C nodes recorded (every tick,
+every frame the target sent or processed, the counters, the fault events, the last
+status page of each kind received by the node) and returns a
+:class:`hil.runner.HILResult`, so ``hil.record.save_result`` writes ``signals.npz`` and
+the BLF/ASC log from it exactly as for the Python nodes.
+
+Notes
+-----
+The C nodes follow :mod:`hil.target` and :mod:`hil.node` operation for operation in IEEE
+double (``-ffp-contract=off``; encode ``rint`` = round half to even as Python's ``round``;
+an offset of 0 is not added), the plant is the same plant FMU binary loaded with
+``dlopen`` and driven with the same FMI call sequence as :class:`hil.plant.FMUPlant`, so a
+lock-step run is bit-identical to :func:`hil.runner.run_lockstep` with ``FMUPlant`` and the
+C controller through ctypes (tested on the three-mass and reticle studies, faults
+included). The frames travel between the two nodes through in-memory FIFO queues in the
+same order as over python-can ``virtual`` in the Python lock-step.
+
+Fault injection is :class:`hil.faults.FaultyBus`'s, applied to the frames of each
+direction (sensor, heartbeat and status frames target -> node; actuator and heartbeat
+frames node -> target; ``ids`` selects the identifiers as for ``FaultyBus``); the
+per-frame decisions are computed here from the same explicit indices and the same seeded
+generator, so a seeded run injects the same faults at the same frames as the Python run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import random
+import shutil
+import struct
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import can
+import numpy as np
+
+from hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID, HILSignals
+from hil.faults import FAULT_KINDS
+from rcrid.errors import CodegenError, HILError, InputError
+
+__all__ = ["PlantFMU", "build_nodes", "plant_fmu_info", "render_nodes",
+           "run_compiled_lockstep"]
+
+CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"]
+_KIND_CODE = {k: i + 1 for i, k in enumerate(FAULT_KINDS)}
+_TGT_KEYS = ("crc_errors", "stale", "gaps", "missed", "late", "incomplete", "wd_trips",
+             "safe_ticks", "applied", "ticks", "state", "hb_ctrl_seen", "hb_ctrl_bad",
+             "unknown_frames", "send_errors")
+_NODE_KEYS = ("sets", "sent_sets", "crc_errors", "stale", "gaps", "overruns", "wd_trips",
+              "resets", "state", "hb_tgt_bad", "ctrl_faults")
+_STATES = {0: "init", 1: "run", 2: "safe"}
+_FRAME = np.dtype([("ts", "<f8"), ("id", "<u4"), ("len", "u1"), ("fd", "u1"), ("pad", "u1", 2),
+                   ("data", "u1", 64)])
+
+
+@dataclass
+class PlantFMU:
+    """What the C target needs of a plant FMU (from its model description)."""
+
+    version: int
+    model_identifier: str
+    guid: str
+    vr_in: list[int]
+    vr_out: list[int]
+    start: list[tuple[int, float]]
+    path: Path
+
+
+def plant_fmu_info(path, inputs: list[str] | None, outputs: list[str] | None,
+                   start: dict | None) -> PlantFMU:
+    """Value references and identifiers of a plant FMU, with the same default channel
+    choice as :class:`hil.plant.FMUPlant` (real inputs/outputs in description order)."""
+    import fmpy
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"plant FMU {path} does not exist; build it with `rcrid build-fmus`")
+    md = fmpy.read_model_description(str(path))
+    if md.coSimulation is None:
+        raise HILError(f"{path.name} has no co-simulation interface")
+    version = int(md.fmiVersion.split(".")[0])
+    if version not in (2, 3):
+        raise HILError(f"{path.name}: FMI version {md.fmiVersion} not supported")
+    vars_ = {v.name: v for v in md.modelVariables}
+    real = ("Real", "Float64")
+
+    def pick(names, causality):
+        if names is not None:
+            return list(names)
+        return [v.name for v in md.modelVariables if v.causality == causality and v.type in real]
+
+    def vr(name):
+        if name not in vars_:
+            raise HILError(f"{path.name} has no variable {name!r}")
+        return int(vars_[name].valueReference)
+
+    guid = md.guid if version == 2 else md.instantiationToken
+    for ch in guid + md.coSimulation.modelIdentifier:
+        if ch in '"\\\n':
+            raise CodegenError(f"{path.name}: identifier/token contains a character unsafe in C")
+    return PlantFMU(version=version, model_identifier=md.coSimulation.modelIdentifier,
+                    guid=guid, vr_in=[vr(n) for n in pick(inputs, "input")],
+                    vr_out=[vr(n) for n in pick(outputs, "output")],
+                    start=[(vr(n), float(v)) for n, v in (start or {}).items()], path=path)
+
+
+def _frames(layouts, bases) -> list[dict]:
+    out = []
+    for lay, b in zip(layouts, bases, strict=True):
+        sigs = [{"byte": lay.starts[j], "bits": lay.bits[j], "signed": lay.signed[j],
+                 "scale": lay.scales[j], "offset": lay.offsets[j],
+                 "raw_min": int(lay.raw_min[j]), "raw_max": int(lay.raw_max[j])}
+                for j in range(len(lay.names))]
+        out.append({"id": lay.frame_id, "len": lay.length, "data_id": lay.data_id,
+                    "base": b, "sigs": sigs})
+    return out
+
+
+def _byte_field(msg, name) -> tuple[int, int]:
+    s = msg.get_signal_by_name(name)
+    if s.start % 8 or s.length % 8 or s.byte_order != "little_endian":
+        raise HILError(f"{msg.name}.{name} is not a byte-aligned little-endian field")
+    return s.start // 8, s.length // 8
+
+
+def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int, n_cu: int,
+                 Ts: float, quant: float, u_min, u_max, wd_timeout: int, wd_recover: int,
+                 hb_period: int, Ty=None, Tu=None, name: str = "hil_node") -> str:
+    """C source of the compiled nodes for one configuration (see module docstring)."""
+    import jinja2
+
+    from rcrid import __version__
+    from rcrid.cosim import SparseMap
+
+    nu, ny = codec.n_act, codec.n_sen
+    if len(plant.vr_in) != nu or len(plant.vr_out) != ny:
+        raise HILError(f"plant FMU is {len(plant.vr_out)}x{len(plant.vr_in)} but the DBC has "
+                       f"{ny} sensors and {nu} actuators")
+    db = codec.db
+    hb = db.get_message_by_frame_id(HB_TGT_ID)
+    hbc = db.get_message_by_frame_id(HB_CTRL_ID)
+    if (_byte_field(hb, "HB_TGT_STATE"), _byte_field(hb, "HB_TGT_TICK")) != (
+            _byte_field(hbc, "HB_CTRL_STATE"), _byte_field(hbc, "HB_CTRL_TICK")):
+        raise HILError("HB_TGT and HB_CTRL must share one layout")
+    stm = db.get_message_by_frame_id(STATUS_ID)
+    fields = {n: _byte_field(stm, n) for n in ("TICK", "STATE", "CRC_ERRORS", "STALE",
+                                               "WD_TRIPS", "MISSED", "LATE", "INCOMPLETE")}
+    n_pages = 3 + (nu + 1) // 2
+    sat_pages = []
+    for p in range(3, n_pages):
+        chans = []
+        for ch in (2 * (p - 3), 2 * (p - 3) + 1):
+            if ch < nu:
+                chans.append((ch, *_byte_field(stm, f"SAT_{ch}")))
+        sat_pages.append((p, chans))
+    lsb = [s for lay in codec.actuators for s in lay.scales]
+    umin = np.broadcast_to(np.asarray(u_min, float), (nu,)).tolist()
+    umax = np.broadcast_to(np.asarray(u_max, float), (nu,)).tolist()
+    src = resources.files("rcrid.templates").joinpath("hil/hil_node.c.j2").read_text()
+    env = jinja2.Environment(trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,
+                             undefined=jinja2.StrictUndefined)
+    return env.from_string(src).render(
+        name=name, version=__version__, cname=cname, plant=plant, Ts=float(Ts),
+        quant=float(quant), n_act=nu, n_sen=ny, n_ref=n_ref, n_meas=n_meas, n_cu=n_cu,
+        wd_timeout=int(wd_timeout), wd_recover=int(wd_recover), hb_period=max(1, int(hb_period)),
+        n_pages=n_pages, is_fd=codec.is_fd, hb_tgt_id=HB_TGT_ID, hb_ctrl_id=HB_CTRL_ID,
+        status_id=STATUS_ID, u_min=umin, u_max=umax, sat_tol=[0.5 * x for x in lsb],
+        frames={"act": _frames(codec.actuators, codec.act_bases),
+                "sen": _frames(codec.sensors, codec.sen_bases)},
+        hb={"state": _byte_field(hb, "HB_TGT_STATE"), "tick": _byte_field(hb, "HB_TGT_TICK")},
+        st={"page": _byte_field(stm, "PAGE"), "fields": fields, "sat_pages": sat_pages},
+        ty=None if Ty is None else SparseMap(Ty).rows,
+        tu=None if Tu is None else SparseMap(Tu).rows)
+
+
+def build_nodes(source: str, c_source: Path, build_dir: Path) -> Path:
+    """Compile the nodes with the controller's ``NAME.c`` into ``build_dir``; return the
+    executable (rebuilt only when the sources changed)."""
+    from codegen.cosimrunner import fmi_include_dir
+
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        raise CodegenError("no C compiler (gcc) found; the compiled HIL nodes need one")
+    c_source = Path(c_source)
+    inc = fmi_include_dir()
+    build_dir = Path(build_dir)
+    build_dir.mkdir(parents=True, exist_ok=True)
+    key = hashlib.sha256((source + c_source.read_text() + " ".join(CFLAGS)).encode()).hexdigest()
+    exe = build_dir / "hil_node"
+    stamp = build_dir / "hil_node.key"
+    if exe.is_file() and stamp.is_file() and stamp.read_text() == key:
+        return exe
+    c_path = build_dir / "hil_node.c"
+    c_path.write_text(source)
+    tmp = build_dir / f".hil_node.{os.getpid()}"
+    cmd = [cc, *CFLAGS, f"-I{inc}", f"-I{c_source.parent}", str(c_path), str(c_source),
+           "-o", str(tmp), "-ldl", "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise CodegenError(f"compiling the HIL nodes failed:\n{proc.stderr[-4000:]}")
+    os.replace(tmp, exe)
+    stamp.write_text(key)
+    return exe
+
+
+def fault_schedule(faults: dict | None, n: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Per-frame fault codes of :class:`hil.faults.FaultyBus` for its first ``n`` frames.
+
+    Returns ``(codes uint8 (n,), affected uint8 (2048,), delay_frames)``: the decision for
+    frame ``idx`` is exactly ``FaultyBus._choose(idx)`` with the same seed, ``affected``
+    marks the identifiers it applies to (``ids``; default all).
+    """
+    if not faults:
+        return np.zeros(0, np.uint8), np.zeros(2048, np.uint8), 3
+    ids = faults.get("ids")
+    affected = np.ones(2048, np.uint8)
+    if ids is not None:
+        affected[:] = 0
+        for i in ids:
+            if not 0 <= int(i) < 2048:
+                raise InputError(f"fault ids must be 11-bit identifiers, got {i}")
+            affected[int(i)] = 1
+    extra = set(faults) - {"rates", "at", "ids", "delay_frames", "seed"}
+    if extra:
+        raise InputError(f"unknown fault options {sorted(extra)}")
+    rates = {k: float(v) for k, v in (faults.get("rates") or {}).items()}
+    at = {k: set(v) for k, v in (faults.get("at") or {}).items()}
+    for k in list(rates) + list(at):
+        if k not in FAULT_KINDS:
+            raise InputError(f"unknown fault {k!r}; choose from {FAULT_KINDS}")
+    rng = random.Random(faults.get("seed", 0))
+    codes = np.zeros(n, np.uint8)
+    for idx in range(n):
+        kind = None
+        for k in FAULT_KINDS:
+            if idx in at.get(k, ()):
+                kind = k
+                break
+        if kind is None:
+            for k in FAULT_KINDS:
+                p = rates.get(k, 0.0)
+                if p > 0 and rng.random() < p:
+                    kind = k
+                    break
+        if kind is not None:
+            codes[idx] = _KIND_CODE[kind]
+    return codes, affected, int(faults.get("delay_frames", 3))
+
+
+def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, reference, cfg, *,
+                          Ty=None, Tu=None, d_in=None, w=None, act_faults: dict | None = None,
+                          sen_faults: dict | None = None, stall=None,
+                          build_dir: str | Path | None = None) -> object:
+    """Lock-step rehearsal through the compiled nodes (see module docstring).
+
+    Parameters
+    ----------
+    plant : PlantFMU
+        From :func:`plant_fmu_info`.
+    csources : codegen.csource.CSources
+        The generated controller (``NAME.c``/``NAME.h``).
+    signals, reference, cfg, d_in, w, act_faults, sen_faults, stall
+        As for :func:`hil.runner.run_lockstep`.
+    Ty, Tu : arrays, optional
+        Sensor and actuator maps around the controller
+        (as :class:`hil.controller.MappedController`).
+    build_dir : path, optional
+        Where the program is generated and compiled (default: a temporary folder).
+    """
+    import fmpy
+
+    from hil.runner import HILResult, make_codec
+
+    dbc_text, codec = make_codec(signals)
+    N = int(cfg.n_ticks)
+    ref = np.atleast_2d(np.asarray(reference, float))
+    if ref.shape[0] == 1 and np.ndim(reference) == 1:
+        ref = ref.T
+    if ref.ndim != 2 or not np.all(np.isfinite(ref)):
+        raise InputError(f"reference must be a finite (N, n_r) array, got shape {ref.shape}")
+    cname = csources.name
+    meta = _ctrl_sizes(csources)
+    n_ref, n_meas, n_cu = meta
+    if ref.shape[1] != n_ref:
+        raise InputError(f"reference has {ref.shape[1]} columns, the controller {n_ref}")
+    nu, ny = codec.n_act, codec.n_sen
+    own_tmp = None
+    if build_dir is None:
+        own_tmp = tempfile.TemporaryDirectory(prefix="rcrid-hilc-")
+        build_dir = own_tmp.name
+    bd = Path(build_dir)
+    try:
+        src = render_nodes(codec, plant, cname=cname, n_ref=n_ref, n_meas=n_meas, n_cu=n_cu,
+                           Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min, u_max=cfg.u_max,
+                           wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
+                           hb_period=cfg.hb_period, Ty=Ty, Tu=Tu)
+        exe = build_nodes(src, Path(csources.source), bd)
+        # every frame a node can send: data frames (a duplicated sensor frame can complete
+        # at most one set), heartbeats and status
+        sen_codes, sen_mask, delay = fault_schedule(
+            sen_faults, (N + 1) * (len(codec.sensors) + 2) if sen_faults else 0)
+        act_codes, act_mask, delay_a = fault_schedule(
+            act_faults, (2 * N + 64) * (len(codec.actuators) + 1) if act_faults else 0)
+        if sen_faults and act_faults and delay != delay_a:
+            raise InputError("sensor and actuator faults must use the same delay_frames")
+        if act_faults:
+            delay = delay_a
+        st0, stn = (int(stall[0]), int(stall[1])) if stall else (0, 0)
+        flags = (1 if d_in is not None else 0) | (2 if w is not None else 0) | \
+            (4 if cfg.record else 0)
+        inp = bd / "input.bin"
+        with open(inp, "wb") as f:
+            f.write(b"RCRIDHI1")
+            f.write(struct.pack("<10Q", N, ref.shape[0], st0 & (2**64 - 1), stn,
+                                sen_codes.size, act_codes.size, delay, flags, 0, 0))
+            f.write(np.ascontiguousarray(ref, "<f8").tobytes())
+            if d_in is not None:
+                f.write(np.ascontiguousarray(np.asarray(d_in, float)[:N], "<f8").tobytes())
+            if w is not None:
+                f.write(np.ascontiguousarray(np.asarray(w, float)[:N], "<f8").tobytes())
+            f.write(sen_codes.tobytes())
+            f.write(act_codes.tobytes())
+            f.write(sen_mask.tobytes())
+            f.write(act_mask.tobytes())
+        with tempfile.TemporaryDirectory(prefix="rcrid-hilc-fmu-") as fmu_dir:
+            unzip = fmpy.extract(str(plant.path), unzipdir=fmu_dir)
+            out = bd / "output.bin"
+            t0 = time.perf_counter()
+            proc = subprocess.run([str(exe), "lockstep", unzip, str(inp), str(out)],
+                                  capture_output=True, text=True,
+                                  env={**os.environ, "RCRID_RUNNER_QUIET": "1"})
+            elapsed = time.perf_counter() - t0
+        if proc.returncode not in (0,):
+            raise HILError(f"compiled HIL nodes failed (exit {proc.returncode}): "
+                           f"{proc.stderr.strip()[-2000:]}")
+        res = _read_output(out, codec, nu, ny)
+    finally:
+        if own_tmp is not None:
+            own_tmp.cleanup()
+    done, tg, nd, sat, senc, clamp, inj, pages, arrays, ev, traffic, wall, cpu = res
+    y, s, v, state, new, node_tick, node_v = arrays
+    target = {k: int(tg[i]) for i, k in enumerate(_TGT_KEYS)}
+    target["state"] = _STATES[target["state"]]
+    target["sat_counts"] = [int(x) for x in sat]
+    target.update(sensor_clamps=int(senc.sum()), sensor_clamp_counts=[int(x) for x in senc])
+    node = {k: int(nd[i]) for i, k in enumerate(_NODE_KEYS)}
+    node["state"] = _STATES[node["state"]]
+    ctrl_faults = node.pop("ctrl_faults")
+    node.update(clamp_counts=[int(x) for x in clamp], errors=[])
+    node = {k: node[k] for k in ("sets", "sent_sets", "crc_errors", "stale", "gaps", "overruns",
+                                 "wd_trips", "resets", "state", "clamp_counts", "hb_tgt_bad",
+                                 "errors")}
+    faults = {}
+    for side, i, fl in (("actuator", 1, act_faults), ("sensor", 0, sen_faults)):
+        if fl:
+            faults[side] = {"injected": {k: int(inj[i][_KIND_CODE[k]]) for k in FAULT_KINDS},
+                            "events": [(int(e[1]), FAULT_KINDS[int(e[2]) - 1], int(e[3]),
+                                        int(e[4])) for e in ev if e[0] == i]}
+    timing = {"wall_s": wall, "ticks_per_s": done / wall if wall > 0 else float("inf"),
+              "cpu_s": cpu, "ticks_per_cpu_s": done / cpu if cpu > 0 else float("inf"),
+              "process_s": elapsed, "nodes": "compiled", "controller_faults": ctrl_faults,
+              "status_pages": pages}
+    r = ref[np.minimum(np.arange(done), ref.shape[0] - 1)]
+    return HILResult(mode="lockstep", transport="compiled", Ts=cfg.Ts,
+                     t=np.arange(done) * cfg.Ts, y=y, s=s, v=v, state=state, new=new, r=r,
+                     node_tick=node_tick, node_v=node_v, target=target, node=node,
+                     timing=timing, faults=faults, traffic=traffic, dbc_text=dbc_text)
+
+
+def _ctrl_sizes(csources) -> tuple[int, int, int]:
+    import re
+
+    h = Path(csources.source).with_suffix(".h").read_text()
+    name = csources.name
+
+    def get(tag):
+        m = re.search(rf"#define {re.escape(name)}_{tag} (\d+)", h)
+        if m is None:
+            raise CodegenError(f"{name}.h has no {name}_{tag}")
+        return int(m.group(1))
+
+    return get("NUM_REF"), get("NUM_MEAS"), get("NUM_ACT")
+
+
+def _read_output(path: Path, codec, nu: int, ny: int):
+    raw = Path(path).read_bytes()
+    if raw[:8] != b"RCRIDHO1":
+        raise HILError(f"{path} is not a HIL node output file")
+    done, n_log, n_tr, status, n_ev, lost = struct.unpack_from("<6Q", raw, 8)
+    wall, cpu = struct.unpack_from("<dd", raw, 56)
+    off = 72
+    n_pages = 3 + (nu + 1) // 2
+
+    def take(dtype, count):
+        nonlocal off
+        a = np.frombuffer(raw, dtype=dtype, count=count, offset=off)
+        off += a.nbytes
+        return a.copy()
+
+    tg = take("<i8", len(_TGT_KEYS))
+    nd = take("<i8", len(_NODE_KEYS))
+    sat = take("<i8", nu)
+    senc = take("<i8", ny)
+    clamp = take("<i8", nu)
+    inj = take("<i8", 2 * 7).reshape(2, 7)
+    pg = take("u1", n_pages * 9).reshape(n_pages, 9)
+    y = take("<f8", done * ny).reshape(done, ny)
+    s = take("<f8", done * ny).reshape(done, ny)
+    v = take("<f8", done * nu).reshape(done, nu)
+    state = take("i1", done)
+    new = take("u1", done).astype(bool)
+    node_tick = take("<i8", n_log)
+    node_v = take("<f8", n_log * nu).reshape(n_log, nu)
+    ev = take("<i8", n_ev * 5).reshape(n_ev, 5)
+    fr = take(_FRAME, n_tr)
+    if lost:
+        raise HILError(f"the compiled nodes lost {lost} log records (log capacity)")
+    stm = codec.db.get_message_by_frame_id(STATUS_ID)
+    pages = {int(p): {k: int(x) for k, x in stm.decode(bytes(pg[p, 1:]),
+                                                       decode_choices=False).items()}
+             for p in range(n_pages) if pg[p, 0]}
+    traffic = [can.Message(timestamp=float(f["ts"]), arbitration_id=int(f["id"]),
+                           data=bytes(f["data"][:f["len"]]), is_extended_id=False,
+                           is_fd=bool(f["fd"]), check=False) for f in fr]
+    if status:
+        raise HILError(f"compiled HIL nodes ended with status {status} at tick {done}")
+    return (done, tg, nd, sat, senc, clamp, inj, pages,
+            (y, s, v, state, new, node_tick, node_v), ev, traffic, wall, cpu)

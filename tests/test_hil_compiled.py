@@ -1,0 +1,152 @@
+"""Compiled HIL nodes (``hil.compiled``): bit-identical to the Python nodes in lock-step.
+
+The Python target emulator and controller node are the reference; the compiled nodes
+(generated C, plant FMU through dlopen, the generated C controller) must reproduce every
+logged tick, every counter, every fault event and every logged frame exactly, on the
+three-mass and reticle studies, with faults of every kind.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.faults import FAULT_KINDS
+from hil.record import replay, save_result
+from hil.rehearsal import rehearse
+from rcrid.errors import InputError
+
+ROOT = Path(__file__).resolve().parent.parent
+DUR = 0.05  # 500 ticks
+
+pytestmark = pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="needs gcc")
+
+
+@pytest.fixture(scope="module")
+def studies(tmp_path_factory):
+    from rcrid.cosim import setup_for_study
+    from rcrid.study import load_study
+
+    out = {}
+    for name in ("three_mass_3p5hz", "reticle_stage"):
+        st = load_study(ROOT / "studies" / f"{name}.toml")
+        wd = tmp_path_factory.mktemp(name)
+        out[name] = (st, setup_for_study(st, wd / "setup", versions=(2,)), wd)
+    return out
+
+
+ACT_AT = {"drop": [40, 41], "duplicate": [60], "corrupt": [80], "stale": [100],
+          "reorder": [120], "delay": [140]}
+SEN_AT = {"drop": [200], "corrupt": [215], "duplicate": [230], "stale": [245],
+          "reorder": [260], "delay": [275]}
+
+
+def _bits(a):
+    a = np.ascontiguousarray(a)
+    return a.view(np.uint8) if a.dtype.kind == "f" else a
+
+
+def _assert_identical(a, b):
+    for f in ("t", "y", "s", "v", "state", "new", "r", "node_tick", "node_v"):
+        x, y = getattr(a, f), getattr(b, f)
+        assert x.shape == y.shape, f
+        assert np.array_equal(_bits(x), _bits(y)), f"{f} differs at " \
+            f"{np.flatnonzero((x != y).reshape(len(x), -1).any(1))[:5]}"
+    assert a.target == b.target
+    assert a.node == b.node
+    assert a.faults == b.faults
+    ta = [(m.timestamp, m.arbitration_id, bytes(m.data), m.is_fd) for m in a.traffic]
+    tb = [(m.timestamp, m.arbitration_id, bytes(m.data), m.is_fd) for m in b.traffic]
+    assert ta == tb
+    assert b.transport == "compiled" and b.timing["nodes"] == "compiled"
+
+
+@pytest.mark.parametrize("name,fd", [("three_mass_3p5hz", None), ("reticle_stage", None),
+                                     ("reticle_stage", False)])
+@pytest.mark.parametrize("faulty", [False, True], ids=["clean", "faults"])
+def test_compiled_lockstep_is_bit_identical_to_python_nodes(studies, name, fd, faulty):
+    st, setup, wd = studies[name]
+    kw = dict(act_faults={"at": ACT_AT}, sen_faults={"at": SEN_AT, "seed": 3},
+              stall=(350, 25)) if faulty else {}
+    tag = f"{fd}{faulty}"
+    a = rehearse(st, setup, wd / f"py{tag}", duration_s=DUR, fd=fd, **kw)
+    b = rehearse(st, setup, wd / f"c{tag}", duration_s=DUR, fd=fd, nodes="compiled", **kw)
+    _assert_identical(a, b)
+    if faulty:
+        assert b.faults["actuator"]["injected"] == {k: len(v) for k, v in ACT_AT.items()}
+        assert b.faults["sensor"]["injected"] == {k: len(v) for k, v in SEN_AT.items()}
+        assert b.node["overruns"] == 25 and b.target["wd_trips"] == 1
+        assert b.target["crc_errors"] >= 1 and b.node["crc_errors"] >= 1
+        assert b.target["stale"] >= 2 and b.node["stale"] >= 2
+
+
+def test_compiled_lockstep_seeded_rates_match(studies):
+    """Seeded fault rates: the compiled nodes draw the same decisions per frame."""
+    st, setup, wd = studies["three_mass_3p5hz"]
+    rates = dict.fromkeys(FAULT_KINDS, 0.01)
+    a = rehearse(st, setup, wd / "pyr", duration_s=DUR, fault_rates=rates, fault_seed=7)
+    b = rehearse(st, setup, wd / "cr", duration_s=DUR, fault_rates=rates, fault_seed=7,
+                 nodes="compiled")
+    _assert_identical(a, b)
+    assert sum(b.faults["actuator"]["injected"].values()) > 0
+
+
+@pytest.mark.parametrize("kind,counter", [("corrupt", "crc_errors"), ("stale", "stale"),
+                                          ("duplicate", "stale"), ("drop", "missed")])
+def test_compiled_fault_gives_its_counter(studies, kind, counter):
+    st, setup, wd = studies["three_mass_3p5hz"]
+    at = [50, 150, 250]
+    b = rehearse(st, setup, wd / f"c1{kind}", duration_s=DUR, nodes="compiled",
+                 act_faults={"at": {kind: at}, "ids": range(0x110, 0x150)})
+    assert b.target[counter] == len(at)
+    assert b.target["wd_trips"] == 0 and b.target["state"] == "run"
+
+
+@pytest.mark.parametrize("how", ["drop", "stall"])
+def test_compiled_outage_safe_within_watchdog_then_recovery(studies, how):
+    """A 30-tick outage (every actuator frame dropped, or a stalled controller): the
+    target is safe (0 V) from exactly watchdog_ticks missed replies on, and back in run
+    after recover_frames good replies; every tick is logged."""
+    st, setup, wd = studies["three_mass_3p5hz"]
+    wdt, rec = st.hil.watchdog_ticks, st.hil.recover_frames
+    k0, n = 200, 30
+    kw = ({"act_faults": {"at": {"drop": list(range(k0, k0 + n))},
+                          "ids": range(0x110, 0x150)}} if how == "drop" else
+          {"stall": (k0, n)})
+    b = rehearse(st, setup, wd / f"co{how}", duration_s=DUR, nodes="compiled", **kw)
+    a = rehearse(st, setup, wd / f"po{how}", duration_s=DUR, **kw)
+    _assert_identical(a, b)
+    safe = np.flatnonzero(b.state == 2)
+    # replies of ticks k0..k0+n-1 are missing: missed from tick k0+1 on, safe at the
+    # watchdog_ticks-th miss
+    assert safe[0] == k0 + wdt
+    assert np.all(b.v[safe] == 0.0)
+    assert safe[-1] == k0 + n + rec - 1
+    assert b.state[-1] == 1 and b.target["wd_trips"] == 1
+    assert b.target["missed"] == n and b.n_ticks == int(round(DUR / setup.loop.Ts))
+
+
+def test_compiled_logs_write_and_replay(studies, tmp_path):
+    st, setup, wd = studies["three_mass_3p5hz"]
+    b = rehearse(st, setup, wd / "clog", duration_s=DUR, nodes="compiled",
+                 act_faults={"at": ACT_AT})
+    paths = save_result(b, tmp_path, "blf")
+    z = np.load(paths["npz"])
+    assert np.array_equal(z["v"], b.v) and np.array_equal(z["y"], b.y)
+    rp = replay(paths["traffic"], paths["dbc"], u_min=setup.loop.u_min,
+                u_max=setup.loop.u_max, wd_timeout=st.hil.watchdog_ticks,
+                wd_recover=st.hil.recover_frames)
+    assert np.array_equal(rp["v"], b.v) and np.array_equal(rp["state"], b.state)
+    assert b.timing["status_pages"]  # the node received and decoded status pages
+
+
+def test_compiled_nodes_refuse_unsupported_modes(studies, tmp_path):
+    st, setup, _ = studies["three_mass_3p5hz"]
+    with pytest.raises(InputError, match="compiled"):
+        rehearse(st, setup, tmp_path, duration_s=DUR, nodes="compiled", mode="wallclock")
+    with pytest.raises(InputError, match="compiled"):
+        rehearse(st, setup, tmp_path, duration_s=DUR, nodes="compiled", controller="python")
+    with pytest.raises(InputError, match="nodes"):
+        rehearse(st, setup, tmp_path, duration_s=DUR, nodes="fpga")
