@@ -108,7 +108,7 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
              duration_s: float | None = None, fd: bool | None = None, plant: str = "fmu",
              fmi: int = 2, controller: str = "c", rt_priority: int | None = None,
              fault_rates: dict[str, float] | None = None, fault_seed: int = 0,
-             vcan: str = "vcan0", nodes: str = "python", act_faults: dict | None = None,
+             vcan: str = "vcan0", nodes: str | None = None, act_faults: dict | None = None,
              sen_faults: dict | None = None, stall=None):
     """Rehearse the study's controller against the target emulator.
 
@@ -133,9 +133,10 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
         Real-time scheduling priority for wall-clock runs.
     fault_rates : dict, optional
         Fault-injection probabilities per kind (:data:`hil.faults.FAULT_KINDS`).
-    nodes : {"python", "compiled"}
-        The Python nodes (:mod:`hil.target`, :mod:`hil.node`; the reference) or the
-        compiled nodes (:mod:`hil.compiled`: lock-step, plant FMU, generated C controller).
+    nodes : {"python", "compiled"}, optional
+        Default the study's ``hil.nodes``. The Python nodes (:mod:`hil.target`,
+        :mod:`hil.node`; the reference) or the compiled nodes (:mod:`hil.compiled`:
+        lock-step, plant FMU, generated C controller).
     act_faults, sen_faults, stall : optional
         Lock-step fault injection in :class:`hil.faults.FaultyBus` form (explicit ``at``
         indices or ``rates``/``seed``) on the actuator / sensor data frames, and a
@@ -165,6 +166,8 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
         raise InputError(f"transport must be virtual, socket or socketcan, got {transport!r}")
     if mode not in ("lockstep", "wallclock"):
         raise InputError(f"mode must be lockstep or wallclock, got {mode!r}")
+    if nodes is None:
+        nodes = getattr(hs, "nodes", "python")
     if nodes not in ("python", "compiled"):
         raise InputError(f"nodes must be python or compiled, got {nodes!r}")
     if nodes == "compiled" and (mode != "lockstep" or transport != "virtual" or plant != "fmu"

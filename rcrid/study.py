@@ -677,6 +677,11 @@ class HILSpec:
         _Int(ge=1), default=5, doc="good frames needed to leave the safe state"
     )
     can_fd: bool = _opt(_Bool(), default=False, doc="CAN FD (64-byte) frames instead of classic")
+    nodes: str = _opt(
+        _Enum("python", "compiled"), default="python",
+        doc="target emulator and controller node: the Python nodes (reference) or the "
+        "compiled C nodes (lock-step over the virtual transport)",
+    )
 
 
 _SECTIONS: dict[str, type] = {
@@ -913,6 +918,13 @@ def _cross_checks(b: dict[str, Any]) -> list[str]:
         errs.append(
             'design.pcc_indices: expected none for the SISO kind = "three_mass" '
             "(its p.c.c. index equals n_x)"
+        )
+    hil: HILSpec = b["hil"]
+    if hil.nodes == "compiled" and (hil.mode != "lockstep" or hil.transport != "virtual"):
+        errs.append(
+            f'hil.nodes = "compiled": expected hil.mode = "lockstep" and hil.transport = '
+            f'"virtual" (got "{hil.mode}", "{hil.transport}"); the compiled nodes run '
+            'lock-step in one program, or set hil.nodes = "python"'
         )
     nyquist = deploy.fs_hz / 2
     if not design.fbw_hz < nyquist:

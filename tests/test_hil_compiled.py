@@ -150,3 +150,18 @@ def test_compiled_nodes_refuse_unsupported_modes(studies, tmp_path):
         rehearse(st, setup, tmp_path, duration_s=DUR, nodes="compiled", controller="python")
     with pytest.raises(InputError, match="nodes"):
         rehearse(st, setup, tmp_path, duration_s=DUR, nodes="fpga")
+
+
+def test_study_key_hil_nodes(tmp_path):
+    from rcrid.study import load_study
+
+    base = (ROOT / "studies" / "three_mass_3p5hz.toml").read_text()
+    assert load_study(ROOT / "studies" / "three_mass_3p5hz.toml").hil.nodes == "python"
+    p = tmp_path / "s.toml"
+    body = base.replace("[hil]", "[hil]\nnodes = \"compiled\"") if "[hil]" in base else \
+        base + "\n[hil]\nnodes = \"compiled\"\n"
+    p.write_text(body)
+    assert load_study(p).hil.nodes == "compiled"
+    p.write_text(body.replace("nodes = \"compiled\"", "nodes = \"compiled\"\nmode = \"wallclock\""))
+    with pytest.raises(InputError, match="hil.nodes"):
+        load_study(p)
