@@ -55,7 +55,7 @@ from hil.faults import FAULT_KINDS
 from rcrid.errors import CodegenError, HILError, InputError
 
 __all__ = ["PlantFMU", "build_nodes", "plant_fmu_info", "render_nodes",
-           "run_compiled_lockstep"]
+           "run_compiled_lockstep", "run_compiled_wallclock"]
 
 CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"]
 _KIND_CODE = {k: i + 1 for i, k in enumerate(FAULT_KINDS)}
@@ -353,7 +353,7 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
     finally:
         if own_tmp is not None:
             own_tmp.cleanup()
-    done, tg, nd, sat, senc, clamp, inj, pages, arrays, ev, traffic, wall, cpu = res
+    done, tg, nd, sat, senc, clamp, inj, pages, arrays, ev, traffic, wall, cpu, _ = res
     y, s, v, state, new, node_tick, node_v = arrays
     target = {k: int(tg[i]) for i, k in enumerate(_TGT_KEYS)}
     target["state"] = _STATES[target["state"]]
@@ -440,5 +440,195 @@ def _read_output(path: Path, codec, nu: int, ny: int):
                            is_fd=bool(f["fd"]), check=False) for f in fr]
     if status:
         raise HILError(f"compiled HIL nodes ended with status {status} at tick {done}")
+    rt = None
+    if raw[off:off + 8] == b"RCRIDHT1":
+        off += 8
+        rt_active, mlocked, overruns, n_lat = (int(x) for x in take("<i8", 4))
+        rt = {"rt_active": bool(rt_active), "mlockall": bool(mlocked), "overruns": overruns,
+              "latency": take("<f8", n_lat), "lateness": take("<f8", done),
+              "exec": take("<f8", done)}
     return (done, tg, nd, sat, senc, clamp, inj, pages,
-            (y, s, v, state, new, node_tick, node_v), ev, traffic, wall, cpu)
+            (y, s, v, state, new, node_tick, node_v), ev, traffic, wall, cpu, rt)
+
+
+def _free_udp_ports(n: int) -> list[int]:
+    import socket
+
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for so in socks:
+            so.bind(("127.0.0.1", 0))
+        return [so.getsockname()[1] for so in socks]
+    finally:
+        for so in socks:
+            so.close()
+
+
+def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, reference, cfg, *,
+                           Ty=None, Tu=None, d_in=None, w=None, act_faults: dict | None = None,
+                           sen_faults: dict | None = None, kill_after_sets: int | None = None,
+                           restart_after_s: float | None = None,
+                           build_dir: str | Path | None = None):
+    """Wall-clock rehearsal at ``cfg.rate_hz`` with the compiled nodes as two processes.
+
+    The target and the controller node are separate OS processes exchanging one UDP
+    datagram per frame on 127.0.0.1 (never another address). The target ticks on absolute
+    ``CLOCK_MONOTONIC`` deadlines and, between ticks, waits in ``ppoll`` for replies, which
+    it time-stamps on arrival; the decision at each tick start is that of the lock-step
+    (a reply not complete at the next tick start is a miss, held, counted). With
+    ``cfg.rt_priority`` both processes ask for SCHED_FIFO and ``mlockall`` (used only if
+    permitted; the result says which). ``kill_at_s``: the controller process is killed
+    (SIGKILL) that long after the start, and with ``restart_after_s`` a fresh one is
+    started that much later (the target's watchdog goes safe and recovers).
+
+    Returns a :class:`hil.runner.HILResult`; ``timing`` has latency p50/p99/max,
+    tick-start jitter, overruns and the deadline-miss rate as the Python wall-clock runs.
+    """
+    import fmpy
+
+    from hil.runner import HILResult, make_codec
+    from hil.target import latency_stats
+
+    dbc_text, codec = make_codec(signals)
+    N = int(cfg.n_ticks)
+    ref = np.atleast_2d(np.asarray(reference, float))
+    if ref.shape[0] == 1 and np.ndim(reference) == 1:
+        ref = ref.T
+    n_ref, n_meas, n_cu = _ctrl_sizes(csources)
+    if ref.shape[1] != n_ref:
+        raise InputError(f"reference has {ref.shape[1]} columns, the controller {n_ref}")
+    nu, ny = codec.n_act, codec.n_sen
+    own_tmp = None
+    if build_dir is None:
+        own_tmp = tempfile.TemporaryDirectory(prefix="rcrid-hilc-")
+        build_dir = own_tmp.name
+    bd = Path(build_dir)
+    procs: list[subprocess.Popen] = []
+    try:
+        src = render_nodes(codec, plant, cname=csources.name, n_ref=n_ref, n_meas=n_meas,
+                           n_cu=n_cu, Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min,
+                           u_max=cfg.u_max, wd_timeout=cfg.wd_timeout,
+                           wd_recover=cfg.wd_recover, hb_period=cfg.hb_period, Ty=Ty, Tu=Tu)
+        exe = build_nodes(src, Path(csources.source), bd)
+        sen_codes, sen_mask, delay = fault_schedule(
+            sen_faults, (N + 1) * (len(codec.sensors) + 2) if sen_faults else 0)
+        act_codes, act_mask, delay_a = fault_schedule(
+            act_faults, (2 * N + 64) * (len(codec.actuators) + 1) if act_faults else 0)
+        if act_faults:
+            delay = delay_a
+        flags = (1 if d_in is not None else 0) | (2 if w is not None else 0) | \
+            (4 if cfg.record else 0)
+        inp = bd / "input.bin"
+        with open(inp, "wb") as f:
+            f.write(b"RCRIDHI1")
+            f.write(struct.pack("<10Q", N, ref.shape[0], 0, 0, sen_codes.size,
+                                act_codes.size, delay, flags, int(kill_after_sets or 0), 0))
+            f.write(np.ascontiguousarray(ref, "<f8").tobytes())
+            if d_in is not None:
+                f.write(np.ascontiguousarray(np.asarray(d_in, float)[:N], "<f8").tobytes())
+            if w is not None:
+                f.write(np.ascontiguousarray(np.asarray(w, float)[:N], "<f8").tobytes())
+            f.write(sen_codes.tobytes())
+            f.write(act_codes.tobytes())
+            f.write(sen_mask.tobytes())
+            f.write(act_mask.tobytes())
+        pt, pc = _free_udp_ports(2)
+        rt = str(int(cfg.rt_priority or 0))
+        env = {**os.environ, "RCRID_RUNNER_QUIET": "1"}
+
+        inp1 = bd / "input1.bin"
+        if kill_after_sets:  # the restarted node does not die
+            raw = bytearray(inp.read_bytes())
+            struct.pack_into("<Q", raw, 8 + 8 * 8, 0)
+            inp1.write_bytes(bytes(raw))
+
+        def start_node(i):
+            return subprocess.Popen(
+                [str(exe), "node", "-", str(inp if i == 0 else inp1), str(bd / f"node{i}.bin"),
+                 str(pc), str(pt),
+                 repr(float(cfg.rate_hz)), rt], stdout=subprocess.DEVNULL,
+                stderr=open(bd / f"node{i}.err", "wb"), env=env)
+
+        with tempfile.TemporaryDirectory(prefix="rcrid-hilc-fmu-") as fmu_dir:
+            unzip = fmpy.extract(str(plant.path), unzipdir=fmu_dir)
+            nodes = [start_node(0)]
+            procs.append(nodes[0])
+            tgt = subprocess.Popen(
+                [str(exe), "target", unzip, str(inp), str(bd / "target.bin"), str(pt), str(pc),
+                 repr(float(cfg.rate_hz)), rt], stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE, env=env)
+            procs.append(tgt)
+            killed = None
+            if kill_after_sets:
+                while nodes[0].poll() is None and tgt.poll() is None:
+                    time.sleep(0.001)
+                killed = nodes[0].poll()
+                if restart_after_s is not None and tgt.poll() is None:
+                    time.sleep(restart_after_s)
+                    nodes.append(start_node(1))
+                    procs.append(nodes[1])
+            _, err = tgt.communicate(timeout=N / cfg.rate_hz + 60)
+            if tgt.returncode != 0:
+                raise HILError(f"compiled target failed (exit {tgt.returncode}): "
+                               f"{err.decode(errors='replace').strip()[-2000:]}")
+            for i, nd in enumerate(nodes):
+                if nd.returncode is None:
+                    try:
+                        nd.wait(timeout=5)
+                    except subprocess.TimeoutExpired:
+                        nd.kill()
+                        nd.wait()
+                        raise HILError(f"controller node {i} did not end") from None
+        res = _read_output(bd / "target.bin", codec, nu, ny)
+        node_res = [_read_output(bd / f"node{i}.bin", codec, nu, ny)
+                    for i, nd in enumerate(nodes) if nd.returncode == 0]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        if own_tmp is not None:
+            own_tmp.cleanup()
+    done, tg, _, sat, senc, _, inj, _, arrays, ev, traffic, wall, cpu, rtinfo = res
+    y, s, v, state, new, _, _ = arrays
+    target = {k: int(tg[i]) for i, k in enumerate(_TGT_KEYS)}
+    target["state"] = _STATES[target["state"]]
+    target["sat_counts"] = [int(x) for x in sat]
+    target.update(sensor_clamps=int(senc.sum()), sensor_clamp_counts=[int(x) for x in senc])
+    node: dict = {"processes": len(nodes), "killed_exit": killed}
+    ticks, vs = [], []
+    for nr in node_res:
+        nd = nr[2]
+        for i, k in enumerate(_NODE_KEYS):
+            if k != "state":
+                node[k] = node.get(k, 0) + int(nd[i])
+        node["state"] = _STATES[int(nd[_NODE_KEYS.index("state")])]
+        node["clamp_counts"] = [int(x) for x in nr[5]]
+        node["status_pages"] = nr[7]
+        ticks.append(nr[8][5])
+        vs.append(nr[8][6])
+    node_tick = np.concatenate(ticks) if ticks else np.zeros(0, np.int64)
+    node_v = np.concatenate(vs) if vs else np.zeros((0, nu))
+    lat = latency_stats(rtinfo["latency"])
+    late = rtinfo["lateness"]
+    n_exp = max(done - 1, 1)
+    timing = {"wall_s": wall, "rate_hz": cfg.rate_hz, "ticks_per_s": done / wall,
+              "latency_p50_us": lat["p50_us"], "latency_p99_us": lat["p99_us"],
+              "latency_max_us": lat["max_us"], "replies": lat["n"],
+              "jitter_p50_us": float(np.percentile(late, 50) * 1e6),
+              "jitter_p99_us": float(np.percentile(late, 99) * 1e6),
+              "jitter_max_us": float(late.max() * 1e6),
+              "tick_exec_p99_us": float(np.percentile(rtinfo["exec"], 99) * 1e6),
+              "target_overruns": rtinfo["overruns"], "deadline_misses": target["missed"],
+              "deadline_miss_rate": target["missed"] / n_exp,
+              "rt_priority": cfg.rt_priority if rtinfo["rt_active"] else None,
+              "mlockall": rtinfo["mlockall"], "nodes": "compiled", "cpu_s": cpu}
+    faults = {}
+    for side, i, fl in (("actuator", 1, act_faults), ("sensor", 0, sen_faults)):
+        if fl:
+            faults[side] = {"injected": {k: int(inj[i][_KIND_CODE[k]]) for k in FAULT_KINDS}}
+    r = ref[np.minimum(np.arange(done), ref.shape[0] - 1)]
+    return HILResult(mode="wallclock", transport="udp", Ts=cfg.Ts, t=np.arange(done) * cfg.Ts,
+                     y=y, s=s, v=v, state=state, new=new, r=r, node_tick=node_tick,
+                     node_v=node_v, target=target, node=node, timing=timing, faults=faults,
+                     traffic=traffic, dbc_text=dbc_text)

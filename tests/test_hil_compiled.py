@@ -165,3 +165,59 @@ def test_study_key_hil_nodes(tmp_path):
     p.write_text(body.replace("nodes = \"compiled\"", "nodes = \"compiled\"\nmode = \"wallclock\""))
     with pytest.raises(InputError, match="hil.nodes"):
         load_study(p)
+
+
+def _wallclock_args(studies, name, dur, rate):
+    from codegen.csource import generate_c
+    from hil.compiled import plant_fmu_info
+    from hil.rehearsal import hil_signals, sensor_frame_layout
+    from hil.runner import HILConfig
+    from rcrid.cosim import scenario_from_study
+
+    st, setup, wd = studies[name]
+    loop = setup.loop
+    sc = scenario_from_study(st, setup, duration_s=dur)
+    lay = sensor_frame_layout(setup, sc, False)
+    sig = hil_signals(loop, lay["variant"] == "fd", st.name, sensor_lsb=lay["sensor_lsb_m"])
+    cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
+                    quant=sc.quant, rate_hz=rate, wd_timeout=st.hil.watchdog_ticks,
+                    wd_recover=st.hil.recover_frames)
+    pp = setup.plant_ports
+    plant = plant_fmu_info(setup.plant_fmus[2], pp.inputs, pp.outputs, pp.start)
+    srcs = generate_c(setup.realization, "hilw", wd / f"cw{rate}")
+    return (plant, srcs, sig, sc.r, cfg), dict(Ty=loop.Ty, Tu=loop.Tu, d_in=sc.d_in,
+                                               w=sc.d_out + sc.noise), st
+
+
+def test_compiled_wallclock_two_processes_over_udp(studies, tmp_path):
+    """Target and controller node as two processes on 127.0.0.1 UDP at 10 kHz: every tick
+    is logged, the replies are matched and timed; misses (this machine is shared) are
+    held and counted, never applied late."""
+    from hil.compiled import run_compiled_wallclock
+
+    args, kw, _ = _wallclock_args(studies, "three_mass_3p5hz", 0.1, 10000.0)
+    res = run_compiled_wallclock(*args, **kw, build_dir=tmp_path)
+    n = args[4].n_ticks
+    assert res.n_ticks == n and res.transport == "udp" and res.state.shape == (n,)
+    tg = res.target
+    assert tg["applied"] > 0 and tg["applied"] + tg["missed"] <= n - 1
+    assert res.timing["replies"] >= tg["applied"] and res.timing["latency_p50_us"] > 0
+    assert res.node["sets"] > 0 and res.node["sent_sets"] == len(res.node_tick)
+    assert res.traffic and {m.arbitration_id for m in res.traffic} >= {0x110, 0x150, 0x701}
+
+
+def test_compiled_killed_controller_process_safe_then_recovery(studies, tmp_path):
+    """The controller process dies (SIGKILL) after 500 sets and a new one is started:
+    the target is safe (0 V) at the watchdog_ticks-th tick without a reply and returns to
+    run with the new process."""
+    from hil.compiled import run_compiled_wallclock
+
+    args, kw, st = _wallclock_args(studies, "three_mass_3p5hz", 0.2, 2000.0)
+    res = run_compiled_wallclock(*args, **kw, kill_after_sets=500, restart_after_s=0.1,
+                                 build_dir=tmp_path)
+    wdt = st.hil.watchdog_ticks
+    assert res.node["killed_exit"] == -9 and res.node["processes"] == 2
+    assert res.state[500 + wdt] == 2
+    assert np.all(res.v[res.state == 2] == 0.0)
+    assert res.target["wd_trips"] >= 1 and res.state[-1] == 1
+    assert res.n_ticks == args[4].n_ticks
