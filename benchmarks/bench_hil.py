@@ -30,6 +30,15 @@ Wall-clock (1 kHz for 10 s, three-mass, C controller):
   to the same absolute deadlines (OS wake-up lateness, p99), and a Python thread
   ping-pong through queues (the floor of one cross-thread round trip, p50).
 
+Compiled nodes (``hil.compiled``: target emulator and controller node generated in C, the
+study's plant FMU through dlopen, the generated C controller), on the shipped studies:
+  lock-step in one program (frames through in-memory queues, nothing recorded for the CAN
+  log), ticks/s of the C loop (targets: >= 200 000 for three-mass, >= 20 000 for the
+  reticle stage); baseline: the Python nodes rehearsing the same study (plant FMU, C
+  controller through ctypes) in this run. And wall-clock at 10 kHz for 10 s with target and
+  controller node as two processes over 127.0.0.1 UDP, normal and SCHED_FIFO 20 +
+  mlockall where permitted, against the same C UDP floor as above.
+
 The machine is shared (2 cores, several users): the wall-clock figures are what this
 machine gives at the time of the run, not a property of the code alone. The lock-step loop
 is single-threaded, so its CPU-time rate (ticks per CPU second) is also reported: it does
@@ -212,7 +221,49 @@ def _run(tmp: str) -> list[dict]:
              "baseline": 0.1, "ratio": t["deadline_miss_rate"] * 100 / 0.1,
              "target": "< 0.1 %"},
         ]
-    rows += _realtime_10khz(cc, P, sig, tmp)
+    studies = _study_setups(tmp)
+    rows += _compiled_lockstep(studies, tmp)
+    rows += _realtime_10khz(cc, P, sig, tmp, studies=studies)
+    return rows
+
+
+def _study_setups(tmp: str) -> dict:
+    from pathlib import Path
+
+    from rcrid.cosim import setup_for_study
+    from rcrid.study import load_study
+
+    root = Path(__file__).resolve().parent.parent / "studies"
+    out = {}
+    for name in ("three_mass_3p5hz", "reticle_stage"):
+        st = load_study(root / f"{name}.toml")
+        out[name] = (st, setup_for_study(st, Path(tmp) / name, versions=(2,)))
+    return out
+
+
+def _compiled_lockstep(studies: dict, tmp: str) -> list[dict]:
+    """Compiled nodes in lock-step against the Python nodes on the same study."""
+    from pathlib import Path
+
+    from hil.compiled import run_compiled_lockstep, study_run_args
+    from hil.rehearsal import rehearse
+
+    rows = []
+    for name, seconds, target in (("three_mass_3p5hz", 20.0, 200000),
+                                  ("reticle_stage", 5.0, 20000)):
+        st, setup = studies[name]
+        d = Path(tmp) / f"c_{name}"
+        args, kw = study_run_args(st, setup, d, duration_s=seconds, record=False)
+        best = best_cpu = 0.0
+        for _ in range(3):
+            res = run_compiled_lockstep(*args, **kw, build_dir=d / "nodes")
+            best = max(best, res.timing["ticks_per_s"])
+            best_cpu = max(best_cpu, res.timing["ticks_per_cpu_s"])
+        py = rehearse(st, setup, d / "py", duration_s=1.0).timing["ticks_per_s"]
+        for lab, v in (("", best), (", per CPU second", best_cpu)):
+            rows.append({"name": f"HIL lock-step {name}, compiled nodes{lab}", "value": v,
+                         "unit": "ticks/s", "baseline_name": "Python nodes, same study",
+                         "baseline": py, "ratio": v / py, "target": f">= {target} ticks/s"})
     return rows
 
 
@@ -256,7 +307,8 @@ def _udp_floor(exe: str, rate_hz: float, n: int, prio: int | None, tmp: str) -> 
             "deadline_miss_rate": float(np.mean(lat < 0))}
 
 
-def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0) -> list[dict]:
+def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0,
+                    studies: dict | None = None) -> list[dict]:
     """Wall-clock at the target's real rate: 10 kHz for 10 s, the controller node in its
     own process (socket bus), against the plain-C UDP loopback floor paced the same way,
     each with normal scheduling and with SCHED_FIFO 20 where the OS permits it."""
@@ -288,21 +340,41 @@ def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0) -> list[dict]:
                        mode="wallclock").timing
         if prio is not None and not t.get("rt_priority"):
             continue
-        lab = f"HIL 10 kHz {seconds:g} s ctrl process/socket, {sched}"
+        runs = [(f"HIL 10 kHz {seconds:g} s ctrl process/socket, {sched}", t)]
+        if studies is not None:
+            from hil.compiled import run_compiled_wallclock, study_run_args
+
+            st, setup = studies["three_mass_3p5hz"]
+            d = Path(tmp) / "c_wall"
+            args, kw = study_run_args(st, setup, d, duration_s=seconds, rate_hz=rate,
+                                      record=False, rt_priority=prio)
+            tc = run_compiled_wallclock(*args, **kw, build_dir=d / "nodes").timing
+            if prio is None or tc.get("rt_priority"):
+                lock = " + mlockall" if tc.get("mlockall") else ""
+                runs.append((f"HIL 10 kHz {seconds:g} s compiled nodes, 2 processes/UDP, "
+                             f"{sched}{lock}", tc))
         flab = f"C UDP loopback 10 kHz, {sched}"
-        for key, what, target in (("latency_p50_us", "latency p50", "(report)"),
-                                  ("latency_p99_us", "latency p99", "< 50 us"),
-                                  ("latency_max_us", "latency max", "(report)"),
-                                  ("jitter_p99_us", "tick jitter p99", "(report)")):
-            rows.append({"name": f"{lab}: {what}", "unit": "us", "value": t[key],
-                         "baseline_name": f"{flab} {what}", "baseline": floor[key],
-                         "ratio": t[key] / floor[key] if floor[key] > 0 else float("nan"),
-                         "target": target})
-        miss, fmiss = 100 * t["deadline_miss_rate"], 100 * floor["deadline_miss_rate"]
-        rows.append({"name": f"{lab}: deadline misses", "unit": "%", "value": miss,
-                     "baseline_name": f"{flab} deadline misses", "baseline": fmiss,
-                     "ratio": miss / fmiss if fmiss > 0 else float("inf") if miss else 1.0,
-                     "target": "< 0.1 %"})
+        for lab, t in runs:
+            rows += _vs_floor(lab, t, flab, floor)
+    return rows
+
+
+def _vs_floor(lab: str, t: dict, flab: str, floor: dict) -> list[dict]:
+    """Rows of one 10 kHz run against the C UDP floor of the same scheduling."""
+    rows = []
+    for key, what, target in (("latency_p50_us", "latency p50", "(report)"),
+                              ("latency_p99_us", "latency p99", "< 50 us"),
+                              ("latency_max_us", "latency max", "(report)"),
+                              ("jitter_p99_us", "tick jitter p99", "(report)")):
+        rows.append({"name": f"{lab}: {what}", "unit": "us", "value": t[key],
+                     "baseline_name": f"{flab} {what}", "baseline": floor[key],
+                     "ratio": t[key] / floor[key] if floor[key] > 0 else float("nan"),
+                     "target": target})
+    miss, fmiss = 100 * t["deadline_miss_rate"], 100 * floor["deadline_miss_rate"]
+    rows.append({"name": f"{lab}: deadline misses", "unit": "%", "value": miss,
+                 "baseline_name": f"{flab} deadline misses", "baseline": fmiss,
+                 "ratio": miss / fmiss if fmiss > 0 else float("inf") if miss else 1.0,
+                 "target": "< 0.1 %"})
     return rows
 
 

@@ -632,3 +632,33 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
                      y=y, s=s, v=v, state=state, new=new, r=r, node_tick=node_tick,
                      node_v=node_v, target=target, node=node, timing=timing, faults=faults,
                      traffic=traffic, dbc_text=dbc_text)
+
+
+def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None = None,
+                   rate_hz: float | None = None, record: bool = True, rt_priority=None,
+                   fmi: int = 2):
+    """Arguments of :func:`run_compiled_lockstep` / :func:`run_compiled_wallclock` for a study.
+
+    Returns ``(args, kwargs)``: ``(plant, csources, signals, reference, cfg)`` and the
+    maps and disturbances of its scenario, the sensor frames sized as in
+    :func:`hil.rehearsal.rehearse` (classic unless ``hil.can_fd`` or the range needs FD).
+    """
+    from codegen.csource import generate_c
+    from hil.rehearsal import hil_signals, sensor_frame_layout
+    from hil.runner import HILConfig
+    from rcrid.cosim import scenario_from_study
+
+    loop = setup.loop
+    sc = scenario_from_study(study, setup, duration_s=duration_s or study.hil.duration_s or None)
+    lay = sensor_frame_layout(setup, sc, bool(study.hil.can_fd))
+    sig = hil_signals(loop, lay["variant"] == "fd", study.name, sensor_lsb=lay["sensor_lsb_m"])
+    cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
+                    quant=sc.quant, wd_timeout=study.hil.watchdog_ticks,
+                    wd_recover=study.hil.recover_frames,
+                    rate_hz=study.hil_rate_hz if rate_hz is None else rate_hz, record=record,
+                    rt_priority=rt_priority)
+    pp = setup.plant_ports
+    plant = plant_fmu_info(setup.plant_fmus[fmi], pp.inputs, pp.outputs, pp.start)
+    srcs = generate_c(setup.realization, f"{study.deploy.name}_hil", Path(c_dir))
+    return (plant, srcs, sig, sc.r, cfg), dict(Ty=loop.Ty, Tu=loop.Tu, d_in=sc.d_in,
+                                               w=sc.d_out + sc.noise)

@@ -168,25 +168,11 @@ def test_study_key_hil_nodes(tmp_path):
 
 
 def _wallclock_args(studies, name, dur, rate):
-    from codegen.csource import generate_c
-    from hil.compiled import plant_fmu_info
-    from hil.rehearsal import hil_signals, sensor_frame_layout
-    from hil.runner import HILConfig
-    from rcrid.cosim import scenario_from_study
+    from hil.compiled import study_run_args
 
     st, setup, wd = studies[name]
-    loop = setup.loop
-    sc = scenario_from_study(st, setup, duration_s=dur)
-    lay = sensor_frame_layout(setup, sc, False)
-    sig = hil_signals(loop, lay["variant"] == "fd", st.name, sensor_lsb=lay["sensor_lsb_m"])
-    cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
-                    quant=sc.quant, rate_hz=rate, wd_timeout=st.hil.watchdog_ticks,
-                    wd_recover=st.hil.recover_frames)
-    pp = setup.plant_ports
-    plant = plant_fmu_info(setup.plant_fmus[2], pp.inputs, pp.outputs, pp.start)
-    srcs = generate_c(setup.realization, "hilw", wd / f"cw{rate}")
-    return (plant, srcs, sig, sc.r, cfg), dict(Ty=loop.Ty, Tu=loop.Tu, d_in=sc.d_in,
-                                               w=sc.d_out + sc.noise), st
+    args, kw = study_run_args(st, setup, wd / f"cw{rate}", duration_s=dur, rate_hz=rate)
+    return args, kw, st
 
 
 def test_compiled_wallclock_two_processes_over_udp(studies, tmp_path):
@@ -221,3 +207,32 @@ def test_compiled_killed_controller_process_safe_then_recovery(studies, tmp_path
     assert np.all(res.v[res.state == 2] == 0.0)
     assert res.target["wd_trips"] >= 1 and res.state[-1] == 1
     assert res.n_ticks == args[4].n_ticks
+
+
+def test_cli_hil_with_compiled_nodes(tmp_path, monkeypatch):
+    """`rcrid hil` on a study with hil.nodes = "compiled": the log, signals and summary
+    written from what the C nodes recorded, nothing left in the system temp directory
+    (equality with the Python nodes is tested above through the same rehearse call)."""
+    import json
+    import tempfile
+
+    from rcrid.cli import main
+
+    systmp = tmp_path / "systmp"
+    systmp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(systmp))
+    monkeypatch.setattr(tempfile, "tempdir", str(systmp))
+    base = (ROOT / "studies" / "three_mass_3p5hz.toml").read_text()
+    body = base.replace("[hil]", "[hil]\nnodes = \"compiled\"") if "[hil]" in base else \
+        base + "\n[hil]\nnodes = \"compiled\"\n"
+    pc = tmp_path / "c.toml"
+    pc.write_text(body)
+    out = tmp_path / "oc"
+    assert main(["--quiet", "hil", str(pc), "--out", str(out), "--duration", "0.03"]) == 0
+    b = np.load(out / "artifacts" / "hil" / "signals.npz")
+    assert b["v"].shape == (300, 1) and b["node_v"].shape == (300, 1) and np.all(b["state"] == 1)
+    rp = replay(out / "artifacts" / "hil" / "traffic.blf", out / "artifacts" / "hil" / "hil.dbc")
+    assert np.array_equal(rp["v"], b["v"])
+    h = json.loads((out / "results.json").read_text())["hil"]
+    assert h["transport"] == "compiled"
+    assert list(systmp.iterdir()) == []
