@@ -624,9 +624,11 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
               "rt_priority": cfg.rt_priority if rtinfo["rt_active"] else None,
               "mlockall": rtinfo["mlockall"], "nodes": "compiled", "cpu_s": cpu}
     faults = {}
-    for side, i, fl in (("actuator", 1, act_faults), ("sensor", 0, sen_faults)):
-        if fl:
-            faults[side] = {"injected": {k: int(inj[i][_KIND_CODE[k]]) for k in FAULT_KINDS}}
+    if sen_faults:  # injected by the target process
+        faults["sensor"] = {"injected": {k: int(inj[0][_KIND_CODE[k]]) for k in FAULT_KINDS}}
+    if act_faults:  # injected by the controller process(es)
+        faults["actuator"] = {"injected": {k: sum(int(nr[6][1][_KIND_CODE[k]])
+                                                  for nr in node_res) for k in FAULT_KINDS}}
     r = ref[np.minimum(np.arange(done), ref.shape[0] - 1)]
     return HILResult(mode="wallclock", transport="udp", Ts=cfg.Ts, t=np.arange(done) * cfg.Ts,
                      y=y, s=s, v=v, state=state, new=new, r=r, node_tick=node_tick,

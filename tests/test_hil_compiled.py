@@ -236,3 +236,20 @@ def test_cli_hil_with_compiled_nodes(tmp_path, monkeypatch):
     h = json.loads((out / "results.json").read_text())["hil"]
     assert h["transport"] == "compiled"
     assert list(systmp.iterdir()) == []
+
+
+def test_compiled_wallclock_faults_are_counted(studies, tmp_path):
+    """Faults in the two-process wall-clock path at 10 kHz: every corrupted frame is
+    rejected and counted by its receiver, a dropped reply is never applied."""
+    from hil.compiled import run_compiled_wallclock
+
+    args, kw, _ = _wallclock_args(studies, "three_mass_3p5hz", 0.1, 10000.0)
+    act = {"at": {"corrupt": [100, 300, 500], "drop": [200, 400]},
+           "ids": range(0x110, 0x150)}
+    sen = {"at": {"corrupt": [150, 350]}, "ids": range(0x150, 0x190)}
+    res = run_compiled_wallclock(*args, **kw, act_faults=act, sen_faults=sen,
+                                 build_dir=tmp_path)
+    assert res.faults["actuator"]["injected"]["corrupt"] == 3
+    assert res.faults["actuator"]["injected"]["drop"] == 2
+    assert res.target["crc_errors"] == 3 and res.node["crc_errors"] == 2
+    assert res.target["missed"] >= 2 + 2  # two dropped replies, two unanswered sensor sets
