@@ -19,6 +19,8 @@ Modules (data flows one way: signal list -> DBC -> codec -> nodes -> runs -> rec
 ``runner``     lock-step and wall-clock runs in one process
 ``remote``     runs with the controller node in its own process (socket transport)
 ``ctrlproc``   entry point of that process
+``compiled``   the target and the controller node as a generated C program (lock-step in
+               one process, bit-identical to the Python nodes; wall-clock as two UDP processes)
 ``record``     run directory (CAN log, signals, summary) and log replay
 ``reference``  frame-free closed loop with the same semantics (test oracle)
 """
