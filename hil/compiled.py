@@ -351,6 +351,9 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
                            f"{proc.stderr.strip()[-2000:]}")
         res = _read_output(out, codec, nu, ny)
     finally:
+        # the exchange files are not artifacts: only the program and its source stay
+        for f in (bd / "input.bin", bd / "output.bin"):
+            f.unlink(missing_ok=True)
         if own_tmp is not None:
             own_tmp.cleanup()
     done, tg, nd, sat, senc, clamp, inj, pages, arrays, ev, traffic, wall, cpu, _ = res
@@ -504,6 +507,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         build_dir = own_tmp.name
     bd = Path(build_dir)
     procs: list[subprocess.Popen] = []
+    errs: list = []
     try:
         src = render_nodes(codec, plant, cname=csources.name, n_ref=n_ref, n_meas=n_meas,
                            n_cu=n_cu, Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min,
@@ -543,11 +547,12 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             inp1.write_bytes(bytes(raw))
 
         def start_node(i):
+            errs.append(open(bd / f"node{i}.err", "wb"))  # noqa: SIM115 - closed below
             return subprocess.Popen(
                 [str(exe), "node", "-", str(inp if i == 0 else inp1), str(bd / f"node{i}.bin"),
                  str(pc), str(pt),
                  repr(float(cfg.rate_hz)), rt], stdout=subprocess.DEVNULL,
-                stderr=open(bd / f"node{i}.err", "wb"), env=env)
+                stderr=errs[-1], env=env)
 
         with tempfile.TemporaryDirectory(prefix="rcrid-hilc-fmu-") as fmu_dir:
             unzip = fmpy.extract(str(plant.path), unzipdir=fmu_dir)
@@ -569,8 +574,15 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
                     procs.append(nodes[1])
             _, err = tgt.communicate(timeout=N / cfg.rate_hz + 60)
             if tgt.returncode != 0:
+                for fh in errs:
+                    fh.flush()
+                node_err = " | ".join(
+                    (bd / f"node{i}.err").read_text(errors="replace").strip()[-500:]
+                    for i in range(len(nodes)))
                 raise HILError(f"compiled target failed (exit {tgt.returncode}): "
-                               f"{err.decode(errors='replace').strip()[-2000:]}")
+                               f"{err.decode(errors='replace').strip()[-2000:]}"
+                               + (f"; controller node: {node_err}" if node_err.strip(" |")
+                                  else ""))
             for i, nd in enumerate(nodes):
                 if nd.returncode is None:
                     try:
@@ -587,6 +599,11 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             if p.poll() is None:
                 p.kill()
                 p.wait()
+        for fh in errs:
+            fh.close()
+        for f in [bd / "input.bin", bd / "input1.bin", bd / "target.bin",
+                  *bd.glob("node*.bin")]:
+            f.unlink(missing_ok=True)
         if own_tmp is not None:
             own_tmp.cleanup()
     done, tg, _, sat, senc, _, inj, _, arrays, ev, traffic, wall, cpu, rtinfo = res

@@ -140,6 +140,9 @@ def test_compiled_logs_write_and_replay(studies, tmp_path):
                 wd_recover=st.hil.recover_frames)
     assert np.array_equal(rp["v"], b.v) and np.array_equal(rp["state"], b.state)
     assert b.timing["status_pages"]  # the node received and decoded status pages
+    nodes_dir = wd / "clog" / "hil_nodes"
+    assert sorted(p.name for p in nodes_dir.iterdir()) == ["hil_node", "hil_node.c",
+                                                           "hil_node.key"]
 
 
 def test_compiled_nodes_refuse_unsupported_modes(studies, tmp_path):
