@@ -55,7 +55,8 @@ from hil.faults import FAULT_KINDS
 from rcrid.errors import CodegenError, HILError, InputError
 
 __all__ = ["PlantFMU", "build_nodes", "plant_fmu_info", "render_nodes",
-           "run_compiled_lockstep", "run_compiled_wallclock"]
+           "run_compiled_lockstep", "run_compiled_udp_lockstep", "run_compiled_wallclock",
+           "study_run_args"]
 
 CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"]
 _KIND_CODE = {k: i + 1 for i, k in enumerate(FAULT_KINDS)}
@@ -471,7 +472,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
                            Ty=None, Tu=None, d_in=None, w=None, act_faults: dict | None = None,
                            sen_faults: dict | None = None, kill_after_sets: int | None = None,
                            restart_after_s: float | None = None,
-                           build_dir: str | Path | None = None):
+                           build_dir: str | Path | None = None, _lockstep: bool = False):
     """Wall-clock rehearsal at ``cfg.rate_hz`` with the compiled nodes as two processes.
 
     The target and the controller node are separate OS processes exchanging one UDP
@@ -490,7 +491,6 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
     import fmpy
 
     from hil.runner import HILResult, make_codec
-    from hil.target import latency_stats
 
     dbc_text, codec = make_codec(signals)
     N = int(cfg.n_ticks)
@@ -538,6 +538,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             f.write(act_mask.tobytes())
         pt, pc = _free_udp_ports(2)
         rt = str(int(cfg.rt_priority or 0))
+        rate_arg = "0" if _lockstep else repr(float(cfg.rate_hz))
         env = {**os.environ, "RCRID_RUNNER_QUIET": "1"}
 
         inp1 = bd / "input1.bin"
@@ -550,8 +551,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             errs.append(open(bd / f"node{i}.err", "wb"))  # noqa: SIM115 - closed below
             return subprocess.Popen(
                 [str(exe), "node", "-", str(inp if i == 0 else inp1), str(bd / f"node{i}.bin"),
-                 str(pc), str(pt),
-                 repr(float(cfg.rate_hz)), rt], stdout=subprocess.DEVNULL,
+                 str(pc), str(pt), rate_arg, rt], stdout=subprocess.DEVNULL,
                 stderr=errs[-1], env=env)
 
         with tempfile.TemporaryDirectory(prefix="rcrid-hilc-fmu-") as fmu_dir:
@@ -560,7 +560,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             procs.append(nodes[0])
             tgt = subprocess.Popen(
                 [str(exe), "target", unzip, str(inp), str(bd / "target.bin"), str(pt), str(pc),
-                 repr(float(cfg.rate_hz)), rt], stdout=subprocess.DEVNULL,
+                 rate_arg, rt], stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE, env=env)
             procs.append(tgt)
             killed = None
@@ -626,6 +626,45 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         vs.append(nr[8][6])
     node_tick = np.concatenate(ticks) if ticks else np.zeros(0, np.int64)
     node_v = np.concatenate(vs) if vs else np.zeros((0, nu))
+    if _lockstep:
+        timing = {"wall_s": wall, "ticks_per_s": done / wall if wall > 0 else float("inf"),
+                  "cpu_s": cpu, "ticks_per_cpu_s": done / cpu if cpu > 0 else float("inf"),
+                  "nodes": "compiled"}
+    else:
+        timing = _wall_timing(rtinfo, target, cfg, done, wall, cpu)
+    faults = {}
+    if sen_faults:  # injected by the target process
+        faults["sensor"] = {"injected": {k: int(inj[0][_KIND_CODE[k]]) for k in FAULT_KINDS}}
+    if act_faults:  # injected by the controller process(es)
+        faults["actuator"] = {"injected": {k: sum(int(nr[6][1][_KIND_CODE[k]])
+                                                  for nr in node_res) for k in FAULT_KINDS}}
+    r = ref[np.minimum(np.arange(done), ref.shape[0] - 1)]
+    return HILResult(mode="lockstep" if _lockstep else "wallclock", transport="udp",
+                     Ts=cfg.Ts, t=np.arange(done) * cfg.Ts,
+                     y=y, s=s, v=v, state=state, new=new, r=r, node_tick=node_tick,
+                     node_v=node_v, target=target, node=node, timing=timing, faults=faults,
+                     traffic=traffic, dbc_text=dbc_text)
+
+
+def run_compiled_udp_lockstep(plant: PlantFMU, csources, signals: HILSignals, reference,
+                              cfg, **kw):
+    """Lock-step with the compiled nodes as two processes over 127.0.0.1 UDP.
+
+    After each tick the target sends a tick-end marker; the node handles the tick's frames
+    on the virtual clock ``(k + 1/2) Ts``, checks its watchdog and answers with a done
+    marker after its replies; the target takes the node's frames until that marker. This
+    is the frame order of the in-process lock-step, so the result is bit-identical to
+    :func:`run_compiled_lockstep` (and to the Python nodes). A node that does not answer
+    for 2 s is taken as gone (the target keeps ticking without waiting). Keywords as for
+    :func:`run_compiled_wallclock`.
+    """
+    return run_compiled_wallclock(plant, csources, signals, reference, cfg, _lockstep=True,
+                                  **kw)
+
+
+def _wall_timing(rtinfo, target, cfg, done, wall, cpu) -> dict:
+    from hil.target import latency_stats
+
     lat = latency_stats(rtinfo["latency"])
     late = rtinfo["lateness"]
     n_exp = max(done - 1, 1)
@@ -640,17 +679,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
               "deadline_miss_rate": target["missed"] / n_exp,
               "rt_priority": cfg.rt_priority if rtinfo["rt_active"] else None,
               "mlockall": rtinfo["mlockall"], "nodes": "compiled", "cpu_s": cpu}
-    faults = {}
-    if sen_faults:  # injected by the target process
-        faults["sensor"] = {"injected": {k: int(inj[0][_KIND_CODE[k]]) for k in FAULT_KINDS}}
-    if act_faults:  # injected by the controller process(es)
-        faults["actuator"] = {"injected": {k: sum(int(nr[6][1][_KIND_CODE[k]])
-                                                  for nr in node_res) for k in FAULT_KINDS}}
-    r = ref[np.minimum(np.arange(done), ref.shape[0] - 1)]
-    return HILResult(mode="wallclock", transport="udp", Ts=cfg.Ts, t=np.arange(done) * cfg.Ts,
-                     y=y, s=s, v=v, state=state, new=new, r=r, node_tick=node_tick,
-                     node_v=node_v, target=target, node=node, timing=timing, faults=faults,
-                     traffic=traffic, dbc_text=dbc_text)
+    return timing
 
 
 def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None = None,

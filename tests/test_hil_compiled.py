@@ -256,3 +256,26 @@ def test_compiled_wallclock_faults_are_counted(studies, tmp_path):
     assert res.faults["actuator"]["injected"]["drop"] == 2
     assert res.target["crc_errors"] == 3 and res.node["crc_errors"] == 2
     assert res.target["missed"] >= 2 + 2  # two dropped replies, two unanswered sensor sets
+
+
+@pytest.mark.parametrize("name", ["three_mass_3p5hz", "reticle_stage"])
+def test_compiled_udp_lockstep_equals_in_process(studies, tmp_path, name):
+    """Lock-step with the compiled nodes as two processes over 127.0.0.1 UDP (tick
+    markers) gives the in-process compiled run bit for bit, faults included."""
+    from hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep, study_run_args
+
+    st, setup, wd = studies[name]
+    args, kw = study_run_args(st, setup, wd / "cu", duration_s=DUR)
+    fk = dict(act_faults={"at": ACT_AT}, sen_faults={"at": SEN_AT})
+    a = run_compiled_lockstep(*args, **kw, **fk, build_dir=tmp_path / "a")
+    b = run_compiled_udp_lockstep(*args, **kw, **fk, build_dir=tmp_path / "b")
+    for f in ("y", "s", "v", "state", "new", "node_tick", "node_v"):
+        assert np.array_equal(_bits(getattr(a, f)), _bits(getattr(b, f))), f
+    assert a.target == b.target
+    assert {k: b.node[k] for k in a.node if k != "errors"} == \
+        {k: v for k, v in a.node.items() if k != "errors"}
+    assert {s: f["injected"] for s, f in a.faults.items()} == \
+        {s: f["injected"] for s, f in b.faults.items()}
+    ta = [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in a.traffic]
+    assert ta == [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in b.traffic]
+    assert b.transport == "udp" and b.mode == "lockstep"
