@@ -34,7 +34,8 @@ Compiled nodes (``hil.compiled``: target emulator and controller node generated 
 study's plant FMU through dlopen, the generated C controller), on the shipped studies:
   lock-step in one program (frames through in-memory queues, nothing recorded for the CAN
   log), ticks/s of the C loop (targets: >= 200 000 for three-mass, >= 20 000 for the
-  reticle stage); baseline: the Python nodes rehearsing the same study (plant FMU, C
+  reticle stage), and the same nodes as two processes over 127.0.0.1 UDP in lock-step
+  (report); baseline: the Python nodes rehearsing the same study (plant FMU, C
   controller through ctypes) in this run. And wall-clock at 10 kHz for 10 s with target and
   controller node as two processes over 127.0.0.1 UDP, normal and SCHED_FIFO 20 +
   mlockall where permitted, against the same C UDP floor as above.
@@ -245,7 +246,7 @@ def _compiled_lockstep(studies: dict, tmp: str) -> list[dict]:
     """Compiled nodes in lock-step against the Python nodes on the same study."""
     from pathlib import Path
 
-    from hil.compiled import run_compiled_lockstep, study_run_args
+    from hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep, study_run_args
     from hil.rehearsal import rehearse
 
     rows = []
@@ -264,6 +265,13 @@ def _compiled_lockstep(studies: dict, tmp: str) -> list[dict]:
             rows.append({"name": f"HIL lock-step {name}, compiled nodes{lab}", "value": v,
                          "unit": "ticks/s", "baseline_name": "Python nodes, same study",
                          "baseline": py, "ratio": v / py, "target": f">= {target} ticks/s"})
+        # the same two nodes as two processes over 127.0.0.1 UDP (a round trip per tick)
+        args, kw = study_run_args(st, setup, d, duration_s=2.0, record=False)
+        u = run_compiled_udp_lockstep(*args, **kw, build_dir=d / "nodes").timing
+        rows.append({"name": f"HIL lock-step {name}, compiled nodes, 2 processes/UDP",
+                     "value": u["ticks_per_s"], "unit": "ticks/s",
+                     "baseline_name": "Python nodes, same study", "baseline": py,
+                     "ratio": u["ticks_per_s"] / py, "target": "(report)"})
     return rows
 
 
