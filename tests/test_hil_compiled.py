@@ -279,3 +279,24 @@ def test_compiled_udp_lockstep_equals_in_process(studies, tmp_path, name):
     ta = [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in a.traffic]
     assert ta == [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in b.traffic]
     assert b.transport == "udp" and b.mode == "lockstep"
+
+
+def test_compiled_dac_clamp_and_saturation_counters(tmp_path):
+    """A move fast enough to drive the actuator onto its rails: the DAC outputs at the
+    rails and the rail counters are bit-identical to the Python nodes (the generated
+    controller clamps to the actuator range itself, so no frame value is clamped)."""
+    from rcrid.cosim import setup_for_study
+    from rcrid.study import load_study
+
+    text = (ROOT / "studies" / "three_mass_3p5hz.toml").read_text()
+    text = text.replace("move_m = 1e-3", "move_m = 0.3").replace("move_time_s = 0.5",
+                                                                  "move_time_s = 0.01")
+    p = tmp_path / "fast.toml"
+    p.write_text(text)
+    st = load_study(p)
+    setup = setup_for_study(st, tmp_path / "setup", versions=(2,))
+    a = rehearse(st, setup, tmp_path / "py", duration_s=DUR)
+    b = rehearse(st, setup, tmp_path / "c", duration_s=DUR, nodes="compiled")
+    _assert_identical(a, b)
+    assert b.target["sat_counts"][0] > 0 and b.node["clamp_counts"] == [0]
+    assert np.abs(b.v).max() == pytest.approx(10.0)
