@@ -564,10 +564,14 @@ def _jsonable(obj):
 
 
 def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
-    import matplotlib
+    # object API: no pyplot state, the user's backend is left as it is
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def subplots(ncols=1, **kw):
+        fig = Figure(figsize=kw.pop("figsize"))
+        FigureCanvasAgg(fig)
+        return fig, fig.subplots(1, ncols, **kw)
 
     n = res.n_steps
     dec = max(1, n // 20000)
@@ -586,7 +590,7 @@ def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
         ax.plot(tc, lo_, lw=0.6, color=line.get_color())
         ax.fill_between(tc, lo_, hi_, color=line.get_color(), alpha=0.3, lw=0)
 
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = subplots(figsize=(8, 4))
     for i, nm in enumerate(res.ref_names):
         trace(ax, res.e[:, i], nm)
     ax.set_xlabel("time [s]")
@@ -598,9 +602,8 @@ def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
     fig.tight_layout()
     paths["plot_error"] = out / f"{prefix}_tracking_error.png"
     fig.savefig(paths["plot_error"], dpi=110)
-    plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = subplots(figsize=(8, 4))
     for i, nm in enumerate(res.input_names):
         trace(ax, res.v[:, i], nm)
     lo = float(np.min(res.meta.get("u_min", [-np.inf])))
@@ -621,9 +624,8 @@ def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
     fig.tight_layout()
     paths["plot_voltage"] = out / f"{prefix}_actuator_voltage.png"
     fig.savefig(paths["plot_voltage"], dpi=110)
-    plt.close(fig)
 
-    fig, axs = plt.subplots(1, 2, figsize=(9, 3.5), gridspec_kw={"width_ratios": [3, 1]})
+    fig, axs = subplots(2, figsize=(9, 3.5), gridspec_kw={"width_ratios": [3, 1]})
     satk = res.sat.any(axis=1)
     axs[0].plot(res.t[::dec], np.cumsum(res.sat.sum(axis=1))[::dec], lw=1.0)
     axs[0].set_xlabel("time [s]")
@@ -637,7 +639,6 @@ def _plots(res: CosimResult, out: Path, prefix: str) -> dict[str, Path]:
     fig.tight_layout()
     paths["plot_saturation"] = out / f"{prefix}_saturation.png"
     fig.savefig(paths["plot_saturation"], dpi=110)
-    plt.close(fig)
     return paths
 
 

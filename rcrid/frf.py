@@ -232,6 +232,49 @@ class FRF:
                 names[key] = tuple(labels)
         return cls(f, freqresp(sys, f), **names, **kwargs)
 
+    @classmethod
+    def from_frd(cls, frd, **kwargs) -> FRF:
+        """FRF from python-control's :class:`control.FrequencyResponseData`.
+
+        Parameters
+        ----------
+        frd : control.FrequencyResponseData
+            Response of shape ``(ny, nu, N)`` on ``frd.omega`` in rad/s (positive, strictly
+            increasing; a grid that contains 0 is refused).
+        **kwargs
+            Passed to :class:`FRF` (units, ``noise_var``); names default to the FRD's
+            signal labels.
+
+        Returns
+        -------
+        FRF
+            ``H`` of shape ``(N, ny, nu)`` on ``f_hz = omega / (2 pi)``.
+        """
+        if not isinstance(frd, control.FrequencyResponseData):
+            raise FRFError(f"from_frd needs a control.FrequencyResponseData, "
+                           f"got {type(frd).__name__}")
+        names = {}
+        for attr, key in (("input_labels", "input_names"), ("output_labels", "output_names")):
+            labels = getattr(frd, attr, None)
+            if labels is not None and key not in kwargs:
+                names[key] = tuple(labels)
+        fresp = np.asarray(frd.frdata, dtype=complex).reshape(frd.noutputs, frd.ninputs, -1)
+        omega = np.asarray(frd.omega, dtype=float)
+        return cls(omega / (2 * np.pi), np.moveaxis(fresp, -1, 0), **names, **kwargs)
+
+    def to_frd(self) -> control.FrequencyResponseData:
+        """This FRF as python-control's :class:`control.FrequencyResponseData`.
+
+        Returns
+        -------
+        control.FrequencyResponseData
+            Response of shape ``(ny, nu, N)`` on ``omega = 2 pi f_hz`` in rad/s, with this
+            FRF's signal names as labels. Units and ``noise_var`` have no place in an FRD
+            and are not carried over.
+        """
+        return control.frd(np.moveaxis(self.H, 0, -1).copy(), self.omega,
+                           inputs=list(self.input_names), outputs=list(self.output_names))
+
 
 # --------------------------------------------------------------------------- evaluation
 def _ss_data(sys):
