@@ -139,3 +139,118 @@ print(matplotlib.get_backend())
     assert out.stdout.strip() == "svg"
     assert (tmp_path / "bode.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "t_tracking_error.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# --------------------------------------------------------------------------------------------
+# the chain end to end, against the pipeline on the same study
+# --------------------------------------------------------------------------------------------
+SMALL = """
+[study]
+name = "api_small"
+[plant]
+kind = "three_mass"
+[frf]
+n_points = 400
+[design]
+fbw_hz = 3.5
+orders = [2, 4]
+[synthesis]
+dk_max_iter = 2
+d_order = 2
+[cosim]
+duration_s = 0.3
+move_time_s = 0.1
+[hil]
+duration_s = 0.05
+"""
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    from rcrid.plants import three_mass
+    from rcrid.study import loads_study
+
+    d = tmp_path_factory.mktemp("api")
+    study = loads_study(SMALL)
+    results = rcrid.run_study(study, d / "run")
+    Po = three_mass()
+    s = study.frf
+    f = np.logspace(np.log10(s.f_min_hz), np.log10(s.f_max_hz), s.n_points)
+    frf = rcrid.FRF.from_system(Po, f)
+    ident = rcrid.identify(frf, fbw_hz=study.design.fbw_hz, orders=study.design.orders,
+                           progress_bar=False)
+    syn = rcrid.synthesize(ident, dk_max_iter=study.synthesis.dk_max_iter,
+                           d_order=study.synthesis.d_order, figures_dir=d / "fig")
+    k = study.deploy.actuator_gain_N_per_V
+    disc = rcrid.discretize(syn.controller * (1.0 / k), study.deploy.fs_hz, plant=Po * k)
+    src = rcrid.generate_c(disc, "api_ctrl", d / "c")
+    setup = rcrid.build_fmus(study, d / "fmu", controller=disc, versions=(2,))
+    cos = rcrid.cosimulate(study, setup, workdir=d / "cosim")
+    return dict(study=study, results=results, Po=Po, f=f, ident=ident, syn=syn, disc=disc,
+                src=src, setup=setup, cos=cos, d=d)
+
+
+def test_identify_matches_the_pipeline(chain):
+    ident, res = chain["ident"], chain["results"]
+    assert ident.selected_order == res["selected_order"]
+    assert ident.orders == [o["nx"] for o in res["orders"]]
+    assert np.allclose(ident.gamma, [o["gamma"] for o in res["orders"]], rtol=1e-9)
+    assert np.allclose(ident.W, [o["cost_W"] for o in res["orders"]], rtol=1e-9)
+    assert ident.phi == pytest.approx(res["phi"], rel=1e-9)
+    assert ident.model_set.nx == ident.selected_order
+    # gamma is a certified bound: the model set contains the data's coprime factors
+    assert np.all(ident.gamma[np.isfinite(ident.gamma)] > 0)
+
+
+def test_synthesized_controller_stabilizes_the_true_plant_and_J_matches(chain):
+    from rcrid.closedloop import criterion_J
+
+    syn, Po, res, ident = chain["syn"], chain["Po"], chain["results"], chain["ident"]
+    C = syn.controller
+    assert isinstance(C, control.StateSpace)
+    assert (C.ninputs, C.noutputs) == (Po.noutputs, Po.ninputs)
+    assert C.nstates == syn.order_reduced == res["robust"]["order_reduced"]
+    # independent check of internal stability: python-control's feedback interconnection
+    poles = control.feedback(Po, C).poles()
+    assert np.max(poles.real) < 0
+    J = criterion_J(Po, C, ident.weights, chain["f"]).exact
+    assert J == pytest.approx(res["robust"]["J_true"], rel=1e-6)
+    # the worst case over the set bounds the true plant's J (Po is in the model set)
+    assert J <= syn.J_worst_case * (1 + 1e-6)
+    assert syn.J_worst_case == pytest.approx(res["robust"]["J_worst_case"], rel=1e-3)
+    assert syn.figures["controller"].read_bytes()[:4] == b"\x89PNG"
+
+
+def test_discretized_controller_and_c_match_the_pipeline(chain):
+    disc, res = chain["disc"], chain["results"]
+    assert disc.sys.dt == pytest.approx(1 / chain["study"].deploy.fs_hz)
+    assert disc.report["closed_loop_stable"] is True
+    assert disc.report["freqresp_max_rel_err"] == pytest.approx(
+        res["discrete"]["max_rel_response_error"], rel=1e-6)
+    h, c = chain["src"]
+    assert "api_ctrl_step" in h.read_text()
+    out = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-c", str(c),
+                          "-o", str(chain["d"] / "api_ctrl.o")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+
+
+def test_cosimulation_matches_the_pipeline(chain):
+    cos, res = chain["cos"], chain["results"]
+    summ = cos.summary()
+    assert summ["n_steps"] == res["cosim"]["n_steps"]
+    for name, v in res["cosim"]["rms_error"].items():
+        assert summ["rms_error"][name] == pytest.approx(v, rel=1e-9)
+    assert np.max(np.abs(cos.e)) < 10 * max(res["cosim"]["peak_error"].values()) + 1e-12
+    assert (chain["d"] / "cosim" / "cosim.npz").is_file()
+
+
+def test_rehearse_runs_the_hil_loop_on_the_virtual_bus(chain):
+    hil = rcrid.rehearse(chain["study"], chain["setup"], chain["d"] / "hil")
+    s = hil.summary()
+    ref = chain["results"]["hil"]
+    assert (s["mode"], s["transport"]) == ("lockstep", "virtual")
+    assert s["ticks"] == ref["ticks"] > 0
+    # every command arrived and was applied (one sample of delay), as in the pipeline's
+    assert s["applied"] == ref["applied"] == s["ticks"] - 1
+    for k in ("missed", "late", "crc_errors", "wd_trips"):
+        assert s[k] == ref[k] == 0, k
