@@ -254,3 +254,27 @@ def test_rehearse_runs_the_hil_loop_on_the_virtual_bus(chain):
     assert s["applied"] == ref["applied"] == s["ticks"] - 1
     for k in ("missed", "late", "crc_errors", "wd_trips"):
         assert s[k] == ref[k] == 0, k
+
+
+# --------------------------------------------------------------------------------------------
+# the examples in README.md and docs/api.md
+# --------------------------------------------------------------------------------------------
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def _pycon_blocks(text: str) -> str:
+    """The ```pycon fenced blocks of a Markdown file, as one doctest text."""
+    import re
+
+    return "\n\n".join(re.findall(r"^```pycon\n(.*?)^```", text, flags=re.S | re.M))
+
+
+@pytest.mark.parametrize("doc", ["README.md", "docs/api.md"])
+def test_markdown_examples_run(doc):
+    text = _pycon_blocks((ROOT / doc).read_text())
+    assert text.count(">>>") >= 8
+    test = doctest.DocTestParser().get_doctest(text, {}, doc, doc, 0)
+    runner = doctest.DocTestRunner(optionflags=doctest.NORMALIZE_WHITESPACE)
+    runner.run(test)
+    res = runner.summarize(verbose=False)
+    assert res.failed == 0 and res.attempted == len(test.examples)
