@@ -192,6 +192,10 @@ def identify(frf: FRF, fbw_hz: float, orders=(2, 4, 6, 8), *, alpha: float = 0.0
     from rcrid.ordersel import select_order
     from rcrid.weights import loop_shaping_weights
 
+    if not isinstance(frf, FRF):
+        hint = (" (convert it with rcrid.FRF.from_frd)"
+                if type(frf).__name__ == "FrequencyResponseData" else "")
+        raise InputError(f"identify needs an rcrid.FRF, got {type(frf).__name__}{hint}")
     C = experimental_controller(fbw_hz, frf) if C_exp is None else C_exp
     Wt = loop_shaping_weights(fbw_hz, frf) if weights is None else weights
     sel = select_order(frf, C, Wt, orders, alpha=alpha, nx0=nx0, nx1=nx1, indices=indices,
@@ -274,6 +278,9 @@ def synthesize(ident: Identification, *, order: int | None = None, omega=None,
     from rcrid.genplant import from_modelset
     from rcrid.reduction import reduce_controller
 
+    if not isinstance(ident, Identification):
+        raise InputError(f"synthesize needs the result of rcrid.identify, "
+                         f"got {type(ident).__name__}")
     nx = ident.selected_order if order is None else int(order)
     if nx not in ident.model_sets:
         raise InputError(f"no model set at order {nx}; have {sorted(ident.model_sets)}")
@@ -329,7 +336,7 @@ class Discretization:
     report: dict
 
 
-def discretize(controller, fs_hz: float, method: str = "tustin", *,
+def discretize(controller, fs_hz: float, method: str = "tustin", *, prewarp: bool = True,
                prewarp_hz: float | None = None, plant=None,
                delay_samples: int = 1) -> Discretization:
     """Discretize a continuous controller for a sample rate.
@@ -341,8 +348,11 @@ def discretize(controller, fs_hz: float, method: str = "tustin", *,
     fs_hz : float
         Sample rate in Hz.
     method : {"tustin", "zoh"}
+    prewarp : bool
+        Tustin: prewarp at ``prewarp_hz`` (``deploy.prewarp``).
     prewarp_hz : float, optional
-        Tustin prewarp frequency in Hz; default with a ``plant``: the loop crossover.
+        Tustin prewarp frequency in Hz; default with a ``plant``: the loop crossover
+        (without a plant and without ``prewarp_hz``: no prewarping).
     plant : control.StateSpace, optional
         Continuous plant from the controller's outputs to its inputs; used for the prewarp
         frequency and the delayed closed-loop check in the report.
@@ -363,9 +373,10 @@ def discretize(controller, fs_hz: float, method: str = "tustin", *,
     from codegen.discretize import discretization_report
     from codegen.discretize import discretize as _discretize
 
+    tustin_pw = method == "tustin" and prewarp
     dc = _discretize(controller, fs_hz, method,
-                     prewarp_hz=prewarp_hz if method == "tustin" else None,
-                     plant=plant if method == "tustin" and prewarp_hz is None else None)
+                     prewarp_hz=prewarp_hz if tustin_pw else None,
+                     plant=plant if tustin_pw and prewarp_hz is None else None)
     rep = discretization_report(dc, plant=plant, delay_samples=delay_samples)
     return Discretization(sys=dc.to_statespace(), delta=dc, report=rep)
 
@@ -427,7 +438,9 @@ def build_fmus(study, workdir: str | Path, controller=None, *, versions=(2, 3)):
         Where the C sources and FMUs are written.
     controller : control.StateSpace, Discretization or DiscreteController, optional
         Controller in V (to the plant inputs, or to the decoupled inputs of the reticle
-        stage); a continuous one is discretized per ``[deploy]``. Default: C_exp.
+        stage); a continuous one is discretized per ``[deploy]``. Default: C_exp. A
+        continuous controller on the reticle's ``design.block`` is embedded in the six DOFs
+        (C_exp on the others); a discrete one must already act on all six.
     versions : tuple of int
         FMI versions to build.
 

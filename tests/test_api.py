@@ -278,3 +278,31 @@ def test_markdown_examples_run(doc):
     runner.run(test)
     res = runner.summarize(verbose=False)
     assert res.failed == 0 and res.attempted == len(test.examples)
+
+
+def test_bad_arguments_get_clear_errors(chain):
+    from rcrid.errors import InputError
+
+    with pytest.raises(InputError, match="FRF.from_frd"):
+        rcrid.identify(chain["ident"].frf.to_frd(), fbw_hz=3.5)
+    with pytest.raises(InputError, match="result of rcrid.identify"):
+        rcrid.synthesize(chain["ident"].model_set)
+    with pytest.raises(InputError, match="no model set at order 6"):
+        rcrid.synthesize(chain["ident"], order=6)
+    with pytest.raises(InputError, match="discrete"):
+        rcrid.generate_c(chain["syn"].controller, "c1", chain["d"] / "bad")
+    assert not (chain["d"] / "bad").exists()
+
+
+def test_discretize_options_follow_the_deploy_table(chain):
+    C, Po = chain["syn"].controller / 10.0, chain["Po"] * 10.0
+    pw = rcrid.discretize(C, 10_000.0, plant=Po)
+    nopw = rcrid.discretize(C, 10_000.0, plant=Po, prewarp=False)
+    zoh = rcrid.discretize(C, 10_000.0, "zoh", plant=Po)
+    assert pw.report["prewarp_hz"] > 0 and pw.report["freqresp_rel_err_at_prewarp"] < 1e-9
+    assert nopw.report["prewarp_hz"] is None and zoh.report["method"] == "zoh"
+    # all three are the same controller to within their discretization error at low frequency
+    f = np.array([0.1, 1.0])
+    ref = rcrid.FRF.from_system(C, f).H
+    for d in (pw, nopw, zoh):
+        assert np.allclose(d.delta.freqresp(f), ref, rtol=1e-2)
