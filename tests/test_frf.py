@@ -31,6 +31,7 @@ def test_benchmark_grid():
 @pytest.mark.parametrize("ny,nu", [(1, 1), (3, 2), (2, 4)])
 def test_freqresp_matches_direct_solve(ny, nu):
     rng = np.random.default_rng(ny * 10 + nu)
+    np.random.seed(ny * 10 + nu)  # control.rss draws from numpy's global state
     sys = control.rss(8, ny, nu)
     sys = control.ss(sys.A, sys.B, sys.C, rng.standard_normal((ny, nu)))
     f = np.logspace(-3, 2, 57)
