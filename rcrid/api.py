@@ -19,8 +19,9 @@ Units and conventions:
 * Systems are :class:`control.StateSpace`. The three-mass plant is identified and controlled
   in force units (N -> m); a controller designed that way outputs N, and dividing it by the
   actuator constant (N/V) gives the deployable controller in V (``C / k_act``).
-* Nothing here draws on screen or switches the matplotlib backend; figures are written as PNG
-  files only when a ``figures_dir`` is given.
+* Nothing here draws on screen or switches the matplotlib backend; figures are PNG files,
+  written with matplotlib's object API only when a folder is given (``figures_dir``, or the
+  ``workdir`` of :func:`cosimulate`).
 
 Examples
 --------
