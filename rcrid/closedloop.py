@@ -25,6 +25,8 @@ __all__ = [
     "four_block",
     "four_block_ss",
     "hinf_norm",
+    "band_sup",
+    "unit_crossings",
 ]
 
 _LTI = (control.StateSpace, control.TransferFunction)
@@ -163,6 +165,88 @@ def check_closed_loop_stable(P, C, margin: float = 1e-9) -> np.ndarray:
             f"not strictly stable ({txt}{', ...' if bad.size > 6 else ''})"
         )
     return poles
+
+
+def unit_crossings(A, B, C, D, tol: float = 1e-7) -> np.ndarray:
+    """Frequencies (rad/s, >= 0, sorted) where a singular value of ``G(jw)`` may equal 1.
+
+    ``G(s) = C (sI - A)^-1 B + D`` continuous time, ``sigma_max(D) != 1``. Some singular
+    value of ``G(jw)`` equals 1 iff ``jw`` is an eigenvalue of the Hamiltonian ::
+
+        H = [[A + B R^-1 D^T C,        B R^-1 B^T],
+             [-C^T (I + D R^-1 D^T) C, -(A + B R^-1 D^T C)^T]],   R = I - D^T D
+
+    (Boyd, Balakrishnan, Kabamba 1989). Every eigenvalue with ``|Re| <= tol * max(1, |lambda|,
+    ||H||)`` is returned as a candidate: spurious candidates only cost precision in the use
+    below (they split an interval where the sign of ``sigma_max - 1`` is constant), a missed
+    crossing would break it, hence the generous tolerance.
+
+    Returns
+    -------
+    ndarray
+        Candidate crossing frequencies; between two consecutive ones (and 0, inf)
+        ``sigma_max(G(jw)) - 1`` does not change sign.
+    """
+    A, B, C, D = (np.asarray(x, float) for x in (A, B, C, D))
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    R = np.eye(D.shape[1]) - D.T @ D
+    Ri = np.linalg.inv(R)
+    Ah = A + B @ Ri @ D.T @ C
+    Q = C.T @ (np.eye(D.shape[0]) + D @ Ri @ D.T) @ C
+    H = np.block([[Ah, B @ Ri @ B.T], [-Q, -Ah.T]])
+    lam = np.linalg.eigvals(H)
+    scale = np.maximum(np.maximum(1.0, np.abs(lam)), np.linalg.norm(H, 1) * 1e-3)
+    cand = lam[np.abs(lam.real) <= tol * scale]
+    return np.unique(np.abs(cand.imag))
+
+
+def band_sup(fun, f_hz, *, centers_hz=(), n_between: int = 4, n_iter: int = 30):
+    """Supremum of a scalar function of frequency over the band ``[f_hz[0], f_hz[-1]]``.
+
+    ``fun(f) -> ndarray`` (vectorized over ``f`` in Hz). The function is evaluated on the
+    grid with ``n_between`` extra log-spaced points between consecutive lines, plus points
+    around ``centers_hz`` (e.g. lightly damped closed-loop poles); then every local maximum
+    is refined by golden section in ``log f`` (``n_iter`` iterations, all at once:
+    ``0.618**30 = 5e-7`` of a bracket).
+
+    Returns
+    -------
+    value, f_peak : float
+        The largest value found and its frequency (a lower bound of the supremum that is
+        refined to about 1e-9 relative frequency around each local maximum).
+    """
+    f = np.asarray(f_hz, float)
+    lf = np.log(f)
+    t = np.linspace(0.0, 1.0, n_between + 2)[:-1]
+    dense = np.r_[(lf[:-1, None] + t[None, :] * np.diff(lf)[:, None]).ravel(), lf[-1]]
+    c = np.log(np.asarray([x for x in np.atleast_1d(centers_hz) if f[0] < x < f[-1]], float))
+    if c.size:
+        dense = np.r_[dense, (c[:, None] + np.linspace(-0.02, 0.02, 9)[None, :]).ravel()]
+    dense = np.unique(np.clip(dense, lf[0], lf[-1]))
+    v = np.asarray(fun(np.exp(dense)), float)
+    k = np.flatnonzero(np.r_[False, (v[1:-1] >= v[:-2]) & (v[1:-1] >= v[2:]), False])
+    best = int(np.argmax(v))
+    val, xpk = float(v[best]), float(dense[best])
+    if k.size:
+        a, b = dense[k - 1], dense[k + 1]
+        g = (np.sqrt(5.0) - 1.0) / 2.0
+        x1, x2 = b - g * (b - a), a + g * (b - a)
+        f1, f2 = fun(np.exp(x1)), fun(np.exp(x2))
+        for _ in range(n_iter):
+            right = f1 < f2
+            a, b = np.where(right, x1, a), np.where(right, b, x2)
+            n1 = np.where(right, x2, b - g * (b - a))
+            n2 = np.where(right, a + g * (b - a), x1)
+            fn = fun(np.exp(np.where(right, n2, n1)))
+            f1, f2 = np.where(right, f2, fn), np.where(right, fn, f1)
+            x1, x2 = n1, n2
+        for xs, fs in ((x1, f1), (x2, f2)):
+            j = int(np.argmax(fs))
+            if fs[j] > val:
+                val, xpk = float(fs[j]), float(xs[j])
+    return val, float(np.exp(xpk))
 
 
 def hinf_norm(sys, tol: float = 1e-10):

@@ -22,16 +22,16 @@ import numpy as np
 
 from rcrid.dk import nominal_stable
 from rcrid.errors import InputError, StabilityError
-from rcrid.frf import benchmark_grid, ss_freqresp
+from rcrid.frf import _dense_freqresp, benchmark_grid, ss_freqresp
 from rcrid.genplant import GenPlant, ss_data
-from rcrid.skewmu import PeakResult, skewed_mu_peak
+from rcrid.skewmu import PeakResult, certify_mu, skewed_mu_peak
 
 __all__ = ["ControllerEvaluation", "worst_case", "evaluate_controller", "TheoremCheck",
-           "theorem_checks"]
+           "theorem_checks", "lines_peak"]
 
 
 def worst_case(gp: GenPlant, Cs, f_hz=None, refine: bool = True, rtol: float = 1e-7,
-               extend_decades: float = 3.0) -> PeakResult:
+               extend_decades: float = 3.0, certify: bool = True) -> PeakResult:
     """J_WC(P_RCR, Cs) = sup_w mu_s(Fl(G, Cs)(jw)) for a shaped controller ``Cs``.
 
     Parameters
@@ -48,6 +48,11 @@ def worst_case(gp: GenPlant, Cs, f_hz=None, refine: bool = True, rtol: float = 1
         weights the performance plateau often lies below the identification grid (the
         0.45 Hz three-mass case: J(P_hat, C_exp) = 6.66 near DC, 6.48 at 0.01 Hz). ``0``
         keeps the grid as given.
+    certify : bool
+        Certify the bound between grid points (:func:`rcrid.skewmu.certify_mu`): over all
+        frequencies (``PeakResult.certificate``) and over the band of the given grid
+        ``[f_hz.min(), f_hz.max()]`` (``PeakResult.certificate_band``). ``PeakResult.bound``
+        is then an upper bound of mu_s at every frequency, not a sample.
 
     Returns
     -------
@@ -55,6 +60,7 @@ def worst_case(gp: GenPlant, Cs, f_hz=None, refine: bool = True, rtol: float = 1
         ``inf`` (with ``converged=True``) when Fl(G, Cs) is unstable.
     """
     f = benchmark_grid() if f_hz is None else np.asarray(f_hz, float)
+    band_f = f
     if extend_decades < 0 or not np.isfinite(extend_decades):
         raise InputError(f"extend_decades must be finite and >= 0, got {extend_decades}")
     if extend_decades > 0 and f.size:
@@ -78,27 +84,70 @@ def worst_case(gp: GenPlant, Cs, f_hz=None, refine: bool = True, rtol: float = 1
     A, B, C, D = ss_data(Mss, "M")
 
     def mfun(ww):
+        if np.size(ww) <= 64:  # a few points (golden section): one LU solve per point
+            return _dense_freqresp(A, B, C, D, 1j * np.asarray(ww, float))
         return ss_freqresp(A, B, C, D, 1j * ww)
 
     poles = np.linalg.eigvals(A) if Mss.nstates else None
-    return skewed_mu_peak(mfun, w, gp.nq, gp.np_, poles=poles,
-                          rtol=rtol, max_rounds=40 if refine else 0)
+    pk = skewed_mu_peak(mfun, w, gp.nq, gp.np_, poles=poles,
+                        rtol=rtol, max_rounds=40 if refine else 0)
+    if certify and np.isfinite(pk.peak_upper):
+        pk.certificate = certify_mu(A, B, C, D, gp.nq, gp.np_, pk.w, pk.bounds)
+        band = (2 * np.pi * float(band_f.min()), 2 * np.pi * float(band_f.max()))
+        pk.certificate_band = certify_mu(A, B, C, D, gp.nq, gp.np_, pk.w, pk.bounds,
+                                         w_lo=band[0], w_hi=band[1])
+    return pk
+
+
+def lines_peak(pk: PeakResult, f_hz) -> float:
+    """Largest skewed-mu upper bound of ``pk`` at the lines ``f_hz`` (Hz).
+
+    The lines are points of the evaluated grid (:func:`worst_case` keeps the given grid);
+    the value is the worst case restricted to the data lines, the set on which gamma is
+    measured.
+    """
+    w = 2 * np.pi * np.asarray(f_hz, float)
+    if not np.isfinite(pk.peak_upper):
+        return float(pk.peak_upper)
+    k = np.searchsorted(pk.w, w)
+    k = np.clip(k, 0, pk.w.size - 1)
+    near = np.where(np.abs(pk.w[k] - w) <= 1e-12 * w, k, -1)
+    if np.any(near < 0):
+        raise InputError("lines_peak: the lines are not points of the evaluated grid")
+    return float(np.max(pk.bounds.upper[near]))
+
+
+def _cert(c) -> dict | None:
+    return None if c is None else c.as_dict()
 
 
 @dataclass
 class ControllerEvaluation:
     """Thesis-table figures of one controller.
 
+    Every figure names its frequency set (the ``*_set`` docs below; in results.json under
+    ``frequency_sets``).
+
     Attributes
     ----------
     name : str
     order : int                 McMillan order of the state-space realization of C
     bandwidth_hz : ndarray      closed-loop bandwidth(s) with Po (Definition 20)
-    J_Po, J_Phat : float        exact ||T(Ps, Cs)||inf with Po and P_hat (inf if unstable)
-    J_Po_grid, J_Phat_grid : float   the same on the grid
-    J_WC, J_WC_lower : float    skewed-mu peak (upper, lower bound)
-    f_peak_hz : float           frequency of the J_WC peak
-    rel_gap : float             (upper - lower)/upper at the peak
+    J_Po, J_Phat : float        exact ||T(Ps, Cs)||inf with Po and P_hat over all
+                                frequencies (SLICOT AB13DD; inf if unstable)
+    J_Po_grid, J_Phat_grid : float   the same on the lines of the grid
+    J_WC : float                certified upper bound of J_WC(P_RCR, C) over all frequencies
+                                (:func:`rcrid.skewmu.certify_mu`)
+    J_WC_lower : float          best lower bound (a worst-case member found)
+    J_WC_peak : float           refined peak of the per-frequency upper bound (a value it
+                                attains; J_WC exceeds it by the certificate's margin)
+    f_peak_hz : float           frequency of J_WC_peak
+    rel_gap : float             (J_WC - J_WC_lower) / J_WC
+    J_WC_band : float           certified upper bound over the band [f_min, f_max] of the grid
+    f_peak_band_hz : float      frequency of the band's refined peak
+    J_WC_lines : float          largest upper bound at the lines (the set of gamma)
+    certificate, certificate_band : dict or None
+        :meth:`rcrid.skewmu.Certificate.as_dict` of the two certificates.
     stable_Po : bool            internal stability of (Po, C)
     poles_Po : ndarray          closed-loop poles with Po
     """
@@ -116,11 +165,25 @@ class ControllerEvaluation:
     rel_gap: float
     stable_Po: bool
     poles_Po: np.ndarray
+    J_WC_peak: float = np.nan
+    J_WC_band: float = np.nan
+    f_peak_band_hz: float = np.nan
+    J_WC_lines: float = np.nan
+    certificate: dict | None = None
+    certificate_band: dict | None = None
+
+    @property
+    def off_band_excess(self) -> float:
+        """J_WC over all frequencies minus J_WC over the band (0 when the band holds the peak)."""
+        if not (np.isfinite(self.J_WC) and np.isfinite(self.J_WC_band)):
+            return np.nan
+        return max(0.0, self.J_WC - self.J_WC_band)
 
     def as_dict(self) -> dict:
         d = asdict(self)
         d["bandwidth_hz"] = [float(x) for x in np.atleast_1d(self.bandwidth_hz)]
         d["poles_Po"] = [[float(p.real), float(p.imag)] for p in self.poles_Po]
+        d["off_band_excess"] = self.off_band_excess
         return d
 
 
@@ -134,7 +197,7 @@ def evaluate_controller(C, Po, P_hat, gp: GenPlant, weights, f_hz=None,
     Po, P_hat : control.StateSpace  true plant and nominal model (unshaped)
     gp : GenPlant                   generalized plant of the model set (shaped coordinates)
     weights : rcrid.weights.LoopWeights
-    f_hz : ndarray, optional        analysis grid (default benchmark grid)
+    f_hz : ndarray, optional        analysis grid = the band's lines (default benchmark grid)
     """
     from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
 
@@ -156,21 +219,37 @@ def evaluate_controller(C, Po, P_hat, gp: GenPlant, weights, f_hz=None,
         bw = np.array([np.nan])
     Cs = weights.shaped_controller(C)
     pk = worst_case(gp, Cs, f)
+    cert, cb = pk.certificate, pk.certificate_band
+    bound = pk.bound
+    lower = cert.lower if cert is not None else pk.peak_lower
     return ControllerEvaluation(
         name=name, order=int(C.nstates), bandwidth_hz=np.atleast_1d(bw),
         J_Po=float(JPo.exact), J_Phat=float(JPh.exact),
         J_Po_grid=float(JPo.grid), J_Phat_grid=float(JPh.grid),
-        J_WC=pk.peak_upper, J_WC_lower=pk.peak_lower, f_peak_hz=pk.f_peak_hz,
-        rel_gap=pk.rel_gap, stable_Po=stable, poles_Po=np.asarray(poles),
+        J_WC=float(bound), J_WC_lower=float(lower),
+        f_peak_hz=float(cert.w_peak / (2 * np.pi)) if cert is not None else pk.f_peak_hz,
+        rel_gap=float((bound - lower) / bound) if np.isfinite(bound) else np.inf,
+        stable_Po=stable, poles_Po=np.asarray(poles),
+        J_WC_peak=float(cert.peak if cert is not None else pk.peak_upper),
+        J_WC_band=float(cb.bound) if cb is not None else float(bound),
+        f_peak_band_hz=float(cb.w_peak / (2 * np.pi)) if cb is not None else np.nan,
+        J_WC_lines=lines_peak(pk, f), certificate=_cert(cert), certificate_band=_cert(cb),
     )
 
 
 @dataclass
 class TheoremCheck:
-    """Bounds (3.21) and (3.23) for the experimental controller.
+    """Bounds (3.21) and (3.23) for the experimental controller, each on its frequency set.
 
-    ``bound_321 = J(P_hat, C_exp) + gamma``, ``bound_323 = J(Po, C_exp) + 2 gamma`` (exact norms),
-    ``*_grid`` the same with grid norms; ``tight_* = J_WC / bound`` (1 = tight).
+    * (3.21) ``J_WC(P_RCR, C_exp) <= J(P_hat, C_exp) + gamma`` holds at every frequency by
+      the structure of the set (for C_exp the block M11 vanishes, so each frequency's worst
+      case is at most the nominal value plus gamma): checked over all frequencies,
+      ``J_WC`` = the refined peak (a value attained), ``J(P_hat, C_exp)`` exact.
+    * (3.23) ``J_WC(P_RCR, C_exp) <= J(Po, C_exp) + 2 gamma`` needs Po in the set, which is
+      established where gamma is measured: checked on the data lines (``J_WC_lines`` = the
+      largest upper bound at the lines, ``J_o`` = J(Po, C_exp) from the data at the lines).
+
+    ``bound_*_grid`` are kept for comparison (grid norms); ``tight_* = J_WC / bound``.
     """
 
     J_WC: float
@@ -183,19 +262,38 @@ class TheoremCheck:
     holds_323: bool
     tight_321: float
     tight_323: float
+    J_WC_lines: float = np.nan
+    J_o_lines: float = np.nan
+    set_321: str = "all frequencies"
+    set_323: str = "data lines"
 
 
-def theorem_checks(ev: ControllerEvaluation, gamma: float, rtol: float = 1e-9) -> TheoremCheck:
+def theorem_checks(ev: ControllerEvaluation, gamma: float, rtol: float = 1e-9,
+                   J_o: float | None = None, lines: str = "data lines") -> TheoremCheck:
     """Check (3.21) and (3.23) for the evaluation ``ev`` of C_exp on a model set of size gamma.
 
-    The bounds use the exact norms (suprema over all frequencies, so they bound the refined
-    grid peak J_WC); the grid-norm versions are reported alongside (J_WC is refined between
-    grid points, so it may exceed a grid bound by the grid's resolution).
+    Parameters
+    ----------
+    ev : ControllerEvaluation of C_exp
+    gamma : float
+    rtol : float        relative tolerance (rounding)
+    J_o : float, optional
+        J(Po, C_exp) at the data lines from the data (default: ``ev.J_Po_grid``, the known
+        plant at the lines).
+    lines : str         description of the line set, recorded in ``set_323``
+
+    The two checks use consistent frequency sets (see :class:`TheoremCheck`), so a failure
+    is a defect, not an artefact of comparing a supremum over all frequencies with one over
+    the lines.
     """
-    b1, b2 = ev.J_Phat + gamma, ev.J_Po + 2 * gamma
+    Jwc = ev.J_WC_peak if np.isfinite(ev.J_WC_peak) else ev.J_WC
+    Jl = ev.J_WC_lines if np.isfinite(ev.J_WC_lines) else Jwc
+    Jo = ev.J_Po_grid if J_o is None else float(J_o)
+    b1, b2 = ev.J_Phat + gamma, Jo + 2 * gamma
     return TheoremCheck(
-        J_WC=ev.J_WC, gamma=gamma, bound_321=b1, bound_323=b2,
+        J_WC=Jwc, gamma=gamma, bound_321=b1, bound_323=b2,
         bound_321_grid=ev.J_Phat_grid + gamma, bound_323_grid=ev.J_Po_grid + 2 * gamma,
-        holds_321=bool(ev.J_WC <= b1 * (1 + rtol)), holds_323=bool(ev.J_WC <= b2 * (1 + rtol)),
-        tight_321=ev.J_WC / b1, tight_323=ev.J_WC / b2,
+        holds_321=bool(Jwc <= b1 * (1 + rtol)), holds_323=bool(Jl <= b2 * (1 + rtol)),
+        tight_321=Jwc / b1, tight_323=Jl / b2, J_WC_lines=Jl, J_o_lines=Jo,
+        set_321="all frequencies", set_323=lines,
     )

@@ -169,7 +169,12 @@ class ModelSet:
     F_hat : ndarray (N, ny+nu, nu)   shaped model factors [Ns; Ds] on the grid
     delta_o : ndarray (N, ny, nu)    Delta_o (5.32) on the grid
     sigma : ndarray (N,)             sigma_max(Delta_o) per line
-    gamma : float                    (5.34) max_k sigma_max(Delta_o(j w_k))
+    gamma : float                    (5.34) max_k sigma_max(Delta_o(j w_k)); with a known
+                                     plant (``identify(plant=...)``) the supremum over the
+                                     whole band [f_hz[0], f_hz[-1]] instead
+    gamma_lines : float              max_k sigma_max(Delta_o(j w_k)) on the data lines
+    gamma_set : str                  the frequency set gamma is taken over
+    f_gamma_hz : float               frequency of gamma
 
     Derived (methods/properties): ``No``, ``Do`` (unshaped data factors on the grid),
     ``NC_frf``, ``DC_frf`` (unshaped controller factors on the grid), ``J_hat()``, ``J_o()``,
@@ -203,6 +208,9 @@ class ModelSet:
     gamma: float
     factors: ControllerFactors = field(repr=False, default=None)
     _grid: dict = field(repr=False, default=None)
+    gamma_lines: float | None = None
+    gamma_set: str = "data lines"
+    f_gamma_hz: float | None = None
 
     def grid_factors(self) -> dict:
         """Controller factors on the grid (cached): Cs, Ne2, De, NC (=Ncs), DC (=Dcs)."""
@@ -325,7 +333,8 @@ def _unshape_factors(ND, weights, ny, nu):
 
 def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body: bool = True,
              reldeg2: bool = True, options: FitOptions | None = None, warm=None,
-             check_stability: bool = True, problem=None, admissible_for=None) -> ModelSet:
+             check_stability: bool = True, problem=None, admissible_for=None,
+             plant=None) -> ModelSet:
     """Identify the robust-control-relevant model set of order ``nx``.
 
     Parameters
@@ -353,6 +362,14 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
     admissible_for : StateSpace, optional
         A realization (prior model) for which the indices must be admissible
         (:func:`rcrid.rmfd.check_admissible`, SVD rank of C_r with tolerance 1e-9).
+    plant : StateSpace, optional
+        The known system whose response the FRF samples (a model FRF). Then ``gamma`` is
+        the supremum of ``sigma_max(Delta_o(jw))`` over the whole band ``[f_min, f_max]``
+        (:func:`rcrid.closedloop.band_sup`: every local maximum refined between the lines,
+        and the lightly damped closed-loop poles of (plant, C_exp)), so that the plant
+        lies in the model set at every frequency of the band, not only at the lines. A
+        sharp closed-loop resonance between two lines otherwise leaves it outside (the
+        345 Hz three-mass case: 0.1288 at 8.50 Hz against 0.1246 on the lines).
 
     Raises
     ------
@@ -411,10 +428,50 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
     S = np.linalg.inv(np.eye(ny)[None] + Pos @ g["Cs"])
     delta = np.linalg.solve(g["DC"], S @ (Pos - Psh) @ F_hat[:, ny:, :])
     sig = np.linalg.norm(delta, ord=2, axis=(1, 2))
+    gamma_lines = float(sig.max())
+    gamma, gamma_set, f_gam = gamma_lines, "data lines", float(f[int(np.argmax(sig))])
+    if plant is not None:
+        gamma, f_gam = _band_gamma(plant, P_hat, Ps_hat, Ds, fac, weights, f, C_exp)
+        if gamma < gamma_lines:
+            gamma, f_gam = gamma_lines, float(f[int(np.argmax(sig))])
+        gamma_set = "band"
     return ModelSet(
         f_hz=f, frf=frf, C_exp=C_exp, weights=weights, nx=int(nx), struct=struct,
         theta=res.theta, basis=res.basis, fit=res, P_hat=P_hat, Ps_hat=Ps_hat, Cs=fac.Cs,
         Ns=Ns, Ds=Ds, N_hat=N_hat, D_hat=D_hat, Ncs=fac.NC, Dcs=fac.DC, Ne2=fac.Ne2,
-        De=fac.De, Fo=prob.Fo, F_hat=F_hat, delta_o=delta, sigma=sig, gamma=float(sig.max()),
-        factors=fac, _grid=g,
+        De=fac.De, Fo=prob.Fo, F_hat=F_hat, delta_o=delta, sigma=sig, gamma=float(gamma),
+        factors=fac, _grid=g, gamma_lines=gamma_lines, gamma_set=gamma_set, f_gamma_hz=f_gam,
     )
+
+
+def _band_gamma(plant, P_hat, Ps_hat, Ds, fac, weights, f, C_exp):
+    """sup over the band [f[0], f[-1]] of sigma_max(Delta_o(jw)) for a known plant."""
+    from rcrid.closedloop import band_sup, four_block_ss
+    from rcrid.frf import _dense_freqresp, ss_freqresp
+
+    plant = control.ss(plant)
+    ny = P_hat.noutputs
+
+    def fr(sys, ff):  # any order of frequencies (the golden-section points are not sorted)
+        abcd = [np.asarray(x, float) for x in (sys.A, sys.B, sys.C, sys.D)]
+        s = 2j * np.pi * np.asarray(ff, float)
+        if s.size <= 64:  # a few points (golden section): one LU solve per point is cheaper
+            return _dense_freqresp(*abcd, s)
+        return ss_freqresp(*abcd, s)
+
+    def sig(ff):
+        Pos = weights.shaped_plant(fr(plant, ff), ff)
+        Psh = fr(Ps_hat, ff)
+        Cs = fr(fac.Cs, ff)
+        S = np.linalg.inv(np.eye(ny)[None] + Pos @ Cs)
+        d = np.linalg.solve(fr(fac.DC, ff), S @ (Pos - Psh) @ fr(Ds, ff))
+        return np.linalg.norm(d, ord=2, axis=(1, 2))
+
+    # lightly damped closed-loop poles of (plant, C_exp) and (P_hat, C_exp): candidate peaks
+    centers = []
+    for P in (plant, P_hat):
+        lam = np.linalg.eigvals(four_block_ss(P, C_exp).A)
+        lam = lam[(lam.imag > 0) & (np.abs(lam) > 0)]
+        zeta = -lam.real / np.abs(lam)
+        centers.extend(np.abs(lam[zeta < 0.2]) / (2 * np.pi))
+    return band_sup(sig, f, centers_hz=centers)

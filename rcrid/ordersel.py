@@ -93,12 +93,16 @@ class OrderSelection:
 def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.05,
                  nx0: int = 2, nx1: int = 4, indices="generic", rigid_body: bool = True,
                  reldeg2: bool = True, options=None, progress_bar: bool = True,
-                 keep_models: bool = True, rule: str = "thesis") -> OrderSelection:
+                 keep_models: bool = True, rule: str = "thesis", plant=None) -> OrderSelection:
     """Identify P_RCR(nx) for each order and select ``argmin W(nx)``.
 
     ``nx0`` must be one of ``orders`` (phi needs gamma(nx0)). Orders are run in increasing
     order; each fit starts from the previous model set. An order whose model is not
     stabilized by C_exp gets ``gamma = inf`` and its message in ``errors``.
+
+    ``plant``: the known system the FRF samples (a model FRF); gamma is then the supremum
+    over the whole band, not only the lines (:func:`rcrid.modelset.identify`), so that the
+    order selection uses the same frequency set as the guarantees on the model set.
     """
     orders = sorted(int(n) for n in orders)
     if nx0 not in orders:
@@ -117,7 +121,8 @@ def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.0
     for nx in it:
         try:
             ms = identify(frf, C_exp, weights, nx, indices=indices, rigid_body=rigid_body,
-                          reldeg2=reldeg2, options=options, warm=prev, problem=problem)
+                          reldeg2=reldeg2, options=options, warm=prev, problem=problem,
+                          plant=plant)
         except IdentificationError as exc:
             gam.append(np.inf)
             errors[nx] = str(exc)

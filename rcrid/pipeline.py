@@ -294,11 +294,14 @@ def _stage_experimental(ctx: Context, p: dict) -> dict:
 
 
 def identification_table(study: Study, frf=None, C_exp=None, weights=None,
-                         keep_models: bool = False, progress_bar: bool = False) -> dict:
+                         keep_models: bool = False, progress_bar: bool = False,
+                         plant=None) -> dict:
     """Order selection for a study: gamma(nx), W(nx), phi and the selected order.
 
     Without ``frf``/``C_exp``/``weights`` they are computed from the study's exact model FRF
-    (used by the bandwidth sweep, where each point changes ``design.fbw_hz``).
+    (used by the bandwidth sweep, where each point changes ``design.fbw_hz``); gamma is
+    then the supremum over the band of the known plant. ``plant``: the known system a given
+    ``frf`` samples (``frf.source = "model"``), with the same effect.
     """
     from rcrid.closedloop import criterion_J
     from rcrid.controllers import experimental_controller
@@ -311,6 +314,7 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
     if frf is None:
         Po = plant_models(study)["Po"]
         frf = FRF.from_system(Po, _grid(study))
+        plant = Po
     if C_exp is None:
         C_exp = experimental_controller(d.fbw_hz, frf)
     if weights is None:
@@ -320,7 +324,7 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
     indices = {sum(mu): tuple(mu) for mu in d.pcc_indices} if d.pcc_indices else "generic"
     sel = select_order(frf, C_exp, weights, d.orders, alpha=d.alpha, nx0=d.nx0, nx1=d.nx1,
                        indices=indices, rigid_body=rigid, reldeg2=d.min_relative_degree >= 2,
-                       progress_bar=progress_bar, keep_models=keep_models)
+                       progress_bar=progress_bar, keep_models=keep_models, plant=plant)
     J_true = float(criterion_J(Po, C_exp, weights, frf.f_hz).exact) if Po is not None else None
     rows = [{"nx": int(n), "gamma": _num(g), "cost_W": _num(w)}
             for n, g, w in zip(sel.orders, sel.gamma, sel.W, strict=True)]
@@ -336,14 +340,17 @@ def _num(x) -> float | None:
 
 def _stage_identification(ctx: Context, p: dict) -> dict:
     from rcrid.closedloop import criterion_J
-    from rcrid.evaluate import worst_case
+    from rcrid.evaluate import lines_peak, worst_case
     from rcrid.genplant import from_modelset
 
     frf = p["frf"]["frf"]
     C, W = p["experimental"]["C_exp"], p["experimental"]["weights"]
-    J_true = p["experimental"]["J_true"]
-    tab = identification_table(ctx.study, frf, C, W, keep_models=True, progress_bar=True)
+    known = p["frf"]["Po"] if ctx.study.frf.source == "model" else None
+    tab = identification_table(ctx.study, frf, C, W, keep_models=True, progress_bar=True,
+                               plant=known)
     sel = tab.pop("selection")
+    # (3.23) on the set where gamma is measured: J(Po, C_exp) from the data at the lines
+    J_o = float(criterion_J(frf, C, W, frf.f_hz, exact=False).grid)
     rows = []
     for r in tab["orders"]:
         nx = r["nx"]
@@ -353,14 +360,31 @@ def _stage_identification(ctx: Context, p: dict) -> dict:
         if ms is not None:
             Jn = float(criterion_J(ms.P_hat, C, W, frf.f_hz).exact)
             pk = worst_case(from_modelset(ms), ms.Cs, frf.f_hz)
-            row.update(J_nominal=Jn, J_worst_case=float(pk.peak_upper),
-                       J_worst_case_lower=float(pk.peak_lower),
-                       J_wc_bound=J_true + 2 * ms.gamma, J_nominal_bound=Jn + ms.gamma)
-            tol = 1e-9 * max(1.0, row["J_wc_bound"])
-            row["bounds_hold"] = bool(pk.peak_upper <= row["J_nominal_bound"] + tol
-                                      and pk.peak_upper <= row["J_wc_bound"] + tol)
+            cert, cb = pk.certificate, pk.certificate_band
+            J_lines = lines_peak(pk, frf.f_hz)
+            row.update(J_nominal=Jn, J_worst_case=float(pk.bound),
+                       J_worst_case_peak=float(cert.peak),
+                       J_worst_case_lower=float(cert.lower),
+                       f_peak_hz=float(cert.w_peak / (2 * np.pi)),
+                       J_worst_case_band=float(cb.bound), J_worst_case_lines=J_lines,
+                       J_o_lines=J_o, J_wc_bound=J_o + 2 * ms.gamma,
+                       J_nominal_bound=Jn + ms.gamma, gamma_lines=ms.gamma_lines,
+                       gamma_set=ms.gamma_set, f_gamma_hz=ms.f_gamma_hz,
+                       certificate=cert.as_dict())
+            tol = 1e-9
+            h321 = cert.peak <= row["J_nominal_bound"] * (1 + tol)
+            h323 = J_lines <= row["J_wc_bound"] * (1 + tol)
+            row["bounds_hold"] = bool(h321 and h323)
+            if not row["bounds_hold"]:
+                raise RcridError(
+                    f"theorem check failed at nx = {nx} (a defect, not a property of the "
+                    f"data): J_WC = {cert.peak:.10g} vs J(P^, C_exp) + gamma = "
+                    f"{row['J_nominal_bound']:.10g} (3.21, all frequencies); J_WC on the "
+                    f"lines = {J_lines:.10g} vs J(Po, C_exp) + 2 gamma = "
+                    f"{row['J_wc_bound']:.10g} (3.23, data lines)")
         rows.append(row)
     tab["orders"] = rows
+    tab["band"] = _band_info(ctx.study, frf, known is not None)
     selected = sel.model_sets.get(tab["selected_order"])
     if selected is None:
         raise RcridError(f"no model set at the selected order {tab['selected_order']}")
@@ -368,7 +392,40 @@ def _stage_identification(ctx: Context, p: dict) -> dict:
             "selected": selected}
 
 
+def _band_info(study: Study, frf, known: bool) -> dict:
+    """The frequency sets of the guarantees, and the model set's structure off the band."""
+    d = study.design
+    f0, f1 = float(frf.f_hz[0]), float(frf.f_hz[-1])
+    below = ("constrained by the rigid-body structure: every model keeps "
+             f"{d.rigid_body_modes} rigid-body mode(s) per input (double pole at s = 0, "
+             "-40 dB/decade); its gain there is fitted to the lowest lines, so the limit of "
+             "J towards DC can differ from the plant's" if d.rigid_body_modes > 0 else
+             "unconstrained: nothing ties the models to the plant below the band")
+    above = ("constrained by the relative degree: every model rolls off at least "
+             f"{20 * d.min_relative_degree} dB/decade" if d.min_relative_degree >= 1 else
+             "unconstrained: nothing ties the models to the plant above the band")
+    gset = (f"the band {f0:g}-{f1:g} Hz (the known plant between the lines too)" if known
+            else f"the {frf.f_hz.size} data lines {f0:g}-{f1:g} Hz")
+    return {
+        "f_min_hz": f0, "f_max_hz": f1, "n_lines": int(frf.f_hz.size),
+        "gamma": gset,
+        "theorem_321": "all frequencies (holds at every frequency for C_exp by the "
+                       "structure of the set)",
+        "theorem_323": f"the {frf.f_hz.size} data lines {f0:g}-{f1:g} Hz (Po is in the set "
+                       "where gamma is measured)",
+        "J_true": "all frequencies (exact H-infinity norm of the known plant's loop, "
+                  "SLICOT AB13DD)",
+        "J_nominal": "all frequencies (exact H-infinity norm, SLICOT AB13DD)",
+        "J_worst_case": "all frequencies (certified bound of the model set's worst case)",
+        "J_worst_case_band": f"the band {f0:g}-{f1:g} Hz (certified bound)",
+        "order_selection": "gamma on the same set as the guarantees (above)",
+        "synthesis": f"skewed-mu DK-iteration on the {frf.f_hz.size} lines of the band",
+        "below_band": below, "above_band": above,
+    }
+
+
 def _stage_synthesis(ctx: Context, p: dict) -> dict:
+    from rcrid.closedloop import criterion_J
     from rcrid.dk import dk_iteration
     from rcrid.evaluate import evaluate_controller, theorem_checks
     from rcrid.genplant import from_modelset
@@ -396,7 +453,14 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
         red_info = None
     ev_exp = evaluate_controller(C_exp, Po, ms.P_hat, gp, W, f, name="C_exp")
     ev_rp = evaluate_controller(C_rp, Po, ms.P_hat, gp, W, f, name="C_RP")
-    th = theorem_checks(ev_exp, ms.gamma)
+    J_o = float(criterion_J(frf, C_exp, W, f, exact=False).grid)
+    th = theorem_checks(ev_exp, ms.gamma, J_o=J_o,
+                        lines=f"the {f.size} data lines {f[0]:g}-{f[-1]:g} Hz")
+    if not (th.holds_321 and th.holds_323):
+        raise RcridError(
+            f"theorem check failed for C_exp (a defect, not a property of the data): "
+            f"J_WC = {th.J_WC:.10g} vs {th.bound_321:.10g} (3.21, {th.set_321}); "
+            f"{th.J_WC_lines:.10g} vs {th.bound_323:.10g} (3.23, {th.set_323})")
     from rcrid.ctrlio import save_controller
 
     k = _deploy_gain(s)
@@ -686,6 +750,10 @@ def _eval_row(ev, order: int | None = None) -> dict:
     return {"bandwidth_hz": bw[0] if len(bw) == 1 else bw, "J_true": ev.J_Po,
             "J_nominal": ev.J_Phat, "J_worst_case": ev.J_WC,
             "J_worst_case_lower": ev.J_WC_lower, "f_peak_hz": ev.f_peak_hz,
+            "J_worst_case_peak": ev.J_WC_peak, "J_worst_case_band": ev.J_WC_band,
+            "f_peak_band_hz": ev.f_peak_band_hz, "J_worst_case_lines": ev.J_WC_lines,
+            "off_band_excess": ev.off_band_excess, "certificate": ev.certificate,
+            "certificate_band": ev.certificate_band,
             "order": int(ev.order if order is None else order),
             "stable_with_Po": bool(ev.stable_Po),
             "max_closed_loop_pole_real": float(np.max(np.real(ev.poles_Po)))}
@@ -714,6 +782,8 @@ def _record(run: RunFolder, name: str, payload: dict) -> None:
         r["phi"] = tab["phi"]
         r["selected_order"] = tab["selected_order"]
         r["identification_failures"] = tab["failed"]
+        if "band" in tab:
+            r["frequency_sets"] = tab["band"]
         sel = next(o for o in tab["orders"] if o["nx"] == tab["selected_order"])
         r.setdefault("experimental", {}).update(J_nominal=sel["J_nominal"],
                                                 J_worst_case=sel["J_worst_case"])

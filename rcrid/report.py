@@ -170,6 +170,50 @@ def _diag(H):
         if H.shape[1] > 1 else H
 
 
+def _guarantees_section(r: dict) -> Section | None:
+    """Each guarantee with the frequency set it holds on, the band, and the model set's
+    behaviour outside it (from results.json's ``frequency_sets``, controllers, checks)."""
+    fs = r.get("frequency_sets")
+    if not fs:
+        return None
+    paras = [f"Measured band: {fmt(fs['f_min_hz'])}-{fmt(fs['f_max_hz'])} Hz, "
+             f"{fs['n_lines']} lines. Below the band the model set is {fs['below_band']}; "
+             f"above it, {fs['above_band']}. The band is widened with frf.f_min_hz / "
+             "frf.f_max_hz (a lower f_min_hz lengthens each multisine period of the "
+             "experiment, period_s = 1/f_min_hz by default)."]
+    rows = [["γ (model set size)", fs["gamma"]],
+            ["(3.21) J_WC ≤ J(P̂, C_exp) + γ", fs["theorem_321"]],
+            ["(3.23) J_WC ≤ J(Po, C_exp) + 2γ", fs["theorem_323"]],
+            ["J(Po, C) = J_true", fs["J_true"]], ["J(P̂, C) = J_nominal", fs["J_nominal"]],
+            ["J_WC(P_RCR, C)", fs["J_worst_case"]],
+            ["J_WC over the band", fs["J_worst_case_band"]],
+            ["order selection", fs["order_selection"]], ["synthesis", fs["synthesis"]]]
+    for who, label in (("experimental", "C_exp"), ("robust", "C_RP")):
+        c = r.get(who) or {}
+        cert = c.get("certificate")
+        if not cert:
+            continue
+        paras.append(
+            f"{label}: J_WC ≤ {fmt(c.get('J_worst_case'), 7)} at every frequency "
+            f"(certified: {cert['n_scales']} fixed D-scale interval(s), "
+            f"{cert['n_hamiltonian']} Hamiltonian test(s); refined peak "
+            f"{fmt(cert['peak'], 7)} at {fmt(cert['f_peak_hz'])} Hz, lower bound "
+            f"{fmt(cert['lower'], 7)}, gap {fmt(cert['gap'], 2)}).")
+        ex = c.get("off_band_excess")
+        band = c.get("J_worst_case_band")
+        if ex is not None and band is not None and ex > 1e-6 * abs(band):
+            paras.append(
+                f"{label}: the worst case over all frequencies exceeds the one over the band "
+                f"({fmt(band, 7)}) by {fmt(ex, 3)}, at {fmt(c.get('f_peak_hz'))} Hz, outside "
+                "the measured band: there the set is constrained only by its structure.")
+    th = r.get("theorem_checks") or {}
+    if th:
+        paras.append(f"Theorem checks use consistent sets: (3.21) on {th.get('set_321')}, "
+                     f"(3.23) on {th.get('set_323')}; a failure is reported as an error.")
+    return Section("Guarantees and their frequency sets", paragraphs=paras,
+                   tables=[Table("Frequency set of each figure", ["figure", "holds on"], rows)])
+
+
 def build_report(study, run, payloads: dict) -> Path:
     """Write ``run.path / "report.html"`` from the pipeline payloads that exist.
 
@@ -297,6 +341,9 @@ def build_report(study, run, payloads: dict) -> Path:
                           [[h["it"], h["mu"], h["mu_lower"], h["gamma_k"], h["d_order"],
                             h["fit_rms_log10"], h["k_order"]] for h in hist])],
             figures=figs))
+    g = _guarantees_section(r)
+    if g is not None:
+        sections.append(g)
     d = r.get("discrete")
     if d:
         sections.append(Section("Discretization", tables=[Table(

@@ -57,6 +57,9 @@ __all__ = [
     "scaled_norm_min_d",
     "skewed_mu_peak",
     "lightly_damped_frequencies",
+    "refine_local_maxima",
+    "Certificate",
+    "certify_mu",
 ]
 
 _GOLD = (np.sqrt(5.0) - 1.0) / 2.0
@@ -461,11 +464,18 @@ class PeakResult:
     n_refine: int
     converged: bool
     history: list = field(default_factory=list)
+    certificate: Certificate | None = None
+    certificate_band: Certificate | None = None
 
     @property
     def jwc(self) -> float:
         """Worst-case performance J_WC (the peak of the upper bound)."""
         return self.peak_upper
+
+    @property
+    def bound(self) -> float:
+        """Certified upper bound of J_WC (the refined peak when no certificate was made)."""
+        return self.certificate.bound if self.certificate is not None else self.peak_upper
 
     @property
     def rel_gap(self) -> float:
@@ -516,6 +526,7 @@ def skewed_mu_peak(
     max_rounds: int = 40,
     n_local: int = 3,
     n_zoom: int = 9,
+    refine_all: bool = True,
 ) -> PeakResult:
     """Peak of skewed mu over frequency, refining the grid until the peak converges.
 
@@ -539,6 +550,9 @@ def skewed_mu_peak(
         grid points).
     n_zoom : int
         New points per local maximum per round.
+    refine_all : bool
+        Finally refine every local maximum of the upper bound by golden section in
+        ``log w`` (:func:`refine_local_maxima`), not only the ``n_local`` largest.
 
     Returns
     -------
@@ -596,6 +610,8 @@ def skewed_mu_peak(
             d=np.concatenate([res.d, rn.d])[order],
             delta=np.concatenate([res.delta, rn.delta])[order],
         )
+    if refine_all and max_rounds > 0:
+        w, res = refine_local_maxima(mfun, w, res, nq, np_)
     k0 = int(np.argmax(res.upper))
     if not np.isfinite(res.upper[k0]):
         k0 = int(np.flatnonzero(~np.isfinite(res.upper))[0])
@@ -610,3 +626,281 @@ def skewed_mu_peak(
         converged=converged,
         history=history,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# every local maximum refined, and a certificate between grid points
+# --------------------------------------------------------------------------------------------
+def refine_local_maxima(mfun: Callable[[np.ndarray], np.ndarray], w: np.ndarray,
+                        res: SkewMuResult, nq: int, np_: int, n_iter: int = 32,
+                        max_peaks: int = 200) -> tuple[np.ndarray, SkewMuResult]:
+    """Golden-section search in ``log w`` on every local maximum of the upper bound.
+
+    Each local maximum ``k`` of ``res.upper`` on the grid ``w`` (that rises above a
+    neighbour by more than rounding) is bracketed by its
+    neighbours ``[w[k-1], w[k+1]]``; all brackets shrink together (one batched
+    :func:`skewed_mu` call per iteration), ``n_iter = 32`` iterations reduce a bracket by
+    ``0.618**32 = 2e-7`` of its log width. The evaluated points are merged into the grid.
+
+    Returns
+    -------
+    w, res : the merged grid (sorted) and its bounds
+    """
+    up = res.upper
+    if w.size < 3 or not np.all(np.isfinite(up)):
+        return w, res
+    c, lft, rgt = up[1:-1], up[:-2], up[2:]
+    # local maxima that rise above a neighbour by more than rounding (a flat plateau, e.g.
+    # towards DC, has nothing to refine)
+    rise = (c > lft * (1 + 1e-10)) | (c > rgt * (1 + 1e-10))
+    inner = np.flatnonzero((c >= lft) & (c >= rgt) & rise) + 1
+    inner = inner[np.argsort(up[inner])[::-1]][:max_peaks]
+    if inner.size == 0:
+        return w, res
+    a, b = np.log(w[inner - 1]), np.log(w[inner + 1])
+    c = b - _GOLD * (b - a)
+    e = a + _GOLD * (b - a)
+    pts, vals = [], []
+
+    def ev(x):
+        r = skewed_mu(mfun(np.exp(x)), nq, np_)
+        pts.append((np.exp(x), r))
+        return r.upper
+
+    fc, fe = ev(c), ev(e)
+    for _ in range(n_iter):
+        right = fc < fe  # maximum in [c, b]
+        a = np.where(right, c, a)
+        b = np.where(right, b, e)
+        c_new = np.where(right, e, b - _GOLD * (b - a))
+        e_new = np.where(right, a + _GOLD * (b - a), c)
+        fneed = ev(np.where(right, e_new, c_new))
+        fc, fe = np.where(right, fe, fneed), np.where(right, fneed, fc)
+        c, e = c_new, e_new
+    del vals
+    w_all = np.concatenate([w] + [p[0] for p in pts])
+    parts = [res] + [p[1] for p in pts]
+    w_all, idx = np.unique(w_all, return_index=True)
+    merged = SkewMuResult(
+        upper=np.concatenate([p.upper for p in parts])[idx],
+        lower=np.concatenate([p.lower for p in parts])[idx],
+        d=np.concatenate([p.d for p in parts])[idx],
+        delta=np.concatenate([p.delta for p in parts])[idx],
+    )
+    return w_all, merged
+
+
+@dataclass
+class Certificate:
+    """Certified upper bound of ``sup_w mu_s(M(jw))`` over a frequency interval.
+
+    Attributes
+    ----------
+    bound : float
+        Certified upper bound: ``mu_s(M(jw)) <= bound`` for every ``w`` in ``[w_lo, w_hi]``.
+    peak : float
+        The largest value of the per-frequency upper bound found (attained at ``w_peak``).
+    lower : float
+        Best lower bound of mu_s found (a norm-one ``Delta_u`` achieving it).
+    w_peak : float
+        Frequency of ``peak`` (rad/s).
+    w_lo, w_hi : float
+        The frequency interval (rad/s; ``0`` and ``inf`` for all frequencies).
+    n_scales : int
+        Number of fixed D-scales (frequency intervals) the certificate uses.
+    n_hamiltonian : int
+        Hamiltonian eigenvalue problems solved.
+    method : str
+    """
+
+    bound: float
+    peak: float
+    lower: float
+    w_peak: float
+    w_lo: float
+    w_hi: float
+    n_scales: int
+    n_hamiltonian: int
+    method: str = ("fixed D-scales per frequency interval; sigma_max(D Km M D^-1) < 1 on "
+                   "each interval certified by the imaginary-axis eigenvalues of its "
+                   "Hamiltonian (Boyd-Balakrishnan)")
+
+    @property
+    def gap(self) -> float:
+        """Certified bound minus the best lower bound."""
+        return self.bound - self.lower
+
+    @property
+    def rel_gap(self) -> float:
+        return self.gap / max(abs(self.bound), 1e-300) if np.isfinite(self.bound) else np.inf
+
+    def as_dict(self) -> dict:
+        f = 1.0 / (2 * np.pi)
+        return {"method": self.method, "bound": self.bound, "peak": self.peak,
+                "lower": self.lower, "gap": self.gap, "rel_gap": self.rel_gap,
+                "f_peak_hz": self.w_peak * f, "f_lo_hz": self.w_lo * f,
+                "f_hi_hz": self.w_hi * f if np.isfinite(self.w_hi) else None,
+                "n_scales": self.n_scales, "n_hamiltonian": self.n_hamiltonian}
+
+
+def _scaled(A, B, C, D, nq, np_, d, beta):
+    """Realization of ``diag(d I, I/beta) M diag(I/d, I)``."""
+    rs = np.r_[np.full(nq, d), np.full(C.shape[0] - nq, 1.0 / beta)]
+    cs = np.r_[np.full(np_, 1.0 / d), np.ones(B.shape[1] - np_)]
+    return A, B * cs[None, :], rs[:, None] * C, rs[:, None] * D * cs[None, :]
+
+
+def certify_mu(A, B, C, D, nq: int, np_: int, w: np.ndarray, res: SkewMuResult,
+               w_lo: float = 0.0, w_hi: float = np.inf, margin: float = 1e-6,
+               max_scales: int = 400, max_raise: int = 8) -> Certificate:
+    """Certified bound of ``sup_{w_lo <= w <= w_hi} mu_s(M(jw))`` for a stable ``M``.
+
+    ``M = (A, B, C, D)`` (inputs ``[p; w]``, outputs ``[q; z]``); ``w``, ``res``: the
+    evaluated grid (rad/s) and its bounds (the seeds: their optimal D-scales).
+
+    Notes
+    -----
+    With ``D = diag(d I, I)`` and ``Km = diag(I, I/beta)``, ``sigma_max(D Km M(jw) D^-1)
+    < 1`` implies ``mu_s(M(jw)) < beta`` (the D-scale upper bound). For one fixed ``d`` the
+    set of frequencies where it holds is a union of intervals whose ends are imaginary-axis
+    eigenvalues of a Hamiltonian (:func:`rcrid.closedloop.unit_crossings`). Starting from
+    ``beta = peak (1 + margin)`` the interval is covered greedily: pick the grid point
+    nearest the log-centre of an uncovered piece, take its optimal ``d``, and mark the
+    piece of its interval around that point as covered (the grid points inside are checked
+    too, as a guard against a missed eigenvalue). If the optimal bound at a chosen point is
+    not below ``beta``, the peak was missed: it is refined there (golden section in
+    ``log w``) and the covering restarts with the new ``beta``. If ``max_scales`` does not
+    suffice, ``margin`` is raised tenfold. The result is a bound valid at every frequency
+    of the interval, not a sample.
+    """
+    from rcrid.closedloop import unit_crossings
+    from rcrid.frf import ss_freqresp
+
+    A, B, C, D = (np.asarray(x, float) for x in (A, B, C, D))
+    inside = (w >= w_lo) & (w <= w_hi)
+    if not np.any(inside):
+        raise InputError("the certificate's interval contains no grid point")
+    ws, up, lo, dd = w[inside], res.upper[inside], res.lower[inside], res.d[inside]
+    if not np.all(np.isfinite(up)):
+        k = int(np.flatnonzero(~np.isfinite(up))[0])
+        return Certificate(np.inf, np.inf, float(lo[k]), float(ws[k]), w_lo, w_hi, 0, 0)
+
+    def mu_at(x):
+        r = skewed_mu(ss_freqresp(A, B, C, D, 1j * np.atleast_1d(x)), nq, np_)
+        return r
+
+    extra_w, extra = [], []
+    if np.isinf(w_hi):  # the point at infinity: M(inf) = D
+        r_inf = skewed_mu(D.astype(complex), nq, np_)
+        inf_up, inf_lo = float(r_inf.upper[0]), float(r_inf.lower[0])
+    else:
+        inf_up = inf_lo = -np.inf
+    kp = int(np.argmax(up))
+    peak, w_peak = float(up[kp]), float(ws[kp])
+    lower = float(np.max(lo))
+    if inf_up > peak:
+        peak, w_peak = inf_up, np.inf
+    lower = max(lower, inf_lo)
+    n_ham = 0
+    for _ in range(max_raise):
+        beta = peak * (1 + margin)
+        todo = [(float(w_lo), float(w_hi))]
+        n_sc = 0
+        failed = None
+        cache_d: dict[float, tuple] = {}
+        while todo and n_sc < max_scales:
+            a, b = todo.pop()
+            # seed: grid point nearest the log-centre of [a, b] (else the centre itself)
+            la = np.log(a) if a > 0 else np.log(ws[0]) - 3.0
+            lb = np.log(b) if np.isfinite(b) else np.log(ws[-1]) + 3.0
+            cen = 0.5 * (la + lb)
+            cand = np.flatnonzero((ws >= a) & (ws <= b))
+            if cand.size:
+                j = cand[np.argmin(np.abs(np.log(ws[cand]) - cen))]
+                x, ux, dx = float(ws[j]), float(up[j]), float(dd[j])
+            else:
+                x = float(np.exp(cen)) if b > a else float(a)
+                x = min(max(x, a), b)
+                r = mu_at(max(x, 1e-300)) if x > 0 else skewed_mu(
+                    ss_freqresp(A, B, C, D, np.zeros(1, complex)), nq, np_)
+                ux, dx = float(r.upper[0]), float(r.d[0])
+                extra_w.append(x)
+                extra.append(r)
+                lower = max(lower, float(r.lower[0]))
+            if not ux < beta or not np.isfinite(dx):
+                failed = x
+                break
+            n_sc += 1
+            key = dx
+            if key not in cache_d:
+                As, Bs, Cs_, Ds_ = _scaled(A, B, C, D, nq, np_, dx, beta)
+                try:
+                    cr = unit_crossings(As, Bs, Cs_, Ds_)
+                except np.linalg.LinAlgError:  # sigma(D) = 1: no interval from this d
+                    cr = np.array([x])
+                if np.linalg.norm(Ds_, 2) >= 1:  # not below 1 at infinity with this d
+                    cr = np.r_[cr, np.inf]
+                n_ham += 1
+                cache_d[key] = (cr, (As, Bs, Cs_, Ds_))
+            cr, sc = cache_d[key]
+            below = cr[cr < x]
+            above = cr[cr > x]
+            lo_c = float(below.max()) if below.size else 0.0
+            hi_c = float(above.min()) if above.size else np.inf
+            if np.any(cr == x):  # the seed itself is a candidate: no interval from it
+                lo_c = hi_c = x
+            # guard: grid points claimed covered must satisfy the strict bound
+            g = np.flatnonzero((ws > lo_c) & (ws < hi_c) & (ws >= a) & (ws <= b))
+            if g.size:
+                Mg = ss_freqresp(sc[0], sc[1], sc[2], sc[3], 1j * ws[g])
+                sg = np.linalg.norm(Mg, 2, axis=(1, 2))
+                bad = g[sg >= 1]
+                if bad.size:
+                    lo_c = max(lo_c, float(ws[bad[ws[bad] < x]].max()) if np.any(ws[bad] < x)
+                               else lo_c)
+                    hi_c = min(hi_c, float(ws[bad[ws[bad] > x]].min()) if np.any(ws[bad] > x)
+                               else hi_c)
+            if hi_c <= lo_c:  # degenerate: certify the point itself (ux < beta there)
+                if b > a:
+                    # split the piece at x and go on (x is covered pointwise)
+                    if x > a:
+                        todo.append((a, x * (1 - 1e-12)))
+                    if x < b:
+                        todo.append((x * (1 + 1e-12), b))
+                continue
+            if lo_c > a:
+                todo.append((a, lo_c))
+            if hi_c < b:
+                todo.append((hi_c, b))
+        if failed is not None:
+            # the covering found a point above beta: refine the peak there and restart
+            xs = np.exp(np.linspace(np.log(failed) - 0.05, np.log(failed) + 0.05, 21)) \
+                if failed > 0 else np.array([0.0])
+            xs = np.unique(np.clip(xs, w_lo, w_hi))  # stay inside the interval
+            if xs.size < 3 and failed > 0:
+                xs = np.unique(np.r_[xs, failed])
+            r = mu_at(xs) if failed > 0 else skewed_mu(
+                ss_freqresp(A, B, C, D, np.zeros(1, complex)), nq, np_)
+            wn, rn = refine_local_maxima(lambda x_: ss_freqresp(A, B, C, D, 1j * x_),
+                                         xs, r, nq, np_) if xs.size >= 3 else (xs, r)
+            ws = np.concatenate([ws, wn])
+            order = np.argsort(ws)
+            up = np.concatenate([up, rn.upper])[order]
+            lo = np.concatenate([lo, rn.lower])[order]
+            dd = np.concatenate([dd, rn.d])[order]
+            ws = ws[order]
+            k = int(np.argmax(rn.upper))
+            if rn.upper[k] > peak:
+                peak, w_peak = float(rn.upper[k]), float(wn[k])
+            else:  # the chosen point sits exactly at beta: widen the margin
+                margin *= 10
+            lower = max(lower, float(np.max(rn.lower)))
+            continue
+        if todo:  # ran out of scales: widen the margin
+            margin *= 10
+            continue
+        return Certificate(float(beta), float(peak), float(min(lower, peak)), float(w_peak),
+                           float(w_lo), float(w_hi), n_sc, n_ham)
+    raise InputError(  # pragma: no cover - defensive
+        "the skewed-mu certificate did not close after raising its margin "
+        f"{max_raise} times (last margin {margin:.1e})")

@@ -67,7 +67,10 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
     -------
     dict
         ``{"fbw_hz", "selected_order", "gamma": {nx: value}, "cost_W": {nx: value}, "phi",
-        "J_true", "seconds"}``; orders that could not be identified map to ``None`` and
+        "J_true", "J_nominal", "J_worst_case", "J_worst_case_lower", "f_peak_hz",
+        "seconds"}`` (the J figures for C_exp on the selected model set: ``J_true``,
+        ``J_nominal`` exact H-infinity norms, ``J_worst_case`` the certified bound over all
+        frequencies); orders that could not be identified map to ``None`` and
         their reason is listed in ``"failed"``. When the case itself cannot be identified
         (an :class:`~rcrid.errors.RcridError`, e.g. C_exp does not stabilize the plant at
         this bandwidth), ``selected_order`` is ``None`` and ``"error"`` says why.
@@ -77,7 +80,8 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
     t0 = time.perf_counter()
     study = study.replace({"design.fbw_hz": float(fbw_hz)})
     try:
-        table = identification_table(study)
+        table = identification_table(study, keep_models=True)
+        checks = _selected_figures(table.pop("selection"), table)
     except RcridError as exc:
         # a property of the case (e.g. C_exp does not stabilize the plant at this fBW):
         # recorded as the point's result, so that a resumed sweep does not retry it
@@ -91,9 +95,26 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
         "cost_W": {str(r["nx"]): r["cost_W"] for r in table["orders"]},
         "phi": table["phi"],
         "J_true": table["J_true"],
+        **checks,
         "failed": table.get("failed", {}),
         "seconds": round(time.perf_counter() - t0, 3),
     }
+
+
+def _selected_figures(sel, table) -> dict[str, Any]:
+    """J(P^, C_exp) (exact) and the certified J_WC(P_RCR, C_exp) at the selected order."""
+    from rcrid.closedloop import criterion_J
+    from rcrid.evaluate import worst_case
+    from rcrid.genplant import from_modelset
+
+    ms = sel.model_sets[table["selected_order"]]
+    Jn = float(criterion_J(ms.P_hat, ms.C_exp, ms.weights, ms.f_hz).exact)
+    pk = worst_case(from_modelset(ms), ms.Cs, ms.f_hz)
+    cert = pk.certificate
+    return {"J_nominal": Jn, "J_worst_case": float(pk.bound),
+            "J_worst_case_lower": float(cert.lower) if cert else None,
+            "f_peak_hz": float(cert.w_peak / (2 * np.pi)) if cert else None,
+            "gamma_set": ms.gamma_set}
 
 
 #: environment of worker processes: one BLAS thread each, so that ``workers`` processes

@@ -76,7 +76,12 @@ def test_results_are_consistent_with_the_theory(small_run):
     # Theorem 1/2 bounds hold for C_exp at every order, and gamma does not increase with nx
     for o in res["orders"]:
         assert o["bounds_hold"] is True
-        assert o["J_worst_case"] <= o["J_wc_bound"] * (1 + 1e-9)
+        # each bound on its own frequency set: (3.21) at every frequency, (3.23) on the
+        # lines where gamma is measured; the certified bound is above the attained peak
+        assert o["J_worst_case_peak"] <= o["J_nominal_bound"] * (1 + 1e-9)
+        assert o["J_worst_case_lines"] <= o["J_wc_bound"] * (1 + 1e-9)
+        assert o["J_worst_case_lower"] <= o["J_worst_case_peak"] <= o["J_worst_case"]
+        assert o["J_nominal"] <= o["J_worst_case"]
         assert o["cost_W"] == pytest.approx(o["gamma"] + res["phi"] * o["nx"])
     gam = [o["gamma"] for o in res["orders"]]
     assert gam == sorted(gam, reverse=True)
@@ -85,7 +90,10 @@ def test_results_are_consistent_with_the_theory(small_run):
     # the robust controller improves the worst case and is stable with the true plant
     assert res["robust"]["J_worst_case"] < res["experimental"]["J_worst_case"]
     assert res["robust"]["stable_with_Po"] is True
-    assert res["robust"]["J_true"] <= res["robust"]["J_worst_case"] * (1 + 1e-6)
+    for who in ("experimental", "robust"):  # Po and P^ are members of the set
+        assert res[who]["J_true"] <= res[who]["J_worst_case"]
+        assert res[who]["J_nominal"] <= res[who]["J_worst_case"]
+    assert res["frequency_sets"]["f_min_hz"] == res["frf"]["f_min_hz"]
     assert res["theorem_checks"]["holds_321"] and res["theorem_checks"]["holds_323"]
     # co-simulation through the FMUs agrees with the pure-Python loop
     assert res["cosim"]["max_rel_deviation_from_reference"] < 1e-9
