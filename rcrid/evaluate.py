@@ -3,14 +3,17 @@
 For a controller ``C`` (unshaped, nu x ny, continuous time):
 
 * bandwidth on the true plant (Definition 20, :func:`rcrid.closedloop.bandwidth`);
-* ``J(Po, C)`` and ``J(P_hat, C)`` (exact H-infinity norms of the shaped four-block, and their
-  grid values);
-* ``J_WC(P_RCR, C)``: skewed-mu peak with grid refinement (:func:`rcrid.skewmu.skewed_mu_peak`),
-  with its lower bound and gap;
+* ``J(Po, C)`` and ``J(P_hat, C)``: exact H-infinity norms of the shaped four-block over all
+  frequencies (SLICOT AB13DD), and their values at the lines;
+* ``J_WC(P_RCR, C)``: the skewed-mu upper bound on the grid, every local maximum refined,
+  and a certificate that bounds it at every frequency (:func:`rcrid.skewmu.certify_mu`),
+  over all frequencies and over the band of the grid; with the best lower bound;
 * closed-loop poles with Po (internal stability).
 
-Theorem checks: ``J_WC(P_RCR, C_exp) <= J(P_hat, C_exp) + gamma`` (3.21) and
-``<= J(Po, C_exp) + 2 gamma`` (3.23), with the tightness ``J_WC / bound``.
+Theorem checks, each on a consistent frequency set: ``J_WC <= J(P_hat, C_exp) + gamma``
+(3.21) over all frequencies (it holds at every frequency for C_exp) and
+``J_WC <= J(Po, C_exp) + 2 gamma`` (3.23) on the data lines (where gamma is measured), with
+the tightness ``J_WC / bound``.
 """
 
 from __future__ import annotations

@@ -131,3 +131,108 @@ def test_band_sup_finds_a_resonance_between_lines():
     assert lines < 0.5 * exact
     np.testing.assert_allclose(v, exact, rtol=1e-8)
     assert abs(fpk - 8.5) < 0.01
+
+
+# --------------------------------------------------------------------------------------------
+# shipped studies: the reported J are bounds on their frequency sets
+# --------------------------------------------------------------------------------------------
+DESIGN_STAGES = ("frf", "experimental", "identification", "synthesis")
+
+
+def _design(study, out):
+    """Run the design stages of the pipeline; return (results, payloads)."""
+    from rcrid import pipeline
+    from rcrid.runfolder import RunFolder
+
+    payloads = {}
+    with RunFolder(out, command="test", study=study) as run:
+        ctx = pipeline.Context(study, run)
+        for st in pipeline.STAGES:
+            if st.name not in DESIGN_STAGES:
+                continue
+            payloads[st.name] = st.func(ctx, {d: payloads[d] for d in st.needs})
+            pipeline._record(run, st.name, payloads[st.name])
+        return dict(run.results), payloads
+
+
+def _assert_bounds(res):
+    for who in ("experimental", "robust"):
+        c = res[who]
+        cert = c["certificate"]
+        # Po and P^ are members of the set: their exact norms are below the certified bound
+        assert c["J_true"] <= c["J_worst_case"], (who, c["J_true"], c["J_worst_case"])
+        assert c["J_nominal"] <= c["J_worst_case"], who
+        assert cert["lower"] <= cert["peak"] <= cert["bound"] == c["J_worst_case"]
+        assert 0 <= cert["rel_gap"] <= 1e-4
+        assert c["J_worst_case_band"] <= c["J_worst_case"]
+        assert c["off_band_excess"] == pytest.approx(
+            c["J_worst_case"] - c["J_worst_case_band"], abs=1e-12)
+    th = res["theorem_checks"]
+    assert th["holds_321"] and th["holds_323"]
+    assert th["set_321"] == "all frequencies" and "data lines" in th["set_323"]
+    fs = res["frequency_sets"]
+    assert fs["f_min_hz"] == res["frf"]["f_min_hz"] and fs["n_lines"] == res["frf"]["n_points"]
+    for o in res["orders"]:
+        if o["gamma"] is not None:
+            assert o["bounds_hold"] is True
+            assert o["J_nominal"] <= o["J_worst_case"]
+
+
+def test_three_mass_345hz_true_plant_is_inside_the_certified_worst_case(tmp_path):
+    """The 345 Hz study at its shipped size: the loop (Po, C_exp) has a pole at 8.50 Hz with
+    damping 0.014 between two of the 1000 lines. With gamma from the lines only, Po left the
+    model set there and J(Po, C_RP) = 3.5441 exceeded J_WC = 3.5435."""
+    from rcrid.study import load_study, shipped_studies
+
+    study = load_study(shipped_studies()["three_mass_345hz"])
+    res, p = _design(study, tmp_path / "run")
+    _assert_bounds(res)
+    sel = next(o for o in res["orders"] if o["nx"] == res["selected_order"])
+    assert sel["gamma_set"] == "band"
+    assert sel["gamma"] > sel["gamma_lines"] * 1.02  # the peak between the lines
+    assert abs(sel["f_gamma_hz"] - 8.50) < 0.05
+    ms = p["identification"]["selected"]
+    np.testing.assert_allclose(ms.gamma_lines, ms.sigma.max())
+
+
+SHIPPED_REDUCED = {
+    "three_mass_0p45hz": {"frf.n_points": 400, "synthesis.dk_max_iter": 3},
+    "three_mass_3p5hz": {"frf.n_points": 400, "synthesis.dk_max_iter": 3},
+    "two_mass": {"frf.n_points": 400, "synthesis.dk_max_iter": 2},
+}
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED_REDUCED))
+def test_shipped_studies_report_certified_bounds(name, tmp_path):
+    from rcrid.study import load_study, shipped_studies
+
+    study = load_study(shipped_studies()[name]).replace(SHIPPED_REDUCED[name])
+    res, _ = _design(study, tmp_path / "run")
+    _assert_bounds(res)
+
+
+def test_experimental_three_mass_bounds_are_consistent(tmp_path):
+    """The three-mass study identified from the closed-loop experiment (f_min_hz = 0.1,
+    300 lines, 1 nm sensor noise): gamma and (3.23) hold on the data lines, (3.21) at every
+    frequency; the worst case over all frequencies lies below the band (the rigid-body
+    gain of the models sets the limit towards DC), and that excess is reported."""
+    from rcrid.study import loads_study, shipped_studies
+
+    text = shipped_studies()["three_mass_3p5hz"].read_text()
+    text = (text.replace('source = "model"', 'source = "experiment"')
+            .replace("f_min_hz = 0.01", "f_min_hz = 0.1")
+            .replace("n_points = 1000", "n_points = 300"))
+    text += "\n[frf.experiment]\nnoise_std = 1e-9\n"
+    study = loads_study(text)
+    assert study.frf.source == "experiment" and study.frf.experiment.noise_std == 1e-9
+    res, _ = _design(study, tmp_path / "run")
+    _assert_bounds(res)
+    fs = res["frequency_sets"]
+    assert "data lines" in fs["gamma"] and fs["f_min_hz"] >= 0.1 * (1 - 1e-9)
+    for o in res["orders"]:
+        if o["gamma"] is None:
+            continue
+        assert o["gamma_set"] == "data lines"
+        assert o["J_worst_case_lines"] <= o["J_wc_bound"] * (1 + 1e-9)
+        assert o["J_worst_case_peak"] <= o["J_nominal_bound"] * (1 + 1e-9)
+        assert o["J_worst_case_band"] <= o["J_worst_case"]
