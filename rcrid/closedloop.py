@@ -202,20 +202,21 @@ def unit_crossings(A, B, C, D, tol: float = 1e-7) -> np.ndarray:
     return np.unique(np.abs(cand.imag))
 
 
-def band_sup(fun, f_hz, *, centers_hz=(), n_between: int = 4, n_iter: int = 30):
+def band_sup(fun, f_hz, *, centers_hz=(), n_between: int = 4, n_iter: int = 24,
+             max_peaks: int = 8):
     """Supremum of a scalar function of frequency over the band ``[f_hz[0], f_hz[-1]]``.
 
     ``fun(f) -> ndarray`` (vectorized over ``f`` in Hz). The function is evaluated on the
     grid with ``n_between`` extra log-spaced points between consecutive lines, plus points
-    around ``centers_hz`` (e.g. lightly damped closed-loop poles); then every local maximum
-    is refined by golden section in ``log f`` (``n_iter`` iterations, all at once:
-    ``0.618**30 = 5e-7`` of a bracket).
+    around ``centers_hz`` (e.g. lightly damped closed-loop poles); then the ``max_peaks``
+    largest local maxima are refined by golden section in ``log f`` (``n_iter``
+    iterations, all at once: ``0.618**24 = 1e-5`` of a bracket).
 
     Returns
     -------
     value, f_peak : float
         The largest value found and its frequency (a lower bound of the supremum that is
-        refined to about 1e-9 relative frequency around each local maximum).
+        located to about 1e-7 relative frequency around each refined maximum).
     """
     f = np.asarray(f_hz, float)
     lf = np.log(f)
@@ -227,6 +228,7 @@ def band_sup(fun, f_hz, *, centers_hz=(), n_between: int = 4, n_iter: int = 30):
     dense = np.unique(np.clip(dense, lf[0], lf[-1]))
     v = np.asarray(fun(np.exp(dense)), float)
     k = np.flatnonzero(np.r_[False, (v[1:-1] >= v[:-2]) & (v[1:-1] >= v[2:]), False])
+    k = k[np.argsort(v[k])[::-1][:max_peaks]]  # the largest local maxima of the dense values
     best = int(np.argmax(v))
     val, xpk = float(v[best]), float(dense[best])
     if k.size:

@@ -655,9 +655,14 @@ def refine_local_maxima(mfun: Callable[[np.ndarray], np.ndarray], w: np.ndarray,
     rise = (c > lft * (1 + 1e-10)) | (c > rgt * (1 + 1e-10))
     inner = np.flatnonzero((c >= lft) & (c >= rgt) & rise) + 1
     inner = inner[np.argsort(up[inner])[::-1]][:max_peaks]
+    # maxima already resolved (bracket narrower than 1e-6 in log w, e.g. by the zoom rounds
+    # of skewed_mu_peak) need no more points
+    inner = inner[np.log(w[inner + 1] / w[inner - 1]) > 1e-6]
     if inner.size == 0:
         return w, res
     a, b = np.log(w[inner - 1]), np.log(w[inner + 1])
+    # iterations to shrink the widest bracket to 1e-6 in log w (at most n_iter)
+    n_iter = int(min(n_iter, np.ceil(np.log(1e-6 / np.max(b - a)) / np.log(_GOLD))))
     c = b - _GOLD * (b - a)
     e = a + _GOLD * (b - a)
     pts, vals = [], []
