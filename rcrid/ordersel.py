@@ -59,6 +59,9 @@ class OrderSelection:
     model_sets : dict   nx -> ModelSet (omitted by :func:`sweep_fbw` workers)
     errors : dict       nx -> message for orders that failed
     time_s : dict       nx -> fit time in s
+    nx0_used, nx1_used : int  the orders phi (7.4) was formed with (``nx0``/``nx1``, or the
+                        fallback when ``nx0`` has no valid model set)
+    note : str or None  why the fallback was used
     """
 
     orders: list
@@ -71,6 +74,9 @@ class OrderSelection:
     errors: dict = field(default_factory=dict)
     time_s: dict = field(default_factory=dict)
     fbw_hz: float | None = None
+    nx0_used: int | None = None
+    nx1_used: int | None = None
+    note: str | None = None
 
     def table(self) -> list[dict]:
         """Rows ``{nx, gamma, W, bound}`` with bound = J_o + 2 gamma (Theorem 2)."""
@@ -87,7 +93,8 @@ class OrderSelection:
 
     def without_models(self) -> OrderSelection:
         return OrderSelection(self.orders, self.gamma, self.W, self.phi, self.J_o, self.selected,
-                              {}, dict(self.errors), dict(self.time_s), self.fbw_hz)
+                              {}, dict(self.errors), dict(self.time_s), self.fbw_hz,
+                              self.nx0_used, self.nx1_used, self.note)
 
 
 def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.05,
@@ -98,7 +105,9 @@ def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.0
 
     ``nx0`` must be one of ``orders`` (phi needs gamma(nx0)). Orders are run in increasing
     order; each fit starts from the previous model set. An order whose model is not
-    stabilized by C_exp gets ``gamma = inf`` and its message in ``errors``.
+    stabilized by C_exp gets ``gamma = inf`` and its message in ``errors``. When that
+    happens at ``nx0``, phi is formed with the lowest valid order instead
+    (:func:`_reference_orders`; ``note`` says so).
 
     ``plant``: the known system the FRF samples (a model FRF); gamma is then the supremum
     over the whole band, not only the lines (:func:`rcrid.modelset.identify`), so that the
@@ -133,15 +142,38 @@ def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.0
             models[nx] = ms
         prev = ms
     gam = np.asarray(gam, float)
-    g0 = gam[orders.index(nx0)]
-    if not np.isfinite(g0):
-        raise IdentificationError(
-            f"no valid model set at nx0={nx0} ({errors.get(nx0)}); phi (7.4) cannot be formed"
-        )
-    phi = phi_from_alpha(J_o, g0, nx0, nx1, alpha, rule)
+    n0, n1, note = _reference_orders(orders, gam, nx0, nx1, errors)
+    g0 = gam[orders.index(n0)]
+    phi = phi_from_alpha(J_o, g0, n0, n1, alpha, rule)
     W = gam + phi * np.asarray(orders, float)
     sel = orders[int(np.argmin(W))]
-    return OrderSelection(orders, gam, W, phi, J_o, sel, models, errors, times)
+    return OrderSelection(orders, gam, W, phi, J_o, sel, models, errors, times,
+                          nx0_used=n0, nx1_used=n1, note=note)
+
+
+def _reference_orders(orders, gam, nx0, nx1, errors):
+    """The orders (n0, n1) that form phi (7.4), and a note when they are not (nx0, nx1).
+
+    Rule: when ``nx0`` has no valid model set (its identified model is not stabilized by
+    C_exp, so there is no dual-Youla set at that order), the reference order becomes the
+    lowest order that has one, and ``n1`` keeps the step ``nx1 - nx0`` above it (the
+    next valid order at or above ``n0 + (nx1 - nx0)``, else the next valid order, else
+    ``n0 + (nx1 - nx0)`` itself, which only scales phi). (7.3) then asks the same of
+    the first order increase that exists. Without any valid order nothing can be selected.
+    """
+    valid = [n for n, g in zip(orders, gam, strict=True) if np.isfinite(g)]
+    if nx0 in valid:
+        return nx0, nx1, None
+    if not valid:
+        raise IdentificationError(
+            f"no valid model set at any order {orders}: {errors.get(nx0)}")
+    step = nx1 - nx0
+    n0 = valid[0]
+    above = [n for n in valid if n >= n0 + step] or [n for n in valid if n > n0]
+    n1 = above[0] if above else n0 + step
+    note = (f"no valid model set at nx0 = {nx0} ({errors.get(nx0)}); phi (7.4) is formed "
+            f"with the lowest valid order {n0} and {n1}")
+    return n0, n1, note
 
 
 def sweep_case(fbw_hz, plant, orders=(2, 4, 6, 8), f_hz=None, **kw) -> OrderSelection:

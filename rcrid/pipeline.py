@@ -329,7 +329,8 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
     rows = [{"nx": int(n), "gamma": _num(g), "cost_W": _num(w)}
             for n, g, w in zip(sel.orders, sel.gamma, sel.W, strict=True)]
     return {"orders": rows, "phi": float(sel.phi), "selected_order": int(sel.selected),
-            "J_o_grid": float(sel.J_o), "J_true": J_true,
+            "J_o_grid": float(sel.J_o), "J_true": J_true, "nx0_used": sel.nx0_used,
+            "nx1_used": sel.nx1_used, "order_rule_note": sel.note,
             "failed": {str(k): v for k, v in sel.errors.items()}, "selection": sel}
 
 
@@ -784,6 +785,8 @@ def _record(run: RunFolder, name: str, payload: dict) -> None:
         r["identification_failures"] = tab["failed"]
         if "band" in tab:
             r["frequency_sets"] = tab["band"]
+        r["order_rule"] = {"nx0": tab.get("nx0_used"), "nx1": tab.get("nx1_used"),
+                           "note": tab.get("order_rule_note")}
         sel = next(o for o in tab["orders"] if o["nx"] == tab["selected_order"])
         r.setdefault("experimental", {}).update(J_nominal=sel["J_nominal"],
                                                 J_worst_case=sel["J_worst_case"])

@@ -254,11 +254,20 @@ def order_vs_bandwidth(
     orders: Sequence[int],
     path: str | Path,
     title: str = "selected model order against bandwidth",
+    gaps: Sequence[float] = (),
 ) -> Path:
-    """Selected model order n*x against the target bandwidth fBW (Fig. 7.3)."""
+    """Selected model order n*x against the target bandwidth fBW (Fig. 7.3).
+
+    ``orders`` may hold NaN (no result: the line breaks there); ``gaps`` marks those
+    bandwidths with a dotted vertical line.
+    """
     fig = Figure(figsize=(6.5, 3.6), layout="constrained")
     ax = fig.subplots()
     ax.semilogx(fbw_hz, orders, "o-", drawstyle="steps-mid")
+    for i, g in enumerate(gaps):
+        ax.axvline(g, color="0.6", linestyle=":", label="no result" if i == 0 else None)
+    if len(gaps):
+        ax.legend(loc="best")
     _style(ax, xlabel="target bandwidth fBW [Hz]", ylabel="selected order n*x")
     ax.set_title(title)
     return _save(fig, path)

@@ -277,7 +277,9 @@ def build_report(study, run, payloads: dict) -> Path:
             "Order selection",
             paragraphs=[f"φ = {tab['phi']:.4g} from α = {study.design.alpha:g} (7.3)-(7.4); "
                         f"selected order n*x = {tab['selected_order']}."]
-            + [f"Order {k} has no valid model set: {v}" for k, v in tab["failed"].items()],
+            + [f"Order {k} has no valid model set: {v}" for k, v in tab["failed"].items()]
+            + ([f"Order selection rule: {tab['order_rule_note']}."]
+               if tab.get("order_rule_note") else []),
             tables=[Table("Order selection for C_exp (cf. Table 7.2)",
                           ["nx", "γ(nx)", "J(P̂, C_exp)", "J_WC(P_RCR, C_exp)",
                            "J(Po, C_exp) + 2γ", "W(nx)", ""], rows)],

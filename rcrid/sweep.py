@@ -6,6 +6,12 @@ Dask distributed cluster. Each finished point is written at once to ``DIR/points
 own JSON file (atomically), so an interrupted sweep resumes where it stopped: points whose
 file exists are never recomputed. At the end ``DIR/sweep.json`` lists every point in fBW
 order and ``DIR/figures/order_vs_fbw.png`` shows the selected order against fBW (Fig. 7.3).
+
+Each point runs on its own FRF grid, widened to two decades either side of its fBW
+(:func:`point_grid`), and reports the J of C_exp on its selected model set (exact norms and
+the certified worst case). A point without a result says why (``gap``): C_exp does not
+stabilize the plant, or the failure is not a property of the case; the figure draws it as
+a gap.
 """
 
 from __future__ import annotations
@@ -78,7 +84,9 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
     from rcrid.pipeline import identification_table
 
     t0 = time.perf_counter()
-    study = study.replace({"design.fbw_hz": float(fbw_hz)})
+    study = study.replace({"design.fbw_hz": float(fbw_hz), **point_grid(study, fbw_hz)})
+    grid = {"f_min_hz": study.frf.f_min_hz, "f_max_hz": study.frf.f_max_hz,
+            "n_points": study.frf.n_points}
     try:
         table = identification_table(study, keep_models=True)
         checks = _selected_figures(table.pop("selection"), table)
@@ -86,10 +94,12 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
         # a property of the case (e.g. C_exp does not stabilize the plant at this fBW):
         # recorded as the point's result, so that a resumed sweep does not retry it
         return {"fbw_hz": float(fbw_hz), "selected_order": None, "gamma": {},
-                "error": f"{type(exc).__name__}: {exc}",
-                "seconds": round(time.perf_counter() - t0, 3)}
+                "error": f"{type(exc).__name__}: {exc}", "gap": _gap_reason(study),
+                "grid": grid, "seconds": round(time.perf_counter() - t0, 3)}
     return {
         "fbw_hz": float(fbw_hz),
+        "grid": grid,
+        "order_rule_note": table.get("order_rule_note"),
         "selected_order": table["selected_order"],
         "gamma": {str(r["nx"]): r["gamma"] for r in table["orders"]},
         "cost_W": {str(r["nx"]): r["cost_W"] for r in table["orders"]},
@@ -99,6 +109,44 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
         "failed": table.get("failed", {}),
         "seconds": round(time.perf_counter() - t0, 3),
     }
+
+
+#: decades of FRF grid on either side of each sweep point's fBW
+GRID_DECADES = 2.0
+
+
+def point_grid(study: Study, fbw_hz: float) -> dict[str, Any]:
+    """The FRF grid of one sweep point: the study's grid, widened to reach ``GRID_DECADES``
+    decades below and above ``fbw_hz`` at the study's density (points per decade).
+
+    C_exp crosses over at 0.85 fBW and the weights have corners a decade or more either
+    side; a grid that stops short of them cannot identify the case (0.01 Hz with the
+    0.01-1000 Hz benchmark grid).
+    """
+    f = study.frf
+    lo = min(f.f_min_hz, fbw_hz * 10.0 ** -GRID_DECADES)
+    hi = max(f.f_max_hz, fbw_hz * 10.0 ** GRID_DECADES)
+    if lo == f.f_min_hz and hi == f.f_max_hz:
+        return {}
+    per_decade = (f.n_points - 1) / math.log10(f.f_max_hz / f.f_min_hz)
+    n = int(math.ceil(per_decade * math.log10(hi / lo))) + 1
+    return {"frf.f_min_hz": lo, "frf.f_max_hz": hi, "frf.n_points": n}
+
+
+def _gap_reason(study: Study) -> str:
+    """Why a sweep point has no result: C_exp does not stabilize the plant (a gap of the
+    method: identification needs a stabilizing experimental controller), or not."""
+    from rcrid.closedloop import check_closed_loop_stable
+    from rcrid.controllers import experimental_controller
+    from rcrid.errors import StabilityError
+    from rcrid.pipeline import plant_models
+
+    Po = plant_models(study)["Po"]
+    try:
+        check_closed_loop_stable(Po, experimental_controller(study.design.fbw_hz, Po))
+    except StabilityError as exc:
+        return f"C_exp does not stabilize the plant at this fBW ({exc})"
+    return "C_exp stabilizes the plant: the failure is not a property of the case"
 
 
 def _selected_figures(sel, table) -> dict[str, Any]:
@@ -245,11 +293,13 @@ def run_sweep(
     if points:
         from rcrid.plots import order_vs_bandwidth
 
-        sel = [(p["fbw_hz"], p["selected_order"]) for p in points
-               if p.get("selected_order") is not None]
-        if sel:
+        # a point without a selected order is drawn as a gap (a break in the line)
+        sel = [(p["fbw_hz"], p["selected_order"] if p.get("selected_order") is not None
+                else np.nan) for p in points]
+        if any(np.isfinite(s[1]) for s in sel):
             order_vs_bandwidth([s[0] for s in sel], [s[1] for s in sel],
-                               out / "figures" / "order_vs_fbw.png")
+                               out / "figures" / "order_vs_fbw.png",
+                               gaps=[s[0] for s in sel if not np.isfinite(s[1])])
     return {"points": points, "computed": len(todo) - len(failed), "reused": reused,
             "failed": failed, "wall_s": round(time.perf_counter() - t0, 3),
             "workers": workers, "executor": executor, "pid": os.getpid()}

@@ -143,3 +143,61 @@ def test_unidentifiable_case_is_recorded_not_raised():
     pt = sweep_point(loads_study(SMALL), 10.4564)
     assert pt["selected_order"] is None
     assert "stabiliz" in pt["error"]
+    assert pt["gap"].startswith("C_exp does not stabilize the plant")
+
+
+def test_point_grid_reaches_two_decades_either_side():
+    from rcrid.sweep import point_grid
+
+    s = loads_study(SMALL)
+    assert point_grid(s, 3.5) == {}  # 0.035..350 Hz lies inside 0.01..1000 Hz
+    lo = point_grid(s, 0.01)
+    assert lo["frf.f_min_hz"] == pytest.approx(1e-4) and lo["frf.f_max_hz"] == 1000.0
+    hi = point_grid(s, 1000.0)
+    assert hi["frf.f_min_hz"] == 0.01 and hi["frf.f_max_hz"] == pytest.approx(1e5)
+    # the study's density (points per decade) is kept
+    per_dec = (s.frf.n_points - 1) / 5
+    assert (lo["frf.n_points"] - 1) / 7 == pytest.approx(per_dec, rel=0.01)
+
+
+# the three holes of the 40-point 0.01-1000 Hz sweep of the three-mass benchmark: the FRF
+# grid ended above 0.85 fBW (0.01 Hz), C_exp is unstable (38.9 Hz), and no model of order
+# nx0 = 2 was stabilized by C_exp (52.2 Hz); plus the thesis' three cases
+SWEEP_POINTS = (0.01, 0.45, 3.5, 38.88155180308085, 52.19411484660288, 345.0)
+
+
+@pytest.mark.parametrize("fbw", SWEEP_POINTS)
+def test_sweep_points_fail_only_where_c_exp_is_unstable(fbw):
+    from rcrid.closedloop import check_closed_loop_stable
+    from rcrid.controllers import experimental_controller
+    from rcrid.errors import StabilityError
+    from rcrid.plants import three_mass
+    from rcrid.sweep import sweep_point
+
+    # the benchmark grid density (200 lines per decade): at 80 per decade the Nyquist test
+    # on the data finds the grid too coarse near 52 Hz (a property of the grid, reported
+    # as such, not of the case)
+    s = loads_study(SMALL.replace("orders = [2, 4]", "orders = [2, 4, 6]")
+                    .replace("n_points = 400", "n_points = 1000"))
+    pt = sweep_point(s, fbw)
+    assert pt["grid"]["f_min_hz"] <= fbw / 100 * (1 + 1e-12)
+    assert pt["grid"]["f_max_hz"] >= fbw * 100 * (1 - 1e-12)
+    Po = three_mass()
+    try:
+        check_closed_loop_stable(Po, experimental_controller(fbw, Po))
+        unstable = False
+    except StabilityError:
+        unstable = True
+    if unstable:
+        assert pt["selected_order"] is None and "C_exp does not stabilize" in pt["gap"]
+        return
+    assert pt["selected_order"] is not None, pt.get("error")
+    # the J of a sweep point are bounds: Po and P^ lie in the set at the selected order
+    assert pt["J_true"] <= pt["J_worst_case"]
+    assert pt["J_nominal"] <= pt["J_worst_case"]
+    assert pt["J_worst_case_lower"] <= pt["J_worst_case"]
+    if fbw == SWEEP_POINTS[4]:  # the case of the rule below
+        assert "2" in pt["failed"]
+    if "2" in pt["failed"]:  # no model of order nx0 = 2: phi from the lowest valid order
+        assert "nx0 = 2" in pt["order_rule_note"]
+        assert pt["gamma"]["2"] is None
