@@ -202,21 +202,22 @@ def unit_crossings(A, B, C, D, tol: float = 1e-7) -> np.ndarray:
     return np.unique(np.abs(cand.imag))
 
 
-def band_sup(fun, f_hz, *, centers_hz=(), n_between: int = 4, n_iter: int = 24,
-             max_peaks: int = 8):
+def band_sup(fun, f_hz, *, centers_hz=(), n_between: int = 2, n_iter: int = 20,
+             max_peaks: int = 4):
     """Supremum of a scalar function of frequency over the band ``[f_hz[0], f_hz[-1]]``.
 
     ``fun(f) -> ndarray`` (vectorized over ``f`` in Hz). The function is evaluated on the
     grid with ``n_between`` extra log-spaced points between consecutive lines, plus points
     around ``centers_hz`` (e.g. lightly damped closed-loop poles); then the ``max_peaks``
     largest local maxima are refined by golden section in ``log f`` (``n_iter``
-    iterations, all at once: ``0.618**24 = 1e-5`` of a bracket).
+    iterations, all at once: ``0.618**20 = 7e-5`` of a bracket, about 1e-6 of the
+    frequency on the benchmark grid).
 
     Returns
     -------
     value, f_peak : float
         The largest value found and its frequency (a lower bound of the supremum that is
-        located to about 1e-7 relative frequency around each refined maximum).
+        located to about 1e-6 relative frequency around each refined maximum).
     """
     f = np.asarray(f_hz, float)
     lf = np.log(f)

@@ -362,6 +362,9 @@ def _stage_identification(ctx: Context, p: dict) -> dict:
             Jn = float(criterion_J(ms.P_hat, C, W, frf.f_hz).exact)
             pk = worst_case(from_modelset(ms), ms.Cs, frf.f_hz)
             cert, cb = pk.certificate, pk.certificate_band
+            if cert is None or cb is None:  # a valid model set is stabilized by C_exp
+                raise RcridError(f"nx = {nx}: C_exp does not stabilize the nominal model "
+                                 "of a model set that was accepted (a defect)")
             J_lines = lines_peak(pk, frf.f_hz)
             row.update(J_nominal=Jn, J_worst_case=float(pk.bound),
                        J_worst_case_peak=float(cert.peak),
