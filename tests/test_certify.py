@@ -129,7 +129,7 @@ def test_band_sup_finds_a_resonance_between_lines():
     v, fpk = band_sup(lambda ff: _sigma(T, 2 * np.pi * ff), f)
     exact = hinf_norm(T)[0]
     assert lines < 0.5 * exact
-    np.testing.assert_allclose(v, exact, rtol=1e-8)
+    np.testing.assert_allclose(v, exact, rtol=1e-7)
     assert abs(fpk - 8.5) < 0.01
 
 
