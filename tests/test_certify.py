@@ -236,3 +236,18 @@ def test_experimental_three_mass_bounds_are_consistent(tmp_path):
         assert o["J_worst_case_lines"] <= o["J_wc_bound"] * (1 + 1e-9)
         assert o["J_worst_case_peak"] <= o["J_nominal_bound"] * (1 + 1e-9)
         assert o["J_worst_case_band"] <= o["J_worst_case"]
+
+
+def test_a_failed_theorem_check_stops_the_run(tmp_path, monkeypatch):
+    """With consistent frequency sets a violated (3.21)/(3.23) is a defect: the stage raises
+    instead of recording ``bounds_hold: false``."""
+    import rcrid.evaluate
+    from rcrid.errors import RcridError
+    from rcrid.study import loads_study
+
+    study = loads_study('[study]\nname = "thm"\n[plant]\nkind = "three_mass"\n[frf]\n'
+                        'n_points = 300\n[design]\nfbw_hz = 3.5\norders = [2, 4]\n')
+    real = rcrid.evaluate.lines_peak
+    monkeypatch.setattr(rcrid.evaluate, "lines_peak", lambda pk, f: 1.5 * real(pk, f))
+    with pytest.raises(RcridError, match=r"theorem check failed at nx = \d.*3\.23, data lines"):
+        _design(study, tmp_path / "run")
