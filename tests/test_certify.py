@@ -198,7 +198,7 @@ def test_three_mass_345hz_true_plant_is_inside_the_certified_worst_case(tmp_path
 SHIPPED_REDUCED = {
     "three_mass_0p45hz": {"frf.n_points": 400, "synthesis.dk_max_iter": 3},
     "three_mass_3p5hz": {"frf.n_points": 400, "synthesis.dk_max_iter": 3},
-    "two_mass": {"frf.n_points": 400, "synthesis.dk_max_iter": 2},
+    "two_mass": {"frf.n_points": 300, "synthesis.dk_max_iter": 2, "synthesis.d_order": 2},
 }
 
 
