@@ -82,6 +82,7 @@ __all__ = [
     "stage_keys",
     "identification_table",
     "plant_models",
+    "check_study_inputs",
     "code_fingerprint",
 ]
 
@@ -269,14 +270,30 @@ def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
 # --------------------------------------------------------------------------------------------
 # stages
 # --------------------------------------------------------------------------------------------
+def _load_study_frf(s: Study, Po):
+    """The study's FRF file, checked for the design plant's size (names ``frf.file``)."""
+    from rcrid.frf import load_frf_for
+
+    return load_frf_for(s.resolve(s.frf.file), Po.noutputs, Po.ninputs, key="frf.file",
+                        plant=f"the {s.plant.kind} plant of study {s.name!r}")
+
+
+def check_study_inputs(study: Study) -> None:
+    """Read the study's data files (plant file, FRF file) and check them against each other,
+    so that a bad file is refused before anything is written (raises an InputError)."""
+    Po = plant_models(study)["Po"]
+    if study.frf.source == "file":
+        _load_study_frf(study, Po)
+
+
 def _stage_frf(ctx: Context, _: dict) -> dict:
-    from rcrid.frf import FRF, load_frf, save_frf
+    from rcrid.frf import FRF, save_frf
 
     s = ctx.study
     pm = plant_models(s)
     info: dict[str, Any] = {"source": s.frf.source}
     if s.frf.source == "file":
-        frf = load_frf(s.resolve(s.frf.file))
+        frf = _load_study_frf(s, pm["Po"])
     elif s.frf.source == "experiment":
         from rcrid.clexperiment import frf_from_experiment
 
@@ -488,7 +505,8 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
     meta = {"study": s.name, "study_hash": s.hash(), "units_in": "m", "units_out": "V",
             "order": int(C_deploy.nstates), "J_WC": ev_rp.J_WC, "nx": ms.nx,
             "gain_N_per_V_removed": k}
-    path = save_controller(ctx.run.artifact("controller.npz"), C_deploy, meta)
+    path = save_controller(ctx.run.artifact("controller.npz"), C_deploy, meta,
+                           output_units="V")
     return {"files": {"controller": path}, "dk": dk, "C_rp": C_rp, "C_deploy": C_deploy,
             "order_full": int(order_full), "order_reduced": int(order_red),
             "reduction": red_info, "eval_exp": ev_exp, "eval_rp": ev_rp, "theorem": th,
@@ -696,6 +714,7 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
     from rcrid.progress import is_quiet
 
     say = echo if echo is not None and not is_quiet() else (lambda _m: None)
+    check_study_inputs(study)
     keys = stage_keys(study)
     payloads: dict[str, dict] = {}
     skipped: dict[str, str] = {}
