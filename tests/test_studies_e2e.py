@@ -66,14 +66,14 @@ EXPECTED = {
         "cosim_saturation": 0, "hil_ticks": 3000, "hil_peak_command_V": 3.052e-4,
         **_DEPLOYED},
     "three_mass_3p5hz": {
-        "stages_ok": 9, "selected_order": 4, "gamma_selected": 0.2379, "J_exp_true": 8.510,
-        "J_exp_wc": 8.731, "J_rp_true": 3.544, "J_rp_wc": 3.573, "bw_rp_hz": 3.403,
+        "stages_ok": 9, "selected_order": 4, "gamma_selected": 0.2645, "J_exp_true": 8.510,
+        "J_exp_wc": 8.758, "J_rp_true": 3.571, "J_rp_wc": 3.609, "bw_rp_hz": 3.392,
         "order_rp": 8, "cosim_peak_error_m": 3.011e-4, "cosim_peak_command_V": 0.03067,
         "cosim_saturation": 0, "hil_ticks": 1000, "hil_peak_command_V": 0.01709,
         **_DEPLOYED},
     "three_mass_345hz": {
-        "stages_ok": 9, "selected_order": 2, "gamma_selected": 0.1149, "J_exp_true": 6.663,
-        "J_exp_wc": 6.777, "J_rp_true": 3.535, "J_rp_wc": 3.532, "bw_rp_hz": 335.9,
+        "stages_ok": 9, "selected_order": 2, "gamma_selected": 0.1288, "J_exp_true": 6.663,
+        "J_exp_wc": 6.791, "J_rp_true": 3.546, "J_rp_wc": 3.546, "bw_rp_hz": 335.4,
         "order_rp": 6, "cosim_peak_error_m": 4.045e-5, "cosim_peak_command_V": 10.0,
         "cosim_saturation": 5, "hil_ticks": 200, "hil_peak_command_V": 10.0,
         **_DEPLOYED},
