@@ -300,3 +300,21 @@ def test_compiled_dac_clamp_and_saturation_counters(tmp_path):
     _assert_identical(a, b)
     assert b.target["sat_counts"][0] > 0 and b.node["clamp_counts"] == [0]
     assert np.abs(b.v).max() == pytest.approx(10.0)
+
+
+def test_compiled_nodes_run_a_float32_controller_like_the_python_nodes(tmp_path):
+    """A float32 deployment compiles into the nodes and equals the Python nodes bit for bit."""
+    from rcrid.cosim import setup_for_study
+    from rcrid.study import load_study
+
+    text = (ROOT / "studies" / "three_mass_3p5hz.toml").read_text()
+    assert 'precision = "double"' in text
+    f = tmp_path / "f32.toml"
+    f.write_text(text.replace('precision = "double"', 'precision = "float32"'))
+    st = load_study(f)
+    setup = setup_for_study(st, tmp_path / "setup", versions=(2,))
+    assert setup.realization.precision == "float32"
+    a = rehearse(st, setup, tmp_path / "py", duration_s=DUR)
+    b = rehearse(st, setup, tmp_path / "c", duration_s=DUR, nodes="compiled")
+    _assert_identical(a, b)
+    assert np.abs(b.v).max() > 0
