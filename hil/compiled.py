@@ -688,18 +688,19 @@ def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None 
     """Arguments of :func:`run_compiled_lockstep` / :func:`run_compiled_wallclock` for a study.
 
     Returns ``(args, kwargs)``: ``(plant, csources, signals, reference, cfg)`` and the
-    maps and disturbances of its scenario, the sensor frames sized as in
+    maps and disturbances of its scenario, the sensor and actuator frames sized as in
     :func:`hil.rehearsal.rehearse` (classic unless ``hil.can_fd`` or the range needs FD).
     """
     from codegen.csource import generate_c
-    from hil.rehearsal import hil_signals, sensor_frame_layout
+    from hil.rehearsal import frame_layout, hil_signals
     from hil.runner import HILConfig
     from rcrid.cosim import scenario_from_study
 
     loop = setup.loop
     sc = scenario_from_study(study, setup, duration_s=duration_s or study.hil.duration_s or None)
-    lay = sensor_frame_layout(setup, sc, bool(study.hil.can_fd))
-    sig = hil_signals(loop, lay["variant"] == "fd", study.name, sensor_lsb=lay["sensor_lsb_m"])
+    lay = frame_layout(setup, sc, bool(study.hil.can_fd))
+    sig = hil_signals(loop, lay["variant"] == "fd", study.name, sensor_lsb=lay["sensor_lsb_m"],
+                      actuator_bits=lay["actuator_bits"])
     cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
                     quant=sc.quant, wd_timeout=study.hil.watchdog_ticks,
                     wd_recover=study.hil.recover_frames,

@@ -12,7 +12,7 @@ Every frame starts with ``<MSG>_CRC`` (bits 0..7) and ``<MSG>_ALIVE`` (bits
 ========== ============ ======================================================
 frame      identifier   payload after the E2E header
 ========== ============ ======================================================
-ACT_i      0x110 + i    actuator commands, int16, controller -> target
+ACT_i      0x110 + i    actuator commands, int16/24/32, controller -> target
 SEN_i      0x150 + i    sensor values, target -> controller
 HB_TGT     0x701        target state (init/run/safe) + uint32 tick counter
 HB_CTRL    0x702        controller-node state + uint32 count of sensor sets
@@ -24,14 +24,19 @@ Variants
 ``classic`` (8-byte frames):
     actuators: 3 per frame, int16, scale ``limit/32767`` V (±10 V -> ±32767;
     raw -32768 is never sent, the range is kept symmetric), resolution 0.305 mV;
+    int24: 2 per frame, ``limit/(2^23-1)`` (1.19 uV); int32: 1 per frame,
+    ``limit/(2^31-1)`` (4.66 nV);
     sensors: 2 per frame, signed 24 bit, default 1 nm/LSB, range ±8.388607 mm.
 ``fd`` (64-byte CAN FD frames):
-    actuators: 31 per frame, int16 as above;
+    actuators: 31 (int16), 20 (int24) or 15 (int32) per frame, scales as above;
     sensors: 15 per frame, int32, default 0.1 nm/LSB, range ±214.7 mm.
 
 The defaults above are those of a bare :class:`SignalSpec`; the rehearsal of a study sizes
 the sensor values for its scenario (:func:`choose_sensor_frames`: the LSB is the ADC step,
-classic when 24 bits carry twice the scenario's sensor peak, else CAN FD).
+classic when 24 bits carry twice the scenario's sensor peak, else CAN FD) and the actuator
+values for its commands (:func:`choose_actuator_frames`: the range is always the DAC range
+±limit, the width the narrowest of int16/24/32 that resolves the scenario's command peak
+into :data:`ACTUATOR_STEPS` steps).
 
 Heartbeat and status frames are 8 bytes in both variants. TGT_STATUS pages:
 0: TICK (uint32), STATE; 1: CRC_ERRORS, STALE (uint16), WD_TRIPS (uint8);
@@ -67,6 +72,9 @@ __all__ = [
     "SENSOR_MARGIN",
     "DEFAULT_SENSOR_RESOLUTION_M",
     "build_dbc",
+    "ACTUATOR_STEPS",
+    "MIN_COMMAND_LSB",
+    "choose_actuator_frames",
     "choose_sensor_frames",
     "load_dbc",
     "write_dbc",
@@ -83,10 +91,21 @@ MAX_FRAMES_PER_GROUP = 0x40
 STATE_NAMES = {0: "init", 1: "run", 2: "safe"}
 
 _VARIANTS = {
-    # variant: (frame bytes, actuators per frame, sensor bits, sensors per frame, sensor LSB)
+    # variant: (frame bytes, int16 actuators per frame, sensor bits, sensors per frame,
+    # sensor LSB); wider actuators: (frame bytes - 2) // (bits / 8) per frame
     "classic": (8, 3, 24, 2, 1e-9),
     "fd": (64, 31, 32, 15, 1e-10),
 }
+
+#: actuator value widths, narrowest first
+ACTUATOR_BITS = (16, 24, 32)
+#: steps of the actuator LSB the scenario's command peak must span (LSB <= peak / 1000):
+#: the frame then alters the command by at most 0.05 % of its peak, so the rehearsal
+#: reproduces the co-simulation (which has no DAC quantization) closely
+ACTUATOR_STEPS = 1000
+#: a command peak below this many LSB of the widest (int32) value is refused: the frames
+#: would carry it as zero or a few steps, and the rehearsal would verify nothing
+MIN_COMMAND_LSB = 10
 
 _NAME_RE = re.compile(r"[^A-Za-z0-9_]")
 
@@ -173,6 +192,80 @@ def choose_sensor_frames(peak_m: float, resolution_m: float, *, fd: bool = False
             "needed_range_m": needed, "reason": reason, "description": desc}
 
 
+def choose_actuator_frames(peak_v: float, limit_v: float, *,
+                           steps: int = ACTUATOR_STEPS) -> dict:
+    """Actuator value width for a scenario's commands: the range is the DAC range.
+
+    Parameters
+    ----------
+    peak_v : float
+        Largest command magnitude of the scenario (V, clipped to ``limit_v``), e.g. from
+        the frame-free co-simulation reference.
+    limit_v : float
+        Full scale of the actuator values: the DAC range ±``limit_v`` (V).
+    steps : int
+        The LSB must be at most ``peak_v / steps``.
+
+    Returns
+    -------
+    dict
+        ``actuator_bits``, ``actuator_lsb_v`` (``limit_v / (2^(bits-1) - 1)``),
+        ``actuator_range_v``, ``command_peak_v``, ``command_steps`` (peak in LSB),
+        ``actuator_reason`` and ``actuator_description`` (one line).
+
+    Raises
+    ------
+    InputError
+        Not finite, or the peak is below :data:`MIN_COMMAND_LSB` LSB of an int32 value.
+
+    Notes
+    -----
+    The range is never reduced to gain resolution: the frames must carry every command the
+    DAC can output. The narrowest width whose LSB is ``<= peak_v / steps`` is chosen; if
+    even int32 is coarser, int32 is used as long as the peak spans at least
+    :data:`MIN_COMMAND_LSB` LSB, and the reason says so. A scenario without any command
+    (peak 0) keeps int16.
+    """
+    peak, lim = float(peak_v), float(limit_v)
+    if not (math.isfinite(lim) and lim > 0):
+        raise InputError(f"actuator limit must be > 0 V, got {limit_v}")
+    if not (math.isfinite(peak) and peak >= 0):
+        raise InputError(f"the scenario's command peak must be finite, got {peak_v} V (the "
+                         "closed loop of the scenario diverges; check the controller)")
+    peak = min(peak, lim)
+
+    def lsb(b):
+        return lim / (2 ** (b - 1) - 1)
+
+    if peak == 0:
+        bits = ACTUATOR_BITS[0]
+        reason = "no command in the scenario: int16"
+    else:
+        fit = [b for b in ACTUATOR_BITS if lsb(b) <= peak / steps]
+        bits = fit[0] if fit else ACTUATOR_BITS[-1]
+        n = peak / lsb(bits)
+        if n < MIN_COMMAND_LSB:
+            raise InputError(
+                f"the scenario's command peak {peak:.4g} V is {n:.3g} LSB of an int32 "
+                f"actuator value (+-{lim:g} V, {lsb(bits):.3g} V/LSB), below "
+                f"{MIN_COMMAND_LSB} LSB: the rehearsal verifies nothing; enlarge the move "
+                f"or the disturbances in [cosim]")
+        if bits == ACTUATOR_BITS[0]:
+            reason = f"int16 resolves the command peak into {n:.3g} steps"
+        elif fit:
+            reason = (f"int16 resolves the command peak {peak:.4g} V into only "
+                      f"{peak / lsb(16):.3g} steps (< {steps})")
+        else:
+            reason = (f"even int32 resolves the command peak {peak:.4g} V into only "
+                      f"{n:.3g} steps (< {steps})")
+    n = peak / lsb(bits)
+    desc = (f"int{bits} at {lsb(bits):.3g} V/LSB, range +-{lim:g} V (scenario command peak "
+            f"{peak:.4g} V = {n:.4g} LSB)")
+    return {"actuator_bits": bits, "actuator_lsb_v": lsb(bits), "actuator_range_v": lim,
+            "command_peak_v": peak, "command_steps": n, "actuator_reason": reason,
+            "actuator_description": desc}
+
+
 def _sanitize(name: str) -> str:
     s = _NAME_RE.sub("_", name.strip())
     if not s or s[0].isdigit():
@@ -193,6 +286,9 @@ class SignalSpec:
     limit : float or None
         Actuators: the value (V) that maps to the integer full scale (±limit).
         Sensors: unused.
+    bits : int or None
+        Actuators: value width, 16, 24 or 32 (None: 16); every actuator of a signal list
+        has the same width. Sensors: unused.
     resolution : float or None
         Sensors: metres per LSB (None: variant default, 1 nm classic / 0.1 nm FD).
     """
@@ -201,6 +297,7 @@ class SignalSpec:
     unit: str = ""
     limit: float | None = None
     resolution: float | None = None
+    bits: int | None = None
 
 
 @dataclass
@@ -280,6 +377,14 @@ def build_dbc(signals: HILSignals) -> str:
 
     # actuator frames
     acts = signals.actuators
+    widths = {16 if a.bits is None else int(a.bits) for a in acts}
+    if len(widths) != 1 or not widths <= set(ACTUATOR_BITS):
+        raise InputError(f"actuator value width must be one of {ACTUATOR_BITS} bits, the same "
+                         f"for every actuator; got {sorted(widths)}")
+    abits = widths.pop()
+    if abits != 16:
+        act_per = (nbytes - 2) // (abits // 8)
+    a_top = 2 ** (abits - 1) - 1
     n_act_frames = -(-len(acts) // act_per)
     for f in range(n_act_frames):
         fid = ACT_BASE + f
@@ -291,10 +396,10 @@ def build_dbc(signals: HILSignals) -> str:
             if not limit > 0:
                 raise InputError(f"actuator {spec.name!r}: limit must be > 0, got {limit}")
             name = _sanitize("u_" + spec.name)
-            scale = limit / 32767.0
-            lines.append(_sg(name, 16 + 16 * j, 16, True, scale, 0.0, -limit, limit,
+            scale = limit / a_top
+            lines.append(_sg(name, 16 + abits * j, abits, True, scale, 0.0, -limit, limit,
                              spec.unit or "V", "TARGET"))
-            comments.append(f'CM_ SG_ {fid} {name} "actuator {spec.name}: int16, '
+            comments.append(f'CM_ SG_ {fid} {name} "actuator {spec.name}: int{abits}, '
                             f'{scale:.6g} {spec.unit or "V"}/LSB, range +-{limit:g}";')
         lines.append("")
         if fd:

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from rcrid.errors import HILError, InputError
 
-__all__ = ["SensorRangeError", "check_sensor_range", "hil_signals", "rehearse",
-           "sensor_frame_layout", "study_signals"]
+__all__ = ["SensorRangeError", "check_sensor_range", "frame_layout", "hil_signals", "rehearse",
+           "study_signals"]
 
 log = logging.getLogger(__name__)
 
@@ -30,56 +30,80 @@ class SensorRangeError(HILError):
         self.result = result
 
 
-def hil_signals(loop, fd: bool, study_name: str, sensor_lsb: float | None = None):
+def _dac_limit(loop) -> float:
+    return float(max(abs(float(min(loop.u_min))), abs(float(max(loop.u_max)))))
+
+
+def hil_signals(loop, fd: bool, study_name: str, sensor_lsb: float | None = None,
+                actuator_bits: int | None = None):
     """The DBC signal list of a loop: one sensor per plant output, one actuator per input.
 
-    ``sensor_lsb`` (m) is the sensor resolution written to the DBC (None: the variant's
-    default, see :mod:`hil.dbc`).
+    ``sensor_lsb`` (m) is the sensor resolution and ``actuator_bits`` the actuator value
+    width written to the DBC (None: the variant's default, see :mod:`hil.dbc`). The actuator
+    full scale is the DAC range.
     """
     from hil.dbc import HILSignals, SignalSpec
 
-    lim = float(max(abs(float(min(loop.u_min))), abs(float(max(loop.u_max)))))
+    lim = _dac_limit(loop)
     return HILSignals(
         sensors=[SignalSpec(n, "m", resolution=sensor_lsb) for n in loop.output_names],
-        actuators=[SignalSpec(n, "V", limit=lim) for n in loop.input_names],
+        actuators=[SignalSpec(n, "V", limit=lim, bits=actuator_bits) for n in loop.input_names],
         variant="fd" if fd else "classic", study=study_name)
 
 
-def sensor_frame_layout(setup, scenario, fd: bool = False) -> dict:
-    """Sensor frame layout for a scenario (:func:`hil.dbc.choose_sensor_frames`).
+def frame_layout(setup, scenario, fd: bool = False) -> dict:
+    """Sensor and actuator frame layout for a scenario.
 
-    The peak is that of the sensor values the scenario produces in the frame-free
-    co-simulation reference (:meth:`rcrid.cosim.CosimSetup.reference`: plant output plus
-    output disturbance and noise, ADC-quantized), i.e. exactly what the target sends when
-    the rehearsal reproduces the co-simulation. The resolution is the ADC step
-    ``cosim.quantization_m`` (so quantized values encode exactly), or
-    :data:`hil.dbc.DEFAULT_SENSOR_RESOLUTION_M` when the scenario has none.
+    Sensors (:func:`hil.dbc.choose_sensor_frames`): the peak is that of the sensor values the
+    scenario produces in the frame-free co-simulation reference
+    (:meth:`rcrid.cosim.CosimSetup.reference`: plant output plus output disturbance and
+    noise, ADC-quantized), i.e. exactly what the target sends when the rehearsal reproduces
+    the co-simulation. The resolution is the ADC step ``cosim.quantization_m`` (so quantized
+    values encode exactly), or :data:`hil.dbc.DEFAULT_SENSOR_RESOLUTION_M` when the
+    scenario has none.
+
+    Actuators (:func:`hil.dbc.choose_actuator_frames`): the peak of the same reference
+    run's commands (clipped to the DAC range ±u_max, the actuator values' full scale).
+
+    Returns the sensor dict with the actuator keys merged in (``actuator_bits``,
+    ``actuator_lsb_v``, ``command_peak_v``, ``command_steps``, ``actuator_description``, ...).
     """
     import numpy as np
 
-    from hil.dbc import DEFAULT_SENSOR_RESOLUTION_M, choose_sensor_frames
+    from hil.dbc import DEFAULT_SENSOR_RESOLUTION_M, choose_actuator_frames, choose_sensor_frames
 
     ref = setup.reference(scenario)
+    lim = _dac_limit(setup.loop)
+    cmd = np.abs(np.clip(ref.v, -lim, lim))
+    cpeak = float(cmd.max()) if cmd.size and np.all(np.isfinite(cmd)) else (
+        0.0 if not cmd.size else float("inf"))
+    act = choose_actuator_frames(cpeak, lim)
     s = ref.y + (scenario.d_out + scenario.noise)
     q = float(scenario.quant)
     if q > 0:
         s = q * np.floor(s / q + 0.5)
     a = np.abs(s)
     peak = float(a.max()) if np.all(np.isfinite(a)) else float("inf")
-    return choose_sensor_frames(peak, q if q > 0 else DEFAULT_SENSOR_RESOLUTION_M, fd=fd)
+    sen = choose_sensor_frames(peak, q if q > 0 else DEFAULT_SENSOR_RESOLUTION_M, fd=fd)
+    return {**sen, **act}
 
 
 def study_signals(study, setup, *, fd: bool | None = None, duration_s: float | None = None):
-    """``(HILSignals, layout)`` of a study: its loop's channels with the sensor frames sized
-    for its ``[cosim]`` scenario (over ``duration_s``, default the HIL duration)."""
+    """``(HILSignals, layout)`` of a study: its loop's channels with the sensor and actuator
+    frames sized for its ``[cosim]`` scenario (over ``duration_s``, default the HIL
+    duration; :func:`frame_layout`). The pipeline writes the deployed DBC from it and hands
+    the same pair to :func:`rehearse`."""
     from rcrid.cosim import scenario_from_study
 
     fd = bool(study.hil.can_fd) if fd is None else bool(fd)
     dur = study.hil_duration_s if duration_s is None else duration_s
-    layout = sensor_frame_layout(setup, scenario_from_study(study, setup, duration_s=dur), fd)
-    sig = hil_signals(setup.loop, layout["variant"] == "fd", study.name,
-                      sensor_lsb=layout["sensor_lsb_m"])
-    return sig, layout
+    layout = frame_layout(setup, scenario_from_study(study, setup, duration_s=dur), fd)
+    return _signals_for(setup.loop, study.name, layout), layout
+
+
+def _signals_for(loop, name: str, layout: dict):
+    return hil_signals(loop, layout["variant"] == "fd", name, sensor_lsb=layout["sensor_lsb_m"],
+                       actuator_bits=layout["actuator_bits"])
 
 
 def check_sensor_range(res) -> None:
@@ -109,7 +133,7 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
              fmi: int = 2, controller: str = "c", rt_priority: int | None = None,
              fault_rates: dict[str, float] | None = None, fault_seed: int = 0,
              vcan: str = "vcan0", nodes: str | None = None, act_faults: dict | None = None,
-             sen_faults: dict | None = None, stall=None):
+             sen_faults: dict | None = None, stall=None, signals=None):
     """Rehearse the study's controller against the target emulator.
 
     Parameters
@@ -141,12 +165,16 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
         Lock-step fault injection in :class:`hil.faults.FaultyBus` form (explicit ``at``
         indices or ``rates``/``seed``) on the actuator / sensor data frames, and a
         controller that skips the sensor sets of ticks ``[stall[0], stall[0] + stall[1])``.
+    signals : (HILSignals, dict), optional
+        The signal list and frame layout to use, from :func:`study_signals` of the same
+        study, setup, duration and ``fd`` (the pipeline passes the pair it wrote the
+        deployed DBC from); default: computed here the same way.
 
     Returns
     -------
     hil.runner.HILResult
-        With ``layout``, the sensor frame layout chosen for the scenario
-        (:func:`sensor_frame_layout`).
+        With ``layout``, the sensor and actuator frame layout chosen for the scenario
+        (:func:`frame_layout`).
 
     Raises
     ------
@@ -182,11 +210,15 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     fd = bool(hs.can_fd) if fd is None else bool(fd)
     loop = setup.loop
     sc = scenario_from_study(study, setup, duration_s=duration)
-    # sensor frames sized for this scenario (classic, or CAN FD where classic cannot carry it)
-    layout = sensor_frame_layout(setup, sc, fd)
-    signals = hil_signals(loop, layout["variant"] == "fd", study.name,
-                          sensor_lsb=layout["sensor_lsb_m"])
-    log.info("hil: sensor frames %s", layout["description"])
+    # frames sized for this scenario: sensors classic, or CAN FD where classic cannot carry
+    # them; actuators int16/24/32 as the command peak needs
+    if signals is None:
+        layout = frame_layout(setup, sc, fd)
+        signals = _signals_for(loop, study.name, layout)
+    else:
+        signals, layout = signals
+    log.info("hil: sensor frames %s; actuator frames %s", layout["description"],
+             layout.get("actuator_description"))
     cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
                     quant=sc.quant, wd_timeout=hs.watchdog_ticks,
                     wd_recover=hs.recover_frames, rate_hz=rate, rt_priority=rt_priority)

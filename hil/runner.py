@@ -108,7 +108,8 @@ class HILResult:
     faults: dict = field(default_factory=dict)
     traffic: list = field(default_factory=list)
     dbc_text: str = ""
-    #: sensor frame layout chosen for the scenario (:func:`hil.dbc.choose_sensor_frames`);
+    #: frame layout chosen for the scenario (:func:`hil.rehearsal.frame_layout`: sensors
+    #: :func:`hil.dbc.choose_sensor_frames`, actuators :func:`hil.dbc.choose_actuator_frames`);
     #: empty when the caller gave the signal list directly
     layout: dict = field(default_factory=dict)
 
@@ -129,6 +130,8 @@ class HILResult:
             "sensor_clamps_total": int(tg.get("sensor_clamps", 0)),
             **({"frame_layout": dict(self.layout), "sensor_frames": self.layout["description"]}
                if self.layout else {}),
+            **({"actuator_frames": self.layout["actuator_description"]}
+               if "actuator_description" in self.layout else {}),
             **self.timing,
         }
 

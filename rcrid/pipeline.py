@@ -28,7 +28,8 @@ of the stage name, the study tables the stage reads, the content (SHA-256) of ev
 file those tables name (``plant.file``, ``frf.file``), the keys of the stages it depends on,
 and a fingerprint of rcrid's own source files. A rerun into the same folder
 (``--force``) loads every stage whose key is unchanged and recomputes the others, so a
-change of, say, ``[cosim]`` reruns only ``cosim`` and ``report``, and an edited FRF file
+change of, say, ``[cosim]`` reruns only ``artifacts`` (its DBC is sized for the scenario),
+``cosim``, ``hil`` and ``report``, and an edited FRF file
 reruns everything from ``frf`` on. The cache files hold data only (:mod:`rcrid.cachefile`:
 arrays and JSON, read with ``allow_pickle=False``); a file that is not valid is refused and
 its stage recomputed. Each file is authenticated with a per-user key kept outside the run
@@ -497,7 +498,7 @@ def _deploy_plant(s: Study):
 
 
 def _stage_artifacts(ctx: Context, p: dict) -> dict:
-    from hil.rehearsal import hil_signals
+    from hil.rehearsal import study_signals
     from rcrid.cosim import setup_for_study
 
     s = ctx.study
@@ -506,8 +507,9 @@ def _stage_artifacts(ctx: Context, p: dict) -> dict:
     setup = setup_for_study(s, ctx.run.artifact("deploy"), controller=dctrl)
     from hil.dbc import write_dbc
 
-    dbc = write_dbc(hil_signals(setup.loop, bool(s.hil.can_fd), s.name),
-                    ctx.run.artifact("deploy/can.dbc"))
+    # frames sized for the [cosim] scenario; the hil stage rehearses with this very layout
+    hil_frames = study_signals(s, setup)
+    dbc = write_dbc(hil_frames[0], ctx.run.artifact("deploy/can.dbc"))
     arts = {"dbc": dbc}
     for v, path in setup.controller_fmus.items():
         arts[f"controller_fmu_fmi{v}"] = path
@@ -516,7 +518,7 @@ def _stage_artifacts(ctx: Context, p: dict) -> dict:
     src = Path(setup.controller_fmus[min(setup.controller_fmus)]).parent
     for c in sorted(src.glob("*.[ch]")):
         arts[f"c_{c.suffix[1:]}_{c.stem}"] = c
-    return {"setup": setup, "files": arts}
+    return {"setup": setup, "hil_frames": hil_frames, "files": arts}
 
 
 def _stage_cosim(ctx: Context, p: dict) -> dict:
@@ -543,7 +545,8 @@ def _stage_hil(ctx: Context, p: dict) -> dict:
     _require_deployable(s)
     setup = p["artifacts"]["setup"]
     # lock-step on the virtual bus: plant FMU, generated C controller through ctypes
-    res = rehearse(s, setup, ctx.run.artifact("hil/c"), transport="virtual", mode="lockstep")
+    res = rehearse(s, setup, ctx.run.artifact("hil/c"), transport="virtual", mode="lockstep",
+                   signals=p["artifacts"]["hil_frames"])
     from hil.record import save_result
 
     paths = save_result(res, ctx.run.artifact("hil"), log_format="blf")
@@ -571,7 +574,7 @@ STAGES: list[StageDef] = [
     StageDef("discretization", "discrete controller at the target sample rate",
              ("deploy",), ("synthesis",), _stage_discretization),
     StageDef("artifacts", "C sources, controller FMUs, plant FMUs, DBC",
-             ("deploy", "hil"), ("discretization",), _stage_artifacts),
+             ("deploy", "hil", "cosim"), ("discretization",), _stage_artifacts),
     StageDef("cosim", "co-simulation of the controller FMU against the plant FMU",
              ("cosim",), ("artifacts",), _stage_cosim),
     StageDef("hil", "lock-step HIL rehearsal on the virtual CAN bus",

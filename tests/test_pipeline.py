@@ -99,10 +99,10 @@ def test_rerun_recomputes_only_what_a_change_affects(small_run, tmp_path):
     # cached stages still list their files
     assert res["artifacts"] == before
     st = {k: v["status"] for k, v in res["stages"].items()}
-    for name in ("frf", "experimental", "identification", "synthesis", "discretization",
-                 "artifacts"):
+    for name in ("frf", "experimental", "identification", "synthesis", "discretization"):
         assert st[name] == "cached", (name, st)
-    for name in ("cosim", "hil", "report"):
+    # the deployed DBC is sized for the [cosim] scenario, so artifacts follows it
+    for name in ("artifacts", "cosim", "hil", "report"):
         assert st[name] == "ok", (name, st)
     assert res["selected_order"] is not None and res["robust"]["J_worst_case"] is not None
 
@@ -206,3 +206,25 @@ def test_pcc_indices_from_the_study_reach_the_true_order():
     assert g_spec[6] < 1e-8
     assert g_gen[6] > 1e-2  # structurally inadmissible: no exact fit at the true order
     assert specific["selected_order"] == 6
+
+
+def test_deployed_dbc_is_the_one_the_rehearsal_uses(tmp_path):
+    """A scenario whose sensor peak needs CAN FD (a 15 N input step) and whose small commands
+    need wide actuator values: deploy/can.dbc and artifacts/hil/hil.dbc are one file."""
+    text = SMALL.replace("[hil]", """[[cosim.disturbances]]
+kind = "input_step"
+time_s = 0.0
+amplitude = 15.0
+channel = 0
+
+[hil]""").replace("duration_s = 0.05", "duration_s = 0.1")
+    out = tmp_path / "run"
+    res = pipeline.run_pipeline(loads_study(text), out, echo=None)
+    assert all(v["status"] == "ok" for v in res["stages"].values()), res["stages"]
+    lay = res["hil"]["frame_layout"]
+    assert lay["variant"] == "fd" and "classic" in lay["reason"]
+    deployed = (out / "artifacts" / "deploy" / "can.dbc").read_text()
+    used = (out / "artifacts" / "hil" / "hil.dbc").read_text()
+    assert deployed == used
+    assert "BO_ 272 ACT_0: 64 CONTROLLER" in deployed
+    assert f"|{lay['actuator_bits']}@1-" in deployed

@@ -63,7 +63,9 @@ EXPECTED = {
         "stages_ok": 9, "selected_order": 2, "gamma_selected": 0.04241, "J_exp_true": 6.662,
         "J_exp_wc": 6.703, "J_rp_true": 3.430, "J_rp_wc": 3.441, "bw_rp_hz": 0.4423,
         "order_rp": 6, "cosim_peak_error_m": 5.739e-4, "cosim_peak_command_V": 1.164e-3,
-        "cosim_saturation": 0, "hil_ticks": 3000, "hil_peak_command_V": 3.052e-4,
+        # hil_peak_command_V: the true command peak since the actuator frames are sized
+        # for it (int32); with int16 frames it was one 3.052e-4 V step
+        "cosim_saturation": 0, "hil_ticks": 3000, "hil_peak_command_V": 2.953e-4,
         **_DEPLOYED},
     "three_mass_3p5hz": {
         "stages_ok": 9, "selected_order": 4, "gamma_selected": 0.2379, "J_exp_true": 8.510,
@@ -194,6 +196,31 @@ def test_key_figure_tolerance_catches_a_10x_controller_gain(name, runs):
     for k in (10.0, 0.1):
         Jk = float(criterion_J(Po, C * k, W, np.logspace(-2, 3, 50)).exact)
         assert not bs.within(Jk, EXPECTED[name]["J_rp_true"], TOL["J_rp_true"]), (k, Jk)
+
+
+def test_the_0p45hz_rehearsal_carries_its_commands_at_their_resolution(runs):
+    """The 0.45 Hz loop commands well below 1 mV, less than one LSB of int16 frames at
+    +-10 V (0.305 mV): there the rehearsal saw 0 or one step and ran almost open loop. The
+    actuator frames are sized for the command peak (LSB <= peak / 1000), so the rehearsal
+    reproduces the co-simulation: commands to 0.1 % of their peak (two LSB at the coarsest
+    allowed resolution), positions to 0.01 % (measured: 3e-5 and 1e-7 at full size)."""
+    out, res = runs("three_mass_0p45hz")
+    lay = res["hil"]["frame_layout"]
+    assert lay["actuator_bits"] > 16 and lay["command_steps"] >= 1000
+    assert lay["actuator_lsb_v"] <= lay["command_peak_v"] / 1000
+    assert lay["actuator_range_v"] == 10.0  # the DAC range is kept
+    assert "int" in res["hil"]["actuator_frames"]
+    hil = np.load(out / res["artifacts"]["hil_npz"])
+    cos = np.load(out / res["artifacts"]["cosim_npz"])
+    n = hil["v"].shape[0]
+    # target DAC output at tick k = command computed at tick k-1 (one sample I/O delay)
+    v_hil, v_cos = hil["v"][1:], cos["v_dac"][:n - 1]
+    peak = np.abs(v_cos).max()
+    assert peak == pytest.approx(lay["command_peak_v"], rel=1e-3)
+    assert peak < 3.05e-4  # below one int16 LSB: the case this test is about
+    assert np.abs(v_hil - v_cos).max() <= 1e-3 * peak
+    y_hil, y_cos = hil["y"], cos["y"][:n]
+    assert np.abs(y_hil - y_cos).max() <= 1e-4 * np.abs(y_cos).max()
 
 
 def test_the_345hz_move_saturates_the_actuator_briefly(runs):

@@ -200,6 +200,7 @@ def _print_table(s: dict, name: str, out: str) -> None:
         ("DAC saturation (ticks)", fmt(s["dac_saturation"])),
         ("controller clamps", fmt(s.get("node_clamps") or [])),
         ("sensor frames", s.get("sensor_frames", "-")),
+        ("actuator frames", s.get("actuator_frames", "-")),
         ("sensor clamps", fmt(s.get("sensor_clamps") or [])),
         ("wall time", f"{s['wall_s']:.3g} s ({s['ticks_per_s']:.0f} ticks/s)"),
     ]
