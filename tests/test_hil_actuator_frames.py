@@ -6,8 +6,15 @@ import cantools
 import numpy as np
 import pytest
 
-from hil.dbc import (ACTUATOR_STEPS, MIN_COMMAND_LSB, HILSignals, SignalSpec, build_dbc,
-                     choose_actuator_frames, load_dbc)
+from hil.dbc import (
+    ACTUATOR_STEPS,
+    MIN_COMMAND_LSB,
+    HILSignals,
+    SignalSpec,
+    build_dbc,
+    choose_actuator_frames,
+    load_dbc,
+)
 from hil.layout import HILCodec
 from rcrid.errors import InputError
 
