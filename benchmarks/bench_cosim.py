@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from codegen.plantfmu import three_mass_model
 from rcrid.controllers import experimental_controller
 from rcrid.cosim import make_setup, reticle_setup
 from rcrid.plants import three_mass
@@ -49,7 +50,7 @@ def _row(name, value, unit, bname, base, ratio, target):
 
 def _three_mass(work: Path) -> list[dict]:
     P = three_mass() * 10.0
-    s = make_setup("three_mass", experimental_controller(3.5, P), work / "tm", name="cexp")
+    s = make_setup(three_mass_model(), experimental_controller(3.5, P), work / "tm", name="cexp")
     sc = _three_mass_scenario(2.0)  # 20 000 steps
     m = s.master(2)
     full = _best(lambda: m.run(sc))

@@ -70,7 +70,7 @@ __all__ = [
     "closed_loop_identification",
     "benchmark_rows",
     "reticle_frf_experiment",
-    "frf_from_experiment",
+    "experiment_frf",
     "excitation",
 ]
 
@@ -444,6 +444,7 @@ def closed_loop_identification(cfg: ExperimentConfig, workdir: str | Path, *,
     on the same lines, (c) the exact continuous FRF on the benchmark grid (the study's
     exact-model path).
     """
+    from codegen.plantfmu import three_mass_model
     from rcrid.controllers import experimental_controller
     from rcrid.cosim import make_setup
     from rcrid.frf import FRF, benchmark_grid, freqresp
@@ -456,7 +457,7 @@ def closed_loop_identification(cfg: ExperimentConfig, workdir: str | Path, *,
     C_N = experimental_controller(cfg.fbw_hz, P)  # N/m, the exact-model path's controller
     weights = loop_shaping_weights(cfg.fbw_hz, P)
     t0 = time.perf_counter()
-    setup = make_setup("three_mass", C_N * (1.0 / cfg.k_act), workdir, fs_hz=cfg.fs_hz,
+    setup = make_setup(three_mass_model(), C_N * (1.0 / cfg.k_act), workdir, fs_hz=cfg.fs_hz,
                        k_act=cfg.k_act, name="cexp", versions=(fmi_version,),
                        plant_fmus=plant_fmus)
     timings["build_fmus"] = time.perf_counter() - t0
@@ -530,11 +531,11 @@ def benchmark_rows(work: Path) -> list[dict]:
 
 
 def _dof_index(dof: str) -> int:
-    from rcrid.study import RETICLE_DOFS
+    from rcrid.plants import DOF_NAMES
 
-    if dof not in RETICLE_DOFS:
-        raise InputError(f"unknown DOF {dof!r}; expected one of {RETICLE_DOFS}")
-    return RETICLE_DOFS.index(dof)
+    if dof not in DOF_NAMES:
+        raise InputError(f"unknown DOF {dof!r}; expected one of {DOF_NAMES}")
+    return DOF_NAMES.index(dof)
 
 
 def reticle_frf_experiment(cfg: ExperimentConfig, workdir: str | Path,
@@ -584,35 +585,27 @@ def reticle_frf_experiment(cfg: ExperimentConfig, workdir: str | Path,
     return frf, info
 
 
-def frf_from_experiment(study, workdir: str | Path, *, engine: str = "c",
-                        plant_fmus: dict | None = None, **overrides):
-    """The FRF of a study with ``frf.source = "experiment"`` (``[frf.experiment]`` table).
+def experiment_frf(setup, cfg: ExperimentConfig, idx, *, input_gain: float = 1.0,
+                   input_units=None, output_units=None, engine: str = "c", meta=None):
+    """The FRF of the controlled coordinates ``idx`` from closed-loop experiments through
+    the FMUs of ``setup`` (:func:`run_experiments`), in model units.
 
-    three_mass: SISO, force (N) -> x1 (m) via the actuator constant; reticle_stage: the
-    decoupled block ``design.block`` (all six DOFs when empty), V -> m/rad.
-    Returns ``(FRF, info)``.
+    The estimate is in loop units (V -> sensor units); dividing by ``input_gain`` (model
+    input units per volt, e.g. the actuator constant N/V of a force-input model) gives the
+    FRF of the design plant. Returns ``(FRF, info)``.
     """
     from rcrid.frf import FRF
 
-    cfg = ExperimentConfig.from_study(study, **overrides)
-    if study.plant.kind == "reticle_stage":
-        dofs = tuple(study.design.block) or ("x", "y", "z", "Rx", "Ry", "Rz")
-        return reticle_frf_experiment(cfg, workdir, dofs, engine=engine, plant_fmus=plant_fmus)
-    if study.plant.kind != "three_mass":
-        raise InputError(f"no closed-loop experiment for plant kind {study.plant.kind!r}")
-    from rcrid.controllers import experimental_controller
-    from rcrid.cosim import make_setup
-    from rcrid.plants import three_mass
-
-    C_V = experimental_controller(cfg.fbw_hz, three_mass() * cfg.k_act)
-    setup = make_setup("three_mass", C_V, workdir, fs_hz=cfg.fs_hz, k_act=cfg.k_act,
-                       name="cexp", versions=(2,), plant_fmus=plant_fmus)
-    exp = run_experiments(setup, cfg, [0], engine=engine)
+    idx = list(idx)
+    exp = run_experiments(setup, cfg, idx, engine=engine)
     Po = exp["estimate"].Po
-    frf = FRF(Po.f_hz, Po.H / cfg.k_act, input_units=("N",), output_units=("m",),
-              noise_var=Po.noise_var / cfg.k_act**2,
+    n = len(idx)
+    frf = FRF(Po.f_hz, Po.H / input_gain,
+              input_units=tuple(input_units) if input_units else ("V",) * n,
+              output_units=tuple(output_units) if output_units else ("m",) * n,
+              noise_var=Po.noise_var / input_gain**2,
               meta={"source": "closed-loop experiment through the plant FMU",
-                    "channels": cfg.channels})
+                    "channels": cfg.channels, **(meta or {})})
     res = exp["cosim"]
     return frf, {"experiments": exp["results"], "multisine": exp["multisine"],
                  "channels": cfg.channels, "steps": res.n_steps,

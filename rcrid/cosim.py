@@ -46,7 +46,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
 
 from rcrid.errors import InputError, RcridError, StabilityError
 from rcrid.lti import ss_matrices as _plant_matrices
@@ -73,10 +72,6 @@ __all__ = [
     "make_setup",
     "reticle_setup",
     "scenario_from_study",
-    "setup_for_study",
-    "embed_block_controller",
-    "cosim_study",
-    "plant_model_for",
     "PLANT_FMU_U_MAX",
 ]
 
@@ -1051,6 +1046,9 @@ class CosimSetup:
         Plant-model input units (N for the three-mass system, V for the reticle stage) per
         FMU input volt; converts an input disturbance given in model units to FMU units.
     info : dict
+    channel_index : list of int or None
+        Controlled coordinate of each designed channel (``cosim.move_channel`` indexes
+        it), or None when the design covers every coordinate.
     """
 
     loop: LoopConfig
@@ -1062,6 +1060,7 @@ class CosimSetup:
     realization: object
     model_input_per_volt: np.ndarray
     info: dict = field(default_factory=dict)
+    channel_index: list[int] | None = None
 
     def reference_stepper(self):
         from codegen.realization import ReferenceStepper
@@ -1096,38 +1095,17 @@ class CosimSetup:
         raise InputError(f"engine must be 'c', 'python' or 'reference', got {engine!r}")
 
 
-def plant_model_for(kind: str, *, k_act: float | None = None):
-    """The :class:`codegen.plantfmu.PlantModel` of a plant kind, plus Tu (or None).
-
-    ``kind`` is ``"three_mass"`` or ``"reticle_stage"``.
-    """
-    from codegen import plantfmu
-
-    if kind == "three_mass":
-        model = plantfmu.three_mass_model(k_act=10.0 if k_act is None else k_act)
-        return model, None
-    if kind == "reticle_stage":
-        from rcrid import plants
-
-        st = plants.reticle_stage()
-        path = Path(str(plantfmu._fmus_dir())) / "reticle_stage.toml"
-        model = plantfmu.plant_model_from_definition(plants.load_plant_file(path),
-                                                     name="reticle_stage")
-        return model, np.asarray(st.Tu, float)
-    raise InputError(f"co-simulation supports plant kinds three_mass and reticle_stage, "
-                     f"got {kind!r}")
-
-
-def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 10000.0,
+def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0,
                u_min: float = -10.0, u_max: float = 10.0, ctrl_limit: float | None = None,
                method: str = "tustin", prewarp_hz: float | None = None,
-               name: str = "ctrl", k_act: float | None = None,
+               name: str = "ctrl", k_act: float | None = None, Tu=None,
                versions=(2, 3), plant_fmus: dict | None = None) -> CosimSetup:
     """Build the plant FMUs and the controller FMUs for ``controller`` in ``workdir``.
 
     Parameters
     ----------
-    kind : {"three_mass", "reticle_stage"}
+    model : codegen.plantfmu.PlantModel
+        The plant the plant FMU integrates (FMU inputs in V).
     controller : StateSpace (continuous) or codegen DiscreteController / DeltaRealization
         Controller from the errors ``e = r - m`` (controlled coordinates) to the controller
         outputs in V: the plant input for the three-mass system, the decoupled (Tu) input
@@ -1141,6 +1119,11 @@ def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 100
         Output limit of the controller core. Default: the DAC range when the controller
         drives the plant inputs directly (SISO), else ``1e3`` (the decoupled commands are
         mapped by Tu before the DAC, which is the physical limit).
+    k_act : float, optional
+        Replaces the model's actuator constant (N/V).
+    Tu : ndarray (n_in, n_act), optional
+        Input decoupling: controller outputs -> plant inputs (with ``model.Ty`` the
+        controller sees the decoupled coordinates).
     plant_fmus : dict, optional
         Reuse already built plant FMUs (FMI version -> path).
     """
@@ -1155,7 +1138,11 @@ def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 100
 
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
-    model, Tu = plant_model_for(kind, k_act=k_act)
+    import dataclasses
+
+    if k_act is not None:
+        model = dataclasses.replace(model, k_act=float(k_act))
+    Tu = None if Tu is None else np.asarray(Tu, float)
     Ty = model.Ty
     gain = model.input_gain
     plant_ss = control.ss(model.A, model.B * gain, model.C, model.D)
@@ -1185,7 +1172,8 @@ def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 100
     loop = LoopConfig(Ts=ts, n_in=len(pn["inputs"]), n_out=len(pn["outputs"]), u_min=u_min,
                       u_max=u_max, Tu=Tu, Ty=Ty, input_gain=1.0,
                       input_names=list(pn["inputs"]), output_names=list(pn["outputs"]),
-                      ref_names=[q for q in pn["decoupled"]] if Ty is not None else ["x1"])
+                      ref_names=[q for q in pn["decoupled"]] if Ty is not None
+                      else list(model.output_names))
     if abs(real.ts - ts) > 1e-12 * ts:
         raise InputError(f"controller sample time {real.ts} differs from 1/fs_hz = {ts}")
     return CosimSetup(
@@ -1198,7 +1186,7 @@ def make_setup(kind: str, controller, workdir: str | Path, *, fs_hz: float = 100
                                start={"u_max": PLANT_FMU_U_MAX}),
         realization=real,
         model_input_per_volt=np.full(loop.n_in, gain),
-        info={"kind": kind, "name": name, "fs_hz": fs_hz, "k_act": model.k_act,
+        info={"plant": model.name, "name": name, "fs_hz": fs_hz, "k_act": model.k_act,
               "k_nominal": model.k_nominal, "ctrl_limit": [lo, lim],
               "design_plant": design_plant},
     )
@@ -1222,109 +1210,34 @@ def reticle_setup(workdir: str | Path, *, fbw_hz: float | list[float] = 20.0,
     C = experimental_controller(fbw_hz, st.decoupled())
     loop = LoopConfig(Ts=1e-4, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
     check_stable(st.P, control.sample_system(C, loop.Ts, "tustin"), loop)
-    return make_setup("reticle_stage", C, workdir, name=name, versions=versions, **kw)
+    from codegen.plantfmu import plant_model_from_definition
+
+    model = plant_model_from_definition(st, name="reticle_stage")
+    return make_setup(model, C, workdir, name=name, versions=versions, Tu=st.Tu, **kw)
 
 
 # ----------------------------------------------------------------------------------------------
 # studies
 
 
-def setup_for_study(study, workdir: str | Path, controller=None, *, versions=(2, 3)) -> CosimSetup:
-    """The co-simulation setup of a study.
-
-    ``controller`` is a continuous controller in V (plant inputs for SISO, decoupled
-    inputs for the reticle stage); default: the experimental controller C_exp at
-    ``design.fbw_hz`` (diagonal per DOF for the reticle stage).
-    """
-    from rcrid.controllers import experimental_controller
-    from rcrid.plants import three_mass
-
-    kind = study.plant.kind
-    dep = study.deploy
-    common = dict(fs_hz=dep.fs_hz, u_min=dep.u_min, u_max=dep.u_max, method=dep.method,
-                  prewarp_hz=dep.prewarp_hz if dep.prewarp else None, name=dep.name,
-                  versions=versions)
-    if kind == "three_mass":
-        k = dep.actuator_gain_N_per_V
-        C = controller if controller is not None else experimental_controller(
-            study.design.fbw_hz, three_mass() * k)
-        return make_setup(kind, C, workdir, k_act=k, **common)
-    if kind == "reticle_stage":
-        if controller is None:
-            common.pop("method")
-            common.pop("prewarp_hz")
-            return reticle_setup(workdir, fbw_hz=study.design.fbw_hz, **common)
-        block = tuple(study.design.block)
-        if block and controller.ninputs == len(block) < 6:
-            controller = embed_block_controller(controller, block, study.design.fbw_hz)
-        return make_setup(kind, controller, workdir, **common)
-    raise InputError(f"co-simulation supports three_mass and reticle_stage studies, not {kind!r}")
-
-
-def embed_block_controller(C_block, block, fbw_hz: float):
-    """6x6 decoupled controller: ``C_block`` on the DOFs ``block``, C_exp on the others.
-
-    ``C_block`` (n x n, continuous StateSpace or a codegen delta-form DiscreteController)
-    acts on the decoupled DOFs named in ``block`` (e.g. z, Rx, Ry), in that order; the
-    remaining DOFs get the diagonal experimental controller at ``fbw_hz`` designed on the
-    decoupled plant (discretized like ``C_block`` when that is discrete).
-    """
-    import control
-
-    from codegen.discretize import DiscreteController as CGDiscrete
-    from rcrid.controllers import experimental_controller
-    from rcrid.plants import reticle_stage
-    from rcrid.study import RETICLE_DOFS
-
-    idx = [RETICLE_DOFS.index(d) for d in block]
-    rest = [i for i in range(6) if i not in idx]
-    if not rest:
-        return C_block
-    Pd = reticle_stage().decoupled()
-    C_rest = experimental_controller(fbw_hz, Pd[rest, rest])
-    order = idx + rest  # position in C of each DOF
-    perm = np.zeros((6, 6))
-    for pos, dof in enumerate(order):
-        perm[dof, pos] = 1.0
-    # u_dof = perm u_C,  e_C = perm^T e_dof
-    if isinstance(C_block, CGDiscrete):
-        # discrete (delta-operator) block controller: discretize C_exp the same way and
-        # assemble in delta form (no shift-form round trip)
-        from codegen.discretize import discretize
-
-        Dr = discretize(C_rest, C_block.fs, "tustin", prewarp_hz=C_block.prewarp_hz)
-        A = scipy.linalg.block_diag(C_block.A, Dr.A)
-        B = scipy.linalg.block_diag(C_block.B, Dr.B)
-        Cm = scipy.linalg.block_diag(C_block.C, Dr.C)
-        D = scipy.linalg.block_diag(C_block.D, Dr.D)
-        return CGDiscrete(A, B @ perm.T, perm @ Cm, perm @ D @ perm.T, C_block.ts,
-                          method=C_block.method, prewarp_hz=C_block.prewarp_hz,
-                          info={"embedded_block": list(block), "rest": "C_exp"})
-    if isinstance(C_block, control.StateSpace) and C_block.isdtime():
-        raise InputError("embed a discrete block controller as a codegen DiscreteController "
-                         "(delta form), or pass the continuous one")
-    C = control.append(control.ss(C_block), control.ss(C_rest))
-    return control.ss(C.A, C.B @ perm.T, perm @ C.C, perm @ C.D @ perm.T)
-
-
 def scenario_from_study(study, setup: CosimSetup, *, duration_s: float | None = None) -> Scenario:
     """The ``[cosim]`` scenario of a study for a setup.
 
-    The move is on ``cosim.move_channel`` (an index into ``design.block`` when the study
-    has one, else into the controlled coordinates). Input disturbances are given in the
+    The move is on ``cosim.move_channel``: an index into ``setup.channel_index`` (the
+    controlled coordinates of a designed block) when the setup has one, else into the
+    controlled coordinates. Input disturbances are given in the
     plant model's input units (N for the three-mass system, V for the reticle stage)
     and converted to FMU input volts.
     """
     cs = study.cosim
     loop = setup.loop
     axis = cs.move_channel
-    block = tuple(getattr(study.design, "block", ()) or ())
-    if block:
-        from rcrid.study import RETICLE_DOFS
-
-        if axis >= len(block):
-            raise InputError(f"cosim.move_channel {axis} is outside design.block {block}")
-        axis = RETICLE_DOFS.index(block[axis])
+    chan = setup.channel_index
+    if chan is not None:
+        if axis >= len(chan):
+            raise InputError(f"cosim.move_channel {axis} is outside the {len(chan)} designed "
+                             f"channels; set cosim.move_channel to 0..{len(chan) - 1}")
+        axis = int(chan[axis])
     if axis >= loop.n_ref:
         raise InputError(f"cosim.move_channel {axis} is out of range 0..{loop.n_ref - 1}")
     ins, outs = [], []
@@ -1346,14 +1259,3 @@ def scenario_from_study(study, setup: CosimSetup, *, duration_s: float | None = 
         input_steps=ins, output_steps=outs, noise_sigma=cs.noise_std, seed=cs.seed,
         quant=cs.quantization_m, name=f"{study.name}:cosim",
     )
-
-
-def cosim_study(study, workdir: str | Path, *, controller=None, engine: str = "c",
-                fmi_version: int = 2, duration_s: float | None = None):
-    """Build the FMUs of a study and run its ``[cosim]`` scenario.
-
-    Returns ``(CosimResult, CosimSetup)``; see :func:`setup_for_study` for ``controller``.
-    """
-    setup = setup_for_study(study, workdir, controller=controller, versions=(fmi_version,))
-    sc = scenario_from_study(study, setup, duration_s=duration_s)
-    return setup.run(sc, engine=engine, fmi_version=fmi_version), setup

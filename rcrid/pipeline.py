@@ -64,9 +64,11 @@ from typing import Any
 import numpy as np
 
 from rcrid import __version__
+from rcrid.cases import case_for
+from rcrid.cases.reticle_stage import reticle_block_plant  # noqa: F401  (re-exported)
 from rcrid.errors import RcridError
 from rcrid.runfolder import RunFolder, to_jsonable
-from rcrid.study import RETICLE_DOFS, Study
+from rcrid.study import Study
 
 __all__ = [
     "STAGES",
@@ -80,10 +82,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-#: plant kinds that have a plant FMU (deployment, co-simulation and HIL)
-DEPLOYABLE_KINDS = ("three_mass", "reticle_stage")
-
 
 class PipelineError(RcridError, RuntimeError):
     """A pipeline stage failed; finished stages are kept in the run folder."""
@@ -188,66 +186,20 @@ def _grid(study: Study) -> np.ndarray:
     return np.logspace(np.log10(f.f_min_hz), np.log10(f.f_max_hz), f.n_points)
 
 
-def _block_index(study: Study) -> list[int] | None:
-    if study.plant.kind != "reticle_stage":
-        return None
-    block = tuple(study.design.block) or RETICLE_DOFS
-    return [RETICLE_DOFS.index(d) for d in block]
-
-
 def plant_models(study: Study) -> dict[str, Any]:
     """The study's design plant ``Po`` (the system identified and controlled) and extras.
 
     Returns
     -------
     dict
-        ``Po`` (StateSpace: three-mass N -> m, two-mass N -> m, reticle block of Ty P Tu in
-        V -> m/rad), ``definition`` (the plant file definition or None), ``block`` (reticle
-        DOF indices or None).
+        ``Po`` (StateSpace in the case's model units, e.g. three-mass N -> m, reticle block
+        of Ty P Tu in V -> m/rad; None when the case has no model), ``definition`` (the
+        plant file definition or None), ``block`` (indices of the designed coordinates or
+        None).
     """
-    import control
-
-    import rcrid.plants as plants
-
-    kind = study.plant.kind
-    defn = None
-    if study.plant.file:
-        defn = plants.load_plant_file(study.resolve(study.plant.file))
-    if kind == "three_mass":
-        Po = defn.ss if defn is not None else plants.three_mass()
-    elif kind == "two_mass":
-        Po = plants.two_mass(setting=study.plant.setting)
-    else:
-        stage = defn if defn is not None else plants.reticle_stage()
-        Po = reticle_block_plant(stage.decoupled(), _block_index(study), study.design.fbw_hz)
-    Po = control.ss(Po.A, Po.B, Po.C, Po.D)
-    return {"Po": Po, "definition": defn, "block": _block_index(study)}
-
-
-def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
-    """The plant seen by a controller on the DOFs ``idx`` of the decoupled reticle stage.
-
-    The other DOFs are closed by the diagonal experimental controller (Table 7.1 at
-    ``fbw_hz``), as they are in the closed-loop experiment and on the deployed stage; the
-    result is the map from the block's inputs to its outputs with those loops closed. (A
-    plain slice ``P6[idx, idx]`` would keep the other DOFs' rigid-body modes as
-    uncontrollable poles at s = 0, which no block controller can stabilize.)
-    """
-    import control
-
-    from rcrid.controllers import experimental_controller
-
-    n = P6.ninputs
-    if len(idx) == n:
-        return P6
-    rest = [i for i in range(n) if i not in idx]
-    Co = experimental_controller(fbw_hz, P6[rest, rest])
-    # K acts on the other DOFs only: u_rest = -Co y_rest
-    S = np.zeros((n, len(rest)))
-    S[rest, range(len(rest))] = 1.0
-    K = control.ss(Co.A, Co.B @ S.T, S @ Co.C, S @ Co.D @ S.T)
-    cl = control.feedback(P6, K)
-    return cl[idx, idx]
+    case = case_for(study)
+    return {"Po": case.design_plant(), "definition": case.definition(),
+            "block": case.block_index()}
 
 
 # --------------------------------------------------------------------------------------------
@@ -262,9 +214,7 @@ def _stage_frf(ctx: Context, _: dict) -> dict:
     if s.frf.source == "file":
         frf = load_frf(s.resolve(s.frf.file))
     elif s.frf.source == "experiment":
-        from rcrid.clexperiment import frf_from_experiment
-
-        frf, exp_info = frf_from_experiment(s, ctx.run.artifact("experiment"))
+        frf, exp_info = case_for(s).frf_experiment(ctx.run.artifact("experiment"))
         info["experiment"] = to_jsonable(exp_info)
     else:
         frf = FRF.from_system(pm["Po"], _grid(s))
@@ -412,25 +362,19 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
 
 
 def _deploy_gain(s: Study) -> float:
-    """Model input units per volt: the actuator constant for force-input plants."""
-    return float(s.deploy.actuator_gain_N_per_V) if s.plant.kind == "three_mass" else 1.0
+    """Model input units per volt (the actuator constant for force-input plants)."""
+    return case_for(s).input_gain()
 
 
 def _require_deployable(s: Study) -> None:
-    if s.plant.kind not in DEPLOYABLE_KINDS:
-        raise NotApplicable(f"no plant FMU for plant kind {s.plant.kind!r} "
-                            f"(deployment stages run for {', '.join(DEPLOYABLE_KINDS)})")
+    if not case_for(s).deployable:
+        raise NotApplicable(f"no plant FMU for plant kind {s.plant.kind!r}")
 
 
 def _deploy_controller(s: Study, p: dict):
-    """The controller that is deployed: for the reticle block, embedded in the 6 DOFs with
-    C_exp on the other DOFs (the controller that closes them in :func:`reticle_block_plant`)."""
-    C = p["synthesis"]["C_deploy"]
-    if s.plant.kind != "reticle_stage" or len(_block_index(s)) == len(RETICLE_DOFS):
-        return C
-    from rcrid.cosim import embed_block_controller
-
-    return embed_block_controller(C, tuple(s.design.block), s.design.fbw_hz)
+    """The controller that is deployed (the case embeds it, e.g. a reticle block controller
+    in the 6 DOFs with C_exp on the other DOFs)."""
+    return case_for(s).embed_controller(p["synthesis"]["C_deploy"])
 
 
 def _stage_discretization(ctx: Context, p: dict) -> dict:
@@ -451,20 +395,13 @@ def _stage_discretization(ctx: Context, p: dict) -> dict:
 
 
 def _deploy_plant(s: Study):
-    """Continuous plant from the controller outputs (V, decoupled for the reticle) to its inputs."""
-    import control
-
-    from rcrid.plants import reticle_stage, three_mass
-
-    if s.plant.kind == "three_mass":
-        return three_mass() * _deploy_gain(s)
-    st = reticle_stage()
-    return control.ss(st.P.A, st.P.B @ st.Tu, st.Ty @ st.P.C, st.Ty @ st.P.D @ st.Tu)
+    """Continuous plant from the controller outputs (V) to the controlled coordinates."""
+    return case_for(s).deploy_plant()
 
 
 def _stage_artifacts(ctx: Context, p: dict) -> dict:
     from hil.rehearsal import hil_signals
-    from rcrid.cosim import setup_for_study
+    from rcrid.cases import setup_for_study
 
     s = ctx.study
     _require_deployable(s)

@@ -41,6 +41,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from rcrid import cases
 from rcrid.errors import StudyError
 
 __all__ = [
@@ -61,16 +62,11 @@ __all__ = [
     "find_study",
     "shipped_studies",
     "schema_reference",
-    "PLANT_KINDS",
     "RETICLE_DOFS",
 ]
 
-#: plant kinds known to rcrid (see :mod:`rcrid.plants`)
-PLANT_KINDS = ("three_mass", "two_mass", "reticle_stage")
 #: rigid-body degrees of freedom of the reticle stage, in the order of the decoupled plant
 RETICLE_DOFS = ("x", "y", "z", "Rx", "Ry", "Rz")
-#: damping settings of the two-mass plant
-TWO_MASS_SETTINGS = ("proportional", "general")
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _C_IDENT_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -185,6 +181,21 @@ class _Enum(_Check):
                     hint = f' (did you mean "{close[0]}"?)'
             raise _Bad(self.expected + hint)
         return value
+
+
+class _Kind(_Enum):
+    """A registered plant kind (:func:`rcrid.cases.known_kinds`, read at check time)."""
+
+    def __init__(self):
+        pass
+
+    @property
+    def choices(self):
+        return cases.known_kinds()
+
+    @property
+    def expected(self):
+        return "one of " + ", ".join(f'"{c}"' for c in self.choices)
 
 
 class _List(_Check):
@@ -354,8 +365,9 @@ class PlantSpec:
     """``[plant]``: which plant the study designs for."""
 
     kind: str = _opt(
-        _Enum(*PLANT_KINDS),
-        doc="three_mass (SISO), two_mass (2x2) or reticle_stage (MIMO, 14x14)",
+        _Kind(),
+        doc="the plant case (rcrid.cases): three_mass (SISO), two_mass (2x2), "
+        "reticle_stage (MIMO, 14x14) or a registered one",
     )
     file: str | None = _opt(
         _Str(what="a file path (relative to the study file)", allow_empty=False),
@@ -369,11 +381,7 @@ class PlantSpec:
     )
 
     def _check(self):
-        if self.kind == "two_mass":
-            if self.setting is not None and self.setting not in TWO_MASS_SETTINGS:
-                yield "setting", 'one of "proportional", "general" for kind = "two_mass"'
-        elif self.setting is not None:
-            yield "setting", f'no setting for kind = "{self.kind}" (only two_mass has settings)'
+        yield from cases.get_case(self.kind).check_spec(self)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -782,28 +790,16 @@ def study_from_dict(data: Mapping[str, Any], source: str | None = None) -> Study
         name = stem if _NAME_RE.match(stem) else "study"
         info = dataclasses.replace(info, name=name)
     plant: PlantSpec = built["plant"]
-    if plant.kind == "two_mass" and plant.setting is None:
-        plant = dataclasses.replace(plant, setting="general")
+    plant = cases.get_case(plant.kind).normalize_spec(plant)
     built.update(study=info, plant=plant)
     return Study(**built, source=source)
 
 
 def _cross_checks(b: dict[str, Any]) -> list[str]:
     """Checks that involve more than one table."""
-    errs = []
-    kind = b["plant"].kind
+    errs = list(cases.get_case(b["plant"].kind).check_tables(b))
     design: DesignSpec = b["design"]
     deploy: DeploySpec = b["deploy"]
-    if design.block and kind != "reticle_stage":
-        errs.append(
-            f"design.block = {_show(design.block)}: expected an empty list for kind = "
-            f'"{kind}" (a reduced block applies to the reticle_stage only)'
-        )
-    if design.pcc_indices and kind == "three_mass":
-        errs.append(
-            'design.pcc_indices: expected none for the SISO kind = "three_mass" '
-            "(its p.c.c. index equals n_x)"
-        )
     nyquist = deploy.fs_hz / 2
     if not design.fbw_hz < nyquist:
         errs.append(

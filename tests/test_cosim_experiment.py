@@ -113,7 +113,7 @@ def test_frf_from_experiment_for_a_study(tmp_path, plant_fmus):
     shortened by overrides; the FRF is in N -> m and close to the sampled plant."""
     import control
 
-    from rcrid.clexperiment import frf_from_experiment
+    from rcrid.cases import case_for
     from rcrid.frf import freqresp
     from rcrid.plants import three_mass
     from rcrid.study import load_study
@@ -121,9 +121,9 @@ def test_frf_from_experiment_for_a_study(tmp_path, plant_fmus):
     study = load_study("three_mass_3p5hz")
     # 4 s periods, two discarded: the slow closed-loop pole (C_exp's integrator zero at
     # 0.3 Hz) must have decayed, or its transient leaks into every line
-    frf, info = frf_from_experiment(study, tmp_path, f_min_hz=0.25, n_lines=40, periods=2,
-                                    transient_periods=2, noise_std=1e-9,
-                                    plant_fmus={2: plant_fmus[("three_mass", 2)]})
+    frf, info = case_for(study).frf_experiment(
+        tmp_path, f_min_hz=0.25, n_lines=40, periods=2, transient_periods=2, noise_std=1e-9,
+        plant_fmus={2: plant_fmus[("three_mass", 2)]})
     assert info["channels"] == study.frf.experiment.channels == "r2r1"
     assert [e["excited"] for e in info["experiments"]] == ["r2[0]", "r1[0]"]
     assert frf.input_units == ("N",) and frf.output_units == ("m",)

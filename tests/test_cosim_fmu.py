@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from codegen.plantfmu import three_mass_model
 from rcrid.controllers import experimental_controller
 from rcrid.cosim import CosimError, CosimMaster, CosimResult, LoopConfig, make_setup
 from rcrid.plants import three_mass
@@ -20,9 +21,9 @@ def setups(tmp_path_factory, plant_fmus):
     work = tmp_path_factory.mktemp("cosim")
     P = three_mass() * 10.0  # controller output in V, 10 N/V
     pf = {v: plant_fmus[("three_mass", v)] for v in (2, 3)}  # session-built plant FMUs
-    s35 = make_setup("three_mass", experimental_controller(3.5, P), work / "c35", name="cexp35",
-                     plant_fmus=pf)
-    s345 = make_setup("three_mass", experimental_controller(345.0, P), work / "c345",
+    s35 = make_setup(three_mass_model(), experimental_controller(3.5, P), work / "c35",
+                     name="cexp35", plant_fmus=pf)
+    s345 = make_setup(three_mass_model(), experimental_controller(345.0, P), work / "c345",
                       name="cexp345", plant_fmus=pf)
     return {"3.5": s35, "345": s345}
 

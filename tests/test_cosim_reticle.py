@@ -103,8 +103,8 @@ def test_reticle_closed_loop_frf_experiment(setup):
 def test_embed_block_controller_equals_full_diagonal():
     """A block controller on z/Rx/Ry embedded next to C_exp on x/y/Rz: with C_exp as the
     block controller the result is the full diagonal C_exp (same frequency response)."""
+    from rcrid.cases.reticle_stage import embed_block_controller
     from rcrid.controllers import experimental_controller
-    from rcrid.cosim import embed_block_controller
     from rcrid.frf import freqresp
     from rcrid.plants import reticle_stage
 
@@ -121,8 +121,8 @@ def test_embed_discrete_block_controller():
     """A delta-form discrete block controller is embedded in delta form; the result equals
     the discretized full diagonal C_exp."""
     from codegen.discretize import discretize
+    from rcrid.cases.reticle_stage import embed_block_controller
     from rcrid.controllers import experimental_controller
-    from rcrid.cosim import embed_block_controller
     from rcrid.plants import reticle_stage
 
     Pd = reticle_stage().decoupled()

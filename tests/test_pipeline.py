@@ -137,14 +137,25 @@ def test_failed_stage_is_named_and_finished_stages_are_kept(tmp_path, monkeypatc
 
 
 def test_non_deployable_plant_skips_deployment_honestly(tmp_path):
-    study = loads_study(SMALL.replace('kind = "three_mass"', 'kind = "two_mass"\n'
-                                      'setting = "general"')
-                        .replace("orders = [2, 4]", "orders = [4, 6]\nnx0 = 4\nnx1 = 6\n"
-                                 "rigid_body_modes = 0"))
-    keys = pipeline.stage_keys(study)
-    assert set(keys) == {s.name for s in pipeline.STAGES}
-    with pytest.raises(pipeline.NotApplicable):
-        pipeline._require_deployable(study)
+    """A case without a plant FMU: the deployment stages say so instead of failing."""
+    from rcrid import cases
+    from rcrid.cases.three_mass import ThreeMassCase
+
+    class NoFMU(ThreeMassCase):
+        @property
+        def deployable(self):
+            return False
+
+    cases.register_case("three_mass_nofmu", NoFMU)
+    try:
+        study = loads_study(SMALL.replace('kind = "three_mass"', 'kind = "three_mass_nofmu"'))
+        keys = pipeline.stage_keys(study)
+        assert set(keys) == {s.name for s in pipeline.STAGES}
+        with pytest.raises(pipeline.NotApplicable):
+            pipeline._require_deployable(study)
+        pipeline._require_deployable(loads_study(SMALL))  # the benchmark case deploys
+    finally:
+        cases.unregister_case("three_mass_nofmu")
 
 
 def test_unwritable_output_is_reported_before_any_work(tmp_path):

@@ -1,7 +1,7 @@
 """``rcrid build-fmus``: build the plant FMUs (FMI 2.0 and 3.0 co-simulation).
 
-Default: the plant data files shipped in ``fmus/`` (``three_mass.toml``,
-``reticle_stage.toml``) -> ``fmus/build/<name>_fmi2.fmu`` and ``fmus/build/<name>_fmi3.fmu``.
+Default: every plant data file shipped in ``fmus/`` (three_mass, two_mass and
+reticle_stage ``.toml``) -> ``fmus/build/<name>_fmi2.fmu`` and ``fmus/build/<name>_fmi3.fmu``.
 The internal step defaults to the file's deployment sample time (1e-4 s).
 """
 
@@ -14,8 +14,13 @@ from rcrid.errors import InputError
 
 log = logging.getLogger(__name__)
 
-#: plant data files shipped in ``fmus/`` that ``rcrid build-fmus`` builds by default
-DEFAULT_PLANTS = ("three_mass", "reticle_stage")
+
+
+def default_plants() -> tuple[str, ...]:
+    """Names of the plant data files shipped in ``fmus/`` (built by default)."""
+    from codegen.plantfmu import _fmus_dir
+
+    return tuple(sorted(p.stem for p in _fmus_dir().glob("*.toml")))
 
 
 def default_build_dir() -> Path:
@@ -71,7 +76,7 @@ def build_plant_file(path, out_dir=None, *, step: float | None = None,
 def build_default_plant_fmus(out_dir=None, versions=(2, 3)) -> dict[tuple[str, int], Path]:
     """Build every shipped plant FMU; returns ``(name, version) -> path``."""
     paths = {}
-    for name in DEFAULT_PLANTS:
+    for name in default_plants():
         for v, p in build_plant_file(plant_file(name), out_dir, versions=versions).items():
             paths[(name, v)] = p
     return paths
@@ -96,7 +101,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    files = args.plant_files or [plant_file(n) for n in DEFAULT_PLANTS]
+    files = args.plant_files or [plant_file(n) for n in default_plants()]
     if args.step is not None and not args.step > 0:
         raise InputError(f"--step must be positive, got {args.step}")
     for f in files:

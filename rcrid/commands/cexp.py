@@ -18,27 +18,35 @@ import json
 from rcrid.errors import InputError
 
 DEFAULT_CASES = (0.45, 3.5, 345.0)
-PLANTS = ("three_mass", "two_mass", "reticle_stage")
 
 
-def _plant(kind: str, setting: str | None = None, file=None):
-    from rcrid import plants
+def _study_for(plant_kind: str, fbw_hz: float, setting: str | None = None, plant_file=None):
+    """A minimal study of ``plant_kind`` (the shipped plant data unless ``plant_file``)."""
+    from rcrid.study import study_from_dict
 
-    if file is not None:
-        d = plants.load_plant_file(file, setting=setting) if kind == "two_mass" else \
-            plants.load_plant_file(file)
-        return d.decoupled() if isinstance(d, plants.ReticleStage) else d.ss
-    if kind == "three_mass":
-        return plants.three_mass()
-    if kind == "two_mass":
-        return plants.two_mass(setting or "general")
-    if kind == "reticle_stage":
-        return plants.reticle_stage().decoupled()
-    raise InputError(f"unknown plant {kind!r}; choose one of {PLANTS}")
+    plant = {"kind": plant_kind}
+    if setting is not None:
+        plant["setting"] = setting
+    if plant_file is not None:
+        plant["file"] = str(plant_file)
+    return study_from_dict({"plant": plant,
+                            "design": {"fbw_hz": float(fbw_hz), "orders": [2, 4], "nx0": 2,
+                                       "nx1": 4},
+                            "deploy": {"fs_hz": max(10000.0, 4.0 * float(fbw_hz))}})
+
+
+def _plant(study):
+    from rcrid.cases import case_for
+
+    P = case_for(study).design_plant()
+    if P is None:
+        raise InputError(f"plant.kind = {study.plant.kind!r} has no plant model to design "
+                         "C_exp on; use a study of a plant with a model")
+    return P
 
 
 def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None = None,
-              plant_file=None) -> dict:
+              plant_file=None, study=None) -> dict:
     """Design C_exp and weights for one case and evaluate it.
 
     Returns
@@ -53,7 +61,9 @@ def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None
     from rcrid.frf import benchmark_grid
     from rcrid.weights import loop_shaping_weights
 
-    P = _plant(plant_kind, setting, plant_file)
+    if study is None:
+        study = _study_for(plant_kind, fbw_hz, setting, plant_file)
+    P = _plant(study)
     C, kc = experimental_controller(fbw_hz, P, return_gain=True)
     poles = check_closed_loop_stable(P, C)
     w = loop_shaping_weights(fbw_hz, P)
@@ -75,19 +85,18 @@ def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None
 
 def _cases_from_args(targets, plant_kind):
     if not targets:
-        return [(f, plant_kind, None, None) for f in DEFAULT_CASES]
+        return [(f, plant_kind, None) for f in DEFAULT_CASES]
     out = []
     for t in targets:
         try:
-            out.append((float(t), plant_kind, None, None))
+            out.append((float(t), plant_kind, None))
             continue
         except ValueError:
             pass
         from rcrid.study import load_study
 
         s = load_study(t)
-        pfile = s.resolve(s.plant.file) if s.plant.file else None
-        out.append((s.design.fbw_hz, s.plant.kind, s.plant.setting, pfile))
+        out.append((s.design.fbw_hz, s.plant.kind, s))
     return out
 
 
@@ -99,14 +108,15 @@ def register(subparsers) -> None:
     )
     p.add_argument("targets", nargs="*", metavar="STUDY_OR_FBW",
                    help="bandwidths in Hz or study files/names (default: 0.45 3.5 345)")
-    p.add_argument("--plant", choices=PLANTS, default="three_mass",
-                   help="plant for bandwidth arguments (default three_mass)")
+    p.add_argument("--plant", default="three_mass", metavar="KIND",
+                   help="plant kind for bandwidth arguments (default three_mass; a kind "
+                        "with a shipped model: three_mass, two_mass, reticle_stage)")
     p.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    rows = [cexp_case(f, k, s, p) for f, k, s, p in _cases_from_args(args.targets, args.plant)]
+    rows = [cexp_case(f, k, study=s) for f, k, s in _cases_from_args(args.targets, args.plant)]
     hdr = (f"{'plant':<14}{'fBW [Hz]':>10}{'f_bw C_exp [Hz]':>22}{'J grid':>12}"
            f"{'J exact':>12}{'f_peak [Hz]':>13}")
     print(hdr)

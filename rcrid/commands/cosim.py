@@ -84,17 +84,21 @@ def _load(path):
 
 
 def _to_volts(study, C, doc):
-    """Controllers are stored in plant-model units: N for the three-mass system (converted
-    to V with deploy.actuator_gain_N_per_V), V for the reticle stage. A controller whose
-    metadata says ``output_unit = "V"`` is used as is."""
+    """Controllers are stored in plant-model units (N for a force-input plant, converted to
+    V with the case's input gain, i.e. deploy.actuator_gain_N_per_V; V for the reticle
+    stage). A controller whose metadata says ``output_unit = "V"`` is used as is."""
+    from rcrid.cases import case_for
+
     unit = (doc.get("meta") or {}).get("output_unit")
-    if study.plant.kind == "three_mass" and unit != "V":
-        return C * (1.0 / study.deploy.actuator_gain_N_per_V)
+    k = case_for(study).input_gain()
+    if k != 1.0 and unit != "V":
+        return C * (1.0 / k)
     return C
 
 
 def run(args: argparse.Namespace) -> int:
-    from rcrid.cosim import save_results, scenario_from_study, setup_for_study
+    from rcrid.cases import setup_for_study
+    from rcrid.cosim import save_results, scenario_from_study
     from rcrid.runfolder import RunFolder
 
     study, run_dir = _resolve(args.target)

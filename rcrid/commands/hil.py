@@ -69,8 +69,8 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hil.rehearsal import rehearse
+    from rcrid.cases import setup_for_study
     from rcrid.commands.cosim import _resolve, _run_controller
-    from rcrid.cosim import setup_for_study
     from rcrid.runfolder import RunFolder
 
     study, run_dir = _resolve(args.target)

@@ -1,0 +1,240 @@
+"""The plant-case protocol: what the application needs to know about one kind of plant.
+
+A plant case is bound to one study (read duck-typed: ``study.plant``, ``study.design``,
+``study.deploy``, ``study.resolve``) and answers every plant-specific question of the
+pipeline: the design plant, the true plant used for verification (and the plant FMU that
+integrates it), the default experimental controller, the input gain and units, the
+decoupling Tu/Ty, and how a designed controller is embedded for deployment.
+
+Notes
+-----
+Units. A case's design plant ``Po`` maps *model inputs* (N for a force-input plant, V for a
+plant whose model already contains the actuator) to the controlled coordinates. The
+deployed controller outputs volts; :meth:`PlantCase.input_gain` is the number of model
+input units per volt (the actuator constant ``deploy.actuator_gain_N_per_V`` for a force
+input, 1 for a voltage input), so ``C_V = C / input_gain``.
+
+Layering. This package sits above the core numerics, simulation, code generation and HIL,
+and below the application (study, run folder, pipeline, report, CLI). It never imports
+those; a case reads the study object it is given.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any, ClassVar
+
+from rcrid.errors import InputError
+
+__all__ = ["PlantCase"]
+
+
+def _kinds_with(key: str) -> list[str]:
+    from rcrid import cases
+
+    return [k for k in cases.known_kinds() if key in cases.get_case(k).plant_keys]
+
+
+class PlantCase:
+    """Base class of the plant cases (one subclass per ``plant.kind``).
+
+    Subclasses set :attr:`kind` and override :meth:`design_plant` and
+    :meth:`plant_model`; the defaults fit a square plant without decoupling whose model
+    input is the actuator voltage times :meth:`input_gain`.
+
+    Parameters
+    ----------
+    study : rcrid.study.Study
+        The study the case serves (read only).
+    """
+
+    #: the ``plant.kind`` string of the case
+    kind: ClassVar[str] = ""
+    #: one line for the schema reference
+    summary: ClassVar[str] = ""
+    #: ``[plant]`` keys (besides ``kind``) this case accepts
+    plant_keys: ClassVar[tuple[str, ...]] = ("file",)
+    #: ``[plant]`` keys this case requires
+    required_keys: ClassVar[tuple[str, ...]] = ()
+    #: whether a reduced block (``design.block``) applies
+    has_block: ClassVar[bool] = False
+    #: whether the study may give explicit p.c.c. index sets (``design.pcc_indices``)
+    has_pcc_indices: ClassVar[bool] = True
+    #: whether verification runs against a model of the machine, not the machine (FMU)
+    verification_is_model: ClassVar[bool] = False
+
+    def __init__(self, study):
+        self.study = study
+        self._cache: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ study validation
+    @classmethod
+    def check_spec(cls, plant) -> Iterable[tuple[str, str]]:
+        """Problems of the ``[plant]`` table alone: ``(key, what was expected)`` pairs."""
+        for key in ("file", "setting", "fmu", "inputs", "outputs", "input_units",
+                    "output_units"):
+            if getattr(plant, key, None) not in (None, ()) and key not in cls.plant_keys:
+                yield key, (f'no {key} for kind = "{cls.kind}" (its keys: '
+                            f'{", ".join(cls.plant_keys) or "none"}; plant.{key} applies to '
+                            f'kind = {", ".join(_kinds_with(key)) or "none"})')
+        for key in cls.required_keys:
+            if getattr(plant, key, None) in (None, ()):
+                yield key, f'a value: kind = "{cls.kind}" requires plant.{key}'
+
+    @classmethod
+    def normalize_spec(cls, plant):
+        """The ``[plant]`` table with this kind's defaults filled in (default: unchanged)."""
+        return plant
+
+    @classmethod
+    def check_tables(cls, tables: dict) -> list[str]:
+        """Cross-table problems (one message each, naming the key and the fix)."""
+        errs = []
+        design = tables.get("design")
+        if design is not None and design.block and not cls.has_block:
+            errs.append(f"design.block = {list(design.block)}: expected an empty list for "
+                        f'kind = "{cls.kind}" (a reduced block applies to the reticle_stage only)')
+        if design is not None and design.pcc_indices and not cls.has_pcc_indices:
+            errs.append(f'design.pcc_indices: expected none for the SISO kind = "{cls.kind}" '
+                        "(its p.c.c. index equals n_x)")
+        return errs
+
+    def validate(self) -> None:
+        """Checks that need the plant's files (raise :class:`InputError`; default: build the
+        design plant, which reads and checks them, and require it to be square)."""
+        Po = self.design_plant()
+        if Po is not None and Po.ninputs != Po.noutputs:
+            raise InputError(f"plant: the design plant is {Po.noutputs}x{Po.ninputs}; rcrid "
+                             "designs square plants (as many inputs as outputs): select "
+                             "matching plant.inputs / plant.outputs")
+
+    # ------------------------------------------------------------------ helpers
+    def resolve(self, path) -> Path:
+        """A path of the study, relative to the study file."""
+        res = getattr(self.study, "resolve", None)
+        return Path(res(path)) if res is not None else Path(path)
+
+    def cached(self, key: str, make):
+        if key not in self._cache:
+            self._cache[key] = make()
+        return self._cache[key]
+
+    # ------------------------------------------------------------------ models
+    def design_plant(self):
+        """Continuous design plant ``Po`` (model input units -> controlled coordinates), the
+        system identified and controlled; ``None`` when the case has no model."""
+        raise NotImplementedError
+
+    def definition(self):
+        """The plant data file definition (:func:`rcrid.plants.load_plant_file`) or None."""
+        return None
+
+    def block_index(self) -> list[int] | None:
+        """Indices of the decoupled coordinates in the designed block, or None."""
+        return None
+
+    def units(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """Units of the design plant's inputs and outputs."""
+        Po = self.design_plant()
+        n = 1 if Po is None else Po.ninputs
+        return ("N",) * n, ("m",) * n
+
+    def experimental_controller(self, frf):
+        """The default experimental controller C_exp in model units: Table 7.1 at
+        ``design.fbw_hz`` with k_c set on the FRF."""
+        from rcrid.controllers import experimental_controller
+
+        return experimental_controller(self.study.design.fbw_hz, frf)
+
+    def input_gain(self) -> float:
+        """Model input units per controller-output volt (1 for a voltage-input model)."""
+        return 1.0
+
+    def decoupling(self) -> tuple[Any, Any]:
+        """``(Tu, Ty)`` of the deployed loop (None where there is none)."""
+        return None, None
+
+    # ------------------------------------------------------------------ deployment
+    @property
+    def deployable(self) -> bool:
+        """Whether the case has a plant FMU (the deployment and verification stages run)."""
+        return True
+
+    def verification_note(self) -> str:
+        """What the deployment was verified against (one sentence for results and report)."""
+        return "verified against the plant FMU of the study's plant model"
+
+    def plant_model(self):
+        """The :class:`codegen.plantfmu.PlantModel` of the true plant (FMU input V)."""
+        raise NotImplementedError
+
+    def given_plant_fmus(self) -> dict | None:
+        """Plant FMUs the case is given (FMI version -> path), or None to build them."""
+        return None
+
+    def embed_controller(self, C):
+        """The controller as deployed (from ``C_deploy``, volts into the decoupled inputs);
+        default: unchanged."""
+        return C
+
+    def deploy_plant(self):
+        """Continuous plant from the controller outputs (V) to the controlled coordinates."""
+        import control
+
+        model = self.plant_model()
+        Tu, Ty = self.decoupling()
+        B = model.B * model.input_gain
+        if Tu is not None:
+            B = B @ Tu
+        C, D = model.C, model.D * model.input_gain
+        if Ty is not None:
+            C, D = Ty @ C, Ty @ D
+        if Tu is not None:
+            D = D @ Tu
+        return control.ss(model.A, B, C, D)
+
+    def default_deploy_controller(self):
+        """Continuous controller in V used when none is given (C_exp on the model)."""
+        from rcrid.controllers import experimental_controller
+
+        return experimental_controller(self.study.design.fbw_hz, self.deploy_plant())
+
+    def setup(self, workdir, controller=None, *, versions=(2, 3), **overrides):
+        """The co-simulation setup (:class:`rcrid.cosim.CosimSetup`) of the study.
+
+        ``controller`` is a continuous or discrete controller in V (as designed: on the
+        block for a reticle study; :meth:`embed_controller` is applied); default
+        :meth:`default_deploy_controller`.
+        """
+        from rcrid.cosim import make_setup
+
+        dep = self.study.deploy
+        C = self.default_deploy_controller() if controller is None else \
+            self.embed_controller(controller)
+        Tu, _ = self.decoupling()
+        kw = dict(fs_hz=dep.fs_hz, u_min=dep.u_min, u_max=dep.u_max, method=dep.method,
+                  prewarp_hz=dep.prewarp_hz if dep.prewarp else None, name=dep.name,
+                  versions=versions, Tu=Tu, plant_fmus=self.given_plant_fmus())
+        kw.update(overrides)
+        return make_setup(self.plant_model(), C, workdir, **kw)
+
+    def frf_experiment(self, workdir, *, plant_fmus: dict | None = None, engine: str = "c",
+                       **overrides):
+        """``(FRF, info)`` of the closed-loop experiment through the plant FMU, in the
+        design plant's units (``[frf.experiment]``; ``overrides`` replace its fields, see
+        :class:`rcrid.clexperiment.ExperimentConfig`).
+
+        The experiment runs the default experimental controller on the model
+        (:meth:`default_deploy_controller`) with the plant FMU (``plant_fmus``: reuse built
+        ones, FMI version -> path).
+        """
+        from rcrid.clexperiment import ExperimentConfig, experiment_frf
+
+        cfg = ExperimentConfig.from_study(self.study, **overrides)
+        kw = {"plant_fmus": plant_fmus} if plant_fmus is not None else {}
+        setup = self.setup(workdir, versions=(2,), name="cexp", fs_hz=cfg.fs_hz, **kw)
+        ins, outs = self.units()
+        idx = setup.channel_index if setup.channel_index is not None else range(len(outs))
+        return experiment_frf(setup, cfg, idx, input_gain=self.input_gain(),
+                              input_units=ins, output_units=outs, engine=engine)

@@ -1,0 +1,176 @@
+"""Plant case ``kind = "reticle_stage"``: the representative 14x14 reticle stage.
+
+14 actuator voltages (V) -> 14 sensor positions (m), decoupled by ``Tu`` (14x6) and ``Ty``
+(6x14) into the six rigid-body DOFs ``x, y, z, Rx, Ry, Rz``. The design plant is the block
+``design.block`` of ``Ty P Tu`` (all six DOFs when empty) with the other DOFs closed by the
+diagonal experimental controller; the deployed controller is that block controller embedded
+in the six DOFs (C_exp on the others), mapped to the actuators with Tu and fed from the
+sensors through Ty.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from rcrid.cases.base import PlantCase
+from rcrid.errors import InputError
+from rcrid.plants import DOF_NAMES, DOF_UNITS
+
+__all__ = ["ReticleStageCase", "reticle_block_plant", "embed_block_controller"]
+
+
+class ReticleStageCase(PlantCase):
+    """The reticle-stage benchmark plant (14x14 with a 6-DOF decoupling)."""
+
+    kind = "reticle_stage"
+    summary = "reticle stage, 14 actuators (V) -> 14 sensors (m), decoupled into 6 DOFs"
+    plant_keys = ("file",)
+    has_block = True
+
+    def definition(self):
+        from rcrid import plants
+
+        def load():
+            path = self.resolve(self.study.plant.file) if self.study.plant.file else \
+                plants.plant_file("reticle_stage")
+            return plants.load_plant_file(path)
+
+        return self.cached("definition", load)
+
+    def block(self) -> tuple[str, ...]:
+        return tuple(self.study.design.block) or DOF_NAMES
+
+    def block_index(self) -> list[int]:
+        return [DOF_NAMES.index(d) for d in self.block()]
+
+    def design_plant(self):
+        import control
+
+        Po = reticle_block_plant(self.definition().decoupled(), self.block_index(),
+                                 self.study.design.fbw_hz)
+        return control.ss(Po.A, Po.B, Po.C, Po.D)
+
+    def units(self):
+        idx = self.block_index()
+        return ("V",) * len(idx), tuple(DOF_UNITS[i] for i in idx)
+
+    def decoupling(self):
+        st = self.definition()
+        return np.asarray(st.Tu, float), np.asarray(st.Ty, float)
+
+    def plant_model(self):
+        from codegen.plantfmu import plant_model_from_definition
+
+        return plant_model_from_definition(self.definition(), name="reticle_stage")
+
+    def embed_controller(self, C):
+        if len(self.block_index()) == len(DOF_NAMES) or C.ninputs != len(self.block_index()):
+            return C
+        return embed_block_controller(C, self.block(), self.study.design.fbw_hz,
+                                      self.definition().decoupled())
+
+    def default_deploy_controller(self):
+        """The diagonal C_exp on all six DOFs of ``Ty P Tu``, checked to stabilize the
+        sampled loop (one sample of delay) against the full 14x14 plant."""
+        import control
+
+        from rcrid.controllers import experimental_controller
+        from rcrid.cosim import LoopConfig, check_stable
+
+        st = self.definition()
+        C = experimental_controller(self.study.design.fbw_hz, st.decoupled())
+        ts = 1.0 / self.study.deploy.fs_hz
+        loop = LoopConfig(Ts=ts, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
+        check_stable(st.P, control.sample_system(C, ts, "tustin"), loop)
+        return C
+
+    def setup(self, workdir, controller=None, *, versions=(2, 3), **overrides):
+        setup = super().setup(workdir, controller, versions=versions, **overrides)
+        setup.channel_index = self.block_index()
+        return setup
+
+    def frf_experiment(self, workdir, *, plant_fmus: dict | None = None, engine: str = "c",
+                       **overrides):
+        from rcrid.clexperiment import ExperimentConfig, reticle_frf_experiment
+
+        cfg = ExperimentConfig.from_study(self.study, **overrides)
+        return reticle_frf_experiment(cfg, workdir, self.block(), engine=engine,
+                                      plant_fmus=plant_fmus)
+
+
+def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
+    """The plant seen by a controller on the DOFs ``idx`` of the decoupled reticle stage.
+
+    The other DOFs are closed by the diagonal experimental controller (Table 7.1 at
+    ``fbw_hz``), as they are in the closed-loop experiment and on the deployed stage; the
+    result is the map from the block's inputs to its outputs with those loops closed. (A
+    plain slice ``P6[idx, idx]`` would keep the other DOFs' rigid-body modes as
+    uncontrollable poles at s = 0, which no block controller can stabilize.)
+    """
+    import control
+
+    from rcrid.controllers import experimental_controller
+
+    n = P6.ninputs
+    if len(idx) == n:
+        return P6
+    rest = [i for i in range(n) if i not in idx]
+    Co = experimental_controller(fbw_hz, P6[rest, rest])
+    # K acts on the other DOFs only: u_rest = -Co y_rest
+    S = np.zeros((n, len(rest)))
+    S[rest, range(len(rest))] = 1.0
+    K = control.ss(Co.A, Co.B @ S.T, S @ Co.C, S @ Co.D @ S.T)
+    cl = control.feedback(P6, K)
+    return cl[idx, idx]
+
+
+def embed_block_controller(C_block, block, fbw_hz: float, decoupled=None):
+    """6x6 decoupled controller: ``C_block`` on the DOFs ``block``, C_exp on the others.
+
+    ``C_block`` (n x n, continuous StateSpace or a codegen delta-form DiscreteController)
+    acts on the decoupled DOFs named in ``block`` (e.g. z, Rx, Ry), in that order; the
+    remaining DOFs get the diagonal experimental controller at ``fbw_hz`` designed on the
+    decoupled plant ``decoupled`` (default: the shipped stage's ``Ty P Tu``), discretized
+    like ``C_block`` when that is discrete.
+    """
+    import control
+
+    from codegen.discretize import DiscreteController as CGDiscrete
+    from rcrid.controllers import experimental_controller
+
+    for d in block:
+        if d not in DOF_NAMES:
+            raise InputError(f"unknown DOF {d!r} in the block; expected one of {DOF_NAMES}")
+    idx = [DOF_NAMES.index(d) for d in block]
+    rest = [i for i in range(6) if i not in idx]
+    if not rest:
+        return C_block
+    if decoupled is None:
+        from rcrid.plants import reticle_stage
+
+        decoupled = reticle_stage().decoupled()
+    C_rest = experimental_controller(fbw_hz, decoupled[rest, rest])
+    order = idx + rest  # position in C of each DOF
+    perm = np.zeros((6, 6))
+    for pos, dof in enumerate(order):
+        perm[dof, pos] = 1.0
+    # u_dof = perm u_C,  e_C = perm^T e_dof
+    if isinstance(C_block, CGDiscrete):
+        # discrete (delta-operator) block controller: discretize C_exp the same way and
+        # assemble in delta form (no shift-form round trip)
+        from codegen.discretize import discretize
+
+        Dr = discretize(C_rest, C_block.fs, "tustin", prewarp_hz=C_block.prewarp_hz)
+        A = scipy.linalg.block_diag(C_block.A, Dr.A)
+        B = scipy.linalg.block_diag(C_block.B, Dr.B)
+        Cm = scipy.linalg.block_diag(C_block.C, Dr.C)
+        D = scipy.linalg.block_diag(C_block.D, Dr.D)
+        return CGDiscrete(A, B @ perm.T, perm @ Cm, perm @ D @ perm.T, C_block.ts,
+                          method=C_block.method, prewarp_hz=C_block.prewarp_hz,
+                          info={"embedded_block": list(block), "rest": "C_exp"})
+    if isinstance(C_block, control.StateSpace) and C_block.isdtime():
+        raise InputError("embed a discrete block controller as a codegen DiscreteController "
+                         "(delta form), or pass the continuous one")
+    C = control.append(control.ss(C_block), control.ss(C_rest))
+    return control.ss(C.A, C.B @ perm.T, perm @ C.C, perm @ C.D @ perm.T)

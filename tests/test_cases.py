@@ -1,0 +1,178 @@
+"""Plant cases: the registry, a case registered from this file alone through all 9 stages,
+the two-mass plant deployed end to end, and no plant-kind branching outside rcrid.cases."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rcrid import cases, pipeline
+from rcrid.errors import InputError, StudyError
+from rcrid.study import loads_study
+
+REPO = Path(__file__).resolve().parents[1]
+
+SMALL = """
+[study]
+name = "{name}"
+[plant]
+kind = "{kind}"
+[frf]
+n_points = 300
+[design]
+fbw_hz = {fbw}
+orders = {orders}
+nx0 = {nx0}
+nx1 = {nx1}
+rigid_body_modes = {rigid}
+[synthesis]
+dk_max_iter = 2
+d_order = 2
+[deploy]
+actuator_gain_N_per_V = 10.0
+[cosim]
+duration_s = 0.3
+move_time_s = 0.1
+[hil]
+duration_s = 0.05
+"""
+
+
+class FlexibleMountCase(cases.PlantCase):
+    """A plant the package does not ship: a 2 kg carriage on a soft mount (rigid body) with
+    a 2nd mass on a 45 Hz flexure; force (N) -> carriage position (m)."""
+
+    summary = "test case: carriage with a flexible appendage"
+
+    def design_plant(self):
+        from rcrid.plants import mechanical_ss
+
+        m1, m2, k, d = 2.0, 0.5, 0.5 * (2 * np.pi * 45.0) ** 2, 2.0
+        M = np.diag([m1, m2])
+        K = np.array([[k, -k], [-k, k]])
+        D = np.array([[d, -d], [-d, d]])
+        return mechanical_ss(M, D, K, [[1.0], [0.0]], [[1.0, 0.0]])
+
+    def units(self):
+        return ("N",), ("m",)
+
+    def input_gain(self):
+        return float(self.study.deploy.actuator_gain_N_per_V)
+
+    def plant_model(self):
+        from codegen.plantfmu import PlantModel
+
+        P = self.design_plant()
+        return PlantModel(name="flexmount", A=P.A, B=P.B, C=P.C, D=P.D, input_names=["F"],
+                          output_names=["x1"], k_nominal=1.0, k_act=self.input_gain())
+
+
+@pytest.fixture
+def flexmount():
+    cases.register_case("flexmount", FlexibleMountCase)
+    yield "flexmount"
+    cases.unregister_case("flexmount")
+
+
+def _stages_ok(res):
+    return {k: v["status"] for k, v in res["stages"].items()}
+
+
+def test_registry_knows_the_shipped_kinds_and_names_unknown_ones():
+    assert {"three_mass", "two_mass", "reticle_stage"} <= set(cases.known_kinds())
+    with pytest.raises(InputError, match="unknown plant kind; known: .*three_mass"):
+        cases.get_case("no_such_kind")
+    with pytest.raises(StudyError, match="plant.kind"):
+        loads_study(SMALL.format(name="x", kind="no_such_kind", fbw=3.5, orders=[2, 4], nx0=2,
+                                 nx1=4, rigid=1))
+    with pytest.raises(InputError, match="PlantCase subclass"):
+        cases.register_case("bad", object)
+
+
+def test_a_case_registered_from_a_test_file_runs_every_stage(flexmount, tmp_path):
+    study = loads_study(SMALL.format(name="flex", kind=flexmount, fbw=5.0, orders=[2, 4],
+                                     nx0=2, nx1=4, rigid=1))
+    res = pipeline.run_pipeline(study, tmp_path / "run", echo=None)
+    assert set(_stages_ok(res).values()) == {"ok"}, _stages_ok(res)
+    # the true order of the plant is 4 (rigid body + one mode): the set reaches it
+    g = {o["nx"]: o["gamma"] for o in res["orders"]}
+    assert g[4] < 1e-6 < g[2]
+    assert res["robust"]["stable_with_Po"] is True
+    assert res["discrete"]["closed_loop_stable"] is True
+    # the plant FMU of the new case is what the controller was co-simulated against
+    assert res["cosim"]["max_rel_deviation_from_reference"] < 1e-9
+    assert "plant_fmu_fmi2" in res["artifacts"] and "flexmount" in res["artifacts"][
+        "plant_fmu_fmi2"]
+    assert res["hil"] is not None
+
+
+def test_two_mass_deploys_through_every_stage(tmp_path):
+    """The 2x2 plant: plant FMU from the exact-ZOH builder, controller in V (forces divided
+    by the actuator constant), co-simulation equal to the reference, HIL on the bus."""
+    study = loads_study(SMALL.format(name="tm2", kind="two_mass", fbw=10.0, orders=[4, 6],
+                                     nx0=4, nx1=6, rigid=0))
+    assert study.plant.setting == "general"
+    res = pipeline.run_pipeline(study, tmp_path / "run", echo=None)
+    assert set(_stages_ok(res).values()) == {"ok"}, _stages_ok(res)
+    assert res["selected_order"] == 6
+    assert res["robust"]["stable_with_Po"] is True
+    assert res["discrete"]["closed_loop_stable"] is True
+    cs = res["cosim"]
+    assert cs["max_rel_deviation_from_reference"] < 1e-9
+    # the deployed controller divides by the 10 N/V actuator: N -> V
+    from rcrid.ctrlio import load_controller
+
+    C, doc = load_controller(tmp_path / "run" / res["artifacts"]["controller"])
+    assert C.ninputs == C.noutputs == 2
+    assert doc["meta"]["gain_N_per_V_removed"] == 10.0
+
+
+def test_case_hooks_of_the_shipped_kinds():
+    from rcrid.cases import case_for
+    from rcrid.study import load_study
+
+    tm = case_for(load_study("three_mass_3p5hz"))
+    assert tm.input_gain() == 10.0 and tm.decoupling() == (None, None)
+    dp = tm.deploy_plant()
+    f = [1.0, 10.0]
+    from rcrid.frf import freqresp
+
+    np.testing.assert_allclose(freqresp(dp, f), 10.0 * freqresp(tm.design_plant(), f),
+                               rtol=1e-12)
+    rs = case_for(load_study("reticle_stage"))
+    Tu, Ty = rs.decoupling()
+    assert Tu.shape == (14, 6) and Ty.shape == (6, 14)
+    assert rs.input_gain() == 1.0 and rs.deploy_plant().ninputs == 6
+    ins, outs = rs.units()
+    assert len(ins) == len(outs) == len(rs.block_index())
+
+
+_KIND_LITERAL = re.compile(r"""["'](three_mass|two_mass|reticle_stage|state_space|fmu|frf)["']""")
+_KIND_COMPARE = re.compile(r"\.kind\s*(==|!=|not in|in)\s")
+
+
+def test_no_module_outside_the_cases_package_branches_on_the_plant_kind():
+    bad = []
+    for pkg in ("rcrid", "codegen", "hil"):
+        for p in sorted((REPO / pkg).rglob("*.py")):
+            rel = p.relative_to(REPO).as_posix()
+            if rel.startswith("rcrid/cases/"):
+                continue
+            for i, line in enumerate(p.read_text().splitlines(), 1):
+                if "plant.kind" in line and _KIND_COMPARE.search(line):
+                    bad.append(f"{rel}:{i}: {line.strip()}")
+                elif re.search(r"kind\s*(==|!=)\s*" + _KIND_LITERAL.pattern, line):
+                    bad.append(f"{rel}:{i}: {line.strip()}")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_cases_package_imports_no_application_module():
+    app = ("rcrid.study", "rcrid.pipeline", "rcrid.runfolder", "rcrid.report", "rcrid.sweep",
+           "rcrid.cli", "rcrid.commands")
+    for p in sorted((REPO / "rcrid" / "cases").glob("*.py")):
+        text = p.read_text()
+        for mod in app:
+            assert f"import {mod}" not in text and f"from {mod} " not in text, (p.name, mod)
