@@ -1,4 +1,5 @@
-"""State-space matrices of python-control systems, validated once for every module."""
+"""State-space matrices of python-control systems, validated once for every module, and LTI
+systems read from .npz, .mat or TOML files."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import numpy as np
 
 from rcrid.errors import InputError
 
-__all__ = ["ss_matrices"]
+__all__ = ["ss_matrices", "load_state_space"]
 
 
 def ss_matrices(sys, what: str = "system", *, continuous: bool = False):
@@ -47,3 +48,93 @@ def ss_matrices(sys, what: str = "system", *, continuous: bool = False):
         if not np.all(np.isfinite(M)):
             raise InputError(f"{what} matrix {name} contains NaN or Inf")
     return A, B, C, D
+
+
+def load_state_space(path, key: str = "file") -> control.StateSpace:
+    """A continuous-time LTI system from a file: ``.npz``, ``.mat`` or ``.toml``.
+
+    The file holds ``A``, ``B``, ``C``, ``D`` (``D`` may be omitted: zeros), or, for a SISO
+    system, ``num`` and ``den`` (polynomial coefficients in s, highest power first). In a
+    TOML file they are top-level arrays (``A = [[0.0, 1.0], [-1.0, -0.1]]``; a matrix with
+    one row may be written as a flat list).
+
+    Parameters
+    ----------
+    path : str or Path
+    key : str
+        The study key the file came from (named in errors, e.g. ``"plant.file"``).
+
+    Raises
+    ------
+    InputError
+        One line naming ``key``, the file and the fix: missing file, unknown suffix, missing
+        or non-numeric matrices, inconsistent shapes, non-finite entries.
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{key} = {str(path)!r}: file not found; give the path of a .npz, "
+                         ".mat or .toml file relative to the study file")
+    suf = p.suffix.lower()
+    try:
+        if suf == ".npz":
+            with np.load(p, allow_pickle=False) as z:
+                data = {k: np.asarray(z[k]) for k in z.files}
+        elif suf == ".mat":
+            import scipy.io
+
+            data = {k: v for k, v in scipy.io.loadmat(p).items() if not k.startswith("__")}
+        elif suf == ".toml":
+            import tomllib
+
+            data = tomllib.loads(p.read_text())
+        else:
+            raise InputError(f"{key} = {str(path)!r}: unknown file type {p.suffix!r}; use .npz, "
+                             ".mat (A, B, C, D or num, den) or .toml")
+    except InputError:
+        raise
+    except Exception as exc:  # unreadable: say so in one line
+        raise InputError(f"{key} = {str(path)!r}: cannot read the file ({exc})") from None
+
+    def mat(name, *, required=True):
+        if name not in data:
+            if required:
+                raise InputError(f"{key} = {str(path)!r}: no matrix {name!r}; the file needs "
+                                 "A, B, C (and D) or num and den")
+            return None
+        try:
+            m = np.asarray(data[name], dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(f"{key} = {str(path)!r}: {name} is not a numeric matrix") from None
+        if m.ndim > 2:
+            raise InputError(f"{key} = {str(path)!r}: {name} has {m.ndim} dimensions, "
+                             "expected a matrix")
+        if not np.all(np.isfinite(m)):
+            raise InputError(f"{key} = {str(path)!r}: {name} has non-finite entries")
+        return m
+
+    if "A" not in data and "num" in data and "den" in data:
+        num, den = (np.atleast_1d(mat(n).ravel()) for n in ("num", "den"))
+        if den.size == 0 or den[0] == 0:
+            raise InputError(f"{key} = {str(path)!r}: den must start with a non-zero "
+                             "coefficient")
+        if num.size > den.size:
+            raise InputError(f"{key} = {str(path)!r}: improper transfer function "
+                             f"(num of degree {num.size - 1} > den of degree {den.size - 1})")
+        return control.ss(control.tf(num, den))
+    A = np.atleast_2d(mat("A"))
+    n = A.shape[0] if A.size else 0
+    B, C = mat("B"), mat("C")
+    B = B.reshape(n, -1) if B.ndim < 2 else B
+    C = C.reshape(-1, n) if C.ndim < 2 else C
+    D = mat("D", required=False)
+    D = np.zeros((C.shape[0], B.shape[1])) if D is None else np.atleast_2d(D)
+    if D.shape == (1, 1) and (C.shape[0], B.shape[1]) != (1, 1) and D[0, 0] == 0:
+        D = np.zeros((C.shape[0], B.shape[1]))
+    if A.shape != (n, n) or B.shape[0] != n or C.shape[1] != n or \
+            D.shape != (C.shape[0], B.shape[1]):
+        raise InputError(f"{key} = {str(path)!r}: inconsistent shapes A{A.shape} B{B.shape} "
+                         f"C{C.shape} D{D.shape}; expected A (n, n), B (n, m), C (p, n), "
+                         "D (p, m)")
+    return control.ss(A, B, C, D)

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from rcrid import cases
-from rcrid.errors import StudyError
+from rcrid.errors import InputError, StudyError
 
 __all__ = [
     "Study",
@@ -372,12 +372,40 @@ class PlantSpec:
     file: str | None = _opt(
         _Str(what="a file path (relative to the study file)", allow_empty=False),
         default=None,
-        doc="plant data file (TOML, see fmus/); default: the shipped data of `kind`",
+        doc="benchmark kinds: plant data file (TOML, see fmus/), default the shipped data; "
+        "state_space: continuous A, B, C, D (.npz, .mat or .toml)",
     )
     setting: str | None = _opt(
         _Str(what="a string", allow_empty=False),
         default=None,
         doc='two_mass only: "proportional" or "general" damping (default "general")',
+    )
+    fmu: str | None = _opt(
+        _Str(what="a file path (relative to the study file)", allow_empty=False),
+        default=None,
+        doc="fmu: the plant FMU (FMI 2.0 or 3.0 co-simulation) the controller is verified "
+        "against",
+    )
+    inputs: tuple[str, ...] = _opt(
+        _List(_Str(what="a signal name", allow_empty=False), unique=True),
+        default=(),
+        doc="state_space, fmu: names of the plant inputs (fmu: its input variables)",
+    )
+    outputs: tuple[str, ...] = _opt(
+        _List(_Str(what="a signal name", allow_empty=False), unique=True),
+        default=(),
+        doc="state_space, fmu: names of the plant outputs (fmu: its output variables)",
+    )
+    input_units: tuple[str, ...] = _opt(
+        _List(_Str(what="a unit", allow_empty=False)),
+        default=(),
+        doc='state_space, fmu, frf: unit of each input ("N" force: the deployed controller '
+        'is divided by deploy.actuator_gain_N_per_V; "V": used as is)',
+    )
+    output_units: tuple[str, ...] = _opt(
+        _List(_Str(what="a unit", allow_empty=False)),
+        default=(),
+        doc='state_space, fmu, frf: unit of each output ("m" or "rad")',
     )
 
     def _check(self):
@@ -790,9 +818,17 @@ def study_from_dict(data: Mapping[str, Any], source: str | None = None) -> Study
         name = stem if _NAME_RE.match(stem) else "study"
         info = dataclasses.replace(info, name=name)
     plant: PlantSpec = built["plant"]
-    plant = cases.get_case(plant.kind).normalize_spec(plant)
+    case_cls = cases.get_case(plant.kind)
+    plant = case_cls.normalize_spec(plant)
     built.update(study=info, plant=plant)
-    return Study(**built, source=source)
+    study = Study(**built, source=source)
+    try:
+        case_cls(study).validate()  # the plant's own files (matrices, FMU, FRF), read once
+    except StudyError:
+        raise
+    except InputError as exc:
+        _raise([str(exc)], source)
+    return study
 
 
 def _cross_checks(b: dict[str, Any]) -> list[str]:

@@ -176,3 +176,95 @@ def test_the_cases_package_imports_no_application_module():
         text = p.read_text()
         for mod in app:
             assert f"import {mod}" not in text and f"from {mod} " not in text, (p.name, mod)
+
+
+# ------------------------------------------------------------------------ kind = "state_space"
+def _ss_study(tmp_path, plant_file, extra=""):
+    p = tmp_path / "s.toml"
+    p.write_text(SMALL.format(name="ss", kind="state_space", fbw=5.0, orders=[2, 4], nx0=2,
+                              nx1=4, rigid=1)
+                 .replace('kind = "state_space"',
+                          f'kind = "state_space"\nfile = "{plant_file}"\n{extra}'))
+    return p
+
+
+def _two_carriages():
+    """2x2: two carriages (1 kg, 2 kg) joined by a 30 Hz flexure, force -> position each."""
+    m1, m2, k, d = 1.0, 2.0, 1.0 * (2 * np.pi * 30.0) ** 2 * 2 / 3, 3.0
+    A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [-k / m1, k / m1, -d / m1, d / m1],
+                  [k / m2, -k / m2, d / m2, -d / m2]])
+    B = np.array([[0, 0], [0, 0], [1 / m1, 0], [0, 1 / m2]])
+    C = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+    return A, B, C, np.zeros((2, 2))
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".mat", ".toml"])
+def test_state_space_files_of_every_format_give_the_same_plant(tmp_path, suffix):
+    import scipy.io
+
+    from rcrid.cases import case_for
+    from rcrid.frf import freqresp
+    from rcrid.study import load_study
+
+    A, B, C, D = _two_carriages()
+    f = tmp_path / f"plant{suffix}"
+    if suffix == ".npz":
+        np.savez(f, A=A, B=B, C=C, D=D)
+    elif suffix == ".mat":
+        scipy.io.savemat(f, {"A": A, "B": B, "C": C, "D": D})
+    else:
+        f.write_text("\n".join(f"{k} = {np.asarray(v).tolist()}" for k, v in
+                               zip("ABCD", (A, B, C, D), strict=True)))
+    study = load_study(_ss_study(tmp_path, f.name, 'inputs = ["F1", "F2"]\n'
+                                                   'outputs = ["x1", "x2"]'))
+    case = case_for(study)
+    P = case.design_plant()
+    assert (P.ninputs, P.noutputs) == (2, 2) and list(P.input_labels) == ["F1", "F2"]
+    fr = [0.5, 30.0, 200.0]
+    np.testing.assert_allclose(freqresp(P, fr), C @ np.linalg.solve(
+        2j * np.pi * np.array(fr)[:, None, None] * np.eye(4) - A, B), rtol=1e-10)
+    assert case.input_gain() == 10.0  # force inputs: divided by the actuator constant
+    model = case.plant_model()
+    assert model.input_gain == 10.0 and model.output_units == ["m", "m"]
+
+
+def test_state_space_example_runs_every_stage(tmp_path):
+    from rcrid.study import load_study
+
+    study = load_study(REPO / "examples" / "state_space_study.toml")
+    study = study.replace({"frf.n_points": 300, "synthesis.dk_max_iter": 2,
+                           "cosim.duration_s": 0.3, "cosim.move_time_s": 0.1,
+                           "hil.duration_s": 0.05})
+    res = pipeline.run_pipeline(study, tmp_path / "run", echo=None)
+    assert set(_stages_ok(res).values()) == {"ok"}, _stages_ok(res)
+    g = {o["nx"]: o["gamma"] for o in res["orders"]}
+    assert res["selected_order"] == 4 and g[4] < 1e-8  # the true order: exact fit
+    assert res["experimental"]["bandwidth_hz"] == pytest.approx(0.85 * 20.0, rel=1e-3)
+    assert res["robust"]["stable_with_Po"] and res["discrete"]["closed_loop_stable"]
+    assert res["cosim"]["max_rel_deviation_from_reference"] < 1e-9
+
+
+@pytest.mark.parametrize("what, mats, extra, key, fix", [
+    ("non-square", dict(A=[[-1.0]], B=[[1.0, 1.0]], C=[[1.0]], D=[[0.0, 0.0]]), "",
+     "plant.file", "square"),
+    ("names", dict(A=[[-1.0]], B=[[1.0]], C=[[1.0]]), 'inputs = ["a", "b"]', "plant.inputs",
+     "give 1"),
+    ("shapes", dict(A=[[-1.0, 0.0]], B=[[1.0]], C=[[1.0]]), "", "plant.file",
+     "inconsistent shapes"),
+    ("no C", dict(A=[[-1.0]], B=[[1.0]]), "", "plant.file", "no matrix 'C'"),
+    ("units", dict(A=[[-1.0]], B=[[1.0]], C=[[1.0]]), 'output_units = ["deg"]',
+     "plant.output_units", '"m" or "rad"'),
+])
+def test_state_space_bad_input_is_one_line_naming_the_key(tmp_path, capsys, what, mats, extra,
+                                                          key, fix):
+    from rcrid.cli import main
+
+    np.savez(tmp_path / "p.npz", **{k: np.array(v) for k, v in mats.items()})
+    study = _ss_study(tmp_path, "p.npz", extra)
+    out = tmp_path / "run"
+    assert main(["run", str(study), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and key in err and fix in err, err
+    assert not out.exists()
+    assert main(["study", str(study)]) == 2
+    assert key in capsys.readouterr().err

@@ -55,6 +55,7 @@ _REGISTRY: dict[str, type[PlantCase] | str] = {
     "three_mass": "rcrid.cases.three_mass:ThreeMassCase",
     "two_mass": "rcrid.cases.two_mass:TwoMassCase",
     "reticle_stage": "rcrid.cases.reticle_stage:ReticleStageCase",
+    "state_space": "rcrid.cases.state_space:StateSpaceCase",
 }
 _entry_points_loaded = False
 

@@ -25,8 +25,6 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, ClassVar
 
-from rcrid.errors import InputError
-
 __all__ = ["PlantCase"]
 
 
@@ -101,13 +99,9 @@ class PlantCase:
         return errs
 
     def validate(self) -> None:
-        """Checks that need the plant's files (raise :class:`InputError`; default: build the
-        design plant, which reads and checks them, and require it to be square)."""
-        Po = self.design_plant()
-        if Po is not None and Po.ninputs != Po.noutputs:
-            raise InputError(f"plant: the design plant is {Po.noutputs}x{Po.ninputs}; rcrid "
-                             "designs square plants (as many inputs as outputs): select "
-                             "matching plant.inputs / plant.outputs")
+        """Checks that need the plant's files or FMU (raise :class:`InputError` with one line
+        naming the key and the fix). Run when the study is loaded, before anything is
+        written; default: nothing (the shipped plant data is checked by the test suite)."""
 
     # ------------------------------------------------------------------ helpers
     def resolve(self, path) -> Path:
