@@ -18,7 +18,7 @@ import numpy as np
 from rcrid.errors import InputError
 from rcrid.frf import FRF, freqresp, interp_frf
 
-__all__ = ["experimental_controller", "cexp_shape", "plant_response_at"]
+__all__ = ["experimental_controller", "cexp_shape", "plant_response_at", "pid_controller"]
 
 
 def _w(f):
@@ -125,3 +125,65 @@ def experimental_controller(fbw_hz, plant, *, return_gain: bool = False):
     C = blocks[0] if ny == 1 else control.append(*blocks)
     C = control.ss(C.A, C.B, C.C, C.D, name="C_exp")
     return (C, kc) if return_gain else C
+
+
+def pid_controller(kp, ki, kd, tau, n: int = 1) -> control.StateSpace:
+    """Diagonal PID with a low-pass, per channel
+    ``C(s) = (kp + ki/s + kd s / (tau s + 1)) / (tau s + 1)``, as a StateSpace.
+
+    Parameters
+    ----------
+    kp, ki, kd, tau : float or sequence of float
+        One value for all ``n`` channels or one per channel. ``tau`` > 0 (s) is the time
+        constant of the derivative low-pass, which also filters the controller output.
+    n : int
+        Number of channels (the controller is n x n and diagonal).
+
+    Returns
+    -------
+    control.StateSpace
+        Continuous time, strictly proper; per channel one integrator state (if
+        ``ki != 0``), one derivative-filter state (if ``kd != 0``) and one output low-pass
+        state.
+
+    Notes
+    -----
+    The output low-pass makes C strictly proper, as the method needs: the loop-shaping
+    weight ``W2^-1`` grows like s, so the shaped controller ``W1^-1 C W2^-1`` is proper only
+    for a strictly proper C. With ``tau`` well above the loop crossover (a tenth of the
+    crossover period or less) it changes the loop little; it is the usual sensor-noise
+    roll-off of a motion controller. The derivative is realized as ``kd/tau (e - x_d)``
+    with ``tau x_d' = e - x_d``.
+    """
+    vals = []
+    for name, v in (("kp", kp), ("ki", ki), ("kd", kd), ("tau", tau)):
+        a = np.atleast_1d(np.asarray(v, float))
+        if a.size == 1:
+            a = np.full(n, a[0])
+        if a.size != n or not np.all(np.isfinite(a)):
+            raise InputError(f"controller.{name}: need one finite value or {n} (one per "
+                             f"channel), got {a.size}")
+        vals.append(a)
+    kp_, ki_, kd_, tau_ = vals
+    if np.any(tau_ <= 0):
+        raise InputError(f"controller.tau = {tau_.tolist()}: expected time constants > 0 s "
+                         "(the low-pass of the derivative and the output)")
+    chans = []
+    for i in range(n):
+        A, B, Cm, D = [], [], [], kp_[i]
+        if ki_[i] != 0:  # integrator
+            A.append(0.0)
+            B.append(1.0)
+            Cm.append(ki_[i])
+        if kd_[i] != 0:  # filtered derivative
+            A.append(-1.0 / tau_[i])
+            B.append(1.0 / tau_[i])
+            Cm.append(-kd_[i] / tau_[i])
+            D += kd_[i] / tau_[i]
+        k = len(A)
+        core = control.ss(np.diag(A) if k else np.zeros((0, 0)), np.reshape(B, (k, 1)),
+                          np.reshape(Cm, (1, k)), [[D]])
+        lp = control.ss([[-1.0 / tau_[i]]], [[1.0 / tau_[i]]], [[1.0]], [[0.0]])
+        chans.append(control.series(core, lp))
+    C = chans[0] if n == 1 else control.append(*chans)
+    return control.ss(C.A, C.B, C.C, C.D)

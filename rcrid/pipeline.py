@@ -165,17 +165,27 @@ def stage_keys(study: Study, stages: list[StageDef] | None = None) -> dict[str, 
         doc = {"stage": st.name, "code": fp,
                "study": {s: data.get(s) for s in st.sections},
                "plant_file": _plant_file_hash(study) if "plant" in st.sections else None,
+               "controller_file": _file_hash(study, study.controller.file)
+               if "controller" in st.sections else None,
                "needs": {n: keys[n] for n in st.needs}}
         keys[st.name] = hashlib.sha256(
             json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
     return keys
 
 
-def _plant_file_hash(study: Study) -> str | None:
-    if study.plant.file:
-        p = study.resolve(study.plant.file)
+def _file_hash(study: Study, name) -> str | None:
+    if name:
+        p = study.resolve(name)
         return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
     return None
+
+
+def _plant_file_hash(study: Study) -> str | None:
+    """Hash of the plant's files (``plant.file`` and ``plant.fmu``)."""
+    hashes = [_file_hash(study, study.plant.file), _file_hash(study, study.plant.fmu)]
+    if hashes[1] is None:
+        return hashes[0]
+    return hashlib.sha256("".join(h or "-" for h in hashes).encode()).hexdigest()
 
 
 # --------------------------------------------------------------------------------------------
@@ -226,21 +236,30 @@ def _stage_frf(ctx: Context, _: dict) -> dict:
 
 
 def _stage_experimental(ctx: Context, p: dict) -> dict:
-    from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
-    from rcrid.controllers import experimental_controller
+    from rcrid.closedloop import bandwidth, criterion_J
     from rcrid.weights import loop_shaping_weights
 
     s = ctx.study
     frf, Po = p["frf"]["frf"], p["frf"]["Po"]
     fbw = s.design.fbw_hz
-    # C_exp and the weights are set from the data (the FRF), as on the real stage
-    C = experimental_controller(fbw, frf)
+    # C_exp (Table 7.1 unless [controller] gives one) and the weights are set from the
+    # data (the FRF), as on the real stage
+    case = case_for(s)
+    C = case.experimental_controller(frf)
     W = loop_shaping_weights(fbw, frf)
-    check_closed_loop_stable(Po, C)
+    if Po is None:
+        # no model of the machine (kind = "frf"): J and the bandwidth on the measured FRF;
+        # no exact norm and no closed-loop poles (checked later against the identified model)
+        J = criterion_J(frf, C, W, frf.f_hz, exact=False)
+        bw = np.atleast_1d(bandwidth(frf, C, frf.f_hz))
+        return {"C_exp": C, "weights": W, "J_true": None, "J_true_grid": float(J.grid),
+                "bandwidth_hz": bw, "controller": case.controller_name(),
+                "true_plant": "measured FRF (grid values)"}
+    case.check_experimental_controller(Po, C)
     J = criterion_J(Po, C, W, frf.f_hz)
     bw = np.atleast_1d(bandwidth(Po, C, frf.f_hz))
     return {"C_exp": C, "weights": W, "J_true": float(J.exact), "J_true_grid": float(J.grid),
-            "bandwidth_hz": bw}
+            "bandwidth_hz": bw, "controller": case.controller_name()}
 
 
 def identification_table(study: Study, frf=None, C_exp=None, weights=None,
@@ -251,7 +270,6 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
     (used by the bandwidth sweep, where each point changes ``design.fbw_hz``).
     """
     from rcrid.closedloop import criterion_J
-    from rcrid.controllers import experimental_controller
     from rcrid.frf import FRF
     from rcrid.ordersel import select_order
     from rcrid.weights import loop_shaping_weights
@@ -260,9 +278,14 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
     Po = None
     if frf is None:
         Po = plant_models(study)["Po"]
-        frf = FRF.from_system(Po, _grid(study))
+        if Po is None:  # no model: the study's measured FRF
+            from rcrid.frf import load_frf
+
+            frf = load_frf(study.resolve(study.frf.file))
+        else:
+            frf = FRF.from_system(Po, _grid(study))
     if C_exp is None:
-        C_exp = experimental_controller(d.fbw_hz, frf)
+        C_exp = case_for(study).experimental_controller(frf)
     if weights is None:
         weights = loop_shaping_weights(d.fbw_hz, frf)
     rigid = d.rigid_body_modes > 0
@@ -303,12 +326,15 @@ def _stage_identification(ctx: Context, p: dict) -> dict:
         if ms is not None:
             Jn = float(criterion_J(ms.P_hat, C, W, frf.f_hz).exact)
             pk = worst_case(from_modelset(ms), ms.Cs, frf.f_hz)
+            # Theorem 2 needs J(Po, C_exp) exactly: without a model of the machine only the
+            # nominal bound (3.21) is checked
             row.update(J_nominal=Jn, J_worst_case=float(pk.peak_upper),
                        J_worst_case_lower=float(pk.peak_lower),
-                       J_wc_bound=J_true + 2 * ms.gamma, J_nominal_bound=Jn + ms.gamma)
-            tol = 1e-9 * max(1.0, row["J_wc_bound"])
-            row["bounds_hold"] = bool(pk.peak_upper <= row["J_nominal_bound"] + tol
-                                      and pk.peak_upper <= row["J_wc_bound"] + tol)
+                       J_wc_bound=None if J_true is None else J_true + 2 * ms.gamma,
+                       J_nominal_bound=Jn + ms.gamma)
+            bounds = [b for b in (row["J_nominal_bound"], row["J_wc_bound"]) if b is not None]
+            tol = 1e-9 * max(1.0, *bounds)
+            row["bounds_hold"] = bool(all(pk.peak_upper <= b + tol for b in bounds))
         rows.append(row)
     tab["orders"] = rows
     selected = sel.model_sets.get(tab["selected_order"])
@@ -329,6 +355,13 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
     frf, Po = p["frf"]["frf"], p["frf"]["Po"]
     C_exp, W = p["experimental"]["C_exp"], p["experimental"]["weights"]
     ms = p["identification"]["selected"]
+    case = case_for(s)
+    true_plant = "plant model"
+    if Po is None:
+        # no model of the machine: the evaluation and the verification run against the
+        # identified nominal model of the selected order
+        Po = control_ss(ms.P_hat)
+        true_plant = f"identified nominal model P_hat (n_x = {ms.nx})"
     f = frf.f_hz
     gp = from_modelset(ms)
     t0 = time.perf_counter()
@@ -356,9 +389,32 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
             "gain_N_per_V_removed": k}
     path = save_controller(ctx.run.artifact("controller.npz"), C_deploy, meta)
     return {"files": {"controller": path}, "dk": dk, "C_rp": C_rp, "C_deploy": C_deploy,
+            "true_plant": true_plant,
+            "P_hat": control_ss(ms.P_hat) if case.needs_identified_model else None,
+            "nx": int(ms.nx),
             "order_full": int(order_full), "order_reduced": int(order_red),
             "reduction": red_info, "eval_exp": ev_exp, "eval_rp": ev_rp, "theorem": th,
             "dk_seconds": t_dk}
+
+
+def control_ss(P):
+    """A plain continuous StateSpace copy of ``P`` (no signal names)."""
+    import control
+
+    return control.ss(np.asarray(P.A), np.asarray(P.B), np.asarray(P.C), np.asarray(P.D))
+
+
+def _case(s: Study, p: dict | None = None):
+    """The study's plant case; a case without a model of the machine gets the identified
+    model P_hat of the selected order (from the synthesis or discretization payload)."""
+    case = case_for(s)
+    if case.needs_identified_model and p:
+        for stage in ("synthesis", "discretization"):
+            pl = p.get(stage) or {}
+            if pl.get("P_hat") is not None:
+                case.use_identified_model(pl["P_hat"], pl.get("nx"))
+                break
+    return case
 
 
 def _deploy_gain(s: Study) -> float:
@@ -374,7 +430,7 @@ def _require_deployable(s: Study) -> None:
 def _deploy_controller(s: Study, p: dict):
     """The controller that is deployed (the case embeds it, e.g. a reticle block controller
     in the 6 DOFs with C_exp on the other DOFs)."""
-    return case_for(s).embed_controller(p["synthesis"]["C_deploy"])
+    return _case(s, p).embed_controller(p["synthesis"]["C_deploy"])
 
 
 def _stage_discretization(ctx: Context, p: dict) -> dict:
@@ -383,7 +439,8 @@ def _stage_discretization(ctx: Context, p: dict) -> dict:
     s = ctx.study
     _require_deployable(s)
     C = _deploy_controller(s, p)
-    design_plant = _deploy_plant(s)
+    case = _case(s, p)
+    design_plant = case.deploy_plant()
     dep = s.deploy
     prewarp = (dep.prewarp_hz if dep.prewarp_hz else None) if dep.prewarp else None
     dctrl = discretize(C, dep.fs_hz, dep.method,
@@ -391,22 +448,22 @@ def _stage_discretization(ctx: Context, p: dict) -> dict:
                        plant=design_plant if (dep.method == "tustin" and dep.prewarp
                                               and prewarp is None) else None)
     rep = discretization_report(dctrl, plant=design_plant, delay_samples=dep.delay_samples)
-    return {"controller": C, "dctrl": dctrl, "report": rep}
+    return {"controller": C, "dctrl": dctrl, "report": rep,
+            "P_hat": p["synthesis"].get("P_hat"), "nx": p["synthesis"].get("nx"),
+            "verification": case.verification_note()}
 
 
-def _deploy_plant(s: Study):
+def _deploy_plant(s: Study, p: dict | None = None):
     """Continuous plant from the controller outputs (V) to the controlled coordinates."""
-    return case_for(s).deploy_plant()
+    return _case(s, p).deploy_plant()
 
 
 def _stage_artifacts(ctx: Context, p: dict) -> dict:
     from hil.rehearsal import hil_signals
-    from rcrid.cases import setup_for_study
-
     s = ctx.study
     _require_deployable(s)
     dctrl = p["discretization"]["dctrl"]
-    setup = setup_for_study(s, ctx.run.artifact("deploy"), controller=dctrl)
+    setup = _case(s, p).setup(ctx.run.artifact("deploy"), dctrl)
     from hil.dbc import write_dbc
 
     dbc = write_dbc(hil_signals(setup.loop, bool(s.hil.can_fd), s.name),
@@ -463,9 +520,9 @@ def _stage_report(ctx: Context, p: dict) -> dict:
 
 STAGES: list[StageDef] = [
     StageDef("frf", "plant FRF (model, file or closed-loop experiment)",
-             ("plant", "frf", "deploy"), (), _stage_frf),
+             ("plant", "frf", "deploy", "controller"), (), _stage_frf),
     StageDef("experimental", "experimental controller C_exp and loop-shaping weights",
-             ("design",), ("frf",), _stage_experimental),
+             ("design", "controller"), ("frf",), _stage_experimental),
     StageDef("identification", "model sets P_RCR(nx) and order selection",
              ("design",), ("frf", "experimental"), _stage_identification),
     StageDef("synthesis", "skewed-mu DK-iteration and controller reduction",
@@ -644,7 +701,8 @@ def _record(run: RunFolder, name: str, payload: dict) -> None:
         r["experimental"] = {"bandwidth_hz": bw[0] if len(bw) == 1 else bw,
                              "J_true": payload["J_true"], "J_true_grid": payload["J_true_grid"],
                              "J_nominal": None, "J_worst_case": None,
-                             "order": int(payload["C_exp"].nstates)}
+                             "order": int(payload["C_exp"].nstates),
+                             "controller": payload.get("controller")}
     elif name == "identification":
         tab = payload["table"]
         r["orders"] = tab["orders"]
@@ -665,10 +723,12 @@ def _record(run: RunFolder, name: str, payload: dict) -> None:
                    dk_stop_reason=payload["dk"].stop_reason,
                    dk_seconds=round(payload["dk_seconds"], 3), reduction=payload["reduction"])
         r["robust"] = rob
+        r["true_plant"] = payload.get("true_plant", "plant model")
         th = payload["theorem"]
         r["theorem_checks"] = to_jsonable(th.__dict__)
         r["dk_history"] = [to_jsonable(h.__dict__) for h in payload["dk"].history]
     elif name == "discretization":
+        r["verification"] = {"against": payload.get("verification")}
         rep = payload["report"]
         r["discrete"] = {"max_rel_response_error": rep.get("freqresp_max_rel_err"),
                          "closed_loop_stable": rep.get("closed_loop_stable"),

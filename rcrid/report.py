@@ -139,8 +139,10 @@ def render_report(
 # the run report: figures and tables from the pipeline's stage payloads
 # --------------------------------------------------------------------------------------------
 def _freq(sys, f):
-    from rcrid.frf import freqresp
+    from rcrid.frf import FRF, freqresp
 
+    if isinstance(sys, FRF):  # measured data (a plant without a model): its own grid
+        return sys.H
     return freqresp(sys, f)
 
 
@@ -193,6 +195,14 @@ def build_report(study, run, payloads: dict) -> Path:
              f"Study hash {study.hash()[:16]}; results schema {r.get('schema_version')}."]
     if missing:
         intro.append("Stages without results in this run: " + ", ".join(missing) + ".")
+    against = (r.get("verification") or {}).get("against")
+    if against:
+        intro.append(f"Deployment {against}.")
+    if r.get("true_plant") and r["true_plant"] != "plant model":
+        intro.append(f"There is no model of the machine: J(Po, C), the closed-loop checks and "
+                     f"the verification use the {r['true_plant']} in place of Po, not the "
+                     "machine; J(Po, C_exp) before the identification is the grid value on "
+                     "the measured FRF.")
     sections.append(Section("Summary", paragraphs=intro))
 
     frf_p = payloads.get("frf")
@@ -243,7 +253,7 @@ def build_report(study, run, payloads: dict) -> Path:
         sections.append(sec)
     if syn_p and exp_p and frf_p:
         f = frf_p["frf"].f_hz
-        Po = frf_p["Po"]
+        Po = frf_p["Po"] if frf_p["Po"] is not None else frf_p["frf"]
         C_exp, C_rp, W = exp_p["C_exp"], syn_p["C_rp"], exp_p["weights"]
         Lx, Sx, Tx = _loops(Po, C_exp, f)
         Lr, Sr, Tr = _loops(Po, C_rp, f)

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from rcrid import cases
-from rcrid.errors import InputError, StudyError
+from rcrid.errors import InputError, StabilityError, StudyError
 
 __all__ = [
     "Study",
@@ -181,6 +181,31 @@ class _Enum(_Check):
                     hint = f' (did you mean "{close[0]}"?)'
             raise _Bad(self.expected + hint)
         return value
+
+
+class _OneOrMany(_Check):
+    """A number, or a non-empty list of numbers (one per channel)."""
+
+    def __init__(self, item: _Check):
+        self.item = item
+        self.expected = f"{item.expected}, or a non-empty list of such numbers (one per channel)"
+
+    def __call__(self, value, path, errors):
+        if isinstance(value, list):
+            if not value:
+                raise _Bad(self.expected)
+            out = []
+            for i, v in enumerate(value):
+                try:
+                    out.append(self.item(v, f"{path}[{i}]", errors))
+                except _Bad as exc:
+                    raise _Bad(f"{self.expected}; item {i} ({_show(v)}) is not "
+                               f"{exc.args[0]}") from None
+            return tuple(out)
+        try:
+            return self.item(value, path, errors)
+        except _Bad:
+            raise _Bad(self.expected) from None
 
 
 class _Kind(_Enum):
@@ -659,6 +684,81 @@ class HILSpec:
     can_fd: bool = _opt(_Bool(), default=False, doc="CAN FD (64-byte) frames instead of classic")
 
 
+@dataclass(frozen=True, kw_only=True)
+class ControllerSpec:
+    """``[controller]``: your experimental controller C_exp (default: Table 7.1 at f_BW).
+
+    C_exp drives the closed-loop identification experiment, defines the coprime
+    factorization of the model set and gives the baseline rows. It is continuous time, from
+    the errors ``e = r - y`` (plant outputs) to the plant inputs, in the plant's input units
+    (``output_unit = "plant"``) or in volts (``output_unit = "V"``: multiplied by the
+    actuator constant of a force-input plant).
+    """
+
+    kind: str = _opt(
+        _Enum("table71", "file", "pid"), default="table71",
+        doc='"table71": C_exp of Table 7.1 at design.fbw_hz (default; "file" when file is '
+        'given); "file": read from file; "pid": (kp + ki/s + kd s/(tau s + 1))/(tau s + 1) '
+        "per channel",
+    )
+    file: str | None = _opt(
+        _Str(what="a file path (relative to the study file)", allow_empty=False),
+        default=None,
+        doc="controller file: A, B, C, D, or num/den for SISO (.npz, .mat or .toml); "
+        "strictly proper (D = 0)",
+    )
+    kp: float | tuple[float, ...] = _opt(
+        _OneOrMany(_Float()), default=0.0,
+        doc="pid: proportional gain (one for all channels, or one per channel)",
+    )
+    ki: float | tuple[float, ...] = _opt(
+        _OneOrMany(_Float()), default=0.0, doc="pid: integral gain (1/s)",
+    )
+    kd: float | tuple[float, ...] = _opt(
+        _OneOrMany(_Float()), default=0.0, doc="pid: derivative gain (s)",
+    )
+    tau: float | tuple[float, ...] = _opt(
+        _OneOrMany(_Float(unit="s")), default=0.0,
+        doc="pid: time constant (> 0) of the derivative low-pass, which also filters the "
+        "output (C_exp must be strictly proper)",
+    )
+    output_unit: str = _opt(
+        _Enum("plant", "V"), default="plant",
+        doc='unit of the controller output: "plant" (the plant input unit) or "V"',
+    )
+
+    def _check(self):
+        pid_keys = ("kp", "ki", "kd", "tau")
+        if self.kind != "pid":
+            for k in pid_keys:
+                if getattr(self, k) != 0.0:
+                    yield k, f'no {k} unless kind = "pid" (set controller.kind = "pid")'
+        if self.kind == "file" and self.file is None:
+            yield "file", 'a controller file for kind = "file"'
+        if self.kind == "pid" and self.file is not None:
+            yield "file", 'no file for kind = "pid" (drop one of them)'
+        if self.kind == "pid":
+            vals = {k: getattr(self, k) for k in pid_keys}
+            lens = {len(v) for v in vals.values() if isinstance(v, tuple)}
+            if len(lens) > 1:
+                yield "kp", ("lists of one length for kp, ki, kd, tau (one entry per "
+                             f"channel), got lengths {sorted(lens)}")
+            taus = vals["tau"] if isinstance(vals["tau"], tuple) else (vals["tau"],)
+            if any(t < 0 for t in taus):
+                yield "tau", "a time constant > 0 s (the low-pass pole is -1/tau)"
+            elif any(t == 0 for t in taus):
+                yield "tau", ("a time constant > 0 s: the low-pass of the derivative and "
+                              "the output keeps C_exp strictly proper, as the method needs")
+            if all(all(x == 0 for x in (v if isinstance(v, tuple) else (v,)))
+                   for k, v in vals.items() if k != "tau"):
+                yield "kp", "a non-zero gain in at least one of kp, ki, kd"
+
+    @property
+    def source(self) -> str:
+        """``"table71"``, ``"file"`` or ``"pid"`` (a file makes kind ``"file"``)."""
+        return "file" if self.file is not None and self.kind == "table71" else self.kind
+
+
 _SECTIONS: dict[str, type] = {
     "study": StudyInfo,
     "plant": PlantSpec,
@@ -668,6 +768,7 @@ _SECTIONS: dict[str, type] = {
     "deploy": DeploySpec,
     "cosim": CosimSpec,
     "hil": HILSpec,
+    "controller": ControllerSpec,
 }
 #: tables that must be present in every study file
 _REQUIRED_SECTIONS = ("plant", "design")
@@ -679,7 +780,7 @@ class Study:
 
     Attributes
     ----------
-    study, plant, frf, design, synthesis, deploy, cosim, hil
+    study, plant, frf, design, synthesis, deploy, cosim, hil, controller
         The tables, see the dataclass of each.
     source : str or None
         The file it was loaded from (not part of the content or the hash).
@@ -693,6 +794,7 @@ class Study:
     deploy: DeploySpec
     cosim: CosimSpec
     hil: HILSpec
+    controller: ControllerSpec = field(default_factory=ControllerSpec)
     source: str | None = field(default=None, compare=False)
 
     # -- derived values --------------------------------------------------------------------
@@ -826,7 +928,7 @@ def study_from_dict(data: Mapping[str, Any], source: str | None = None) -> Study
         case_cls(study).validate()  # the plant's own files (matrices, FMU, FRF), read once
     except StudyError:
         raise
-    except InputError as exc:
+    except (InputError, StabilityError) as exc:
         _raise([str(exc)], source)
     return study
 

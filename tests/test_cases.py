@@ -268,3 +268,180 @@ def test_state_space_bad_input_is_one_line_naming_the_key(tmp_path, capsys, what
     assert not out.exists()
     assert main(["study", str(study)]) == 2
     assert key in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------ [controller]
+PID = """
+[controller]
+kind = "pid"
+kp = 280.0
+ki = 530.0
+kd = 45.0
+tau = 0.005
+"""
+
+
+@pytest.mark.parametrize("kp, ki, kd, tau", [(2.0, 0.0, 0.0, 1e-3), (1.0, 3.0, 0.0, 0.1),
+                                             (0.0, 0.0, 0.5, 0.01), (280.0, 530.0, 45.0, 5e-3)])
+def test_pid_controller_matches_its_transfer_function(kp, ki, kd, tau):
+    from rcrid.controllers import pid_controller
+    from rcrid.frf import freqresp
+
+    f = np.array([0.01, 1.0, 30.0, 3000.0])
+    s = 2j * np.pi * f
+    ref = (kp + ki / s + kd * s / (tau * s + 1)) / (tau * s + 1)
+    C = pid_controller(kp, ki, kd, tau, n=2)
+    H = freqresp(C, f)
+    np.testing.assert_allclose(H[:, 0, 0], ref, rtol=1e-12)
+    np.testing.assert_allclose(H[:, 1, 1], ref, rtol=1e-12)
+    assert np.all(H[:, 0, 1] == 0) and C.nstates == 2 * (1 + (ki != 0) + (kd != 0))
+    assert np.all(np.asarray(C.D) == 0)  # strictly proper, as the method needs
+
+
+def _run_two_stages(study, out, monkeypatch):
+    monkeypatch.setattr(pipeline, "STAGES", pipeline.STAGES[:3])
+    return pipeline.run_pipeline(study, out, echo=None)
+
+
+def test_a_pid_from_the_study_is_c_exp(tmp_path, monkeypatch):
+    """The PID drives J(Po, C_exp), the coprime factorization (identification) and the
+    baseline row; J is checked against an independent evaluation of the PID."""
+    from rcrid.closedloop import criterion_J
+    from rcrid.controllers import pid_controller
+    from rcrid.plants import three_mass
+    from rcrid.weights import loop_shaping_weights
+
+    base = SMALL.format(name="pid", kind="three_mass", fbw=3.5, orders=[2, 4], nx0=2, nx1=4,
+                        rigid=1)
+    res = _run_two_stages(loads_study(base + PID), tmp_path / "pid", monkeypatch)
+    ex = res["experimental"]
+    assert ex["controller"] == "the PID of [controller]" and ex["order"] == 3
+    P = three_mass()
+    f = np.logspace(-2, 3, 300)
+    from rcrid.frf import FRF
+
+    W = loop_shaping_weights(3.5, FRF.from_system(P, f))  # weights from the data, as run
+    J = criterion_J(P, pid_controller(280.0, 530.0, 45.0, 5e-3), W, f)
+    assert ex["J_true"] == pytest.approx(float(J.exact), rel=1e-6)
+    default = _run_two_stages(loads_study(base), tmp_path / "t71", monkeypatch)
+    assert default["experimental"]["order"] == 3 and default["experimental"]["J_true"] != \
+        pytest.approx(ex["J_true"], rel=1e-3)
+    # the model set is built around the PID: other gamma than around Table 7.1
+    assert res["orders"][0]["gamma"] != pytest.approx(default["orders"][0]["gamma"], rel=1e-3)
+
+
+@pytest.mark.parametrize("fmt", ["npz", "mat", "numden"])
+def test_a_controller_file_is_c_exp(tmp_path, monkeypatch, fmt):
+    import scipy.io
+
+    from rcrid.controllers import pid_controller
+
+    C = pid_controller(280.0, 530.0, 45.0, 5e-3)
+    path = tmp_path / ("cexp.mat" if fmt == "mat" else "cexp.npz")
+    if fmt == "npz":
+        np.savez(path, A=C.A, B=C.B, C=C.C, D=C.D)
+    elif fmt == "mat":
+        scipy.io.savemat(path, {"A": C.A, "B": C.B, "C": C.C, "D": C.D})
+    else:  # (kd/tau + kp) ... as one rational function num/den
+        import control
+
+        tf = control.ss2tf(C)
+        np.savez(path, num=np.ravel(tf.num[0][0]), den=np.ravel(tf.den[0][0]))
+    base = SMALL.format(name="cf", kind="three_mass", fbw=3.5, orders=[2, 4], nx0=2, nx1=4,
+                        rigid=1)
+    (tmp_path / "s.toml").write_text(base + f'\n[controller]\nfile = "{path.name}"\n')
+    from rcrid.study import load_study
+
+    res = _run_two_stages(load_study(tmp_path / "s.toml"), tmp_path / "run", monkeypatch)
+    pid = _run_two_stages(loads_study(base + PID), tmp_path / "pid", monkeypatch)
+    assert res["experimental"]["controller"] == f"controller.file = {path.name!r}"
+    assert res["experimental"]["J_true"] == pytest.approx(pid["experimental"]["J_true"],
+                                                          rel=1e-8)
+
+
+@pytest.mark.parametrize("kind, table, key, fix", [
+    ("three_mass", PID.replace("kp = 280.0", "kp = -280.0").replace("kd = 45.0", "kd = -45.0"),
+     "[controller]", "does not stabilize"),
+    ("two_mass", PID.replace("kp = 280.0", "kp = [280.0, 1.0, 2.0]"), "controller.kp",
+     "or 2 (one per channel)"),
+    ("three_mass", PID.replace("tau = 0.005", "tau = -0.005"), "controller.tau", "> 0"),
+    ("three_mass", PID.replace("tau = 0.005", "tau = 0.0"), "controller.tau", "> 0"),
+    ("three_mass", "[controller]\nfile = \"c2.npz\"\n", "controller.file", "1 plant outputs"),
+    ("three_mass", "[controller]\nfile = \"c1.npz\"\n", "controller.file", "strictly proper"),
+])
+def test_bad_controller_is_one_line_naming_the_key(tmp_path, capsys, kind, table, key, fix):
+    from rcrid.cli import main
+
+    np.savez(tmp_path / "c2.npz", A=-np.eye(1), B=np.ones((1, 2)), C=np.ones((2, 1)),
+             D=np.zeros((2, 2)))
+    np.savez(tmp_path / "c1.npz", A=-np.eye(1), B=np.ones((1, 1)), C=np.ones((1, 1)),
+             D=np.ones((1, 1)))
+    orders = "[4, 6]" if kind == "two_mass" else "[2, 4]"
+    nx = (4, 6) if kind == "two_mass" else (2, 4)
+    p = tmp_path / "s.toml"
+    p.write_text(SMALL.format(name="bad", kind=kind, fbw=10.0 if kind == "two_mass" else 3.5,
+                              orders=orders, nx0=nx[0], nx1=nx[1],
+                              rigid=0 if kind == "two_mass" else 1) + table)
+    code = main(["study", str(p)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert key in err and fix in err, err
+    out = tmp_path / "run"
+    assert main(["run", str(p), "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------------ kind = "frf"
+def _frf_study(tmp_path, extra_plant="", frf_table=None, name="your_stage_frf.csv"):
+    import shutil
+
+    shutil.copy(REPO / "examples" / "your_stage_frf.csv", tmp_path / "your_stage_frf.csv")
+    text = (REPO / "examples" / "your_stage.toml").read_text()
+    text = text.replace('kind = "frf"', 'kind = "frf"\n' + extra_plant)
+    if frf_table is not None:
+        text = text.replace('source = "file"\nfile = "your_stage_frf.csv"', frf_table)
+    text = text.replace('file = "your_stage_frf.csv"', f'file = "{name}"')
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return p
+
+
+def test_frf_kind_verifies_against_the_identified_model_and_says_so(tmp_path):
+    from rcrid.study import load_study
+
+    study = load_study(_frf_study(tmp_path)).replace(
+        {"design.orders": [2, 4], "synthesis.dk_max_iter": 2, "cosim.duration_s": 0.2,
+         "hil.duration_s": 0.05})
+    res = pipeline.run_pipeline(study, tmp_path / "run", echo=None)
+    assert set(_stages_ok(res).values()) == {"ok"}, _stages_ok(res)
+    nx = res["selected_order"]
+    assert res["true_plant"] == f"identified nominal model P_hat (n_x = {nx})"
+    assert "not against the machine" in res["verification"]["against"]
+    assert res["experimental"]["controller"] == "the PID of [controller]"
+    # the plant FMU integrates P_hat: co-simulation equals the reference loop on P_hat
+    assert res["cosim"]["max_rel_deviation_from_reference"] < 1e-9
+    assert "phat" in res["artifacts"]["plant_fmu_fmi2"]
+    html = (tmp_path / "run" / "report.html").read_text()
+    assert "not against the machine" in html
+    # the identified model is what the loop was checked against: stable, and its FRF
+    # reproduces the data within the model-set radius
+    assert res["robust"]["stable_with_Po"] is True
+
+
+@pytest.mark.parametrize("extra, frf_table, key, fix", [
+    ('input_units = ["N"]\n', None, "plant.input_units", "'V'"),
+    ("", 'source = "model"', "frf.source", 'expected "file"'),
+    ("", None, "frf.file", "does not exist"),
+])
+def test_frf_kind_bad_input_is_one_line(tmp_path, capsys, extra, frf_table, key, fix):
+    from rcrid.cli import main
+
+    p = _frf_study(tmp_path, extra.replace('input_units = ["N"]\n', ""), frf_table,
+                   name="missing.csv" if key == "frf.file" else "your_stage_frf.csv")
+    if extra:  # contradicting units: the study says N, the file says V
+        p.write_text(p.read_text().replace('input_units = ["V"]', 'input_units = ["N"]'))
+    assert main(["study", str(p)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and key in err and fix in err, err
+    out = tmp_path / "run"
+    assert main(["run", str(p), "--out", str(out)]) == 2 and not out.exists()

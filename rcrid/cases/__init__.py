@@ -56,6 +56,7 @@ _REGISTRY: dict[str, type[PlantCase] | str] = {
     "two_mass": "rcrid.cases.two_mass:TwoMassCase",
     "reticle_stage": "rcrid.cases.reticle_stage:ReticleStageCase",
     "state_space": "rcrid.cases.state_space:StateSpaceCase",
+    "frf": "rcrid.cases.frf:FRFCase",
 }
 _entry_points_loaded = False
 

@@ -25,7 +25,16 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, ClassVar
 
+from rcrid.errors import InputError
+
 __all__ = ["PlantCase"]
+
+
+def _dims(plant) -> tuple[int, int]:
+    """(ny, nu) of an FRF or a python-control system."""
+    if hasattr(plant, "H"):
+        return int(plant.ny), int(plant.nu)
+    return int(plant.noutputs), int(plant.ninputs)
 
 
 def _kinds_with(key: str) -> list[str]:
@@ -61,6 +70,8 @@ class PlantCase:
     has_pcc_indices: ClassVar[bool] = True
     #: whether verification runs against a model of the machine, not the machine (FMU)
     verification_is_model: ClassVar[bool] = False
+    #: whether the plant FMU is built from the identified model (see use_identified_model)
+    needs_identified_model: ClassVar[bool] = False
 
     def __init__(self, study):
         self.study = study
@@ -101,7 +112,43 @@ class PlantCase:
     def validate(self) -> None:
         """Checks that need the plant's files or FMU (raise :class:`InputError` with one line
         naming the key and the fix). Run when the study is loaded, before anything is
-        written; default: nothing (the shipped plant data is checked by the test suite)."""
+        written. Default: a ``[controller]`` of the study is read, checked for its size and
+        checked to stabilize the design plant (the shipped plant data itself is checked by
+        the test suite)."""
+        frf_spec = getattr(self.study, "frf", None)
+        if frf_spec is not None and frf_spec.source == "file" and frf_spec.file:
+            self._check_frf_file()
+        if self.controller_source() != "table71":
+            Po = self.design_plant()
+            if Po is not None:
+                self.check_experimental_controller(Po, self.experimental_controller(Po))
+
+    def _check_frf_file(self) -> None:
+        """The FRF file of the study agrees with the plant in size and units."""
+        from rcrid.frf import FRFError, load_frf
+
+        key = f"frf.file = {self.study.frf.file!r}"
+        try:
+            frf = load_frf(self.resolve(self.study.frf.file))
+        except FRFError as exc:
+            raise InputError(f"{key}: {exc}") from None
+        Po = self.design_plant()
+        if Po is not None and (frf.ny, frf.nu) != (Po.noutputs, Po.ninputs):
+            raise InputError(f"{key}: the FRF is {frf.ny}x{frf.nu}, the plant "
+                             f"{Po.noutputs}x{Po.ninputs}; give the FRF of this plant")
+        ins, outs = self.units()
+        for what, got, want in (("input", frf.input_units, ins), ("output", frf.output_units,
+                                                                   outs)):
+            for i, (g, w) in enumerate(zip(got, want, strict=False)):
+                if g and w and g != w:
+                    raise InputError(
+                        f"{key}: {what} {i + 1} of the FRF is in {g!r}, the study's plant "
+                        f"{what} is in {w!r} (plant.{what}_units); convert the FRF or fix "
+                        f"plant.{what}_units")
+
+    def use_identified_model(self, P_hat, nx: int | None = None) -> None:
+        """Give the case the identified nominal model (used by cases without a model of
+        the machine, :attr:`needs_identified_model`); default: ignored."""
 
     # ------------------------------------------------------------------ helpers
     def resolve(self, path) -> Path:
@@ -134,12 +181,77 @@ class PlantCase:
         n = 1 if Po is None else Po.ninputs
         return ("N",) * n, ("m",) * n
 
-    def experimental_controller(self, frf):
-        """The default experimental controller C_exp in model units: Table 7.1 at
-        ``design.fbw_hz`` with k_c set on the FRF."""
-        from rcrid.controllers import experimental_controller
+    def controller_source(self) -> str:
+        """Where C_exp comes from: ``"table71"``, ``"file"`` or ``"pid"`` (``[controller]``)."""
+        spec = getattr(self.study, "controller", None)
+        return "table71" if spec is None else spec.source
 
-        return experimental_controller(self.study.design.fbw_hz, frf)
+    def controller_name(self) -> str:
+        """C_exp as named in messages, results and the report."""
+        spec = getattr(self.study, "controller", None)
+        src = self.controller_source()
+        if src == "file":
+            return f"controller.file = {spec.file!r}"
+        if src == "pid":
+            return "the PID of [controller]"
+        return f"C_exp of Table 7.1 at {self.study.design.fbw_hz:g} Hz"
+
+    def experimental_controller(self, plant):
+        """C_exp in model units, nu x ny of ``plant`` (an FRF or a StateSpace).
+
+        Default (no ``[controller]``): Table 7.1 at ``design.fbw_hz`` with k_c set on
+        ``plant``. With ``[controller] file`` or ``kind = "pid"`` the user's controller,
+        checked for its size; ``output_unit = "V"`` is converted with :meth:`input_gain`.
+        """
+        src = self.controller_source()
+        ny, nu = _dims(plant)
+        if src == "table71":
+            from rcrid.controllers import experimental_controller
+
+            return experimental_controller(self.study.design.fbw_hz, plant)
+        spec = self.study.controller
+        if src == "pid":
+            from rcrid.controllers import pid_controller
+
+            if ny != nu:
+                raise InputError(f"[controller] kind = \"pid\": a diagonal PID needs a square "
+                                 f"plant, the plant is {ny}x{nu}")
+            C = pid_controller(spec.kp, spec.ki, spec.kd, spec.tau, n=ny)
+        else:
+            from rcrid.lti import load_state_space
+
+            C = load_state_space(self.resolve(spec.file), "controller.file")
+        if not C.isctime():
+            raise InputError(f"{self.controller_name()}: C_exp must be continuous time")
+        import numpy as np
+
+        if np.any(np.asarray(C.D) != 0):
+            raise InputError(f"{self.controller_name()}: C_exp must be strictly proper (D = 0; "
+                             "the weight W2^-1 grows like s); add a low-pass to the controller")
+        if (C.noutputs, C.ninputs) != (nu, ny):
+            raise InputError(f"{self.controller_name()}: C_exp has {C.ninputs} input(s) and "
+                             f"{C.noutputs} output(s), the plant {nu} input(s) and {ny} "
+                             f"output(s); give a controller from the {ny} plant outputs to the "
+                             f"{nu} plant inputs")
+        if spec.output_unit == "V":
+            C = C * self.input_gain()
+        return C
+
+    def check_experimental_controller(self, Po, C) -> None:
+        """Raise :class:`StabilityError` naming C_exp and the stability margin (the largest
+        real part of the closed-loop poles) when C_exp does not stabilize ``Po``."""
+        from rcrid.closedloop import _closed_loop_poles, check_closed_loop_stable
+        from rcrid.errors import StabilityError
+
+        try:
+            check_closed_loop_stable(Po, C)
+        except StabilityError:
+            _, poles = _closed_loop_poles(Po, C)
+            worst = poles[int(poles.real.argmax())]
+            raise StabilityError(
+                f"{self.controller_name()}: C_exp does not stabilize the plant: the least "
+                f"stable closed-loop pole is {worst:.4g} (real part {worst.real:+.3g} rad/s, "
+                "must be < 0); retune the controller (lower gains or bandwidth)") from None
 
     def input_gain(self) -> float:
         """Model input units per controller-output volt (1 for a voltage-input model)."""
@@ -189,10 +301,14 @@ class PlantCase:
         return control.ss(model.A, B, C, D)
 
     def default_deploy_controller(self):
-        """Continuous controller in V used when none is given (C_exp on the model)."""
-        from rcrid.controllers import experimental_controller
+        """Continuous controller in V used when none is given: C_exp (Table 7.1 on the
+        model, or the study's ``[controller]``), embedded for deployment."""
+        if self.controller_source() == "table71":
+            from rcrid.controllers import experimental_controller
 
-        return experimental_controller(self.study.design.fbw_hz, self.deploy_plant())
+            return experimental_controller(self.study.design.fbw_hz, self.deploy_plant())
+        C = self.experimental_controller(self.design_plant())
+        return self.embed_controller(C * (1.0 / self.input_gain()))
 
     def setup(self, workdir, controller=None, *, versions=(2, 3), **overrides):
         """The co-simulation setup (:class:`rcrid.cosim.CosimSetup`) of the study.

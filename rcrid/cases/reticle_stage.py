@@ -79,7 +79,10 @@ class ReticleStageCase(PlantCase):
         from rcrid.cosim import LoopConfig, check_stable
 
         st = self.definition()
-        C = experimental_controller(self.study.design.fbw_hz, st.decoupled())
+        if self.controller_source() != "table71":
+            C = super().default_deploy_controller()
+        else:
+            C = experimental_controller(self.study.design.fbw_hz, st.decoupled())
         ts = 1.0 / self.study.deploy.fs_hz
         loop = LoopConfig(Ts=ts, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
         check_stable(st.P, control.sample_system(C, ts, "tustin"), loop)

@@ -76,6 +76,7 @@ class StateSpaceCase(PlantCase):
 
     def validate(self) -> None:
         self._ss()
+        super().validate()
 
     def names(self) -> tuple[list[str], list[str]]:
         P = self._ss()

@@ -1,0 +1,125 @@
+"""Plant case ``kind = "frf"``: a measured FRF and nothing else.
+
+The study gives the FRF of the machine (``[frf] source = "file"``, ``file = ...``: ``.csv``,
+``.npz`` or ``.mat``, see :func:`rcrid.frf.load_frf`) and, optionally, the units it expects
+(``plant.input_units`` / ``plant.output_units``; a file whose units contradict them is
+refused). There is no model of the machine: the evaluation figures that need the true system
+are computed on the measured FRF (grid values, no exact norm, no closed-loop poles), and the
+deployment is verified against a plant FMU built from the identified nominal model P_hat of
+the selected order. The results (``verification``) and the report say so.
+
+Notes
+-----
+Input units as for ``state_space``: all inputs in ``V`` means the FRF already contains the
+actuator (input gain 1); any other unit is divided out with ``deploy.actuator_gain_N_per_V``
+when the controller is deployed.
+"""
+
+from __future__ import annotations
+
+import re
+
+from rcrid.cases.base import PlantCase
+from rcrid.errors import InputError
+
+__all__ = ["FRFCase"]
+
+_C_IDENT = re.compile(r"[^A-Za-z0-9_]")
+
+
+class FRFCase(PlantCase):
+    """A plant known only by its measured FRF."""
+
+    kind = "frf"
+    summary = "a measured FRF only; verification against the identified model P_hat"
+    plant_keys = ("inputs", "outputs", "input_units", "output_units")
+    verification_is_model = True
+    needs_identified_model = True
+
+    def __init__(self, study):
+        super().__init__(study)
+        self._P_hat = None
+        self._nx = None
+
+    @classmethod
+    def check_tables(cls, tables):
+        errs = super().check_tables(tables)
+        frf = tables.get("frf")
+        if frf is not None and frf.source != "file":
+            errs.append(f'frf.source = "{frf.source}": expected "file" for kind = "frf" (a '
+                        'measured FRF, no model); set [frf] source = "file" and file = "..."')
+        return errs
+
+    # ------------------------------------------------------------------ the data
+    def measured_frf(self):
+        from rcrid.frf import FRFError, load_frf
+
+        def load():
+            try:
+                return load_frf(self.resolve(self.study.frf.file))
+            except FRFError as exc:
+                raise InputError(f"frf.file = {self.study.frf.file!r}: {exc}") from None
+
+        return self.cached("frf", load)
+
+    def validate(self) -> None:
+        frf = self.measured_frf()
+        if frf.ny != frf.nu:
+            raise InputError(f"frf.file = {self.study.frf.file!r}: the FRF is {frf.ny}x{frf.nu};"
+                             " rcrid designs square plants (as many inputs as outputs): give a "
+                             "square FRF")
+        super().validate()
+
+    def design_plant(self):
+        return None
+
+    def units(self):
+        frf = self.measured_frf()
+        pl = self.study.plant
+        ins = tuple(pl.input_units) or tuple(u or "V" for u in frf.input_units)
+        outs = tuple(pl.output_units) or tuple(u or "m" for u in frf.output_units)
+        return ins, outs
+
+    def input_gain(self) -> float:
+        ins, _ = self.units()
+        return 1.0 if all(u == "V" for u in ins) else float(
+            self.study.deploy.actuator_gain_N_per_V)
+
+    # ------------------------------------------------------------------ verification
+    def use_identified_model(self, P_hat, nx: int | None = None) -> None:
+        """The model the deployment is verified against (P_hat of the selected order)."""
+        self._P_hat = P_hat
+        self._nx = nx
+
+    def verification_note(self) -> str:
+        nx = f" of order {self._nx}" if self._nx is not None else ""
+        return (f"verified against a plant FMU of the identified nominal model P_hat{nx}, "
+                "not against the machine (kind = \"frf\": the study has no model of it)")
+
+    def plant_model(self):
+        from codegen.plantfmu import PlantModel
+
+        if self._P_hat is None:
+            raise InputError('kind = "frf": the plant FMU is built from the identified model; '
+                             "run the identification first (rcrid run)")
+        P = self._P_hat
+        frf = self.measured_frf()
+        ins, outs = self.units()
+        name = _C_IDENT.sub("_", f"{getattr(self.study, 'name', '') or 'plant'}_phat")
+        if not name[0].isalpha():
+            name = "p_" + name
+        pl = self.study.plant
+        return PlantModel(
+            name=name, A=P.A, B=P.B, C=P.C, D=P.D,
+            input_names=list(pl.inputs) or list(frf.input_names),
+            output_names=list(pl.outputs) or list(frf.output_names),
+            k_nominal=1.0, k_act=self.input_gain(), model_input_unit=ins[0],
+            output_units=[u if u in ("m", "rad") else "m" for u in outs],
+            description=f"Identified nominal model P_hat (n_x = {self._nx}) of the FRF "
+                        f"{self.study.frf.file}",
+        )
+
+    def deploy_plant(self):
+        if self._P_hat is None:
+            return None
+        return super().deploy_plant()
