@@ -445,3 +445,155 @@ def test_frf_kind_bad_input_is_one_line(tmp_path, capsys, extra, frf_table, key,
     assert len(err.splitlines()) == 1 and key in err and fix in err, err
     out = tmp_path / "run"
     assert main(["run", str(p), "--out", str(out)]) == 2 and not out.exists()
+
+
+# ------------------------------------------------------------------------ kind = "fmu"
+def _foreign_fmu(tmp_path, *, fmi=2, model_exchange=True, cs=True, platform_dir=None):
+    """A plant FMU as another tool would export it: variable names of its own
+    (``motor_cmd`` V, ``encoder`` m), canHandleVariableCommunicationStepSize = false, a
+    default step of 1 ms and an internal step of 50 us (not Ts), a second input
+    (``disturbance``) that the study leaves at its start value, and (FMI 2) a Model Exchange
+    element next to the co-simulation one. The plant: the carriage of
+    examples/carriage_ss.toml behind a 5 N/V amplifier."""
+    import zipfile
+
+    from codegen.plantfmu import PlantModel, build_plant_fmus
+
+    m1, m2, k, d = 1.5, 0.3, 50000.0, 5.0
+    A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [-k / m1, k / m1, -d / m1, d / m1],
+                  [k / m2, -k / m2, d / m2, -d / m2]])
+    pm = PlantModel(name="vendor_stage", A=A, B=np.array([[0], [0], [1 / m1], [0]]),
+                    C=np.array([[1.0, 0, 0, 0]]), D=np.zeros((1, 1)), input_names=["F"],
+                    output_names=["x"], k_nominal=1.0, k_act=5.0)
+    src = build_plant_fmus(pm, tmp_path / "build", step=5e-5, versions=(fmi,))[fmi]
+    zin = zipfile.ZipFile(src)
+    xml = zin.read("modelDescription.xml").decode()
+    xml = xml.replace('name="u1"', 'name="motor_cmd"').replace('name="y1"', 'name="encoder"')
+    xml = xml.replace('canHandleVariableCommunicationStepSize="true"',
+                      'canHandleVariableCommunicationStepSize="false"')
+    xml = re.sub(r'stepSize="[^"]*"', 'stepSize="0.001"', xml)
+    # an extra input: the noise parameter re-declared as an input, left at its start value
+    xml = re.sub(r'name="noise_std" valueReference="(\d+)" causality="parameter" '
+                 r'variability="fixed" initial="exact"',
+                 r'name="disturbance" valueReference="\1" causality="input" '
+                 r'variability="continuous"', xml)
+    if fmi == 2 and model_exchange:
+        xml = xml.replace("  <CoSimulation", '  <ModelExchange modelIdentifier="vendor_stage"/>'
+                          "\n  <CoSimulation", 1)
+    if not cs:
+        xml = re.sub(r"<CoSimulation.*?</CoSimulation>",
+                     '<ModelExchange modelIdentifier="vendor_stage"/>', xml, flags=re.S)
+    out = tmp_path / f"vendor_stage_fmi{fmi}.fmu"
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.namelist():
+            data = zin.read(item)
+            if item == "modelDescription.xml":
+                data = xml.encode()
+            elif platform_dir and item.startswith("binaries/"):
+                item = "binaries/" + platform_dir + "/" + item.split("/", 2)[2]
+            zout.writestr(item, data)
+    return out
+
+
+FMU_STUDY = """
+[study]
+name = "vendor"
+[plant]
+kind = "fmu"
+fmu = "{fmu}"
+inputs = ["motor_cmd"]
+outputs = ["encoder"]
+input_units = ["V"]
+output_units = ["m"]
+[frf]
+source = "experiment"
+f_min_hz = 2.0
+f_max_hz = 2000.0
+n_points = 120
+[frf.experiment]
+periods = 2
+transient_periods = 1
+amplitude = 0.2
+amplitude_r2 = 1e-6
+[design]
+fbw_hz = 20.0
+orders = [2, 4]
+nx0 = 2
+nx1 = 4
+rigid_body_modes = 1
+[controller]
+kind = "pid"
+kp = 2100.0
+ki = 26000.0
+kd = 42.0
+tau = 4e-4
+output_unit = "V"
+[synthesis]
+dk_max_iter = 2
+d_order = 2
+[cosim]
+duration_s = 0.3
+move_m = 1e-4
+move_time_s = 0.1
+[hil]
+duration_s = 0.05
+"""
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_an_fmu_rcrid_did_not_build_runs_every_stage(tmp_path, fmi):
+    """FRF from the closed-loop experiment through the foreign FMU, model set, robust
+    controller, and co-simulation and HIL against that FMU."""
+    fmu = _foreign_fmu(tmp_path, fmi=fmi)
+    p = tmp_path / "s.toml"
+    p.write_text(FMU_STUDY.format(fmu=fmu.name))
+    from rcrid.study import load_study
+
+    res = pipeline.run_pipeline(load_study(p), tmp_path / "run", echo=None)
+    assert set(_stages_ok(res).values()) == {"ok"}, _stages_ok(res)
+    assert res["frf"]["source"] == "experiment"
+    g = {o["nx"]: o["gamma"] for o in res["orders"]}
+    assert g[4] < 0.1 * g[2]  # the resonance is in the data: order 4 captures it
+    # the FRF measured through the FMU is the sampled carriage (V -> m, 5 N/V)
+    import control
+
+    from rcrid.frf import freqresp, load_frf
+
+    frf = load_frf(tmp_path / "run" / res["artifacts"]["frf"])
+    m1, m2, k, d = 1.5, 0.3, 50000.0, 5.0
+    A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [-k / m1, k / m1, -d / m1, d / m1],
+                  [k / m2, -k / m2, d / m2, -d / m2]])
+    P = control.ss(A, [[0], [0], [5.0 / m1], [0]], [[1.0, 0, 0, 0]], [[0.0]])
+    Hz = freqresp(control.sample_system(P, 1e-4, "zoh"), frf.f_hz)
+    assert np.median(np.abs(frf.H - Hz) / np.abs(Hz)) < 1e-3
+    assert res["robust"]["stable_with_Po"] and res["discrete"]["closed_loop_stable"]
+    assert f"vendor_stage_fmi{fmi}.fmu" in res["verification"]["against"]
+    assert res["artifacts"][f"plant_fmu_fmi{fmi}"].endswith(f"vendor_stage_fmi{fmi}.fmu")
+    # the reference loop on P_hat follows the FMU loop closely (P_hat fits the FMU)
+    assert res["cosim"]["max_rel_deviation_from_reference"] < 0.05
+    assert res["hil"] is not None
+
+
+@pytest.mark.parametrize("what, key, fix", [
+    ("names", "plant.inputs", "no variable 'u1'"),
+    ("me_only", "plant.fmu", "Model Exchange only"),
+    ("platform", "plant.fmu", "no binary for this platform"),
+    ("no_controller", "[controller]", "needs your C_exp"),
+])
+def test_fmu_bad_input_is_one_line_naming_the_key(tmp_path, capsys, what, key, fix):
+    from rcrid.cli import main
+
+    fmu = _foreign_fmu(tmp_path, cs=what != "me_only",
+                       platform_dir="aarch64-darwin" if what == "platform" else None)
+    text = FMU_STUDY.format(fmu=fmu.name)
+    if what == "names":
+        text = text.replace('inputs = ["motor_cmd"]', 'inputs = ["u1"]')
+    if what == "no_controller":
+        text = text[:text.index("[controller]")] + text[text.index("[synthesis]"):]
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    assert main(["study", str(p)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and key in err and fix in err, err
+    out = tmp_path / "run"
+    assert main(["run", str(p), "--out", str(out)]) == 2 and not out.exists()

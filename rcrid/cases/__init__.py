@@ -57,6 +57,7 @@ _REGISTRY: dict[str, type[PlantCase] | str] = {
     "reticle_stage": "rcrid.cases.reticle_stage:ReticleStageCase",
     "state_space": "rcrid.cases.state_space:StateSpaceCase",
     "frf": "rcrid.cases.frf:FRFCase",
+    "fmu": "rcrid.cases.fmu:FMUCase",
 }
 _entry_points_loaded = False
 

@@ -31,7 +31,9 @@ __all__ = ["PlantCase"]
 
 
 def _dims(plant) -> tuple[int, int]:
-    """(ny, nu) of an FRF or a python-control system."""
+    """(ny, nu) of an FRF, a python-control system or a ``(ny, nu)`` pair."""
+    if isinstance(plant, tuple):
+        return int(plant[0]), int(plant[1])
     if hasattr(plant, "H"):
         return int(plant.ny), int(plant.nu)
     return int(plant.noutputs), int(plant.ninputs)
