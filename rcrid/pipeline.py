@@ -388,7 +388,13 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
             "order": int(C_deploy.nstates), "J_WC": ev_rp.J_WC, "nx": ms.nx,
             "gain_N_per_V_removed": k}
     path = save_controller(ctx.run.artifact("controller.npz"), C_deploy, meta)
-    return {"files": {"controller": path}, "dk": dk, "C_rp": C_rp, "C_deploy": C_deploy,
+    # the identified nominal model of the selected order, for `rcrid cosim/hil RUN` of plants
+    # without a model (and for the user)
+    mpath = ctx.run.artifact("identified_model.npz")
+    np.savez(mpath, A=np.asarray(ms.P_hat.A), B=np.asarray(ms.P_hat.B),
+             C=np.asarray(ms.P_hat.C), D=np.asarray(ms.P_hat.D), nx=int(ms.nx))
+    return {"files": {"controller": path, "identified_model": mpath}, "dk": dk, "C_rp": C_rp,
+            "C_deploy": C_deploy,
             "true_plant": true_plant,
             "P_hat": control_ss(ms.P_hat) if case.needs_identified_model else None,
             "nx": int(ms.nx),

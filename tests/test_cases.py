@@ -597,3 +597,27 @@ def test_fmu_bad_input_is_one_line_naming_the_key(tmp_path, capsys, what, key, f
     assert len(err.splitlines()) == 1 and key in err and fix in err, err
     out = tmp_path / "run"
     assert main(["run", str(p), "--out", str(out)]) == 2 and not out.exists()
+
+
+def test_cosim_and_hil_commands_take_the_identified_model_from_the_run(tmp_path, capsys):
+    """`rcrid cosim RUN` / `rcrid hil RUN` of a plant known only by its FRF verify against
+    the run's identified model; the study alone says what to give instead."""
+    from rcrid.cli import main
+
+    p = _frf_study(tmp_path)
+    # an absolute FRF path: the run folder keeps a verbatim copy of the study file, whose
+    # relative paths would point into the run folder
+    p.write_text(p.read_text().replace('file = "your_stage_frf.csv"',
+                                       f'file = "{tmp_path / "your_stage_frf.csv"}"')
+                 .replace("orders = [2, 4, 6]", "orders = [2, 4]")
+                 .replace("dk_max_iter = 6", "dk_max_iter = 2")
+                 .replace("duration_s = 0.5", "duration_s = 0.1")
+                 .replace("duration_s = 0.2", "duration_s = 0.05"))
+    run = tmp_path / "run"
+    assert main(["--quiet", "run", str(p), "--out", str(run)]) == 0
+    assert (run / "artifacts" / "identified_model.npz").is_file()
+    assert main(["--quiet", "cosim", str(run), "--out", str(tmp_path / "cs")]) == 0
+    assert main(["--quiet", "hil", str(run), "--out", str(tmp_path / "hil")]) == 0
+    capsys.readouterr()
+    assert main(["--quiet", "cosim", str(p), "--out", str(tmp_path / "cs2")]) == 2
+    assert "give the run folder" in capsys.readouterr().err

@@ -119,13 +119,29 @@ def case_for(study) -> PlantCase:
     return get_case(study.plant.kind)(study)
 
 
-def setup_for_study(study, workdir, controller=None, *, versions=(2, 3)):
+def setup_for_study(study, workdir, controller=None, *, versions=(2, 3), run_dir=None):
     """The co-simulation setup of a study (:meth:`PlantCase.setup`).
 
     ``controller`` is a continuous or discrete controller in V as designed (on the block
     for a reticle study); default: the case's experimental controller on its model.
+    ``run_dir``: the run folder the controller comes from; a case without a model of the
+    machine (``kind = "frf"``, ``"fmu"``) takes the identified model from it
+    (``artifacts/identified_model.npz``).
     """
-    return case_for(study).setup(workdir, controller, versions=versions)
+    case = case_for(study)
+    if case.needs_identified_model and run_dir is not None:
+        from pathlib import Path
+
+        import control
+        import numpy as np
+
+        p = Path(run_dir) / "artifacts" / "identified_model.npz"
+        if not p.is_file():
+            raise InputError(f"{run_dir}: no identified model (artifacts/identified_model.npz)"
+                             "; run the study first (rcrid run)")
+        with np.load(p, allow_pickle=False) as z:
+            case.use_identified_model(control.ss(z["A"], z["B"], z["C"], z["D"]), int(z["nx"]))
+    return case.setup(workdir, controller, versions=versions)
 
 
 def cosim_study(study, workdir, *, controller=None, engine: str = "c",

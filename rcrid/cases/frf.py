@@ -101,7 +101,7 @@ class FRFCase(PlantCase):
 
         if self._P_hat is None:
             raise InputError('kind = "frf": the plant FMU is built from the identified model; '
-                             "run the identification first (rcrid run)")
+                             "give the run folder of `rcrid run` instead of the study")
         P = self._P_hat
         frf = self.measured_frf()
         ins, outs = self.units()
@@ -118,6 +118,10 @@ class FRFCase(PlantCase):
             description=f"Identified nominal model P_hat (n_x = {self._nx}) of the FRF "
                         f"{self.study.frf.file}",
         )
+
+    def setup(self, workdir, controller=None, *, versions=(2, 3), **overrides):
+        self.plant_model()  # needs the identified model: a clear error without it
+        return super().setup(workdir, controller, versions=versions, **overrides)
 
     def deploy_plant(self):
         if self._P_hat is None:

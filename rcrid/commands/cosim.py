@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     with RunFolder(args.out, force=args.force, command="cosim", study=study) as rf:
         with rf.stage("build"):
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
-                                    versions=(args.fmi,))
+                                    versions=(args.fmi,), run_dir=run_dir)
         ctrl_desc = c_src or f"C_exp at f_BW = {study.design.fbw_hz:g} Hz"
         with rf.stage("cosim"):
             sc = scenario_from_study(study, setup, duration_s=args.duration)

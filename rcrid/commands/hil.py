@@ -70,7 +70,7 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from hil.rehearsal import rehearse
     from rcrid.cases import setup_for_study
-    from rcrid.commands.cosim import _resolve, _run_controller
+    from rcrid.commands.cosim import _resolve, _run_controller, _to_volts
     from rcrid.runfolder import RunFolder
 
     study, run_dir = _resolve(args.target)
@@ -96,12 +96,13 @@ def run(args: argparse.Namespace) -> int:
             raise HILError(f"no CAN interface {args.vcan!r}: socketcan needs a vcan device "
                            f"(modprobe vcan; ip link add dev {args.vcan} type vcan; ip link set "
                            f"up {args.vcan}); use --transport virtual or socket")
-    C, c_src = _run_controller(run_dir)
+    loaded, c_src = _run_controller(run_dir)
+    C = None if loaded is None else _to_volts(study, *loaded)
     fd = bool(args.fd or hs.can_fd)
     with RunFolder(args.out, force=args.force, command="hil", study=study) as rf:
         with rf.stage("build"):
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
-                                    versions=(args.fmi,))
+                                    versions=(args.fmi,), run_dir=run_dir)
         with rf.stage("hil"):
             res = rehearse(study, setup, rf.artifact("c"), transport=transport, mode=mode,
                            rate_hz=rate, duration_s=duration, fd=fd, plant=args.plant,
