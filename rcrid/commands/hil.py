@@ -10,6 +10,10 @@ python``). The scenario is the study's ``[cosim]`` table, the settings the
 ``[hil]`` table. Everything goes to the run folder ``--out``:
 ``artifacts/hil/`` holds the DBC, the CAN log, the signals (npz, csv) and
 ``summary.json``.
+
+The sensor frames are sized for the scenario (see ``hil/README.md``); a rehearsal in
+which a sensor value leaves the frame range fails (exit 2) with the reason, after its
+signals and log are saved.
 """
 
 from __future__ import annotations
@@ -42,7 +46,8 @@ def register(subparsers) -> None:
     p.add_argument("--mode", choices=("lockstep", "wallclock"), default=None,
                    help="pacing (default: the study's hil.mode)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
-                   help="wall-clock tick rate (default: hil.rate_hz, 1000)")
+                   help="wall-clock tick rate (default: hil.rate_hz, else deploy.fs_hz: true "
+                        "real time; lower: slowed-down real time)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="rehearsal length in model time (default: hil.duration_s or "
                         "cosim.duration_s)")
@@ -51,7 +56,10 @@ def register(subparsers) -> None:
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="plant FMU version")
     p.add_argument("--controller", choices=("c", "python"), default="c",
                    help="generated C controller via ctypes (default) or its Python reference")
-    p.add_argument("--fd", action="store_true", help="CAN FD frames (default: hil.can_fd)")
+    p.add_argument("--fd", action="store_true",
+                   help="CAN FD frames (default: hil.can_fd; CAN FD is also chosen when "
+                        "classic frames cannot carry the scenario's sensor range at its "
+                        "resolution)")
     p.add_argument("--log-format", choices=("blf", "asc"), default="blf",
                    help="python-can log format of the CAN traffic")
     p.add_argument("--vcan", default="vcan0", help="socketcan interface (default vcan0)")
@@ -68,16 +76,16 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.rehearsal import rehearse
+    from hil.rehearsal import SensorRangeError, rehearse
     from rcrid.cases import setup_for_study
-    from rcrid.commands.cosim import _resolve, _run_controller, _to_volts
+    from rcrid.commands.cosim import _resolve
     from rcrid.runfolder import RunFolder
 
     study, run_dir = _resolve(args.target)
     hs = study.hil
     transport = args.transport or hs.transport
     mode = args.mode or hs.mode
-    rate = args.rate if args.rate is not None else hs.rate_hz
+    rate = args.rate if args.rate is not None else study.hil_rate_hz
     if not (math.isfinite(rate) and rate > 0):
         raise InputError(f"--rate must be > 0, got {rate}")
     duration = args.duration if args.duration is not None else (hs.duration_s or None)
@@ -96,33 +104,84 @@ def run(args: argparse.Namespace) -> int:
             raise HILError(f"no CAN interface {args.vcan!r}: socketcan needs a vcan device "
                            f"(modprobe vcan; ip link add dev {args.vcan} type vcan; ip link set "
                            f"up {args.vcan}); use --transport virtual or socket")
-    loaded, c_src = _run_controller(run_dir)
-    C = None if loaded is None else _to_volts(study, *loaded)
+    C, c_src = _run_controller(study, run_dir)
     fd = bool(args.fd or hs.can_fd)
     with RunFolder(args.out, force=args.force, command="hil", study=study) as rf:
         with rf.stage("build"):
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
                                     versions=(args.fmi,), run_dir=run_dir)
         with rf.stage("hil"):
-            res = rehearse(study, setup, rf.artifact("c"), transport=transport, mode=mode,
-                           rate_hz=rate, duration_s=duration, fd=fd, plant=args.plant,
-                           fmi=args.fmi, controller=args.controller,
-                           rt_priority=args.rt_priority, fault_rates=rates,
-                           fault_seed=args.fault_seed, vcan=args.vcan)
+            try:
+                res = rehearse(study, setup, rf.artifact("c"), transport=transport, mode=mode,
+                               rate_hz=rate, duration_s=duration, fd=fd, plant=args.plant,
+                               fmi=args.fmi, controller=args.controller,
+                               rt_priority=args.rt_priority, fault_rates=rates,
+                               fault_seed=args.fault_seed, vcan=args.vcan)
+            except SensorRangeError as exc:
+                # the stage fails; what the rehearsal saw is kept for the diagnosis
+                _record(rf, exc.result, study, c_src, args)
+                raise
         with rf.stage("save"):
-            from hil.record import save_result
-
-            paths = save_result(res, rf.artifact("hil"), log_format=args.log_format)
-        for k, pth in paths.items():
-            rf.add_artifact(f"hil_{k}", pth)
-        summ = res.summary()
-        summ["controller"] = c_src or f"C_exp at f_BW = {study.design.fbw_hz:g} Hz"
-        summ["plant"] = args.plant
-        summ["controller_impl"] = args.controller
-        summ["faults_injected"] = {side: f["injected"] for side, f in res.faults.items()}
-        rf.results["hil"] = summ
+            summ = _record(rf, res, study, c_src, args)
     _print_table(summ, study.name, args.out)
     return 0
+
+
+def _record(rf, res, study, c_src, args) -> dict:
+    """Save a rehearsal into ``artifacts/hil`` and its summary into ``results["hil"]``."""
+    from hil.record import save_result
+
+    paths = save_result(res, rf.artifact("hil"), log_format=args.log_format)
+    for k, pth in paths.items():
+        rf.add_artifact(f"hil_{k}", pth)
+    summ = res.summary()
+    summ["controller"] = c_src or f"C_exp at f_BW = {study.design.fbw_hz:g} Hz"
+    summ["plant"] = args.plant
+    summ["controller_impl"] = args.controller
+    summ["faults_injected"] = {side: f["injected"] for side, f in res.faults.items()}
+    rf.results["hil"] = summ
+    return summ
+
+
+def _run_controller(study, run_dir):
+    """The run folder's controller in volts, ``(StateSpace, path)``; ``(None, None)`` when
+    ``run_dir`` is None or holds no controller (then C_exp is rehearsed).
+
+    The file is the ``controller`` artifact of ``results.json`` (else
+    ``artifacts/controller.npz``), read with :func:`rcrid.ctrlio.load_controller`. A
+    controller whose metadata gives its output unit as V (``units_out``, as the pipeline
+    writes it, or ``output_unit``) is used as is; otherwise a three-mass controller is
+    taken to be in the plant's input units and divided by the plant case's input gain
+    (``deploy.actuator_gain_N_per_V`` for a force-input plant).
+    """
+    import json
+
+    from rcrid.cases import case_for
+    from rcrid.ctrlio import load_controller
+
+    if run_dir is None:
+        return None, None
+    path = None
+    res = run_dir / "results.json"
+    if res.is_file():
+        try:
+            rel = json.loads(res.read_text(encoding="utf-8")).get("artifacts", {}).get(
+                "controller")
+        except (ValueError, AttributeError) as exc:
+            raise InputError(f"{res}: not a readable results file ({exc})") from None
+        if rel:
+            path = run_dir / rel
+    if path is None and (run_dir / "artifacts" / "controller.npz").is_file():
+        path = run_dir / "artifacts" / "controller.npz"
+    if path is None:
+        return None, None
+    C, doc = load_controller(path)
+    meta = doc.get("meta") or {}
+    unit = meta.get("units_out", meta.get("output_unit"))
+    k = case_for(study).input_gain()
+    if k != 1.0 and unit != "V":
+        C = C * (1.0 / k)
+    return C, str(path)
 
 
 def _parse_faults(specs: list[str]) -> dict[str, float]:
@@ -164,6 +223,8 @@ def _print_table(s: dict, name: str, out: str) -> None:
         ("watchdog trips / safe ticks", f"{s['wd_trips']} / {s['safe_ticks']}"),
         ("DAC saturation (ticks)", fmt(s["dac_saturation"])),
         ("controller clamps", fmt(s.get("node_clamps") or [])),
+        ("sensor frames", s.get("sensor_frames", "-")),
+        ("sensor clamps", fmt(s.get("sensor_clamps") or [])),
         ("wall time", f"{s['wall_s']:.3g} s ({s['ticks_per_s']:.0f} ticks/s)"),
     ]
     if "latency_p50_us" in s:
