@@ -115,7 +115,7 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     ----------
     study : rcrid.study.Study
     setup : rcrid.cosim.CosimSetup
-        From :func:`rcrid.cosim.setup_for_study` (FMUs and the realized controller).
+        From :func:`rcrid.cases.setup_for_study` (FMUs and the realized controller).
     c_dir : path
         Where the generated C controller for the ctypes binding is written.
     transport : {"virtual", "socket", "socketcan"}

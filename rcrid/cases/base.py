@@ -70,8 +70,6 @@ class PlantCase:
     has_block: ClassVar[bool] = False
     #: whether the study may give explicit p.c.c. index sets (``design.pcc_indices``)
     has_pcc_indices: ClassVar[bool] = True
-    #: whether verification runs against a model of the machine, not the machine (FMU)
-    verification_is_model: ClassVar[bool] = False
     #: whether the plant FMU is built from the identified model (see use_identified_model)
     needs_identified_model: ClassVar[bool] = False
 

@@ -33,7 +33,6 @@ class FRFCase(PlantCase):
     kind = "frf"
     summary = "a measured FRF only; verification against the identified model P_hat"
     plant_keys = ("inputs", "outputs", "input_units", "output_units")
-    verification_is_model = True
     needs_identified_model = True
 
     def __init__(self, study):
