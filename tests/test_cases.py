@@ -431,7 +431,7 @@ def test_frf_kind_verifies_against_the_identified_model_and_says_so(tmp_path):
 @pytest.mark.parametrize("extra, frf_table, key, fix", [
     ('input_units = ["N"]\n', None, "plant.input_units", "'V'"),
     ("", 'source = "model"', "frf.source", 'expected "file"'),
-    ("", None, "frf.file", "does not exist"),
+    ("", None, "frf.file", "no such file"),
 ])
 def test_frf_kind_bad_input_is_one_line(tmp_path, capsys, extra, frf_table, key, fix):
     from rcrid.cli import main

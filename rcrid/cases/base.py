@@ -124,7 +124,8 @@ class PlantCase:
                 self.check_experimental_controller(Po, self.experimental_controller(Po))
 
     def _check_frf_file(self) -> None:
-        """The FRF file of the study agrees with the plant in size and units."""
+        """The FRF file of the study agrees with the plant in its units (its size is checked
+        by the study against :meth:`frf_dims`)."""
         from rcrid.frf import FRFError, load_frf
 
         key = f"frf.file = {self.study.frf.file!r}"
@@ -132,10 +133,6 @@ class PlantCase:
             frf = load_frf(self.resolve(self.study.frf.file))
         except FRFError as exc:
             raise InputError(f"{key}: {exc}") from None
-        Po = self.design_plant()
-        if Po is not None and (frf.ny, frf.nu) != (Po.noutputs, Po.ninputs):
-            raise InputError(f"{key}: the FRF is {frf.ny}x{frf.nu}, the plant "
-                             f"{Po.noutputs}x{Po.ninputs}; give the FRF of this plant")
         ins, outs = self.units()
         for what, got, want in (("input", frf.input_units, ins), ("output", frf.output_units,
                                                                    outs)):
@@ -145,6 +142,17 @@ class PlantCase:
                         f"{key}: {what} {i + 1} of the FRF is in {g!r}, the study's plant "
                         f"{what} is in {w!r} (plant.{what}_units); convert the FRF or fix "
                         f"plant.{what}_units")
+
+    def frf_dims(self) -> tuple[int, int]:
+        """``(ny, nu)`` of the design plant's FRF (an FRF file of the study must match)."""
+        Po = self.design_plant()
+        return int(Po.noutputs), int(Po.ninputs)
+
+    def loop_dims(self) -> tuple[int, int, int]:
+        """``(n_ref, n_in, n_out)`` of the deployed loop: designed channels (the range of
+        ``cosim.move_channel``), plant inputs and plant outputs (disturbance channels)."""
+        ny, nu = self.frf_dims()
+        return ny, nu, ny
 
     def use_identified_model(self, P_hat, nx: int | None = None) -> None:
         """Give the case the identified nominal model (used by cases without a model of

@@ -148,6 +148,9 @@ class FMUCase(PlantCase):
     def design_plant(self):
         return None
 
+    def frf_dims(self):
+        return self.n(), self.n()
+
     def n(self) -> int:
         return len(self.study.plant.inputs)
 

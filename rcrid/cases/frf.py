@@ -72,6 +72,10 @@ class FRFCase(PlantCase):
     def design_plant(self):
         return None
 
+    def frf_dims(self):
+        frf = self.measured_frf()
+        return int(frf.ny), int(frf.nu)
+
     def units(self):
         frf = self.measured_frf()
         pl = self.study.plant

@@ -55,6 +55,14 @@ class ReticleStageCase(PlantCase):
         idx = self.block_index()
         return ("V",) * len(idx), tuple(DOF_UNITS[i] for i in idx)
 
+    def frf_dims(self):
+        n = len(self.block_index())
+        return n, n
+
+    def loop_dims(self):
+        P = self.definition().P
+        return len(self.block_index()), int(P.ninputs), int(P.noutputs)
+
     def decoupling(self):
         st = self.definition()
         return np.asarray(st.Tu, float), np.asarray(st.Ty, float)

@@ -40,6 +40,9 @@ class ThreeMassCase(PlantCase):
     def units(self):
         return ("N",), ("m",)
 
+    def frf_dims(self):
+        return 1, 1
+
     def input_gain(self) -> float:
         return float(self.study.deploy.actuator_gain_N_per_V)
 

@@ -56,6 +56,9 @@ class TwoMassCase(PlantCase):
     def units(self):
         return ("N", "N"), ("m", "m")
 
+    def frf_dims(self):
+        return 2, 2
+
     def input_gain(self) -> float:
         return float(self.study.deploy.actuator_gain_N_per_V)
 
