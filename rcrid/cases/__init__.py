@@ -41,6 +41,7 @@ __all__ = [
     "case_for",
     "known_kinds",
     "setup_for_study",
+    "load_controller_for_study",
     "cosim_study",
     "ENTRY_POINT_GROUP",
 ]
@@ -117,6 +118,12 @@ def get_case(kind: str) -> type[PlantCase]:
 def case_for(study) -> PlantCase:
     """The plant case bound to ``study`` (a new instance; it caches what it loads)."""
     return get_case(study.plant.kind)(study)
+
+
+def load_controller_for_study(path, study):
+    """A controller file for ``study``: outputs in V, size checked against the plant
+    (:meth:`PlantCase.load_deploy_controller`); returns ``(StateSpace, doc)``."""
+    return case_for(study).load_deploy_controller(path)
 
 
 def setup_for_study(study, workdir, controller=None, *, versions=(2, 3), run_dir=None):

@@ -154,6 +154,28 @@ class PlantCase:
         ny, nu = self.frf_dims()
         return ny, nu, ny
 
+    def controller_shapes(self) -> set[tuple[int, int]]:
+        """``(outputs, inputs)`` sizes of a deployable controller file for this plant."""
+        ny, nu = self.frf_dims()
+        return {(nu, ny)}
+
+    def controller_size_text(self) -> str:
+        """The expected controller size in words (for the size error of a controller file)."""
+        ny, nu = self.frf_dims()
+        return f'the {self.kind} study {getattr(self.study, "name", "")!r} is {nu}x{ny}'
+
+    def load_deploy_controller(self, path):
+        """A controller file (:mod:`rcrid.ctrlio`) for this plant, outputs in V, size checked:
+        ``(StateSpace, doc)``. Outputs in the plant's input unit are divided by
+        :meth:`input_gain`."""
+        from rcrid.ctrlio import load_for_study
+
+        k = self.input_gain()
+        unit = self.units()[0][0] if k != 1.0 else None
+        return load_for_study(path, shapes=self.controller_shapes(),
+                              what=self.controller_size_text(), model_unit=unit,
+                              actuator_gain=k if unit else None)
+
     def use_identified_model(self, P_hat, nx: int | None = None) -> None:
         """Give the case the identified nominal model (used by cases without a model of
         the machine, :attr:`needs_identified_model`); default: ignored."""

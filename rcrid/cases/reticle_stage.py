@@ -59,6 +59,15 @@ class ReticleStageCase(PlantCase):
         n = len(self.block_index())
         return n, n
 
+    def controller_shapes(self):
+        n = len(self.block_index())
+        return {(6, 6), (n, n)}
+
+    def controller_size_text(self) -> str:
+        ok = sorted({k for k, _ in self.controller_shapes()})
+        return (f"the reticle-stage study {self.study.name!r} expects "
+                f"{' or '.join(f'{k}x{k}' for k in ok)} (decoupled DOFs)")
+
     def loop_dims(self):
         P = self.definition().P
         return len(self.block_index()), int(P.ninputs), int(P.noutputs)

@@ -43,6 +43,10 @@ class ThreeMassCase(PlantCase):
     def frf_dims(self):
         return 1, 1
 
+    def controller_size_text(self) -> str:
+        return (f"the three-mass study {self.study.name!r} is 1x1 (one force, one "
+                "position)")
+
     def input_gain(self) -> float:
         return float(self.study.deploy.actuator_gain_N_per_V)
 
