@@ -231,7 +231,7 @@ def _run(tmp: str) -> list[dict]:
 def _study_setups(tmp: str) -> dict:
     from pathlib import Path
 
-    from rcrid.cosim import setup_for_study
+    from rcrid.cases import setup_for_study
     from rcrid.study import load_study
 
     root = Path(__file__).resolve().parent.parent / "studies"

@@ -451,7 +451,7 @@ def build_fmus(study, workdir: str | Path, controller=None, *, versions=(2, 3)):
         ``controller_fmus`` and ``plant_fmus`` (version -> path), the loop and the
         realization; pass it to :func:`cosimulate` and :func:`rehearse`.
     """
-    from rcrid.cosim import setup_for_study
+    from rcrid.cases import setup_for_study
 
     return setup_for_study(_study(study), workdir, controller=_discrete(controller),
                            versions=tuple(versions))

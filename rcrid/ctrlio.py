@@ -277,29 +277,30 @@ def controller_in_volts(C, doc: dict, *, model_unit: str | None, actuator_gain: 
     return C * (1.0 / float(actuator_gain))
 
 
-def load_for_study(path, study) -> tuple[control.StateSpace, dict]:
-    """Read a controller file for a study: outputs in V, sizes checked against the plant.
+def load_for_study(path, *, shapes, what: str, model_unit: str | None = None,
+                   actuator_gain: float | None = None) -> tuple[control.StateSpace, dict]:
+    """Read a controller file for a plant: outputs in V, size checked.
 
-    Three-mass studies take a 1x1 controller (outputs in V, or N converted with
-    ``deploy.actuator_gain_N_per_V``); reticle-stage studies a 6x6 decoupled controller or
-    one on the study's ``design.block`` DOFs.
+    Parameters
+    ----------
+    path : path
+    shapes : collection of (int, int)
+        Accepted ``(outputs, inputs)`` sizes.
+    what : str
+        The plant as named in the size error (e.g. ``"the three-mass study 'x' is 1x1"``).
+    model_unit, actuator_gain
+        See :func:`controller_in_volts` (``None``: the controller is used as stored).
+
+    Notes
+    -----
+    :func:`rcrid.cases.load_controller_for_study` gives these from a study's plant case.
     """
     C, doc = load_controller(path)
-    kind = study.plant.kind
     ny, nu = C.ninputs, C.noutputs
-    if kind == "three_mass":
-        if (ny, nu) != (1, 1):
-            raise InputError(f"{path}: controller is {nu}x{ny} (outputs x inputs), but the "
-                             f"three-mass study {study.name!r} is 1x1 (one force, one position)")
-        C = controller_in_volts(C, doc, model_unit="N",
-                                actuator_gain=study.deploy.actuator_gain_N_per_V)
-    elif kind == "reticle_stage":
-        block = tuple(study.design.block or ())
-        ok = {6} | ({len(block)} if block else set())
-        if ny != nu or ny not in ok:
-            raise InputError(f"{path}: controller is {nu}x{ny} (outputs x inputs), but the "
-                             f"reticle-stage study {study.name!r} expects "
-                             f"{' or '.join(f'{k}x{k}' for k in sorted(ok))} (decoupled DOFs)")
+    if (nu, ny) not in set(shapes):
+        raise InputError(f"{path}: controller is {nu}x{ny} (outputs x inputs), but {what}")
+    if model_unit is not None:
+        C = controller_in_volts(C, doc, model_unit=model_unit, actuator_gain=actuator_gain)
     if not C.isctime():
         raise InputError(f"{path}: a discrete controller (Ts = {C.dt}) cannot be used for "
                          "a study (it is discretized at deploy.fs_hz); store it in continuous "

@@ -71,9 +71,11 @@ from typing import Any
 import numpy as np
 
 from rcrid import __version__
+from rcrid.cases import case_for
+from rcrid.cases.reticle_stage import reticle_block_plant  # noqa: F401  (re-exported)
 from rcrid.errors import RcridError
 from rcrid.runfolder import RunFolder, to_jsonable
-from rcrid.study import RETICLE_DOFS, Study
+from rcrid.study import Study
 
 __all__ = [
     "STAGES",
@@ -88,10 +90,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-#: plant kinds that have a plant FMU (deployment, co-simulation and HIL)
-DEPLOYABLE_KINDS = ("three_mass", "reticle_stage")
-
 
 class PipelineError(RcridError, RuntimeError):
     """A pipeline stage failed; finished stages are kept in the run folder."""
@@ -212,76 +210,31 @@ def _grid(study: Study) -> np.ndarray:
     return np.logspace(np.log10(f.f_min_hz), np.log10(f.f_max_hz), f.n_points)
 
 
-def _block_index(study: Study) -> list[int] | None:
-    if study.plant.kind != "reticle_stage":
-        return None
-    block = tuple(study.design.block) or RETICLE_DOFS
-    return [RETICLE_DOFS.index(d) for d in block]
-
-
 def plant_models(study: Study) -> dict[str, Any]:
     """The study's design plant ``Po`` (the system identified and controlled) and extras.
 
     Returns
     -------
     dict
-        ``Po`` (StateSpace: three-mass N -> m, two-mass N -> m, reticle block of Ty P Tu in
-        V -> m/rad), ``definition`` (the plant file definition or None), ``block`` (reticle
-        DOF indices or None).
+        ``Po`` (StateSpace in the case's model units, e.g. three-mass N -> m, reticle block
+        of Ty P Tu in V -> m/rad; None when the case has no model), ``definition`` (the
+        plant file definition or None), ``block`` (indices of the designed coordinates or
+        None).
     """
-    import control
-
-    import rcrid.plants as plants
-
-    kind = study.plant.kind
-    defn = None
-    if study.plant.file:
-        defn = plants.load_plant_file(study.resolve(study.plant.file))
-    if kind == "three_mass":
-        Po = defn.ss if defn is not None else plants.three_mass()
-    elif kind == "two_mass":
-        Po = plants.two_mass(setting=study.plant.setting)
-    else:
-        stage = defn if defn is not None else plants.reticle_stage()
-        Po = reticle_block_plant(stage.decoupled(), _block_index(study), study.design.fbw_hz)
-    Po = control.ss(Po.A, Po.B, Po.C, Po.D)
-    return {"Po": Po, "definition": defn, "block": _block_index(study)}
-
-
-def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
-    """The plant seen by a controller on the DOFs ``idx`` of the decoupled reticle stage.
-
-    The other DOFs are closed by the diagonal experimental controller (Table 7.1 at
-    ``fbw_hz``), as they are in the closed-loop experiment and on the deployed stage; the
-    result is the map from the block's inputs to its outputs with those loops closed. (A
-    plain slice ``P6[idx, idx]`` would keep the other DOFs' rigid-body modes as
-    uncontrollable poles at s = 0, which no block controller can stabilize.)
-    """
-    import control
-
-    from rcrid.controllers import experimental_controller
-
-    n = P6.ninputs
-    if len(idx) == n:
-        return P6
-    rest = [i for i in range(n) if i not in idx]
-    Co = experimental_controller(fbw_hz, P6[rest, rest])
-    # K acts on the other DOFs only: u_rest = -Co y_rest
-    S = np.zeros((n, len(rest)))
-    S[rest, range(len(rest))] = 1.0
-    K = control.ss(Co.A, Co.B @ S.T, S @ Co.C, S @ Co.D @ S.T)
-    cl = control.feedback(P6, K)
-    return cl[idx, idx]
+    case = case_for(study)
+    return {"Po": case.design_plant(), "definition": case.definition(),
+            "block": case.block_index()}
 
 
 # --------------------------------------------------------------------------------------------
 # stages
 # --------------------------------------------------------------------------------------------
-def _load_study_frf(s: Study, Po):
+def _load_study_frf(s: Study, Po=None):
     """The study's FRF file, checked for the design plant's size (names ``frf.file``)."""
     from rcrid.frf import load_frf_for
 
-    return load_frf_for(s.resolve(s.frf.file), Po.noutputs, Po.ninputs, key="frf.file",
+    ny, nu = case_for(s).frf_dims()
+    return load_frf_for(s.resolve(s.frf.file), ny, nu, key="frf.file",
                         plant=f"the {s.plant.kind} plant of study {s.name!r}")
 
 
@@ -302,9 +255,7 @@ def _stage_frf(ctx: Context, _: dict) -> dict:
     if s.frf.source == "file":
         frf = _load_study_frf(s, pm["Po"])
     elif s.frf.source == "experiment":
-        from rcrid.clexperiment import frf_from_experiment
-
-        frf, exp_info = frf_from_experiment(s, ctx.run.artifact("experiment"))
+        frf, exp_info = case_for(s).frf_experiment(ctx.run.artifact("experiment"))
         info["experiment"] = to_jsonable(exp_info)
     else:
         frf = FRF.from_system(pm["Po"], _grid(s))
@@ -316,21 +267,30 @@ def _stage_frf(ctx: Context, _: dict) -> dict:
 
 
 def _stage_experimental(ctx: Context, p: dict) -> dict:
-    from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
-    from rcrid.controllers import experimental_controller
+    from rcrid.closedloop import bandwidth, criterion_J
     from rcrid.weights import loop_shaping_weights
 
     s = ctx.study
     frf, Po = p["frf"]["frf"], p["frf"]["Po"]
     fbw = s.design.fbw_hz
-    # C_exp and the weights are set from the data (the FRF), as on the real stage
-    C = experimental_controller(fbw, frf)
+    # C_exp (Table 7.1 unless [controller] gives one) and the weights are set from the
+    # data (the FRF), as on the real stage
+    case = case_for(s)
+    C = case.experimental_controller(frf)
     W = loop_shaping_weights(fbw, frf)
-    check_closed_loop_stable(Po, C)
+    if Po is None:
+        # no model of the machine (kind = "frf"): J and the bandwidth on the measured FRF;
+        # no exact norm and no closed-loop poles (checked later against the identified model)
+        J = criterion_J(frf, C, W, frf.f_hz, exact=False)
+        bw = np.atleast_1d(bandwidth(frf, C, frf.f_hz))
+        return {"C_exp": C, "weights": W, "J_true": None, "J_true_grid": float(J.grid),
+                "bandwidth_hz": bw, "controller": case.controller_name(),
+                "true_plant": "measured FRF (grid values)"}
+    case.check_experimental_controller(Po, C)
     J = criterion_J(Po, C, W, frf.f_hz)
     bw = np.atleast_1d(bandwidth(Po, C, frf.f_hz))
     return {"C_exp": C, "weights": W, "J_true": float(J.exact), "J_true_grid": float(J.grid),
-            "bandwidth_hz": bw}
+            "bandwidth_hz": bw, "controller": case.controller_name()}
 
 
 def identification_table(study: Study, frf=None, C_exp=None, weights=None,
@@ -344,7 +304,6 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
     ``frf`` samples (``frf.source = "model"``), with the same effect.
     """
     from rcrid.closedloop import criterion_J
-    from rcrid.controllers import experimental_controller
     from rcrid.frf import FRF
     from rcrid.ordersel import select_order
     from rcrid.weights import loop_shaping_weights
@@ -353,10 +312,15 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
     Po = None
     if frf is None:
         Po = plant_models(study)["Po"]
-        frf = FRF.from_system(Po, _grid(study))
-        plant = Po
+        if Po is None:  # no model: the study's measured FRF
+            from rcrid.frf import load_frf
+
+            frf = load_frf(study.resolve(study.frf.file))
+        else:
+            frf = FRF.from_system(Po, _grid(study))
+            plant = Po
     if C_exp is None:
-        C_exp = experimental_controller(d.fbw_hz, frf)
+        C_exp = case_for(study).experimental_controller(frf)
     if weights is None:
         weights = loop_shaping_weights(d.fbw_hz, frf)
     rigid = d.rigid_body_modes > 0
@@ -480,6 +444,13 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
     frf, Po = p["frf"]["frf"], p["frf"]["Po"]
     C_exp, W = p["experimental"]["C_exp"], p["experimental"]["weights"]
     ms = p["identification"]["selected"]
+    case = case_for(s)
+    true_plant = "plant model"
+    if Po is None:
+        # no model of the machine: the evaluation and the verification run against the
+        # identified nominal model of the selected order
+        Po = control_ss(ms.P_hat)
+        true_plant = f"identified nominal model P_hat (n_x = {ms.nx})"
     f = frf.f_hz
     gp = from_modelset(ms)
     t0 = time.perf_counter()
@@ -514,7 +485,16 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
             "gain_N_per_V_removed": k}
     path = save_controller(ctx.run.artifact("controller.npz"), C_deploy, meta,
                            output_units="V")
-    return {"files": {"controller": path}, "dk": dk, "C_rp": C_rp, "C_deploy": C_deploy,
+    # the identified nominal model of the selected order, for `rcrid cosim/hil RUN` of plants
+    # without a model (and for the user)
+    mpath = ctx.run.artifact("identified_model.npz")
+    np.savez(mpath, A=np.asarray(ms.P_hat.A), B=np.asarray(ms.P_hat.B),
+             C=np.asarray(ms.P_hat.C), D=np.asarray(ms.P_hat.D), nx=int(ms.nx))
+    return {"files": {"controller": path, "identified_model": mpath}, "dk": dk, "C_rp": C_rp,
+            "C_deploy": C_deploy,
+            "true_plant": true_plant,
+            "P_hat": control_ss(ms.P_hat) if case.needs_identified_model else None,
+            "nx": int(ms.nx),
             "order_full": int(order_full), "order_reduced": int(order_red),
             "reduction": red_info, "eval_exp": ev_exp, "eval_rp": ev_rp, "theorem": th,
             "dk_seconds": t_dk}
@@ -524,42 +504,54 @@ def _codegen_options(s: Study, dctrl) -> dict:
     """Everything ``rcrid codegen`` needs to regenerate the deployed C sources byte for byte
     (stored as meta ``deploy`` of ``artifacts/deploy/controller.npz``): the discretization
     with the prewarp frequency actually used, the limits, the fault policy, name, study hash."""
-    from rcrid.study import deploy_max_error
-
     dep = s.deploy
     prewarp = dctrl.prewarp_hz
     # the controller core's own limits, as rcrid.cosim.make_setup sets them: the DAC range
     # for a SISO plant; +-1e3 for the decoupled reticle commands (Tu maps them to the DAC)
-    lo, hi = ((-1e3, 1e3) if s.plant.kind == "reticle_stage"
+    lo, hi = ((-1e3, 1e3) if case_for(s).decoupling()[0] is not None
               else (float(dep.u_min), float(dep.u_max)))
     return {"fs_hz": float(dep.fs_hz), "method": dep.method,
             "prewarp_hz": None if dep.method != "tustin" or prewarp is None else float(prewarp),
             "precision": dep.precision, "u_min": lo, "u_max": hi,
             "input_names": None, "output_names": None, "input_units": None,
-            "max_error": deploy_max_error(s), "fault_hold_samples": int(dep.fault_hold_samples),
+            "max_error": s.deploy_max_error(), "fault_hold_samples": int(dep.fault_hold_samples),
             "name": dep.name, "study_hash": s.hash()}
 
 
+def control_ss(P):
+    """A plain continuous StateSpace copy of ``P`` (no signal names)."""
+    import control
+
+    return control.ss(np.asarray(P.A), np.asarray(P.B), np.asarray(P.C), np.asarray(P.D))
+
+
+def _case(s: Study, p: dict | None = None):
+    """The study's plant case; a case without a model of the machine gets the identified
+    model P_hat of the selected order (from the synthesis or discretization payload)."""
+    case = case_for(s)
+    if case.needs_identified_model and p:
+        for stage in ("synthesis", "discretization"):
+            pl = p.get(stage) or {}
+            if pl.get("P_hat") is not None:
+                case.use_identified_model(pl["P_hat"], pl.get("nx"))
+                break
+    return case
+
+
 def _deploy_gain(s: Study) -> float:
-    """Model input units per volt: the actuator constant for force-input plants."""
-    return float(s.deploy.actuator_gain_N_per_V) if s.plant.kind == "three_mass" else 1.0
+    """Model input units per volt (the actuator constant for force-input plants)."""
+    return case_for(s).input_gain()
 
 
 def _require_deployable(s: Study) -> None:
-    if s.plant.kind not in DEPLOYABLE_KINDS:
-        raise NotApplicable(f"no plant FMU for plant kind {s.plant.kind!r} "
-                            f"(deployment stages run for {', '.join(DEPLOYABLE_KINDS)})")
+    if not case_for(s).deployable:
+        raise NotApplicable(f"no plant FMU for plant kind {s.plant.kind!r}")
 
 
 def _deploy_controller(s: Study, p: dict):
-    """The controller that is deployed: for the reticle block, embedded in the 6 DOFs with
-    C_exp on the other DOFs (the controller that closes them in :func:`reticle_block_plant`)."""
-    C = p["synthesis"]["C_deploy"]
-    if s.plant.kind != "reticle_stage" or len(_block_index(s)) == len(RETICLE_DOFS):
-        return C
-    from rcrid.cosim import embed_block_controller
-
-    return embed_block_controller(C, tuple(s.design.block), s.design.fbw_hz)
+    """The controller that is deployed (the case embeds it, e.g. a reticle block controller
+    in the 6 DOFs with C_exp on the other DOFs)."""
+    return _case(s, p).embed_controller(p["synthesis"]["C_deploy"])
 
 
 def _stage_discretization(ctx: Context, p: dict) -> dict:
@@ -568,7 +560,8 @@ def _stage_discretization(ctx: Context, p: dict) -> dict:
     s = ctx.study
     _require_deployable(s)
     C = _deploy_controller(s, p)
-    design_plant = _deploy_plant(s)
+    case = _case(s, p)
+    design_plant = case.deploy_plant()
     dep = s.deploy
     prewarp = (dep.prewarp_hz if dep.prewarp_hz else None) if dep.prewarp else None
     dctrl = discretize(C, dep.fs_hz, dep.method,
@@ -576,38 +569,30 @@ def _stage_discretization(ctx: Context, p: dict) -> dict:
                        plant=design_plant if (dep.method == "tustin" and dep.prewarp
                                               and prewarp is None) else None)
     rep = discretization_report(dctrl, plant=design_plant, delay_samples=dep.delay_samples)
-    return {"controller": C, "dctrl": dctrl, "report": rep}
+    return {"controller": C, "dctrl": dctrl, "report": rep,
+            "P_hat": p["synthesis"].get("P_hat"), "nx": p["synthesis"].get("nx"),
+            "verification": case.verification_note()}
 
 
-def _deploy_plant(s: Study):
-    """Continuous plant from the controller outputs (V, decoupled for the reticle) to its inputs."""
-    import control
-
-    from rcrid.plants import reticle_stage, three_mass
-
-    if s.plant.kind == "three_mass":
-        return three_mass() * _deploy_gain(s)
-    st = reticle_stage()
-    return control.ss(st.P.A, st.P.B @ st.Tu, st.Ty @ st.P.C, st.Ty @ st.P.D @ st.Tu)
+def _deploy_plant(s: Study, p: dict | None = None):
+    """Continuous plant from the controller outputs (V) to the controlled coordinates."""
+    return _case(s, p).deploy_plant()
 
 
 def _stage_artifacts(ctx: Context, p: dict) -> dict:
     from hil.rehearsal import study_signals
-    from rcrid.cosim import setup_for_study
+    from rcrid.ctrlio import save_controller
 
     s = ctx.study
     _require_deployable(s)
     dctrl = p["discretization"]["dctrl"]
     # the deployed (continuous) controller with the options that regenerate its C sources
-    from rcrid.ctrlio import save_controller
-
     opts = _codegen_options(s, dctrl)
     ctrl_file = save_controller(ctx.run.artifact("deploy/controller.npz"),
                                 p["discretization"]["controller"],
                                 {"study": s.name, "study_hash": s.hash(), "units_in": "m",
-                                 "units_out": "V", "deploy": opts})
-    setup = setup_for_study(s, ctx.run.artifact("deploy"), controller=dctrl,
-                            controller_file=ctrl_file)
+                                 "units_out": "V", "deploy": opts}, output_units="V")
+    setup = _case(s, p).setup(ctx.run.artifact("deploy"), dctrl, controller_file=ctrl_file)
     from hil.dbc import write_dbc
 
     # frames sized for the [cosim] scenario; the hil stage rehearses with this very layout
@@ -666,9 +651,9 @@ def _stage_report(ctx: Context, p: dict) -> dict:
 
 STAGES: list[StageDef] = [
     StageDef("frf", "plant FRF (model, file or closed-loop experiment)",
-             ("plant", "frf", "deploy"), (), _stage_frf),
+             ("plant", "frf", "deploy", "controller"), (), _stage_frf),
     StageDef("experimental", "experimental controller C_exp and loop-shaping weights",
-             ("design",), ("frf",), _stage_experimental),
+             ("design", "controller"), ("frf",), _stage_experimental),
     StageDef("identification", "model sets P_RCR(nx) and order selection",
              ("design",), ("frf", "experimental"), _stage_identification),
     StageDef("synthesis", "skewed-mu DK-iteration and controller reduction",
@@ -845,7 +830,8 @@ def _record(run: RunFolder, name: str, payload: dict) -> None:
         r["experimental"] = {"bandwidth_hz": bw[0] if len(bw) == 1 else bw,
                              "J_true": payload["J_true"], "J_true_grid": payload["J_true_grid"],
                              "J_nominal": None, "J_worst_case": None,
-                             "order": int(payload["C_exp"].nstates)}
+                             "order": int(payload["C_exp"].nstates),
+                             "controller": payload.get("controller")}
     elif name == "identification":
         tab = payload["table"]
         r["orders"] = tab["orders"]
@@ -870,10 +856,12 @@ def _record(run: RunFolder, name: str, payload: dict) -> None:
                    dk_stop_reason=payload["dk"].stop_reason,
                    dk_seconds=round(payload["dk_seconds"], 3), reduction=payload["reduction"])
         r["robust"] = rob
+        r["true_plant"] = payload.get("true_plant", "plant model")
         th = payload["theorem"]
         r["theorem_checks"] = to_jsonable(th.__dict__)
         r["dk_history"] = [to_jsonable(h.__dict__) for h in payload["dk"].history]
     elif name == "discretization":
+        r["verification"] = {"against": payload.get("verification")}
         rep = payload["report"]
         r["discrete"] = {"max_rel_response_error": rep.get("freqresp_max_rel_err"),
                          "closed_loop_stable": rep.get("closed_loop_stable"),

@@ -41,7 +41,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from rcrid.errors import StudyError
+from rcrid import cases
+from rcrid.errors import InputError, StabilityError, StudyError
 
 __all__ = [
     "Study",
@@ -61,7 +62,6 @@ __all__ = [
     "find_study",
     "shipped_studies",
     "schema_reference",
-    "PLANT_KINDS",
     "RETICLE_DOFS",
     "MAX_FRF_POINTS",
     "MAX_SAMPLES",
@@ -71,12 +71,8 @@ __all__ = [
     "deploy_name_problem",
 ]
 
-#: plant kinds known to rcrid (see :mod:`rcrid.plants`)
-PLANT_KINDS = ("three_mass", "two_mass", "reticle_stage")
 #: rigid-body degrees of freedom of the reticle stage, in the order of the decoupled plant
 RETICLE_DOFS = ("x", "y", "z", "Rx", "Ry", "Rz")
-#: damping settings of the two-mass plant
-TWO_MASS_SETTINGS = ("proportional", "general")
 
 #: at most this many FRF grid points / lines (frf.n_points, and lines in an FRF file): the
 #: identification solves dense least-squares problems with 2 n_points ny nu rows per fit,
@@ -108,8 +104,6 @@ _Decimal128
 #: file names Windows reserves (an FMU's binary is named after its model identifier)
 _WINDOWS_DEVICES = frozenset(["con", "prn", "aux", "nul"] + [f"com{i}" for i in range(1, 10)]
                              + [f"lpt{i}" for i in range(1, 10)])
-#: number of (references, plant inputs, plant outputs) of each plant kind's deployed loop
-_LOOP_DIMS = {"three_mass": (1, 1, 1), "two_mass": (2, 2, 2), "reticle_stage": (6, 14, 14)}
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _C_IDENT_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -235,6 +229,46 @@ class _Enum(_Check):
                     hint = f' (did you mean "{close[0]}"?)'
             raise _Bad(self.expected + hint)
         return value
+
+
+class _OneOrMany(_Check):
+    """A number, or a non-empty list of numbers (one per channel)."""
+
+    def __init__(self, item: _Check):
+        self.item = item
+        self.expected = f"{item.expected}, or a non-empty list of such numbers (one per channel)"
+
+    def __call__(self, value, path, errors):
+        if isinstance(value, list):
+            if not value:
+                raise _Bad(self.expected)
+            out = []
+            for i, v in enumerate(value):
+                try:
+                    out.append(self.item(v, f"{path}[{i}]", errors))
+                except _Bad as exc:
+                    raise _Bad(f"{self.expected}; item {i} ({_show(v)}) is not "
+                               f"{exc.args[0]}") from None
+            return tuple(out)
+        try:
+            return self.item(value, path, errors)
+        except _Bad:
+            raise _Bad(self.expected) from None
+
+
+class _Kind(_Enum):
+    """A registered plant kind (:func:`rcrid.cases.known_kinds`, read at check time)."""
+
+    def __init__(self):
+        pass
+
+    @property
+    def choices(self):
+        return cases.known_kinds()
+
+    @property
+    def expected(self):
+        return "one of " + ", ".join(f'"{c}"' for c in self.choices)
 
 
 class _List(_Check):
@@ -404,26 +438,51 @@ class PlantSpec:
     """``[plant]``: which plant the study designs for."""
 
     kind: str = _opt(
-        _Enum(*PLANT_KINDS),
-        doc="three_mass (SISO), two_mass (2x2) or reticle_stage (MIMO, 14x14)",
+        _Kind(),
+        doc="the plant case (rcrid.cases): three_mass (SISO), two_mass (2x2), "
+        "reticle_stage (MIMO, 14x14) or a registered one",
     )
     file: str | None = _opt(
         _FilePath(),
         default=None,
-        doc="plant data file (TOML, see fmus/); default: the shipped data of `kind`",
+        doc="benchmark kinds: plant data file (TOML, see fmus/), default the shipped data; "
+        "state_space: continuous A, B, C, D (.npz, .mat or .toml)",
     )
     setting: str | None = _opt(
         _Str(what="a string", allow_empty=False),
         default=None,
         doc='two_mass only: "proportional" or "general" damping (default "general")',
     )
+    fmu: str | None = _opt(
+        _FilePath(),
+        default=None,
+        doc="fmu: the plant FMU (FMI 2.0 or 3.0 co-simulation) the controller is verified "
+        "against",
+    )
+    inputs: tuple[str, ...] = _opt(
+        _List(_Str(what="a signal name", allow_empty=False), unique=True),
+        default=(),
+        doc="state_space, fmu: names of the plant inputs (fmu: its input variables)",
+    )
+    outputs: tuple[str, ...] = _opt(
+        _List(_Str(what="a signal name", allow_empty=False), unique=True),
+        default=(),
+        doc="state_space, fmu: names of the plant outputs (fmu: its output variables)",
+    )
+    input_units: tuple[str, ...] = _opt(
+        _List(_Str(what="a unit", allow_empty=False)),
+        default=(),
+        doc='state_space, fmu, frf: unit of each input ("N" force: the deployed controller '
+        'is divided by deploy.actuator_gain_N_per_V; "V": used as is)',
+    )
+    output_units: tuple[str, ...] = _opt(
+        _List(_Str(what="a unit", allow_empty=False)),
+        default=(),
+        doc='state_space, fmu, frf: unit of each output ("m" or "rad")',
+    )
 
     def _check(self):
-        if self.kind == "two_mass":
-            if self.setting is not None and self.setting not in TWO_MASS_SETTINGS:
-                yield "setting", 'one of "proportional", "general" for kind = "two_mass"'
-        elif self.setting is not None:
-            yield "setting", f'no setting for kind = "{self.kind}" (only two_mass has settings)'
+        yield from cases.get_case(self.kind).check_spec(self)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -620,17 +679,9 @@ class DeploySpec:
 
 
 def deploy_max_error(study) -> float:
-    """The plausibility limit of the controller errors of ``study`` (``deploy.max_error``).
-
-    Default: 10 x the larger of the reference move and 1 mm. The error of a loop that
-    follows its scenario never exceeds the move by much (a saturating move starts with an
-    error of at most the move); ten times it cannot come from the scenario, only from a
-    wild sample or a broken sensor. The 1 mm floor covers disturbance-only studies.
-    """
-    dep = study.deploy
-    if dep.max_error is not None:
-        return float(dep.max_error)
-    return 10.0 * max(abs(float(study.cosim.move_m)), 1e-3)
+    """The plausibility limit of the controller errors of ``study`` (``deploy.max_error``,
+    m); see :meth:`Study.deploy_max_error`."""
+    return study.deploy_max_error()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -708,6 +759,81 @@ class HILSpec:
     )
 
 
+@dataclass(frozen=True, kw_only=True)
+class ControllerSpec:
+    """``[controller]``: your experimental controller C_exp (default: Table 7.1 at f_BW).
+
+    C_exp drives the closed-loop identification experiment, defines the coprime
+    factorization of the model set and gives the baseline rows. It is continuous time, from
+    the errors ``e = r - y`` (plant outputs) to the plant inputs, in the plant's input units
+    (``output_unit = "plant"``) or in volts (``output_unit = "V"``: multiplied by the
+    actuator constant of a force-input plant).
+    """
+
+    kind: str = _opt(
+        _Enum("table71", "file", "pid"), default="table71",
+        doc='"table71": C_exp of Table 7.1 at design.fbw_hz (default; "file" when file is '
+        'given); "file": read from file; "pid": (kp + ki/s + kd s/(tau s + 1))/(tau s + 1) '
+        "per channel",
+    )
+    file: str | None = _opt(
+        _FilePath(),
+        default=None,
+        doc="controller file: A, B, C, D, or num/den for SISO (.npz, .mat or .toml); "
+        "strictly proper (D = 0)",
+    )
+    kp: float | tuple[float, ...] = _opt(
+        _OneOrMany(_Float()), default=0.0,
+        doc="pid: proportional gain (one for all channels, or one per channel)",
+    )
+    ki: float | tuple[float, ...] = _opt(
+        _OneOrMany(_Float()), default=0.0, doc="pid: integral gain (1/s)",
+    )
+    kd: float | tuple[float, ...] = _opt(
+        _OneOrMany(_Float()), default=0.0, doc="pid: derivative gain (s)",
+    )
+    tau: float | tuple[float, ...] = _opt(
+        _OneOrMany(_Float(unit="s")), default=0.0,
+        doc="pid: time constant (> 0) of the derivative low-pass, which also filters the "
+        "output (C_exp must be strictly proper)",
+    )
+    output_unit: str = _opt(
+        _Enum("plant", "V"), default="plant",
+        doc='unit of the controller output: "plant" (the plant input unit) or "V"',
+    )
+
+    def _check(self):
+        pid_keys = ("kp", "ki", "kd", "tau")
+        if self.kind != "pid":
+            for k in pid_keys:
+                if getattr(self, k) != 0.0:
+                    yield k, f'no {k} unless kind = "pid" (set controller.kind = "pid")'
+        if self.kind == "file" and self.file is None:
+            yield "file", 'a controller file for kind = "file"'
+        if self.kind == "pid" and self.file is not None:
+            yield "file", 'no file for kind = "pid" (drop one of them)'
+        if self.kind == "pid":
+            vals = {k: getattr(self, k) for k in pid_keys}
+            lens = {len(v) for v in vals.values() if isinstance(v, tuple)}
+            if len(lens) > 1:
+                yield "kp", ("lists of one length for kp, ki, kd, tau (one entry per "
+                             f"channel), got lengths {sorted(lens)}")
+            taus = vals["tau"] if isinstance(vals["tau"], tuple) else (vals["tau"],)
+            if any(t < 0 for t in taus):
+                yield "tau", "a time constant > 0 s (the low-pass pole is -1/tau)"
+            elif any(t == 0 for t in taus):
+                yield "tau", ("a time constant > 0 s: the low-pass of the derivative and "
+                              "the output keeps C_exp strictly proper, as the method needs")
+            if all(all(x == 0 for x in (v if isinstance(v, tuple) else (v,)))
+                   for k, v in vals.items() if k != "tau"):
+                yield "kp", "a non-zero gain in at least one of kp, ki, kd"
+
+    @property
+    def source(self) -> str:
+        """``"table71"``, ``"file"`` or ``"pid"`` (a file makes kind ``"file"``)."""
+        return "file" if self.file is not None and self.kind == "table71" else self.kind
+
+
 _SECTIONS: dict[str, type] = {
     "study": StudyInfo,
     "plant": PlantSpec,
@@ -717,6 +843,7 @@ _SECTIONS: dict[str, type] = {
     "deploy": DeploySpec,
     "cosim": CosimSpec,
     "hil": HILSpec,
+    "controller": ControllerSpec,
 }
 #: tables that must be present in every study file
 _REQUIRED_SECTIONS = ("plant", "design")
@@ -728,7 +855,7 @@ class Study:
 
     Attributes
     ----------
-    study, plant, frf, design, synthesis, deploy, cosim, hil
+    study, plant, frf, design, synthesis, deploy, cosim, hil, controller
         The tables, see the dataclass of each.
     source : str or None
         The file it was loaded from (not part of the content or the hash).
@@ -742,6 +869,7 @@ class Study:
     deploy: DeploySpec
     cosim: CosimSpec
     hil: HILSpec
+    controller: ControllerSpec = field(default_factory=ControllerSpec)
     source: str | None = field(default=None, compare=False)
     base: str | None = field(default=None, compare=False)
 
@@ -789,6 +917,18 @@ class Study:
     def hil_rate_hz(self) -> float:
         """Wall-clock HIL tick rate: ``hil.rate_hz``, else the target's ``deploy.fs_hz``."""
         return self.hil.rate_hz if self.hil.rate_hz is not None else self.deploy.fs_hz
+
+    def deploy_max_error(self) -> float:
+        """The plausibility limit of the controller errors (``deploy.max_error``, m).
+
+        Default: 10 x the larger of the reference move and 1 mm. The error of a loop that
+        follows its scenario never exceeds the move by much (a saturating move starts with
+        an error of at most the move); ten times it cannot come from the scenario, only from
+        a wild sample or a broken sensor. The 1 mm floor covers disturbance-only studies.
+        """
+        if self.deploy.max_error is not None:
+            return float(self.deploy.max_error)
+        return 10.0 * max(abs(float(self.cosim.move_m)), 1e-3)
 
     # -- content and hashing ---------------------------------------------------------------
     def to_dict(self) -> dict[str, dict[str, Any]]:
@@ -922,27 +1062,15 @@ def _finish(built: dict[str, Any], source: str | None, base: str | None) -> Stud
         name = stem if _NAME_RE.match(stem) else "study"
         info = dataclasses.replace(info, name=name)
     plant: PlantSpec = built["plant"]
-    if plant.kind == "two_mass" and plant.setting is None:
-        plant = dataclasses.replace(plant, setting="general")
+    plant = cases.get_case(plant.kind).normalize_spec(plant)
     return Study(**{**built, "study": info, "plant": plant}, source=source, base=base)
 
 
 def _cross_checks(b: dict[str, Any]) -> list[str]:
     """Checks that involve more than one table."""
-    errs = []
-    kind = b["plant"].kind
+    errs = list(cases.get_case(b["plant"].kind).check_tables(b))
     design: DesignSpec = b["design"]
     deploy: DeploySpec = b["deploy"]
-    if design.block and kind != "reticle_stage":
-        errs.append(
-            f"design.block = {_show(design.block)}: expected an empty list for kind = "
-            f'"{kind}" (a reduced block applies to the reticle_stage only)'
-        )
-    if design.pcc_indices and kind == "three_mass":
-        errs.append(
-            'design.pcc_indices: expected none for the SISO kind = "three_mass" '
-            "(its p.c.c. index equals n_x)"
-        )
     hil: HILSpec = b["hil"]
     if hil.nodes == "compiled" and (hil.mode != "lockstep" or hil.transport != "virtual"):
         errs.append(
@@ -1010,13 +1138,29 @@ def _samples_problem(duration_s: float, rate_hz: float) -> str | None:
 
 
 def _environment_checks(study: Study) -> list[str]:
-    """Checks that need the input files or the plant's dimensions."""
-    errs: list[str] = []
-    errs.extend(_file_checks(study))
-    errs.extend(_channel_checks(study))
+    """Checks that need the input files or the plant's dimensions.
+
+    The files first (present, regular, readable, not too large); then the plant case reads
+    them (:meth:`rcrid.cases.PlantCase.validate`: matrices, FMU, FRF units, C_exp size and
+    stability), and the channel and grid checks use its dimensions.
+    """
+    errs: list[str] = _file_checks(study)
+    if errs:
+        return errs
+    if study.frf.source == "file":  # an unreadable or too long FRF file: before any parsing
+        got = _file_grid(study.resolve(study.frf.file))
+        if isinstance(got, str):
+            return [f"frf.file = {_show(study.frf.file)}: {got}"]
+    case = cases.case_for(study)
+    try:
+        case.validate()
+        dims = case.loop_dims(), case.frf_dims()
+    except (InputError, StabilityError) as exc:
+        return [str(exc)]
+    errs.extend(_channel_checks(study, case, dims[0]))
     errs.extend(_duration_checks(study))
     if not errs:
-        errs.extend(_grid_checks(study))
+        errs.extend(_grid_checks(study, dims[1]))
     return errs
 
 
@@ -1059,13 +1203,11 @@ def _get(study: Study, dotted: str) -> Any:
     return getattr(getattr(study, table), key)
 
 
-def _channel_checks(study: Study) -> list[str]:
-    n_ref, n_in, n_out = _LOOP_DIMS[study.plant.kind]
-    if study.plant.kind == "reticle_stage" and study.design.block:
-        n_ref = len(study.design.block)
+def _channel_checks(study: Study, case, dims: tuple[int, int, int]) -> list[str]:
+    n_ref, n_in, n_out = dims
     errs = []
     cs = study.cosim
-    what = "design.block" if study.plant.kind == "reticle_stage" and study.design.block else \
+    what = "design.block" if case.has_block and study.design.block else \
         f'the {n_ref} controlled output(s) of kind = "{study.plant.kind}"'
     if cs.move_channel >= n_ref:
         errs.append(f"cosim.move_channel = {cs.move_channel}: expected a channel in "
@@ -1161,7 +1303,7 @@ def _count_lines(path: Path) -> int | None:
     return None
 
 
-def _grid_checks(study: Study) -> list[str]:
+def _grid_checks(study: Study, want: tuple[int, int]) -> list[str]:
     """f_BW against the FRF grid: the identification needs the FRF at 0.85 f_BW (the
     crossover of C_exp, Table 7.1) and at f_BW (the loop-shaping weights (7.5)-(7.6));
     the FRF is interpolated there and never extrapolated."""
@@ -1176,7 +1318,6 @@ def _grid_checks(study: Study) -> list[str]:
         if n > MAX_FRF_POINTS:
             errs.append(f"frf.file = {_show(fr.file)}: {n} lines; at most {MAX_FRF_POINTS} "
                         f"are identified (dense least-squares fits); decimate the data")
-        want = _frf_dims(study)
         if dims != want:
             errs.append(f"frf.file = {_show(fr.file)}: a {dims[0]}x{dims[1]} FRF; kind = "
                         f'"{study.plant.kind}" needs {want[0]}x{want[1]} (outputs x inputs)')
@@ -1203,15 +1344,6 @@ def _grid_checks(study: Study) -> list[str]:
                 f"over at 0.85 f_BW and the weights are set at f_BW from the FRF, never "
                 f"extrapolated); change design.fbw_hz or the grid"]
     return []
-
-
-def _frf_dims(study: Study) -> tuple[int, int]:
-    if study.plant.kind == "three_mass":
-        return (1, 1)
-    if study.plant.kind == "two_mass":
-        return (2, 2)
-    n = len(study.design.block) or len(RETICLE_DOFS)
-    return (n, n)
 
 
 def _raise(errors: list[str], source: str | None):

@@ -137,7 +137,7 @@ def test_codegen_cli_precision_option(tmp_path):
 
 
 def test_study_precision_reaches_the_generated_code(tmp_path):
-    from rcrid.cosim import setup_for_study
+    from rcrid.cases import setup_for_study
     from rcrid.study import loads_study
 
     s = loads_study('[plant]\nkind = "three_mass"\n[design]\nfbw_hz = 20.0\n'

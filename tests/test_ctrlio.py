@@ -68,7 +68,8 @@ def _three_mass_study():
 def test_units_round_trip_and_conversion_to_volts(tmp_path, caplog):
     """One reader: outputs in V are used as stored, in N divided by the actuator gain once;
     files without a stated unit are taken in model units (N) with a warning."""
-    from rcrid.ctrlio import load_for_study, output_unit
+    from rcrid.cases import load_controller_for_study as load_for_study
+    from rcrid.ctrlio import output_unit
 
     st = _three_mass_study()
     k = st.deploy.actuator_gain_N_per_V
@@ -92,7 +93,7 @@ def test_units_round_trip_and_conversion_to_volts(tmp_path, caplog):
 
 
 def test_size_mismatch_names_both_sizes(tmp_path):
-    from rcrid.ctrlio import load_for_study
+    from rcrid.cases import load_controller_for_study as load_for_study
 
     C2 = control.ss(-np.eye(2), np.eye(2), np.eye(2), np.zeros((2, 2)))
     p = save_controller(tmp_path / "c2", C2, output_units="V")

@@ -26,7 +26,7 @@ pytestmark = pytest.mark.skipif(__import__("shutil").which("gcc") is None, reaso
 
 @pytest.fixture(scope="module")
 def studies(tmp_path_factory):
-    from rcrid.cosim import setup_for_study
+    from rcrid.cases import setup_for_study
     from rcrid.study import load_study
 
     out = {}
@@ -285,7 +285,7 @@ def test_compiled_dac_clamp_and_saturation_counters(tmp_path):
     """A move fast enough to drive the actuator onto its rails: the DAC outputs at the
     rails and the rail counters are bit-identical to the Python nodes (the generated
     controller clamps to the actuator range itself, so no frame value is clamped)."""
-    from rcrid.cosim import setup_for_study
+    from rcrid.cases import setup_for_study
     from rcrid.study import load_study
 
     text = (ROOT / "studies" / "three_mass_3p5hz.toml").read_text()
@@ -304,7 +304,7 @@ def test_compiled_dac_clamp_and_saturation_counters(tmp_path):
 
 def test_compiled_nodes_run_a_float32_controller_like_the_python_nodes(tmp_path):
     """A float32 deployment compiles into the nodes and equals the Python nodes bit for bit."""
-    from rcrid.cosim import setup_for_study
+    from rcrid.cases import setup_for_study
     from rcrid.study import load_study
 
     text = (ROOT / "studies" / "three_mass_3p5hz.toml").read_text()

@@ -79,11 +79,12 @@ EXPECTED = {
         "order_rp": 6, "cosim_peak_error_m": 4.045e-5, "cosim_peak_command_V": 10.0,
         "cosim_saturation": 15, "hil_ticks": 200, "hil_peak_command_V": 10.0,
         **_DEPLOYED},
-    # deployment (stages 5-8) is not applicable yet: no plant FMU for the two-mass plant
     "two_mass": {
-        "stages_ok": 5, "selected_order": 6, "gamma_selected": 0.2567, "J_exp_true": 8.223,
+        "stages_ok": 9, "selected_order": 6, "gamma_selected": 0.2567, "J_exp_true": 8.223,
         "J_exp_wc": 8.478, "J_rp_true": 3.426, "J_rp_wc": 3.480, "bw_rp_hz": 1.157,
-        "order_rp": 14},
+        "order_rp": 14, "cosim_peak_error_m": 3.689e-5, "cosim_peak_command_V": 0.01557,
+        "cosim_saturation": 0, "hil_ticks": 500, "hil_peak_command_V": 9.461e-3,
+        **_DEPLOYED},
     "reticle_stage": {
         "stages_ok": 9, "selected_order": 6, "gamma_selected": 0.2818, "J_exp_true": 6.656,
         "J_exp_wc": 6.934, "J_rp_true": 3.656, "J_rp_wc": 3.736, "bw_rp_hz": 19.09,
@@ -158,11 +159,7 @@ def test_reduced_study_key_figures(name, runs):
         res["selected_order"]
 
 
-@pytest.mark.parametrize(
-    "name",
-    [pytest.param(n, marks=pytest.mark.xfail(strict=True, raises=AssertionError,
-                                              reason="no plant FMU for two_mass"))
-     if n == "two_mass" else n for n in NAMES])
+@pytest.mark.parametrize("name", NAMES)
 def test_reduced_study_runs_every_stage(name, runs):
     out, res = runs(name)
     status = {s.name: res["stages"].get(s.name, {}).get("status") for s in pipeline.STAGES}

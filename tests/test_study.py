@@ -436,7 +436,7 @@ def test_deploy_name_limit_leaves_room_for_every_generated_identifier():
 
     suffixes = []
     for f in list((REPO / "templates").rglob("*")) + list((REPO / "codegen").rglob("*.py")):
-        if f.is_file():
+        if f.is_file() and "__pycache__" not in f.parts:
             suffixes += re.findall(r"\{\{\s*name\s*\}\}([A-Za-z0-9_]*)", f.read_text())
     assert suffixes
     longest = max(len(x) for x in suffixes) + len("_hil")  # hil builds "<name>_hil"

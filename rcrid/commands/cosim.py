@@ -59,8 +59,8 @@ def _resolve(target: str):
 
 
 def _run_controller(run_dir: Path | None, study=None):
-    """The controller of a run folder, in V (:func:`rcrid.ctrlio.load_for_study`), and its
-    path: artifact ``controller`` in results.json, else ``artifacts/controller.npz``;
+    """The controller of a run folder, in V (:func:`rcrid.cases.load_controller_for_study`),
+    and its path: artifact ``controller`` in results.json, else ``artifacts/controller.npz``;
     ``(None, None)`` when there is none (or no run folder)."""
     from rcrid.ctrlio import find_run_controller
 
@@ -76,13 +76,14 @@ def _run_controller(run_dir: Path | None, study=None):
 
 def _load(path, study):
     """A controller file for ``study``, outputs in V (see :mod:`rcrid.ctrlio`)."""
-    from rcrid.ctrlio import load_for_study
+    from rcrid.cases import load_controller_for_study
 
-    return load_for_study(path, study)[0]
+    return load_controller_for_study(path, study)[0]
 
 
 def run(args: argparse.Namespace) -> int:
-    from rcrid.cosim import save_results, scenario_from_study, setup_for_study
+    from rcrid.cases import setup_for_study
+    from rcrid.cosim import save_results, scenario_from_study
     from rcrid.runfolder import RunFolder
 
     study, run_dir = _resolve(args.target)
@@ -101,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     with RunFolder(args.out, force=args.force, command="cosim", study=study) as rf:
         with rf.stage("build"):
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
-                                    versions=(args.fmi,))
+                                    versions=(args.fmi,), run_dir=run_dir)
         ctrl_desc = c_src or f"C_exp at f_BW = {study.design.fbw_hz:g} Hz"
         with rf.stage("cosim"):
             sc = scenario_from_study(study, setup, duration_s=args.duration)

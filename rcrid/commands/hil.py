@@ -77,8 +77,8 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hil.rehearsal import SensorRangeError, rehearse
+    from rcrid.cases import setup_for_study
     from rcrid.commands.cosim import _resolve
-    from rcrid.cosim import setup_for_study
     from rcrid.runfolder import RunFolder
 
     study, run_dir = _resolve(args.target)
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     with RunFolder(args.out, force=args.force, command="hil", study=study) as rf:
         with rf.stage("build"):
             setup = setup_for_study(study, rf.artifact("fmus"), controller=C,
-                                    versions=(args.fmi,))
+                                    versions=(args.fmi,), run_dir=run_dir)
         with rf.stage("hil"):
             try:
                 res = rehearse(study, setup, rf.artifact("c"), transport=transport, mode=mode,
@@ -152,8 +152,9 @@ def _run_controller(study, run_dir):
     ``run_dir`` is None or holds no controller (then C_exp is rehearsed).
 
     Located and read exactly as for ``rcrid cosim`` (:func:`rcrid.ctrlio.find_run_controller`
-    and :func:`rcrid.ctrlio.load_for_study`: the ``controller`` artifact of ``results.json``,
-    else ``artifacts/controller.npz``, converted to V as documented in :mod:`rcrid.ctrlio`).
+    and :func:`rcrid.cases.load_controller_for_study`: the ``controller`` artifact of
+    ``results.json``, else ``artifacts/controller.npz``, converted to V as documented in
+    :mod:`rcrid.ctrlio`).
     """
     from rcrid.commands.cosim import _run_controller as run_controller
 
