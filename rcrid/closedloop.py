@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from rcrid.errors import InputError, StabilityError
+from rcrid.errors import InputError, RcridError, StabilityError
 from rcrid.frf import FRF, benchmark_grid, freqresp
 
 __all__ = [
@@ -256,7 +256,20 @@ def hinf_norm(sys, tol: float = 1e-10):
     """Exact H-infinity norm and peak frequency in Hz (SLICOT AB13DD, Bruinsma-Steinbuch).
 
     ``sys`` must be stable; for an unstable or marginally stable system ``inf`` is returned.
+
+    Notes
+    -----
+    AB13DD runs on a diagonally balanced realization (:func:`scipy.linalg.matrix_balance`,
+    powers of two, so the similarity is exact and the transfer function unchanged). On a
+    badly scaled realization it can stop at a lower bound: the shaped four-block of a
+    voice-coil stage with a PID ``C_exp`` (entries up to 1.4e8, cond(A) = 3e13) gave
+    ``sigma_max(D) = 67.28`` and missed the 478.6 Hz resonance peak 69.71. The result is
+    then checked against the frequency response at the reported peak, at zero and at the
+    modulus and imaginary part of every pole (where a lightly damped mode peaks): a norm
+    below one of these samples is not the supremum, and an :class:`RcridError` is raised
+    rather than an underestimate returned.
     """
+    import scipy.linalg
     import slycot
 
     S = _ss(sys, "sys")
@@ -266,10 +279,29 @@ def hinf_norm(sys, tol: float = 1e-10):
             return np.inf, np.nan
     if S.nstates == 0:
         return float(np.linalg.norm(S.D, 2)), 0.0
+    A, B, C, D = (np.asarray(x, float) for x in (S.A, S.B, S.C, S.D))
+    _, (sc, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    A, B, C = A * (1 / sc)[:, None] * sc[None, :], B / sc[:, None], C * sc[None, :]
     dico = "C" if S.isctime() else "D"
     n, m, p = S.nstates, S.ninputs, S.noutputs
-    gpeak, fpeak = slycot.ab13dd(dico, "I", "S", "D", n, m, p, S.A, np.eye(n), S.B, S.C, S.D, tol)
+    gpeak, fpeak = slycot.ab13dd(dico, "I", "S", "D", n, m, p, A, np.eye(n), B, C, D, tol)
     gpeak, wpk = float(np.asarray(gpeak).ravel()[0]), float(np.asarray(fpeak).ravel()[0])
+    # independent check: the norm bounds the response at the frequencies that can carry it
+    wt = np.abs(np.concatenate([poles, poles.imag]))
+    if S.isctime():
+        zs = 1j * np.concatenate([[0.0], wt] + ([[wpk]] if np.isfinite(wpk) else []))
+    else:
+        wt = np.angle(poles)
+        zs = np.exp(1j * np.concatenate([[0.0, np.pi], np.abs(wt)]
+                                        + ([[wpk]] if np.isfinite(wpk) else [])))
+    from rcrid.frf import _dense_freqresp
+
+    samp = float(np.max(np.linalg.norm(_dense_freqresp(A, B, C, D, zs), ord=2, axis=(1, 2))))
+    if samp > gpeak * (1 + 100 * tol):
+        raise RcridError(
+            f"H-infinity norm (SLICOT AB13DD) = {gpeak:.10g} is below the response "
+            f"{samp:.10g} at a pole frequency: the realization is too badly conditioned for "
+            "an exact norm")
     if S.isctime():
         fhz = wpk / (2 * np.pi)
     else:

@@ -428,6 +428,40 @@ def test_frf_kind_verifies_against_the_identified_model_and_says_so(tmp_path):
     assert res["robust"]["stable_with_Po"] is True
 
 
+def test_frf_kind_identification_stage_theorem_check_holds_at_all_frequencies(tmp_path):
+    """(3.21) for a measured FRF with a PID C_exp: J_WC <= J(P^, C_exp) + gamma over all
+    frequencies, J(P^, C_exp) the true H-infinity norm. The nominal loop peaks at the
+    478.6 Hz mode of P^ (69.706); an exact norm that missed it (67.276, the limit at high
+    frequency) made the certified J_WC = 73.217 look like a violation."""
+    from rcrid.closedloop import criterion_J, four_block_ss
+    from rcrid.frf import freqresp
+    from rcrid.runfolder import RunFolder
+    from rcrid.study import load_study
+
+    study = load_study(_frf_study(tmp_path)).replace({"design.orders": [2, 4]})
+    payloads = {}
+    with RunFolder(tmp_path / "run", command="test", study=study) as run:
+        ctx = pipeline.Context(study, run)
+        for st in pipeline.STAGES:
+            if st.name in ("frf", "experimental", "identification"):
+                payloads[st.name] = st.func(ctx, {d: payloads[d] for d in st.needs})
+    rows = {r["nx"]: r for r in payloads["identification"]["table"]["orders"]}
+    assert all(r["bounds_hold"] is True for r in rows.values())
+    row = rows[4]
+    assert row["J_worst_case_peak"] <= row["J_nominal_bound"] * (1 + 1e-9)
+    # J(P^, C_exp) is a supremum: at least the response sampled densely around the mode
+    ms = payloads["identification"]["model_sets"][4]
+    W, C = ms.weights, ms.C_exp
+    f = np.unique(np.concatenate([np.geomspace(1e-2, 1e5, 3000), np.linspace(470, 490, 801)]))
+    T = four_block_ss(W.shaped_plant(ms.P_hat), W.shaped_controller(C))
+    sampled = np.linalg.norm(freqresp(T, f), ord=2, axis=(1, 2)).max()
+    assert row["J_nominal"] >= sampled * (1 - 1e-12)
+    assert row["J_nominal"] == pytest.approx(criterion_J(ms.P_hat, C, W, f).grid, rel=1e-6)
+    # M11 = 0 and unit-norm factors: the certified peak is J(P^, C_exp) + gamma up to the
+    # mixing of the two performance channels (tight to 1e-5 here)
+    assert row["J_worst_case_peak"] >= row["J_nominal_bound"] * (1 - 1e-4)
+
+
 @pytest.mark.parametrize("extra, frf_table, key, fix", [
     ('input_units = ["N"]\n', None, "plant.input_units", "'V'"),
     ("", 'source = "model"', "frf.source", 'expected "file"'),

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import control
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from rcrid.closedloop import (
     criterion_J,
     four_block,
     four_block_ss,
+    hinf_norm,
 )
 from rcrid.controllers import experimental_controller
 from rcrid.errors import InputError, StabilityError
@@ -324,3 +327,25 @@ def test_bandwidth_crossing_on_a_grid_line_of_the_reticle_block():
             assert _dense_loop_diag(Po, C, bw[i])[i] == pytest.approx(1.0, rel=1e-9)
             # the smallest crossing: the loop gain is above 1 just below it
             assert _dense_loop_diag(Po, C, bw[i] * (1 - 1e-6))[i] > 1.0
+
+
+def test_hinf_norm_finds_a_resonance_peak_of_a_badly_scaled_realization():
+    """The shaped four-block T(P_hat, C_exp) of a voice-coil stage (rigid body + 478 Hz
+    mode, identified at n_x = 4) with a PID C_exp: its realization has entries up to 1.4e8
+    and cond(A) = 3e13. AB13DD on it stopped at the high-frequency limit sigma(D) = 67.276
+    and missed the resonance peak 69.706 at 478.6 Hz. The norm must be at least every
+    sampled value, at the reported peak frequency, and it is attained there."""
+    d = np.load(Path(__file__).parent / "data" / "pid_stage_four_block.npz")
+    T = control.ss(d["A"], d["B"], d["C"], d["D"])
+    f = np.unique(np.concatenate([np.geomspace(1e-2, 1e5, 4000), np.linspace(470, 490, 2001)]))
+    sampled = np.linalg.norm(freqresp(T, f), ord=2, axis=(1, 2))
+    gpeak, fpeak = hinf_norm(T)
+    assert gpeak >= sampled.max() * (1 - 1e-12), (gpeak, sampled.max())
+    assert abs(fpeak - 478.6232) < 1e-3, fpeak
+    at = np.linalg.norm(freqresp(T, np.array([fpeak]))[0], 2)
+    assert abs(at - gpeak) <= 1e-9 * gpeak, (at, gpeak)
+    # a diagonal similarity does not change the norm
+    S = np.diag(2.0 ** np.arange(T.nstates))
+    Si = np.diag(2.0 ** -np.arange(T.nstates))
+    T2 = control.ss(S @ T.A @ Si, S @ T.B, T.C @ Si, T.D)
+    assert abs(hinf_norm(T2)[0] - gpeak) <= 1e-9 * gpeak
