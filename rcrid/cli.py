@@ -6,9 +6,10 @@ taking the parsed arguments and returning an exit status.
 
 Exit status: 0 success; 2 a user error (an :class:`~rcrid.errors.RcridError`, or bad
 command-line usage), or the ``exit_code`` of the error class; 1 an operating-system error
-(file not found, permission denied, ...); 70 an internal error (a bug: please report it with
-the ``--debug`` traceback); 130 interrupted. Errors are printed as one line on stderr; the
-traceback is shown only with ``--debug``.
+(file not found, permission denied, ...); 3 a ``[verify]`` criterion failed (``rcrid run``,
+``cosim``, ``hil``; results and report are written, see :mod:`rcrid.verify`); 70 an internal
+error (a bug: please report it with the ``--debug`` traceback); 130 interrupted. Errors are
+printed as one line on stderr; the traceback is shown only with ``--debug``.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ COMMAND_MODULES: list[str] = [
 
 EXIT_OS_ERROR = 1
 EXIT_USAGE = 2
+EXIT_VERIFY_FAILED = 3  # the value of rcrid.verify.EXIT_VERIFY_FAILED
 EXIT_INTERNAL = 70
 EXIT_INTERRUPTED = 130
 

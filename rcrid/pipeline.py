@@ -18,7 +18,8 @@ discretization  the deployable controller at fs (Tustin prewarped at crossover o
 artifacts       C sources, controller FMUs (FMI 2 and 3), plant FMUs and the DBC
 cosim           co-simulation of the controller FMU against the plant FMU
 hil             lock-step HIL rehearsal on the virtual CAN bus
-report          report.html (always rebuilt; cheap)
+report          report.html (always rebuilt; cheap), after the ``[verify]`` criteria are
+                evaluated into results.json (:mod:`rcrid.verify`)
 ==============  ==========================================================================
 
 Caching
@@ -642,6 +643,10 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
                                                   "reason": skipped[st.name]}
                 say(f"[{i}/{n}] {st.name}: not applicable ({skipped[st.name]})")
                 continue
+            if st.name == "report":  # the [verify] gates, before the report that shows them
+                from rcrid.verify import verify_pipeline
+
+                run.results["verify"] = verify_pipeline(study, payloads, run.results)
             inputs = {d: payloads[d] for d in st.needs if d in payloads}
             cpath = cache_dir / f"{st.name}.pkl"
             payload = _load_cache(cpath, keys[st.name]) if st.cached else None

@@ -27,7 +27,7 @@ import jinja2
 
 from rcrid.errors import InputError
 
-__all__ = ["Table", "Figure_", "Section", "render_report", "fmt"]
+__all__ = ["Table", "Figure_", "Section", "render_report", "fmt", "verification_section"]
 
 _MIME = {".png": "image/png", ".svg": "image/svg+xml", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
 
@@ -56,6 +56,8 @@ class Table:
     caption: str
     header: Sequence[str]
     rows: Sequence[Sequence[Any]]
+    #: optional CSS class per body row ("fail" marks a failed check)
+    row_classes: Sequence[str] = ()
 
 
 @dataclass
@@ -125,7 +127,9 @@ def render_report(
         "anchor": _anchor(s.title),
         "paragraphs": list(s.paragraphs),
         "tables": [{"caption": t.caption, "header": list(t.header),
-                    "rows": [[fmt(c) for c in r] for r in t.rows]} for t in s.tables],
+                    "rows": [[fmt(c) for c in r] for r in t.rows],
+                    "row_classes": [str(c) for c in t.row_classes]
+                    + [""] * (len(t.rows) - len(t.row_classes))} for t in s.tables],
         "figures": [_embed(f) for f in s.figures],
     } for s in sections]
     html = tpl.render(title=title, subtitle=subtitle, sections=secs)
@@ -170,6 +174,24 @@ def _diag(H):
         if H.shape[1] > 1 else H
 
 
+def verification_section(ver: dict) -> Section:
+    """The ``[verify]`` checks as a table, failures first (as results.json lists them)."""
+    rows, classes = [], []
+    for c in ver.get("criteria", []):
+        unit = "" if c["unit"] == "1" else c["unit"]
+        rows.append([c["status"].upper(), c["stage"], c["criterion"], c["measured"],
+                     f"{c['relation']} {fmt(c['limit'])}", c["margin"], unit, c["detail"]])
+        classes.append("fail" if c["status"] == "fail" else c["status"])
+    n = f"{ver.get('failed', 0)} failed, {ver.get('passed', 0)} passed, " \
+        f"{ver.get('skipped', 0)} skipped"
+    verdict = ("Verification FAILED: " if ver.get("failed") else "Verification passed: ") + n \
+        + ". Margins are in the criterion's unit, positive when the check passes."
+    return Section("Verification", paragraphs=[verdict], tables=[Table(
+        "[verify] criteria (failures first)",
+        ["status", "stage", "criterion", "measured", "limit", "margin", "unit", "detail"],
+        rows, row_classes=classes)])
+
+
 def build_report(study, run, payloads: dict) -> Path:
     """Write ``run.path / "report.html"`` from the pipeline payloads that exist.
 
@@ -194,6 +216,8 @@ def build_report(study, run, payloads: dict) -> Path:
     if missing:
         intro.append("Stages without results in this run: " + ", ".join(missing) + ".")
     sections.append(Section("Summary", paragraphs=intro))
+    if r.get("verify"):
+        sections.append(verification_section(r["verify"]))
 
     frf_p = payloads.get("frf")
     exp_p = payloads.get("experimental")

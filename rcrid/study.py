@@ -55,6 +55,7 @@ __all__ = [
     "Disturbance",
     "CosimSpec",
     "HILSpec",
+    "VerifySpec",
     "load_study",
     "loads_study",
     "study_from_dict",
@@ -623,6 +624,102 @@ class HILSpec:
     can_fd: bool = _opt(_Bool(), default=False, doc="CAN FD (64-byte) frames instead of classic")
 
 
+@dataclass(frozen=True, kw_only=True)
+class VerifySpec:
+    """``[verify]``: acceptance criteria; a failed one makes the command exit with status 3.
+
+    Every criterion is optional (unset: not checked). Closed-loop stability of the robust
+    and of the discretized loop, a clean link in a HIL rehearsal without injected faults and
+    the safe state under injected faults are always checked. :mod:`rcrid.verify` computes
+    the measured values; ``docs/study-reference.md`` explains each one.
+    """
+
+    # robust controller (stage "robust": the continuous C_RP with the plant model)
+    max_J_worst_case: float | None = _opt(
+        _Float(gt=0), default=None,
+        doc="upper limit of J_WC(P_RCR, C_RP), the certified worst-case criterion over the "
+        "model set (dimensionless); the robust-performance guarantee of the design",
+    )
+    min_bandwidth_hz: float | None = _opt(
+        _Float(gt=0, unit="Hz"), default=None,
+        doc="lower limit of the closed-loop bandwidth of C_RP with the plant model (the "
+        "smallest over the loops); the tracking performance that was asked for",
+    )
+    min_modulus_margin: float | None = _opt(
+        _Float(gt=0, le=1), default=None,
+        doc="lower limit of 1/||S||_inf (the distance of the Nyquist curve to -1; MIMO: "
+        "the smaller of output and input sensitivity); robustness to unmodelled dynamics",
+    )
+    # discretization (stage "discretization": the deployed discrete controller)
+    max_freqresp_error: float | None = _opt(
+        _Float(gt=0), default=None,
+        doc="upper limit of the relative frequency-response error |Cd - C| / |C| of the "
+        "discrete controller up to freqresp_error_up_to_hz; the fidelity of the deployed law",
+    )
+    freqresp_error_up_to_hz: float | None = _opt(
+        _Float(gt=0, unit="Hz"), default=None,
+        doc="highest frequency of max_freqresp_error; default deploy.fs_hz / 4",
+    )
+    # co-simulation (stage "cosim": controller FMU against the plant FMU, [cosim] scenario)
+    max_tracking_error_m: float | None = _opt(
+        _Float(gt=0, unit="m"), default=None,
+        doc="upper limit of the peak |r - y| over the whole scenario and the translational "
+        "coordinates; the positioning accuracy during the move",
+    )
+    max_rms_error_m: float | None = _opt(
+        _Float(gt=0, unit="m"), default=None,
+        doc="upper limit of the RMS of r - y from settle_after_s on (the largest over the "
+        "translational coordinates); the standstill accuracy",
+    )
+    settle_after_s: float | None = _opt(
+        _Float(ge=0, unit="s"), default=None,
+        doc="start of the max_rms_error_m window; default the end of the move",
+    )
+    max_settling_time_s: float | None = _opt(
+        _Float(ge=0, unit="s"), default=None,
+        doc="upper limit of the time from the end of the move until the moving coordinate's "
+        "error stays within settle_band_m (until the next disturbance); move-and-settle time",
+    )
+    settle_band_m: float | None = _opt(
+        _Float(gt=0, unit="m"), default=None,
+        doc="half-width of the settling band of max_settling_time_s (required with it)",
+    )
+    max_overshoot: float | None = _opt(
+        _Float(ge=0), default=None,
+        doc="upper limit of the overshoot of the moving coordinate beyond the end of the "
+        "move, as a fraction of the move distance",
+    )
+    max_saturation_fraction: float | None = _opt(
+        _Float(ge=0, le=1), default=None,
+        doc="upper limit of the fraction of samples with any actuator at or beyond its DAC "
+        "limit; a loop that rides the rails is not the designed loop",
+    )
+    max_reference_deviation: float | None = _opt(
+        _Float(ge=0), default=None,
+        doc="upper limit of max|m - m_ref| / max|m_ref| between the FMU co-simulation and "
+        "the pure-Python reference loop; the generated code and FMUs do what the model says",
+    )
+    # HIL rehearsal (stage "hil")
+    max_deadline_miss_fraction: float | None = _opt(
+        _Float(ge=0, le=1), default=None,
+        doc="upper limit of the fraction of ticks without an on-time actuator set",
+    )
+    max_latency_p99_s: float | None = _opt(
+        _Float(gt=0, unit="s"), default=None,
+        doc="upper limit of the 99th percentile of sensor-to-actuator latency (measured in "
+        "wall-clock mode only)",
+    )
+    max_sensor_clamps: int | None = _opt(
+        _Int(ge=0), default=None,
+        doc="upper limit of sensor values clamped to the frame range (counts); a clamped "
+        "sensor hides the true position from the controller",
+    )
+
+    def _check(self):
+        if self.max_settling_time_s is not None and self.settle_band_m is None:
+            yield "settle_band_m", "a band in m, required with max_settling_time_s"
+
+
 _SECTIONS: dict[str, type] = {
     "study": StudyInfo,
     "plant": PlantSpec,
@@ -632,6 +729,7 @@ _SECTIONS: dict[str, type] = {
     "deploy": DeploySpec,
     "cosim": CosimSpec,
     "hil": HILSpec,
+    "verify": VerifySpec,
 }
 #: tables that must be present in every study file
 _REQUIRED_SECTIONS = ("plant", "design")
@@ -643,7 +741,7 @@ class Study:
 
     Attributes
     ----------
-    study, plant, frf, design, synthesis, deploy, cosim, hil
+    study, plant, frf, design, synthesis, deploy, cosim, hil, verify
         The tables, see the dataclass of each.
     source : str or None
         The file it was loaded from (not part of the content or the hash).
@@ -657,6 +755,7 @@ class Study:
     deploy: DeploySpec
     cosim: CosimSpec
     hil: HILSpec
+    verify: VerifySpec = field(default_factory=VerifySpec)
     source: str | None = field(default=None, compare=False)
 
     # -- derived values --------------------------------------------------------------------
@@ -810,6 +909,22 @@ def _cross_checks(b: dict[str, Any]) -> list[str]:
             f"design.fbw_hz = {design.fbw_hz:g}: expected a bandwidth below the Nyquist "
             f"frequency deploy.fs_hz / 2 = {nyquist:g} Hz"
         )
+    errs.extend(_verify_checks(b))
+    return errs
+
+
+def _verify_checks(b: dict[str, Any]) -> list[str]:
+    """[verify] keys that depend on other tables."""
+    v: VerifySpec = b["verify"]
+    errs = []
+    duration = b["cosim"].duration_s
+    if v.settle_after_s is not None and not v.settle_after_s < duration:
+        errs.append(f"verify.settle_after_s = {v.settle_after_s:g}: expected a time before "
+                    f"the end of the scenario, cosim.duration_s = {duration:g} s")
+    nyquist = b["deploy"].fs_hz / 2
+    if v.freqresp_error_up_to_hz is not None and not v.freqresp_error_up_to_hz < nyquist:
+        errs.append(f"verify.freqresp_error_up_to_hz = {v.freqresp_error_up_to_hz:g}: expected "
+                    f"a frequency below the Nyquist frequency deploy.fs_hz / 2 = {nyquist:g} Hz")
     return errs
 
 

@@ -43,6 +43,9 @@ def register(subparsers) -> None:
                    help="auto: the run's controller if present, else C_exp; exp: C_exp")
     p.add_argument("--controller-file", default=None, metavar="NPZ",
                    help="controller file (rcrid.ctrlio) to co-simulate instead")
+    from rcrid.verify import add_verify_arguments
+
+    add_verify_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -124,8 +127,12 @@ def run(args: argparse.Namespace) -> int:
         summ["controller"] = ctrl_desc
         summ["delay_samples"] = 1
         rf.results["cosim"] = summ
+        from rcrid import verify
+
+        rf.results["verify"] = verify.for_command(study, "cosim", "cosim", verify.cosim_checks(
+            study.verify, res, reference=lambda: setup.reference(sc)))
     _print_summary(summ, study.name, args.out)
-    return 0
+    return verify.conclude(rf.results["verify"], args, study, rf.results)
 
 
 def _unit(name: str) -> str:

@@ -64,6 +64,9 @@ def register(subparsers) -> None:
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="wall-clock mode: run the tick loop, bus threads and controller process "
                         "under SCHED_FIFO priority N (1-99) if the OS permits")
+    from rcrid.verify import add_verify_arguments
+
+    add_verify_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -120,8 +123,12 @@ def run(args: argparse.Namespace) -> int:
         summ["controller_impl"] = args.controller
         summ["faults_injected"] = {side: f["injected"] for side, f in res.faults.items()}
         rf.results["hil"] = summ
+        from rcrid import verify
+
+        rf.results["verify"] = verify.for_command(study, "hil", "hil", verify.hil_checks(
+            study.verify, res, study.hil.watchdog_ticks))
     _print_table(summ, study.name, args.out)
-    return 0
+    return verify.conclude(rf.results["verify"], args, study, rf.results)
 
 
 def _parse_faults(specs: list[str]) -> dict[str, float]:

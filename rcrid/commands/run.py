@@ -1,4 +1,8 @@
-"""``rcrid run STUDY --out DIR``: the whole pipeline for one study (see :mod:`rcrid.pipeline`)."""
+"""``rcrid run STUDY --out DIR``: the whole pipeline for one study (see :mod:`rcrid.pipeline`).
+
+Exit status 3 when a ``[verify]`` criterion fails (:mod:`rcrid.verify`); ``--no-verify``
+reports without failing, ``--junit FILE`` writes the checks as JUnit XML.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +17,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="write into an existing run folder; stages whose inputs are unchanged "
                         "are loaded from its cache")
+    from rcrid.verify import add_verify_arguments
+
+    add_verify_arguments(p)
 
 
 def register(subparsers) -> None:
@@ -38,7 +45,9 @@ def run_study(study, args: argparse.Namespace, command: str = "run") -> int:
     res = run_pipeline(study, args.out, force=args.force, command=command,
                        echo=lambda m: print(m, file=sys.stderr))
     print_summary(res, args.out)
-    return 0
+    from rcrid.verify import conclude
+
+    return conclude(res.get("verify"), args, study, res)
 
 
 def _f(x, digits=4):

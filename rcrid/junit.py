@@ -1,0 +1,102 @@
+"""JUnit XML for the verification checks: one test case per criterion and stage.
+
+The file follows the JUnit dialect that pytest writes with ``--junitxml`` (the "xunit2"
+family, which CI systems such as GitHub Actions reporters, GitLab and Jenkins load): a
+``<testsuites>`` root holding one ``<testsuite>`` named ``rcrid.<study>`` with the counts
+``tests``, ``failures``, ``errors``, ``skipped``, a ``time`` in seconds with at most three
+decimals, ``timestamp`` and ``hostname``, a ``<properties>`` block (study, study hash,
+command, rcrid version), and one ``<testcase classname="rcrid.<study>.<stage>"
+name="<criterion>">`` per check. A failed check holds ``<failure message=... type=...>``, a
+skipped one ``<skipped message=... type=...>``; every case carries its measured value,
+limit and margin in ``<system-out>``.
+
+Notes
+-----
+The stage's run time (from ``results.json``) is the time of its first test case and 0 for
+the others, so that the suite's time is the time spent in the verified stages.
+"""
+
+from __future__ import annotations
+
+import datetime
+import socket
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from rcrid import __version__
+from rcrid.verify import VERIFY_STAGES, failure_lines
+
+__all__ = ["junit_tree", "write_junit"]
+
+
+def _time(x) -> str:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return "0.000"
+    return f"{max(v, 0.0):.3f}"
+
+
+def _num(x) -> str:
+    return "n/a" if x is None else f"{x:.6g}"
+
+
+def junit_tree(section: dict, study, results: dict | None = None) -> ET.ElementTree:
+    """The JUnit document of a ``verify`` section (see the module docstring)."""
+    results = results or {}
+    name = getattr(study, "name", str(study))
+    stages = results.get("stages", {})
+    rows = section.get("criteria", [])
+    lines = iter(failure_lines(section))
+    seen: set[str] = set()
+    cases = []
+    total = 0.0
+    for row in rows:
+        t = 0.0
+        if row["stage"] not in seen:
+            seen.add(row["stage"])
+            st = stages.get(VERIFY_STAGES.get(row["stage"], row["stage"])) or {}
+            t = float(st.get("seconds") or 0.0)
+        total += t
+        cases.append((row, t))
+    suites = ET.Element("testsuites", {
+        "name": "rcrid verify", "tests": str(len(rows)), "failures": str(section["failed"]),
+        "errors": "0", "time": _time(total)})
+    suite = ET.SubElement(suites, "testsuite", {
+        "name": f"rcrid.{name}", "tests": str(len(rows)), "failures": str(section["failed"]),
+        "errors": "0", "skipped": str(section["skipped"]), "time": _time(total),
+        "timestamp": datetime.datetime.now().isoformat(timespec="seconds"),
+        "hostname": socket.gethostname()})
+    props = ET.SubElement(suite, "properties")
+    for k, v in (("study", name), ("study_hash", study.hash() if hasattr(study, "hash") else ""),
+                 ("command", section.get("command", "")), ("rcrid", __version__)):
+        ET.SubElement(props, "property", {"name": k, "value": str(v)})
+    for row, t in cases:
+        tc = ET.SubElement(suite, "testcase", {
+            "classname": f"rcrid.{name}.{row['stage']}", "name": row["criterion"],
+            "time": _time(t)})
+        unit = "" if row["unit"] == "1" else f" {row['unit']}"
+        if row["status"] == "fail":
+            f = ET.SubElement(tc, "failure", {"type": "VerificationFailure",
+                                              "message": next(lines)})
+            f.text = row.get("detail") or ""
+        elif row["status"] == "skipped":
+            ET.SubElement(tc, "skipped", {"type": "pytest.skip",
+                                          "message": row.get("detail") or "skipped"})
+        out = ET.SubElement(tc, "system-out")
+        out.text = (f"measured {_num(row.get('measured'))}{unit}; limit {row['relation']} "
+                    f"{_num(row.get('limit'))}{unit}; margin {_num(row.get('margin'))}{unit}"
+                    + (f"; {row['detail']}" if row.get("detail") else ""))
+    ET.indent(suites)
+    return ET.ElementTree(suites)
+
+
+def write_junit(path: str | Path, section: dict, study, results: dict | None = None) -> Path:
+    """Write the JUnit file of a ``verify`` section; the folder is created if needed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tree = junit_tree(section, study, results)
+    tmp = path.with_name(path.name + ".tmp")
+    tree.write(tmp, encoding="utf-8", xml_declaration=True)
+    tmp.replace(path)
+    return path

@@ -1,0 +1,706 @@
+"""Verification gates: the study's ``[verify]`` criteria evaluated against what a run produced.
+
+Each criterion of :class:`rcrid.study.VerifySpec` belongs to one stage -- ``robust`` (the
+continuous robust controller C_RP with the plant model), ``discretization`` (the deployed
+discrete controller), ``cosim`` (controller FMU against the plant FMU) or ``hil`` (the
+rehearsal on the virtual bus) -- and is turned into a :class:`Check`: limit, measured
+value, margin and pass/fail. A few checks are always on: closed-loop stability of the
+robust and of the discretized loop, no CRC or stale-frame errors in a rehearsal without
+injected faults, and the watchdog's safe state within ``hil.watchdog_ticks`` ticks of an
+outage under injected faults. Criteria whose stage did not run are reported as skipped,
+with the reason.
+
+``rcrid run``, ``rcrid cosim`` and ``rcrid hil`` store the checks in ``results.json``
+(section ``verify``), print one line per failed check on stderr, write a JUnit XML file
+with ``--junit FILE`` (:mod:`rcrid.junit`) and exit with :data:`EXIT_VERIFY_FAILED` when a
+check failed, unless ``--no-verify`` is given.
+
+Notes
+-----
+Measured values (the functions below are plain numpy on the logged signals, each tested
+against an independent computation):
+
+* ``max_tracking_error_m``: ``max_k |e_k|`` with ``e = r - Ty y`` (true position, without
+  sensor noise), over every sample and every translational coordinate (coordinates named
+  ``R*``/``q_R*`` are rotations in rad and are not compared with a limit in m).
+* ``max_rms_error_m``: ``sqrt(mean(e_k^2))`` over ``t_k >= settle_after_s`` (default: the end
+  of the move), the largest over the translational coordinates.
+* ``max_settling_time_s``: on the moving coordinate, in the window from the end of the move
+  ``t_e`` to the first disturbance after it (or the end of the scenario): ``t_{j+1} - t_e``
+  with ``j`` the last sample with ``|e_j| > settle_band_m``; 0 when the error never leaves the
+  band; not settled (fails) when it is still outside at the end of the window.
+* ``max_overshoot``: ``max(0, max sign(d) (y_k - r_e)) / |d|`` over the move and the settling
+  window, with ``d`` the move distance and ``r_e`` the reference at the end of the move.
+* ``max_saturation_fraction``: samples with any actuator at or beyond its DAC limit / samples.
+* ``max_reference_deviation``: ``max|m - m_ref| / max|m_ref|`` against
+  :func:`rcrid.cosim.simulate_reference` (the pure-Python loop).
+* ``min_modulus_margin``: ``1 / ||S||_inf`` from the exact H-infinity norm (SLICOT AB13DD,
+  not a grid) of the output sensitivity ``(I + P C)^-1`` and, MIMO, of the input sensitivity
+  ``(I + C P)^-1``: the smaller margin of the two; 0 for an unstable loop.
+* ``max_deadline_miss_fraction``: ticks without an on-time actuator set / (ticks - 1) (tick 0
+  cannot have one: the first set answers sensor set 0).
+* safe state: for every outage (``watchdog_ticks`` consecutive ticks in ``run`` without an
+  on-time set) the number of ticks from its first missing tick to the first tick in the safe
+  state with every output at 0 V; the limit is ``watchdog_ticks``.
+
+Margins are in the criterion's unit and positive when the check passes: ``limit - measured``
+for an upper limit, ``measured - limit`` for a lower one.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+__all__ = [
+    "EXIT_VERIFY_FAILED",
+    "CRITERIA",
+    "VERIFY_STAGES",
+    "Check",
+    "CriterionDef",
+    "add_verify_arguments",
+    "conclude",
+    "cosim_checks",
+    "discretization_checks",
+    "failure_lines",
+    "hil_checks",
+    "modulus_margin",
+    "not_run",
+    "overshoot",
+    "peak_error",
+    "reference_deviation",
+    "rms_after",
+    "robust_checks",
+    "safe_state_ticks",
+    "saturation_fraction",
+    "settling_time",
+    "summarize",
+    "verify_pipeline",
+    "deadline_miss_fraction",
+]
+
+#: exit status of rcrid run/cosim/hil when a verification check failed (2: user error,
+#: 1: operating-system error, 70: internal error)
+EXIT_VERIFY_FAILED = 3
+
+#: verification stages in report order, with the pipeline stage each one reads
+VERIFY_STAGES = {"robust": "synthesis", "discretization": "discretization",
+                 "cosim": "cosim", "hil": "hil"}
+
+
+@dataclass(frozen=True)
+class CriterionDef:
+    """What a check compares: ``measured <= limit`` (``"max"``), ``measured >= limit``
+    (``"min"``) or ``measured < limit`` (``"lt"``, the stability checks)."""
+
+    stage: str
+    kind: str
+    unit: str
+    what: str
+
+
+#: every check: the [verify] keys and the always-on checks (keys without "max_"/"min_")
+CRITERIA: dict[str, CriterionDef] = {
+    "closed_loop_stable": CriterionDef(
+        "robust", "lt", "1/s", "largest real part of the closed-loop poles of (Po, C_RP)"),
+    "max_J_worst_case": CriterionDef("robust", "max", "1", "J_WC(P_RCR, C_RP)"),
+    "min_bandwidth_hz": CriterionDef("robust", "min", "Hz", "bandwidth of (Po, C_RP)"),
+    "min_modulus_margin": CriterionDef("robust", "min", "1", "1 / ||S||_inf of (Po, C_RP)"),
+    "discrete_closed_loop_stable": CriterionDef(
+        "discretization", "lt", "1", "largest |z| of the discrete closed loop with delay"),
+    "max_freqresp_error": CriterionDef(
+        "discretization", "max", "1", "relative frequency-response error of Cd"),
+    "max_tracking_error_m": CriterionDef("cosim", "max", "m", "peak |r - y|"),
+    "max_rms_error_m": CriterionDef("cosim", "max", "m", "RMS of r - y after settling"),
+    "max_settling_time_s": CriterionDef("cosim", "max", "s", "settling time of the move"),
+    "max_overshoot": CriterionDef("cosim", "max", "1", "overshoot / move distance"),
+    "max_saturation_fraction": CriterionDef("cosim", "max", "1", "saturated samples"),
+    "max_reference_deviation": CriterionDef(
+        "cosim", "max", "1", "deviation from the Python reference loop"),
+    "link_errors": CriterionDef(
+        "hil", "max", "frames", "CRC and stale-frame errors without injected faults"),
+    "safe_state_ticks": CriterionDef(
+        "hil", "max", "ticks", "ticks from an outage to the safe state under injected faults"),
+    "max_deadline_miss_fraction": CriterionDef("hil", "max", "1", "deadline-miss fraction"),
+    "max_latency_p99_s": CriterionDef("hil", "max", "s", "p99 sensor-to-actuator latency"),
+    "max_sensor_clamps": CriterionDef("hil", "max", "counts", "clamped sensor values"),
+}
+#: checks that run whenever their stage ran
+ALWAYS_ON = ("closed_loop_stable", "discrete_closed_loop_stable", "link_errors",
+             "safe_state_ticks")
+
+
+@dataclass(frozen=True)
+class Check:
+    """One evaluated criterion (a row of ``results.json["verify"]["criteria"]``).
+
+    Attributes
+    ----------
+    criterion, stage, unit : str
+    limit, measured : float or None
+        ``measured`` is None when it could not be obtained (then the check fails, or is
+        skipped); infinity (e.g. never settled) is kept here and written as null.
+    status : {"pass", "fail", "skipped"}
+    detail : str
+        Where the value comes from, or why the check was skipped or failed.
+    """
+
+    criterion: str
+    stage: str
+    limit: float | None
+    unit: str
+    measured: float | None
+    status: str
+    detail: str = ""
+
+    @property
+    def kind(self) -> str:
+        return CRITERIA[self.criterion].kind
+
+    @property
+    def margin(self) -> float | None:
+        if self.status == "skipped" or self.measured is None or self.limit is None:
+            return None
+        if self.kind == "min":
+            return float(self.measured - self.limit)
+        return float(self.limit - self.measured)
+
+    @property
+    def passed(self) -> bool | None:
+        return None if self.status == "skipped" else self.status == "pass"
+
+    @property
+    def relation(self) -> str:
+        return {"max": "<=", "min": ">=", "lt": "<"}[self.kind]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.update(margin=self.margin, passed=self.passed, relation=self.relation)
+        for k in ("limit", "measured", "margin"):
+            if isinstance(d[k], float) and not math.isfinite(d[k]):
+                d[k] = None
+        return d
+
+    def line(self) -> str:
+        """One line for stderr: ``[stage] criterion: measured ... , limit <= ...``."""
+        u = "" if self.unit == "1" else f" {self.unit}"
+        meas = "n/a" if self.measured is None else f"{self.measured:.4g}{u}"
+        text = f"[{self.stage}] {self.criterion}: measured {meas}, limit {self.relation} " \
+               f"{_g(self.limit)}{u}"
+        if self.margin is not None and math.isfinite(self.margin):
+            text += f" (margin {self.margin:.3g}{u})"
+        if self.detail:
+            text += f"; {self.detail}"
+        return text
+
+
+def _g(x) -> str:
+    return "n/a" if x is None else f"{x:.4g}"
+
+
+def _check(criterion: str, limit: float, measured: float | None, detail: str = "") -> Check:
+    cd = CRITERIA[criterion]
+    if measured is None or (isinstance(measured, float) and math.isnan(measured)):
+        return Check(criterion, cd.stage, float(limit), cd.unit, None, "fail",
+                     detail or "no measured value")
+    m = float(measured)
+    ok = {"max": m <= limit, "min": m >= limit, "lt": m < limit}[cd.kind]
+    return Check(criterion, cd.stage, float(limit), cd.unit, m, "pass" if ok else "fail",
+                 detail)
+
+
+def _skip(criterion: str, limit: float | None, reason: str) -> Check:
+    cd = CRITERIA[criterion]
+    return Check(criterion, cd.stage, None if limit is None else float(limit), cd.unit,
+                 None, "skipped", reason)
+
+
+def _set(spec, stage: str) -> list[tuple[str, float]]:
+    """The criteria of ``stage`` that ``spec`` sets, in declaration order."""
+    return [(k, getattr(spec, k)) for k, cd in CRITERIA.items()
+            if cd.stage == stage and k not in ALWAYS_ON and getattr(spec, k) is not None]
+
+
+# --------------------------------------------------------------------------------------------
+# metrics on signals (plain numpy; see the module Notes)
+# --------------------------------------------------------------------------------------------
+def is_rotation(name: str) -> bool:
+    """Coordinates named ``R*`` or ``q_R*`` are rotations (rad)."""
+    return name.startswith(("R", "q_R"))
+
+
+def peak_error(e) -> float:
+    """``max |e|`` over all samples and columns."""
+    import numpy as np
+
+    e = np.asarray(e, float)
+    return float(np.max(np.abs(e))) if e.size else math.nan
+
+
+def rms_after(t, e, t_from: float) -> float:
+    """Largest column RMS of ``e`` over the samples with ``t >= t_from``."""
+    import numpy as np
+
+    t, e = np.asarray(t, float), np.asarray(e, float)
+    e = e.reshape(len(t), -1)[t >= t_from - 1e-12 * max(1.0, abs(t_from))]
+    if e.shape[0] == 0:
+        return math.nan
+    return float(np.max(np.sqrt(np.mean(e**2, axis=0))))
+
+
+def settling_time(t, e, band: float, t_from: float, t_to: float | None = None) -> float:
+    """Time from ``t_from`` until ``|e|`` stays within ``band`` (up to ``t_to``).
+
+    Returns 0 when ``|e| <= band`` throughout the window, ``inf`` when the last sample of
+    the window is still outside, else ``t_{j+1} - t_from`` with ``j`` the last sample
+    outside.
+    """
+    import numpy as np
+
+    t, e = np.asarray(t, float), np.abs(np.asarray(e, float).ravel())
+    tol = 1e-12 * max(1.0, abs(t_from))
+    m = t >= t_from - tol
+    if t_to is not None:
+        m &= t < t_to - tol
+    idx = np.flatnonzero(m)
+    if idx.size == 0:
+        return math.nan
+    out = idx[e[idx] > band]
+    if out.size == 0:
+        return 0.0
+    j = int(out[-1])
+    if j == idx[-1]:
+        return math.inf
+    return float(t[j + 1] - t_from)
+
+
+def overshoot(t, y, final: float, distance: float, t_from: float,
+              t_to: float | None = None) -> float:
+    """``max(0, max sign(d) (y - final)) / |d|`` over ``t_from <= t < t_to``."""
+    import numpy as np
+
+    if distance == 0:
+        return math.nan
+    t, y = np.asarray(t, float), np.asarray(y, float).ravel()
+    m = t >= t_from
+    if t_to is not None:
+        m &= t < t_to
+    if not m.any():
+        return math.nan
+    over = np.sign(distance) * (y[m] - final)
+    return float(max(0.0, float(np.max(over))) / abs(distance))
+
+
+def saturation_fraction(sat) -> float:
+    """Fraction of samples (rows) in which any channel is saturated."""
+    import numpy as np
+
+    s = np.asarray(sat, bool)
+    s = s.reshape(s.shape[0], -1)
+    return float(np.mean(np.any(s, axis=1))) if s.shape[0] else math.nan
+
+
+def reference_deviation(m, m_ref) -> float:
+    """``max|m - m_ref| / max|m_ref|`` (the co-simulation against the Python loop)."""
+    import numpy as np
+
+    m, m_ref = np.asarray(m, float), np.asarray(m_ref, float)
+    return float(np.max(np.abs(m - m_ref)) / max(float(np.max(np.abs(m_ref))), 1e-300))
+
+
+def deadline_miss_fraction(missed: int, ticks: int) -> float:
+    """Missed ticks over the ticks that could have had an on-time set (``ticks - 1``)."""
+    return float(missed) / max(int(ticks) - 1, 1)
+
+
+def safe_state_ticks(state, new, v, watchdog_ticks: int, run: int = 1,
+                     safe: int = 2) -> tuple[float | None, int]:
+    """Worst number of ticks from the start of an outage to the safe state.
+
+    Parameters
+    ----------
+    state : array (n,)
+        Target state per tick after the decision of that tick (``run``/``safe`` codes).
+    new : array (n,) of bool
+        True where a new actuator set was applied at that tick (in ``run``: an on-time set).
+    v : array (n, n_u)
+        DAC output per tick; the safe state counts only with every output at 0 V.
+    watchdog_ticks : int
+
+    Returns
+    -------
+    (worst, n_outages)
+        ``worst`` is None when no outage occurred, ``inf`` when an outage never reached
+        the safe state.
+    """
+    import numpy as np
+
+    state = np.asarray(state).ravel()
+    new = np.asarray(new, bool).ravel()
+    v = np.asarray(v, float).reshape(len(state), -1)
+    is_safe = (state == safe) & np.all(v == 0.0, axis=1)
+    worst: float | None = None
+    n_out = 0
+    consec = 0
+    k = 1
+    n = len(state)
+    while k < n:
+        if state[k - 1] != run:
+            consec = 0
+            k += 1
+            continue
+        if new[k]:
+            consec = 0
+            k += 1
+            continue
+        consec += 1
+        if consec == watchdog_ticks:
+            start = k - watchdog_ticks + 1
+            later = np.flatnonzero(is_safe[start:])
+            d = math.inf if later.size == 0 else float(later[0] + 1)
+            worst = d if worst is None else max(worst, d)
+            n_out += 1
+            if later.size == 0:
+                break
+            # continue after the safe state was reached
+            k = start + int(later[0]) + 1
+            consec = 0
+            continue
+        k += 1
+    return worst, n_out
+
+
+def modulus_margin(P, C) -> tuple[float, float]:
+    """``1 / ||S||_inf`` of the loop (P, C) and the frequency (Hz) of the sensitivity peak.
+
+    The norm is the exact H-infinity norm (:func:`rcrid.closedloop.hinf_norm`); for a MIMO
+    loop the larger of the output-sensitivity and input-sensitivity norms is used. An
+    unstable loop has margin 0.
+    """
+    import control
+    import numpy as np
+
+    from rcrid.closedloop import four_block_ss, hinf_norm
+
+    T = four_block_ss(P, C)
+    ny, nu = P.noutputs, P.ninputs
+    A, B, Cm, D = (np.asarray(x, float) for x in (T.A, T.B, T.C, T.D))
+    # inputs [r2; r1], outputs [y; u]: T_y,r2 = P C (I + P C)^-1, so S_o = I - T_y,r2;
+    # T_u,r1 = (I + C P)^-1 = S_i
+    So = control.ss(A, B[:, :ny], -Cm[:ny], np.eye(ny) - D[:ny, :ny], T.dt)
+    Si = control.ss(A, B[:, ny:], Cm[ny:], D[ny:, ny:], T.dt)
+    best = (-1.0, math.nan)
+    for S in ((So,) if ny == nu == 1 else (So, Si)):
+        g, f = hinf_norm(S)
+        if g > best[0]:
+            best = (float(g), float(f))
+    g, f = best
+    return (0.0 if not math.isfinite(g) else 1.0 / g), f
+
+
+# --------------------------------------------------------------------------------------------
+# checks per stage
+# --------------------------------------------------------------------------------------------
+def robust_checks(spec, robust: dict, C_rp=None, Po=None) -> list[Check]:
+    """Checks of the robust controller from ``results.json["robust"]`` (and C_RP, Po for the
+    modulus margin)."""
+    import numpy as np
+
+    out = [_check("closed_loop_stable", 0.0, robust.get("max_closed_loop_pole_real"),
+                  "C_RP with the plant model" if robust.get("stable_with_Po", True)
+                  else "C_RP does not stabilize the plant model")]
+    for key, limit in _set(spec, "robust"):
+        if key == "max_J_worst_case":
+            out.append(_check(key, limit, robust.get("J_worst_case"),
+                              "certified upper bound over frequency"))
+        elif key == "min_bandwidth_hz":
+            bw = robust.get("bandwidth_hz")
+            vals = [np.nan if b is None else float(b) for b in np.atleast_1d(
+                np.asarray(bw, dtype=object))] if bw is not None else []
+            if not vals or any(math.isnan(b) for b in vals):
+                out.append(_check(key, limit, None, "a loop gain does not cross 1"))
+            else:
+                i = int(np.argmin(vals))
+                out.append(_check(key, limit, vals[i],
+                                  f"loop {i + 1} of {len(vals)}" if len(vals) > 1 else ""))
+        elif key == "min_modulus_margin":
+            if C_rp is None or Po is None:
+                out.append(_skip(key, limit, "the robust controller is not available"))
+                continue
+            mm, f = modulus_margin(Po, C_rp)
+            out.append(_check(key, limit, mm, f"sensitivity peak at {f:.4g} Hz"
+                              if math.isfinite(f) else "unstable loop"))
+    return out
+
+
+def discretization_checks(spec, dctrl, report: dict) -> list[Check]:
+    """Checks of the discrete controller (``report``: the discretization report)."""
+    out = []
+    if report.get("closed_loop_max_abs_pole") is not None:
+        out.append(_check("discrete_closed_loop_stable", 1.0,
+                          report.get("closed_loop_max_abs_pole"),
+                          f"ZOH plant, {report.get('closed_loop_delay_samples')} sample(s) "
+                          "of delay"))
+    else:
+        out.append(_skip("discrete_closed_loop_stable", 1.0, "no plant for the check"))
+    for key, limit in _set(spec, "discretization"):
+        f_max = spec.freqresp_error_up_to_hz
+        if f_max is None or f_max == report.get("freqresp_f_max_hz"):
+            err, f_at = report.get("freqresp_max_rel_err"), report.get("freqresp_f_at_max_hz")
+            f_max = report.get("freqresp_f_max_hz")
+        else:
+            from codegen.discretize import freqresp_error
+
+            fe = freqresp_error(dctrl, f_max_hz=f_max)
+            err, f_at = fe["max_rel_err"], fe["f_at_max_hz"]
+        out.append(_check(key, limit, err, f"up to {_g(f_max)} Hz, largest at {_g(f_at)} Hz"))
+    return out
+
+
+def _move_window(res) -> dict | None:
+    """Axis, distance, end and the end of the settling window of the scenario's move."""
+    sm = (res.meta or {}).get("scenario_meta") or {}
+    mv = sm.get("move")
+    if not mv or not mv.get("distance"):
+        return None
+    axis = mv.get("axis", 0)
+    axis = int(axis if isinstance(axis, int) else list(axis)[0])
+    t0 = float(mv.get("t_start", 0.0))
+    t_end = t0 + float(mv["duration"])
+    steps = [float(s["t"]) for s in (sm.get("input_steps") or []) + (sm.get("output_steps")
+                                                                       or [])]
+    after = [s for s in steps if s > t_end]
+    return {"axis": axis, "distance": float(mv["distance"]), "t_start": t0, "t_end": t_end,
+            "t_to": min(after) if after else None}
+
+
+def cosim_checks(spec, res, *, deviation: float | None = None,
+                 reference: Callable[[], Any] | None = None) -> list[Check]:
+    """Checks of a co-simulation result (:class:`rcrid.cosim.CosimResult`).
+
+    ``deviation`` is the reference deviation when the caller computed it; otherwise
+    ``reference()`` is called (only when ``max_reference_deviation`` is set) for the
+    reference loop's result.
+    """
+    import numpy as np
+
+    out = []
+    trans = [i for i, n in enumerate(res.ref_names) if not is_rotation(n)]
+    mv = _move_window(res)
+    for key, limit in _set(spec, "cosim"):
+        if key in ("max_tracking_error_m", "max_rms_error_m"):
+            if not trans:
+                out.append(_skip(key, limit, "no translational coordinate"))
+                continue
+            e = res.e[:, trans]
+            if key == "max_tracking_error_m":
+                j = int(np.argmax(np.max(np.abs(e), axis=0)))
+                out.append(_check(key, limit, peak_error(e), f"coordinate "
+                                  f"{res.ref_names[trans[j]]}, whole scenario"))
+            else:
+                t_from = spec.settle_after_s
+                if t_from is None:
+                    t_from = mv["t_end"] if mv else 0.0
+                out.append(_check(key, limit, rms_after(res.t, e, t_from),
+                                  f"from t = {t_from:.4g} s"))
+        elif key in ("max_settling_time_s", "max_overshoot"):
+            if mv is None:
+                out.append(_skip(key, limit, "the scenario has no move (cosim.move_m = 0)"))
+                continue
+            ax = mv["axis"]
+            name = res.ref_names[ax]
+            win = f"coordinate {name}, window {mv['t_end']:.4g}.." + (
+                f"{mv['t_to']:.4g} s" if mv["t_to"] is not None else "end")
+            if key == "max_settling_time_s":
+                ts = settling_time(res.t, res.e[:, ax], spec.settle_band_m, mv["t_end"],
+                                   mv["t_to"])
+                if math.isinf(ts):
+                    out.append(Check(key, "cosim", float(limit), "s", math.inf, "fail",
+                                     f"not settled to +-{spec.settle_band_m:g} m in the "
+                                     f"window ({win})"))
+                else:
+                    out.append(_check(key, limit, ts, f"band +-{spec.settle_band_m:g} m, {win}"))
+            else:
+                k_end = int(np.searchsorted(res.t, mv["t_end"] - 1e-12))
+                final = float(res.r[min(k_end, len(res.t) - 1), ax])
+                y = res.r[:, ax] - res.e[:, ax]
+                out.append(_check(key, limit, overshoot(res.t, y, final, mv["distance"],
+                                                        mv["t_start"], mv["t_to"]),
+                                  f"coordinate {name}, move of {mv['distance']:g}"))
+        elif key == "max_saturation_fraction":
+            sf = saturation_fraction(res.sat)
+            out.append(_check(key, limit, sf, f"{int(np.any(res.sat, axis=1).sum())} of "
+                              f"{res.n_steps} samples"))
+        elif key == "max_reference_deviation":
+            dev = deviation
+            if dev is None:
+                if res.engine == "reference":
+                    out.append(_skip(key, limit, "the co-simulation is the reference loop"))
+                    continue
+                if reference is None:
+                    out.append(_skip(key, limit, "no reference loop available"))
+                    continue
+                dev = reference_deviation(res.m, reference().m)
+            out.append(_check(key, limit, dev, "controller measurement m"))
+    return out
+
+
+def hil_checks(spec, res, watchdog_ticks: int) -> list[Check]:
+    """Checks of a HIL rehearsal (:class:`hil.runner.HILResult`)."""
+    summ = res.summary()
+    tg = res.target
+    injected = sum(int(c) for side in (res.faults or {}).values()
+                   for c in (side.get("injected") or {}).values())
+    out = []
+    if injected == 0:
+        n = int(tg.get("crc_errors", 0)) + int(tg.get("stale", 0))
+        out.append(_check("link_errors", 0.0, float(n),
+                          f"{tg.get('crc_errors', 0)} CRC, {tg.get('stale', 0)} stale"))
+        out.append(_skip("safe_state_ticks", watchdog_ticks, "no faults injected"))
+    else:
+        out.append(_skip("link_errors", 0.0, f"{injected} faults injected"))
+        worst, n_out = safe_state_ticks(res.state, res.new, res.v, watchdog_ticks)
+        if worst is None:
+            out.append(_skip("safe_state_ticks", watchdog_ticks,
+                             f"{injected} faults injected, but no outage of {watchdog_ticks} "
+                             "ticks occurred: the watchdog was not exercised"))
+        elif math.isinf(worst):
+            out.append(Check("safe_state_ticks", "hil", float(watchdog_ticks), "ticks",
+                             math.inf, "fail", "an outage never reached the safe state"))
+        else:
+            out.append(_check("safe_state_ticks", watchdog_ticks, worst,
+                              f"worst of {n_out} outage(s)"))
+    for key, limit in _set(spec, "hil"):
+        if key == "max_deadline_miss_fraction":
+            out.append(_check(key, limit, deadline_miss_fraction(summ["missed"], summ["ticks"]),
+                              f"{summ['missed']} of {summ['ticks'] - 1} ticks"))
+        elif key == "max_latency_p99_s":
+            p99 = summ.get("latency_p99_us")
+            if p99 is None:
+                out.append(_skip(key, limit, f"latency is measured in wall-clock mode only "
+                                             f"(this rehearsal: {summ['mode']})"))
+            else:
+                out.append(_check(key, limit, float(p99) * 1e-6,
+                                  f"{summ.get('latency_n', '')} samples".strip()))
+        elif key == "max_sensor_clamps":
+            n = summ.get("sensor_clamps", tg.get("sensor_clamps"))
+            out.append(_check(key, limit, None if n is None else float(n), ""))
+    return out
+
+
+def not_run(spec, stage: str, reason: str) -> list[Check]:
+    """Skipped checks for a stage that did not run (the always-on ones included)."""
+    out = []
+    for key, cd in CRITERIA.items():
+        if cd.stage != stage:
+            continue
+        if key in ALWAYS_ON:
+            limit = {"closed_loop_stable": 0.0, "discrete_closed_loop_stable": 1.0,
+                     "link_errors": 0.0, "safe_state_ticks": None}[key]
+            out.append(_skip(key, limit, reason))
+        elif getattr(spec, key) is not None:
+            out.append(_skip(key, getattr(spec, key), reason))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# collecting, reporting, exit status
+# --------------------------------------------------------------------------------------------
+def summarize(checks: Iterable[Check], command: str) -> dict:
+    """The ``verify`` section of results.json: counts and the checks, failures first."""
+    rows = list(checks)
+    order = {"fail": 0, "pass": 1, "skipped": 2}
+    stage_pos = {s: i for i, s in enumerate(VERIFY_STAGES)}
+    rows.sort(key=lambda c: (order[c.status], stage_pos.get(c.stage, 9)))
+    n = {s: sum(c.status == s for c in rows) for s in order}
+    return {"status": "fail" if n["fail"] else "pass", "command": command,
+            "failed": n["fail"], "passed": n["pass"], "skipped": n["skipped"],
+            "criteria": [c.to_dict() for c in rows]}
+
+
+def _checks_from(section: dict) -> list[Check]:
+    out = []
+    for d in section.get("criteria", []):
+        out.append(Check(d["criterion"], d["stage"], d.get("limit"), d["unit"], d.get("measured"),
+                         d["status"], d.get("detail", "")))
+    return out
+
+
+def failure_lines(section: dict) -> list[str]:
+    """One line per failed check."""
+    return [c.line() for c in _checks_from(section) if c.status == "fail"]
+
+
+def verify_pipeline(study, payloads: dict, results: dict) -> dict:
+    """Evaluate every criterion of ``study`` on the pipeline's payloads (the ``verify``
+    section); stages without a payload give skipped checks with the stage's reason."""
+    spec = study.verify
+    checks: list[Check] = []
+    stages = results.get("stages", {})
+    for vstage, pstage in VERIFY_STAGES.items():
+        p = payloads.get(pstage)
+        if p is None:
+            st = stages.get(pstage) or {}
+            reason = f"stage {pstage} {st.get('status', 'did not run')}"
+            if st.get("reason"):
+                reason += f" ({st['reason']})"
+            checks += not_run(spec, vstage, reason)
+        elif vstage == "robust":
+            fr = payloads.get("frf") or {}
+            checks += robust_checks(spec, results.get("robust", {}), p.get("C_rp"),
+                                    fr.get("Po"))
+        elif vstage == "discretization":
+            checks += discretization_checks(spec, p["dctrl"], p["report"])
+        elif vstage == "cosim":
+            dev = (results.get("cosim") or {}).get("max_rel_deviation_from_reference")
+            checks += cosim_checks(spec, p["result"], deviation=dev)
+        else:
+            checks += hil_checks(spec, p["result"], study.hil.watchdog_ticks)
+    return summarize(checks, results.get("command", "run"))
+
+
+def for_command(study, command: str, stage: str, checks: Sequence[Check]) -> dict:
+    """The ``verify`` section of ``rcrid cosim`` / ``rcrid hil``: the checks of the stage
+    that ran, and the other stages' criteria as skipped."""
+    rows = list(checks)
+    for vstage in VERIFY_STAGES:
+        if vstage != stage:
+            rows += not_run(study.verify, vstage, f"not run by rcrid {command}")
+    return summarize(rows, command)
+
+
+def add_verify_arguments(p) -> None:
+    """``--junit FILE`` and ``--no-verify`` for a command that verifies."""
+    p.add_argument("--junit", metavar="FILE", default=None,
+                   help="write the verification checks as JUnit XML (one test case per "
+                        "criterion and stage)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="report failed [verify] criteria without failing (exit 0)")
+
+
+def conclude(section: dict | None, args, study, results: dict | None = None,
+             stream=None) -> int:
+    """Write the JUnit file, print one line per failed check, return the exit status.
+
+    Returns :data:`EXIT_VERIFY_FAILED` when a check failed and ``args.no_verify`` is not
+    set, else 0.
+    """
+    stream = sys.stderr if stream is None else stream
+    if section is None:
+        return 0
+    no_verify = bool(getattr(args, "no_verify", False))
+    junit = getattr(args, "junit", None)
+    if junit:
+        from rcrid.junit import write_junit
+
+        write_junit(junit, section, study, results)
+    lines = failure_lines(section)
+    word = "verify (not enforced)" if no_verify else "verify failed"
+    for ln in lines:
+        print(f"rcrid: {word}: {ln}", file=stream)
+    if lines and not no_verify:
+        return EXIT_VERIFY_FAILED
+    return 0
