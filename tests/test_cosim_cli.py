@@ -21,7 +21,8 @@ def _parse(argv):
 
 def test_cli_cosim_three_mass_345(tmp_path, capsys):
     out = tmp_path / "run"
-    args = _parse(["three_mass_345hz", "--out", str(out), "--duration", "0.04"])
+    # C_exp, not the design the study's [verify] criteria are for: report, do not fail
+    args = _parse(["three_mass_345hz", "--out", str(out), "--duration", "0.04", "--no-verify"])
     assert args.func(args) == 0
     text = capsys.readouterr().out
     for key in ("RMS tracking error", "peak tracking error", "saturation count",
@@ -55,7 +56,7 @@ def test_cli_cosim_controller_file_in_newtons(tmp_path, capsys):
     path = save_controller(tmp_path / "c.npz", C_N)
     out = tmp_path / "run"
     args = _parse(["three_mass_345hz", "--out", str(out), "--duration", "0.03",
-                   "--controller-file", str(path), "--engine", "reference"])
+                   "--controller-file", str(path), "--engine", "reference", "--no-verify"])
     assert args.func(args) == 0
     res = json.loads((out / "results.json").read_text())
     assert res["cosim"]["controller"] == str(path)

@@ -15,7 +15,8 @@ from rcrid.cli import main
 def test_cli_hil_lockstep_three_mass(tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(["--quiet", "hil", "three_mass_3p5hz", "--out", str(out), "--duration", "0.1",
-               "--log-format", "asc", "--fault", "drop=0.03", "--fault-seed", "3"])
+               "--log-format", "asc", "--fault", "drop=0.03", "--fault-seed", "3",
+               "--no-verify"])  # the injected drops are deadline misses beyond [verify]
     assert rc == 0
     text = capsys.readouterr().out
     assert "rcrid hil: three_mass_3p5hz" in text and "deadline misses" in text

@@ -439,3 +439,19 @@ def test_a_shipped_study_meets_its_criteria_in_a_full_run(tmp_path):
     ver = json.loads((tmp_path / "run" / "results.json").read_text())["verify"]
     assert ver["failed"] == 0 and ver["passed"] >= 14
     assert all(c["margin"] >= 0 for c in ver["criteria"] if c["status"] == "pass")
+
+
+def test_report_table_lists_failures_first_and_marks_them(tmp_path):
+    from rcrid.report import render_report, verification_section
+
+    sec = verify.summarize([verify._check("min_bandwidth_hz", 3.0, 3.4),
+                            verify._skip("max_latency_p99_s", 1e-3, "lock-step"),
+                            verify._check("max_overshoot", 0.1, 0.2)], "run")
+    s = verification_section(sec)
+    rows = s.tables[0].rows
+    assert [r[0] for r in rows] == ["FAIL", "PASS", "SKIPPED"]
+    assert list(s.tables[0].row_classes) == ["fail", "pass", "skipped"]
+    assert rows[0][2] == "max_overshoot" and rows[0][5] == pytest.approx(-0.1)
+    html = render_report(tmp_path / "r.html", "t", [s]).read_text()
+    assert html.index('<tr class="fail">') < html.index('<tr class="pass">')
+    assert "Verification FAILED: 1 failed, 1 passed, 1 skipped" in html
