@@ -1,5 +1,7 @@
 """JUnit XML for the verification checks: one test case per criterion and stage.
 
+Notes
+-----
 The file follows the JUnit dialect that pytest writes with ``--junitxml`` (the "xunit2"
 family, which CI systems such as GitHub Actions reporters, GitLab and Jenkins load): a
 ``<testsuites>`` root holding one ``<testsuite>`` named ``rcrid.<study>`` with the counts
@@ -10,8 +12,6 @@ name="<criterion>">`` per check. A failed check holds ``<failure message=... typ
 skipped one ``<skipped message=... type=...>``; every case carries its measured value,
 limit and margin in ``<system-out>``.
 
-Notes
------
 The stage's run time (from ``results.json``) is the time of its first test case and 0 for
 the others, so that the suite's time is the time spent in the verified stages.
 """

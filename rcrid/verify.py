@@ -3,20 +3,19 @@
 Each criterion of :class:`rcrid.study.VerifySpec` belongs to one stage -- ``robust`` (the
 continuous robust controller C_RP with the plant model), ``discretization`` (the deployed
 discrete controller), ``cosim`` (controller FMU against the plant FMU) or ``hil`` (the
-rehearsal on the virtual bus) -- and is turned into a :class:`Check`: limit, measured
-value, margin and pass/fail. A few checks are always on: closed-loop stability of the
-robust and of the discretized loop, no CRC or stale-frame errors in a rehearsal without
-injected faults, and the watchdog's safe state within ``hil.watchdog_ticks`` ticks of an
-outage under injected faults. Criteria whose stage did not run are reported as skipped,
-with the reason.
-
-``rcrid run``, ``rcrid cosim`` and ``rcrid hil`` store the checks in ``results.json``
-(section ``verify``), print one line per failed check on stderr, write a JUnit XML file
-with ``--junit FILE`` (:mod:`rcrid.junit`) and exit with :data:`EXIT_VERIFY_FAILED` when a
-check failed, unless ``--no-verify`` is given.
+rehearsal on the virtual bus) -- and becomes a :class:`Check` with limit, measured value,
+margin and pass/fail, which ``rcrid run``, ``rcrid cosim`` and ``rcrid hil`` store in
+``results.json`` (section ``verify``), print on stderr when failed, write as JUnit XML
+(``--junit FILE``, :mod:`rcrid.junit`) and turn into exit status :data:`EXIT_VERIFY_FAILED`
+(unless ``--no-verify``).
 
 Notes
 -----
+A few checks are always on: closed-loop stability of the robust and of the discretized
+loop, no CRC or stale-frame errors in a rehearsal without injected faults, and the
+watchdog's safe state within ``hil.watchdog_ticks`` ticks of an outage under injected
+faults. Criteria whose stage did not run are reported as skipped, with the reason.
+
 Measured values (the functions below are plain numpy on the logged signals, each tested
 against an independent computation):
 

@@ -455,3 +455,22 @@ def test_report_table_lists_failures_first_and_marks_them(tmp_path):
     html = render_report(tmp_path / "r.html", "t", [s]).read_text()
     assert html.index('<tr class="fail">') < html.index('<tr class="pass">')
     assert "Verification FAILED: 1 failed, 1 passed, 1 skipped" in html
+
+
+@given(e=st.lists(st.floats(-2.0, 2.0), min_size=2, max_size=60), k0=st.integers(0, 10))
+@settings(max_examples=200, deadline=None)
+def test_settling_time_property_against_a_brute_force_scan(e, k0):
+    """Independent definition: the smallest s >= 0 on the sample grid such that every sample
+    from t_from + s on is within the band (inf if none within the signal)."""
+    Ts, band = 0.5, 1.0
+    t = np.arange(len(e)) * Ts
+    if k0 >= len(e):
+        return
+    t_from = t[k0]
+    got = verify.settling_time(t, np.array(e), band, t_from)
+    brute = math.inf
+    for j in range(k0, len(e)):
+        if all(abs(x) <= band for x in e[j:]):
+            brute = t[j] - t_from
+            break
+    assert got == brute
