@@ -474,3 +474,20 @@ def test_settling_time_property_against_a_brute_force_scan(e, k0):
             brute = t[j] - t_from
             break
     assert got == brute
+
+
+def test_changing_only_the_criteria_reevaluates_from_the_cache(tmp_path):
+    from rcrid.pipeline import run_pipeline
+
+    run = tmp_path / "run"
+    first = run_pipeline(loads_study(SMALL), run, echo=None)
+    assert first["verify"]["status"] == "fail"
+    (tmp_path / "small.toml").write_text(SMALL.replace("max_saturation_fraction = 0.01",
+                                                       "max_saturation_fraction = 0.9"))
+    p = _rcrid("run", "small.toml", "--out", "run", "--force", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    res = json.loads((run / "results.json").read_text())
+    assert all(res["stages"][s]["status"] == "cached" for s in
+               ("frf", "identification", "synthesis", "cosim", "hil"))
+    assert res["verify"]["status"] == "pass"
+    assert "Verification passed" in (run / "report.html").read_text()
