@@ -583,7 +583,8 @@ def hil_checks(spec, res, watchdog_ticks: int) -> list[Check]:
                                              f"(this rehearsal: {summ['mode']})"))
             else:
                 out.append(_check(key, limit, float(p99) * 1e-6,
-                                  f"{summ.get('latency_n', '')} samples".strip()))
+                                  f"p50 {_g(summ.get('latency_p50_us'))} us, max "
+                                  f"{_g(summ.get('latency_max_us'))} us"))
         elif key == "max_sensor_clamps":
             n = summ.get("sensor_clamps", tg.get("sensor_clamps"))
             out.append(_check(key, limit, None if n is None else float(n), ""))

@@ -491,3 +491,22 @@ def test_changing_only_the_criteria_reevaluates_from_the_cache(tmp_path):
                ("frf", "identification", "synthesis", "cosim", "hil"))
     assert res["verify"]["status"] == "pass"
     assert "Verification passed" in (run / "report.html").read_text()
+
+
+def test_hil_checks_latency_and_link_errors_from_a_hand_made_result():
+    s = loads_study(BASE + "[verify]\nmax_latency_p99_s = 1e-3\nmax_sensor_clamps = 0\n")
+    n = 50
+    summ = {"mode": "wallclock", "ticks": n, "missed": 0, "latency_p99_us": 1500.0,
+            "latency_p50_us": 100.0, "latency_max_us": 2000.0}
+    res = SimpleNamespace(summary=lambda: summ, faults={},
+                          target={"crc_errors": 1, "stale": 2, "sensor_clamps": 0},
+                          state=np.ones(n, int), new=np.ones(n, bool), v=np.zeros((n, 1)))
+    by = {c.criterion: c for c in verify.hil_checks(s.verify, res, 10)}
+    assert by["max_latency_p99_s"].measured == pytest.approx(1.5e-3)
+    assert by["max_latency_p99_s"].status == "fail"
+    assert by["link_errors"].measured == 3 and by["link_errors"].status == "fail"
+    assert by["max_sensor_clamps"].status == "pass"
+    summ["mode"] = "lockstep"
+    del summ["latency_p99_us"]
+    by = {c.criterion: c for c in verify.hil_checks(s.verify, res, 10)}
+    assert by["max_latency_p99_s"].status == "skipped"
