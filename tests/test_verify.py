@@ -510,3 +510,44 @@ def test_hil_checks_latency_and_link_errors_from_a_hand_made_result():
     del summ["latency_p99_us"]
     by = {c.criterion: c for c in verify.hil_checks(s.verify, res, 10)}
     assert by["max_latency_p99_s"].status == "skipped"
+
+
+def test_discretization_check_up_to_a_stated_frequency_matches_a_direct_evaluation():
+    from codegen.discretize import discretization_report, discretize
+
+    C = control.ss(control.tf([50.0, 500.0], [1.0, 400.0]))  # lead, zero 10 rad/s
+    fs = 2000.0
+    dctrl = discretize(C, fs, "tustin")
+    rep = discretization_report(dctrl)
+    s = loads_study(BASE + "[deploy]\nfs_hz = 2000.0\n[verify]\nmax_freqresp_error = 0.01\n"
+                    "freqresp_error_up_to_hz = 100.0\n")
+    (chk,) = [c for c in verify.discretization_checks(s.verify, dctrl, rep)
+              if c.criterion == "max_freqresp_error"]
+    # independent: plain Tustin of the transfer function, evaluated by python-control
+    Cd = control.sample_system(control.tf([50.0, 500.0], [1.0, 400.0]), 1 / fs, "tustin")
+    f = np.logspace(np.log10(min(1e-3, 100.0 * 1e-6)), 2, 400)
+    w = 2 * np.pi * f
+    Hc = control.frequency_response(control.tf([50.0, 500.0], [1.0, 400.0]), w).complex
+    Hd = control.frequency_response(Cd, w).complex
+    ref = float(np.max(np.abs(Hd - Hc) / np.abs(Hc)))
+    assert chk.measured == pytest.approx(ref, rel=1e-6)
+    assert chk.status == ("pass" if ref <= 0.01 else "fail")
+    assert "up to 100 Hz" in chk.detail
+    # the always-on stability check needs a plant; without one it is skipped, not invented
+    stab = next(c for c in verify.discretization_checks(s.verify, dctrl, rep)
+                if c.criterion == "discrete_closed_loop_stable")
+    assert stab.status == "skipped"
+
+
+def test_robust_checks_from_results():
+    s = loads_study(BASE + "[verify]\nmax_J_worst_case = 4.0\nmin_bandwidth_hz = 3.0\n")
+    rob = {"J_worst_case": 3.6, "bandwidth_hz": [3.4, 2.9], "max_closed_loop_pole_real": -0.5,
+           "stable_with_Po": True}
+    by = {c.criterion: c for c in verify.robust_checks(s.verify, rob)}
+    assert by["max_J_worst_case"].status == "pass"
+    assert by["min_bandwidth_hz"].measured == 2.9 and by["min_bandwidth_hz"].status == "fail"
+    assert "loop 2 of 2" in by["min_bandwidth_hz"].detail
+    assert by["closed_loop_stable"].status == "pass"
+    rob.update(max_closed_loop_pole_real=0.1, bandwidth_hz=None)
+    by = {c.criterion: c for c in verify.robust_checks(s.verify, rob)}
+    assert by["closed_loop_stable"].status == "fail" and by["min_bandwidth_hz"].status == "fail"
