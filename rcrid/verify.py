@@ -698,6 +698,8 @@ def conclude(section: dict | None, args, study, results: dict | None = None,
 
         write_junit(junit, section, study, results)
     lines = failure_lines(section)
+    print(f"verify: {section['status']} ({section['failed']} failed, {section['passed']} "
+          f"passed, {section['skipped']} skipped)" + (f"; JUnit {junit}" if junit else ""))
     word = "verify (not enforced)" if no_verify else "verify failed"
     for ln in lines:
         print(f"rcrid: {word}: {ln}", file=stream)

@@ -329,6 +329,7 @@ def test_failed_criterion_exits_3_with_one_line_per_failure(failing_run):
     assert p.returncode == 3, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("rcrid: verify failed:")]
     assert len(lines) == 1
+    assert "verify: fail (1 failed, " in p.stdout
     assert "[cosim] max_saturation_fraction" in lines[0] and "<= 0.01" in lines[0]
     res = json.loads((d / "run" / "results.json").read_text())
     assert res["status"] == "ok"  # the run itself finished
