@@ -586,8 +586,10 @@ def hil_checks(spec, res, watchdog_ticks: int) -> list[Check]:
                                   f"p50 {_g(summ.get('latency_p50_us'))} us, max "
                                   f"{_g(summ.get('latency_max_us'))} us"))
         elif key == "max_sensor_clamps":
-            n = summ.get("sensor_clamps", tg.get("sensor_clamps"))
-            out.append(_check(key, limit, None if n is None else float(n), ""))
+            n = summ.get("sensor_clamps_total", tg.get("sensor_clamps"))
+            per = summ.get("sensor_clamps")
+            out.append(_check(key, limit, None if n is None else float(n),
+                              f"per sensor {per}" if isinstance(per, list) and n else ""))
     return out
 
 

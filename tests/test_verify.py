@@ -498,6 +498,7 @@ def test_hil_checks_latency_and_link_errors_from_a_hand_made_result():
     s = loads_study(BASE + "[verify]\nmax_latency_p99_s = 1e-3\nmax_sensor_clamps = 0\n")
     n = 50
     summ = {"mode": "wallclock", "ticks": n, "missed": 0, "latency_p99_us": 1500.0,
+            "sensor_clamps": [0, 0], "sensor_clamps_total": 0,
             "latency_p50_us": 100.0, "latency_max_us": 2000.0}
     res = SimpleNamespace(summary=lambda: summ, faults={},
                           target={"crc_errors": 1, "stale": 2, "sensor_clamps": 0},
@@ -509,8 +510,10 @@ def test_hil_checks_latency_and_link_errors_from_a_hand_made_result():
     assert by["max_sensor_clamps"].status == "pass"
     summ["mode"] = "lockstep"
     del summ["latency_p99_us"]
+    summ.update(sensor_clamps=[0, 3], sensor_clamps_total=3)
     by = {c.criterion: c for c in verify.hil_checks(s.verify, res, 10)}
     assert by["max_latency_p99_s"].status == "skipped"
+    assert by["max_sensor_clamps"].measured == 3 and by["max_sensor_clamps"].status == "fail"
 
 
 def test_discretization_check_up_to_a_stated_frequency_matches_a_direct_evaluation():
