@@ -76,3 +76,38 @@ def test_cli_cosim_bad_input(tmp_path):
     args = _parse([str(d), "--out", str(tmp_path / "r2")])
     with pytest.raises(InputError, match="not a run folder"):
         args.func(args)
+
+
+def test_cli_cosim_on_a_run_folder_reproduces_the_runs_cosimulation(tmp_path):
+    """The run's controller is stored in V (``units_out``): co-simulated as is, the run
+    folder's own co-simulation is reproduced sample for sample (a controller in the wrong
+    units would differ)."""
+    from rcrid.cli import main
+
+    (tmp_path / "s.toml").write_text("""
+[plant]
+kind = "three_mass"
+[frf]
+n_points = 400
+[design]
+fbw_hz = 3.5
+orders = [2, 4]
+[synthesis]
+dk_max_iter = 2
+d_order = 2
+[cosim]
+duration_s = 0.3
+move_time_s = 0.1
+[hil]
+duration_s = 0.02
+""")
+    run = tmp_path / "run"
+    assert main(["--quiet", "run", str(tmp_path / "s.toml"), "--out", str(run)]) == 0
+    out = tmp_path / "c"
+    assert main(["--quiet", "cosim", str(run), "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["cosim"]["controller"].endswith("controller.npz")
+    mine = np.load(out / "artifacts" / "cosim.npz")
+    runs = np.load(run / "artifacts" / "cosim" / "cosim.npz")
+    np.testing.assert_array_equal(mine["v"], runs["v"])
+    np.testing.assert_array_equal(mine["m"], runs["m"])

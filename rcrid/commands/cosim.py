@@ -89,8 +89,10 @@ def _load(path):
 def _to_volts(study, C, doc):
     """Controllers are stored in plant-model units: N for the three-mass system (converted
     to V with deploy.actuator_gain_N_per_V), V for the reticle stage. A controller whose
-    metadata says ``output_unit = "V"`` is used as is."""
-    unit = (doc.get("meta") or {}).get("output_unit")
+    metadata gives its output unit as V (``units_out``, as the pipeline writes it, or
+    ``output_unit``) is used as is."""
+    meta = doc.get("meta") or {}
+    unit = meta.get("units_out", meta.get("output_unit"))
     if study.plant.kind == "three_mass" and unit != "V":
         return C * (1.0 / study.deploy.actuator_gain_N_per_V)
     return C
