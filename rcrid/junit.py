@@ -19,6 +19,7 @@ the others, so that the suite's time is the time spent in the verified stages.
 from __future__ import annotations
 
 import datetime
+import re
 import socket
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -27,6 +28,15 @@ from rcrid import __version__
 from rcrid.verify import VERIFY_STAGES, failure_lines
 
 __all__ = ["junit_tree", "write_junit"]
+
+
+# characters XML 1.0 cannot carry (control characters other than tab, newline, return;
+# surrogates; U+FFFE/U+FFFF): replaced, so that any message yields a well-formed file
+_NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
+
+
+def _x(text) -> str:
+    return _NOT_XML.sub("\ufffd", str(text))
 
 
 def _time(x) -> str:
@@ -70,7 +80,7 @@ def junit_tree(section: dict, study, results: dict | None = None) -> ET.ElementT
     props = ET.SubElement(suite, "properties")
     for k, v in (("study", name), ("study_hash", study.hash() if hasattr(study, "hash") else ""),
                  ("command", section.get("command", "")), ("rcrid", __version__)):
-        ET.SubElement(props, "property", {"name": k, "value": str(v)})
+        ET.SubElement(props, "property", {"name": k, "value": _x(v)})
     for row, t in cases:
         tc = ET.SubElement(suite, "testcase", {
             "classname": f"rcrid.{name}.{row['stage']}", "name": row["criterion"],
@@ -78,13 +88,13 @@ def junit_tree(section: dict, study, results: dict | None = None) -> ET.ElementT
         unit = "" if row["unit"] == "1" else f" {row['unit']}"
         if row["status"] == "fail":
             f = ET.SubElement(tc, "failure", {"type": "VerificationFailure",
-                                              "message": next(lines)})
-            f.text = row.get("detail") or ""
+                                              "message": _x(next(lines))})
+            f.text = _x(row.get("detail") or "")
         elif row["status"] == "skipped":
             ET.SubElement(tc, "skipped", {"type": "pytest.skip",
-                                          "message": row.get("detail") or "skipped"})
+                                          "message": _x(row.get("detail") or "skipped")})
         out = ET.SubElement(tc, "system-out")
-        out.text = (f"measured {_num(row.get('measured'))}{unit}; limit {row['relation']} "
+        out.text = _x(f"measured {_num(row.get('measured'))}{unit}; limit {row['relation']} "
                     f"{_num(row.get('limit'))}{unit}; margin {_num(row.get('margin'))}{unit}"
                     + (f"; {row['detail']}" if row.get("detail") else ""))
     ET.indent(suites)

@@ -8,6 +8,8 @@ import sys
 import xml.etree.ElementTree as ET
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rcrid import verify
 from rcrid.junit import junit_tree, write_junit
@@ -103,3 +105,17 @@ def test_all_passing_section_has_no_failure():
     root = validate_junit(junit_tree(sec, STUDY).getroot())
     assert root.find("./testsuite").get("failures") == "0"
     assert root.find(".//failure") is None
+
+
+@given(detail=st.text(max_size=80))
+@settings(max_examples=80, deadline=None)
+def test_any_message_text_gives_a_well_formed_valid_file(detail, tmp_path_factory):
+    sec = verify.summarize([verify._check("max_overshoot", 0.1, 0.2, detail),
+                            verify._skip("max_latency_p99_s", 1e-3, detail)], "run")
+    path = write_junit(tmp_path_factory.mktemp("j") / "j.xml", sec, STUDY)
+    root = validate_junit(path)
+    got = root.find(".//failure").text or ""
+    if all(c == "\t" or c == "\n" or (" " <= c and c not in "\ufffe\uffff"
+                                      and not "\ud800" <= c <= "\udfff") for c in detail):
+        # nothing to replace: the text survives (XML parsers turn CR LF and CR into LF)
+        assert got == detail.replace("\r\n", "\n").replace("\r", "\n")
