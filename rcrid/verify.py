@@ -64,6 +64,7 @@ __all__ = [
     "conclude",
     "cosim_checks",
     "discretization_checks",
+    "failed_stage_section",
     "failure_lines",
     "hil_checks",
     "modulus_margin",
@@ -126,6 +127,9 @@ CRITERIA: dict[str, CriterionDef] = {
     "max_deadline_miss_fraction": CriterionDef("hil", "max", "1", "deadline-miss fraction"),
     "max_latency_p99_s": CriterionDef("hil", "max", "s", "p99 sensor-to-actuator latency"),
     "max_sensor_clamps": CriterionDef("hil", "max", "counts", "clamped sensor values"),
+    # a pipeline stage that failed (only in the JUnit file of a failed run; its ``stage`` is
+    # the failed pipeline stage)
+    "stage_completed": CriterionDef("run", "max", "errors", "the stage ended without error"),
 }
 #: checks that run whenever their stage ran
 ALWAYS_ON = ("closed_loop_stable", "discrete_closed_loop_stable", "link_errors",
@@ -671,6 +675,15 @@ def for_command(study, command: str, stage: str, checks: Sequence[Check]) -> dic
     for vstage in VERIFY_STAGES:
         if vstage != stage:
             rows += not_run(study.verify, vstage, f"not run by rcrid {command}")
+    return summarize(rows, command)
+
+
+def failed_stage_section(study, stage: str, message: str, command: str = "run") -> dict:
+    """The ``verify`` section of a run that stopped at a failed pipeline stage: that stage as
+    a failed check (``stage_completed``), every criterion skipped."""
+    rows = [Check("stage_completed", stage, 0.0, "errors", 1.0, "fail", message)]
+    for vstage in VERIFY_STAGES:
+        rows += not_run(study.verify, vstage, f"stage {stage} failed")
     return summarize(rows, command)
 
 

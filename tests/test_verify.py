@@ -259,7 +259,7 @@ def test_schema_documents_every_criterion_with_its_unit():
     text = schema_reference()
     assert "[verify]" in text
     for key, cd in verify.CRITERIA.items():
-        if key not in verify.ALWAYS_ON:
+        if key not in verify.ALWAYS_ON and cd.stage in verify.VERIFY_STAGES:
             assert f"  {key} " in text, key
             if cd.unit in ("m", "s", "Hz"):
                 line = next(ln for ln in text.splitlines() if ln.startswith(f"  {key} "))
@@ -555,3 +555,30 @@ def test_robust_checks_from_results():
     rob.update(max_closed_loop_pole_real=0.1, bandwidth_hz=None)
     by = {c.criterion: c for c in verify.robust_checks(s.verify, rob)}
     assert by["closed_loop_stable"].status == "fail" and by["min_bandwidth_hz"].status == "fail"
+
+
+def test_a_failed_stage_still_gives_a_junit_file(tmp_path, monkeypatch, capsys):
+    from rcrid import cli, pipeline
+    from tests._junit_schema import validate_junit
+
+    def boom(ctx, p):
+        raise RuntimeError("synthetic failure")
+
+    stages = [s if s.name != "identification" else
+              pipeline.StageDef(s.name, s.what, s.sections, s.needs, boom)
+              for s in pipeline.STAGES]
+    monkeypatch.setattr(pipeline, "STAGES", stages)
+    (tmp_path / "s.toml").write_text(SMALL)
+    rc = cli.main(["--quiet", "run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "r"),
+                   "--junit", str(tmp_path / "j.xml")])
+    assert rc == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("rcrid:")]
+    assert len(err) == 1 and "identification" in err[0]  # still one line for the error
+    root = validate_junit(tmp_path / "j.xml")
+    fails = [c for c in root.iter("testcase") if c.find("failure") is not None]
+    assert [(c.get("classname"), c.get("name")) for c in fails] == [
+        ("rcrid.verify_small.identification", "stage_completed")]
+    assert "synthetic failure" in fails[0].find("failure").get("message")
+    skipped = [c for c in root.iter("testcase") if c.find("skipped") is not None]
+    assert {c.get("name") for c in skipped} >= {"max_saturation_fraction", "closed_loop_stable"}
+    assert all("identification failed" in c.find("skipped").get("message") for c in skipped)

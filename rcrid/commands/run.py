@@ -40,10 +40,19 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_study(study, args: argparse.Namespace, command: str = "run") -> int:
-    from rcrid.pipeline import run_pipeline
+    from rcrid.pipeline import PipelineError, run_pipeline
 
-    res = run_pipeline(study, args.out, force=args.force, command=command,
-                       echo=lambda m: print(m, file=sys.stderr))
+    try:
+        res = run_pipeline(study, args.out, force=args.force, command=command,
+                           echo=lambda m: print(m, file=sys.stderr))
+    except PipelineError as exc:  # a CI job still gets its JUnit file: the failed stage
+        if getattr(args, "junit", None):
+            from rcrid.junit import write_junit
+            from rcrid.verify import failed_stage_section
+
+            write_junit(args.junit, failed_stage_section(study, exc.stage, str(exc), command),
+                        study)
+        raise
     print_summary(res, args.out)
     from rcrid.verify import conclude
 
