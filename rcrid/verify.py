@@ -11,10 +11,11 @@ margin and pass/fail, which ``rcrid run``, ``rcrid cosim`` and ``rcrid hil`` sto
 
 Notes
 -----
-A few checks are always on: closed-loop stability of the robust and of the discretized
-loop, no CRC or stale-frame errors in a rehearsal without injected faults, and the
-watchdog's safe state within ``hil.watchdog_ticks`` ticks of an outage under injected
-faults. Criteria whose stage did not run are reported as skipped, with the reason.
+A few checks are always on: closed-loop stability of the robust, of the discretized and
+of the co-simulated (sampled) loop, no CRC or stale-frame errors in a rehearsal without
+injected faults, and the watchdog's safe state within ``hil.watchdog_ticks`` ticks of an
+outage under injected faults. Criteria whose stage did not run are reported as skipped,
+with the reason.
 
 Measured values (the functions below are plain numpy on the logged signals, each tested
 against an independent computation):
@@ -75,6 +76,7 @@ __all__ = [
     "rms_after",
     "robust_checks",
     "safe_state_ticks",
+    "sampled_loop_radius",
     "saturation_fraction",
     "settling_time",
     "summarize",
@@ -113,6 +115,9 @@ CRITERIA: dict[str, CriterionDef] = {
         "discretization", "lt", "1", "largest |z| of the discrete closed loop with delay"),
     "max_freqresp_error": CriterionDef(
         "discretization", "max", "1", "relative frequency-response error of Cd"),
+    "cosim_closed_loop_stable": CriterionDef(
+        "cosim", "lt", "1", "largest |z| of the sampled loop: plant FMU model, the deployed "
+        "controller realization, one sample of delay"),
     "max_tracking_error_m": CriterionDef("cosim", "max", "m", "peak |r - y|"),
     "max_rms_error_m": CriterionDef("cosim", "max", "m", "RMS of r - y after settling"),
     "max_settling_time_s": CriterionDef("cosim", "max", "s", "settling time of the move"),
@@ -132,8 +137,8 @@ CRITERIA: dict[str, CriterionDef] = {
     "stage_completed": CriterionDef("run", "max", "errors", "the stage ended without error"),
 }
 #: checks that run whenever their stage ran
-ALWAYS_ON = ("closed_loop_stable", "discrete_closed_loop_stable", "link_errors",
-             "safe_state_ticks")
+ALWAYS_ON = ("closed_loop_stable", "discrete_closed_loop_stable", "cosim_closed_loop_stable",
+             "link_errors", "safe_state_ticks")
 
 
 @dataclass(frozen=True)
@@ -480,17 +485,33 @@ def _move_window(res) -> dict | None:
             "t_to": min(after) if after else None}
 
 
+def sampled_loop_radius(setup) -> float:
+    """Spectral radius of the linear sampled loop of a :class:`rcrid.cosim.CosimSetup`: the
+    model the plant FMU integrates (ZOH), the realized controller, one sample of delay."""
+    import numpy as np
+
+    from rcrid.cosim import closed_loop_poles
+
+    ctrl = setup.realization.to_statespace()
+    return float(np.max(np.abs(closed_loop_poles(setup.plant_ss, ctrl, setup.loop))))
+
+
 def cosim_checks(spec, res, *, deviation: float | None = None,
-                 reference: Callable[[], Any] | None = None) -> list[Check]:
+                 reference: Callable[[], Any] | None = None, setup=None) -> list[Check]:
     """Checks of a co-simulation result (:class:`rcrid.cosim.CosimResult`).
 
     ``deviation`` is the reference deviation when the caller computed it; otherwise
     ``reference()`` is called (only when ``max_reference_deviation`` is set) for the
-    reference loop's result.
+    reference loop's result. ``setup`` (the :class:`rcrid.cosim.CosimSetup`) gives the
+    always-on stability check of the sampled loop.
     """
     import numpy as np
 
-    out = []
+    if setup is None:
+        out = [_skip("cosim_closed_loop_stable", 1.0, "no co-simulation setup")]
+    else:
+        out = [_check("cosim_closed_loop_stable", 1.0, sampled_loop_radius(setup),
+                      "linear sampled loop with one sample of delay")]
     trans = [i for i, n in enumerate(res.ref_names) if not is_rotation(n)]
     mv = _move_window(res)
     for key, limit in _set(spec, "cosim"):
@@ -605,7 +626,8 @@ def not_run(spec, stage: str, reason: str) -> list[Check]:
             continue
         if key in ALWAYS_ON:
             limit = {"closed_loop_stable": 0.0, "discrete_closed_loop_stable": 1.0,
-                     "link_errors": 0.0, "safe_state_ticks": None}[key]
+                     "cosim_closed_loop_stable": 1.0, "link_errors": 0.0,
+                     "safe_state_ticks": None}[key]
             out.append(_skip(key, limit, reason))
         elif getattr(spec, key) is not None:
             out.append(_skip(key, getattr(spec, key), reason))
@@ -662,7 +684,8 @@ def verify_pipeline(study, payloads: dict, results: dict) -> dict:
             checks += discretization_checks(spec, p["dctrl"], p["report"])
         elif vstage == "cosim":
             dev = (results.get("cosim") or {}).get("max_rel_deviation_from_reference")
-            checks += cosim_checks(spec, p["result"], deviation=dev)
+            checks += cosim_checks(spec, p["result"], deviation=dev,
+                                   setup=(payloads.get("artifacts") or {}).get("setup"))
         else:
             checks += hil_checks(spec, p["result"], study.hil.watchdog_ticks)
     return summarize(checks, results.get("command", "run"))

@@ -343,7 +343,8 @@ def test_failed_criterion_exits_3_with_one_line_per_failure(failing_run):
     npz = np.load(d / "run" / res["artifacts"]["cosim_npz"])
     assert first["measured"] == pytest.approx(float(np.mean(np.any(npz["sat"], axis=1))))
     passed = {c["criterion"] for c in ver["criteria"] if c["status"] == "pass"}
-    assert {"closed_loop_stable", "discrete_closed_loop_stable", "min_modulus_margin",
+    assert {"closed_loop_stable", "discrete_closed_loop_stable", "cosim_closed_loop_stable",
+            "min_modulus_margin",
             "max_J_worst_case", "link_errors", "max_deadline_miss_fraction"} <= passed
     html = (d / "run" / "report.html").read_text()
     assert "Verification FAILED" in html and html.count('<tr class="fail">') == 1
@@ -396,6 +397,7 @@ max_deadline_miss_fraction = 0.01
     assert p.stderr.count("verify failed") == 1 and "max_tracking_error_m" in p.stderr
     ver = json.loads((tmp_path / "c" / "results.json").read_text())["verify"]
     by = {c["criterion"]: c for c in ver["criteria"]}
+    assert by["cosim_closed_loop_stable"]["status"] == "pass"
     assert by["max_reference_deviation"]["status"] == "pass"
     assert by["max_reference_deviation"]["measured"] < 1e-9
     assert by["max_deadline_miss_fraction"]["status"] == "skipped"
@@ -582,3 +584,24 @@ def test_a_failed_stage_still_gives_a_junit_file(tmp_path, monkeypatch, capsys):
     skipped = [c for c in root.iter("testcase") if c.find("skipped") is not None]
     assert {c.get("name") for c in skipped} >= {"max_saturation_fraction", "closed_loop_stable"}
     assert all("identification failed" in c.find("skipped").get("message") for c in skipped)
+
+
+@pytest.mark.parametrize("KTs, rho", [(0.81, 0.9), (1.21, 1.1), (0.09, 0.9)])
+def test_sampled_loop_radius_matches_the_closed_form(KTs, rho):
+    """Integrator plant, static gain K, one sample of delay: z^2 - z + K Ts = 0, so the
+    spectral radius is sqrt(K Ts) for K Ts > 1/4 and (1 + sqrt(1 - 4 K Ts)) / 2 below."""
+    from rcrid.cosim import LoopConfig
+
+    Ts = 1e-3
+    K = KTs / Ts
+    exact = math.sqrt(KTs) if KTs > 0.25 else (1 + math.sqrt(1 - 4 * KTs)) / 2
+    assert exact == pytest.approx(rho)
+    ctrl = control.ss(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), [[K]], Ts)
+    setup = SimpleNamespace(plant_ss=control.ss(0.0, 1.0, 1.0, 0.0),
+                            realization=SimpleNamespace(to_statespace=lambda: ctrl),
+                            loop=LoopConfig(Ts=Ts, n_in=1, n_out=1))
+    assert verify.sampled_loop_radius(setup) == pytest.approx(exact, rel=1e-12)
+    (chk,) = [c for c in verify.cosim_checks(loads_study(BASE).verify, _cosim_result(),
+                                             setup=setup)]
+    assert chk.criterion == "cosim_closed_loop_stable"
+    assert chk.status == ("pass" if exact < 1 else "fail")

@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
         from rcrid import verify
 
         rf.results["verify"] = verify.for_command(study, "cosim", "cosim", verify.cosim_checks(
-            study.verify, res, reference=lambda: setup.reference(sc)))
+            study.verify, res, reference=lambda: setup.reference(sc), setup=setup))
     _print_summary(summ, study.name, args.out)
     return verify.conclude(rf.results["verify"], args, study, rf.results)
 
