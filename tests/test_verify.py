@@ -427,12 +427,11 @@ def test_shipped_studies_carry_criteria():
         assert v.max_J_worst_case is not None and v.min_modulus_margin is not None, name
         text = (REPO / "studies" / f"{name}.toml").read_text()
         section = text.split("[verify]", 1)[1]
-        # every limit says where it comes from: "measured -> limit"
-        for line in section.strip().splitlines()[3:]:
-            if "=" in line and not line.lstrip().startswith("#"):
-                key = line.split("=")[0].strip()
-                if key not in ("settle_band_m",):
-                    assert "->" in line or "#" in line, (name, line)
+        # every limit says where it comes from: "# <measured figure> -> <limit>"
+        keys = [ln for ln in section.splitlines() if ln.startswith(("max_", "min_"))]
+        assert keys, name
+        for line in keys:
+            assert "->" in line.partition("#")[2], (name, line)
 
 
 def test_a_shipped_study_meets_its_criteria_in_a_full_run(tmp_path):
