@@ -72,6 +72,9 @@ def register(subparsers) -> None:
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="wall-clock mode: run the tick loop, bus threads and controller process "
                         "under SCHED_FIFO priority N (1-99) if the OS permits")
+    from rcrid.verify import add_verify_arguments
+
+    add_verify_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -127,8 +130,12 @@ def run(args: argparse.Namespace) -> int:
                 raise
         with rf.stage("save"):
             summ = _record(rf, res, study, c_src, args)
+        from rcrid import verify
+
+        rf.results["verify"] = verify.for_command(study, "hil", "hil", verify.hil_checks(
+            study.verify, res, study.hil.watchdog_ticks))
     _print_table(summ, study.name, args.out)
-    return 0
+    return verify.conclude(rf.results["verify"], args, study, rf.results)
 
 
 def _record(rf, res, study, c_src, args) -> dict:

@@ -1,4 +1,8 @@
-"""``rcrid run STUDY --out DIR``: the whole pipeline for one study (see :mod:`rcrid.pipeline`)."""
+"""``rcrid run STUDY --out DIR``: the whole pipeline for one study (see :mod:`rcrid.pipeline`).
+
+Exit status 3 when a ``[verify]`` criterion fails (:mod:`rcrid.verify`); ``--no-verify``
+reports without failing, ``--junit FILE`` writes the checks as JUnit XML.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +17,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="write into an existing run folder; stages whose inputs are unchanged "
                         "are loaded from its cache")
+    from rcrid.verify import add_verify_arguments
+
+    add_verify_arguments(p)
 
 
 def register(subparsers) -> None:
@@ -33,12 +40,23 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_study(study, args: argparse.Namespace, command: str = "run") -> int:
-    from rcrid.pipeline import run_pipeline
+    from rcrid.pipeline import PipelineError, run_pipeline
 
-    res = run_pipeline(study, args.out, force=args.force, command=command,
-                       echo=lambda m: print(m, file=sys.stderr))
+    try:
+        res = run_pipeline(study, args.out, force=args.force, command=command,
+                           echo=lambda m: print(m, file=sys.stderr))
+    except PipelineError as exc:  # a CI job still gets its JUnit file: the failed stage
+        if getattr(args, "junit", None):
+            from rcrid.junit import write_junit
+            from rcrid.verify import failed_stage_section
+
+            write_junit(args.junit, failed_stage_section(study, exc.stage, str(exc), command),
+                        study)
+        raise
     print_summary(res, args.out)
-    return 0
+    from rcrid.verify import conclude
+
+    return conclude(res.get("verify"), args, study, res)
 
 
 def _f(x, digits=4):
