@@ -152,7 +152,7 @@ class Identification:
 def identify(frf: FRF, fbw_hz: float, orders=(2, 4, 6, 8), *, alpha: float = 0.05,
              nx0: int = 2, nx1: int = 4, rigid_body: bool = True,
              reldeg2: bool = True, indices="generic", C_exp=None, weights=None,
-             progress_bar: bool = True) -> Identification:
+             plant=None, progress_bar: bool = True) -> Identification:
     """Robust-control-relevant model sets P_RCR(nx) for each order and the order selection.
 
     Parameters
@@ -177,6 +177,11 @@ def identify(frf: FRF, fbw_hz: float, orders=(2, 4, 6, 8), *, alpha: float = 0.0
     C_exp, weights : optional
         Experimental controller (StateSpace, ``nu`` x ``ny``) and loop-shaping weights;
         default: designed from ``frf`` at ``fbw_hz``, as the pipeline does.
+    plant : StateSpace, optional
+        The known system that ``frf`` samples (a model FRF, ``frf.source = "model"`` in a
+        study). Then gamma is the supremum of the uncertainty over the whole band
+        ``[f_min, f_max]``, not only its maximum on the lines, so that the plant lies in
+        the model set at every frequency of the band (as the pipeline computes it).
     progress_bar : bool
 
     Returns
@@ -201,7 +206,7 @@ def identify(frf: FRF, fbw_hz: float, orders=(2, 4, 6, 8), *, alpha: float = 0.0
     Wt = loop_shaping_weights(fbw_hz, frf) if weights is None else weights
     sel = select_order(frf, C, Wt, orders, alpha=alpha, nx0=nx0, nx1=nx1, indices=indices,
                        rigid_body=rigid_body, reldeg2=reldeg2, progress_bar=progress_bar,
-                       keep_models=True)
+                       keep_models=True, plant=plant)
     return Identification(frf=frf, C_exp=C, weights=Wt, orders=list(sel.orders),
                           gamma=np.asarray(sel.gamma), W=np.asarray(sel.W), phi=float(sel.phi),
                           J_o=float(sel.J_o), selected_order=int(sel.selected),

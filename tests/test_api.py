@@ -178,7 +178,7 @@ def chain(tmp_path_factory):
     f = np.logspace(np.log10(s.f_min_hz), np.log10(s.f_max_hz), s.n_points)
     frf = rcrid.FRF.from_system(Po, f)
     ident = rcrid.identify(frf, fbw_hz=study.design.fbw_hz, orders=study.design.orders,
-                           progress_bar=False)
+                           plant=Po, progress_bar=False)
     syn = rcrid.synthesize(ident, dk_max_iter=study.synthesis.dk_max_iter,
                            d_order=study.synthesis.d_order, figures_dir=d / "fig")
     k = study.deploy.actuator_gain_N_per_V
