@@ -15,7 +15,8 @@ from rcrid.cli import main
 def test_cli_hil_lockstep_three_mass(tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(["--quiet", "hil", "three_mass_3p5hz", "--out", str(out), "--duration", "0.1",
-               "--log-format", "asc", "--fault", "drop=0.03", "--fault-seed", "3"])
+               "--log-format", "asc", "--fault", "drop=0.03", "--fault-seed", "3",
+               "--no-verify"])  # the injected drops are deadline misses beyond [verify]
     assert rc == 0
     text = capsys.readouterr().out
     assert "rcrid hil: three_mass_3p5hz" in text and "deadline misses" in text
@@ -206,13 +207,15 @@ def test_cli_hil_wallclock_rate_defaults_to_the_target_sample_rate(tmp_path):
     st = load_study("three_mass_3p5hz")
     assert st.hil.rate_hz is None and st.hil_rate_hz == st.deploy.fs_hz == 10000.0
     out = tmp_path / "a"
+    # --no-verify: the deadline misses of a loaded machine are not what this test is about
     assert main(["--quiet", "hil", "three_mass_3p5hz", "--out", str(out), "--duration", "0.02",
-                 "--mode", "wallclock"]) == 0
+                 "--mode", "wallclock", "--no-verify"]) == 0
     assert json.loads((out / "results.json").read_text())["hil"]["rate_hz"] == 10000.0
     slow = tmp_path / "slow.toml"
-    slow.write_text(shipped_studies()["three_mass_3p5hz"].read_text() + "rate_hz = 1000.0\n")
+    slow.write_text(shipped_studies()["three_mass_3p5hz"].read_text().replace(
+        "[hil]\n", "[hil]\nrate_hz = 1000.0\n"))
     assert load_study(slow).hil_rate_hz == 1000.0
     out = tmp_path / "b"
     assert main(["--quiet", "hil", str(slow), "--out", str(out), "--duration", "0.02",
-                 "--mode", "wallclock"]) == 0
+                 "--mode", "wallclock", "--no-verify"]) == 0
     assert json.loads((out / "results.json").read_text())["hil"]["rate_hz"] == 1000.0
