@@ -291,9 +291,11 @@ def test_a_moved_or_copied_run_folder_reruns_from_its_cache(tmp_path, monkeypatc
     assert res2["artifacts"].pop("report") == "report.html"
     assert res2["artifacts"] == res0["artifacts"]
     assert str(moved) not in (copy / "report.html").read_text()
-    # a changed scenario reruns cosim with the FMUs of the copy (cached artifacts stage)
-    res3 = pipeline.run_pipeline(study.replace({"cosim.noise_std": 1e-9}), copy, force=True,
-                                 echo=None)
+    # a lost cosim cache reruns cosim with the FMUs of the copy (cached artifacts stage;
+    # a [cosim] change would rerun artifacts too, since the frame layout is sized from it)
+    for f in (copy / "cache").glob("cosim.*"):
+        f.unlink()
+    res3 = pipeline.run_pipeline(study, copy, force=True, echo=None)
     assert res3["stages"]["artifacts"]["status"] == "cached"
     assert res3["stages"]["cosim"]["status"] == "ok"
     assert res3["cosim"]["max_rel_deviation_from_reference"] < 1e-9

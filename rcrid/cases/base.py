@@ -387,7 +387,10 @@ class PlantCase:
 
         cfg = ExperimentConfig.from_study(self.study, **overrides)
         kw = {"plant_fmus": plant_fmus} if plant_fmus is not None else {}
-        setup = self.setup(workdir, versions=(2,), name="cexp", fs_hz=cfg.fs_hz, **kw)
+        # the lab's C_exp, not the deployed controller: no [deploy] fault policy (its
+        # plausibility limit is sized for the [cosim] scenario, not for the excitation)
+        setup = self.setup(workdir, versions=(2,), name="cexp", fs_hz=cfg.fs_hz,
+                           codegen_options={}, **kw)
         ins, outs = self.units()
         idx = setup.channel_index if setup.channel_index is not None else range(len(outs))
         return experiment_frf(setup, cfg, idx, input_gain=self.input_gain(),

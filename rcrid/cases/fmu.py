@@ -210,7 +210,8 @@ class FMUCase(PlantCase):
             C = discretize(C, fs, dep.method, prewarp_hz=pw if dep.method == "tustin" else None)
         work = Path(workdir)
         csrc = generate_c(C, name, work / "controller", u_min=dep.u_min, u_max=dep.u_max,
-                          **self.codegen_options(controller_file))
+                          **overrides.get("codegen_options",
+                                          self.codegen_options(controller_file)))
         cfmus = build_controller_fmus(csrc, work / "controller", versions=versions)
         real = csrc.realization
         cn = controller_variable_names(real)
