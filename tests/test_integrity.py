@@ -7,6 +7,7 @@ import json
 import os
 import pickle
 import shutil
+import signal
 import stat
 import subprocess
 import sys
@@ -318,15 +319,22 @@ def test_a_second_run_into_a_busy_folder_fails_at_once(tmp_path):
             assert first.poll() is None, first.communicate()
             assert time.monotonic() < deadline
             time.sleep(0.05)
-        for extra in ([], ["--force"]):
-            t0 = time.monotonic()
-            second = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=60)
-            assert first.poll() is None, "the first run ended before the second started"
-            assert second.returncode == 2, second.stderr
-            lines = second.stderr.strip().splitlines()
-            assert len(lines) == 1 and "in use by another rcrid run" in lines[0], lines
-            assert f"pid {first.pid}" in lines[0]
-            assert time.monotonic() - t0 < 30
+        # freeze the first run while it holds the folder, so that it cannot finish before
+        # the second one has tried (on a fast machine the small study takes seconds)
+        os.kill(first.pid, signal.SIGSTOP)
+        try:
+            for extra in ([], ["--force"]):
+                t0 = time.monotonic()
+                second = subprocess.run(cmd + extra, capture_output=True, text=True,
+                                        timeout=60)
+                assert first.poll() is None, "the first run ended before the second started"
+                assert second.returncode == 2, second.stderr
+                lines = second.stderr.strip().splitlines()
+                assert len(lines) == 1 and "in use by another rcrid run" in lines[0], lines
+                assert f"pid {first.pid}" in lines[0]
+                assert time.monotonic() - t0 < 30
+        finally:
+            os.kill(first.pid, signal.SIGCONT)
         _, err = first.communicate(timeout=300)
     finally:
         if first.poll() is None:
