@@ -56,7 +56,7 @@ def fmi_include_dir() -> Path:
 
 
 @dataclass
-class _FMUInfo:
+class FMUInfo:
     version: int
     model_identifier: str
     guid: str
@@ -66,7 +66,13 @@ class _FMUInfo:
     path: Path
 
 
-def _fmu_info(path, inputs: list[str], outputs: list[str], start: dict) -> _FMUInfo:
+def fmu_info(path, inputs: list[str] | None = None, outputs: list[str] | None = None,
+             start: dict | None = None) -> FMUInfo:
+    """Value references and identifiers of a co-simulation FMU (what generated C needs).
+
+    ``inputs``/``outputs``: variable names; default every real variable of that causality
+    in model-description order. ``start``: values set before initialization (name -> value).
+    """
     import fmpy
 
     path = Path(path)
@@ -80,6 +86,12 @@ def _fmu_info(path, inputs: list[str], outputs: list[str], start: dict) -> _FMUI
         raise InputError(f"{path.name}: FMI version {md.fmiVersion} not supported")
     vars_ = {v.name: v for v in md.modelVariables}
 
+    def pick(names, causality):
+        if names is not None:
+            return list(names)
+        return [v.name for v in md.modelVariables
+                if v.causality == causality and v.type in ("Real", "Float64")]
+
     def vr(name):
         if name not in vars_:
             raise InputError(f"{path.name} has no variable {name!r}")
@@ -89,18 +101,18 @@ def _fmu_info(path, inputs: list[str], outputs: list[str], start: dict) -> _FMUI
     for ch in guid + md.coSimulation.modelIdentifier:
         if ch in '"\\\n':
             raise CodegenError(f"{path.name}: identifier/token contains a character unsafe in C")
-    return _FMUInfo(
+    return FMUInfo(
         version=version,
         model_identifier=md.coSimulation.modelIdentifier,
         guid=guid,
-        vr_in=[vr(n) for n in inputs],
-        vr_out=[vr(n) for n in outputs],
-        start=[(vr(n), float(v)) for n, v in start.items()],
+        vr_in=[vr(n) for n in pick(inputs, "input")],
+        vr_out=[vr(n) for n in pick(outputs, "output")],
+        start=[(vr(n), float(v)) for n, v in (start or {}).items()],
         path=path,
     )
 
 
-def render_runner(ctrl: _FMUInfo, plant: _FMUInfo, loop: LoopConfig, *, quant: float,
+def render_runner(ctrl: FMUInfo, plant: FMUInfo, loop: LoopConfig, *, quant: float,
                   has_ref: bool, name: str = "cosim_runner") -> str:
     """Render the C source of the runner for one configuration."""
     import jinja2
@@ -209,9 +221,9 @@ class CompiledRunner:
         self.controller_fmu = Path(controller_fmu)
         self.plant_fmu = Path(plant_fmu)
         cin = list(controller_ports.ref) + list(controller_ports.meas)
-        self.ctrl_info = _fmu_info(controller_fmu, cin, controller_ports.out,
+        self.ctrl_info = fmu_info(controller_fmu, cin, controller_ports.out,
                                    controller_ports.start)
-        self.plant_info = _fmu_info(plant_fmu, plant_ports.inputs, plant_ports.outputs,
+        self.plant_info = fmu_info(plant_fmu, plant_ports.inputs, plant_ports.outputs,
                                     plant_ports.start)
         if len(plant_ports.inputs) != loop.n_in or len(plant_ports.outputs) != loop.n_out:
             raise InputError("plant ports do not match the loop")

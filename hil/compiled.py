@@ -43,13 +43,13 @@ import struct
 import subprocess
 import tempfile
 import time
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import can
 import numpy as np
 
+from codegen.cosimrunner import FMUInfo, fmu_info
 from hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID, HILSignals
 from hil.faults import FAULT_KINDS
 from rcrid.errors import CodegenError, HILError, InputError
@@ -70,55 +70,15 @@ _FRAME = np.dtype([("ts", "<f8"), ("id", "<u4"), ("len", "u1"), ("fd", "u1"), ("
                    ("data", "u1", 64)])
 
 
-@dataclass
-class PlantFMU:
-    """What the C target needs of a plant FMU (from its model description)."""
-
-    version: int
-    model_identifier: str
-    guid: str
-    vr_in: list[int]
-    vr_out: list[int]
-    start: list[tuple[int, float]]
-    path: Path
+#: What the C target needs of a plant FMU (value references and identifiers).
+PlantFMU = FMUInfo
 
 
 def plant_fmu_info(path, inputs: list[str] | None, outputs: list[str] | None,
                    start: dict | None) -> PlantFMU:
     """Value references and identifiers of a plant FMU, with the same default channel
     choice as :class:`hil.plant.FMUPlant` (real inputs/outputs in description order)."""
-    import fmpy
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"plant FMU {path} does not exist; build it with `rcrid build-fmus`")
-    md = fmpy.read_model_description(str(path))
-    if md.coSimulation is None:
-        raise HILError(f"{path.name} has no co-simulation interface")
-    version = int(md.fmiVersion.split(".")[0])
-    if version not in (2, 3):
-        raise HILError(f"{path.name}: FMI version {md.fmiVersion} not supported")
-    vars_ = {v.name: v for v in md.modelVariables}
-    real = ("Real", "Float64")
-
-    def pick(names, causality):
-        if names is not None:
-            return list(names)
-        return [v.name for v in md.modelVariables if v.causality == causality and v.type in real]
-
-    def vr(name):
-        if name not in vars_:
-            raise HILError(f"{path.name} has no variable {name!r}")
-        return int(vars_[name].valueReference)
-
-    guid = md.guid if version == 2 else md.instantiationToken
-    for ch in guid + md.coSimulation.modelIdentifier:
-        if ch in '"\\\n':
-            raise CodegenError(f"{path.name}: identifier/token contains a character unsafe in C")
-    return PlantFMU(version=version, model_identifier=md.coSimulation.modelIdentifier,
-                    guid=guid, vr_in=[vr(n) for n in pick(inputs, "input")],
-                    vr_out=[vr(n) for n in pick(outputs, "output")],
-                    start=[(vr(n), float(v)) for n, v in (start or {}).items()], path=path)
+    return fmu_info(path, inputs, outputs, start)
 
 
 def _frames(layouts, bases) -> list[dict]:
