@@ -81,6 +81,21 @@ def plant_fmu_info(path, inputs: list[str] | None, outputs: list[str] | None,
     return fmu_info(path, inputs, outputs, start)
 
 
+def _write_input_file(path, header, ref, d_in, w, N, tables) -> None:
+    """The nodes' input file: magic, ten little-endian uint64 header fields, the reference,
+    the optional input disturbance and sensor noise (first N samples), then the fault code
+    and mask tables."""
+    with open(path, "wb") as f:
+        f.write(b"RCRIDHI1")
+        f.write(struct.pack("<10Q", *header))
+        f.write(np.ascontiguousarray(ref, "<f8").tobytes())
+        for x in (d_in, w):
+            if x is not None:
+                f.write(np.ascontiguousarray(np.asarray(x, float)[:N], "<f8").tobytes())
+        for t in tables:
+            f.write(t.tobytes())
+
+
 def _frames(layouts, bases) -> list[dict]:
     out = []
     for lay, b in zip(layouts, bases, strict=True):
@@ -286,19 +301,9 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
         flags = (1 if d_in is not None else 0) | (2 if w is not None else 0) | \
             (4 if cfg.record else 0)
         inp = bd / "input.bin"
-        with open(inp, "wb") as f:
-            f.write(b"RCRIDHI1")
-            f.write(struct.pack("<10Q", N, ref.shape[0], st0 & (2**64 - 1), stn,
-                                sen_codes.size, act_codes.size, delay, flags, 0, 0))
-            f.write(np.ascontiguousarray(ref, "<f8").tobytes())
-            if d_in is not None:
-                f.write(np.ascontiguousarray(np.asarray(d_in, float)[:N], "<f8").tobytes())
-            if w is not None:
-                f.write(np.ascontiguousarray(np.asarray(w, float)[:N], "<f8").tobytes())
-            f.write(sen_codes.tobytes())
-            f.write(act_codes.tobytes())
-            f.write(sen_mask.tobytes())
-            f.write(act_mask.tobytes())
+        _write_input_file(inp, (N, ref.shape[0], st0 & (2**64 - 1), stn, sen_codes.size,
+                                act_codes.size, delay, flags, 0, 0),
+                          ref, d_in, w, N, (sen_codes, act_codes, sen_mask, act_mask))
         with tempfile.TemporaryDirectory(prefix="rcrid-hilc-fmu-") as fmu_dir:
             unzip = fmpy.extract(str(plant.path), unzipdir=fmu_dir)
             out = bd / "output.bin"
@@ -483,19 +488,9 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         flags = (1 if d_in is not None else 0) | (2 if w is not None else 0) | \
             (4 if cfg.record else 0)
         inp = bd / "input.bin"
-        with open(inp, "wb") as f:
-            f.write(b"RCRIDHI1")
-            f.write(struct.pack("<10Q", N, ref.shape[0], 0, 0, sen_codes.size,
-                                act_codes.size, delay, flags, int(kill_after_sets or 0), 0))
-            f.write(np.ascontiguousarray(ref, "<f8").tobytes())
-            if d_in is not None:
-                f.write(np.ascontiguousarray(np.asarray(d_in, float)[:N], "<f8").tobytes())
-            if w is not None:
-                f.write(np.ascontiguousarray(np.asarray(w, float)[:N], "<f8").tobytes())
-            f.write(sen_codes.tobytes())
-            f.write(act_codes.tobytes())
-            f.write(sen_mask.tobytes())
-            f.write(act_mask.tobytes())
+        _write_input_file(inp, (N, ref.shape[0], 0, 0, sen_codes.size, act_codes.size, delay,
+                                flags, int(kill_after_sets or 0), 0),
+                          ref, d_in, w, N, (sen_codes, act_codes, sen_mask, act_mask))
         pt, pc = _free_udp_ports(2)
         rt = str(int(cfg.rt_priority or 0))
         rate_arg = "0" if _lockstep else repr(float(cfg.rate_hz))
