@@ -81,6 +81,15 @@ def plant_fmu_info(path, inputs: list[str] | None, outputs: list[str] | None,
     return fmu_info(path, inputs, outputs, start)
 
 
+def _target_counters(tg, sat, senc) -> dict:
+    """The target emulator's counters as read from the nodes' output file."""
+    target = {k: int(tg[i]) for i, k in enumerate(_TGT_KEYS)}
+    target["state"] = _STATES[target["state"]]
+    target["sat_counts"] = [int(x) for x in sat]
+    target.update(sensor_clamps=int(senc.sum()), sensor_clamp_counts=[int(x) for x in senc])
+    return target
+
+
 def _write_input_file(path, header, ref, d_in, w, N, tables) -> None:
     """The nodes' input file: magic, ten little-endian uint64 header fields, the reference,
     the optional input disturbance and sensor noise (first N samples), then the fault code
@@ -324,10 +333,7 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
             own_tmp.cleanup()
     done, tg, nd, sat, senc, clamp, inj, pages, arrays, ev, traffic, wall, cpu, _ = res
     y, s, v, state, new, node_tick, node_v = arrays
-    target = {k: int(tg[i]) for i, k in enumerate(_TGT_KEYS)}
-    target["state"] = _STATES[target["state"]]
-    target["sat_counts"] = [int(x) for x in sat]
-    target.update(sensor_clamps=int(senc.sum()), sensor_clamp_counts=[int(x) for x in senc])
+    target = _target_counters(tg, sat, senc)
     node = {k: int(nd[i]) for i, k in enumerate(_NODE_KEYS)}
     node["state"] = _STATES[node["state"]]
     ctrl_faults = node.pop("ctrl_faults")
@@ -563,10 +569,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             own_tmp.cleanup()
     done, tg, _, sat, senc, _, inj, _, arrays, ev, traffic, wall, cpu, rtinfo = res
     y, s, v, state, new, _, _ = arrays
-    target = {k: int(tg[i]) for i, k in enumerate(_TGT_KEYS)}
-    target["state"] = _STATES[target["state"]]
-    target["sat_counts"] = [int(x) for x in sat]
-    target.update(sensor_clamps=int(senc.sum()), sensor_clamp_counts=[int(x) for x in senc])
+    target = _target_counters(tg, sat, senc)
     node: dict = {"processes": len(nodes), "killed_exit": killed}
     ticks, vs = [], []
     for nr in node_res:

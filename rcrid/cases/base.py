@@ -76,6 +76,9 @@ class PlantCase:
     def __init__(self, study):
         self.study = study
         self._cache: dict[str, Any] = {}
+        # the identified nominal model and its order (cases without a model of the machine)
+        self._P_hat = None
+        self._nx: int | None = None
 
     # ------------------------------------------------------------------ study validation
     @classmethod
@@ -177,8 +180,11 @@ class PlantCase:
                               actuator_gain=k if unit else None)
 
     def use_identified_model(self, P_hat, nx: int | None = None) -> None:
-        """Give the case the identified nominal model (used by cases without a model of
-        the machine, :attr:`needs_identified_model`); default: ignored."""
+        """Give the case the identified nominal model P_hat of order ``nx`` (used by cases
+        without a model of the machine, :attr:`needs_identified_model`: the deployment is
+        verified against it)."""
+        self._P_hat = P_hat
+        self._nx = nx
 
     # ------------------------------------------------------------------ helpers
     def resolve(self, path) -> Path:
@@ -286,6 +292,13 @@ class PlantCase:
     def input_gain(self) -> float:
         """Model input units per controller-output volt (1 for a voltage-input model)."""
         return 1.0
+
+    def input_gain_from_units(self) -> float:
+        """:meth:`input_gain` of a plant whose input units are given: 1 when every input
+        is in V, else the actuator constant ``deploy.actuator_gain_N_per_V``."""
+        ins, _ = self.units()
+        return 1.0 if all(u == "V" for u in ins) else float(
+            self.study.deploy.actuator_gain_N_per_V)
 
     def decoupling(self) -> tuple[Any, Any]:
         """``(Tu, Ty)`` of the deployed loop (None where there is none)."""

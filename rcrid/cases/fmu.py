@@ -62,11 +62,6 @@ class FMUCase(PlantCase):
     required_keys = ("fmu", "inputs", "outputs")
     needs_identified_model = True
 
-    def __init__(self, study):
-        super().__init__(study)
-        self._P_hat = None
-        self._nx = None
-
     @classmethod
     def check_tables(cls, tables):
         errs = super().check_tables(tables)
@@ -159,14 +154,7 @@ class FMUCase(PlantCase):
         return (tuple(pl.input_units) or ("V",) * self.n(),
                 tuple(pl.output_units) or ("m",) * self.n())
 
-    def input_gain(self) -> float:
-        ins, _ = self.units()
-        return 1.0 if all(u == "V" for u in ins) else float(
-            self.study.deploy.actuator_gain_N_per_V)
-
-    def use_identified_model(self, P_hat, nx: int | None = None) -> None:
-        self._P_hat = P_hat
-        self._nx = nx
+    input_gain = PlantCase.input_gain_from_units
 
     def verification_note(self) -> str:
         return (f"verified against the plant FMU {self.study.plant.fmu} (co-simulation and "

@@ -35,11 +35,6 @@ class FRFCase(PlantCase):
     plant_keys = ("inputs", "outputs", "input_units", "output_units")
     needs_identified_model = True
 
-    def __init__(self, study):
-        super().__init__(study)
-        self._P_hat = None
-        self._nx = None
-
     @classmethod
     def check_tables(cls, tables):
         errs = super().check_tables(tables)
@@ -83,17 +78,9 @@ class FRFCase(PlantCase):
         outs = tuple(pl.output_units) or tuple(u or "m" for u in frf.output_units)
         return ins, outs
 
-    def input_gain(self) -> float:
-        ins, _ = self.units()
-        return 1.0 if all(u == "V" for u in ins) else float(
-            self.study.deploy.actuator_gain_N_per_V)
+    input_gain = PlantCase.input_gain_from_units
 
     # ------------------------------------------------------------------ verification
-    def use_identified_model(self, P_hat, nx: int | None = None) -> None:
-        """The model the deployment is verified against (P_hat of the selected order)."""
-        self._P_hat = P_hat
-        self._nx = nx
-
     def verification_note(self) -> str:
         nx = f" of order {self._nx}" if self._nx is not None else ""
         return (f"verified against a plant FMU of the identified nominal model P_hat{nx}, "

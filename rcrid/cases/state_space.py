@@ -97,10 +97,7 @@ class StateSpaceCase(PlantCase):
         return (tuple(pl.input_units) or ("N",) * P.ninputs,
                 tuple(pl.output_units) or ("m",) * P.noutputs)
 
-    def input_gain(self) -> float:
-        ins, _ = self.units()
-        return 1.0 if all(u == "V" for u in ins) else float(
-            self.study.deploy.actuator_gain_N_per_V)
+    input_gain = PlantCase.input_gain_from_units
 
     def plant_model(self):
         from codegen.plantfmu import PlantModel
