@@ -17,8 +17,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from rcrid.codegen.plantfmu import three_mass_model
 
-from codegen.plantfmu import three_mass_model
 from rcrid.controllers import experimental_controller
 from rcrid.cosim import make_setup, reticle_setup
 from rcrid.plants import three_mass

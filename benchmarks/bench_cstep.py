@@ -21,9 +21,9 @@ from pathlib import Path
 
 import control
 import numpy as np
+from rcrid.codegen.csource import GCC_FLAGS, generate_c
+from rcrid.codegen.discretize import discretize
 
-from codegen.csource import GCC_FLAGS, generate_c
-from codegen.discretize import discretize
 from rcrid.controllers import experimental_controller
 from rcrid.plants import three_mass
 
@@ -120,7 +120,7 @@ int main(int argc, char **argv)
 
 
 def _c_init(M, precision) -> str:
-    from codegen.csource import _lit
+    from rcrid.codegen.csource import _lit
 
     M = np.atleast_2d(np.asarray(M, float))
     return "{" + ", ".join("{" + ", ".join(_lit(v, precision) for v in row) + "}"

@@ -154,7 +154,7 @@ def _vr_layout(path):
 
 
 def c_driver_rate(paths: dict, n: int = 200_000) -> dict[int, float]:
-    from codegen.fmu import fmi_headers_dir
+    from rcrid.codegen.fmu import fmi_headers_dir
 
     rates = {}
     with tempfile.TemporaryDirectory(prefix="rcrid-bench-fmu-") as tmp:
@@ -242,7 +242,8 @@ def fmpy_rate(paths: dict, n: int = 30_000, low_level: bool = False,
 
 
 def numpy_rate(n: int = 30_000) -> float:
-    from codegen.plantfmu import zoh_matrices
+    from rcrid.codegen.plantfmu import zoh_matrices
+
     from rcrid.commands.build_fmus import load_plant_model, plant_file
 
     m = load_plant_model(plant_file("reticle_stage"))

@@ -55,12 +55,12 @@ import time
 
 import control
 import numpy as np
+from rcrid.hil.controller import CControllerStep, MappedController, StateSpaceController
+from rcrid.hil.dbc import HILSignals
+from rcrid.hil.plant import ZOHPlant
+from rcrid.hil.reference import reference_loop
+from rcrid.hil.runner import HILConfig, run_lockstep, run_wallclock
 
-from hil.controller import CControllerStep, MappedController, StateSpaceController
-from hil.dbc import HILSignals
-from hil.plant import ZOHPlant
-from hil.reference import reference_loop
-from hil.runner import HILConfig, run_lockstep, run_wallclock
 from rcrid.controllers import experimental_controller
 from rcrid.plants import reticle_stage, three_mass
 
@@ -74,8 +74,8 @@ def _three_mass():
 
 
 def _cctrl(Cd, tmp):
-    from codegen.cbinding import CController, compile_shared
-    from codegen.csource import generate_c
+    from rcrid.codegen.cbinding import CController, compile_shared
+    from rcrid.codegen.csource import generate_c
 
     # the library next to its sources, inside the benchmark's own temporary folder
     return CController(compile_shared(generate_c(Cd, "benchhil", tmp), outdir=tmp))
@@ -185,7 +185,7 @@ def _run(tmp: str) -> list[dict]:
     nw = 10000
     rw = np.zeros((nw, 1))
     rw[1000:, 0] = 1e-4
-    from hil.remote import run_socket
+    from rcrid.hil.remote import run_socket
 
     lib = {"c_library": cc.lib_path}
     runs = []
@@ -246,8 +246,8 @@ def _compiled_lockstep(studies: dict, tmp: str) -> list[dict]:
     """Compiled nodes in lock-step against the Python nodes on the same study."""
     from pathlib import Path
 
-    from hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep, study_run_args
-    from hil.rehearsal import rehearse
+    from rcrid.hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep, study_run_args
+    from rcrid.hil.rehearsal import rehearse
 
     rows = []
     for name, seconds, target in (("three_mass_3p5hz", 20.0, 200000),
@@ -283,7 +283,7 @@ def _udp_floor(exe: str, rate_hz: float, n: int, prio: int | None, tmp: str) -> 
     import subprocess
     from pathlib import Path
 
-    from hil.runner import realtime_priority
+    from rcrid.hil.runner import realtime_priority
 
     portfile, out = Path(tmp) / "udp.port", Path(tmp) / "udp.lat"
     portfile.unlink(missing_ok=True)
@@ -324,7 +324,7 @@ def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0,
     import subprocess
     from pathlib import Path
 
-    from hil.remote import run_socket
+    from rcrid.hil.remote import run_socket
 
     gcc = shutil.which("gcc")
     if gcc is None:
@@ -350,7 +350,7 @@ def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0,
             continue
         runs = [(f"HIL 10 kHz {seconds:g} s ctrl process/socket, {sched}", t)]
         if studies is not None:
-            from hil.compiled import run_compiled_wallclock, study_run_args
+            from rcrid.hil.compiled import run_compiled_wallclock, study_run_args
 
             st, setup = studies["three_mass_3p5hz"]
             d = Path(tmp) / "c_wall"

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from rcrid.codegen.csource import GCC_FLAGS, CSources
 
-from codegen.csource import GCC_FLAGS, CSources
 from rcrid.errors import CodegenError, InputError
 
 __all__ = ["CController", "Status", "compile_shared", "shim_source"]

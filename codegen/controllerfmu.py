@@ -26,8 +26,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from codegen.csource import CORE_FILE, core_source
-from codegen.fmu import FmuSpec, FmuVariable, build_fmus, number_variables, render_template
+from rcrid.codegen.csource import CORE_FILE, core_source
+from rcrid.codegen.fmu import FmuSpec, FmuVariable, build_fmus, number_variables, render_template
+
 from rcrid.errors import InputError
 
 __all__ = ["controller_fmu_spec", "build_controller_fmus", "controller_variable_names"]

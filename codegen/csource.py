@@ -31,9 +31,9 @@ from pathlib import Path
 import control
 import jinja2
 import numpy as np
+from rcrid.codegen.discretize import DiscreteController
+from rcrid.codegen.realization import DeltaRealization, check_precision, realize
 
-from codegen.discretize import DiscreteController
-from codegen.realization import DeltaRealization, check_precision, realize
 from rcrid import __version__
 from rcrid.errors import CodegenError, InputError
 

@@ -37,8 +37,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.linalg
-
-from codegen.fmu import (
+from rcrid.codegen.fmu import (
     FmuSpec,
     FmuVariable,
     build_fmus,
@@ -46,6 +45,7 @@ from codegen.fmu import (
     number_variables,
     render_template,
 )
+
 from rcrid.errors import CodegenError, InputError
 from rcrid.lti import ss_matrices as _ss_matrices
 

@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 import scipy.linalg as sla
+from rcrid.codegen.discretize import DiscreteController, freqresp_delta
 
-from codegen.discretize import DiscreteController, freqresp_delta
 from rcrid.errors import CodegenError, InputError
 
 __all__ = [

@@ -48,10 +48,10 @@ from pathlib import Path
 
 import can
 import numpy as np
+from rcrid.codegen.cosimrunner import FMUInfo, fmu_info
+from rcrid.hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID, HILSignals
+from rcrid.hil.faults import FAULT_KINDS
 
-from codegen.cosimrunner import FMUInfo, fmu_info
-from hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID, HILSignals
-from hil.faults import FAULT_KINDS
 from rcrid.errors import CodegenError, HILError, InputError
 
 __all__ = ["PlantFMU", "build_nodes", "plant_fmu_info", "render_nodes",
@@ -177,7 +177,7 @@ def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int,
 def build_nodes(source: str, c_source: Path, build_dir: Path) -> Path:
     """Compile the nodes with the controller's ``NAME.c`` into ``build_dir``; return the
     executable (rebuilt only when the sources changed)."""
-    from codegen.cosimrunner import fmi_include_dir
+    from rcrid.codegen.cosimrunner import fmi_include_dir
 
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
@@ -269,8 +269,7 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
         Where the program is generated and compiled (default: a temporary folder).
     """
     import fmpy
-
-    from hil.runner import HILResult, make_codec
+    from rcrid.hil.runner import HILResult, make_codec
 
     dbc_text, codec = make_codec(signals)
     N = int(cfg.n_ticks)
@@ -460,8 +459,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
     tick-start jitter, overruns and the deadline-miss rate as the Python wall-clock runs.
     """
     import fmpy
-
-    from hil.runner import HILResult, make_codec
+    from rcrid.hil.runner import HILResult, make_codec
 
     dbc_text, codec = make_codec(signals)
     N = int(cfg.n_ticks)
@@ -621,7 +619,7 @@ def run_compiled_udp_lockstep(plant: PlantFMU, csources, signals: HILSignals, re
 
 
 def _wall_timing(rtinfo, target, cfg, done, wall, cpu) -> dict:
-    from hil.target import latency_stats
+    from rcrid.hil.target import latency_stats
 
     lat = latency_stats(rtinfo["latency"])
     late = rtinfo["lateness"]
@@ -649,9 +647,10 @@ def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None 
     maps and disturbances of its scenario, the sensor and actuator frames sized as in
     :func:`hil.rehearsal.rehearse` (classic unless ``hil.can_fd`` or the range needs FD).
     """
-    from codegen.csource import generate_c
-    from hil.rehearsal import frame_layout, hil_signals
-    from hil.runner import HILConfig
+    from rcrid.codegen.csource import generate_c
+    from rcrid.hil.rehearsal import frame_layout, hil_signals
+    from rcrid.hil.runner import HILConfig
+
     from rcrid.cosim import scenario_from_study
 
     loop = setup.loop

@@ -52,11 +52,11 @@ def load_process_spec(path):
     """Inverse of :func:`save_process_spec`: a ControllerStep."""
     from types import SimpleNamespace
 
-    from hil.controller import CControllerStep, MappedController, StateSpaceController
+    from rcrid.hil.controller import CControllerStep, MappedController, StateSpaceController
 
     z = np.load(path, allow_pickle=False)
     if "c_library" in z:
-        from codegen.cbinding import CController
+        from rcrid.codegen.cbinding import CController
 
         inner = CControllerStep(CController(str(z["c_library"])))
     else:
@@ -85,12 +85,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     import can
-
-    from hil.controller import StallingController
-    from hil.dbc import load_dbc
-    from hil.layout import HILCodec
-    from hil.node import ControllerNode
-    from hil.socketbus import LOOPBACK, SocketBus
+    from rcrid.hil.controller import StallingController
+    from rcrid.hil.dbc import load_dbc
+    from rcrid.hil.layout import HILCodec
+    from rcrid.hil.node import ControllerNode
+    from rcrid.hil.socketbus import LOOPBACK, SocketBus
 
     codec = HILCodec(load_dbc(a.dbc))
     ctrl = load_process_spec(a.controller)

@@ -23,8 +23,7 @@ import random
 from collections.abc import Iterable
 
 import can
-
-from hil.e2e import protect
+from rcrid.hil.e2e import protect
 
 __all__ = ["FAULT_KINDS", "FaultyBus"]
 

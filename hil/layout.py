@@ -25,9 +25,9 @@ import struct
 from collections.abc import Sequence
 
 import cantools
+from rcrid.hil.dbc import ACT_BASE, SEN_BASE
+from rcrid.hil.e2e import CRC8H2F_TABLE, data_id_of
 
-from hil.dbc import ACT_BASE, SEN_BASE
-from hil.e2e import CRC8H2F_TABLE, data_id_of
 from rcrid.errors import HILError
 
 __all__ = ["FrameLayout", "HILCodec"]

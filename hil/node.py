@@ -28,11 +28,11 @@ import time
 
 import can
 import numpy as np
+from rcrid.hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID
+from rcrid.hil.e2e import AliveChecker, check_crc, protect
+from rcrid.hil.layout import HILCodec
+from rcrid.hil.target import RUN, SAFE, SetAssembler
 
-from hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID
-from hil.e2e import AliveChecker, check_crc, protect
-from hil.layout import HILCodec
-from hil.target import RUN, SAFE, SetAssembler
 from rcrid.errors import InputError
 
 __all__ = ["ControllerNode"]

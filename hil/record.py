@@ -25,11 +25,11 @@ from pathlib import Path
 
 import can
 import numpy as np
+from rcrid.hil.dbc import load_dbc
+from rcrid.hil.e2e import check_crc
+from rcrid.hil.layout import HILCodec
+from rcrid.hil.target import ActuatorInput
 
-from hil.dbc import load_dbc
-from hil.e2e import check_crc
-from hil.layout import HILCodec
-from hil.target import ActuatorInput
 from rcrid.errors import HILError
 
 __all__ = ["replay", "save_result"]

@@ -42,7 +42,7 @@ def hil_signals(loop, fd: bool, study_name: str, sensor_lsb: float | None = None
     width written to the DBC (None: the variant's default, see :mod:`hil.dbc`). The actuator
     full scale is the DAC range.
     """
-    from hil.dbc import HILSignals, SignalSpec
+    from rcrid.hil.dbc import HILSignals, SignalSpec
 
     lim = _dac_limit(loop)
     return HILSignals(
@@ -69,8 +69,11 @@ def frame_layout(setup, scenario, fd: bool = False) -> dict:
     ``actuator_lsb_v``, ``command_peak_v``, ``command_steps``, ``actuator_description``, ...).
     """
     import numpy as np
-
-    from hil.dbc import DEFAULT_SENSOR_RESOLUTION_M, choose_actuator_frames, choose_sensor_frames
+    from rcrid.hil.dbc import (
+        DEFAULT_SENSOR_RESOLUTION_M,
+        choose_actuator_frames,
+        choose_sensor_frames,
+    )
 
     ref = setup.reference(scenario)
     lim = _dac_limit(setup.loop)
@@ -183,10 +186,11 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     InputError
         Not even CAN FD carries the scenario at its resolution.
     """
-    from hil.controller import CControllerStep, MappedController, ReferenceStepperStep
-    from hil.dbc import ACT_BASE
-    from hil.plant import FMUPlant, ZOHPlant
-    from hil.runner import HILConfig
+    from rcrid.hil.controller import CControllerStep, MappedController, ReferenceStepperStep
+    from rcrid.hil.dbc import ACT_BASE
+    from rcrid.hil.plant import FMUPlant, ZOHPlant
+    from rcrid.hil.runner import HILConfig
+
     from rcrid.cosim import scenario_from_study
 
     hs = study.hil
@@ -234,8 +238,8 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
                        f"{loop.n_out}x{loop.n_in}")
     c_lib = None
     if controller == "c":
-        from codegen.cbinding import CController, compile_shared
-        from codegen.csource import generate_c
+        from rcrid.codegen.cbinding import CController, compile_shared
+        from rcrid.codegen.csource import generate_c
 
         # the library goes next to its sources (the run folder), not into the system temp
         srcs = generate_c(setup.realization, f"{study.deploy.name}_hil", Path(c_dir))
@@ -272,9 +276,9 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
 def _rehearse_compiled(study, setup, c_dir, signals, sc, cfg, layout, fmi, fault_rates,
                        fault_seed, act_faults, sen_faults, stall):
     """:func:`rehearse` through the compiled nodes (lock-step)."""
-    from codegen.csource import generate_c
-    from hil.compiled import plant_fmu_info, run_compiled_lockstep
-    from hil.dbc import ACT_BASE
+    from rcrid.codegen.csource import generate_c
+    from rcrid.hil.compiled import plant_fmu_info, run_compiled_lockstep
+    from rcrid.hil.dbc import ACT_BASE
 
     loop = setup.loop
     pp = setup.plant_ports
@@ -295,8 +299,8 @@ def _rehearse_compiled(study, setup, c_dir, signals, sc, cfg, layout, fmi, fault
 def _dispatch(stepper, ctrl, signals, sc, cfg, kw, *, transport, mode, vcan, c_lib, loop,
               fault_rates, fault_seed):
     """Run the configured transport/mode (see :func:`rehearse`)."""
-    from hil.dbc import SEN_BASE
-    from hil.runner import run_lockstep, run_wallclock, socketcan_pair
+    from rcrid.hil.dbc import SEN_BASE
+    from rcrid.hil.runner import run_lockstep, run_wallclock, socketcan_pair
 
     if transport == "virtual":
         fn = run_lockstep if mode == "lockstep" else run_wallclock
@@ -308,7 +312,7 @@ def _dispatch(stepper, ctrl, signals, sc, cfg, kw, *, transport, mode, vcan, c_l
                                 transport="socketcan", **kw)
         return run_wallclock(stepper, ctrl, signals, sc.r, cfg, buses=buses,
                              transport="socketcan", **kw)
-    from hil.remote import run_socket
+    from rcrid.hil.remote import run_socket
 
     spec = {"c_library": c_lib, "Ty": loop.Ty, "Tu": loop.Tu}
     sen = ({"rates": fault_rates, "seed": fault_seed, "ids": range(SEN_BASE, SEN_BASE + 0x40)}

@@ -27,10 +27,9 @@ from pathlib import Path
 
 import can
 import numpy as np
-
-from hil.ctrlproc import save_process_spec
-from hil.faults import FaultyBus
-from hil.runner import (
+from rcrid.hil.ctrlproc import save_process_spec
+from rcrid.hil.faults import FaultyBus
+from rcrid.hil.runner import (
     HILConfig,
     StampedReader,
     _result,
@@ -39,8 +38,9 @@ from hil.runner import (
     pace_and_run,
     realtime_priority,
 )
-from hil.socketbus import LOOPBACK, SocketBus
-from hil.target import TargetEmulator
+from rcrid.hil.socketbus import LOOPBACK, SocketBus
+from rcrid.hil.target import TargetEmulator
+
 from rcrid.errors import HILError
 
 __all__ = ["run_socket"]
@@ -103,7 +103,7 @@ def _run_socket(d, dbc_text, codec, plant, controller, signals, reference, cfg, 
     realtime = mode == "wallclock"
     wd_s = (cfg.wd_timeout / cfg.rate_hz) if realtime else max(cfg.reply_timeout_s, 0.5)
     server = SocketBus(f"{LOOPBACK}:0", role="server")
-    cmd = [sys.executable, "-m", "hil.ctrlproc", "--port", str(server.port),
+    cmd = [sys.executable, "-m", "rcrid.hil.ctrlproc", "--port", str(server.port),
            "--dbc", str(d / "hil.dbc"), "--controller", str(d / "ctrl.npz"),
            "--reference", str(d / "ref.npy"), "--Ts", repr(cfg.Ts),
            "--wd-timeout-s", repr(wd_s), "--wd-recover", str(cfg.wd_recover),

@@ -33,13 +33,12 @@ from dataclasses import dataclass, field
 
 import can
 import numpy as np
-
-from hil.dbc import HILSignals, build_dbc, load_dbc
-from hil.faults import FaultyBus
-from hil.layout import HILCodec
-from hil.node import ControllerNode
-from hil.target import TargetEmulator, latency_stats
-from hil.vbus import CopyVirtualBus
+from rcrid.hil.dbc import HILSignals, build_dbc, load_dbc
+from rcrid.hil.faults import FaultyBus
+from rcrid.hil.layout import HILCodec
+from rcrid.hil.node import ControllerNode
+from rcrid.hil.target import TargetEmulator, latency_stats
+from rcrid.hil.vbus import CopyVirtualBus
 
 __all__ = ["HILConfig", "HILResult", "StampedReader", "gc_paused", "make_codec",
            "realtime_priority",
@@ -145,8 +144,8 @@ class HILResult:
         counts = self.target.get("sensor_clamp_counts") or []
         if not any(counts):
             return []
-        from hil.dbc import load_dbc
-        from hil.layout import HILCodec
+        from rcrid.hil.dbc import load_dbc
+        from rcrid.hil.layout import HILCodec
 
         codec = HILCodec(load_dbc(self.dbc_text))
         names, tops = [], []
@@ -489,7 +488,8 @@ def socketcan_pair(signals: HILSignals, channel: str = "vcan0") -> tuple[can.Bus
     """
     import os
 
-    from hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID
+    from rcrid.hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID
+
     from rcrid.errors import HILError
 
     if not os.path.exists(f"/sys/class/net/{channel}"):

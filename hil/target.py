@@ -42,10 +42,10 @@ from math import floor
 
 import can
 import numpy as np
+from rcrid.hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID
+from rcrid.hil.e2e import AliveChecker, check_crc, protect
+from rcrid.hil.layout import HILCodec
 
-from hil.dbc import HB_CTRL_ID, HB_TGT_ID, STATUS_ID
-from hil.e2e import AliveChecker, check_crc, protect
-from hil.layout import HILCodec
 from rcrid.errors import InputError
 
 __all__ = ["RUN", "SAFE", "ActuatorInput", "SetAssembler", "TargetEmulator"]

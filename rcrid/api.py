@@ -376,8 +376,8 @@ def discretize(controller, fs_hz: float, method: str = "tustin", *, prewarp: boo
     >>> d.sys.dt, d.report["method"]
     (0.001, 'tustin')
     """
-    from codegen.discretize import discretization_report
-    from codegen.discretize import discretize as _discretize
+    from rcrid.codegen.discretize import discretization_report
+    from rcrid.codegen.discretize import discretize as _discretize
 
     tustin_pw = method == "tustin" and prewarp
     dc = _discretize(controller, fs_hz, method,
@@ -413,7 +413,7 @@ def generate_c(controller, name: str, outdir: str | Path, *, precision: str = "d
     codegen.csource.CSources
         ``.header`` and ``.source`` paths; unpacks as ``h, c = ...``.
     """
-    from codegen.csource import generate_c as _generate_c
+    from rcrid.codegen.csource import generate_c as _generate_c
 
     return _generate_c(_discrete(controller), name, outdir, precision=precision,
                        u_min=u_min, u_max=u_max, **kwargs)
@@ -517,7 +517,7 @@ def rehearse(study, setup, workdir: str | Path, *, transport: str = "virtual",
     hil.runner.HILResult
         Time series, frame statistics and ``summary()``.
     """
-    from hil.rehearsal import rehearse as _rehearse
+    from rcrid.hil.rehearsal import rehearse as _rehearse
 
     return _rehearse(_study(study), setup, workdir, transport=transport, mode=mode, **kwargs)
 

@@ -444,7 +444,7 @@ def closed_loop_identification(cfg: ExperimentConfig, workdir: str | Path, *,
     on the same lines, (c) the exact continuous FRF on the benchmark grid (the study's
     exact-model path).
     """
-    from codegen.plantfmu import three_mass_model
+    from rcrid.codegen.plantfmu import three_mass_model
     from rcrid.controllers import experimental_controller
     from rcrid.cosim import make_setup
     from rcrid.frf import FRF, benchmark_grid, freqresp

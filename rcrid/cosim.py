@@ -235,7 +235,7 @@ def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]
     (:func:`codegen.plantfmu.zoh_matrices`: one matrix exponential of
     ``[[A, B], [0, 0]] * h``), so the reference and the FMU integrate identically.
     """
-    from codegen.plantfmu import zoh_matrices
+    from rcrid.codegen.plantfmu import zoh_matrices
 
     A = np.atleast_2d(np.asarray(A, float))
     return zoh_matrices(A, np.asarray(B, float).reshape(A.shape[0], -1), h)
@@ -1064,7 +1064,7 @@ class CosimSetup:
     channel_index: list[int] | None = None
 
     def reference_stepper(self):
-        from codegen.realization import ReferenceStepper
+        from rcrid.codegen.realization import ReferenceStepper
 
         return ReferenceStepper(self.realization)
 
@@ -1079,7 +1079,7 @@ class CosimSetup:
 
     def runner(self, fmi_version: int = 2, plant_fmi_version: int | None = None,
                build_dir: Path | None = None):
-        from codegen.cosimrunner import CompiledRunner
+        from rcrid.codegen.cosimrunner import CompiledRunner
 
         pv = fmi_version if plant_fmi_version is None else plant_fmi_version
         return CompiledRunner(self.controller_fmus[fmi_version], self.plant_fmus[pv], self.loop,
@@ -1134,12 +1134,12 @@ def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0
     """
     import control
 
-    from codegen.controllerfmu import build_controller_fmus, controller_variable_names
-    from codegen.csource import generate_c
-    from codegen.discretize import DiscreteController as CGDiscrete
-    from codegen.discretize import discretize
-    from codegen.plantfmu import build_plant_fmus, plant_variable_names
-    from codegen.realization import DeltaRealization
+    from rcrid.codegen.controllerfmu import build_controller_fmus, controller_variable_names
+    from rcrid.codegen.csource import generate_c
+    from rcrid.codegen.discretize import DiscreteController as CGDiscrete
+    from rcrid.codegen.discretize import discretize
+    from rcrid.codegen.plantfmu import build_plant_fmus, plant_variable_names
+    from rcrid.codegen.realization import DeltaRealization
 
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
@@ -1216,7 +1216,7 @@ def reticle_setup(workdir: str | Path, *, fbw_hz: float | list[float] = 20.0,
     C = experimental_controller(fbw_hz, st.decoupled())
     loop = LoopConfig(Ts=1e-4, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
     check_stable(st.P, control.sample_system(C, loop.Ts, "tustin"), loop)
-    from codegen.plantfmu import plant_model_from_definition
+    from rcrid.codegen.plantfmu import plant_model_from_definition
 
     model = plant_model_from_definition(st, name="reticle_stage")
     return make_setup(model, C, workdir, name=name, versions=versions, Tu=st.Tu, **kw)

@@ -145,7 +145,7 @@ class Context:
 def code_fingerprint() -> str:
     """SHA-256 over rcrid's own source files and templates (invalidates caches on upgrade)."""
     h = hashlib.sha256(__version__.encode())
-    for pkg in ("rcrid", "codegen", "hil", "rcrid.templates"):
+    for pkg in ("rcrid", "rcrid.codegen", "rcrid.hil", "rcrid.templates"):
         root = resources.files(pkg)
         files = sorted(_walk(root), key=lambda p: str(p))
         for p in files:
@@ -556,7 +556,7 @@ def _deploy_controller(s: Study, p: dict):
 
 
 def _stage_discretization(ctx: Context, p: dict) -> dict:
-    from codegen.discretize import discretization_report, discretize
+    from rcrid.codegen.discretize import discretization_report, discretize
 
     s = ctx.study
     _require_deployable(s)
@@ -581,8 +581,8 @@ def _deploy_plant(s: Study, p: dict | None = None):
 
 
 def _stage_artifacts(ctx: Context, p: dict) -> dict:
-    from hil.rehearsal import study_signals
     from rcrid.ctrlio import save_controller
+    from rcrid.hil.rehearsal import study_signals
 
     s = ctx.study
     _require_deployable(s)
@@ -594,7 +594,7 @@ def _stage_artifacts(ctx: Context, p: dict) -> dict:
                                 {"study": s.name, "study_hash": s.hash(), "units_in": "m",
                                  "units_out": "V", "deploy": opts}, output_units="V")
     setup = _case(s, p).setup(ctx.run.artifact("deploy"), dctrl, controller_file=ctrl_file)
-    from hil.dbc import write_dbc
+    from rcrid.hil.dbc import write_dbc
 
     # frames sized for the [cosim] scenario; the hil stage rehearses with this very layout
     hil_frames = study_signals(s, setup)
@@ -628,7 +628,7 @@ def _stage_cosim(ctx: Context, p: dict) -> dict:
 
 
 def _stage_hil(ctx: Context, p: dict) -> dict:
-    from hil.rehearsal import rehearse
+    from rcrid.hil.rehearsal import rehearse
 
     s = ctx.study
     _require_deployable(s)
@@ -636,7 +636,7 @@ def _stage_hil(ctx: Context, p: dict) -> dict:
     # lock-step on the virtual bus: plant FMU, generated C controller through ctypes
     res = rehearse(s, setup, ctx.run.artifact("hil/c"), transport="virtual", mode="lockstep",
                    signals=p["artifacts"]["hil_frames"])
-    from hil.record import save_result
+    from rcrid.hil.record import save_result
 
     paths = save_result(res, ctx.run.artifact("hil"), log_format="blf")
     return {"summary": res.summary(), "result": res,

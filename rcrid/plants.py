@@ -354,7 +354,7 @@ _PLANT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,47}$")
 
 
 def _check_name(r: _Reader, name: str) -> str:
-    from codegen.csource import _C_KEYWORDS
+    from rcrid.codegen.csource import _C_KEYWORDS
 
     if not _PLANT_NAME.match(name) or name in _C_KEYWORDS or keyword.iskeyword(name):
         raise r.err("model.name", f"{name!r} must be a C identifier (a letter, then letters, "

@@ -460,7 +460,7 @@ def discretization_checks(spec, dctrl, report: dict) -> list[Check]:
             err, f_at = report.get("freqresp_max_rel_err"), report.get("freqresp_f_at_max_hz")
             f_max = report.get("freqresp_f_max_hz")
         else:
-            from codegen.discretize import freqresp_error
+            from rcrid.codegen.discretize import freqresp_error
 
             fe = freqresp_error(dctrl, f_max_hz=f_max)
             err, f_at = fe["max_rel_err"], fe["f_at_max_hz"]

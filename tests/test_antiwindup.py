@@ -9,11 +9,11 @@ from pathlib import Path
 import control
 import numpy as np
 import pytest
+from rcrid.codegen.cbinding import CController
+from rcrid.codegen.csource import generate_c
+from rcrid.codegen.discretize import discretize
+from rcrid.codegen.realization import AW_CORNER_BELOW_CROSSOVER, realize
 
-from codegen.cbinding import CController
-from codegen.csource import generate_c
-from codegen.discretize import discretize
-from codegen.realization import AW_CORNER_BELOW_CROSSOVER, realize
 from rcrid.controllers import experimental_controller
 from rcrid.ctrlio import load_controller
 

@@ -63,7 +63,7 @@ class FlexibleMountCase(cases.PlantCase):
         return float(self.study.deploy.actuator_gain_N_per_V)
 
     def plant_model(self):
-        from codegen.plantfmu import PlantModel
+        from rcrid.codegen.plantfmu import PlantModel
 
         P = self.design_plant()
         return PlantModel(name="flexmount", A=P.A, B=P.B, C=P.C, D=P.D, input_names=["F"],
@@ -491,7 +491,7 @@ def _foreign_fmu(tmp_path, *, fmi=2, model_exchange=True, cs=True, platform_dir=
     examples/carriage_ss.toml behind a 5 N/V amplifier."""
     import zipfile
 
-    from codegen.plantfmu import PlantModel, build_plant_fmus
+    from rcrid.codegen.plantfmu import PlantModel, build_plant_fmus
 
     m1, m2, k, d = 1.5, 0.3, 50000.0, 5.0
     A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [-k / m1, k / m1, -d / m1, d / m1],

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from rcrid.codegen.cbinding import CController
+from rcrid.codegen.csource import generate_c
+from rcrid.codegen.discretize import discretize
+from rcrid.codegen.realization import FAULT_INPUT, FAULT_RANGE
 
-from codegen.cbinding import CController
-from codegen.csource import generate_c
-from codegen.discretize import discretize
-from codegen.realization import FAULT_INPUT, FAULT_RANGE
 from rcrid.controllers import experimental_controller
 from rcrid.plants import three_mass
 

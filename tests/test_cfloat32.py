@@ -9,10 +9,10 @@ import sys
 
 import numpy as np
 import pytest
+from rcrid.codegen.cbinding import CController, compile_shared
+from rcrid.codegen.csource import generate_c
+from rcrid.codegen.discretize import discretize
 
-from codegen.cbinding import CController, compile_shared
-from codegen.csource import generate_c
-from codegen.discretize import discretize
 from rcrid.controllers import experimental_controller
 from rcrid.errors import InputError
 

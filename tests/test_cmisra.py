@@ -10,9 +10,9 @@ from pathlib import Path
 import control
 import numpy as np
 import pytest
+from rcrid.codegen.csource import generate_c
+from rcrid.codegen.discretize import discretize
 
-from codegen.csource import generate_c
-from codegen.discretize import discretize
 from rcrid.controllers import experimental_controller
 
 sys.path.insert(0, str(Path(__file__).parent))

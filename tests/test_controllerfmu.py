@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from _fmu_driver import FMICallException, Slave
 from fmpy.validation import validate_fmu
+from rcrid.codegen.cbinding import CController
+from rcrid.codegen.controllerfmu import build_controller_fmus
+from rcrid.codegen.csource import generate_c
+from rcrid.codegen.discretize import discretize
 from test_fmi_layer import run_misuse
 
-from codegen.cbinding import CController
-from codegen.controllerfmu import build_controller_fmus
-from codegen.csource import generate_c
-from codegen.discretize import discretize
 from rcrid import plants
 from rcrid.controllers import experimental_controller
 
@@ -251,7 +251,8 @@ def test_coupled_with_plant_fmu_gives_exactly_one_sample_delay(ctrl, cores, plan
                                                               version):
     """Controller FMU + three-mass plant FMU under a plain master reproduce the loop
     u_k = K(r_k - y_k), plant input over [t_k, t_k+1) = u_{k-1} (one sample delay)."""
-    from codegen.plantfmu import zoh_matrices
+    from rcrid.codegen.plantfmu import zoh_matrices
+
     from rcrid.commands.build_fmus import load_plant_model, plant_file
 
     csrc, fmus = ctrl["siso"]

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rcrid.codegen.plantfmu import three_mass_model
 
-from codegen.plantfmu import three_mass_model
 from rcrid.controllers import experimental_controller
 from rcrid.cosim import CosimError, CosimMaster, CosimResult, LoopConfig, make_setup
 from rcrid.plants import three_mass
@@ -129,7 +129,7 @@ def test_wrong_step_is_reported(setups):
                     s.plant_ports)
     with pytest.raises(CosimError, match="step 0"):
         m.run(sc)
-    from codegen.cosimrunner import CompiledRunner
+    from rcrid.codegen.cosimrunner import CompiledRunner
 
     r = CompiledRunner(s.controller_fmus[3], s.plant_fmus[3], loop2, s.controller_ports,
                        s.plant_ports)

@@ -120,7 +120,8 @@ def test_embed_block_controller_equals_full_diagonal():
 def test_embed_discrete_block_controller():
     """A delta-form discrete block controller is embedded in delta form; the result equals
     the discretized full diagonal C_exp."""
-    from codegen.discretize import discretize
+    from rcrid.codegen.discretize import discretize
+
     from rcrid.cases.reticle_stage import embed_block_controller
     from rcrid.controllers import experimental_controller
     from rcrid.plants import reticle_stage

@@ -11,11 +11,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from rcrid.codegen.cbinding import CController, compile_shared
+from rcrid.codegen.csource import GCC_FLAGS, generate_c
+from rcrid.codegen.discretize import discretize
+from rcrid.codegen.realization import realize, roundoff_error_bound
 
-from codegen.cbinding import CController, compile_shared
-from codegen.csource import GCC_FLAGS, generate_c
-from codegen.discretize import discretize
-from codegen.realization import realize, roundoff_error_bound
 from rcrid import __version__
 from rcrid.controllers import experimental_controller
 from rcrid.errors import InputError

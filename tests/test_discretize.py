@@ -4,8 +4,7 @@ import control
 import numpy as np
 import pytest
 import scipy.signal as sig
-
-from codegen.discretize import (
+from rcrid.codegen.discretize import (
     DiscreteController,
     closed_loop_check,
     crossover_frequency,
@@ -14,6 +13,7 @@ from codegen.discretize import (
     freqresp_continuous,
     freqresp_error,
 )
+
 from rcrid.controllers import experimental_controller
 from rcrid.errors import CodegenError, InputError
 from rcrid.plants import three_mass

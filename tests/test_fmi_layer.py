@@ -12,8 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _fmu_driver import FMICallException, Slave
-
-from codegen.fmu import template_dir
+from rcrid.codegen.fmu import template_dir
 
 HERE = Path(__file__).resolve().parent
 H = 1e-4
@@ -165,7 +164,7 @@ def test_fixed_layer_is_one_copy(plant_fmus):
 def test_sources_in_the_archive_rebuild_the_binary(plant_fmus, tmp_path, version):
     """sources/ is complete: compiling only it (with the FMI headers of fmpy and the
     flags of codegen.fmu) gives a binary that behaves identically."""
-    from codegen.fmu import compile_shared
+    from rcrid.codegen.fmu import compile_shared
 
     path = plant_fmus[("three_mass", version)]
     with zipfile.ZipFile(path) as z:
@@ -399,7 +398,7 @@ def test_layer_runs_clean_under_address_and_ub_sanitizers(plant_fmus, tmp_path, 
     -fsanitize=address,undefined: no sanitizer report, every status as expected."""
     import shutil
 
-    from codegen.fmu import CFLAGS, fmi_headers_dir
+    from rcrid.codegen.fmu import CFLAGS, fmi_headers_dir
 
     if shutil.which("gcc") is None:
         pytest.fail("gcc is required")

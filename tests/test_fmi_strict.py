@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rcrid.codegen.controllerfmu import build_controller_fmus
+from rcrid.codegen.csource import generate_c
+from rcrid.codegen.discretize import discretize
+from rcrid.codegen.plantfmu import build_plant_fmus, three_mass_model
 
-from codegen.controllerfmu import build_controller_fmus
-from codegen.csource import generate_c
-from codegen.discretize import discretize
-from codegen.plantfmu import build_plant_fmus, three_mass_model
 from rcrid.controllers import experimental_controller
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -112,7 +112,7 @@ def test_output_dependencies_are_declared(fmus):
         # controller: one sample of delay; three-mass plant: D = 0 -> no direct feedthrough
         assert all(u.get("dependencies") == "" for u in outs)
     # a plant with direct feedthrough lists its inputs
-    from codegen.plantfmu import PlantModel, plant_fmu_spec
+    from rcrid.codegen.plantfmu import PlantModel, plant_fmu_spec
 
     m = PlantModel(name="ff", A=-np.eye(1), B=np.ones((1, 2)), C=np.ones((2, 1)),
                    D=np.array([[0.0, 0.5], [0.0, 0.0]]), input_names=["a", "b"],

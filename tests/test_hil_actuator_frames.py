@@ -5,8 +5,7 @@ from __future__ import annotations
 import cantools
 import numpy as np
 import pytest
-
-from hil.dbc import (
+from rcrid.hil.dbc import (
     ACTUATOR_STEPS,
     MIN_COMMAND_LSB,
     HILSignals,
@@ -15,7 +14,8 @@ from hil.dbc import (
     choose_actuator_frames,
     load_dbc,
 )
-from hil.layout import HILCodec
+from rcrid.hil.layout import HILCodec
+
 from rcrid.errors import InputError
 
 

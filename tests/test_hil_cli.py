@@ -7,8 +7,8 @@ import os
 
 import numpy as np
 import pytest
+from rcrid.hil.record import replay
 
-from hil.record import replay
 from rcrid.cli import main
 
 

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rcrid.hil.faults import FAULT_KINDS
+from rcrid.hil.record import replay, save_result
+from rcrid.hil.rehearsal import rehearse
 
-from hil.faults import FAULT_KINDS
-from hil.record import replay, save_result
-from hil.rehearsal import rehearse
 from rcrid.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -171,7 +171,7 @@ def test_study_key_hil_nodes(tmp_path):
 
 
 def _wallclock_args(studies, name, dur, rate):
-    from hil.compiled import study_run_args
+    from rcrid.hil.compiled import study_run_args
 
     st, setup, wd = studies[name]
     args, kw = study_run_args(st, setup, wd / f"cw{rate}", duration_s=dur, rate_hz=rate)
@@ -182,7 +182,7 @@ def test_compiled_wallclock_two_processes_over_udp(studies, tmp_path):
     """Target and controller node as two processes on 127.0.0.1 UDP at 10 kHz: every tick
     is logged, the replies are matched and timed; misses (this machine is shared) are
     held and counted, never applied late."""
-    from hil.compiled import run_compiled_wallclock
+    from rcrid.hil.compiled import run_compiled_wallclock
 
     args, kw, _ = _wallclock_args(studies, "three_mass_3p5hz", 0.1, 10000.0)
     res = run_compiled_wallclock(*args, **kw, build_dir=tmp_path)
@@ -199,7 +199,7 @@ def test_compiled_killed_controller_process_safe_then_recovery(studies, tmp_path
     """The controller process dies (SIGKILL) after 500 sets and a new one is started:
     the target is safe (0 V) at the watchdog_ticks-th tick without a reply and returns to
     run with the new process."""
-    from hil.compiled import run_compiled_wallclock
+    from rcrid.hil.compiled import run_compiled_wallclock
 
     args, kw, st = _wallclock_args(studies, "three_mass_3p5hz", 0.2, 2000.0)
     res = run_compiled_wallclock(*args, **kw, kill_after_sets=500, restart_after_s=0.1,
@@ -244,7 +244,7 @@ def test_cli_hil_with_compiled_nodes(tmp_path, monkeypatch):
 def test_compiled_wallclock_faults_are_counted(studies, tmp_path):
     """Faults in the two-process wall-clock path at 10 kHz: every corrupted frame is
     rejected and counted by its receiver, a dropped reply is never applied."""
-    from hil.compiled import run_compiled_wallclock
+    from rcrid.hil.compiled import run_compiled_wallclock
 
     args, kw, _ = _wallclock_args(studies, "three_mass_3p5hz", 0.1, 10000.0)
     act = {"at": {"corrupt": [100, 300, 500], "drop": [200, 400]},
@@ -262,7 +262,7 @@ def test_compiled_wallclock_faults_are_counted(studies, tmp_path):
 def test_compiled_udp_lockstep_equals_in_process(studies, tmp_path, name):
     """Lock-step with the compiled nodes as two processes over 127.0.0.1 UDP (tick
     markers) gives the in-process compiled run bit for bit, faults included."""
-    from hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep, study_run_args
+    from rcrid.hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep, study_run_args
 
     st, setup, wd = studies[name]
     args, kw = study_run_args(st, setup, wd / "cu", duration_s=DUR)

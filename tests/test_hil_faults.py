@@ -5,13 +5,13 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
+from rcrid.hil.controller import StateSpaceController
+from rcrid.hil.dbc import ACT_BASE, SEN_BASE, HILSignals
+from rcrid.hil.plant import ZOHPlant
+from rcrid.hil.reference import reference_loop
+from rcrid.hil.runner import HILConfig, run_lockstep
+from rcrid.hil.target import RUN, SAFE
 
-from hil.controller import StateSpaceController
-from hil.dbc import ACT_BASE, SEN_BASE, HILSignals
-from hil.plant import ZOHPlant
-from hil.reference import reference_loop
-from hil.runner import HILConfig, run_lockstep
-from hil.target import RUN, SAFE
 from rcrid.controllers import experimental_controller
 from rcrid.cosim import StateSpaceStepper
 from rcrid.plants import three_mass
@@ -182,7 +182,7 @@ def test_sensor_outage_trips_both_watchdogs(sys):
 
 def test_status_and_heartbeat_frames_carry_counters(sys):
     res = run(sys, act_faults=act(at={"corrupt": [50, 60]}))
-    db = __import__("hil.dbc", fromlist=["load_dbc"]).load_dbc(res.dbc_text)
+    db = __import__("rcrid.hil.dbc", fromlist=["load_dbc"]).load_dbc(res.dbc_text)
     pages = {}
     for m in res.traffic:
         if m.arbitration_id == 0x708:

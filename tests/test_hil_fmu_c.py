@@ -7,11 +7,11 @@ from pathlib import Path
 import control
 import numpy as np
 import pytest
+from rcrid.hil.controller import CControllerStep, StateSpaceController
+from rcrid.hil.dbc import HILSignals
+from rcrid.hil.plant import FMUPlant, ZOHPlant
+from rcrid.hil.runner import HILConfig, run_lockstep
 
-from hil.controller import CControllerStep, StateSpaceController
-from hil.dbc import HILSignals
-from hil.plant import FMUPlant, ZOHPlant
-from hil.runner import HILConfig, run_lockstep
 from rcrid.controllers import experimental_controller
 from rcrid.errors import InputError
 from rcrid.plants import three_mass
@@ -79,8 +79,8 @@ def test_lockstep_with_fmu_plant_equals_zoh_plant(fmu_paths, loop, version):
 
 
 def test_lockstep_with_generated_c_controller(tmp_path, loop):
-    from codegen.cbinding import CController
-    from codegen.csource import generate_c
+    from rcrid.codegen.cbinding import CController
+    from rcrid.codegen.csource import generate_c
 
     P, Cd, r, n = loop
     cc = CController(generate_c(Cd, "hilc", tmp_path))

@@ -9,10 +9,10 @@ import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from rcrid.hil.dbc import HILSignals, SignalSpec, build_dbc, load_dbc, write_dbc
+from rcrid.hil.e2e import AliveChecker, check_crc, crc8h2f, protect
+from rcrid.hil.layout import FrameLayout, HILCodec
 
-from hil.dbc import HILSignals, SignalSpec, build_dbc, load_dbc, write_dbc
-from hil.e2e import AliveChecker, check_crc, crc8h2f, protect
-from hil.layout import FrameLayout, HILCodec
 from rcrid.errors import HILError, InputError
 
 
@@ -173,7 +173,7 @@ def test_sensor_frames_carry_the_scenario_at_its_resolution(peak, res, fd, margi
     """The chosen layout, once written to the DBC and loaded by cantools, has the needed
     LSB and a range of at least margin x peak; classic unless it cannot carry that (or FD
     was asked for); an error only when not even 32 bits can."""
-    from hil.dbc import choose_sensor_frames
+    from rcrid.hil.dbc import choose_sensor_frames
 
     classic_top, fd_top = (2 ** 23 - 1) * res, (2 ** 31 - 1) * res
     need = margin * peak
@@ -197,7 +197,7 @@ def test_sensor_frames_carry_the_scenario_at_its_resolution(peak, res, fd, margi
 
 
 def test_sensor_frames_reject_a_diverging_scenario():
-    from hil.dbc import choose_sensor_frames
+    from rcrid.hil.dbc import choose_sensor_frames
 
     with pytest.raises(InputError, match="diverges"):
         choose_sensor_frames(float("inf"), 1e-9)

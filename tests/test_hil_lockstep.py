@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from rcrid.hil.controller import MappedController, StateSpaceController
+from rcrid.hil.dbc import HILSignals, SignalSpec
+from rcrid.hil.plant import ZOHPlant
+from rcrid.hil.record import replay, save_result
+from rcrid.hil.reference import reference_loop
+from rcrid.hil.runner import HILConfig, run_lockstep
+from rcrid.hil.target import RUN
 
-from hil.controller import MappedController, StateSpaceController
-from hil.dbc import HILSignals, SignalSpec
-from hil.plant import ZOHPlant
-from hil.record import replay, save_result
-from hil.reference import reference_loop
-from hil.runner import HILConfig, run_lockstep
-from hil.target import RUN
 from rcrid.controllers import experimental_controller
 from rcrid.cosim import LoopConfig, StateSpaceStepper, simulate_reference
 from rcrid.errors import InputError
@@ -181,7 +181,7 @@ def test_log_replay_reproduces_signals(tmp_path, loop, fmt, variant):
 
 def test_blocking_lockstep_path_equals_draining_path(loop):
     """The wait-for-delivery path (used for socketcan) gives the same run on virtual buses."""
-    from hil.runner import virtual_pair
+    from rcrid.hil.runner import virtual_pair
 
     P, Cd, sc = loop
     short = sc.truncated(600)
@@ -212,9 +212,9 @@ class _FrameQuantized:
 def test_lockstep_equals_cosim_reference_with_codegen_stepper_and_saturation(loop):
     """Against the co-simulation's own reference loop, with the generated code's stepper
     (anti-windup, saturation): identical once the actuator frame quantization is modeled."""
-    from codegen.discretize import discretize
-    from codegen.realization import ReferenceStepper, realize
-    from hil.controller import ReferenceStepperStep
+    from rcrid.codegen.discretize import discretize
+    from rcrid.codegen.realization import ReferenceStepper, realize
+    from rcrid.hil.controller import ReferenceStepperStep
 
     P, _, _ = loop
     # controller output limited to +-2 V inside the generated code (anti-windup active)
@@ -286,7 +286,7 @@ def test_bad_configuration_is_rejected(loop):
 @given(st.floats(allow_nan=True, allow_infinity=True, width=64),
        st.sampled_from([1e-9, 1e-10, 2.5e-9, 1e-6]))
 def test_target_quantizer_equals_numpy_form(x, q):
-    from hil.target import _quantize
+    from rcrid.hil.target import _quantize
 
     with np.errstate(over="ignore", invalid="ignore"):
         ref = q * np.floor(np.float64(x) / q + 0.5)

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from rcrid.hil.controller import StateSpaceController
+from rcrid.hil.dbc import HILSignals
+from rcrid.hil.plant import ZOHPlant
+from rcrid.hil.remote import run_socket
+from rcrid.hil.runner import HILConfig, run_lockstep
+from rcrid.hil.socketbus import SocketBus
+from rcrid.hil.target import RUN, SAFE
 
-from hil.controller import StateSpaceController
-from hil.dbc import HILSignals
-from hil.plant import ZOHPlant
-from hil.remote import run_socket
-from hil.runner import HILConfig, run_lockstep
-from hil.socketbus import SocketBus
-from hil.target import RUN, SAFE
 from rcrid.controllers import experimental_controller
 from rcrid.errors import HILError
 from rcrid.plants import three_mass
@@ -114,7 +114,7 @@ def test_socketbus_parser_reassembles_any_tcp_segmentation(frames, cuts):
     """Records split at arbitrary byte boundaries (TCP segments) decode to the same frames."""
     import struct
 
-    from hil.socketbus import _LEN, _REC
+    from rcrid.hil.socketbus import _LEN, _REC
 
     stream = b""
     for fid, data, fd in frames:
@@ -141,7 +141,7 @@ def test_socketbus_parser_reassembles_any_tcp_segmentation(frames, cuts):
 def test_realtime_priority_and_gc_pause_restore_state():
     import gc
 
-    from hil.runner import gc_paused, realtime_priority
+    from rcrid.hil.runner import gc_paused, realtime_priority
 
     before = os.sched_getscheduler(0)
     with realtime_priority(None) as rt:

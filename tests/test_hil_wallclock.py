@@ -5,13 +5,13 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
+from rcrid.hil.controller import StallingController, StateSpaceController
+from rcrid.hil.dbc import HILSignals
+from rcrid.hil.plant import ZOHPlant
+from rcrid.hil.reference import reference_loop
+from rcrid.hil.runner import HILConfig, run_wallclock
+from rcrid.hil.target import SAFE
 
-from hil.controller import StallingController, StateSpaceController
-from hil.dbc import HILSignals
-from hil.plant import ZOHPlant
-from hil.reference import reference_loop
-from hil.runner import HILConfig, run_wallclock
-from hil.target import SAFE
 from rcrid.controllers import experimental_controller
 from rcrid.cosim import StateSpaceStepper
 from rcrid.plants import three_mass

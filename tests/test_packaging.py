@@ -22,6 +22,15 @@ REPO = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
 SKIP_DIRS = {"__pycache__", "build", ".hypothesis"}
 DATA_PACKAGES = {"templates": "rcrid/templates", "fmus": "rcrid/fmus", "studies": "rcrid/studies"}
+# top-level source folders installed inside rcrid, so that rcrid claims no generic global name
+CODE_PACKAGES = {"codegen": "rcrid/codegen", "hil": "rcrid/hil"}
+
+
+def _installed(rel: Path) -> str:
+    """Where a source file lands in the wheel."""
+    top = rel.parts[0]
+    dst = CODE_PACKAGES.get(top) or DATA_PACKAGES.get(top) or top
+    return Path(dst, *rel.parts[1:]).as_posix()
 
 
 def _files(top: str) -> list[Path]:
@@ -40,9 +49,10 @@ def test_every_python_package_is_listed_in_pyproject():
         for init in (REPO / top).rglob("__init__.py"):
             if SKIP_DIRS & set(init.parts):
                 continue
-            pkg = ".".join(init.parent.relative_to(REPO).parts)
+            pkg = _installed(init.parent.relative_to(REPO)).replace("/", ".")
             assert pkg in listed, f"package {pkg} is missing from [tool.setuptools] packages"
-    for src, dst in DATA_PACKAGES.items():
+    assert not {"codegen", "hil"} & listed, "codegen/ and hil/ install as rcrid.codegen, rcrid.hil"
+    for src, dst in {**DATA_PACKAGES, **CODE_PACKAGES}.items():
         assert dst.replace("/", ".") in listed
         assert PYPROJECT["tool"]["setuptools"]["package-dir"][dst.replace("/", ".")] == src
 
@@ -75,7 +85,8 @@ def test_wheel_contains_packages_and_data(wheel):
     for top in ("rcrid", "codegen", "hil"):
         for rel in _files(top):
             if rel.suffix == ".py":
-                assert rel.as_posix() in names, f"{rel} missing from the wheel"
+                assert _installed(rel) in names, f"{rel} missing from the wheel"
+    assert not any(n.startswith(("codegen/", "hil/")) for n in names)
     for src, dst in DATA_PACKAGES.items():
         files = _files(src)
         assert files, f"{src}/ is empty"
@@ -96,6 +107,7 @@ def test_unpacked_wheel_runs_from_another_folder(wheel, tmp_path):
     env = {**os.environ, "PYTHONPATH": str(site)}
     code = (
         "import importlib.resources as r, rcrid, rcrid.study as s;"
+        "import rcrid.hil.dbc, rcrid.codegen.fmu;"
         "print(rcrid.__file__);"
         "print(sorted(p.name for p in r.files('rcrid.templates').iterdir()));"
         "print(sorted(p.name for p in r.files('rcrid.fmus').iterdir()));"

@@ -3,9 +3,8 @@
 import control
 import numpy as np
 import pytest
-
-from codegen.discretize import discretize
-from codegen.realization import (
+from rcrid.codegen.discretize import discretize
+from rcrid.codegen.realization import (
     FAULT_INPUT,
     FAULT_RANGE,
     FAULT_STATE,
@@ -13,6 +12,7 @@ from codegen.realization import (
     pole_margins,
     realize,
 )
+
 from rcrid.controllers import experimental_controller
 from rcrid.errors import CodegenError, InputError
 from rcrid.plants import three_mass
@@ -195,7 +195,7 @@ def test_realize_bad_inputs(d045):
 def test_realization_report_is_json_and_shows_shift_form_loss(d045):
     import json
 
-    from codegen.realization import realization_report
+    from rcrid.codegen.realization import realization_report
 
     for prec in ("double", "float32"):
         rep = realization_report(realize(d045, precision=prec))
@@ -216,7 +216,7 @@ def test_antiwindup_corner_lowered_when_slow_modes_unobservable(caplog):
     K = control.ss(A, 10 * rng.standard_normal((n, 6)), 0.1 * rng.standard_normal((6, n)),
                    0.01 * rng.standard_normal((6, 6)))
     d = discretize(K, FS, prewarp_hz=100.0)
-    with caplog.at_level("WARNING", logger="codegen.realization"):
+    with caplog.at_level("WARNING", logger="rcrid.codegen.realization"):
         real = realize(d, aw_hz=100.0)
     assert "anti-windup corner lowered" in caplog.text
     assert real.info["aw_hz"] < 100.0 and real.info["aw_hz_requested"] == 100.0

@@ -518,7 +518,7 @@ def test_hil_checks_latency_and_link_errors_from_a_hand_made_result():
 
 
 def test_discretization_check_up_to_a_stated_frequency_matches_a_direct_evaluation():
-    from codegen.discretize import discretization_report, discretize
+    from rcrid.codegen.discretize import discretization_report, discretize
 
     C = control.ss(control.tf([50.0, 500.0], [1.0, 400.0]))  # lead, zero 10 rad/s
     fs = 2000.0

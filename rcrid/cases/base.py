@@ -357,7 +357,7 @@ class PlantCase:
         """Keyword arguments of :func:`codegen.csource.generate_c` from ``[deploy]``: the
         precision, the fault policy and the provenance (study hash; with
         ``controller_file``, its SHA-256 and the command that regenerates the sources)."""
-        from codegen.csource import codegen_provenance
+        from rcrid.codegen.csource import codegen_provenance
 
         dep = self.study.deploy
         return {"precision": dep.precision, "max_error": self.study.deploy_max_error(),

@@ -180,9 +180,9 @@ class FMUCase(PlantCase):
 
         import numpy as np
 
-        from codegen.controllerfmu import build_controller_fmus, controller_variable_names
-        from codegen.csource import generate_c
-        from codegen.discretize import discretize
+        from rcrid.codegen.controllerfmu import build_controller_fmus, controller_variable_names
+        from rcrid.codegen.csource import generate_c
+        from rcrid.codegen.discretize import discretize
         from rcrid.cosim import ControllerPorts, CosimSetup, LoopConfig, PlantPorts
 
         dep = self.study.deploy

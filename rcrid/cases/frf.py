@@ -87,7 +87,7 @@ class FRFCase(PlantCase):
                 "not against the machine (kind = \"frf\": the study has no model of it)")
 
     def plant_model(self):
-        from codegen.plantfmu import PlantModel
+        from rcrid.codegen.plantfmu import PlantModel
 
         if self._P_hat is None:
             raise InputError('kind = "frf": the plant FMU is built from the identified model; '

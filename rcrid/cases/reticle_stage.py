@@ -77,7 +77,7 @@ class ReticleStageCase(PlantCase):
         return np.asarray(st.Tu, float), np.asarray(st.Ty, float)
 
     def plant_model(self):
-        from codegen.plantfmu import plant_model_from_definition
+        from rcrid.codegen.plantfmu import plant_model_from_definition
 
         return plant_model_from_definition(self.definition(), name="reticle_stage")
 
@@ -158,7 +158,7 @@ def embed_block_controller(C_block, block, fbw_hz: float, decoupled=None):
     """
     import control
 
-    from codegen.discretize import DiscreteController as CGDiscrete
+    from rcrid.codegen.discretize import DiscreteController as CGDiscrete
     from rcrid.controllers import experimental_controller
 
     for d in block:
@@ -181,7 +181,7 @@ def embed_block_controller(C_block, block, fbw_hz: float, decoupled=None):
     if isinstance(C_block, CGDiscrete):
         # discrete (delta-operator) block controller: discretize C_exp the same way and
         # assemble in delta form (no shift-form round trip)
-        from codegen.discretize import discretize
+        from rcrid.codegen.discretize import discretize
 
         Dr = discretize(C_rest, C_block.fs, "tustin", prewarp_hz=C_block.prewarp_hz)
         A = scipy.linalg.block_diag(C_block.A, Dr.A)

@@ -100,7 +100,7 @@ class StateSpaceCase(PlantCase):
     input_gain = PlantCase.input_gain_from_units
 
     def plant_model(self):
-        from codegen.plantfmu import PlantModel
+        from rcrid.codegen.plantfmu import PlantModel
 
         P = self._ss()
         ins, outs = self.names()

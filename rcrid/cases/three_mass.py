@@ -53,7 +53,7 @@ class ThreeMassCase(PlantCase):
     def plant_model(self):
         import dataclasses
 
-        from codegen.plantfmu import plant_model_from_definition
+        from rcrid.codegen.plantfmu import plant_model_from_definition
 
         model = plant_model_from_definition(self.definition(), name="three_mass")
         return dataclasses.replace(model, k_act=self.input_gain())

@@ -63,7 +63,7 @@ class TwoMassCase(PlantCase):
         return float(self.study.deploy.actuator_gain_N_per_V)
 
     def plant_model(self):
-        from codegen.plantfmu import plant_model_from_definition
+        from rcrid.codegen.plantfmu import plant_model_from_definition
 
         model = plant_model_from_definition(self.definition(), name="two_mass")
         return dataclasses.replace(model, k_act=self.input_gain())

@@ -18,21 +18,21 @@ log = logging.getLogger(__name__)
 
 def default_plants() -> tuple[str, ...]:
     """Names of the plant data files shipped in ``fmus/`` (built by default)."""
-    from codegen.plantfmu import _fmus_dir
+    from rcrid.codegen.plantfmu import _fmus_dir
 
     return tuple(sorted(p.stem for p in _fmus_dir().glob("*.toml")))
 
 
 def default_build_dir() -> Path:
     """``fmus/build`` next to the shipped plant data files."""
-    from codegen.plantfmu import _fmus_dir
+    from rcrid.codegen.plantfmu import _fmus_dir
 
     return _fmus_dir() / "build"
 
 
 def plant_file(name: str) -> Path:
     """Path of the shipped data file ``fmus/<name>.toml``."""
-    from codegen.plantfmu import _fmus_dir
+    from rcrid.codegen.plantfmu import _fmus_dir
 
     p = _fmus_dir() / f"{name}.toml"
     if not p.is_file():
@@ -48,7 +48,7 @@ def load_plant_model(path):
     :func:`rcrid.plants.load_plant_file`; a file that fails it is refused here, before
     anything is generated.
     """
-    from codegen.plantfmu import plant_model_from_definition
+    from rcrid.codegen.plantfmu import plant_model_from_definition
     from rcrid.plants import load_plant_file
 
     path = Path(path)
@@ -66,7 +66,7 @@ def plant_step(model, default: float = 1e-4) -> float:
 def build_plant_file(path, out_dir=None, *, step: float | None = None,
                      versions=(2, 3)) -> dict[int, Path]:
     """Build the plant FMUs of one data file; returns FMI version -> ``.fmu`` path."""
-    from codegen.plantfmu import build_plant_fmus
+    from rcrid.codegen.plantfmu import build_plant_fmus
 
     model = load_plant_model(path)
     out = Path(out_dir) if out_dir is not None else default_build_dir()

@@ -162,9 +162,9 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
     import shutil
     import tempfile
 
-    from codegen.controllerfmu import build_controller_fmus
-    from codegen.csource import _check_name, codegen_provenance, generate_c
-    from codegen.discretize import DiscreteController, discretization_report, discretize
+    from rcrid.codegen.controllerfmu import build_controller_fmus
+    from rcrid.codegen.csource import _check_name, codegen_provenance, generate_c
+    from rcrid.codegen.discretize import DiscreteController, discretization_report, discretize
     from rcrid.ctrlio import controller_in_volts, load_controller, output_unit
 
     sys, doc = load_controller(controller_path)

@@ -79,9 +79,9 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.rehearsal import SensorRangeError, rehearse
     from rcrid.cases import setup_for_study
     from rcrid.commands.cosim import _resolve
+    from rcrid.hil.rehearsal import SensorRangeError, rehearse
     from rcrid.runfolder import RunFolder
 
     study, run_dir = _resolve(args.target)
@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _record(rf, res, study, c_src, args) -> dict:
     """Save a rehearsal into ``artifacts/hil`` and its summary into ``results["hil"]``."""
-    from hil.record import save_result
+    from rcrid.hil.record import save_result
 
     paths = save_result(res, rf.artifact("hil"), log_format=args.log_format)
     for k, pth in paths.items():
@@ -169,7 +169,7 @@ def _run_controller(study, run_dir):
 
 
 def _parse_faults(specs: list[str]) -> dict[str, float]:
-    from hil.faults import FAULT_KINDS
+    from rcrid.hil.faults import FAULT_KINDS
 
     rates: dict[str, float] = {}
     for spec in specs:
