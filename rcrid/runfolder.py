@@ -351,6 +351,28 @@ def _write_pid(fd: int) -> None:
         os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
 
 
+@contextlib.contextmanager
+def folder_lock(path: str | Path) -> Iterator[Path]:
+    """Hold the run-folder lock of ``path`` (created if needed) for the ``with`` block.
+
+    For commands that write into a folder without a :class:`RunFolder` (``rcrid sweep``):
+    a concurrent run or sweep into the same folder then fails at once, naming this process.
+
+    Raises
+    ------
+    RunFolderError
+        Another rcrid process holds the lock, or the folder cannot be written to.
+    """
+    p = Path(path).expanduser()
+    _mkdir(p)
+    fd = _acquire_lock(p)
+    try:
+        _write_pid(fd)
+        yield p
+    finally:
+        os.close(fd)
+
+
 class RunFolder:
     """A run folder, used as a context manager around the work of one command.
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from rcrid.errors import InputError
+from rcrid.errors import InputError, RunFolderError
 from rcrid.study import loads_study
 from rcrid.sweep import bandwidth_grid, point_file, run_sweep
 
@@ -201,3 +201,44 @@ def test_sweep_points_fail_only_where_c_exp_is_unstable(fbw):
     if "2" in pt["failed"]:  # no model of order nx0 = 2: phi from the lowest valid order
         assert "nx0 = 2" in pt["order_rule_note"]
         assert pt["gamma"]["2"] is None
+
+
+def test_a_sweep_holds_its_folder_so_a_run_cannot_write_into_it(tmp_path, monkeypatch):
+    """While a sweep computes, its folder is locked like a run folder."""
+    from rcrid import sweep as sweep_mod
+    from rcrid.cli import main
+    from rcrid.runfolder import RunFolder
+
+    seen = {}
+
+    def probing_sweep(study, fbw, out, **kw):
+        with pytest.raises(RunFolderError, match="in use by another rcrid run"):
+            RunFolder(out, command="run", force=True)
+        seen["probed"] = True
+        return {"computed": 0, "reused": 0, "failed": {}, "wall_s": 0.0, "workers": 1,
+                "executor": "local", "points": []}
+
+    monkeypatch.setattr(sweep_mod, "run_sweep", probing_sweep)
+    f = tmp_path / "s.toml"
+    f.write_text(SMALL)
+    out = tmp_path / "sw"
+    rc = main(["--quiet", "sweep", str(f), "--fbw-min", "1", "--fbw-max", "2", "--n", "2",
+               "--out", str(out)])
+    assert rc == 0 and seen.get("probed")
+    with RunFolder(out / "after", command="run"):  # released at the end
+        pass
+
+
+def test_a_sweep_into_a_busy_folder_fails_at_once(tmp_path, capsys):
+    from rcrid.cli import main
+    from rcrid.runfolder import RunFolder
+
+    f = tmp_path / "s.toml"
+    f.write_text(SMALL)
+    out = tmp_path / "sw"
+    with RunFolder(out, command="run"):
+        rc = main(["sweep", str(f), "--fbw-min", "1", "--fbw-max", "2", "--n", "2",
+                   "--out", str(out), "--force"])
+    assert rc == 2
+    assert "in use by another rcrid run" in capsys.readouterr().err
+    assert not (out / "sweep_meta.json").exists() and not (out / "points").exists()

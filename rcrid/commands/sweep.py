@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 from rcrid.errors import RunFolderError
-from rcrid.runfolder import check_output_dir, write_json
+from rcrid.runfolder import check_output_dir, folder_lock, write_json
 from rcrid.study import load_study
 
 META = "sweep_meta.json"
@@ -59,13 +59,11 @@ def run(args: argparse.Namespace) -> int:
     meta = {"study": study.name, "study_hash": study.hash(), "fbw_hz": [float(f) for f in fbw]}
     meta_path = out / META
     resuming = meta_path.is_file() and _same(meta_path, meta)
-    if not resuming:
-        check_output_dir(out, force=args.force)
-    else:
-        check_output_dir(out, force=True)
-    write_json(meta_path, meta)
-    res = run_sweep(study, fbw, out, executor=args.executor, workers=args.workers,
-                    scheduler=args.scheduler)
+    check_output_dir(out, force=args.force or resuming)
+    with folder_lock(out):
+        write_json(meta_path, meta)
+        res = run_sweep(study, fbw, out, executor=args.executor, workers=args.workers,
+                        scheduler=args.scheduler)
     print(f"rcrid sweep: {study.name}, {len(fbw)} bandwidths {fbw[0]:.4g}..{fbw[-1]:.4g} Hz "
           f"-> {out}")
     print(f"  computed {res['computed']}, reused {res['reused']}, failed {len(res['failed'])}, "
