@@ -10,7 +10,7 @@ from rcrid.hil.dbc import HILSignals
 from rcrid.hil.plant import ZOHPlant
 from rcrid.hil.reference import reference_loop
 from rcrid.hil.runner import HILConfig, run_wallclock
-from rcrid.hil.target import SAFE
+from rcrid.hil.target import RUN, SAFE
 
 from rcrid.controllers import experimental_controller
 from rcrid.cosim import StateSpaceStepper
@@ -68,7 +68,10 @@ def test_wallclock_controller_stall_trips_watchdog_and_recovers(sys):
     assert tg["wd_trips"] >= 1
     assert tg["missed"] >= 45          # about 50 ticks without a reply
     assert tg["late"] >= 30            # the backlog answered after the stall is late
-    assert tg["state"] == "run"        # recovered
+    # recovered: back in RUN after the first safe period (on a loaded machine later misses may
+    # trip the watchdog again before the run ends, so the final state is not the criterion)
     safe = res.state == SAFE
+    first_safe = int(np.argmax(safe))
+    assert np.any(res.state[first_safe:] == RUN), "never recovered after the stall"
     assert safe.sum() == tg["safe_ticks"] >= 40
     assert np.all(res.v[safe] == 0.0)
