@@ -482,7 +482,8 @@ def test_frf_kind_bad_input_is_one_line(tmp_path, capsys, extra, frf_table, key,
 
 
 # ------------------------------------------------------------------------ kind = "fmu"
-def _foreign_fmu(tmp_path, *, fmi=2, model_exchange=True, cs=True, platform_dir=None):
+def _foreign_fmu(tmp_path, *, fmi=2, model_exchange=True, cs=True, platform_dir=None,
+                 encoder_unit=None):
     """A plant FMU as another tool would export it: variable names of its own
     (``motor_cmd`` V, ``encoder`` m), canHandleVariableCommunicationStepSize = false, a
     default step of 1 ms and an internal step of 50 us (not Ts), a second input
@@ -503,6 +504,11 @@ def _foreign_fmu(tmp_path, *, fmi=2, model_exchange=True, cs=True, platform_dir=
     zin = zipfile.ZipFile(src)
     xml = zin.read("modelDescription.xml").decode()
     xml = xml.replace('name="u1"', 'name="motor_cmd"').replace('name="y1"', 'name="encoder"')
+    if encoder_unit is not None:  # the encoder declared in another unit (defined, as FMI asks)
+        xml = re.sub(r'(name="encoder".*?unit=")m(")', rf"\g<1>{encoder_unit}\2", xml,
+                     count=1, flags=re.S)
+        xml = xml.replace("<UnitDefinitions>", f'<UnitDefinitions>\n    <Unit name='
+                          f'"{encoder_unit}"><BaseUnit m="1" factor="0.001"/></Unit>', 1)
     xml = xml.replace('canHandleVariableCommunicationStepSize="true"',
                       'canHandleVariableCommunicationStepSize="false"')
     xml = re.sub(r'stepSize="[^"]*"', 'stepSize="0.001"', xml)
@@ -613,12 +619,14 @@ def test_an_fmu_rcrid_did_not_build_runs_every_stage(tmp_path, fmi):
     ("me_only", "plant.fmu", "Model Exchange only"),
     ("platform", "plant.fmu", "no binary for this platform"),
     ("no_controller", "[controller]", "needs your C_exp"),
+    ("units", "plant.output_units", "'mm'"),
 ])
 def test_fmu_bad_input_is_one_line_naming_the_key(tmp_path, capsys, what, key, fix):
     from rcrid.cli import main
 
     fmu = _foreign_fmu(tmp_path, cs=what != "me_only",
-                       platform_dir="aarch64-darwin" if what == "platform" else None)
+                       platform_dir="aarch64-darwin" if what == "platform" else None,
+                       encoder_unit="mm" if what == "units" else None)
     text = FMU_STUDY.format(fmu=fmu.name)
     if what == "names":
         text = text.replace('inputs = ["motor_cmd"]', 'inputs = ["u1"]')
@@ -631,6 +639,36 @@ def test_fmu_bad_input_is_one_line_naming_the_key(tmp_path, capsys, what, key, f
     assert len(err.splitlines()) == 1 and key in err and fix in err, err
     out = tmp_path / "run"
     assert main(["run", str(p), "--out", str(out)]) == 2 and not out.exists()
+
+
+def test_fmu_units_equal_to_the_studys_by_definition_are_accepted(tmp_path, capsys):
+    """A unit the FMU defines as the SI unit itself (``metre``: m = 1, factor 1) is the
+    study's ``m``; the same name with factor 0.001 is not."""
+    import zipfile
+
+    import fmpy
+
+    from rcrid.cases.fmu import same_unit
+    from rcrid.cli import main
+
+    scaled = _foreign_fmu(tmp_path, encoder_unit="metre")  # BaseUnit m=1, factor 0.001
+    md = fmpy.read_model_description(str(scaled))
+    assert not same_unit(md, "metre", "m")
+    assert same_unit(md, "V", "V") and not same_unit(md, "unknown", "m")
+    alias = tmp_path / "alias.fmu"
+    with zipfile.ZipFile(scaled) as zin, zipfile.ZipFile(alias, "w") as zout:
+        for item in zin.namelist():
+            data = zin.read(item)
+            if item == "modelDescription.xml":
+                data = data.replace(b'factor="0.001"', b'factor="1"')
+            zout.writestr(item, data)
+    md = fmpy.read_model_description(str(alias))
+    assert same_unit(md, "metre", "m") and not same_unit(md, "metre", "rad")
+    (tmp_path / "s.toml").write_text(FMU_STUDY.format(fmu=alias.name))
+    assert main(["study", str(tmp_path / "s.toml")]) == 0, capsys.readouterr().err
+    (tmp_path / "s.toml").write_text(FMU_STUDY.format(fmu=scaled.name))
+    assert main(["study", str(tmp_path / "s.toml")]) == 2
+    assert "plant.output_units" in capsys.readouterr().err
 
 
 def test_cosim_and_hil_commands_take_the_identified_model_from_the_run(tmp_path, capsys):

@@ -14,7 +14,9 @@ offers Model Exchange is fine); the master steps it at the controller's ``Ts`` w
 step (so ``canHandleVariableCommunicationStepSize = false`` and another default step size do
 not matter); inputs not named in ``plant.inputs`` keep their start values. Checked when the
 study is loaded: a co-simulation interface, a binary for this platform, and every named
-variable with the right causality and a Real/Float64 type.
+variable with the right causality and a Real/Float64 type, in the study's unit where the FMU
+declares one (``plant.input_units`` / ``plant.output_units``, default V and m; a unit the FMU
+defines as the same SI unit with factor 1 counts as equal).
 
 The reference loop of the co-simulation (``max_rel_deviation_from_reference``) runs on the
 identified nominal model P_hat: its deviation measures how well P_hat reproduces the FMU in
@@ -30,7 +32,27 @@ import zipfile
 from rcrid.cases.base import PlantCase
 from rcrid.errors import InputError
 
-__all__ = ["FMUCase", "fmu_platform_dirs"]
+__all__ = ["FMUCase", "fmu_platform_dirs", "same_unit"]
+
+#: SI base-unit exponents of the units a study names (FMI ``BaseUnit`` attributes)
+_SI = {"m": {"m": 1}, "rad": {"rad": 1}, "N": {"kg": 1, "m": 1, "s": -2},
+       "V": {"kg": 1, "m": 2, "s": -3, "A": -1}}
+_EXPONENTS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+
+def same_unit(md, fmu_unit: str, study_unit: str) -> bool:
+    """Whether the FMU's unit ``fmu_unit`` is the study's ``study_unit``: the same name, or
+    a unit of the FMU's ``UnitDefinitions`` with the same SI base unit, factor 1, offset 0."""
+    if fmu_unit == study_unit:
+        return True
+    want = _SI.get(study_unit)
+    unit = next((u for u in md.unitDefinitions if u.name == fmu_unit), None)
+    if want is None or unit is None or unit.baseUnit is None:
+        return False
+    b = unit.baseUnit
+    exps = {k: int(getattr(b, k, 0) or 0) for k in _EXPONENTS}
+    return (exps == {k: want.get(k, 0) for k in _EXPONENTS}
+            and float(b.factor or 1.0) == 1.0 and float(b.offset or 0.0) == 0.0)
 
 
 def fmu_platform_dirs() -> dict[int, str]:
@@ -137,7 +159,24 @@ class FMUCase(PlantCase):
                 if mv[n].causality != caus or mv[n].type not in real:
                     raise InputError(f"plant.{what}: FMU variable {n!r} is a {mv[n].type} "
                                      f"{mv[n].causality}; name {real[0]} {caus}s")
+        self._check_units(md, mv)
         super().validate()
+
+    def _check_units(self, md, mv) -> None:
+        """Every named variable that declares a unit declares the study's unit (or one the
+        FMU defines as equal to it: same SI base unit, factor 1, offset 0)."""
+        ins, outs = self.units()
+        pl = self.study.plant
+        for key, names_, want in (("input_units", pl.inputs, ins),
+                                  ("output_units", pl.outputs, outs)):
+            for n, u in zip(names_, want, strict=True):
+                have = mv[n].unit or (mv[n].declaredType.unit if mv[n].declaredType else None)
+                if have and not same_unit(md, have, u):
+                    given = "gives" if getattr(pl, key) else "assumes (default)"
+                    raise InputError(
+                        f"plant.{key}: FMU variable {n!r} is in {have!r}, the study {given} "
+                        f"{u!r}; export the variable in {u!r} or state its unit in "
+                        f"plant.{key}")
 
     # ------------------------------------------------------------------ models
     def design_plant(self):
