@@ -46,6 +46,7 @@ import math
 import os
 import platform
 import secrets
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -96,6 +97,8 @@ MANIFEST_PACKAGES = (
 #: the entries of a run folder that rcrid itself writes
 LAYOUT_FILES = ("results.json", "manifest.json", "log.txt")
 LAYOUT_DIRS = ("figures", "artifacts")
+#: copies of the study's input files (FRF, plant, controller), so a run folder stands alone
+INPUTS_DIR = "inputs"
 #: the lock file of a run folder (held with fcntl.flock while a run writes into it)
 LOCK_NAME = ".rcrid.lock"
 
@@ -625,3 +628,33 @@ class RunFolder:
         if source and Path(source).is_file():
             (self.path / "study.toml").write_bytes(Path(source).read_bytes())
         write_json(self.path / "study.json", self.study.to_dict())
+        self._keep_inputs()
+
+    def _keep_inputs(self) -> None:
+        """Copy every input file of the study to ``DIR/inputs/<key>/<name>`` and record it
+        in the manifest (``study.input_copies``): the study copy ``DIR/study.toml`` then
+        resolves to them (:meth:`rcrid.study.Study.resolve`), so ``rcrid cosim DIR`` and
+        reruns work on a folder received without the original files."""
+        info = self.manifest.get("study")
+        files = self.study.input_files() if hasattr(self.study, "input_files") else {}
+        if not isinstance(info, dict) or not files:
+            return
+        originals = self.study.original_input_files()
+        kept: dict[str, dict[str, str]] = {}
+        for key, src in files.items():
+            if not src.is_file():
+                continue
+            dst = self.path / INPUTS_DIR / key / src.name
+            if src.resolve() != dst.resolve():  # a rerun of the folder reads its own copy
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+                try:
+                    shutil.copyfile(src, tmp)
+                    os.replace(tmp, dst)
+                except OSError as exc:
+                    with contextlib.suppress(OSError):
+                        os.unlink(tmp)
+                    raise RunFolderError(f"cannot copy input file {key} = {str(src)!r} into "
+                                         f"{str(dst.parent)!r}: {exc.strerror or exc}") from exc
+            kept[key] = {"original": str(originals[key]), "copy": self.relpath(dst)}
+        info["input_copies"] = kept

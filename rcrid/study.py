@@ -971,6 +971,8 @@ class Study:
     verify: VerifySpec = field(default_factory=VerifySpec)
     source: str | None = field(default=None, compare=False)
     base: str | None = field(default=None, compare=False)
+    #: input files a run folder keeps: original resolved path -> path of the kept copy
+    copies: Mapping[str, str] | None = field(default=None, compare=False, repr=False)
 
     # -- derived values --------------------------------------------------------------------
     @property
@@ -985,7 +987,20 @@ class Study:
         return Path(self.source).resolve().parent if self.source else Path.cwd()
 
     def resolve(self, path: str | Path) -> Path:
-        """Resolve a path given in the study (relative to the study file's folder)."""
+        """Resolve a path given in the study (relative to the study file's folder).
+
+        For the study copy in a run folder, an input file the run kept (``DIR/inputs``)
+        resolves to that copy: it holds the content the run used, also after the folder
+        was moved or sent elsewhere.
+        """
+        p = self.original_path(path)
+        kept = (self.copies or {}).get(str(p))
+        if kept is not None and Path(kept).is_file():
+            return Path(kept)
+        return p
+
+    def original_path(self, path: str | Path) -> Path:
+        """Where a path given in the study points, ignoring kept copies."""
         p = Path(path).expanduser()
         return p if p.is_absolute() else self.base_dir / p
 
@@ -1005,7 +1020,15 @@ class Study:
         """
         out: dict[str, Path] = {}
         for name in sections or tuple(_SECTIONS):
-            _collect_files(getattr(self, name), name, self, out)
+            _collect_files(getattr(self, name), name, self.resolve, out)
+        return out
+
+    def original_input_files(self) -> dict[str, Path]:
+        """:meth:`input_files` as the study names them, ignoring a run folder's kept
+        copies (:meth:`original_path`)."""
+        out: dict[str, Path] = {}
+        for name in _SECTIONS:
+            _collect_files(getattr(self, name), name, self.original_path, out)
         return out
 
     @property
@@ -1067,7 +1090,7 @@ class Study:
         return study_from_dict(_drop_none(data), source=self.source, base=self.base)
 
 
-def _collect_files(obj: Any, path: str, study: Study, out: dict[str, Path]) -> None:
+def _collect_files(obj: Any, path: str, resolve, out: dict[str, Path]) -> None:
     if obj is None or not dataclasses.is_dataclass(obj):
         return
     for f in dataclasses.fields(obj):
@@ -1075,12 +1098,12 @@ def _collect_files(obj: Any, path: str, study: Study, out: dict[str, Path]) -> N
         value = getattr(obj, f.name)
         key = _dotted(path, f.name)
         if isinstance(check, _FilePath) and value is not None:
-            out[key] = study.resolve(value)
+            out[key] = resolve(value)
         elif isinstance(check, _Table):
-            _collect_files(value, key, study, out)
+            _collect_files(value, key, resolve, out)
         elif isinstance(check, _TableArray):
             for i, item in enumerate(value or ()):
-                _collect_files(item, f"{key}[{i}]", study, out)
+                _collect_files(item, f"{key}[{i}]", resolve, out)
 
 
 def _plain(obj: Any) -> Any:
@@ -1104,7 +1127,7 @@ def _drop_none(obj: Any) -> Any:
 # loading
 # ----------------------------------------------------------------------------------------
 def study_from_dict(data: Mapping[str, Any], source: str | None = None,
-                    base: str | None = None) -> Study:
+                    base: str | None = None, copies: Mapping[str, str] | None = None) -> Study:
     """Validate parsed TOML content and build a :class:`Study`.
 
     Parameters
@@ -1116,6 +1139,9 @@ def study_from_dict(data: Mapping[str, Any], source: str | None = None,
     base : str, optional
         Folder that relative paths are resolved against instead of the folder of
         ``source`` (the study copy in a run folder resolves against the original's).
+    copies : mapping, optional
+        Input files kept by a run folder: original resolved path -> kept copy (see
+        :meth:`Study.resolve`).
 
     Raises
     ------
@@ -1147,14 +1173,15 @@ def study_from_dict(data: Mapping[str, Any], source: str | None = None,
         errors.extend(_cross_checks(built))
     if errors:
         _raise(errors, source)
-    study = _finish(built, source, base)
+    study = _finish(built, source, base, copies)
     errors.extend(_environment_checks(study))
     if errors:
         _raise(errors, source)
     return study
 
 
-def _finish(built: dict[str, Any], source: str | None, base: str | None) -> Study:
+def _finish(built: dict[str, Any], source: str | None, base: str | None,
+            copies: Mapping[str, str] | None = None) -> Study:
     info: StudyInfo = built["study"]
     if not info.name:
         stem = Path(source).stem if source else "study"
@@ -1162,7 +1189,8 @@ def _finish(built: dict[str, Any], source: str | None, base: str | None) -> Stud
         info = dataclasses.replace(info, name=name)
     plant: PlantSpec = built["plant"]
     plant = cases.get_case(plant.kind).normalize_spec(plant)
-    return Study(**{**built, "study": info, "plant": plant}, source=source, base=base)
+    return Study(**{**built, "study": info, "plant": plant}, source=source, base=base,
+                 copies=dict(copies) if copies else None)
 
 
 def _cross_checks(b: dict[str, Any]) -> list[str]:
@@ -1472,7 +1500,8 @@ def _raise(errors: list[str], source: str | None):
     raise exc
 
 
-def loads_study(text: str, source: str | None = None, base: str | None = None) -> Study:
+def loads_study(text: str, source: str | None = None, base: str | None = None,
+                copies: Mapping[str, str] | None = None) -> Study:
     """Parse and validate a study from TOML text (see :func:`study_from_dict`)."""
     if text.startswith("\ufeff"):  # a UTF-8 byte-order mark (some editors write one)
         text = text[1:]
@@ -1480,25 +1509,33 @@ def loads_study(text: str, source: str | None = None, base: str | None = None) -
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{source or '<study>'}: not valid TOML: {exc}") from exc
-    return study_from_dict(data, source=source, base=base)
+    return study_from_dict(data, source=source, base=base, copies=copies)
 
 
-def _run_folder_base(p: Path) -> str | None:
-    """For the ``study.toml`` copy in a run folder: the folder its relative paths meant.
+def _run_folder_context(p: Path) -> tuple[str | None, dict[str, str] | None]:
+    """For the ``study.toml`` copy in a run folder: the folder its relative paths meant, and
+    the input files the run kept (original resolved path -> copy in the folder).
 
-    A run folder records it in ``manifest.json`` (``study.base_dir``, else the folder of
-    ``study.path``); None for any other file.
+    A run folder records both in ``manifest.json`` (``study.base_dir``, else the folder of
+    ``study.path``; ``study.input_copies``); ``(None, None)`` for any other file.
     """
     if p.name != "study.toml":
-        return None
+        return None, None
     try:
         doc = json.loads((p.parent / "manifest.json").read_text(encoding="utf-8"))
         info = doc["study"]
         base = info.get("base_dir") or (str(Path(info["path"]).parent) if info.get("path")
                                          else None)
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return None
-    return base if isinstance(base, str) and base else None
+        return None, None
+    copies: dict[str, str] = {}
+    kept = info.get("input_copies")
+    if isinstance(kept, dict):
+        for entry in kept.values():
+            if isinstance(entry, dict) and isinstance(entry.get("original"), str) and \
+                    isinstance(entry.get("copy"), str) and not Path(entry["copy"]).is_absolute():
+                copies[entry["original"]] = str(p.parent / entry["copy"])
+    return (base if isinstance(base, str) and base else None), (copies or None)
 
 
 def load_study(path: str | Path) -> Study:
@@ -1513,7 +1550,8 @@ def load_study(path: str | Path) -> Study:
     -----
     Relative paths in the study resolve against the study file's folder; for the copy of
     a study in a run folder (``DIR/study.toml``), against the folder of the original study
-    (recorded in ``DIR/manifest.json``).
+    (recorded in ``DIR/manifest.json``), except for the input files the run kept in
+    ``DIR/inputs``, which resolve to those copies.
 
     Raises
     ------
@@ -1529,7 +1567,8 @@ def load_study(path: str | Path) -> Study:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise StudyError(f"{p}: not UTF-8 text (byte {exc.start})") from exc
-    return loads_study(text, source=str(p), base=_run_folder_base(p))
+    base, copies = _run_folder_context(p)
+    return loads_study(text, source=str(p), base=base, copies=copies)
 
 
 def shipped_studies() -> dict[str, Path]:

@@ -487,11 +487,52 @@ def test_the_study_copy_in_a_run_folder_resolves_paths_like_the_original(tmp_pat
     out = tmp_path / "runs" / "one"
     pipeline.run_pipeline(study, out, echo=None)
     again = load_study(out / "study.toml")  # relative "data/meas.npz" of the original
-    assert again.input_files() == {"frf.file": path} and again == study
-    # a run of the copy records the original folder again
+    assert again.original_input_files() == {"frf.file": path} and again == study
+    # ... read from the copy the run kept, which has the content the run used
+    kept = again.input_files()["frf.file"]
+    assert kept == out / "inputs" / "frf.file" / "meas.npz"
+    assert kept.read_bytes() == path.read_bytes()
+    # a run of the copy records the original folder again, and keeps its own copy
     out2 = tmp_path / "runs" / "two"
     pipeline.run_pipeline(again, out2, echo=None)
-    assert load_study(out2 / "study.toml").input_files() == {"frf.file": path}
+    two = load_study(out2 / "study.toml")
+    assert two.original_input_files() == {"frf.file": path}
+    assert two.input_files()["frf.file"] == out2 / "inputs" / "frf.file" / "meas.npz"
+    # a rerun into the folder itself reads its copy and leaves it as it is
+    pipeline.run_pipeline(two, out2, force=True, echo=None)
+    assert two.input_files()["frf.file"].read_bytes() == path.read_bytes()
+
+
+def test_a_received_run_folder_cosimulates_without_the_original_inputs(tmp_path, monkeypatch):
+    """A run folder sent to someone else (the input files not sent along): `rcrid cosim
+    DIR` reads the inputs the run kept and equals the run's own co-simulation."""
+    from rcrid.cli import main
+    from rcrid.controllers import experimental_controller
+    from rcrid.ctrlio import save_controller
+    from rcrid.plants import three_mass
+
+    data = tmp_path / "data"
+    data.mkdir()
+    # C_exp as a controller file: an input file that reaches the deployed controller
+    save_controller(data / "cexp.npz", experimental_controller(3.5, three_mass()))
+    toml = tmp_path / "s.toml"
+    toml.write_text(SMALL + '[controller]\nfile = "data/cexp.npz"\n')
+    run = tmp_path / "run"
+    monkeypatch.setattr(pipeline, "STAGES", [s for s in pipeline.STAGES
+                                             if s.name not in ("hil", "report")])
+    assert main(["--quiet", "run", str(toml), "--out", str(run)]) == 0
+    received = tmp_path / "elsewhere" / "run"
+    shutil.copytree(run, received)
+    shutil.rmtree(data)
+    toml.unlink()
+    assert main(["--quiet", "cosim", str(received), "--out", str(tmp_path / "cs")]) == 0
+    res_own = json.loads((run / "results.json").read_text())
+    res_again = json.loads((tmp_path / "cs" / "results.json").read_text())
+    own = np.load(run / res_own["artifacts"]["cosim_npz"])
+    again = np.load(tmp_path / "cs" / res_again["artifacts"]["cosim_npz"])
+    for k in ("y", "u", "v", "e"):
+        scale = max(float(np.max(np.abs(own[k]))), 1e-300)
+        assert np.max(np.abs(own[k] - again[k])) <= 1e-9 * scale, k
 
 
 # --------------------------------------------------------------------------------------------
