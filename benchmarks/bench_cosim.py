@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 from rcrid.codegen.plantfmu import three_mass_model
 
+from rcrid.cases.reticle_stage import reticle_setup
 from rcrid.controllers import experimental_controller
-from rcrid.cosim import make_setup, reticle_setup
 from rcrid.plants import three_mass
 from rcrid.scenarios import make_scenario
+from rcrid.sim.setup import make_setup
 
 TS = 1e-4
 

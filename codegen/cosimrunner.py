@@ -1,4 +1,4 @@
-"""Compiled co-simulation runner: the loop of :class:`rcrid.cosim.CosimMaster` in C.
+"""Compiled co-simulation runner: the loop of :class:`rcrid.sim.master.CosimMaster` in C.
 
 A Python master cannot exceed roughly 15x real time at 10 kHz with two FMUs
 (every FMI call through ctypes costs microseconds). The runner is a small C
@@ -10,8 +10,9 @@ and calls them through the standard FMI 2.0/3.0 C API.
 It performs the same floating-point operations in the same order as the Python
 master (``-ffp-contract=off``: no fused multiply-adds), reads the scenario's
 precomputed signals from a binary file and writes the raw logs back, so the
-:class:`~rcrid.cosim.CosimResult` built from its output -- and the result files
-written from it -- are bit-for-bit identical to the Python master's.
+:class:`~rcrid.sim.results.CosimResult` built from its output -- and the result files
+written from it -- are bit-for-bit identical to the Python master's. Its Python driver
+is :class:`rcrid.sim.runner.CompiledRunner`.
 """
 
 from __future__ import annotations
@@ -19,28 +20,19 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
-import struct
 import subprocess
-import tempfile
-import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from rcrid import __version__
-from rcrid.cosim import (
-    ControllerPorts,
-    CosimError,
-    CosimResult,
-    LoopConfig,
-    PlantPorts,
-)
 from rcrid.errors import CodegenError, InputError
-from rcrid.scenarios import Scenario
 
-__all__ = ["CompiledRunner", "render_runner", "compile_runner", "fmi_include_dir"]
+if TYPE_CHECKING:
+    from rcrid.sim.loop import LoopConfig
+
+__all__ = ["FMUInfo", "fmu_info", "render_runner", "compile_runner", "fmi_include_dir"]
 
 CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"]
 
@@ -172,106 +164,3 @@ def compile_runner(source: str, build_dir: Path | None = None) -> Path:
         raise CodegenError(f"compiling the co-simulation runner failed:\n{proc.stderr[-4000:]}")
     os.replace(tmp_exe, exe)
     return exe
-
-
-def write_input(path: Path, sc: Scenario) -> None:
-    w = sc.d_out + sc.noise
-    with open(path, "wb") as f:
-        f.write(b"RCRIDCI1")
-        f.write(struct.pack("<Q", sc.n_steps))
-        for a in (sc.r, w, sc.d_in):
-            f.write(np.ascontiguousarray(a, dtype="<f8").tobytes())
-
-
-def read_output(path: Path, loop: LoopConfig):
-    raw = Path(path).read_bytes()
-    if raw[:8] != b"RCRIDCO1":
-        raise CosimError(f"{path} is not a runner output file")
-    N, done, status = struct.unpack("<QQq", raw[8:32])
-    secs, cpu = struct.unpack("<dd", raw[32:48])
-    data = np.frombuffer(raw, dtype="<f8", offset=48)
-    sizes = [loop.n_out, loop.n_ref, loop.n_act, loop.n_in]
-    if data.size != N * sum(sizes):
-        raise CosimError(f"{path} is truncated ({data.size} values, expected {N * sum(sizes)})")
-    out, off = [], 0
-    for n in sizes:
-        out.append(data[off:off + N * n].reshape(N, n).copy())
-        off += N * n
-    return out, int(done), int(status), float(secs), float(cpu)
-
-
-class CompiledRunner:
-    """Same interface as :class:`rcrid.cosim.CosimMaster`, running the generated C loop.
-
-    Parameters
-    ----------
-    controller_fmu, plant_fmu, loop, controller_ports, plant_ports
-        As for :class:`~rcrid.cosim.CosimMaster`.
-    build_dir : Path, optional
-        Where to write and compile the runner (default: a cache directory keyed by
-        the hash of the generated source).
-    """
-
-    def __init__(self, controller_fmu, plant_fmu, loop: LoopConfig,
-                 controller_ports: ControllerPorts, plant_ports: PlantPorts,
-                 build_dir: Path | None = None):
-        self.loop = loop
-        self.cports = controller_ports
-        self.pports = plant_ports
-        self.controller_fmu = Path(controller_fmu)
-        self.plant_fmu = Path(plant_fmu)
-        cin = list(controller_ports.ref) + list(controller_ports.meas)
-        self.ctrl_info = fmu_info(controller_fmu, cin, controller_ports.out,
-                                   controller_ports.start)
-        self.plant_info = fmu_info(plant_fmu, plant_ports.inputs, plant_ports.outputs,
-                                    plant_ports.start)
-        if len(plant_ports.inputs) != loop.n_in or len(plant_ports.outputs) != loop.n_out:
-            raise InputError("plant ports do not match the loop")
-        if len(controller_ports.out) != loop.n_act or len(controller_ports.meas) != loop.n_ref:
-            raise InputError("controller ports do not match the loop")
-        self.build_dir = build_dir
-        self._exe: dict[float, Path] = {}
-
-    def source(self, quant: float) -> str:
-        return render_runner(self.ctrl_info, self.plant_info, self.loop, quant=quant,
-                             has_ref=bool(self.cports.ref))
-
-    def executable(self, quant: float = 0.0) -> Path:
-        if quant not in self._exe:
-            self._exe[quant] = compile_runner(self.source(quant), self.build_dir)
-        return self._exe[quant]
-
-    def run(self, scenario: Scenario, *, quiet: bool = True) -> CosimResult:
-        import fmpy
-
-        self.loop.check_scenario(scenario)
-        exe = self.executable(scenario.quant)
-        t_start = time.perf_counter()
-        with tempfile.TemporaryDirectory(prefix="rcrid-runner-") as tmp:
-            tmp = Path(tmp)
-            cdir = fmpy.extract(str(self.controller_fmu), unzipdir=str(tmp / "ctrl"))
-            pdir = fmpy.extract(str(self.plant_fmu), unzipdir=str(tmp / "plant"))
-            fin, fout = tmp / "in.bin", tmp / "out.bin"
-            write_input(fin, scenario)
-            env = dict(os.environ)
-            if quiet:
-                env["RCRID_RUNNER_QUIET"] = "1"
-            proc = subprocess.run([str(exe), cdir, pdir, str(fin), str(fout)],
-                                  capture_output=True, text=True, env=env)
-            if proc.returncode not in (0, 4) or not fout.is_file():
-                raise CosimError(
-                    f"co-simulation runner failed (exit {proc.returncode}): "
-                    f"{proc.stderr.strip()[-2000:]}"
-                )
-            (Y, M, U, V), done, status, secs, cpu = read_output(fout, self.loop)
-        total = time.perf_counter() - t_start
-        if status != 0:
-            raise CosimError(
-                f"an FMI call failed at step {done} in the compiled runner: "
-                f"{proc.stderr.strip()[-2000:]}"
-            )
-        meta = {"controller_fmu": str(self.controller_fmu), "plant_fmu": str(self.plant_fmu),
-                "fmi_versions": [self.ctrl_info.version, self.plant_info.version],
-                "runner": str(exe), "process_wall_time_s": total}
-        return CosimResult.from_raw(scenario, self.loop, Y, M, U, V, wall_time=secs,
-                                    cpu_time=cpu, engine="c-runner", meta=meta)

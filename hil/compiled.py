@@ -5,7 +5,7 @@ configuration: the frame layout tables are *data* taken from the
 :class:`hil.layout.FrameLayout` objects compiled from the loaded DBC (identifiers,
 lengths, byte offsets, widths, signedness, scales, offsets, raw limits; heartbeat and
 status fields from the same DBC messages), the Tu/Ty maps are the multiply-add lists of
-:class:`rcrid.cosim.SparseMap`, and the controller is the generated C core
+:class:`rcrid.sim.loop.SparseMap`, and the controller is the generated C core
 (``codegen.csource.generate_c``, used through the public ``NAME_init/NAME_reset/NAME_step``
 API of ``NAME.h`` at one call site). :func:`build_nodes` compiles it with gcc;
 :func:`run_compiled_lockstep` writes the run's inputs (reference, disturbances, the
@@ -131,7 +131,7 @@ def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int,
     import jinja2
 
     from rcrid import __version__
-    from rcrid.cosim import SparseMap
+    from rcrid.sim.loop import SparseMap
 
     nu, ny = codec.n_act, codec.n_sen
     if len(plant.vr_in) != nu or len(plant.vr_out) != ny:
@@ -651,7 +651,7 @@ def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None 
     from rcrid.hil.rehearsal import frame_layout, hil_signals
     from rcrid.hil.runner import HILConfig
 
-    from rcrid.cosim import scenario_from_study
+    from rcrid.cases import scenario_from_study
 
     loop = setup.loop
     sc = scenario_from_study(study, setup, duration_s=duration_s or study.hil.duration_s or None)

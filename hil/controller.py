@@ -9,7 +9,7 @@ A controller step maps the reference ``r`` (n_r,) and the measurement ``y``
 Implementations:
 
 * :class:`StateSpaceController` -- a discrete python-control StateSpace driven by
-  the error ``e = r - y`` (same arithmetic as :class:`rcrid.cosim.StateSpaceStepper`);
+  the error ``e = r - y`` (same arithmetic as :class:`rcrid.sim.reference.StateSpaceStepper`);
 * :class:`CControllerStep` -- the generated C controller through ctypes
   (``codegen.cbinding.CController``, ``.step(r, y) -> (u, status)``);
 * :class:`ReferenceStepperStep` -- the Python reference of the generated C step;
@@ -25,8 +25,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from rcrid.cosim import SparseMap, StateSpaceStepper
 from rcrid.errors import InputError
+from rcrid.sim.loop import SparseMap
+from rcrid.sim.reference import StateSpaceStepper
 
 __all__ = [
     "CControllerStep",
@@ -150,7 +151,7 @@ class ReferenceStepperStep:
 class MappedController:
     """``v = Tu step(r, Ty y)``: sensor and actuator maps around a controller.
 
-    The maps are applied as :class:`rcrid.cosim.SparseMap` (the same operation
+    The maps are applied as :class:`rcrid.sim.loop.SparseMap` (the same operation
     order as the co-simulation masters). ``None`` means identity.
     """
 

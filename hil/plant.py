@@ -6,7 +6,7 @@ A plant stepper is advanced once per target tick::
     plant.write(u)        # input held over [t_k, t_{k+1})
     plant.advance()       # to t_{k+1} = (k+1) * Ts, time computed from the integer k
 
-This is the order of :func:`rcrid.cosim.simulate_reference` (``y_k = C x_k + D
+This is the order of :func:`rcrid.sim.reference.simulate_reference` (``y_k = C x_k + D
 u_{k-1}``), so the lock-step rehearsal reproduces the co-simulation.
 
 Implementations: :class:`ZOHPlant` (exact zero-order-hold discretization of a
@@ -22,8 +22,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from rcrid.cosim import zoh
 from rcrid.errors import HILError, InputError
+from rcrid.sim.reference import zoh
 
 __all__ = ["FMUPlant", "PlantStepper", "ZOHPlant"]
 
@@ -61,7 +61,7 @@ class ZOHPlant:
     Notes
     -----
     ``read`` returns ``C x + D u_prev`` and ``advance`` computes ``x = Ad x + Bd u``
-    with numpy in exactly the form used by :func:`rcrid.cosim.simulate_reference`,
+    with numpy in exactly the form used by :func:`rcrid.sim.reference.simulate_reference`,
     so both agree bit for bit.
     """
 
@@ -107,7 +107,7 @@ class ZOHPlant:
 class FMUPlant:
     """A plant FMU (FMI 2.0 or 3.0 co-simulation) as a plant stepper.
 
-    Built on :class:`rcrid.cosim.FMUInstance` (fmpy's ``FMU2Slave``/``FMU3Slave``,
+    Built on :class:`rcrid.sim.fmu.FMUInstance` (fmpy's ``FMU2Slave``/``FMU3Slave``,
     with the hot-path get/set/doStep through the raw ctypes function pointers and
     preallocated buffers).
 
@@ -155,7 +155,7 @@ class FMUPlant:
         self.reset()
 
     def reset(self) -> None:
-        from rcrid.cosim import FMUInstance
+        from rcrid.sim.fmu import FMUInstance
 
         if self._inst is not None:
             self._inst.close()

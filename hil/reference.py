@@ -1,7 +1,7 @@
 """Pure-Python discrete closed loop with the HIL's delay, quantization and hold semantics.
 
 No frames, no bus: the loop the lock-step rehearsal must reproduce exactly. With
-``u_lsb = 0`` it is the signal flow of :func:`rcrid.cosim.simulate_reference`
+``u_lsb = 0`` it is the signal flow of :func:`rcrid.sim.reference.simulate_reference`
 (the tests check both equalities).
 
 Per tick ``k``::
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rcrid.cosim import zoh
+from rcrid.sim.reference import zoh
 
 __all__ = ["reference_loop"]
 

@@ -1,6 +1,6 @@
 """One HIL rehearsal of a study: the glue between a co-simulation setup and the runners.
 
-:func:`rehearse` takes the study's :class:`rcrid.cosim.CosimSetup` (plant FMUs, the realized
+:func:`rehearse` takes the study's :class:`rcrid.sim.setup.CosimSetup` (plant FMUs, the realized
 discrete controller, the loop with Tu/Ty and the DAC range), builds the plant stepper
 (plant FMU or exact-ZOH Python plant), the controller (generated C code through ctypes or
 its Python reference stepper), the DBC signal list and the scenario of the study's
@@ -56,7 +56,7 @@ def frame_layout(setup, scenario, fd: bool = False) -> dict:
 
     Sensors (:func:`hil.dbc.choose_sensor_frames`): the peak is that of the sensor values the
     scenario produces in the frame-free co-simulation reference
-    (:meth:`rcrid.cosim.CosimSetup.reference`: plant output plus output disturbance and
+    (:meth:`rcrid.sim.setup.CosimSetup.reference`: plant output plus output disturbance and
     noise, ADC-quantized), i.e. exactly what the target sends when the rehearsal reproduces
     the co-simulation. The resolution is the ADC step ``cosim.quantization_m`` (so quantized
     values encode exactly), or :data:`hil.dbc.DEFAULT_SENSOR_RESOLUTION_M` when the
@@ -96,7 +96,7 @@ def study_signals(study, setup, *, fd: bool | None = None, duration_s: float | N
     frames sized for its ``[cosim]`` scenario (over ``duration_s``, default the HIL
     duration; :func:`frame_layout`). The pipeline writes the deployed DBC from it and hands
     the same pair to :func:`rehearse`."""
-    from rcrid.cosim import scenario_from_study
+    from rcrid.cases import scenario_from_study
 
     fd = bool(study.hil.can_fd) if fd is None else bool(fd)
     dur = study.hil_duration_s if duration_s is None else duration_s
@@ -142,7 +142,7 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     Parameters
     ----------
     study : rcrid.study.Study
-    setup : rcrid.cosim.CosimSetup
+    setup : rcrid.sim.setup.CosimSetup
         From :func:`rcrid.cases.setup_for_study` (FMUs and the realized controller).
     c_dir : path
         Where the generated C controller for the ctypes binding is written.
@@ -191,7 +191,7 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     from rcrid.hil.plant import FMUPlant, ZOHPlant
     from rcrid.hil.runner import HILConfig
 
-    from rcrid.cosim import scenario_from_study
+    from rcrid.cases import scenario_from_study
 
     hs = study.hil
     if transport not in ("virtual", "socket", "socketcan"):

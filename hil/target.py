@@ -1,7 +1,7 @@
 """Real-time target emulator: sample tick, DAC/ADC, watchdog, heartbeat, status.
 
 Signal flow at tick ``k`` (time ``t_k = k * Ts``), the same as
-:func:`rcrid.cosim.simulate_reference`::
+:func:`rcrid.sim.reference.simulate_reference`::
 
     v_k   = watchdog/decision(actuator sets received during tick k-1)   (see below)
     v_dac = clamp(v_k, u_min, u_max)   (0 V in the safe state)          per-channel counters

@@ -452,7 +452,7 @@ def build_fmus(study, workdir: str | Path, controller=None, *, versions=(2, 3)):
 
     Returns
     -------
-    rcrid.cosim.CosimSetup
+    rcrid.sim.setup.CosimSetup
         ``controller_fmus`` and ``plant_fmus`` (version -> path), the loop and the
         realization; pass it to :func:`cosimulate` and :func:`rehearse`.
     """
@@ -470,7 +470,7 @@ def cosimulate(study, setup, *, engine: str = "c", fmi_version: int = 2,
     Parameters
     ----------
     study : rcrid.study.Study or path
-    setup : rcrid.cosim.CosimSetup
+    setup : rcrid.sim.setup.CosimSetup
         From :func:`build_fmus`.
     engine : {"c", "python"}
         Compiled master loop or the Python FMU master.
@@ -483,15 +483,18 @@ def cosimulate(study, setup, *, engine: str = "c", fmi_version: int = 2,
 
     Returns
     -------
-    rcrid.cosim.CosimResult
+    rcrid.sim.results.CosimResult
         Time series (``t`` in s, ``e`` in m, ``v`` in V...) and ``summary()``.
     """
-    from rcrid.cosim import save_results, scenario_from_study
+    from rcrid.cases import scenario_from_study
+    from rcrid.plots import cosim_figures
+    from rcrid.sim.results import save_results
 
     sc = scenario_from_study(_study(study), setup, duration_s=duration_s)
     res = setup.run(sc, engine=engine, fmi_version=fmi_version)
     if workdir is not None:
-        save_results(res, workdir, figures_dir=figures_dir)
+        save_results(res, workdir)
+        cosim_figures(res, workdir if figures_dir is None else figures_dir)
     return res
 
 
@@ -502,7 +505,7 @@ def rehearse(study, setup, workdir: str | Path, *, transport: str = "virtual",
     Parameters
     ----------
     study : rcrid.study.Study or path
-    setup : rcrid.cosim.CosimSetup
+    setup : rcrid.sim.setup.CosimSetup
         From :func:`build_fmus`.
     workdir : path
         Where the C controller for the ctypes binding is built.

@@ -446,10 +446,10 @@ def closed_loop_identification(cfg: ExperimentConfig, workdir: str | Path, *,
     """
     from rcrid.codegen.plantfmu import three_mass_model
     from rcrid.controllers import experimental_controller
-    from rcrid.cosim import make_setup
     from rcrid.frf import FRF, benchmark_grid, freqresp
     from rcrid.ordersel import select_order
     from rcrid.plants import three_mass
+    from rcrid.sim.setup import make_setup
     from rcrid.weights import loop_shaping_weights
 
     timings = {}
@@ -538,15 +538,13 @@ def _dof_index(dof: str) -> int:
     return DOF_NAMES.index(dof)
 
 
-def reticle_frf_experiment(cfg: ExperimentConfig, workdir: str | Path,
-                           dofs=("z", "Rx", "Ry"), *, engine: str = "c",
-                           fmi_version: int = 2, plant_fmus: dict | None = None,
-                           setup=None):
+def reticle_frf_experiment(cfg: ExperimentConfig, setup, dofs=("z", "Rx", "Ry"), *,
+                           engine: str = "c", fmi_version: int = 2):
     """FRF of the decoupled reticle stage ``Ty P Tu`` (block ``dofs``) from closed-loop
     experiments through the FMUs (:func:`run_experiments`).
 
-    The diagonal C_exp (``cfg.fbw_hz`` per DOF) closes all six DOFs (``setup``: a
-    prebuilt :func:`rcrid.cosim.reticle_setup`, e.g. to reuse its FMUs). The ``r1``
+    The diagonal C_exp (``cfg.fbw_hz`` per DOF) closes all six DOFs (``setup``: the
+    :func:`rcrid.cases.reticle_stage.reticle_setup` at ``cfg.fbw_hz``). The ``r1``
     experiment of DOF ``j`` adds ``Tu[:, j] x_j(t)`` to the 14 actuator inputs (a multisine
     on decoupled input ``j``, scaled so that the most-driven actuator channel has RMS
     ``cfg.amplitude`` V). The decoupled input applied is ``Tu^+ u_plant`` (exact while no
@@ -560,15 +558,10 @@ def reticle_frf_experiment(cfg: ExperimentConfig, workdir: str | Path,
         Per-experiment co-simulation summaries, the four-block estimate (``T``, when
         ``channels = "r2r1"``) and timings.
     """
-    from rcrid.cosim import reticle_setup
     from rcrid.frf import FRF
 
     idx = [_dof_index(d) for d in dofs]
-    t0 = time.perf_counter()
-    if setup is None:
-        setup = reticle_setup(workdir, fbw_hz=cfg.fbw_hz, versions=(fmi_version,),
-                              plant_fmus=plant_fmus)
-    info: dict = {"build_s": time.perf_counter() - t0}
+    info: dict = {}
     exp = run_experiments(setup, cfg, idx, engine=engine, fmi_version=fmi_version)
     info.update(multisine=exp["multisine"], experiments=exp["results"],
                 channels=cfg.channels)

@@ -507,7 +507,7 @@ def _codegen_options(s: Study, dctrl) -> dict:
     with the prewarp frequency actually used, the limits, the fault policy, name, study hash."""
     dep = s.deploy
     prewarp = dctrl.prewarp_hz
-    # the controller core's own limits, as rcrid.cosim.make_setup sets them: the DAC range
+    # the controller core's own limits, as rcrid.sim.setup.make_setup sets them: the DAC range
     # for a SISO plant; +-1e3 for the decoupled reticle commands (Tu maps them to the DAC)
     lo, hi = ((-1e3, 1e3) if case_for(s).decoupling()[0] is not None
               else (float(dep.u_min), float(dep.u_max)))
@@ -611,7 +611,9 @@ def _stage_artifacts(ctx: Context, p: dict) -> dict:
 
 
 def _stage_cosim(ctx: Context, p: dict) -> dict:
-    from rcrid.cosim import save_results, scenario_from_study
+    from rcrid.cases import scenario_from_study
+    from rcrid.plots import cosim_figures
+    from rcrid.sim.results import save_results
 
     s = ctx.study
     _require_deployable(s)
@@ -620,7 +622,8 @@ def _stage_cosim(ctx: Context, p: dict) -> dict:
     res = setup.run(sc, engine="c", fmi_version=2)
     ref = setup.reference(sc)
     dev = float(np.max(np.abs(res.m - ref.m)) / max(float(np.max(np.abs(ref.m))), 1e-300))
-    paths = save_results(res, ctx.run.artifact("cosim"), figures_dir=ctx.run.figures_dir)
+    paths = save_results(res, ctx.run.artifact("cosim"))
+    paths.update(cosim_figures(res, ctx.run.figures_dir))
     summ = res.summary()
     summ["max_rel_deviation_from_reference"] = dev
     return {"summary": summ, "result": res,

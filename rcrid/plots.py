@@ -24,6 +24,7 @@ __all__ = [
     "nyquist",
     "time_series",
     "order_vs_bandwidth",
+    "cosim_figures",
 ]
 
 _DPI = 110
@@ -273,3 +274,89 @@ def order_vs_bandwidth(
     _style(ax, xlabel="target bandwidth fBW [Hz]", ylabel="selected order n*x")
     ax.set_title(title)
     return _save(fig, path)
+
+
+def cosim_figures(res, out: str | Path, prefix: str = "cosim") -> dict[str, Path]:
+    """Tracking error, actuator voltage and saturation of a co-simulation run.
+
+    ``res`` is a :class:`rcrid.sim.results.CosimResult`; writes
+    ``<prefix>_tracking_error.png``, ``<prefix>_actuator_voltage.png`` and
+    ``<prefix>_saturation.png`` to ``out`` and returns their paths under the keys
+    ``plot_error``, ``plot_voltage`` and ``plot_saturation``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    # object API: no pyplot state, the user's backend is left as it is
+    def subplots(ncols=1, **kw):
+        fig = Figure(figsize=kw.pop("figsize"))
+        FigureCanvasAgg(fig)
+        return fig, fig.subplots(1, ncols, **kw)
+
+    n = res.n_steps
+    dec = max(1, n // 20000)
+    paths = {}
+
+    def trace(ax, x, label):
+        # long runs: min/max envelope per chunk of dec samples (no peak is lost)
+        if dec == 1:
+            ax.plot(res.t, x, lw=0.8, label=label)
+            return
+        m = (n // dec) * dec
+        xc = x[:m].reshape(-1, dec)
+        tc = res.t[:m:dec]
+        lo_, hi_ = xc.min(axis=1), xc.max(axis=1)
+        line = ax.plot(tc, hi_, lw=0.6, label=label)[0]
+        ax.plot(tc, lo_, lw=0.6, color=line.get_color())
+        ax.fill_between(tc, lo_, hi_, color=line.get_color(), alpha=0.3, lw=0)
+
+    fig, ax = subplots(figsize=(8, 4))
+    for i, nm in enumerate(res.ref_names):
+        trace(ax, res.e[:, i], nm)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("tracking error r - y [m, rad]")
+    ax.set_title(f"Tracking error ({res.engine})")
+    ax.grid(True, alpha=0.3)
+    if len(res.ref_names) <= 8:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths["plot_error"] = out / f"{prefix}_tracking_error.png"
+    fig.savefig(paths["plot_error"], dpi=110)
+
+    fig, ax = subplots(figsize=(8, 4))
+    for i, nm in enumerate(res.input_names):
+        trace(ax, res.v[:, i], nm)
+    lo = float(np.min(res.meta.get("u_min", [-np.inf])))
+    hi = float(np.max(res.meta.get("u_max", [np.inf])))
+    peak = float(np.max(np.abs(res.v))) if res.v.size else 0.0
+    title = "Actuator voltage (before DAC clamp)"
+    if np.isfinite(hi) and np.isfinite(lo) and peak > 0.2 * max(abs(lo), abs(hi)):
+        ax.axhline(hi, color="r", ls="--", lw=0.8, label="DAC range")
+        ax.axhline(lo, color="r", ls="--", lw=0.8)
+    elif np.isfinite(hi):
+        title += f"; DAC range [{lo:g}, {hi:g}] V not approached"
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("actuator command [V]")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    if len(res.input_names) <= 14:
+        ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    paths["plot_voltage"] = out / f"{prefix}_actuator_voltage.png"
+    fig.savefig(paths["plot_voltage"], dpi=110)
+
+    fig, axs = subplots(2, figsize=(9, 3.5), gridspec_kw={"width_ratios": [3, 1]})
+    satk = res.sat.any(axis=1)
+    axs[0].plot(res.t[::dec], np.cumsum(res.sat.sum(axis=1))[::dec], lw=1.0)
+    axs[0].set_xlabel("time [s]")
+    axs[0].set_ylabel("cumulative saturated samples")
+    axs[0].set_title(f"Saturation ({int(satk.sum())} samples with a clamp active)")
+    axs[0].grid(True, alpha=0.3)
+    axs[1].bar(range(len(res.input_names)), res.sat.sum(axis=0))
+    axs[1].set_xticks(range(len(res.input_names)))
+    axs[1].set_xticklabels(res.input_names, rotation=90, fontsize=6)
+    axs[1].set_ylabel("count per actuator")
+    fig.tight_layout()
+    paths["plot_saturation"] = out / f"{prefix}_saturation.png"
+    fig.savefig(paths["plot_saturation"], dpi=110)
+    return paths

@@ -7,7 +7,7 @@ master and the compiled runner) sees bit-identical inputs; the random sensor
 noise in particular comes from a seeded :class:`numpy.random.Generator` and is
 never drawn inside a loop.
 
-Signal conventions (the loop itself is described in :mod:`rcrid.cosim`):
+Signal conventions (the loop itself is described in :mod:`rcrid.sim.loop`):
 
 ``r``      (N, n_ref)  reference of each controlled coordinate (m or rad).
 ``d_in``   (N, n_in)   input disturbance, added to the plant input *after* the

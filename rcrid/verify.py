@@ -33,7 +33,7 @@ against an independent computation):
   window, with ``d`` the move distance and ``r_e`` the reference at the end of the move.
 * ``max_saturation_fraction``: samples with any actuator at or beyond its DAC limit / samples.
 * ``max_reference_deviation``: ``max|m - m_ref| / max|m_ref|`` against
-  :func:`rcrid.cosim.simulate_reference` (the pure-Python loop).
+  :func:`rcrid.sim.reference.simulate_reference` (the pure-Python loop).
 * ``min_modulus_margin``: ``1 / ||S||_inf`` from the exact H-infinity norm (SLICOT AB13DD,
   not a grid) of the output sensitivity ``(I + P C)^-1`` and, MIMO, of the input sensitivity
   ``(I + C P)^-1``: the smaller margin of the two; 0 for an unstable loop.
@@ -486,11 +486,11 @@ def _move_window(res) -> dict | None:
 
 
 def sampled_loop_radius(setup) -> float:
-    """Spectral radius of the linear sampled loop of a :class:`rcrid.cosim.CosimSetup`: the
+    """Spectral radius of the linear sampled loop of a :class:`rcrid.sim.setup.CosimSetup`: the
     model the plant FMU integrates (ZOH), the realized controller, one sample of delay."""
     import numpy as np
 
-    from rcrid.cosim import closed_loop_poles
+    from rcrid.sim.reference import closed_loop_poles
 
     ctrl = setup.realization.to_statespace()
     return float(np.max(np.abs(closed_loop_poles(setup.plant_ss, ctrl, setup.loop))))
@@ -498,11 +498,11 @@ def sampled_loop_radius(setup) -> float:
 
 def cosim_checks(spec, res, *, deviation: float | None = None,
                  reference: Callable[[], Any] | None = None, setup=None) -> list[Check]:
-    """Checks of a co-simulation result (:class:`rcrid.cosim.CosimResult`).
+    """Checks of a co-simulation result (:class:`rcrid.sim.results.CosimResult`).
 
     ``deviation`` is the reference deviation when the caller computed it; otherwise
     ``reference()`` is called (only when ``max_reference_deviation`` is set) for the
-    reference loop's result. ``setup`` (the :class:`rcrid.cosim.CosimSetup`) gives the
+    reference loop's result. ``setup`` (the :class:`rcrid.sim.setup.CosimSetup`) gives the
     always-on stability check of the sampled loop.
     """
     import numpy as np

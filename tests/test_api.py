@@ -119,7 +119,7 @@ matplotlib.use("svg")
 import numpy as np
 import rcrid
 from rcrid import plots
-from rcrid.cosim import CosimResult, save_results
+from rcrid.sim.results import CosimResult, save_results
 f = np.logspace(0, 2, 20)
 plots.bode_magnitudes(f, {{"a": 1 / (1j * f)}}, r"{tmp_path}/bode.png")
 n = 50
@@ -131,6 +131,7 @@ res = CosimResult(t=np.arange(n) * 1e-3, r=np.zeros((n, 1)), y=np.zeros((n, 1)),
                   input_names=["u"], output_names=["x3"],
                   meta={{"u_min": [-10.0], "u_max": [10.0]}})
 paths = save_results(res, r"{tmp_path}", prefix="t")
+paths.update(plots.cosim_figures(res, r"{tmp_path}", prefix="t"))
 assert all(p.stat().st_size > 1000 for k, p in paths.items() if k.startswith("plot")), paths
 print(matplotlib.get_backend())
 """

@@ -8,9 +8,13 @@ import pytest
 from rcrid.codegen.plantfmu import three_mass_model
 
 from rcrid.controllers import experimental_controller
-from rcrid.cosim import CosimError, CosimMaster, CosimResult, LoopConfig, make_setup
 from rcrid.plants import three_mass
 from rcrid.scenarios import make_scenario
+from rcrid.sim.fmu import CosimError
+from rcrid.sim.loop import LoopConfig
+from rcrid.sim.master import CosimMaster
+from rcrid.sim.results import CosimResult
+from rcrid.sim.setup import make_setup
 
 TS = 1e-4
 REL = 1e-9
@@ -72,10 +76,10 @@ def test_compiled_runner_bit_identical(setups, cv, pv, tmp_path):
         assert x.shape == y.shape and np.array_equal(x, y), name
     assert a.sat.sum() > 0
     # the result files are identical as well (apart from the engine name)
-    from rcrid.cosim import load_results, save_results
+    from rcrid.sim.results import load_results, save_results
 
-    pa = save_results(a, tmp_path / "a", plots=False)
-    pb = save_results(b, tmp_path / "b", plots=False)
+    pa = save_results(a, tmp_path / "a")
+    pb = save_results(b, tmp_path / "b")
     assert pa["csv"].read_bytes() == pb["csv"].read_bytes()
     za, zb = load_results(pa["npz"]), load_results(pb["npz"])
     assert all(np.array_equal(za[k], zb[k]) for k in CosimResult.ARRAYS)
@@ -83,10 +87,10 @@ def test_compiled_runner_bit_identical(setups, cv, pv, tmp_path):
 
 def test_communication_points_are_k_times_ts(setups, monkeypatch):
     """The master passes t_k = k*Ts (computed from the integer k, never accumulated)."""
-    from rcrid import cosim
+    from rcrid.sim.fmu import FMUInstance
 
     seen = []
-    orig = cosim.FMUInstance.stepper
+    orig = FMUInstance.stepper
 
     def spy(self):
         f = orig(self)
@@ -97,7 +101,7 @@ def test_communication_points_are_k_times_ts(setups, monkeypatch):
 
         return step
 
-    monkeypatch.setattr(cosim.FMUInstance, "stepper", spy)
+    monkeypatch.setattr(FMUInstance, "stepper", spy)
     s = setups["3.5"]
     sc = _scenario(0.2, noise=0.0, quant=0.0)
     s.master(2).run(sc)
@@ -129,7 +133,7 @@ def test_wrong_step_is_reported(setups):
                     s.plant_ports)
     with pytest.raises(CosimError, match="step 0"):
         m.run(sc)
-    from rcrid.codegen.cosimrunner import CompiledRunner
+    from rcrid.sim.runner import CompiledRunner
 
     r = CompiledRunner(s.controller_fmus[3], s.plant_fmus[3], loop2, s.controller_ports,
                        s.plant_ports)

@@ -8,20 +8,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rcrid.cosim import (
-    CosimResult,
-    LoopConfig,
-    SparseMap,
+from rcrid.errors import InputError, StabilityError
+from rcrid.plots import cosim_figures
+from rcrid.scenarios import Scenario, jerk_limited_move, make_scenario, sensor_noise
+from rcrid.sim.loop import LoopConfig, SparseMap
+from rcrid.sim.reference import (
     StateSpaceStepper,
     check_stable,
     closed_loop_poles,
-    load_results,
-    save_results,
     simulate_reference,
     zoh,
 )
-from rcrid.errors import InputError, StabilityError
-from rcrid.scenarios import Scenario, jerk_limited_move, make_scenario, sensor_noise
+from rcrid.sim.results import CosimResult, load_results, save_results
 
 TS = 1e-4
 
@@ -278,6 +276,7 @@ def test_results_writer_roundtrip(tmp_path, plant_v):
                        move={"distance": 1e-3, "duration": 0.01, "t_start": 0.002})
     res = simulate_reference(plant_v, StateSpaceStepper(Cd), sc, loop)
     paths = save_results(res, tmp_path, csv_max_rows=100)
+    paths.update(cosim_figures(res, tmp_path))
     for key in ("npz", "csv", "summary", "plot_error", "plot_voltage", "plot_saturation"):
         assert paths[key].is_file() and paths[key].stat().st_size > 0
     z = load_results(paths["npz"])

@@ -7,8 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rcrid.cosim import CosimResult, reticle_setup, save_results
+from rcrid.cases.reticle_stage import reticle_setup
+from rcrid.plots import cosim_figures
 from rcrid.scenarios import make_scenario
+from rcrid.sim.results import CosimResult
 
 TS = 1e-4
 
@@ -58,7 +60,7 @@ def test_reticle_per_dof_error_and_per_actuator_saturation(runs, setup, tmp_path
     assert np.argmax(e_pre) == 2
     # the tracking error per DOF is r - Ty y (true positions, no noise)
     assert np.allclose(res.e, res.r - res.y @ setup.loop.Ty.T, rtol=0, atol=1e-15)
-    paths = save_results(res, tmp_path, plots=True)
+    paths = cosim_figures(res, tmp_path)
     assert paths["plot_saturation"].stat().st_size > 0
 
 
@@ -81,8 +83,7 @@ def test_reticle_closed_loop_frf_experiment(setup):
     cfg = ExperimentConfig(fbw_hz=20.0, f_min_hz=2.0, f_max_hz=1000.0, n_lines=60, periods=2,
                            transient_periods=1, amplitude=0.5, noise_std=1e-9, seed=7,
                            k_act=1.0, channels="r2r1", amplitude_r2=1e-6)
-    frf, info = reticle_frf_experiment(cfg, None, ("z", "Rx", "Ry"), fmi_version=3,
-                                       setup=setup)
+    frf, info = reticle_frf_experiment(cfg, setup, ("z", "Rx", "Ry"), fmi_version=3)
     assert frf.H.shape == (frf.f_hz.size, 3, 3)
     assert [e["steps"] for e in info["experiments"]] == [15000] * 6
     assert [e["excited"] for e in info["experiments"]] == [

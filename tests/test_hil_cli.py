@@ -150,8 +150,7 @@ def test_cli_hil_sizes_the_sensor_frames_for_the_scenario(tmp_path, capsys):
     """A 15 N disturbance drives the sensor beyond the +-8.39 mm of classic 24-bit frames
     at 1 nm: the layout must switch to CAN FD, say so, clip nothing, and reproduce the
     frame-free co-simulation reference."""
-    from rcrid.cases import setup_for_study
-    from rcrid.cosim import scenario_from_study
+    from rcrid.cases import scenario_from_study, setup_for_study
     from rcrid.study import load_study
 
     path = _study_with_disturbance(tmp_path, 15.0)

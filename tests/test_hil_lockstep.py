@@ -16,10 +16,11 @@ from rcrid.hil.runner import HILConfig, run_lockstep
 from rcrid.hil.target import RUN
 
 from rcrid.controllers import experimental_controller
-from rcrid.cosim import LoopConfig, StateSpaceStepper, simulate_reference
 from rcrid.errors import InputError
 from rcrid.plants import three_mass
 from rcrid.scenarios import make_scenario
+from rcrid.sim.loop import LoopConfig
+from rcrid.sim.reference import StateSpaceStepper, simulate_reference
 
 TS = 1e-4
 LSB = 10.0 / 32767

@@ -13,8 +13,8 @@ from rcrid.hil.runner import HILConfig, run_wallclock
 from rcrid.hil.target import SAFE
 
 from rcrid.controllers import experimental_controller
-from rcrid.cosim import StateSpaceStepper
 from rcrid.plants import three_mass
+from rcrid.sim.reference import StateSpaceStepper
 
 TS = 1e-4
 LSB = 10.0 / 32767

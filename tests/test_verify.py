@@ -589,7 +589,7 @@ def test_a_failed_stage_still_gives_a_junit_file(tmp_path, monkeypatch, capsys):
 def test_sampled_loop_radius_matches_the_closed_form(KTs, rho):
     """Integrator plant, static gain K, one sample of delay: z^2 - z + K Ts = 0, so the
     spectral radius is sqrt(K Ts) for K Ts > 1/4 and (1 + sqrt(1 - 4 K Ts)) / 2 below."""
-    from rcrid.cosim import LoopConfig
+    from rcrid.sim.loop import LoopConfig
 
     Ts = 1e-3
     K = KTs / Ts

@@ -43,6 +43,7 @@ __all__ = [
     "setup_for_study",
     "load_controller_for_study",
     "cosim_study",
+    "scenario_from_study",
     "ENTRY_POINT_GROUP",
 ]
 
@@ -157,8 +158,50 @@ def cosim_study(study, workdir, *, controller=None, engine: str = "c",
 
     Returns ``(CosimResult, CosimSetup)``; see :func:`setup_for_study` for ``controller``.
     """
-    from rcrid.cosim import scenario_from_study
-
     setup = setup_for_study(study, workdir, controller=controller, versions=(fmi_version,))
     sc = scenario_from_study(study, setup, duration_s=duration_s)
     return setup.run(sc, engine=engine, fmi_version=fmi_version), setup
+
+
+def scenario_from_study(study, setup, *, duration_s: float | None = None):
+    """The ``[cosim]`` scenario of a study for a setup.
+
+    The move is on ``cosim.move_channel``: an index into ``setup.channel_index`` (the
+    controlled coordinates of a designed block) when the setup has one, else into the
+    controlled coordinates. Input disturbances are given in the
+    plant model's input units (N for the three-mass system, V for the reticle stage)
+    and converted to FMU input volts. ``setup`` is a :class:`rcrid.sim.setup.CosimSetup`;
+    returns the :class:`rcrid.scenarios.Scenario`.
+    """
+    from rcrid.scenarios import make_scenario
+
+    cs = study.cosim
+    loop = setup.loop
+    axis = cs.move_channel
+    chan = setup.channel_index
+    if chan is not None:
+        if axis >= len(chan):
+            raise InputError(f"cosim.move_channel {axis} is outside the {len(chan)} designed "
+                             f"channels; set cosim.move_channel to 0..{len(chan) - 1}")
+        axis = int(chan[axis])
+    if axis >= loop.n_ref:
+        raise InputError(f"cosim.move_channel {axis} is out of range 0..{loop.n_ref - 1}")
+    ins, outs = [], []
+    for d in cs.disturbances:
+        if d.kind == "input_step":
+            if d.channel >= loop.n_in:
+                raise InputError(f"input disturbance channel {d.channel} >= {loop.n_in}")
+            amp = d.amplitude / setup.model_input_per_volt[d.channel]
+            ins.append({"t": d.time_s, "amplitude": amp, "channel": d.channel})
+        else:
+            if d.channel >= loop.n_out:
+                raise InputError(f"output disturbance channel {d.channel} >= {loop.n_out}")
+            outs.append({"t": d.time_s, "amplitude": d.amplitude, "channel": d.channel})
+    return make_scenario(
+        Ts=loop.Ts, duration=cs.duration_s if duration_s is None else duration_s,
+        n_ref=loop.n_ref, n_in=loop.n_in, n_out=loop.n_out,
+        move={"distance": cs.move_m, "duration": cs.move_time_s, "t_start": cs.move_start_s,
+              "axis": axis} if cs.move_m != 0 else None,
+        input_steps=ins, output_steps=outs, noise_sigma=cs.noise_std, seed=cs.seed,
+        quant=cs.quantization_m, name=f"{study.name}:cosim",
+    )

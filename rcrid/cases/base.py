@@ -366,14 +366,14 @@ class PlantCase:
 
     def setup(self, workdir, controller=None, *, versions=(2, 3), controller_file=None,
               **overrides):
-        """The co-simulation setup (:class:`rcrid.cosim.CosimSetup`) of the study.
+        """The co-simulation setup (:class:`rcrid.sim.setup.CosimSetup`) of the study.
 
         ``controller`` is a continuous or discrete controller in V (as designed: on the
         block for a reticle study; :meth:`embed_controller` is applied); default
         :meth:`default_deploy_controller`. ``controller_file``: the saved controller the
         sources are generated from (named in their provenance).
         """
-        from rcrid.cosim import make_setup
+        from rcrid.sim.setup import make_setup
 
         dep = self.study.deploy
         C = self.default_deploy_controller() if controller is None else \

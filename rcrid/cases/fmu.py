@@ -183,7 +183,9 @@ class FMUCase(PlantCase):
         from rcrid.codegen.controllerfmu import build_controller_fmus, controller_variable_names
         from rcrid.codegen.csource import generate_c
         from rcrid.codegen.discretize import discretize
-        from rcrid.cosim import ControllerPorts, CosimSetup, LoopConfig, PlantPorts
+        from rcrid.sim.fmu import ControllerPorts, PlantPorts
+        from rcrid.sim.loop import LoopConfig
+        from rcrid.sim.setup import CosimSetup
 
         dep = self.study.deploy
         fs = overrides.get("fs_hz", dep.fs_hz)

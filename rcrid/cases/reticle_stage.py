@@ -10,6 +10,8 @@ sensors through Ty.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import scipy.linalg
 
@@ -17,7 +19,7 @@ from rcrid.cases.base import PlantCase
 from rcrid.errors import InputError
 from rcrid.plants import DOF_NAMES, DOF_UNITS
 
-__all__ = ["ReticleStageCase", "reticle_block_plant", "embed_block_controller"]
+__all__ = ["ReticleStageCase", "reticle_block_plant", "embed_block_controller", "reticle_setup"]
 
 
 class ReticleStageCase(PlantCase):
@@ -93,7 +95,8 @@ class ReticleStageCase(PlantCase):
         import control
 
         from rcrid.controllers import experimental_controller
-        from rcrid.cosim import LoopConfig, check_stable
+        from rcrid.sim.loop import LoopConfig
+        from rcrid.sim.reference import check_stable
 
         st = self.definition()
         if self.controller_source() != "table71":
@@ -117,8 +120,11 @@ class ReticleStageCase(PlantCase):
         from rcrid.clexperiment import ExperimentConfig, reticle_frf_experiment
 
         cfg = ExperimentConfig.from_study(self.study, **overrides)
-        return reticle_frf_experiment(cfg, workdir, self.block(), engine=engine,
-                                      plant_fmus=plant_fmus)
+        t0 = time.perf_counter()
+        setup = reticle_setup(workdir, fbw_hz=cfg.fbw_hz, versions=(2,), plant_fmus=plant_fmus)
+        build_s = time.perf_counter() - t0
+        frf, info = reticle_frf_experiment(cfg, setup, self.block(), engine=engine)
+        return frf, {"build_s": build_s, **info}
 
 
 def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
@@ -196,3 +202,30 @@ def embed_block_controller(C_block, block, fbw_hz: float, decoupled=None):
                          "(delta form), or pass the continuous one")
     C = control.append(control.ss(C_block), control.ss(C_rest))
     return control.ss(C.A, C.B @ perm.T, perm @ C.C, perm @ C.D @ perm.T)
+
+
+def reticle_setup(workdir, *, fbw_hz: float | list[float] = 20.0, versions=(2, 3),
+                  name: str = "cexp6", **kw):
+    """Reticle stage with a diagonal experimental controller on the decoupled plant.
+
+    ``C_exp`` (Table 7.1) per DOF on ``Ty P Tu`` (6x6, V -> m/rad) at ``fbw_hz`` (default
+    20 Hz, a factor 4 below the first flexible mode), mapped to the 14 actuators with Tu
+    and fed from the 14 sensors through Ty. The closed sampled loop (with one sample of
+    delay) is checked to be stable against the full 14x14 plant before anything is built.
+    Returns the :class:`rcrid.sim.setup.CosimSetup`.
+    """
+    import control
+
+    from rcrid.codegen.plantfmu import plant_model_from_definition
+    from rcrid.controllers import experimental_controller
+    from rcrid.plants import reticle_stage
+    from rcrid.sim.loop import LoopConfig
+    from rcrid.sim.reference import check_stable
+    from rcrid.sim.setup import make_setup
+
+    st = reticle_stage()
+    C = experimental_controller(fbw_hz, st.decoupled())
+    loop = LoopConfig(Ts=1e-4, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
+    check_stable(st.P, control.sample_system(C, loop.Ts, "tustin"), loop)
+    model = plant_model_from_definition(st, name="reticle_stage")
+    return make_setup(model, C, workdir, name=name, versions=versions, Tu=st.Tu, **kw)

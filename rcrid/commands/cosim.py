@@ -85,9 +85,10 @@ def _load(path, study):
 
 
 def run(args: argparse.Namespace) -> int:
-    from rcrid.cases import setup_for_study
-    from rcrid.cosim import save_results, scenario_from_study
+    from rcrid.cases import scenario_from_study, setup_for_study
+    from rcrid.plots import cosim_figures
     from rcrid.runfolder import RunFolder
+    from rcrid.sim.results import save_results
 
     study, run_dir = _resolve(args.target)
     if args.controller_file:
@@ -110,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
         with rf.stage("cosim"):
             sc = scenario_from_study(study, setup, duration_s=args.duration)
             res = setup.run(sc, engine=args.engine, fmi_version=args.fmi)
-            paths = save_results(res, rf.artifacts_dir, figures_dir=rf.figures_dir)
+            paths = save_results(res, rf.artifacts_dir)
+            paths.update(cosim_figures(res, rf.figures_dir))
         for k, pth in paths.items():
             rf.add_artifact(f"cosim_{k}", pth)
         rf.add_artifact("controller_fmu", setup.controller_fmus[args.fmi])
