@@ -131,6 +131,7 @@ def render_runner(ctrl: FMUInfo, plant: FMUInfo, loop: LoopConfig, *, quant: flo
         u_min=loop.u_min.tolist(),
         u_max=loop.u_max.tolist(),
         gain=loop.input_gain.tolist(),
+        delay=int(loop.delay_samples),
         ty=None if ty is None else ty.rows,
         tu=None if tu is None else tu.rows,
     )

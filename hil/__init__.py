@@ -11,7 +11,7 @@ Modules (data flows one way: signal list -> DBC -> codec -> nodes -> runs -> rec
 ``layout``     fast struct codec compiled from the loaded DBC, explicit counted clamping
 ``plant``      ``PlantStepper``: exact-ZOH Python plant, plant FMU (FMI 2/3)
 ``controller`` ``ControllerStep``: discrete StateSpace, generated C via ctypes, maps, stall
-``target``     target emulator: tick, one-sample I/O delay, DAC/ADC, watchdog, status
+``target``     target emulator: tick, I/O delay (``delay_samples``), DAC/ADC, watchdog, status
 ``node``       controller node (python-can Listener) with its own sensor watchdog
 ``faults``     fault-injecting python-can bus wrapper
 ``vbus``       python-can ``virtual`` bus with a cheaper frame copy

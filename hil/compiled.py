@@ -126,7 +126,8 @@ def _byte_field(msg, name) -> tuple[int, int]:
 
 def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int, n_cu: int,
                  Ts: float, quant: float, u_min, u_max, wd_timeout: int, wd_recover: int,
-                 hb_period: int, Ty=None, Tu=None, name: str = "hil_node") -> str:
+                 hb_period: int, Ty=None, Tu=None, name: str = "hil_node",
+                 delay_samples: int = 1) -> str:
     """C source of the compiled nodes for one configuration (see module docstring)."""
     import jinja2
 
@@ -164,7 +165,8 @@ def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int,
         name=name, version=__version__, cname=cname, plant=plant, Ts=float(Ts),
         quant=float(quant), n_act=nu, n_sen=ny, n_ref=n_ref, n_meas=n_meas, n_cu=n_cu,
         wd_timeout=int(wd_timeout), wd_recover=int(wd_recover), hb_period=max(1, int(hb_period)),
-        n_pages=n_pages, is_fd=codec.is_fd, hb_tgt_id=HB_TGT_ID, hb_ctrl_id=HB_CTRL_ID,
+        delay_samples=int(delay_samples), n_pages=n_pages, is_fd=codec.is_fd,
+        hb_tgt_id=HB_TGT_ID, hb_ctrl_id=HB_CTRL_ID,
         status_id=STATUS_ID, u_min=umin, u_max=umax, sat_tol=[0.5 * x for x in lsb],
         frames={"act": _frames(codec.actuators, codec.act_bases),
                 "sen": _frames(codec.sensors, codec.sen_bases)},
@@ -293,7 +295,8 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
         src = render_nodes(codec, plant, cname=cname, n_ref=n_ref, n_meas=n_meas, n_cu=n_cu,
                            Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min, u_max=cfg.u_max,
                            wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
-                           hb_period=cfg.hb_period, Ty=Ty, Tu=Tu)
+                           hb_period=cfg.hb_period, Ty=Ty, Tu=Tu,
+                           delay_samples=cfg.delay_samples)
         exe = build_nodes(src, Path(csources.source), bd)
         # every frame a node can send: data frames (a duplicated sensor frame can complete
         # at most one set), heartbeats and status
@@ -354,7 +357,8 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
     return HILResult(mode="lockstep", transport="compiled", Ts=cfg.Ts,
                      t=np.arange(done) * cfg.Ts, y=y, s=s, v=v, state=state, new=new, r=r,
                      node_tick=node_tick, node_v=node_v, target=target, node=node,
-                     timing=timing, faults=faults, traffic=traffic, dbc_text=dbc_text)
+                     timing=timing, faults=faults, traffic=traffic, dbc_text=dbc_text,
+                     delay_samples=cfg.delay_samples)
 
 
 def _ctrl_sizes(csources) -> tuple[int, int, int]:
@@ -481,7 +485,8 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         src = render_nodes(codec, plant, cname=csources.name, n_ref=n_ref, n_meas=n_meas,
                            n_cu=n_cu, Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min,
                            u_max=cfg.u_max, wd_timeout=cfg.wd_timeout,
-                           wd_recover=cfg.wd_recover, hb_period=cfg.hb_period, Ty=Ty, Tu=Tu)
+                           wd_recover=cfg.wd_recover, hb_period=cfg.hb_period, Ty=Ty, Tu=Tu,
+                           delay_samples=cfg.delay_samples)
         exe = build_nodes(src, Path(csources.source), bd)
         sen_codes, sen_mask, delay = fault_schedule(
             sen_faults, (N + 1) * (len(codec.sensors) + 2) if sen_faults else 0)
@@ -599,7 +604,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
                      Ts=cfg.Ts, t=np.arange(done) * cfg.Ts,
                      y=y, s=s, v=v, state=state, new=new, r=r, node_tick=node_tick,
                      node_v=node_v, target=target, node=node, timing=timing, faults=faults,
-                     traffic=traffic, dbc_text=dbc_text)
+                     traffic=traffic, dbc_text=dbc_text, delay_samples=cfg.delay_samples)
 
 
 def run_compiled_udp_lockstep(plant: PlantFMU, csources, signals: HILSignals, reference,
@@ -662,7 +667,7 @@ def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None 
                     quant=sc.quant, wd_timeout=study.hil.watchdog_ticks,
                     wd_recover=study.hil.recover_frames,
                     rate_hz=study.hil_rate_hz if rate_hz is None else rate_hz, record=record,
-                    rt_priority=rt_priority)
+                    rt_priority=rt_priority, delay_samples=loop.delay_samples)
     pp = setup.plant_ports
     plant = plant_fmu_info(setup.plant_fmus[fmi], pp.inputs, pp.outputs, pp.start)
     srcs = generate_c(setup.realization, f"{study.deploy.name}_hil", Path(c_dir))

@@ -80,8 +80,13 @@ def save_result(res, out_dir: str | Path, log_format: str = "blf") -> dict[str, 
 
 
 def replay(log_path: str | Path, dbc_path: str | Path, *, u_min=-10.0, u_max=10.0,
-           wd_timeout: int = 10, wd_recover: int = 5) -> dict[str, np.ndarray]:
+           wd_timeout: int = 10, wd_recover: int = 5,
+           delay_samples: int = 1) -> dict[str, np.ndarray]:
     """Replay a HIL CAN log (see module docstring).
+
+    ``u_min``, ``u_max``, ``wd_timeout``, ``wd_recover`` and ``delay_samples`` are the
+    target's settings of the recorded run (``delay_samples``: its I/O delay, written in
+    the run's ``summary.json``).
 
     Returns
     -------
@@ -92,7 +97,7 @@ def replay(log_path: str | Path, dbc_path: str | Path, *, u_min=-10.0, u_max=10.
     """
     db = load_dbc(Path(dbc_path))
     codec = HILCodec(db)
-    inp = ActuatorInput(codec, u_min, u_max, wd_timeout, wd_recover)
+    inp = ActuatorInput(codec, u_min, u_max, wd_timeout, wd_recover, delay_samples)
     first_sen = codec.sensors[0].frame_id
     sen_slots = {lay.frame_id: (b, lay.names) for lay, b in
                  zip(codec.sensors, codec.sen_bases, strict=True)}

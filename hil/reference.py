@@ -10,8 +10,14 @@ Per tick ``k``::
     s   = q * floor((y + w_k) / q + 1/2)        (ADC quantization, q = 0: off)
     u   = ctrl.step(r_k, s)
     uq  = lsb * rint(clip(u, -lim, lim) / lsb)  (actuator frame quantization; lsb = 0: off)
-    u_in = v + d_in_k,  x = Ad x + Bd u_in      (v: DAC output held from the previous tick)
-    v  <- clip(uq, u_min, u_max) unless k is in ``hold`` (reply k lost: previous output held)
+    v   = c_{k-d+1}                             (DAC output: the target's FIFO of d - 1
+                                                 decided commands; v = c_k for d = 1)
+    u_in = v + d_in_k,  x = Ad x + Bd u_in
+    c  <- clip(uq, u_min, u_max) unless k is in ``hold`` (reply k lost: previous command
+          held); c is the command decided at tick k + 1
+
+``d = delay_samples >= 1`` is the target's I/O delay (:mod:`hil.target`): the answer to the
+measurement at tick ``k`` reaches the DAC at tick ``k + d``.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ __all__ = ["reference_loop"]
 
 def reference_loop(plant, controller, r, Ts: float, n_ticks: int, *, quant: float = 0.0,
                    u_lsb: float = 0.0, u_lim: float = 10.0, u_min=-10.0, u_max=10.0,
-                   w=None, d_in=None, hold=()):
+                   w=None, d_in=None, hold=(), delay_samples: int = 1):
     """Run the reference loop; returns ``(y, s, v)`` arrays with ``n_ticks`` rows.
 
     Parameters
@@ -45,7 +51,12 @@ def reference_loop(plant, controller, r, Ts: float, n_ticks: int, *, quant: floa
         Sensor disturbance + noise, input disturbance.
     hold : iterable of int
         Ticks whose controller reply is lost.
+    delay_samples : int
+        I/O delay ``d >= 1`` in ticks.
     """
+    from rcrid.hil.target import _check_delay
+
+    _check_delay(delay_samples)
     A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (plant.A, plant.B, plant.C, plant.D))
     if getattr(plant, "dt", 0):
         Ad, Bd = A, B
@@ -56,10 +67,17 @@ def reference_loop(plant, controller, r, Ts: float, n_ticks: int, *, quant: floa
     hold = set(hold)
     x = np.zeros(A.shape[0])
     u_prev = np.zeros(nu)
-    v = np.zeros(nu)
+    c = np.zeros(nu)
+    fifo = [np.zeros(nu) for _ in range(int(delay_samples) - 1)]
+    j = 0
     Y, S, V = np.zeros((n_ticks, ny)), np.zeros((n_ticks, ny)), np.zeros((n_ticks, nu))
     controller.reset()
     for k in range(n_ticks):
+        if fifo:
+            v, fifo[j] = fifo[j], c
+            j = j + 1 if j + 1 < len(fifo) else 0
+        else:
+            v = c
         y = C @ x + D @ u_prev
         s = y if w is None else y + w[k]
         if quant > 0:
@@ -73,5 +91,5 @@ def reference_loop(plant, controller, r, Ts: float, n_ticks: int, *, quant: floa
         u_prev = u_in
         Y[k], S[k], V[k] = y, s, v
         if k not in hold:
-            v = np.minimum(np.maximum(u, u_min), u_max)
+            c = np.minimum(np.maximum(u, u_min), u_max)
     return Y, S, V

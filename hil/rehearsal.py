@@ -225,7 +225,8 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
              layout.get("actuator_description"))
     cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
                     quant=sc.quant, wd_timeout=hs.watchdog_ticks,
-                    wd_recover=hs.recover_frames, rate_hz=rate, rt_priority=rt_priority)
+                    wd_recover=hs.recover_frames, rate_hz=rate, rt_priority=rt_priority,
+                    delay_samples=loop.delay_samples)
     pp = setup.plant_ports
     if nodes == "compiled":
         return _rehearse_compiled(study, setup, c_dir, signals, sc, cfg, layout, fmi,

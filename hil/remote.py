@@ -127,7 +127,8 @@ def _run_socket(d, dbc_text, codec, plant, controller, signals, reference, cfg, 
             target = TargetEmulator(plant, codec, tbus, cfg.n_ticks, u_min=cfg.u_min,
                                     u_max=cfg.u_max, quant=cfg.quant, d_in=d_in, w=w,
                                     wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
-                                    hb_period=cfg.hb_period, record=cfg.record, realtime=realtime)
+                                    hb_period=cfg.hb_period, record=cfg.record, realtime=realtime,
+                                    delay_samples=cfg.delay_samples)
             reader = StampedReader()
             notifier = can.Notifier(server, [reader], timeout=0.05)
             _wait_ready(target, reader, server, connect_timeout, child)

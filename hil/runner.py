@@ -56,6 +56,8 @@ class HILConfig:
     quant: float = 0.0
     wd_timeout: int = 10
     wd_recover: int = 5
+    #: I/O delay of the target in ticks (>= 1; see :mod:`hil.target`)
+    delay_samples: int = 1
     hb_period: int = 100
     rate_hz: float = 1000.0
     record: bool = True
@@ -83,6 +85,9 @@ class HILConfig:
             raise InputError(f"HILConfig.rt_priority must be in 1..99, got {self.rt_priority}")
         if not self.reply_timeout_s > 0:
             raise InputError("HILConfig.reply_timeout_s must be > 0")
+        from rcrid.hil.target import _check_delay
+
+        _check_delay(self.delay_samples)
 
 
 @dataclass
@@ -111,6 +116,8 @@ class HILResult:
     #: :func:`hil.dbc.choose_sensor_frames`, actuators :func:`hil.dbc.choose_actuator_frames`);
     #: empty when the caller gave the signal list directly
     layout: dict = field(default_factory=dict)
+    #: I/O delay of the target in ticks (:attr:`HILConfig.delay_samples`)
+    delay_samples: int = 1
 
     @property
     def n_ticks(self) -> int:
@@ -120,6 +127,7 @@ class HILResult:
         tg = self.target
         return {
             "mode": self.mode, "transport": self.transport, "ticks": int(self.n_ticks),
+            "delay_samples": int(self.delay_samples),
             "Ts_s": self.Ts, "final_state": tg["state"], "applied": tg["applied"],
             "missed": tg["missed"], "late": tg["late"], "incomplete": tg["incomplete"],
             "crc_errors": tg["crc_errors"], "stale": tg["stale"], "wd_trips": tg["wd_trips"],
@@ -277,7 +285,8 @@ def _build(plant, controller, signals, reference, cfg, d_in, w, buses, sen_fault
     target = TargetEmulator(plant, codec, tgt_bus, cfg.n_ticks, u_min=cfg.u_min,
                             u_max=cfg.u_max, quant=cfg.quant, d_in=d_in, w=w,
                             wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
-                            hb_period=cfg.hb_period, record=cfg.record, realtime=realtime)
+                            hb_period=cfg.hb_period, record=cfg.record, realtime=realtime,
+                            delay_samples=cfg.delay_samples)
     node = ControllerNode(controller, codec, ctrl_bus, reference, cfg.Ts,
                           wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
                           hb_period=cfg.hb_period, stall=stall, clock=clock,
@@ -298,7 +307,7 @@ def _result(mode, transport, cfg, target, node, reference, timing, faults, dbc_t
         s=target.log_s, v=target.log_v, state=target.log_state, new=target.log_new, r=r,
         node_tick=nt, node_v=nv, target=target.counters(),
         node=node.counters() if node is not None else {}, timing=timing, faults=faults,
-        traffic=target.traffic, dbc_text=dbc_text)
+        traffic=target.traffic, dbc_text=dbc_text, delay_samples=cfg.delay_samples)
 
 
 def _fault_report(*buses) -> dict:

@@ -4,19 +4,28 @@ Signal flow at tick ``k`` (time ``t_k = k * Ts``), the same as
 :func:`rcrid.sim.reference.simulate_reference`::
 
     v_k   = watchdog/decision(actuator sets received during tick k-1)   (see below)
-    v_dac = clamp(v_k, u_min, u_max)   (0 V in the safe state)          per-channel counters
+    c_k   = clamp(v_k, u_min, u_max)
+    v_dac = c_{k-d+1}                  (FIFO of d - 1 entries; 0 V in the safe state)
+                                       per-channel counters
     y_k   = plant.read()
     plant input over [t_k, t_{k+1}) = v_dac + d_in_k
     s_k   = quantize(y_k + w_k)        (ADC/encoder step q, halves up; 0: off)
     send sensor frames with alive counter k mod 256, then (every hb_period ticks)
     HB_TGT and one TGT_STATUS page
 
-**One sample of I/O delay.** The controller answers sensor set ``k`` with an
-actuator set carrying the same alive counter; it is applied at tick ``k+1``.
-A set is *on time* if it is complete (all its frames valid) when tick ``k+1``
-starts. Otherwise the previous command is held and the tick is counted in
-``missed``; a set that completes later is counted ``late`` and never applied;
-fragments of incomplete sets are counted ``incomplete``.
+**I/O delay** ``d = delay_samples >= 1`` (the study's ``deploy.delay_samples``). The
+controller answers sensor set ``k`` with an actuator set carrying the same alive
+counter. A set is *on time* if it is complete (all its frames valid) when tick
+``k+1`` starts, whatever ``d``; the decision at tick ``k+1`` (below) then takes it.
+Otherwise the previous command is held and the tick is counted in ``missed``; a set
+that completes later is counted ``late`` and never applied; fragments of incomplete
+sets are counted ``incomplete``. The decided (clamped) command then passes the
+target's own pipeline, a FIFO of ``d - 1`` entries before the DAC, so the answer to
+set ``k`` reaches the DAC at tick ``k+d`` (``d = 1``: no FIFO, applied at tick
+``k+1``). The deadline and the watchdog below act on the decision, so they do not
+depend on ``d``. ``d = 0`` (a reply within the tick of its measurement) cannot be
+emulated and is refused. ``log_new`` marks the ticks at which a new command was
+*decided* (it reaches the DAC ``d - 1`` ticks later).
 
 **Rejection.** A frame with a wrong CRC (or length) is counted in
 ``crc_errors``; a duplicate or older alive counter in ``stale``
@@ -24,15 +33,16 @@ fragments of incomplete sets are counted ``incomplete``.
 
 **Watchdog** (CANopen consumer-heartbeat idea). The target starts in ``run``
 with 0 V. After ``wd_timeout`` consecutive ticks without an on-time set it goes
-``safe``: all outputs 0 V, command forgotten, alive counters re-synchronized.
+``safe``: all outputs 0 V at once (the FIFO is flushed to 0 V: the safe state does
+not wait for the pipeline), command forgotten, alive counters re-synchronized.
 It returns to ``run`` only after ``wd_recover`` consecutive on-time sets; the
-last of them is applied at once. A missing set during recovery restarts the
-count.
+last of them is decided at once (and enters the FIFO). A missing set during
+recovery restarts the count.
 
-**DAC saturation.** ``sat_counts[i]`` counts ticks in which channel ``i`` is at
-or beyond its limit (the frame full scale equals the ±10 V DAC range, so a
-command beyond it arrives clamped at the rail; values beyond ±10 V are counted
-where they are clamped, in the controller node).
+**DAC saturation.** ``sat_counts[i]`` counts ticks in which the DAC output of
+channel ``i`` (after the FIFO) is at or beyond its limit (the frame full scale
+equals the ±10 V DAC range, so a command beyond it arrives clamped at the rail;
+values beyond ±10 V are counted where they are clamped, in the controller node).
 """
 
 from __future__ import annotations
@@ -51,6 +61,15 @@ from rcrid.errors import InputError
 __all__ = ["RUN", "SAFE", "ActuatorInput", "SetAssembler", "TargetEmulator"]
 
 INIT, RUN, SAFE = 0, 1, 2
+
+
+def _check_delay(d) -> None:
+    if isinstance(d, bool) or not isinstance(d, int | np.integer) or d < 1:
+        raise InputError(
+            f"delay_samples must be an integer >= 1 in the HIL rehearsal, got {d!r}: the "
+            "target applies the answer to sensor set k at tick k + delay_samples, at the "
+            "earliest the tick after the measurement (0, a direct feed-through loop, is "
+            "simulated by rcrid.sim only)")
 
 
 def _quantize(x: float, q: float) -> float:
@@ -119,9 +138,10 @@ class ActuatorInput:
     """
 
     def __init__(self, codec: HILCodec, u_min, u_max, wd_timeout: int = 10,
-                 wd_recover: int = 5) -> None:
+                 wd_recover: int = 5, delay_samples: int = 1) -> None:
         if wd_timeout < 1 or wd_recover < 1:
             raise InputError("wd_timeout and wd_recover must be >= 1")
+        _check_delay(delay_samples)
         self.n = codec.n_act
         self.asm = SetAssembler(codec.actuators, codec.act_bases, self.n)
         self.u_min = [float(x) for x in np.broadcast_to(np.asarray(u_min, float), (self.n,))]
@@ -139,6 +159,11 @@ class ActuatorInput:
         self.wd_trips = self.safe_ticks = self.applied = 0
         self.sat_counts = [0] * self.n
         self.last_new = False
+        self.delay_samples = int(delay_samples)
+        # the target's pipeline: d - 1 decided commands on their way to the DAC, a ring
+        # whose slot _fj holds the oldest
+        self._fifo = [[0.0] * self.n for _ in range(self.delay_samples - 1)]
+        self._fj = 0
 
     # frames ----------------------------------------------------------------
     def feed(self, fid: int, data, stamp: float = 0.0) -> int | None:
@@ -197,20 +222,24 @@ class ActuatorInput:
                         self.u_cmd = got[0]
                         self.applied += 1
                         self.last_new = True
+        fifo = self._fifo
         if self.state == SAFE:
             self.safe_ticks += 1
+            if fifo:
+                self._fifo = [[0.0] * self.n for _ in fifo]
+                self._fj = 0
             return [0.0] * self.n
-        out = list(self.u_cmd)
+        out = [self.u_max[i] if x > self.u_max[i] else (self.u_min[i] if x < self.u_min[i]
+                                                        else x)
+               for i, x in enumerate(self.u_cmd)]
+        if fifo:
+            j = self._fj
+            out, fifo[j] = fifo[j], out
+            self._fj = j + 1 if j + 1 < len(fifo) else 0
         for i in range(self.n):
             x = out[i]
-            if x >= self.u_max[i] - self._tol[i]:
+            if x >= self.u_max[i] - self._tol[i] or x <= self.u_min[i] + self._tol[i]:
                 self.sat_counts[i] += 1
-                if x > self.u_max[i]:
-                    out[i] = self.u_max[i]
-            elif x <= self.u_min[i] + self._tol[i]:
-                self.sat_counts[i] += 1
-                if x < self.u_min[i]:
-                    out[i] = self.u_min[i]
         return out
 
     def counters(self) -> dict:
@@ -244,6 +273,8 @@ class TargetEmulator:
         Sensor disturbance plus noise added before quantization.
     wd_timeout, wd_recover : int
         Watchdog parameters (ticks without an on-time set; good sets to recover).
+    delay_samples : int
+        I/O delay ``d >= 1`` (see the module docstring).
     hb_period : int
         Heartbeat/status period in ticks.
     record : bool
@@ -253,13 +284,13 @@ class TargetEmulator:
     def __init__(self, plant, codec: HILCodec, bus: can.BusABC, n_ticks: int, *,
                  u_min=-10.0, u_max=10.0, quant: float = 0.0, d_in=None, w=None,
                  wd_timeout: int = 10, wd_recover: int = 5, hb_period: int = 100,
-                 record: bool = True, realtime: bool = False) -> None:
+                 record: bool = True, realtime: bool = False, delay_samples: int = 1) -> None:
         if plant.n_u != codec.n_act or plant.n_y != codec.n_sen:
             raise InputError(f"plant is {plant.n_y}x{plant.n_u} but the DBC has "
                              f"{codec.n_sen} sensors and {codec.n_act} actuators")
         self.plant, self.codec, self.bus = plant, codec, bus
         self.n_ticks = int(n_ticks)
-        self.inp = ActuatorInput(codec, u_min, u_max, wd_timeout, wd_recover)
+        self.inp = ActuatorInput(codec, u_min, u_max, wd_timeout, wd_recover, delay_samples)
         self.quant = float(quant)
         self.d_in = None if d_in is None else np.asarray(d_in, float)
         self.w = None if w is None else np.asarray(w, float)

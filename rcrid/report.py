@@ -387,7 +387,8 @@ def build_report(study, run, payloads: dict) -> Path:
             [["method", d.get("method")], ["sample rate [Hz]", d.get("fs_hz")],
              ["prewarp [Hz]", d.get("prewarp_hz")],
              ["max relative response error up to fs/4", d.get("max_rel_response_error")],
-             ["closed loop stable (ZOH plant + delay)", d.get("closed_loop_stable")]])]))
+             [f"closed loop stable (ZOH plant + {d.get('closed_loop_delay_samples', 1)} "
+              "sample(s) of delay)", d.get("closed_loop_stable")]])]))
     for name, title in (("cosim", "Co-simulation"), ("hil", "HIL rehearsal")):
         p = payloads.get(name)
         if not p:

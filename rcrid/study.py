@@ -650,7 +650,11 @@ class DeploySpec:
         "input is already in V, like reticle_stage, include it)",
     )
     delay_samples: int = _opt(
-        _Int(ge=0, le=10), default=1, doc="computational delay of the target, in samples"
+        _Int(ge=1, le=10), default=1,
+        doc="computational delay of the target, in samples: the command computed from sample "
+        "k acts from sample k + delay_samples on, in the discretization check, the "
+        "co-simulation and the HIL rehearsal (>= 1: the HIL target cannot answer within "
+        "the tick of the measurement)",
     )
     max_error: float | None = _opt(
         _Float(gt=0, le=1e6, unit="m"), default=None,

@@ -117,7 +117,7 @@ CRITERIA: dict[str, CriterionDef] = {
         "discretization", "max", "1", "relative frequency-response error of Cd"),
     "cosim_closed_loop_stable": CriterionDef(
         "cosim", "lt", "1", "largest |z| of the sampled loop: plant FMU model, the deployed "
-        "controller realization, one sample of delay"),
+        "controller realization, deploy.delay_samples of delay"),
     "max_tracking_error_m": CriterionDef("cosim", "max", "m", "peak |r - y|"),
     "max_rms_error_m": CriterionDef("cosim", "max", "m", "RMS of r - y after settling"),
     "max_settling_time_s": CriterionDef("cosim", "max", "s", "settling time of the move"),
@@ -487,7 +487,8 @@ def _move_window(res) -> dict | None:
 
 def sampled_loop_radius(setup) -> float:
     """Spectral radius of the linear sampled loop of a :class:`rcrid.sim.setup.CosimSetup`: the
-    model the plant FMU integrates (ZOH), the realized controller, one sample of delay."""
+    model the plant FMU integrates (ZOH), the realized controller, the loop's
+    ``delay_samples`` of delay."""
     import numpy as np
 
     from rcrid.sim.reference import closed_loop_poles
@@ -511,7 +512,8 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
         out = [_skip("cosim_closed_loop_stable", 1.0, "no co-simulation setup")]
     else:
         out = [_check("cosim_closed_loop_stable", 1.0, sampled_loop_radius(setup),
-                      "linear sampled loop with one sample of delay")]
+                      f"linear sampled loop with {setup.loop.delay_samples} sample(s) "
+                      "of delay")]
     trans = [i for i, n in enumerate(res.ref_names) if not is_rotation(n)]
     mv = _move_window(res)
     for key, limit in _set(spec, "cosim"):

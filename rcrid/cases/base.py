@@ -382,7 +382,8 @@ class PlantCase:
         kw = dict(fs_hz=dep.fs_hz, u_min=dep.u_min, u_max=dep.u_max, method=dep.method,
                   prewarp_hz=dep.prewarp_hz if dep.prewarp else None, name=dep.name,
                   versions=versions, Tu=Tu, plant_fmus=self.given_plant_fmus(),
-                  codegen_options=self.codegen_options(controller_file))
+                  codegen_options=self.codegen_options(controller_file),
+                  delay_samples=dep.delay_samples)
         kw.update(overrides)
         return make_setup(self.plant_model(), C, workdir, **kw)
 

@@ -91,7 +91,7 @@ class ReticleStageCase(PlantCase):
 
     def default_deploy_controller(self):
         """The diagonal C_exp on all six DOFs of ``Ty P Tu``, checked to stabilize the
-        sampled loop (one sample of delay) against the full 14x14 plant."""
+        sampled loop (``deploy.delay_samples`` of delay) against the full 14x14 plant."""
         import control
 
         from rcrid.controllers import experimental_controller
@@ -104,7 +104,8 @@ class ReticleStageCase(PlantCase):
         else:
             C = experimental_controller(self.study.design.fbw_hz, st.decoupled())
         ts = 1.0 / self.study.deploy.fs_hz
-        loop = LoopConfig(Ts=ts, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
+        loop = LoopConfig(Ts=ts, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty,
+                          delay_samples=self.study.deploy.delay_samples)
         check_stable(st.P, control.sample_system(C, ts, "tustin"), loop)
         return C
 
@@ -210,8 +211,9 @@ def reticle_setup(workdir, *, fbw_hz: float | list[float] = 20.0, versions=(2, 3
 
     ``C_exp`` (Table 7.1) per DOF on ``Ty P Tu`` (6x6, V -> m/rad) at ``fbw_hz`` (default
     20 Hz, a factor 4 below the first flexible mode), mapped to the 14 actuators with Tu
-    and fed from the 14 sensors through Ty. The closed sampled loop (with one sample of
-    delay) is checked to be stable against the full 14x14 plant before anything is built.
+    and fed from the 14 sensors through Ty. The closed sampled loop (with
+    ``delay_samples`` of delay, default 1) is checked to be stable against the full 14x14
+    plant before anything is built.
     Returns the :class:`rcrid.sim.setup.CosimSetup`.
     """
     import control
@@ -225,7 +227,8 @@ def reticle_setup(workdir, *, fbw_hz: float | list[float] = 20.0, versions=(2, 3
 
     st = reticle_stage()
     C = experimental_controller(fbw_hz, st.decoupled())
-    loop = LoopConfig(Ts=1e-4, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
+    loop = LoopConfig(Ts=1e-4, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty,
+                      delay_samples=kw.get("delay_samples", 1))
     check_stable(st.P, control.sample_system(C, loop.Ts, "tustin"), loop)
     model = plant_model_from_definition(st, name="reticle_stage")
     return make_setup(model, C, workdir, name=name, versions=versions, Tu=st.Tu, **kw)

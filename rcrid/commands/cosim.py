@@ -26,8 +26,9 @@ def register(subparsers) -> None:
         help="co-simulate the controller FMU against the plant FMU",
         description=(
             "Build the controller and plant FMUs of STUDY_OR_RUN, run the study's [cosim] "
-            "scenario (jerk-limited move, step disturbances, seeded sensor noise) with one "
-            "sample of computational delay, and write results and plots to --out."
+            "scenario (jerk-limited move, step disturbances, seeded sensor noise) with the "
+            "study's computational delay (deploy.delay_samples), and write results and plots "
+            "to --out."
         ),
     )
     p.add_argument("target", metavar="STUDY_OR_RUN", help="study file/name or run folder")
@@ -119,7 +120,6 @@ def run(args: argparse.Namespace) -> int:
         rf.add_artifact("plant_fmu", setup.plant_fmus[args.fmi])
         summ = res.summary()
         summ["controller"] = ctrl_desc
-        summ["delay_samples"] = 1
         rf.results["cosim"] = summ
         from rcrid import verify
 

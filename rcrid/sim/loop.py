@@ -18,15 +18,21 @@ Signal flow at sample ``k`` (time ``t_k = k * Ts``, computed from the integer
     u_k    = controller(r_k, m_k)                      (controller output)
     v_k    = Tu u_k                                    (actuator commands, before DAC)
     vs_k   = clamp(v_k, u_min, u_max)                  (DAC range, counted)
-    plant input over [t_k, t_{k+1}) = g * vs_{k-1} + d_in_k,   vs_{-1} = 0
+    plant input over [t_k, t_{k+1}) = g * vs_{k-d} + d_in_k,   vs_{j} = 0 for j < 0
 
 ``g`` is a per-input gain after the DAC (e.g. an actuator constant in N/V when
 the plant model's input is a force; 1 when the plant input is already in V).
 
-**Computational delay.** The controller output computed at step ``k`` from the
-measurement at ``t_k`` is applied to the plant at step ``k+1`` -- one full
-sample, exactly as on the real-time target, where the DAC is written at the
-start of the next interrupt. With ``Tu``/``Ty`` absent they are identities.
+**Computational delay** ``d`` (:attr:`LoopConfig.delay_samples`, the study's
+``deploy.delay_samples``). The controller output computed at step ``k`` from the
+measurement at ``t_k`` is applied to the plant at step ``k+d``. ``d = 1`` (the
+default) is one full sample, as on a real-time target that writes the DAC at the
+start of the next interrupt; ``d > 1`` models a deeper pipeline (the commands wait
+in a FIFO of ``d - 1`` entries after the DAC clamp); ``d = 0`` is a direct
+feed-through loop (the command acts over the very sample it was computed in). The
+plant output at ``t_k`` is taken before the new input is applied (``y_k = C x_k +
+D u_{k-1}`` with the input of the previous interval), so ``d = 0`` is no algebraic
+loop even for a plant with feedthrough. With ``Tu``/``Ty`` absent they are identities.
 Matrix products with ``Tu``/``Ty`` inside the loop are evaluated as a fixed
 sequence of multiply-adds over the nonzero entries (:class:`SparseMap`), in the
 same order in Python and in C, so the two masters agree bit for bit.
@@ -112,6 +118,8 @@ class LoopConfig:
         Gain from the DAC output to the plant input (1 = the plant input is the voltage).
     n_in, n_out : int
         Number of plant inputs and sensors.
+    delay_samples : int
+        Computational delay ``d >= 0`` in samples (see the module docstring).
     input_names, output_names, ref_names : list of str, optional
         Signal names for results and plots.
     """
@@ -127,10 +135,15 @@ class LoopConfig:
     input_names: list[str] = field(default_factory=list)
     output_names: list[str] = field(default_factory=list)
     ref_names: list[str] = field(default_factory=list)
+    delay_samples: int = 1
 
     def __post_init__(self):
         if not (np.isfinite(self.Ts) and self.Ts > 0):
             raise InputError(f"Ts must be > 0, got {self.Ts}")
+        d = self.delay_samples
+        if isinstance(d, bool) or not isinstance(d, int | np.integer) or d < 0:
+            raise InputError(f"delay_samples must be an integer >= 0 (samples), got {d!r}")
+        self.delay_samples = int(d)
         self.u_min = np.broadcast_to(np.asarray(self.u_min, float), (self.n_in,)).copy()
         self.u_max = np.broadcast_to(np.asarray(self.u_max, float), (self.n_in,)).copy()
         self.input_gain = np.broadcast_to(np.asarray(self.input_gain, float), (self.n_in,)).copy()

@@ -111,7 +111,7 @@ class CosimMaster:
         gain = loop.input_gain.tolist()
         tymap, tumap = loop.ty_map(), loop.tu_map()
         Y, M, U, V = [], [], [], []
-        hold = [0.0] * n_in
+        pipe = [[0.0] * n_in for _ in range(loop.delay_samples)]
         rng_out, rng_in, rng_ref, rng_act = range(n_out), range(n_in), range(n_ref), range(n_act)
         floor = math.floor
         if mode == "calls":
@@ -123,10 +123,13 @@ class CosimMaster:
             Z = np.zeros
             return Z((N, n_out)), Z((N, n_ref)), Z((N, n_act)), Z((N, n_in))
         siso = n_in == n_out == n_ref == n_act == 1 and tymap is None and tumap is None
+        # delay line: slot j holds the clamped command of step k - d (ring of d entries)
+        d = loop.delay_samples
+        j = 0
         if siso:
             lo0, hi0 = lo[0], hi[0]
             g0 = gain[0]
-            h0 = 0.0
+            pipe0 = [0.0] * d
             for k in range(N):
                 t = k * Ts
                 st = pget()
@@ -141,11 +144,17 @@ class CosimMaster:
                     cin[0] = s
                 st |= cset() | cstep(t, Ts) | cget()
                 u = ubuf[0]
+                vs = hi0 if u > hi0 else (lo0 if u < lo0 else u)
+                if d:
+                    h0 = pipe0[j]
+                    pipe0[j] = vs
+                    j = j + 1 if j + 1 < d else 0
+                else:
+                    h0 = vs
                 pin[0] = g0 * h0 + d_in[k][0]
                 st |= pset() | pstep(t, Ts)
                 if st > 1:
                     self._fail(ctrl, plant, k)
-                h0 = hi0 if u > hi0 else (lo0 if u < lo0 else u)
                 if log:
                     Y.append(y)
                     M.append(s)
@@ -175,12 +184,18 @@ class CosimMaster:
             u = ubuf[:]
             v = u if tumap is None else tumap.apply(u)
             dk = d_in[k]
+            vs = [hi[i] if v[i] > hi[i] else (lo[i] if v[i] < lo[i] else v[i]) for i in rng_in]
+            if d:
+                hold = pipe[j]
+                pipe[j] = vs
+                j = j + 1 if j + 1 < d else 0
+            else:
+                hold = vs
             for i in rng_in:
                 pin[i] = gain[i] * hold[i] + dk[i]
             st |= pset() | pstep(t, Ts)
             if st > 1:
                 self._fail(ctrl, plant, k)
-            hold = [hi[i] if v[i] > hi[i] else (lo[i] if v[i] < lo[i] else v[i]) for i in rng_in]
             if log:
                 Y.append(y)
                 M.append(m)

@@ -1,7 +1,7 @@
 """The pure-Python reference loop (:func:`simulate_reference`: ZOH plant, discrete
-controller stepper, one sample of delay) and the linear stability check of the sampled loop
-(:func:`closed_loop_poles`, :func:`check_stable`); the reference every co-simulation engine
-is tested against."""
+controller stepper, ``loop.delay_samples`` samples of computational delay) and the linear
+stability check of the sampled loop with that delay (:func:`closed_loop_poles`,
+:func:`check_stable`); the reference every co-simulation engine is tested against."""
 
 from __future__ import annotations
 
@@ -122,7 +122,9 @@ def simulate_reference(
     M = np.empty((N, loop.n_ref))
     U = np.empty((N, loop.n_act))
     V = np.empty((N, loop.n_in))
-    hold = np.zeros(loop.n_in)
+    # the last d clamped commands, oldest first (d = 0: the command acts at once)
+    d = loop.delay_samples
+    pipe = [np.zeros(loop.n_in) for _ in range(d)]
     gain = loop.input_gain
     u_prev_in = np.zeros(loop.n_in)
     t0 = time.perf_counter()
@@ -137,11 +139,13 @@ def simulate_reference(
         u = np.asarray(out[0] if isinstance(out, tuple) else out, float).reshape(-1)
         v = u if Tu is None else Tu @ u
         vs = np.minimum(np.maximum(v, loop.u_min), loop.u_max)
-        u_in = gain * hold + scenario.d_in[k]
+        u_in = gain * (pipe[0] if d else vs) + scenario.d_in[k]
         for _ in range(substeps):
             x = Ad @ x + Bd @ u_in
         u_prev_in = u_in
-        hold = vs
+        if d:
+            pipe.pop(0)
+            pipe.append(vs)
         Y[k], M[k], U[k], V[k] = y, m, u, v
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
@@ -150,10 +154,12 @@ def simulate_reference(
 
 
 def closed_loop_poles(plant, ctrl_d, loop: LoopConfig) -> np.ndarray:
-    """Poles of the linear (unsaturated) sampled loop including the one-sample delay.
+    """Poles of the linear (unsaturated) sampled loop including ``loop.delay_samples``.
 
-    State ``[x_plant (ZOH), x_ctrl, hold]``; the plant feedthrough must be zero.
-    Raises :class:`StabilityError` never; returns the eigenvalues (z-plane).
+    State ``[x_plant (ZOH), x_ctrl, q_1, ..., q_d]`` with ``q_j[k] = Tu u[k - j]`` (the
+    delay line; the plant input is ``g q_d``, or ``g Tu u[k]`` for ``d = 0``); the plant
+    feedthrough must be zero. Raises :class:`StabilityError` never; returns the
+    eigenvalues (z-plane).
     """
     A, B, C, D = _plant_matrices(plant)
     if np.any(D != 0):
@@ -163,14 +169,24 @@ def closed_loop_poles(plant, ctrl_d, loop: LoopConfig) -> np.ndarray:
     Tu = np.eye(loop.n_in) if loop.Tu is None else loop.Tu
     Ty = np.eye(loop.n_out) if loop.Ty is None else loop.Ty
     n, nc, ni = Ad.shape[0], Ac.shape[0], loop.n_in
-    # e = -Ty C x ; u = Cc xc + Dc e ; hold+ = Tu u
-    F = np.zeros((n + nc + ni, n + nc + ni))
+    d = loop.delay_samples
+    N = n + nc + d * ni
+    # e = -Ty C x ; u = Cc xc + Dc e ; q_1+ = Tu u ; q_j+ = q_{j-1} ; plant input g q_d
+    F = np.zeros((N, N))
     F[:n, :n] = Ad
-    F[:n, n + nc:] = Bd * loop.input_gain
     F[n:n + nc, :n] = -Bc @ Ty @ C
     F[n:n + nc, n:n + nc] = Ac
-    F[n + nc:, :n] = -Tu @ Dc @ Ty @ C
-    F[n + nc:, n:n + nc] = Tu @ Cc
+    if d == 0:
+        Bg = Bd * loop.input_gain
+        F[:n, :n] += Bg @ (-Tu @ Dc @ Ty @ C)
+        F[:n, n:n + nc] = Bg @ Tu @ Cc
+    else:
+        F[:n, N - ni:] = Bd * loop.input_gain
+        F[n + nc:n + nc + ni, :n] = -Tu @ Dc @ Ty @ C
+        F[n + nc:n + nc + ni, n:n + nc] = Tu @ Cc
+        for j in range(1, d):
+            q = n + nc + j * ni
+            F[q:q + ni, q - ni:q] = np.eye(ni)
     return np.linalg.eigvals(F)
 
 
@@ -179,7 +195,8 @@ def check_stable(plant, ctrl_d, loop: LoopConfig, margin: float = 0.0) -> float:
     rho = float(np.max(np.abs(closed_loop_poles(plant, ctrl_d, loop))))
     if rho >= 1.0 - margin:
         raise StabilityError(
-            f"sampled closed loop (with one sample delay) is unstable: spectral radius {rho:.6f}; "
-            "lower the controller bandwidth or check the plant/controller units"
+            f"sampled closed loop (with {loop.delay_samples} sample(s) of delay) is unstable: "
+            f"spectral radius {rho:.6f}; lower the controller bandwidth or check the "
+            "plant/controller units"
         )
     return rho

@@ -27,7 +27,8 @@ class CosimResult:
     ``v_dac`` (clamped), ``sat`` (bool: command at or beyond the DAC range; a command
     clamped upstream by the controller's own limits sits exactly at the limit and is
     counted too), ``u_plant`` (input applied
-    to the plant over [t_k, t_{k+1}) = ``v_dac[k-1] + d_in[k]``).
+    to the plant over [t_k, t_{k+1}) = ``g v_dac[k-d] + d_in[k]``, ``d`` the loop's
+    ``delay_samples``, zero before the first command arrives).
     """
 
     t: np.ndarray
@@ -59,14 +60,15 @@ class CosimResult:
         # at or beyond a limit: a command clamped upstream (the controller's own clamp with
         # anti-windup) sits exactly at the limit and is counted as well
         sat = (V <= loop.u_min) | (V >= loop.u_max)
-        hold = np.vstack([np.zeros((1, loop.n_in)), v_dac[:-1]])
+        d = min(loop.delay_samples, V.shape[0])
+        hold = np.vstack([np.zeros((d, loop.n_in)), v_dac[:V.shape[0] - d]])
         u_plant = loop.input_gain * hold + sc.d_in
         tymap = loop.ty_map()
         y_dof = Y.copy() if tymap is None else tymap.apply_array(Y)
         e = sc.r - y_dof
         md = {"scenario": sc.name, "scenario_meta": sc.meta, "n_steps": sc.n_steps,
               "u_min": loop.u_min.tolist(), "u_max": loop.u_max.tolist(),
-              "delay_samples": 1}
+              "delay_samples": loop.delay_samples}
         md.update(meta or {})
         return cls(t=sc.t, r=sc.r.copy(), y=Y, m=M, u=U, v=V, v_dac=v_dac, sat=sat,
                    u_plant=u_plant, y_dof=y_dof, e=e, Ts=sc.Ts, engine=engine,
@@ -110,6 +112,7 @@ class CosimResult:
             "saturation_count": _named(self.input_names, self.sat.sum(axis=0).astype(int)),
             "saturation_total": int(self.sat.sum()),
             "peak_command": _named(self.input_names, np.max(np.abs(self.v), axis=0)),
+            "delay_samples": int(self.meta.get("delay_samples", 1)),
         }
 
     ARRAYS = ("t", "r", "y", "m", "u", "v", "v_dac", "sat", "u_plant", "y_dof", "e")

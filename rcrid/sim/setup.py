@@ -98,7 +98,7 @@ def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0
                method: str = "tustin", prewarp_hz: float | None = None,
                name: str = "ctrl", k_act: float | None = None, Tu=None,
                versions=(2, 3), plant_fmus: dict | None = None,
-               codegen_options: dict | None = None) -> CosimSetup:
+               codegen_options: dict | None = None, delay_samples: int = 1) -> CosimSetup:
     """Build the plant FMUs and the controller FMUs for ``controller`` in ``workdir``.
 
     Parameters
@@ -128,6 +128,8 @@ def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0
     codegen_options : dict, optional
         Extra keyword arguments of :func:`codegen.csource.generate_c` (precision, fault
         policy, provenance).
+    delay_samples : int
+        Computational delay of the loop in samples (:class:`rcrid.sim.loop.LoopConfig`).
     """
     import control
 
@@ -176,7 +178,7 @@ def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0
                       u_max=u_max, Tu=Tu, Ty=Ty, input_gain=1.0,
                       input_names=list(pn["inputs"]), output_names=list(pn["outputs"]),
                       ref_names=[q for q in pn["decoupled"]] if Ty is not None
-                      else list(model.output_names))
+                      else list(model.output_names), delay_samples=delay_samples)
     if abs(real.ts - ts) > 1e-12 * ts:
         raise InputError(f"controller sample time {real.ts} differs from 1/fs_hz = {ts}")
     return CosimSetup(
