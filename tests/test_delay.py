@@ -395,3 +395,23 @@ def test_verification_details_name_the_delay(setup345, plant_v):
     rep = discretization_report(dc, plant=plant_v, delay_samples=3)
     c = verify.discretization_checks(spec, dc, rep)[0]
     assert "3 sample(s) of delay" in c.detail
+
+
+def test_pipeline_results_carry_the_studys_delay(tmp_path):
+    """``rcrid run`` of a small study with ``deploy.delay_samples = 2``: every stage that
+    simulates the loop reports the delay it used, and the verification says it."""
+    from test_pipeline import SMALL
+
+    from rcrid import pipeline
+    from rcrid.study import loads_study
+
+    study = loads_study(SMALL + "[deploy]\ndelay_samples = 2\n")
+    res = pipeline.run_pipeline(study, tmp_path / "run", echo=None)
+    assert res["discrete"]["closed_loop_delay_samples"] == 2
+    assert res["cosim"]["delay_samples"] == 2 and res["hil"]["delay_samples"] == 2
+    assert res["cosim"]["max_rel_deviation_from_reference"] <= 1e-9
+    crit = {c["criterion"]: c for c in res["verify"]["criteria"]}
+    assert "with 2 sample(s) of delay" in crit["cosim_closed_loop_stable"]["detail"]
+    assert "2 sample(s) of delay" in crit["discrete_closed_loop_stable"]["detail"]
+    summ = json.loads((tmp_path / "run" / res["artifacts"]["hil_summary"]).read_text())
+    assert summ["summary"]["delay_samples"] == 2
