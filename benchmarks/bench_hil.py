@@ -275,8 +275,10 @@ def _compiled_lockstep(studies: dict, tmp: str) -> list[dict]:
     return rows
 
 
-def _udp_floor(exe: str, rate_hz: float, n: int, prio: int | None, tmp: str) -> dict | None:
-    """Plain-C UDP round trip on 127.0.0.1 between two processes, paced like the target.
+def _udp_floor(exe: str, rate_hz: float, n: int, prio: int | None, tmp: str,
+               cpus: tuple[int, int] = (-1, -1), spin_us: float = 0.0) -> dict | None:
+    """Plain-C UDP round trip on 127.0.0.1 between two processes, paced like the target
+    (with ``cpus``/``spin_us``: pinned and polling as the compiled nodes).
 
     ``None`` if real-time priority was asked for and the OS refused it.
     """
@@ -290,7 +292,8 @@ def _udp_floor(exe: str, rate_hz: float, n: int, prio: int | None, tmp: str) -> 
     with realtime_priority(prio) as rt:  # both children inherit the policy
         if prio is not None and not rt.active:
             return None
-        echo = subprocess.Popen([exe, "echo", str(portfile)])
+        echo = subprocess.Popen([exe, "echo", str(portfile), str(cpus[1]), repr(rate_hz),
+                                 repr(spin_us)])
         try:
             t_end = time.monotonic() + 10.0
             while not (portfile.is_file() and portfile.read_text().strip()):
@@ -298,8 +301,8 @@ def _udp_floor(exe: str, rate_hz: float, n: int, prio: int | None, tmp: str) -> 
                     raise RuntimeError("udp_pingpong echo did not start")
                 time.sleep(0.01)
             port = portfile.read_text().strip()
-            subprocess.run([exe, "ping", port, repr(rate_hz), str(n), str(out)], check=True,
-                           timeout=60 + 2 * n / rate_hz)
+            subprocess.run([exe, "ping", port, repr(rate_hz), str(n), str(out), str(cpus[0]),
+                            repr(spin_us)], check=True, timeout=60 + 2 * n / rate_hz)
             echo.wait(timeout=10)
         finally:
             if echo.poll() is None:
@@ -308,18 +311,31 @@ def _udp_floor(exe: str, rate_hz: float, n: int, prio: int | None, tmp: str) -> 
     a = np.fromfile(out, dtype=np.float64)
     lat, late = a[:n], a[n:]
     ok = lat[lat >= 0]
+    # the miss of tick k's echo is the HIL's miss at tick k + 1; "on time": both ticks
+    # started less than half a period late
+    T = 1e6 / rate_hz
+    on = (late[:-1] < T / 2) & (late[1:] < T / 2)
     return {"latency_p50_us": float(np.percentile(ok, 50)) if ok.size else float("nan"),
             "latency_p99_us": float(np.percentile(ok, 99)) if ok.size else float("nan"),
             "latency_max_us": float(ok.max()) if ok.size else float("nan"),
             "jitter_p99_us": float(np.percentile(late, 99)),
-            "deadline_miss_rate": float(np.mean(lat < 0))}
+            "deadline_miss_rate": float(np.mean(lat < 0)),
+            "deadline_miss_rate_on_time": float(np.sum((lat[:-1] < 0) & on) / max(on.sum(), 1))}
 
 
 def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0,
                     studies: dict | None = None) -> list[dict]:
     """Wall-clock at the target's real rate: 10 kHz for 10 s, the controller node in its
-    own process (socket bus), against the plain-C UDP loopback floor paced the same way,
-    each with normal scheduling and with SCHED_FIFO 20 where the OS permits it."""
+    own process, against the plain-C UDP loopback floor paced the same way in the same run.
+
+    Python target with the controller process on the socket bus: normal scheduling and
+    SCHED_FIFO 20. Compiled nodes (two processes over UDP, pinned to two CPUs): normal
+    scheduling; SCHED_FIFO 20 + mlockall blocking between ticks; and SCHED_FIFO 20 +
+    mlockall polling without blocking around each deadline and reply (``spin_us``, the
+    default with real-time priority). The floor of each row runs with the same policy,
+    CPUs and polling. Real-time rows are skipped where the OS refuses SCHED_FIFO.
+    """
+    import dataclasses
     import shutil
     import subprocess
     from pathlib import Path
@@ -348,22 +364,32 @@ def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0,
                        mode="wallclock").timing
         if prio is not None and not t.get("rt_priority"):
             continue
-        runs = [(f"HIL 10 kHz {seconds:g} s ctrl process/socket, {sched}", t)]
-        if studies is not None:
-            from rcrid.hil.compiled import run_compiled_wallclock, study_run_args
+        rows += _vs_floor(f"HIL 10 kHz {seconds:g} s Python target, ctrl process/socket, "
+                          f"{sched}", t, f"C UDP loopback 10 kHz, {sched}", floor)
+    if studies is None:
+        return rows
+    from rcrid.hil.compiled import cpu_pair, run_compiled_wallclock, spin_us, study_run_args
 
-            st, setup = studies["three_mass_3p5hz"]
-            d = Path(tmp) / "c_wall"
-            args, kw = study_run_args(st, setup, d, duration_s=seconds, rate_hz=rate,
-                                      record=False, rt_priority=prio)
-            tc = run_compiled_wallclock(*args, **kw, build_dir=d / "nodes").timing
-            if prio is None or tc.get("rt_priority"):
-                lock = " + mlockall" if tc.get("mlockall") else ""
-                runs.append((f"HIL 10 kHz {seconds:g} s compiled nodes, 2 processes/UDP, "
-                             f"{sched}{lock}", tc))
-        flab = f"C UDP loopback 10 kHz, {sched}"
-        for lab, t in runs:
-            rows += _vs_floor(lab, t, flab, floor)
+    st, setup = studies["three_mass_3p5hz"]
+    d = Path(tmp) / "c_wall"
+    for prio, spin in ((None, None), (20, 0.0), (20, None)):
+        args, kw = study_run_args(st, setup, d, duration_s=seconds, rate_hz=rate,
+                                  record=False, rt_priority=prio)
+        cfg = dataclasses.replace(args[4], spin_us=spin)
+        args = (*args[:4], cfg)
+        cpus, sp = cpu_pair(cfg), spin_us(cfg)
+        floor = _udp_floor(exe, rate, n, prio, tmp, cpus=cpus, spin_us=sp)
+        if floor is None:
+            continue
+        tc = run_compiled_wallclock(*args, **kw, build_dir=d / "nodes").timing
+        if prio is not None and not tc.get("rt_priority"):
+            continue
+        how = ("SCHED_FIFO" + (" + mlockall" if tc.get("mlockall") else "")) if prio \
+            else "normal"
+        how += f", CPUs {cpus[0]}/{cpus[1]}" if cpus[0] >= 0 else ", not pinned"
+        how += f", poll {sp:g} us" if sp > 0 else ", blocking"
+        rows += _vs_floor(f"HIL 10 kHz {seconds:g} s compiled nodes, 2 processes/UDP, {how}",
+                          tc, "C UDP floor, same pacing", floor)
     return rows
 
 
@@ -378,11 +404,15 @@ def _vs_floor(lab: str, t: dict, flab: str, floor: dict) -> list[dict]:
                      "baseline_name": f"{flab} {what}", "baseline": floor[key],
                      "ratio": t[key] / floor[key] if floor[key] > 0 else float("nan"),
                      "target": target})
-    miss, fmiss = 100 * t["deadline_miss_rate"], 100 * floor["deadline_miss_rate"]
-    rows.append({"name": f"{lab}: deadline misses", "unit": "%", "value": miss,
-                 "baseline_name": f"{flab} deadline misses", "baseline": fmiss,
-                 "ratio": miss / fmiss if fmiss > 0 else float("inf") if miss else 1.0,
-                 "target": "< 0.1 %"})
+    for key, what in (("deadline_miss_rate", "deadline misses"),
+                      ("deadline_miss_rate_on_time", "deadline misses at on-time ticks")):
+        if key not in t or key not in floor:
+            continue
+        miss, fmiss = 100 * t[key], 100 * floor[key]
+        rows.append({"name": f"{lab}: {what}", "unit": "%", "value": miss,
+                     "baseline_name": f"{flab} {what}", "baseline": fmiss,
+                     "ratio": miss / fmiss if fmiss > 0 else float("inf") if miss else 1.0,
+                     "target": "< 0.1 %"})
     return rows
 
 

@@ -13,6 +13,14 @@
  *                                         then N doubles: the wake-up lateness of each tick
  *                                         (us after its deadline)
  *
+ * Optional trailing arguments, the pacing of the compiled HIL nodes (hil/compiled.py):
+ *   ping ... [CPU SPIN_US]        pin to CPU (-1: no); block until SPIN_US before each
+ *                                 deadline, then poll without blocking; after sending, poll
+ *                                 for the echo without blocking for up to SPIN_US
+ *   echo PORTFILE [CPU RATE_HZ SPIN_US]  pin to CPU; poll without blocking from SPIN_US
+ *                                 before to SPIN_US after one period after the last datagram
+ * Under SCHED_FIFO (inherited from the parent) both also lock their memory (mlockall).
+ *
  * Loopback only, no multicast. Exit status 0 on success, 1 on a system call error.
  */
 #define _GNU_SOURCE
@@ -20,10 +28,12 @@
 #include <errno.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <sched.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <sys/socket.h>
 #include <time.h>
 #include <unistd.h>
@@ -35,14 +45,37 @@ static double now_s(void)
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+static void pin_and_lock(int cpu)
+{
+    if (cpu >= 0) {
+        cpu_set_t cs;
+        CPU_ZERO(&cs);
+        CPU_SET(cpu, &cs);
+        if (sched_setaffinity(0, sizeof cs, &cs) != 0) perror("sched_setaffinity");
+    }
+    if (sched_getscheduler(0) == SCHED_FIFO) (void)mlockall(MCL_CURRENT | MCL_FUTURE);
+}
+
+/* block in ppoll on s for at most `rem` seconds (returns at once on data) */
+static void block_for(int s, double rem)
+{
+    struct pollfd p = {s, POLLIN, 0};
+    struct timespec to;
+    if (rem <= 0) return;
+    to.tv_sec = (time_t)rem;
+    to.tv_nsec = (long)((rem - (double)to.tv_sec) * 1e9);
+    (void)ppoll(&p, 1, &to, NULL);
+}
+
 static int die(const char *what)
 {
     perror(what);
     return 1;
 }
 
-static int echo(const char *portfile)
+static int echo(const char *portfile, int cpu, double rate, double spin)
 {
+    double last = -1.0;
     int s = socket(AF_INET, SOCK_DGRAM, 0);
     struct sockaddr_in a, peer;
     socklen_t alen = sizeof a, plen;
@@ -59,14 +92,22 @@ static int echo(const char *portfile)
     if (f == NULL) return die("fopen");
     fprintf(f, "%d\n", (int)ntohs(a.sin_port));
     fclose(f);
+    pin_and_lock(cpu);
     for (;;) {
         ssize_t n;
         plen = sizeof peer;
-        n = recvfrom(s, buf, sizeof buf, 0, (struct sockaddr *)&peer, &plen);
+        if (spin > 0 && rate > 0 && last > 0) {
+            const double due = last + 1.0 / rate, t = now_s();
+            if (t < due - spin) block_for(s, due - spin - t);
+            else if (t >= due + spin) block_for(s, 1e-3);
+        }
+        n = recvfrom(s, buf, sizeof buf, spin > 0 ? MSG_DONTWAIT : 0,
+                     (struct sockaddr *)&peer, &plen);
         if (n < 0) {
-            if (errno == EINTR) continue;
+            if (errno == EINTR || errno == EAGAIN || errno == EWOULDBLOCK) continue;
             return die("recvfrom");
         }
+        last = now_s();
         if (n == 1) break; /* stop */
         if (sendto(s, buf, (size_t)n, 0, (struct sockaddr *)&peer, plen) < 0) return die("sendto");
     }
@@ -77,11 +118,16 @@ static int echo(const char *portfile)
 static void add_ns(struct timespec *t, long long ns)
 {
     long long v = (long long)t->tv_nsec + ns;
-    t->tv_sec += (time_t)(v / 1000000000LL);
-    t->tv_nsec = (long)(v % 1000000000LL);
+    long long sec = v / 1000000000LL, rem = v % 1000000000LL;
+    if (rem < 0) { /* negative ns (a time before t) */
+        rem += 1000000000LL;
+        sec -= 1;
+    }
+    t->tv_sec += (time_t)sec;
+    t->tv_nsec = (long)rem;
 }
 
-static int ping(int port, double rate, long n, const char *out)
+static int ping(int port, double rate, long n, const char *out, int cpu, double spin)
 {
     int s = socket(AF_INET, SOCK_DGRAM, 0);
     struct sockaddr_in a;
@@ -99,6 +145,7 @@ static int ping(int port, double rate, long n, const char *out)
     lat = (double *)calloc((size_t)n, sizeof *lat);
     late = (double *)calloc((size_t)n, sizeof *late);
     if (lat == NULL || late == NULL) return die("calloc");
+    pin_and_lock(cpu);
     clock_gettime(CLOCK_MONOTONIC, &dl);
     add_ns(&dl, 5000000LL); /* start 5 ms from now */
     for (k = 0; k < n; ++k) {
@@ -106,7 +153,17 @@ static int ping(int port, double rate, long n, const char *out)
         struct timespec next = dl;
         double t0, tnext;
         add_ns(&next, period_ns);
-        while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &dl, NULL) == EINTR) {
+        if (spin > 0) {
+            const double tdl = (double)dl.tv_sec + 1e-9 * (double)dl.tv_nsec;
+            struct timespec early = dl;
+            add_ns(&early, -(long long)(spin * 1e9));
+            while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &early, NULL) == EINTR) {
+            }
+            while (now_s() < tdl) {
+            }
+        } else {
+            while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &dl, NULL) == EINTR) {
+            }
         }
         /* drop late echoes of earlier ticks */
         while (recv(s, got, sizeof got, MSG_DONTWAIT) > 0) {
@@ -116,7 +173,15 @@ static int ping(int port, double rate, long n, const char *out)
         tnext = (double)next.tv_sec + 1e-9 * (double)next.tv_nsec;
         lat[k] = -1.0;
         if (send(s, msg, sizeof msg, 0) < 0) return die("send");
-        for (;;) {
+        while (spin > 0 && now_s() < t0 + spin && now_s() < tnext - spin) { /* poll for the echo without blocking */
+            ssize_t m = recv(s, got, sizeof got, MSG_DONTWAIT);
+            if (m == (ssize_t)sizeof got && got[0] == msg[0]) {
+                double t1 = now_s();
+                if (t1 <= tnext) lat[k] = 1e6 * (t1 - t0);
+                break;
+            }
+        }
+        for (; lat[k] < 0;) {
             struct pollfd p = {s, POLLIN, 0};
             double rem = tnext - now_s();
             struct timespec to;
@@ -156,9 +221,15 @@ static int ping(int port, double rate, long n, const char *out)
 
 int main(int argc, char **argv)
 {
-    if (argc == 3 && strcmp(argv[1], "echo") == 0) return echo(argv[2]);
+    if (argc == 3 && strcmp(argv[1], "echo") == 0) return echo(argv[2], -1, 0.0, 0.0);
+    if (argc == 6 && strcmp(argv[1], "echo") == 0)
+        return echo(argv[2], atoi(argv[3]), atof(argv[4]), 1e-6 * atof(argv[5]));
     if (argc == 6 && strcmp(argv[1], "ping") == 0)
-        return ping(atoi(argv[2]), atof(argv[3]), atol(argv[4]), argv[5]);
-    fprintf(stderr, "usage: %s echo PORTFILE | ping PORT RATE_HZ N OUT\n", argv[0]);
+        return ping(atoi(argv[2]), atof(argv[3]), atol(argv[4]), argv[5], -1, 0.0);
+    if (argc == 8 && strcmp(argv[1], "ping") == 0)
+        return ping(atoi(argv[2]), atof(argv[3]), atol(argv[4]), argv[5], atoi(argv[6]),
+                    1e-6 * atof(argv[7]));
+    fprintf(stderr, "usage: %s echo PORTFILE [CPU RATE_HZ SPIN_US] | "
+            "ping PORT RATE_HZ N OUT [CPU SPIN_US]\n", argv[0]);
     return 2;
 }

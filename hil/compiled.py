@@ -415,14 +415,35 @@ def _read_output(path: Path, codec, nu: int, ny: int):
     if status:
         raise HILError(f"compiled HIL nodes ended with status {status} at tick {done}")
     rt = None
-    if raw[off:off + 8] == b"RCRIDHT1":
+    if raw[off:off + 8] == b"RCRIDHT2":
         off += 8
-        rt_active, mlocked, overruns, n_lat = (int(x) for x in take("<i8", 4))
+        rt_active, mlocked, overruns, n_lat, cpu, spin_ns = (int(x) for x in take("<i8", 6))
         rt = {"rt_active": bool(rt_active), "mlockall": bool(mlocked), "overruns": overruns,
+              "cpu": None if cpu < 0 else cpu, "spin_us": spin_ns * 1e-3,
               "latency": take("<f8", n_lat), "lateness": take("<f8", done),
-              "exec": take("<f8", done)}
+              "exec": take("<f8", done), "miss": take("u1", done).astype(bool)}
     return (done, tg, nd, sat, senc, clamp, inj, pages,
             (y, s, v, state, new, node_tick, node_v), ev, traffic, wall, cpu, rt)
+
+
+def spin_us(cfg) -> float:
+    """The non-blocking poll window of the compiled wall-clock nodes (``HILConfig.spin_us``;
+    default 70 us, at most 70 % of the period, with real-time priority, else 0)."""
+    if cfg.spin_us is not None:
+        return float(cfg.spin_us)
+    return min(70.0, 0.7e6 / cfg.rate_hz) if cfg.rt_priority else 0.0
+
+
+def cpu_pair(cfg) -> tuple[int, int]:
+    """CPUs of the target and the controller process (-1: not pinned)."""
+    try:
+        allowed = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        allowed = []
+    pin = cfg.pin_cpus if cfg.pin_cpus is not None else bool(cfg.rt_priority)
+    if not pin or len(allowed) < 2:
+        return -1, -1
+    return allowed[0], allowed[1]
 
 
 def _free_udp_ports(n: int) -> list[int]:
@@ -498,6 +519,8 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         pt, pc = _free_udp_ports(2)
         rt = str(int(cfg.rt_priority or 0))
         rate_arg = "0" if _lockstep else repr(float(cfg.rate_hz))
+        cpus = cpu_pair(cfg)
+        spin = repr(0.0 if _lockstep else spin_us(cfg))
         env = {**os.environ, "RCRID_RUNNER_QUIET": "1"}
 
         inp1 = bd / "input1.bin"
@@ -510,7 +533,8 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             errs.append(open(bd / f"node{i}.err", "wb"))  # noqa: SIM115 - closed below
             return subprocess.Popen(
                 [str(exe), "node", "-", str(inp if i == 0 else inp1), str(bd / f"node{i}.bin"),
-                 str(pc), str(pt), rate_arg, rt], stdout=subprocess.DEVNULL,
+                 str(pc), str(pt), rate_arg, rt, str(cpus[1]), spin],
+                stdout=subprocess.DEVNULL,
                 stderr=errs[-1], env=env)
 
         with tempfile.TemporaryDirectory(prefix="rcrid-hilc-fmu-") as fmu_dir:
@@ -519,7 +543,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             procs.append(nodes[0])
             tgt = subprocess.Popen(
                 [str(exe), "target", unzip, str(inp), str(bd / "target.bin"), str(pt), str(pc),
-                 rate_arg, rt], stdout=subprocess.DEVNULL,
+                 rate_arg, rt, str(cpus[0]), spin], stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE, env=env)
             procs.append(tgt)
             killed = None
@@ -633,9 +657,23 @@ def _wall_timing(rtinfo, target, cfg, done, wall, cpu) -> dict:
               "tick_exec_p99_us": float(np.percentile(rtinfo["exec"], 99) * 1e6),
               "target_overruns": rtinfo["overruns"], "deadline_misses": target["missed"],
               "deadline_miss_rate": target["missed"] / n_exp,
+              **_on_time_misses(rtinfo["miss"], late, 1.0 / cfg.rate_hz),
               "rt_priority": cfg.rt_priority if rtinfo["rt_active"] else None,
-              "mlockall": rtinfo["mlockall"], "nodes": "compiled", "cpu_s": cpu}
+              "mlockall": rtinfo["mlockall"], "nodes": "compiled", "cpu_s": cpu,
+              "cpu": rtinfo["cpu"], "spin_us": rtinfo["spin_us"]}
     return timing
+
+
+def _on_time_misses(miss, late, T) -> dict:
+    """Misses at ticks whose reply had its whole period: the tick and the one before it
+    started less than half a period late (the other misses follow a late wake-up of the
+    target, when catch-up ticks leave no time for a reply)."""
+    miss, late = np.asarray(miss, bool), np.asarray(late, float)
+    ok = np.zeros(miss.shape, bool)
+    ok[1:] = (late[1:] < T / 2) & (late[:-1] < T / 2)
+    n = int(ok.sum())
+    return {"on_time_ticks": n, "deadline_misses_on_time": int((miss & ok).sum()),
+            "deadline_miss_rate_on_time": float((miss & ok).sum() / n) if n else 0.0}
 
 
 def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None = None,

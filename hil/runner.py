@@ -63,6 +63,15 @@ class HILConfig:
     #: wall-clock modes: run the tick loop and the bus threads (and the controller process)
     #: under SCHED_FIFO with this priority (1..99) if the OS permits; None: normal scheduling
     rt_priority: int | None = None
+    #: compiled wall-clock nodes: poll the socket without blocking for this long (us) before
+    #: each tick's deadline and each expected reply (no wake-up latency on the hot path);
+    #: None: 70 us (at most 70 % of the period) with ``rt_priority``, else 0
+    spin_us: float | None = None
+    #: compiled wall-clock nodes: pin the target and the controller process to two
+    #: different CPUs when the process may use at least two; None: with ``rt_priority``
+    #: (under normal scheduling pinning only keeps the scheduler from moving them away
+    #: from a busy CPU)
+    pin_cpus: bool | None = None
 
     def __post_init__(self) -> None:
         import math
@@ -81,6 +90,10 @@ class HILConfig:
             raise InputError(f"HILConfig.quant must be >= 0 (m), got {self.quant}")
         if self.rt_priority is not None and not 1 <= int(self.rt_priority) <= 99:
             raise InputError(f"HILConfig.rt_priority must be in 1..99, got {self.rt_priority}")
+        if self.spin_us is not None and not (math.isfinite(self.spin_us)
+                                             and 0 <= self.spin_us <= 0.8e6 / self.rate_hz):
+            raise InputError(f"HILConfig.spin_us must be in 0..{0.8e6 / self.rate_hz:g} "
+                             f"(0.8 of a period), got {self.spin_us}")
         if not self.reply_timeout_s > 0:
             raise InputError("HILConfig.reply_timeout_s must be > 0")
 
