@@ -426,6 +426,20 @@ def _read_output(path: Path, codec, nu: int, ny: int):
             (y, s, v, state, new, node_tick, node_v), ev, traffic, wall, cpu, rt)
 
 
+def _pause(node: subprocess.Popen, tgt: subprocess.Popen, start: float, dur: float) -> None:
+    """Stop the controller process ``start`` s after ``tgt`` began, continue it ``dur`` s
+    later (the target is taken to begin 5 ms after it was started and heard the node)."""
+    import signal
+
+    time.sleep(start + 0.005)
+    if node.poll() is None and tgt.poll() is None:
+        os.kill(node.pid, signal.SIGSTOP)
+        try:
+            time.sleep(dur)
+        finally:
+            os.kill(node.pid, signal.SIGCONT)
+
+
 def spin_us(cfg) -> float:
     """The non-blocking poll window of the compiled wall-clock nodes (``HILConfig.spin_us``;
     default 70 us, at most 70 % of the period, with real-time priority, else 0)."""
@@ -462,7 +476,8 @@ def _free_udp_ports(n: int) -> list[int]:
 def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, reference, cfg, *,
                            Ty=None, Tu=None, d_in=None, w=None, act_faults: dict | None = None,
                            sen_faults: dict | None = None, kill_after_sets: int | None = None,
-                           restart_after_s: float | None = None,
+                           restart_after_s: float | None = None, stall=None,
+                           pause_controller: tuple[float, float] | None = None,
                            build_dir: str | Path | None = None, _lockstep: bool = False):
     """Wall-clock rehearsal at ``cfg.rate_hz`` with the compiled nodes as two processes.
 
@@ -475,6 +490,11 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
     permitted; the result says which). ``kill_at_s``: the controller process is killed
     (SIGKILL) that long after the start, and with ``restart_after_s`` a fresh one is
     started that much later (the target's watchdog goes safe and recovers).
+    ``stall=(k0, n)``: the controller skips the sensor sets of ticks ``k0 .. k0+n-1``
+    (counted in its ``overruns``), as in the lock-step. ``pause_controller=(t, d)``: the
+    controller process is stopped (SIGSTOP) ``t`` s after the target started ticking and
+    continued (SIGCONT) ``d`` s later -- a controller that hangs, then resumes with a
+    backlog of old sensor sets.
 
     Returns a :class:`hil.runner.HILResult`; ``timing`` has latency p50/p99/max,
     tick-start jitter, overruns and the deadline-miss rate as the Python wall-clock runs.
@@ -513,7 +533,14 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         flags = (1 if d_in is not None else 0) | (2 if w is not None else 0) | \
             (4 if cfg.record else 0)
         inp = bd / "input.bin"
-        _write_input_file(inp, (N, ref.shape[0], 0, 0, sen_codes.size, act_codes.size, delay,
+        st0, stn = (int(stall[0]), int(stall[1])) if stall else (0, 0)
+        if min(st0, stn) < 0:
+            raise InputError(f"stall must be (first tick, ticks) >= 0, got {stall}")
+        if pause_controller is not None and not (
+                len(pause_controller) == 2 and min(pause_controller) >= 0):
+            raise InputError(f"pause_controller must be (start s, duration s) >= 0, "
+                             f"got {pause_controller}")
+        _write_input_file(inp, (N, ref.shape[0], st0, stn, sen_codes.size, act_codes.size, delay,
                                 flags, int(kill_after_sets or 0), 0),
                           ref, d_in, w, N, (sen_codes, act_codes, sen_mask, act_mask))
         pt, pc = _free_udp_ports(2)
@@ -547,6 +574,8 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
                 stderr=subprocess.PIPE, env=env)
             procs.append(tgt)
             killed = None
+            if pause_controller is not None and not _lockstep:
+                _pause(nodes[0], tgt, *pause_controller)
             if kill_after_sets:
                 while nodes[0].poll() is None and tgt.poll() is None:
                     time.sleep(0.001)
