@@ -54,7 +54,8 @@ from rcrid.hil.faults import FAULT_KINDS
 
 from rcrid.errors import CodegenError, HILError, InputError
 
-__all__ = ["PlantFMU", "build_nodes", "plant_fmu_info", "render_nodes",
+__all__ = ["PlantFMU", "build_nodes", "check_can_interface", "cpu_pair", "plant_fmu_info",
+           "render_nodes", "spin_us",
            "run_compiled_lockstep", "run_compiled_udp_lockstep", "run_compiled_wallclock",
            "study_run_args"]
 
@@ -426,6 +427,31 @@ def _read_output(path: Path, codec, nu: int, ny: int):
             (y, s, v, state, new, node_tick, node_v), ev, traffic, wall, cpu, rt)
 
 
+def check_can_interface(channel: str, fd: bool = False) -> None:
+    """Raise :class:`HILError` naming the fix unless ``channel`` is a usable SocketCAN
+    interface (the kernel has AF_CAN, the interface exists and is up, its MTU takes CAN FD
+    frames when ``fd``)."""
+    import socket
+
+    if not hasattr(socket, "AF_CAN"):
+        raise HILError("SocketCAN is not available on this platform")
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError as exc:
+        raise HILError(f"the kernel has no SocketCAN (AF_CAN: {exc.strerror}); load the can "
+                       "and vcan modules or use the udp transport") from None
+    d = Path("/sys/class/net") / channel
+    if not d.is_dir():
+        raise HILError(f"no CAN interface {channel!r} (e.g. ip link add dev {channel} type "
+                       f"vcan; ip link set up {channel})")
+    flags = int((d / "flags").read_text().strip(), 16) if (d / "flags").is_file() else 1
+    if not flags & 1:
+        raise HILError(f"CAN interface {channel!r} is down (ip link set up {channel})")
+    if fd and (d / "mtu").is_file() and int((d / "mtu").read_text()) < 72:
+        raise HILError(f"CAN interface {channel!r} does not take CAN FD frames "
+                       f"(ip link set {channel} mtu 72)")
+
+
 def _pause(node: subprocess.Popen, tgt: subprocess.Popen, start: float, dur: float) -> None:
     """Stop the controller process ``start`` s after ``tgt`` began, continue it ``dur`` s
     later (the target is taken to begin 5 ms after it was started and heard the node)."""
@@ -478,6 +504,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
                            sen_faults: dict | None = None, kill_after_sets: int | None = None,
                            restart_after_s: float | None = None, stall=None,
                            pause_controller: tuple[float, float] | None = None,
+                           transport: str = "udp", channel: str = "vcan0",
                            build_dir: str | Path | None = None, _lockstep: bool = False):
     """Wall-clock rehearsal at ``cfg.rate_hz`` with the compiled nodes as two processes.
 
@@ -494,7 +521,9 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
     (counted in its ``overruns``), as in the lock-step. ``pause_controller=(t, d)``: the
     controller process is stopped (SIGSTOP) ``t`` s after the target started ticking and
     continued (SIGCONT) ``d`` s later -- a controller that hangs, then resumes with a
-    backlog of old sensor sets.
+    backlog of old sensor sets. ``transport="socketcan"``: the frames go over the SocketCAN
+    interface ``channel`` (e.g. a vcan; each process receives only the identifiers it
+    consumes) instead of UDP.
 
     Returns a :class:`hil.runner.HILResult`; ``timing`` has latency p50/p99/max,
     tick-start jitter, overruns and the deadline-miss rate as the Python wall-clock runs.
@@ -511,6 +540,12 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
     if ref.shape[1] != n_ref:
         raise InputError(f"reference has {ref.shape[1]} columns, the controller {n_ref}")
     nu, ny = codec.n_act, codec.n_sen
+    if transport not in ("udp", "socketcan"):
+        raise InputError(f"transport must be 'udp' or 'socketcan', got {transport!r}")
+    can_arg = "-"
+    if transport == "socketcan":
+        check_can_interface(channel, codec.is_fd)
+        can_arg = channel
     own_tmp = None
     if build_dir is None:
         own_tmp = tempfile.TemporaryDirectory(prefix="rcrid-hilc-")
@@ -560,7 +595,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             errs.append(open(bd / f"node{i}.err", "wb"))  # noqa: SIM115 - closed below
             return subprocess.Popen(
                 [str(exe), "node", "-", str(inp if i == 0 else inp1), str(bd / f"node{i}.bin"),
-                 str(pc), str(pt), rate_arg, rt, str(cpus[1]), spin],
+                 str(pc), str(pt), rate_arg, rt, str(cpus[1]), spin, can_arg],
                 stdout=subprocess.DEVNULL,
                 stderr=errs[-1], env=env)
 
@@ -570,7 +605,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             procs.append(nodes[0])
             tgt = subprocess.Popen(
                 [str(exe), "target", unzip, str(inp), str(bd / "target.bin"), str(pt), str(pc),
-                 rate_arg, rt, str(cpus[0]), spin], stdout=subprocess.DEVNULL,
+                 rate_arg, rt, str(cpus[0]), spin, can_arg], stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE, env=env)
             procs.append(tgt)
             killed = None
@@ -648,7 +683,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         faults["actuator"] = {"injected": {k: sum(int(nr[6][1][_KIND_CODE[k]])
                                                   for nr in node_res) for k in FAULT_KINDS}}
     r = ref[np.minimum(np.arange(done), ref.shape[0] - 1)]
-    return HILResult(mode="lockstep" if _lockstep else "wallclock", transport="udp",
+    return HILResult(mode="lockstep" if _lockstep else "wallclock", transport=transport,
                      Ts=cfg.Ts, t=np.arange(done) * cfg.Ts,
                      y=y, s=s, v=v, state=state, new=new, r=r, node_tick=node_tick,
                      node_v=node_v, target=target, node=node, timing=timing, faults=faults,

@@ -318,3 +318,78 @@ def test_compiled_nodes_run_a_float32_controller_like_the_python_nodes(tmp_path)
     b = rehearse(st, setup, tmp_path / "c", duration_s=DUR, nodes="compiled")
     _assert_identical(a, b)
     assert np.abs(b.v).max() > 0
+
+
+def _vcan_or_skip(fd: bool = False) -> str:
+    """A usable vcan interface, or skip with the reason (kernel without SocketCAN, no
+    interface and not allowed to create one)."""
+    import os
+    import shutil
+    import subprocess
+
+    from rcrid.hil.compiled import check_can_interface
+
+    from rcrid.errors import HILError
+
+    name = "vcan0"
+    try:
+        check_can_interface(name, fd)
+        return name
+    except HILError as exc:
+        reason = str(exc)
+    if "no SocketCAN" not in reason and os.geteuid() == 0 and shutil.which("ip"):
+        subprocess.run(["ip", "link", "add", "dev", name, "type", "vcan"], capture_output=True)
+        subprocess.run(["ip", "link", "set", name, "mtu", "72"], capture_output=True)
+        subprocess.run(["ip", "link", "set", "up", name], capture_output=True)
+        try:
+            check_can_interface(name, fd)
+            return name
+        except HILError as exc:
+            reason = str(exc)
+    pytest.skip(reason)
+
+
+def test_compiled_socketcan_unavailable_is_a_clear_error(studies, tmp_path):
+    """Asking for SocketCAN where the kernel or the interface lacks it: one HILError that
+    names the fix, before any process is started."""
+    from rcrid.hil.compiled import run_compiled_wallclock, study_run_args
+
+    from rcrid.errors import HILError
+
+    st, setup, wd = studies["three_mass_3p5hz"]
+    args, kw = study_run_args(st, setup, wd / "cs", duration_s=0.01, rate_hz=1000.0)
+    with pytest.raises(HILError, match="SocketCAN|CAN interface"):
+        run_compiled_wallclock(*args, **kw, transport="socketcan", channel="rcridnone0",
+                               build_dir=tmp_path)
+    assert not (tmp_path / "hil_node").exists()
+    with pytest.raises(InputError, match="transport"):
+        run_compiled_wallclock(*args, **kw, transport="tcp", build_dir=tmp_path)
+
+
+@pytest.mark.parametrize("name", ["three_mass_3p5hz", "reticle_stage"])
+def test_compiled_nodes_over_socketcan(studies, tmp_path, name):
+    """Target and controller node as two processes on a vcan interface: lock-step equals
+    the in-process compiled run bit for bit (faults included); wall-clock at 10 kHz logs
+    every tick and applies replies."""
+    from rcrid.hil.compiled import (
+        run_compiled_lockstep,
+        run_compiled_udp_lockstep,
+        run_compiled_wallclock,
+        study_run_args,
+    )
+
+    st, setup, wd = studies[name]
+    args, kw = study_run_args(st, setup, wd / "cc", duration_s=DUR)
+    chan = _vcan_or_skip(fd=bool(st.hil.can_fd))
+    fk = dict(act_faults={"at": ACT_AT}, sen_faults={"at": SEN_AT})
+    a = run_compiled_lockstep(*args, **kw, **fk, build_dir=tmp_path / "a")
+    b = run_compiled_udp_lockstep(*args, **kw, **fk, transport="socketcan", channel=chan,
+                                  build_dir=tmp_path / "b")
+    for f in ("y", "s", "v", "state", "new", "node_tick", "node_v"):
+        assert np.array_equal(_bits(getattr(a, f)), _bits(getattr(b, f))), f
+    assert a.target == b.target and b.transport == "socketcan"
+    args, kw = study_run_args(st, setup, wd / "cw", duration_s=0.1, rate_hz=10000.0,
+                              rt_priority=20)
+    c = run_compiled_wallclock(*args, **kw, transport="socketcan", channel=chan,
+                               build_dir=tmp_path / "c")
+    assert c.n_ticks == 1000 and c.target["applied"] > 0 and c.transport == "socketcan"
