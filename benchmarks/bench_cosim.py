@@ -1,5 +1,6 @@
 """Co-simulation speed at Ts = 100 us: Python FMU master vs compiled runner, with an
-overhead breakdown of the Python master (FMU calls, Python glue, logging).
+overhead breakdown of the Python master (FMU calls, Python glue, logging) and the CPU cost
+per step of the compiled runner's loop (its two FMUs' set/doStep/get included).
 
 Real-time factor (RTF) = simulated time / time of the stepping loop (FMU instantiation,
 extraction and file I/O excluded; they are reported separately for the runner). The
@@ -90,6 +91,9 @@ def _three_mass(work: Path) -> list[dict]:
              c.realtime_factor_cpu, "x real time", "Python master RTF, CPU",
              full.realtime_factor_cpu, c.realtime_factor_cpu / full.realtime_factor_cpu,
              ">= 500x"),
+        _row("  compiled runner loop, CPU per step", 1e6 * c.cpu_time / long.n_steps,
+             "us/step", "Python master, CPU per step", 1e6 * full.cpu_time / sc.n_steps,
+             c.cpu_time / long.n_steps / (full.cpu_time / sc.n_steps), "(profile)"),
         _row("three-mass compiled runner RTF, wall", c.realtime_factor, "x real time",
              "RTF, CPU", c.realtime_factor_cpu, c.realtime_factor / c.realtime_factor_cpu,
              "info (machine load)"),
@@ -105,7 +109,7 @@ def _three_mass(work: Path) -> list[dict]:
 
 def _reticle(work: Path) -> list[dict]:
     s = reticle_setup(work / "rs", versions=(2,))
-    sc = make_scenario(Ts=TS, duration=0.5, n_ref=6, n_in=14, n_out=14,
+    sc = make_scenario(Ts=TS, duration=2.0, n_ref=6, n_in=14, n_out=14,
                        move={"distance": 1e-4, "duration": 0.05, "axis": 2, "t_start": 0.01},
                        noise_sigma=1e-9, seed=3)
     m = s.master(2)
@@ -118,6 +122,9 @@ def _reticle(work: Path) -> list[dict]:
              c.realtime_factor_cpu, "x real time", "Python master RTF, CPU",
              py.realtime_factor_cpu, c.realtime_factor_cpu / py.realtime_factor_cpu,
              ">= 50x"),
+        _row("  compiled runner loop, CPU per step", 1e6 * c.cpu_time / sc.n_steps,
+             "us/step", "Python master, CPU per step", 1e6 * py.cpu_time / 2000,
+             c.cpu_time / sc.n_steps / (py.cpu_time / 2000), "(profile)"),
         _row("reticle compiled runner RTF, wall", c.realtime_factor, "x real time",
              "RTF, CPU", c.realtime_factor_cpu, c.realtime_factor / c.realtime_factor_cpu,
              "info (machine load)"),

@@ -37,8 +37,15 @@ study's plant FMU through dlopen, the generated C controller), on the shipped st
   reticle stage), and the same nodes as two processes over 127.0.0.1 UDP in lock-step
   (report); baseline: the Python nodes rehearsing the same study (plant FMU, C
   controller through ctypes) in this run. And wall-clock at 10 kHz for 10 s with target and
-  controller node as two processes over 127.0.0.1 UDP, normal and SCHED_FIFO 20 +
-  mlockall where permitted, against the same C UDP floor as above.
+  controller node as two processes over 127.0.0.1 UDP: normal scheduling; SCHED_FIFO 20 +
+  mlockall, the two processes pinned to two CPUs, blocking between ticks; and the same
+  polling the socket without blocking around each deadline and expected reply
+  (``HILConfig.spin_us``, the default under real-time priority) -- each against the C UDP
+  floor run with the same policy, CPUs and polling. Misses are also given for the ticks
+  whose reply had its whole period (the tick and the one before started on time): the
+  others follow a late wake-up of the target itself (host preemption on this VM).
+  SocketCAN (vcan0): the compiled nodes over it if the kernel and the interface exist,
+  else one row with the reason.
 
 The machine is shared (2 cores, several users): the wall-clock figures are what this
 machine gives at the time of the run, not a property of the code alone. The lock-step loop
@@ -225,7 +232,53 @@ def _run(tmp: str) -> list[dict]:
     studies = _study_setups(tmp)
     rows += _compiled_lockstep(studies, tmp)
     rows += _realtime_10khz(cc, P, sig, tmp, studies=studies)
+    rows += _socketcan(studies, tmp)
     return rows
+
+
+def _socketcan(studies: dict, tmp: str) -> list[dict]:
+    """Compiled nodes as two processes on a vcan interface (lock-step ticks/s and 10 kHz
+    wall-clock latency), or one row saying why SocketCAN is unavailable here."""
+    from pathlib import Path
+
+    from rcrid.hil.compiled import (
+        check_can_interface,
+        run_compiled_udp_lockstep,
+        run_compiled_wallclock,
+        study_run_args,
+    )
+
+    from rcrid.errors import HILError
+
+    st, setup = studies["three_mass_3p5hz"]
+    d = Path(tmp) / "c_can"
+    try:
+        check_can_interface("vcan0")
+    except HILError as exc:
+        return [{"name": "HIL compiled nodes over SocketCAN (vcan0)", "value": None,
+                 "unit": "", "baseline_name": "", "baseline": None, "ratio": None,
+                 "target": f"unavailable: {exc}"[:60]}]
+    args, kw = study_run_args(st, setup, d, duration_s=2.0, record=False)
+    u = run_compiled_udp_lockstep(*args, **kw, build_dir=d / "nodes").timing
+    c = run_compiled_udp_lockstep(*args, **kw, transport="socketcan", channel="vcan0",
+                                  build_dir=d / "nodes").timing
+    args, kw = study_run_args(st, setup, d, duration_s=10.0, rate_hz=10000.0, record=False,
+                              rt_priority=20)
+    w = run_compiled_wallclock(*args, **kw, transport="socketcan", channel="vcan0",
+                               build_dir=d / "nodes").timing
+    return [
+        {"name": "HIL lock-step three-mass, compiled nodes, 2 processes/vcan0",
+         "value": c["ticks_per_s"], "unit": "ticks/s", "baseline_name": "same over UDP",
+         "baseline": u["ticks_per_s"], "ratio": c["ticks_per_s"] / u["ticks_per_s"],
+         "target": "(report)"},
+        {"name": "HIL 10 kHz 10 s compiled nodes, 2 processes/vcan0: latency p99",
+         "value": w["latency_p99_us"], "unit": "us", "baseline_name": "latency p50",
+         "baseline": w["latency_p50_us"], "ratio": w["latency_p99_us"] / w["latency_p50_us"],
+         "target": "< 50 us"},
+        {"name": "HIL 10 kHz 10 s compiled nodes, 2 processes/vcan0: deadline misses",
+         "value": 100 * w["deadline_miss_rate"], "unit": "%", "baseline_name": "target",
+         "baseline": 0.1, "ratio": w["deadline_miss_rate"] * 1000, "target": "< 0.1 %"},
+    ]
 
 
 def _study_setups(tmp: str) -> dict:
