@@ -162,8 +162,10 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
         Fault-injection probabilities per kind (:data:`hil.faults.FAULT_KINDS`).
     nodes : {"python", "compiled"}, optional
         Default the study's ``hil.nodes``. The Python nodes (:mod:`hil.target`,
-        :mod:`hil.node`; the reference) or the compiled nodes (:mod:`hil.compiled`:
-        lock-step, plant FMU, generated C controller).
+        :mod:`hil.node`; the reference) or the compiled nodes (:mod:`hil.compiled`: plant
+        FMU, generated C controller; lock-step in one program over ``virtual``, else -- and
+        always in wall-clock -- target and controller as two processes over 127.0.0.1 UDP
+        or ``socketcan``).
     act_faults, sen_faults, stall : optional
         Lock-step fault injection in :class:`hil.faults.FaultyBus` form (explicit ``at``
         indices or ``rates``/``seed``) on the actuator / sensor data frames, and a
@@ -202,10 +204,9 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
         nodes = getattr(hs, "nodes", "python")
     if nodes not in ("python", "compiled"):
         raise InputError(f"nodes must be python or compiled, got {nodes!r}")
-    if nodes == "compiled" and (mode != "lockstep" or transport != "virtual" or plant != "fmu"
-                                or controller != "c"):
-        raise InputError("the compiled nodes run lock-step with the plant FMU and the "
-                         "generated C controller (mode lockstep, plant fmu, controller c)")
+    if nodes == "compiled" and (plant != "fmu" or controller != "c"):
+        raise InputError("the compiled nodes run the plant FMU and the generated C "
+                         "controller (plant fmu, controller c)")
     if transport == "socket" and controller != "c":
         raise InputError("the socket transport runs the generated C controller in its own "
                          "process; use controller 'c'")
@@ -229,7 +230,8 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     pp = setup.plant_ports
     if nodes == "compiled":
         return _rehearse_compiled(study, setup, c_dir, signals, sc, cfg, layout, fmi,
-                                  fault_rates, fault_seed, act_faults, sen_faults, stall)
+                                  fault_rates, fault_seed, act_faults, sen_faults, stall,
+                                  mode=mode, transport=transport, vcan=vcan)
     stepper = (FMUPlant(setup.plant_fmus[fmi], loop.Ts, inputs=pp.inputs, outputs=pp.outputs,
                         start=pp.start) if plant == "fmu"
                else ZOHPlant(setup.plant_ss, loop.Ts))
@@ -274,10 +276,22 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
 
 
 def _rehearse_compiled(study, setup, c_dir, signals, sc, cfg, layout, fmi, fault_rates,
-                       fault_seed, act_faults, sen_faults, stall):
-    """:func:`rehearse` through the compiled nodes (lock-step)."""
+                       fault_seed, act_faults, sen_faults, stall, *, mode="lockstep",
+                       transport="virtual", vcan="vcan0"):
+    """:func:`rehearse` through the compiled nodes.
+
+    Lock-step over ``virtual``: both nodes in one program (in-memory queues); over
+    ``socket`` or ``socketcan``: two processes over 127.0.0.1 UDP or the CAN interface
+    ``vcan``, with tick markers. Wall-clock: always two processes, over UDP loopback
+    (``virtual`` or ``socket``) or ``socketcan``.
+    """
     from rcrid.codegen.csource import generate_c
-    from rcrid.hil.compiled import plant_fmu_info, run_compiled_lockstep
+    from rcrid.hil.compiled import (
+        plant_fmu_info,
+        run_compiled_lockstep,
+        run_compiled_udp_lockstep,
+        run_compiled_wallclock,
+    )
     from rcrid.hil.dbc import ACT_BASE
 
     loop = setup.loop
@@ -287,10 +301,17 @@ def _rehearse_compiled(study, setup, c_dir, signals, sc, cfg, layout, fmi, fault
     if fault_rates and not act_faults:
         act_faults = {"rates": fault_rates, "seed": fault_seed,
                       "ids": range(ACT_BASE, ACT_BASE + 0x40)}
-    res = run_compiled_lockstep(plant, srcs, signals, sc.r, cfg, Ty=loop.Ty, Tu=loop.Tu,
-                                d_in=sc.d_in, w=sc.d_out + sc.noise, act_faults=act_faults,
-                                sen_faults=sen_faults, stall=stall,
-                                build_dir=Path(c_dir) / "hil_nodes")
+    kw = dict(Ty=loop.Ty, Tu=loop.Tu, d_in=sc.d_in, w=sc.d_out + sc.noise,
+              act_faults=act_faults, sen_faults=sen_faults, stall=stall,
+              build_dir=Path(c_dir) / "hil_nodes")
+    net = {} if transport != "socketcan" else {"transport": "socketcan", "channel": vcan}
+    if mode == "lockstep" and transport == "virtual":
+        fn = run_compiled_lockstep
+    elif mode == "lockstep":
+        fn, kw = run_compiled_udp_lockstep, {**kw, **net}
+    else:
+        fn, kw = run_compiled_wallclock, {**kw, **net}
+    res = fn(plant, srcs, signals, sc.r, cfg, **kw)
     res.layout = layout
     check_sensor_range(res)
     return res

@@ -756,7 +756,8 @@ class HILSpec:
     nodes: str = _opt(
         _Enum("python", "compiled"), default="python",
         doc="target emulator and controller node: the Python nodes (reference) or the "
-        "compiled C nodes (lock-step over the virtual transport)",
+        "compiled C nodes (lock-step in one program over virtual; otherwise, and always in "
+        "wall-clock, two processes over 127.0.0.1 UDP or socketcan)",
     )
 
 
@@ -1170,13 +1171,6 @@ def _cross_checks(b: dict[str, Any]) -> list[str]:
     errs = list(cases.get_case(b["plant"].kind).check_tables(b))
     design: DesignSpec = b["design"]
     deploy: DeploySpec = b["deploy"]
-    hil: HILSpec = b["hil"]
-    if hil.nodes == "compiled" and (hil.mode != "lockstep" or hil.transport != "virtual"):
-        errs.append(
-            f'hil.nodes = "compiled": expected hil.mode = "lockstep" and hil.transport = '
-            f'"virtual" (got "{hil.mode}", "{hil.transport}"); the compiled nodes run '
-            'lock-step in one program, or set hil.nodes = "python"'
-        )
     nyquist = deploy.fs_hz / 2
     if not design.fbw_hz < nyquist:
         errs.append(

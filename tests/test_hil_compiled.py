@@ -148,7 +148,7 @@ def test_compiled_logs_write_and_replay(studies, tmp_path):
 def test_compiled_nodes_refuse_unsupported_modes(studies, tmp_path):
     st, setup, _ = studies["three_mass_3p5hz"]
     with pytest.raises(InputError, match="compiled"):
-        rehearse(st, setup, tmp_path, duration_s=DUR, nodes="compiled", mode="wallclock")
+        rehearse(st, setup, tmp_path, duration_s=DUR, nodes="compiled", plant="python")
     with pytest.raises(InputError, match="compiled"):
         rehearse(st, setup, tmp_path, duration_s=DUR, nodes="compiled", controller="python")
     with pytest.raises(InputError, match="nodes"):
@@ -165,9 +165,9 @@ def test_study_key_hil_nodes(tmp_path):
         base + "\n[hil]\nnodes = \"compiled\"\n"
     p.write_text(body)
     assert load_study(p).hil.nodes == "compiled"
-    p.write_text(body.replace("nodes = \"compiled\"", "nodes = \"compiled\"\nmode = \"wallclock\""))
-    with pytest.raises(InputError, match="hil.nodes"):
-        load_study(p)
+    assert 'mode = "lockstep"' in body
+    p.write_text(body.replace('mode = "lockstep"', 'mode = "wallclock"'))
+    assert load_study(p).hil.mode == "wallclock"  # two processes at the study's real rate
 
 
 def _wallclock_args(studies, name, dur, rate):
@@ -393,3 +393,21 @@ def test_compiled_nodes_over_socketcan(studies, tmp_path, name):
     c = run_compiled_wallclock(*args, **kw, transport="socketcan", channel=chan,
                                build_dir=tmp_path / "c")
     assert c.n_ticks == 1000 and c.target["applied"] > 0 and c.transport == "socketcan"
+
+
+@pytest.mark.parametrize("mode,transport", [("wallclock", "virtual"), ("lockstep", "socket")])
+def test_rehearse_compiled_two_processes(studies, tmp_path, mode, transport):
+    """`rehearse` with the compiled nodes in wall-clock at the study's real rate (10 kHz,
+    two processes over UDP loopback) and in lock-step over the socket transport: every
+    tick logged; lock-step over UDP equals the in-process run."""
+    st, setup, wd = studies["three_mass_3p5hz"]
+    b = rehearse(st, setup, wd / f"rc{mode}", duration_s=DUR, nodes="compiled", mode=mode,
+                 transport=transport, rt_priority=20)
+    assert b.n_ticks == int(round(DUR / setup.loop.Ts)) and b.transport == "udp"
+    assert b.mode == mode
+    if mode == "wallclock":
+        assert b.timing["rate_hz"] == st.hil_rate_hz == 10000.0
+        assert b.target["applied"] > 0
+    else:
+        a = rehearse(st, setup, wd / "rcl", duration_s=DUR, nodes="compiled")
+        assert np.array_equal(_bits(a.v), _bits(b.v)) and a.target == b.target
