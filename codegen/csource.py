@@ -37,9 +37,13 @@ from rcrid.codegen.realization import DeltaRealization, check_precision, realize
 from rcrid import __version__
 from rcrid.errors import CodegenError, InputError
 
-__all__ = ["CORE_FILE", "GCC_FLAGS", "CSources", "codegen_provenance", "coefficient_checksum",
-           "core_source", "file_sha256",
-           "discretization_text", "generate_c", "render_c"]
+__all__ = ["CORE_FILE", "GCC_FLAGS", "STATE_BLOCK", "CSources", "codegen_provenance",
+           "coefficient_checksum", "core_source", "file_sha256", "discretization_text",
+           "generate_c", "render_c", "state_dim"]
+
+#: states updated together by the C step (four accumulators; the state arrays are padded to
+#: a multiple of it)
+STATE_BLOCK = 4
 
 #: the warning flags the generated code is tested with
 GCC_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2"]
@@ -115,6 +119,22 @@ def _rows(M, precision, shape):
     return [", ".join(_lit(v, precision) for v in row) for row in full]
 
 
+def state_dim(n: int) -> int:
+    """Array dimension of ``n`` states in the C core: ``n`` rounded up to a multiple of
+    :data:`STATE_BLOCK`, at least one block (the step updates a block of states at a time;
+    the padding states have zero rows and columns and stay exactly 0)."""
+    return max(STATE_BLOCK, -(-int(n) // STATE_BLOCK) * STATE_BLOCK)
+
+
+def _check_structure(real: DeltaRealization) -> None:
+    """The C step skips the columns left of ``k - 1`` in row ``k`` of ``A``: they must be 0
+    (upper quasi-triangular, as :func:`codegen.realization.realize` makes it)."""
+    A = np.asarray(real.A, float)
+    if A.size and np.any(np.tril(A, -2) != 0.0):
+        raise CodegenError("the realization's A is not upper quasi-triangular (non-zero below "
+                           "the sub-diagonal); build it with codegen.realization.realize")
+
+
 def _c_comment(s: str) -> str:
     return str(s).replace("*/", "* /").replace("\n", " ")
 
@@ -134,7 +154,7 @@ def coefficient_checksum(real: DeltaRealization) -> str:
     """SHA-256 of the emitted coefficients (the C literals of every table, in table order)."""
     prec = real.precision
     n, m, p = real.nstates, real.ninputs, real.noutputs
-    nd = max(n, 1)
+    nd = state_dim(n)
     parts = [_lit(real.ts, prec)]
     for M, shape in ((np.asarray(real.A).T, (nd, nd)), (np.asarray(real.B).T, (m, nd)),
                      (np.asarray(real.L).T, (p, nd)), (real.C, (p, nd)), (real.D, (p, m)),
@@ -182,7 +202,8 @@ def render_c(real: DeltaRealization, name: str, study_hash: str | None = None,
     name = _check_name(name)
     prec = real.precision
     n, m, p = real.nstates, real.ninputs, real.noutputs
-    nd = max(n, 1)
+    _check_structure(real)
+    nd = state_dim(n)
     info = real.info
     if method_text is None:
         method_text = discretization_text(info)
@@ -216,6 +237,7 @@ def render_c(real: DeltaRealization, name: str, study_hash: str | None = None,
         "real_t": real_t,
         "real_max": "DBL_MAX" if prec == "double" else "FLT_MAX",
         "zero_lit": lit(0.0),
+        "one_lit": lit(1.0),
         "unit_roundoff": f"{real.unit_roundoff:.3g}",
         "nstates": n,
         "nstates_dim": nd,

@@ -13,11 +13,13 @@
  *             rc_P[rc_nx_dim][rc_np]      right inverse of C (bumpless re-initialization)
  *             rc_u_min, rc_u_max, rc_u_safe [rc_np]   actuator limits and safe output
  *             rc_e_max[rc_nm]             plausibility limit of each error e = r - y
- *             rc_ts, rc_x_max, rc_real_max, rc_zero   sample time, state guard, largest
- *                                         finite value, 0 (all rc_real_t)
+ *             rc_ts, rc_x_max, rc_real_max, rc_zero, rc_one   sample time, state guard,
+ *                                         largest finite value, 0 and 1 (all rc_real_t)
  *             rc_hold                     fault_hold_samples (uint32_t)
  *   macros    RC_MAGIC (uint32_t marker of an initialized instance), RC_FAULT_* bits,
- *             RC_NX_DIM, RC_NM_DIM, RC_NP_DIM (array dimensions, >= 1)
+ *             RC_NM_DIM, RC_NP_DIM (array dimensions, >= 1), RC_NX_DIM (state array
+ *             dimension: a multiple of 4, >= 4; the states beyond rc_nx are zero padding
+ *             with zero rows and columns in every table, so they stay exactly 0)
  *
  * All functions are static: several controllers coexist in one program, each with its own
  * copy of this algorithm bound to its own tables. Every operation is in rc_real_t, so the
@@ -108,7 +110,13 @@ static void rc_reinit(rc_inst_t *c, const rc_real_t e[])
     c->reinit = (uint8_t)0u;
 }
 
-/* one step of an initialized instance with a valid output array (see rc_step) */
+/* one step of an initialized instance with a valid output array (see rc_step)
+ *
+ * Speed (benchmarks/bench_cstep.py): the checks of a good step are branch-free (a real
+ * flag "bad" set to 1 by a select, so the loops vectorize) and their rare fault path
+ * classifies afterwards; the state update runs over blocks of four states with four
+ * accumulators in registers, starting at the first column the quasi-triangular A can
+ * occupy in the block. */
 static void rc_step_valid(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[],
                           rc_real_t u[], rc_status_t *st)
 {
@@ -120,24 +128,30 @@ static void rc_step_valid(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[]
     uint8_t sat[RC_NP_DIM];
     uint32_t fault = RC_FAULT_NONE;
     uint8_t any_sat = 0u;
-    uint8_t ok = 1u;
+    rc_real_t bad = rc_zero;
     uint32_t i;
     uint32_t j;
 
     for (i = 0u; i < rc_np; ++i) {
         sat[i] = 0u;
     }
-    /* 1. error e = r - y: non-finite -> FAULT_INPUT, beyond e_max -> FAULT_RANGE */
+    /* 1. error e = r - y: non-finite -> FAULT_INPUT, beyond e_max -> FAULT_RANGE
+     *    (every comparison with NaN is false, so a NaN sets bad) */
     if ((r == NULL) || (y == NULL)) {
         fault = RC_FAULT_ARG;
     } else {
         for (i = 0u; i < rc_nm; ++i) {
             const rc_real_t ei = r[i] - y[i];
-            if (rc_in_range(ei, rc_e_max[i]) != 0u) {
-                e[i] = ei;
-            } else {
-                fault |= (rc_in_range(ei, rc_real_max) != 0u) ? RC_FAULT_RANGE : RC_FAULT_INPUT;
-                e[i] = rc_zero;
+            e[i] = ei;
+            bad = (ei <= rc_e_max[i]) ? bad : rc_one;
+            bad = (ei >= -rc_e_max[i]) ? bad : rc_one;
+        }
+        if (bad != rc_zero) {
+            for (i = 0u; i < rc_nm; ++i) {
+                if (rc_in_range(e[i], rc_e_max[i]) == 0u) {
+                    fault |= (rc_in_range(e[i], rc_real_max) != 0u) ? RC_FAULT_RANGE
+                                                                    : RC_FAULT_INPUT;
+                }
             }
         }
     }
@@ -178,43 +192,55 @@ static void rc_step_valid(rc_inst_t *c, const rc_real_t r[], const rc_real_t y[]
     }
     /* 4. delta-operator update x+ = x + Ts (A x + B e + L du), compensated (error-feedback)
      *    summation: cn carries the rounding error of the addition into the next sample.
-     *    The sums run column by column over the transposed tables (one independent
-     *    accumulator per state, vectorizable). Each state's sum still adds its terms in the
-     *    order A, B, L and by ascending column; the zeros left of the quasi-triangular
-     *    structure add exact zeros. */
+     *    Four states at a time, one accumulator each. Row k of A is zero left of column
+     *    k - 1 (upper quasi-triangular), so the block of rows i..i+3 starts at column i - 1.
+     *    Each state's sum adds its terms in the order A (ascending column), B, L; the
+     *    columns of the block left of a row's first non-zero add exact zeros. */
     if (fault == 0u) {
-        for (i = 0u; i < rc_nx; ++i) {
-            xn[i] = rc_zero;
-        }
-        for (j = 0u; j < rc_nx; ++j) {
-            const rc_real_t xj = c->x[j];
-            for (i = 0u; i < rc_nx; ++i) {
-                xn[i] += rc_AT[j][i] * xj;
+        for (i = 0u; i < RC_NX_DIM; i += 4u) {
+            rc_real_t a0 = rc_zero;
+            rc_real_t a1 = rc_zero;
+            rc_real_t a2 = rc_zero;
+            rc_real_t a3 = rc_zero;
+            for (j = (i > 0u) ? (i - 1u) : 0u; j < rc_nx; ++j) {
+                const rc_real_t xj = c->x[j];
+                a0 += rc_AT[j][i] * xj;
+                a1 += rc_AT[j][i + 1u] * xj;
+                a2 += rc_AT[j][i + 2u] * xj;
+                a3 += rc_AT[j][i + 3u] * xj;
             }
-        }
-        for (j = 0u; j < rc_nm; ++j) {
-            const rc_real_t ej = e[j];
-            for (i = 0u; i < rc_nx; ++i) {
-                xn[i] += rc_BT[j][i] * ej;
+            for (j = 0u; j < rc_nm; ++j) {
+                const rc_real_t ej = e[j];
+                a0 += rc_BT[j][i] * ej;
+                a1 += rc_BT[j][i + 1u] * ej;
+                a2 += rc_BT[j][i + 2u] * ej;
+                a3 += rc_BT[j][i + 3u] * ej;
             }
-        }
-        if (any_sat != 0u) { /* u - v is exactly 0 otherwise */
-            for (j = 0u; j < rc_np; ++j) {
-                const rc_real_t dj = du[j];
-                for (i = 0u; i < rc_nx; ++i) {
-                    xn[i] += rc_LT[j][i] * dj;
+            if (any_sat != 0u) { /* u - v is exactly 0 otherwise */
+                for (j = 0u; j < rc_np; ++j) {
+                    const rc_real_t dj = du[j];
+                    a0 += rc_LT[j][i] * dj;
+                    a1 += rc_LT[j][i + 1u] * dj;
+                    a2 += rc_LT[j][i + 2u] * dj;
+                    a3 += rc_LT[j][i + 3u] * dj;
                 }
             }
+            xn[i] = a0;
+            xn[i + 1u] = a1;
+            xn[i + 2u] = a2;
+            xn[i + 3u] = a3;
         }
-        for (i = 0u; i < rc_nx; ++i) {
+        bad = rc_zero;
+        for (i = 0u; i < RC_NX_DIM; ++i) {
             const rc_real_t d = (rc_ts * xn[i]) + c->xc[i];
             const rc_real_t s = c->x[i] + d;
             cn[i] = d - (s - c->x[i]);
             xn[i] = s;
             /* s finite and within the guard implies a finite cn */
-            ok = (uint8_t)(ok & rc_in_range(s, rc_x_max));
+            bad = (s <= rc_x_max) ? bad : rc_one;
+            bad = (s >= -rc_x_max) ? bad : rc_one;
         }
-        if (ok == 0u) {
+        if (bad != rc_zero) {
             fault |= RC_FAULT_STATE;
         }
     }
