@@ -1,5 +1,6 @@
 """Generated C core: warnings, API/header, back-to-back vs Python, faults, anti-windup, ASan."""
 
+import dataclasses
 import os
 import re
 import shutil
@@ -450,3 +451,57 @@ def test_accepts_discrete_statespace_and_unpacks(tmp_path, d045):
     U2 = ref.simulate(r, np.zeros_like(r))[0]
     # via (Phi - I)/Ts a few digits are lost, but the controller is the same
     assert np.max(np.abs(U - U2)) < 1e-6 * np.max(np.abs(U2))
+
+
+def _block_controller(n, seed):
+    """Stable SISO controller of order n with complex pole pairs where they fit (so 2x2
+    Schur blocks straddle the four-state blocks of the C step) and one integrator."""
+    rng = np.random.default_rng(seed)
+    A = np.zeros((n, n))
+    i = 1
+    while i < n:
+        if i + 1 < n:
+            w, z = 2 * np.pi * rng.uniform(5, 500), rng.uniform(0.05, 0.7)
+            A[i:i + 2, i:i + 2] = [[-z * w, w], [-w, -z * w]]
+            i += 2
+        else:
+            A[i, i] = -2 * np.pi * rng.uniform(5, 500)
+            i += 1
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    return control.ss(Q @ A @ Q.T, rng.standard_normal((n, 1)) * 50,
+                      rng.standard_normal((1, n)), [[0.1]])
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 6, 7, 9])
+def test_state_blocks_and_padding_are_bit_exact(tmp_path, n):
+    # the step updates four states at a time over state arrays padded to a multiple of 4;
+    # every order mod 4, 2x2 blocks across the block boundaries, saturation (L du terms)
+    from rcrid.codegen.csource import state_dim
+
+    d = discretize(_block_controller(n, seed=40 + n), FS, prewarp_hz=20.0)
+    rng = np.random.default_rng(n)
+    r = np.cumsum(rng.standard_normal((5000, 1)), axis=0) * 1e-2
+    # limits at half the unsaturated peak: the loop saturates part of the time
+    lin = realize(d, u_min=-1e6, u_max=1e6, max_error=1e4).stepper()
+    lim = 0.5 * float(np.max(np.abs(lin.simulate(r, np.zeros_like(r))[0])))
+    src = generate_c(d, f"blk{n}", tmp_path, u_min=-lim, u_max=lim, max_error=1e4)
+    assert f"blk{n}_NUM_STATES_DIM {state_dim(n)}u" in src.header.read_text()
+    assert state_dim(n) % 4 == 0 and state_dim(n) >= max(n, 4)
+    cc = CController(src)
+    U, S, Fc = cc.run(r, np.zeros_like(r))
+    U2, S2, F2 = src.realization.stepper().simulate(r, np.zeros_like(r))
+    assert 0.01 < S.mean() < 0.99 and not Fc.any(), S.mean()
+    np.testing.assert_array_equal(S, S2)
+    np.testing.assert_array_equal(U, U2)  # same operation order: the same bits
+
+
+def test_refuses_a_realization_that_is_not_quasi_triangular(tmp_path, d045):
+    # the C step skips the columns left of k - 1 in row k of A: they must be zero
+    from rcrid.errors import CodegenError
+
+    real = realize(d045)
+    A = real.A.copy()
+    A[-1, 0] = 1e-3
+    bad = dataclasses.replace(real, A=A)
+    with pytest.raises(CodegenError, match="quasi-triangular"):
+        generate_c(bad, "bad", tmp_path)
