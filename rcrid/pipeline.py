@@ -819,6 +819,17 @@ def _eval_row(ev, order: int | None = None) -> dict:
             "max_closed_loop_pole_real": float(np.max(np.real(ev.poles_Po)))}
 
 
+def cosim_saturation(study: Study, res) -> dict:
+    """Saturated samples per actuator and the recovery time of a co-simulation result
+    (:func:`rcrid.verify.saturation_recovery`: band ``verify.settle_band_m``, errors of the
+    translational coordinates)."""
+    from rcrid.verify import is_rotation, saturation_recovery
+
+    trans = [i for i, n in enumerate(res.ref_names) if not is_rotation(n)]
+    return saturation_recovery(res.t, res.sat, res.e[:, trans], study.verify.settle_band_m,
+                               names=res.input_names)
+
+
 def _record(run: RunFolder, name: str, payload: dict) -> None:
     """Copy a stage's files and figures into results.json (the keys of docs/results.md).
 
@@ -873,3 +884,6 @@ def _record(run: RunFolder, name: str, payload: dict) -> None:
                          **to_jsonable(rep)}
     elif name in ("cosim", "hil"):
         r[name] = to_jsonable(payload["summary"])
+        if name == "cosim":
+            # computed here, not in the (cached) stage: the band is a [verify] key
+            r[name]["saturation"] = to_jsonable(cosim_saturation(run.study, payload["result"]))

@@ -238,6 +238,29 @@ def _guarantees_section(r: dict) -> Section | None:
                    tables=[Table("Frequency set of each figure", ["figure", "holds on"], rows)])
 
 
+def saturation_rows(sat: dict | None) -> list[list]:
+    """Report rows of results.json ``cosim.saturation`` (:func:`rcrid.verify.saturation_recovery`):
+    samples at the limit per actuator and the recovery time after the last of them."""
+    if not sat:
+        return []
+    rows: list[list] = [[f"samples at the actuator limit: {n}", c]
+                        for n, c in sat.get("count", {}).items()]
+    rows.append(["samples with any actuator at its limit", sat.get("total")])
+    if sat.get("total"):
+        rows.append(["saturated from [s] .. to [s]", f"{sat['first_s']:.4f} .. "
+                     f"{sat['last_s']:.4f}"])
+        rec = sat.get("recovery_time_s")
+        band = sat.get("band_m")
+        if band is None:
+            text = "not computed (no verify.settle_band_m)"
+        elif sat.get("recovered") is False or rec is None or math.isinf(rec):
+            text = f"not recovered to +-{band:g} m by the end of the scenario"
+        else:
+            text = f"{rec:.4g} (to +-{band:g} m)"
+        rows.append(["recovery after the last saturated sample [s]", text])
+    return rows
+
+
 def build_report(study, run, payloads: dict) -> Path:
     """Write ``run.path / "report.html"`` from the pipeline payloads that exist.
 
@@ -404,6 +427,7 @@ def build_report(study, run, payloads: dict) -> Path:
             png = plots.time_series(res.t, panels, fig("cosim_time.png"), title=title,
                                     limits=lim)
             rows = [[k, v] for k, v in summ.items() if isinstance(v, int | float | str)]
+            rows += saturation_rows(summ.get("saturation"))
         else:
             panels = [("sensor [m]", {f"s{i}": res.s[:, i] for i in
                                       range(min(res.s.shape[1], 6))}),

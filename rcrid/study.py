@@ -893,7 +893,8 @@ class VerifySpec:
     )
     settle_band_m: float | None = _opt(
         _Float(gt=0, unit="m"), default=None,
-        doc="half-width of the settling band of max_settling_time_s (required with it)",
+        doc="half-width of the settling band of max_settling_time_s and max_recovery_time_s "
+        "(required with them)",
     )
     max_overshoot: float | None = _opt(
         _Float(ge=0), default=None,
@@ -904,6 +905,12 @@ class VerifySpec:
         _Float(ge=0, le=1), default=None,
         doc="upper limit of the fraction of samples with any actuator at or beyond its DAC "
         "limit; a loop that rides the rails is not the designed loop",
+    )
+    max_recovery_time_s: float | None = _opt(
+        _Float(ge=0, unit="s"), default=None,
+        doc="upper limit of the time from the last sample with an actuator at its limit until "
+        "the error stays within settle_band_m (the translational coordinates); passes when "
+        "nothing saturates; recovery from saturation",
     )
     max_reference_deviation: float | None = _opt(
         _Float(ge=0), default=None,
@@ -929,6 +936,8 @@ class VerifySpec:
     def _check(self):
         if self.max_settling_time_s is not None and self.settle_band_m is None:
             yield "settle_band_m", "a band in m, required with max_settling_time_s"
+        if self.max_recovery_time_s is not None and self.settle_band_m is None:
+            yield "settle_band_m", "a band in m, required with max_recovery_time_s"
 
 
 _SECTIONS: dict[str, type] = {

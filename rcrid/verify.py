@@ -32,6 +32,12 @@ against an independent computation):
 * ``max_overshoot``: ``max(0, max sign(d) (y_k - r_e)) / |d|`` over the move and the settling
   window, with ``d`` the move distance and ``r_e`` the reference at the end of the move.
 * ``max_saturation_fraction``: samples with any actuator at or beyond its DAC limit / samples.
+* ``max_recovery_time_s``: :func:`saturation_recovery`, the time from the last sample with
+  an actuator at its limit until the error of every translational coordinate stays within
+  ``settle_band_m`` (``t_{j+1} - t_last``, ``j`` the last sample outside); 0 (pass) when
+  nothing saturates; not recovered (fails) when still outside at the end. results.json
+  ``cosim.saturation`` holds the same figures (and the samples at the limit per actuator)
+  whether the criterion is set or not.
 * ``max_reference_deviation``: ``max|m - m_ref| / max|m_ref|`` against
   :func:`rcrid.cosim.simulate_reference` (the pure-Python loop).
 * ``min_modulus_margin``: ``1 / ||S||_inf`` from the exact H-infinity norm (SLICOT AB13DD,
@@ -78,6 +84,7 @@ __all__ = [
     "safe_state_ticks",
     "sampled_loop_radius",
     "saturation_fraction",
+    "saturation_recovery",
     "settling_time",
     "summarize",
     "verify_pipeline",
@@ -123,6 +130,8 @@ CRITERIA: dict[str, CriterionDef] = {
     "max_settling_time_s": CriterionDef("cosim", "max", "s", "settling time of the move"),
     "max_overshoot": CriterionDef("cosim", "max", "1", "overshoot / move distance"),
     "max_saturation_fraction": CriterionDef("cosim", "max", "1", "saturated samples"),
+    "max_recovery_time_s": CriterionDef(
+        "cosim", "max", "s", "recovery from the last saturated sample to the settle band"),
     "max_reference_deviation": CriterionDef(
         "cosim", "max", "1", "deviation from the Python reference loop"),
     "link_errors": CriterionDef(
@@ -309,6 +318,67 @@ def saturation_fraction(sat) -> float:
     s = np.asarray(sat, bool)
     s = s.reshape(s.shape[0], -1)
     return float(np.mean(np.any(s, axis=1))) if s.shape[0] else math.nan
+
+
+def saturation_recovery(t, sat, e, band: float | None, names: Sequence[str] | None = None
+                        ) -> dict[str, Any]:
+    """Saturated samples per actuator and the recovery from the last saturated sample.
+
+    Parameters
+    ----------
+    t : array (N,)
+        Sample times in s.
+    sat : array (N, p) of bool
+        Actuator ``i`` at or beyond its limit in sample ``k``.
+    e : array (N,) or (N, q)
+        Tracking errors compared with ``band`` (the largest magnitude over the columns).
+    band : float or None
+        Half-width of the settling band (``verify.settle_band_m``); None: no recovery time.
+    names : sequence of str, optional
+        Actuator names (default ``u0``, ``u1``, ...).
+
+    Returns
+    -------
+    dict
+        ``count`` (name -> samples at the limit), ``total`` (samples with any actuator at
+        its limit), ``first_s`` / ``last_s`` (time of the first / last such sample, None
+        without one), ``band_m`` and ``recovery_time_s``: ``t_{j+1} - t_last`` with ``j``
+        the last sample with ``max |e_j| > band``; 0 when the error is within the band from
+        the last saturated sample on; ``inf`` when it is still outside at the last sample
+        (not recovered; results.json writes it as null); None without a saturated sample or
+        without a band. ``recovered``: whether the error is back within the band for good
+        (None when the recovery time is None).
+    """
+    import numpy as np
+
+    t = np.asarray(t, float).ravel()
+    s = np.asarray(sat, bool).reshape(len(t), -1)
+    err = np.abs(np.asarray(e, float)).reshape(len(t), -1)
+    err = np.max(err, axis=1) if err.shape[1] else np.zeros(len(t))
+    names = [f"u{i}" for i in range(s.shape[1])] if names is None else list(names)
+    if len(names) != s.shape[1]:
+        raise ValueError(f"{len(names)} names for {s.shape[1]} actuators")
+    rows = np.flatnonzero(np.any(s, axis=1))
+    out: dict[str, Any] = {"count": {n: int(c) for n, c in zip(names, s.sum(axis=0),
+                                                                 strict=True)},
+                           "total": int(rows.size), "first_s": None, "last_s": None,
+                           "band_m": None if band is None else float(band),
+                           "recovery_time_s": None, "recovered": None}
+    if rows.size == 0:
+        return out
+    k = int(rows[-1])
+    out["first_s"], out["last_s"] = float(t[rows[0]]), float(t[k])
+    if band is None:
+        return out
+    outside = np.flatnonzero(err[k:] > band)
+    if outside.size == 0:
+        out["recovery_time_s"] = 0.0
+    elif k + int(outside[-1]) == len(t) - 1:
+        out["recovery_time_s"] = math.inf
+    else:
+        out["recovery_time_s"] = float(t[k + int(outside[-1]) + 1] - t[k])
+    out["recovered"] = not math.isinf(out["recovery_time_s"])
+    return out
 
 
 def reference_deviation(m, m_ref) -> float:
@@ -558,6 +628,23 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
             sf = saturation_fraction(res.sat)
             out.append(_check(key, limit, sf, f"{int(np.any(res.sat, axis=1).sum())} of "
                               f"{res.n_steps} samples"))
+        elif key == "max_recovery_time_s":
+            if not trans:
+                out.append(_skip(key, limit, "no translational coordinate"))
+                continue
+            rec = saturation_recovery(res.t, res.sat, res.e[:, trans], spec.settle_band_m,
+                                      names=res.input_names)
+            if rec["total"] == 0:
+                out.append(_check(key, limit, 0.0, "no sample at an actuator limit"))
+            elif math.isinf(rec["recovery_time_s"]):
+                out.append(Check(key, "cosim", float(limit), "s", math.inf, "fail",
+                                 f"not back within +-{spec.settle_band_m:g} m by the end "
+                                 f"(last saturated sample at t = {rec['last_s']:.4g} s)"))
+            else:
+                out.append(_check(key, limit, rec["recovery_time_s"],
+                                  f"from the last saturated sample at t = "
+                                  f"{rec['last_s']:.4g} s ({rec['total']} samples at a limit) "
+                                  f"to +-{spec.settle_band_m:g} m"))
         elif key == "max_reference_deviation":
             dev = deviation
             if dev is None:

@@ -101,3 +101,27 @@ def test_report_renders_in_headless_browser(tmp_path):
     ok, total = render_check(out, browser)
     assert total == len(figs)
     assert ok == total
+
+
+def test_report_rows_of_the_saturation_section():
+    from rcrid.report import saturation_rows
+
+    assert saturation_rows(None) == []
+    sat = {"count": {"u1": 86, "u2": 0}, "total": 86, "first_s": 2.5283, "last_s": 2.5368,
+           "band_m": 1e-6, "recovery_time_s": 3.5779, "recovered": True}
+    rows = dict((k, v) for k, v in saturation_rows(sat))
+    assert rows["samples at the actuator limit: u1"] == 86
+    assert rows["samples at the actuator limit: u2"] == 0
+    assert rows["saturated from [s] .. to [s]"] == "2.5283 .. 2.5368"
+    assert rows["recovery after the last saturated sample [s]"] == "3.578 (to +-1e-06 m)"
+    # not recovered (results.json writes the infinite time as null)
+    rows = dict(saturation_rows({**sat, "recovery_time_s": None, "recovered": False}))
+    assert "not recovered" in rows["recovery after the last saturated sample [s]"]
+    rows = dict(saturation_rows({**sat, "band_m": None, "recovery_time_s": None,
+                                 "recovered": None}))
+    assert "settle_band_m" in rows["recovery after the last saturated sample [s]"]
+    # nothing saturated: the count only
+    rows = saturation_rows({"count": {"u1": 0}, "total": 0, "first_s": None, "last_s": None,
+                            "band_m": 1e-6, "recovery_time_s": None, "recovered": None})
+    assert [r[0] for r in rows] == ["samples at the actuator limit: u1",
+                                    "samples with any actuator at its limit"]

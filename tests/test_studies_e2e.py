@@ -30,6 +30,8 @@ REDUCED = {
     "three_mass_3p5hz": {"frf.n_points": 300, "design.orders": [2, 4, 6],
                          "synthesis.dk_max_iter": 3, "cosim.duration_s": 1.2,
                          "cosim.move_time_s": 0.3, "cosim.disturbances.0.time_s": 0.8,
+                         # the hammer blow, which saturates the actuator, at 0.9 s
+                         "cosim.disturbances.1.time_s": 0.9, "cosim.disturbances.2.time_s": 0.91,
                          "hil.duration_s": 0.1},
     "three_mass_345hz": {"frf.n_points": 300, "design.orders": [2, 4],
                          "synthesis.dk_max_iter": 3, "cosim.duration_s": 0.03,
@@ -70,8 +72,9 @@ EXPECTED = {
     "three_mass_3p5hz": {
         "stages_ok": 9, "selected_order": 4, "gamma_selected": 0.2645, "J_exp_true": 8.510,
         "J_exp_wc": 8.758, "J_rp_true": 3.571, "J_rp_wc": 3.609, "bw_rp_hz": 3.392,
-        "order_rp": 8, "cosim_peak_error_m": 3.011e-4, "cosim_peak_command_V": 0.03067,
-        "cosim_saturation": 0, "hil_ticks": 1000, "hil_peak_command_V": 0.01709,
+        # the hammer blow at 0.9 s sets the peak error and clamps the actuator
+        "order_rp": 8, "cosim_peak_error_m": 0.09724, "cosim_peak_command_V": 10.0,
+        "cosim_saturation": 85, "hil_ticks": 1000, "hil_peak_command_V": 0.01709,
         **_DEPLOYED},
     "three_mass_345hz": {
         "stages_ok": 9, "selected_order": 2, "gamma_selected": 0.1288, "J_exp_true": 6.663,
@@ -229,6 +232,21 @@ def test_the_345hz_move_saturates_the_actuator_briefly(runs):
     assert 1 <= sum(res["hil"]["dac_saturation"]) <= 20
     assert res["cosim"]["peak_command"]["u1"] == pytest.approx(10.0)
     assert max(res["cosim"]["peak_error"].values()) < 0.1 * 1e-3  # < 10 % of the move
+
+
+def test_the_demo_blow_saturates_and_results_and_report_show_it(runs):
+    """The demo's hammer blow clamps the actuator; results.json gives the samples at the
+    limit per actuator and the recovery (the reduced run ends before the error is back in
+    the +-1 um band), and the report shows them."""
+    out, res = runs("three_mass_3p5hz")
+    sat = res["cosim"]["saturation"]
+    assert sat["count"]["u1"] == sat["total"] == res["cosim"]["saturation_total"] > 0
+    assert 0.9 <= sat["first_s"] <= sat["last_s"] < 1.0  # during/after the blow at 0.9 s
+    assert sat["band_m"] == 1e-6 and sat["recovered"] is False
+    assert sat["recovery_time_s"] is None  # infinite: written as null
+    html = (out / res["artifacts"]["report"]).read_text()
+    assert "samples at the actuator limit: u1" in html
+    assert "not recovered to +-1e-06 m" in html
 
 
 def test_documented_expectations_cover_every_shipped_study():

@@ -82,6 +82,38 @@ def test_saturation_fraction_counts_samples_with_any_channel_saturated():
     assert verify.saturation_fraction(np.zeros((5, 1), bool)) == 0.0
 
 
+def test_saturation_recovery_on_a_synthetic_exponential():
+    # actuator 0 at its limit on samples 100..149, actuator 1 on 120..130; from sample 150
+    # on the error decays as e0 exp(-(t - t_150) / tau): it enters the band at
+    # tau ln(e0 / band) after t_150, i.e. within one sample of t_150 - t_149 + that
+    Ts, tau, e0, band = 1e-3, 0.05, 2e-3, 1e-6
+    t = np.arange(2000) * Ts
+    sat = np.zeros((2000, 2), bool)
+    sat[100:150, 0] = True
+    sat[120:131, 1] = True
+    e = np.where(t < t[150], e0, e0 * np.exp(-(t - t[150]) / tau))
+    e = np.column_stack([e, -0.5 * e])  # the largest magnitude over the coordinates counts
+    r = verify.saturation_recovery(t, sat, e, band, names=["a", "b"])
+    assert r["count"] == {"a": 50, "b": 11} and r["total"] == 50
+    assert r["first_s"] == pytest.approx(t[100]) and r["last_s"] == pytest.approx(t[149])
+    exact = (t[150] - t[149]) + tau * math.log(e0 / band)
+    assert abs(r["recovery_time_s"] - exact) <= Ts
+    # a brute-force scan: from the first sample after the last one outside the band
+    j = max(k for k in range(149, 2000) if np.max(np.abs(e[k])) > band)
+    assert r["recovery_time_s"] == pytest.approx(t[j + 1] - t[149])
+    # within the band from the last saturated sample on: 0; still outside at the end: inf
+    assert verify.saturation_recovery(t, sat, np.zeros(2000), band)["recovery_time_s"] == 0.0
+    assert r["recovered"] is True
+    nr = verify.saturation_recovery(t, sat, e[:, 0], 1e-25)
+    assert nr["recovery_time_s"] == math.inf and nr["recovered"] is False
+    # no band: counts only; no saturated sample: no recovery time
+    assert verify.saturation_recovery(t, sat, e, None)["recovery_time_s"] is None
+    none = verify.saturation_recovery(t, np.zeros((2000, 1), bool), e, band)
+    assert none["total"] == 0 and none["recovery_time_s"] is None and none["count"] == {"u0": 0}
+    with pytest.raises(ValueError, match="names"):
+        verify.saturation_recovery(t, sat, e, band, names=["a"])
+
+
 def test_reference_deviation_and_deadline_miss_fraction():
     m_ref = np.array([[0.0], [1.0], [-2.0]])
     m = m_ref + np.array([[0.0], [1e-3], [0.0]])
@@ -209,7 +241,7 @@ def _cosim_result(n=1000, Ts=1e-3, sat_rows=()):
                                        "axis": 0},
                               "input_steps": [], "output_steps": []}}
     return SimpleNamespace(t=t, r=r, e=r - y, m=y, sat=sat, ref_names=["x1"], meta=meta,
-                           n_steps=n, engine="c")
+                           n_steps=n, engine="c", input_names=["u1"])
 
 
 def test_cosim_checks_from_a_hand_made_result():
@@ -225,6 +257,7 @@ max_overshoot = 0.05
 max_saturation_fraction = 0.01
 max_rms_error_m = 1e-3
 max_reference_deviation = 1e-9
+max_recovery_time_s = 0.25
 """)
     res = _cosim_result(sat_rows=range(20))
     checks = {c.criterion: c for c in verify.cosim_checks(s.verify, res, reference=lambda:
@@ -237,11 +270,19 @@ max_reference_deviation = 1e-9
     assert checks["max_saturation_fraction"].measured == pytest.approx(0.02)
     assert checks["max_reference_deviation"].measured == 0.0
     assert checks["max_rms_error_m"].measured == pytest.approx(math.sqrt(0.1 / 0.8) * 1e-4)
+    # saturated up to t = 0.019 s, outside the band until the overshoot ends at 0.3 s
+    assert checks["max_recovery_time_s"].measured == pytest.approx(0.3 - 0.019)
+    assert checks["max_recovery_time_s"].status == "fail"
+    calm = {c.criterion: c for c in verify.cosim_checks(s.verify, _cosim_result(),
+                                                        deviation=0.0)}
+    assert calm["max_recovery_time_s"].measured == 0.0
+    assert calm["max_recovery_time_s"].status == "pass"
 
 
 # -- the [verify] table ----------------------------------------------------------------------
 @pytest.mark.parametrize("table, message", [
     ("max_settling_time_s = 0.5", "verify.settle_band_m"),
+    ("max_recovery_time_s = 0.5", "verify.settle_band_m"),
     ("settle_after_s = 5.0", "verify.settle_after_s"),
     ("max_freqresp_error = 0.01\nfreqresp_error_up_to_hz = 6000.0", "Nyquist"),
     ("max_overshot = 0.1", 'did you mean "max_overshoot"'),

@@ -87,7 +87,8 @@ def _load(path, study):
 def run(args: argparse.Namespace) -> int:
     from rcrid.cases import setup_for_study
     from rcrid.cosim import save_results, scenario_from_study
-    from rcrid.runfolder import RunFolder
+    from rcrid.pipeline import cosim_saturation
+    from rcrid.runfolder import RunFolder, to_jsonable
 
     study, run_dir = _resolve(args.target)
     if args.controller_file:
@@ -117,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
         rf.add_artifact("plant_fmu", setup.plant_fmus[args.fmi])
         summ = res.summary()
         summ["controller"] = ctrl_desc
+        summ["saturation"] = to_jsonable(cosim_saturation(study, res))
         summ["delay_samples"] = 1
         rf.results["cosim"] = summ
         from rcrid import verify
