@@ -366,8 +366,7 @@ def test_every_verify_key_changes_the_checks(bases, key):
     "deploy.delay_samples reaches only the discretization check: the co-simulation and the "
     "HIL rehearsal hard-code one sample of computational delay"))
 def test_delay_samples_reaches_the_cosimulation(tmp_path):
-    from rcrid.cases import setup_for_study
-    from rcrid.cosim import scenario_from_study
+    from rcrid.cases import scenario_from_study, setup_for_study
 
     s = load_study("three_mass_3p5hz").replace({"deploy.delay_samples": 2,
                                                 "cosim.duration_s": 0.05,
