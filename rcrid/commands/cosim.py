@@ -86,8 +86,9 @@ def _load(path, study):
 
 def run(args: argparse.Namespace) -> int:
     from rcrid.cases import scenario_from_study, setup_for_study
+    from rcrid.pipeline import cosim_saturation
     from rcrid.plots import cosim_figures
-    from rcrid.runfolder import RunFolder
+    from rcrid.runfolder import RunFolder, to_jsonable
     from rcrid.sim.results import save_results
 
     study, run_dir = _resolve(args.target)
@@ -119,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         rf.add_artifact("plant_fmu", setup.plant_fmus[args.fmi])
         summ = res.summary()
         summ["controller"] = ctrl_desc
+        summ["saturation"] = to_jsonable(cosim_saturation(study, res))
         summ["delay_samples"] = 1
         rf.results["cosim"] = summ
         from rcrid import verify
