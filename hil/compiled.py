@@ -54,7 +54,8 @@ from rcrid.hil.faults import FAULT_KINDS
 
 from rcrid.errors import CodegenError, HILError, InputError
 
-__all__ = ["PlantFMU", "build_nodes", "plant_fmu_info", "render_nodes",
+__all__ = ["PlantFMU", "build_nodes", "check_can_interface", "cpu_pair", "plant_fmu_info",
+           "render_nodes", "spin_us",
            "run_compiled_lockstep", "run_compiled_udp_lockstep", "run_compiled_wallclock",
            "study_run_args"]
 
@@ -419,14 +420,74 @@ def _read_output(path: Path, codec, nu: int, ny: int):
     if status:
         raise HILError(f"compiled HIL nodes ended with status {status} at tick {done}")
     rt = None
-    if raw[off:off + 8] == b"RCRIDHT1":
+    if raw[off:off + 8] == b"RCRIDHT2":
         off += 8
-        rt_active, mlocked, overruns, n_lat = (int(x) for x in take("<i8", 4))
+        rt_active, mlocked, overruns, n_lat, cpu, spin_ns = (int(x) for x in take("<i8", 6))
         rt = {"rt_active": bool(rt_active), "mlockall": bool(mlocked), "overruns": overruns,
+              "cpu": None if cpu < 0 else cpu, "spin_us": spin_ns * 1e-3,
               "latency": take("<f8", n_lat), "lateness": take("<f8", done),
-              "exec": take("<f8", done)}
+              "exec": take("<f8", done), "miss": take("u1", done).astype(bool)}
     return (done, tg, nd, sat, senc, clamp, inj, pages,
             (y, s, v, state, new, node_tick, node_v), ev, traffic, wall, cpu, rt)
+
+
+def check_can_interface(channel: str, fd: bool = False) -> None:
+    """Raise :class:`HILError` naming the fix unless ``channel`` is a usable SocketCAN
+    interface (the kernel has AF_CAN, the interface exists and is up, its MTU takes CAN FD
+    frames when ``fd``)."""
+    import socket
+
+    if not hasattr(socket, "AF_CAN"):
+        raise HILError("SocketCAN is not available on this platform")
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError as exc:
+        raise HILError(f"the kernel has no SocketCAN (AF_CAN: {exc.strerror}); load the can "
+                       "and vcan modules or use the udp transport") from None
+    d = Path("/sys/class/net") / channel
+    if not d.is_dir():
+        raise HILError(f"no CAN interface {channel!r} (e.g. ip link add dev {channel} type "
+                       f"vcan; ip link set up {channel})")
+    flags = int((d / "flags").read_text().strip(), 16) if (d / "flags").is_file() else 1
+    if not flags & 1:
+        raise HILError(f"CAN interface {channel!r} is down (ip link set up {channel})")
+    if fd and (d / "mtu").is_file() and int((d / "mtu").read_text()) < 72:
+        raise HILError(f"CAN interface {channel!r} does not take CAN FD frames "
+                       f"(ip link set {channel} mtu 72)")
+
+
+def _pause(node: subprocess.Popen, tgt: subprocess.Popen, start: float, dur: float) -> None:
+    """Stop the controller process ``start`` s after ``tgt`` began, continue it ``dur`` s
+    later (the target is taken to begin 5 ms after it was started and heard the node)."""
+    import signal
+
+    time.sleep(start + 0.005)
+    if node.poll() is None and tgt.poll() is None:
+        os.kill(node.pid, signal.SIGSTOP)
+        try:
+            time.sleep(dur)
+        finally:
+            os.kill(node.pid, signal.SIGCONT)
+
+
+def spin_us(cfg) -> float:
+    """The non-blocking poll window of the compiled wall-clock nodes (``HILConfig.spin_us``;
+    default 70 us, at most 70 % of the period, with real-time priority, else 0)."""
+    if cfg.spin_us is not None:
+        return float(cfg.spin_us)
+    return min(70.0, 0.7e6 / cfg.rate_hz) if cfg.rt_priority else 0.0
+
+
+def cpu_pair(cfg) -> tuple[int, int]:
+    """CPUs of the target and the controller process (-1: not pinned)."""
+    try:
+        allowed = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        allowed = []
+    pin = cfg.pin_cpus if cfg.pin_cpus is not None else bool(cfg.rt_priority)
+    if not pin or len(allowed) < 2:
+        return -1, -1
+    return allowed[0], allowed[1]
 
 
 def _free_udp_ports(n: int) -> list[int]:
@@ -445,7 +506,9 @@ def _free_udp_ports(n: int) -> list[int]:
 def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, reference, cfg, *,
                            Ty=None, Tu=None, d_in=None, w=None, act_faults: dict | None = None,
                            sen_faults: dict | None = None, kill_after_sets: int | None = None,
-                           restart_after_s: float | None = None,
+                           restart_after_s: float | None = None, stall=None,
+                           pause_controller: tuple[float, float] | None = None,
+                           transport: str = "udp", channel: str = "vcan0",
                            build_dir: str | Path | None = None, _lockstep: bool = False):
     """Wall-clock rehearsal at ``cfg.rate_hz`` with the compiled nodes as two processes.
 
@@ -458,6 +521,13 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
     permitted; the result says which). ``kill_at_s``: the controller process is killed
     (SIGKILL) that long after the start, and with ``restart_after_s`` a fresh one is
     started that much later (the target's watchdog goes safe and recovers).
+    ``stall=(k0, n)``: the controller skips the sensor sets of ticks ``k0 .. k0+n-1``
+    (counted in its ``overruns``), as in the lock-step. ``pause_controller=(t, d)``: the
+    controller process is stopped (SIGSTOP) ``t`` s after the target started ticking and
+    continued (SIGCONT) ``d`` s later -- a controller that hangs, then resumes with a
+    backlog of old sensor sets. ``transport="socketcan"``: the frames go over the SocketCAN
+    interface ``channel`` (e.g. a vcan; each process receives only the identifiers it
+    consumes) instead of UDP.
 
     Returns a :class:`hil.runner.HILResult`; ``timing`` has latency p50/p99/max,
     tick-start jitter, overruns and the deadline-miss rate as the Python wall-clock runs.
@@ -474,6 +544,12 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
     if ref.shape[1] != n_ref:
         raise InputError(f"reference has {ref.shape[1]} columns, the controller {n_ref}")
     nu, ny = codec.n_act, codec.n_sen
+    if transport not in ("udp", "socketcan"):
+        raise InputError(f"transport must be 'udp' or 'socketcan', got {transport!r}")
+    can_arg = "-"
+    if transport == "socketcan":
+        check_can_interface(channel, codec.is_fd)
+        can_arg = channel
     own_tmp = None
     if build_dir is None:
         own_tmp = tempfile.TemporaryDirectory(prefix="rcrid-hilc-")
@@ -497,12 +573,21 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         flags = (1 if d_in is not None else 0) | (2 if w is not None else 0) | \
             (4 if cfg.record else 0)
         inp = bd / "input.bin"
-        _write_input_file(inp, (N, ref.shape[0], 0, 0, sen_codes.size, act_codes.size, delay,
+        st0, stn = (int(stall[0]), int(stall[1])) if stall else (0, 0)
+        if min(st0, stn) < 0:
+            raise InputError(f"stall must be (first tick, ticks) >= 0, got {stall}")
+        if pause_controller is not None and not (
+                len(pause_controller) == 2 and min(pause_controller) >= 0):
+            raise InputError(f"pause_controller must be (start s, duration s) >= 0, "
+                             f"got {pause_controller}")
+        _write_input_file(inp, (N, ref.shape[0], st0, stn, sen_codes.size, act_codes.size, delay,
                                 flags, int(kill_after_sets or 0), 0),
                           ref, d_in, w, N, (sen_codes, act_codes, sen_mask, act_mask))
         pt, pc = _free_udp_ports(2)
         rt = str(int(cfg.rt_priority or 0))
         rate_arg = "0" if _lockstep else repr(float(cfg.rate_hz))
+        cpus = cpu_pair(cfg)
+        spin = repr(0.0 if _lockstep else spin_us(cfg))
         env = {**os.environ, "RCRID_RUNNER_QUIET": "1"}
 
         inp1 = bd / "input1.bin"
@@ -515,7 +600,8 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             errs.append(open(bd / f"node{i}.err", "wb"))  # noqa: SIM115 - closed below
             return subprocess.Popen(
                 [str(exe), "node", "-", str(inp if i == 0 else inp1), str(bd / f"node{i}.bin"),
-                 str(pc), str(pt), rate_arg, rt], stdout=subprocess.DEVNULL,
+                 str(pc), str(pt), rate_arg, rt, str(cpus[1]), spin, can_arg],
+                stdout=subprocess.DEVNULL,
                 stderr=errs[-1], env=env)
 
         with tempfile.TemporaryDirectory(prefix="rcrid-hilc-fmu-") as fmu_dir:
@@ -524,10 +610,12 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
             procs.append(nodes[0])
             tgt = subprocess.Popen(
                 [str(exe), "target", unzip, str(inp), str(bd / "target.bin"), str(pt), str(pc),
-                 rate_arg, rt], stdout=subprocess.DEVNULL,
+                 rate_arg, rt, str(cpus[0]), spin, can_arg], stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE, env=env)
             procs.append(tgt)
             killed = None
+            if pause_controller is not None and not _lockstep:
+                _pause(nodes[0], tgt, *pause_controller)
             if kill_after_sets:
                 while nodes[0].poll() is None and tgt.poll() is None:
                     time.sleep(0.001)
@@ -600,7 +688,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         faults["actuator"] = {"injected": {k: sum(int(nr[6][1][_KIND_CODE[k]])
                                                   for nr in node_res) for k in FAULT_KINDS}}
     r = ref[np.minimum(np.arange(done), ref.shape[0] - 1)]
-    return HILResult(mode="lockstep" if _lockstep else "wallclock", transport="udp",
+    return HILResult(mode="lockstep" if _lockstep else "wallclock", transport=transport,
                      Ts=cfg.Ts, t=np.arange(done) * cfg.Ts,
                      y=y, s=s, v=v, state=state, new=new, r=r, node_tick=node_tick,
                      node_v=node_v, target=target, node=node, timing=timing, faults=faults,
@@ -638,9 +726,23 @@ def _wall_timing(rtinfo, target, cfg, done, wall, cpu) -> dict:
               "tick_exec_p99_us": float(np.percentile(rtinfo["exec"], 99) * 1e6),
               "target_overruns": rtinfo["overruns"], "deadline_misses": target["missed"],
               "deadline_miss_rate": target["missed"] / n_exp,
+              **_on_time_misses(rtinfo["miss"], late, 1.0 / cfg.rate_hz),
               "rt_priority": cfg.rt_priority if rtinfo["rt_active"] else None,
-              "mlockall": rtinfo["mlockall"], "nodes": "compiled", "cpu_s": cpu}
+              "mlockall": rtinfo["mlockall"], "nodes": "compiled", "cpu_s": cpu,
+              "cpu": rtinfo["cpu"], "spin_us": rtinfo["spin_us"]}
     return timing
+
+
+def _on_time_misses(miss, late, T) -> dict:
+    """Misses at ticks whose reply had its whole period: the tick and the one before it
+    started less than half a period late (the other misses follow a late wake-up of the
+    target, when catch-up ticks leave no time for a reply)."""
+    miss, late = np.asarray(miss, bool), np.asarray(late, float)
+    ok = np.zeros(miss.shape, bool)
+    ok[1:] = (late[1:] < T / 2) & (late[:-1] < T / 2)
+    n = int(ok.sum())
+    return {"on_time_ticks": n, "deadline_misses_on_time": int((miss & ok).sum()),
+            "deadline_miss_rate_on_time": float((miss & ok).sum() / n) if n else 0.0}
 
 
 def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None = None,
