@@ -1,15 +1,8 @@
-"""Cost of certification: the certified worst case and gamma over the band, against the
-gridded computations they replace, measured in the same process.
+"""Cost of certification: certified worst case and gamma over the band vs the gridded values.
 
 Case: three-mass plant, fBW = 3.5 Hz, identified from the exact FRF on the benchmark grid
-(1000 lines, 0.01-1000 Hz) at nx = 4, experimental controller C_exp.
-
-Rows
-----
-* J_WC(P_RCR, C_exp): :func:`rcrid.evaluate.worst_case` with its certificates (all
-  frequencies and the band) against the refined grid evaluation alone (``certify=False``);
-* gamma: :func:`rcrid.modelset.identify` with the known plant (gamma = supremum over the
-  band, refined between the lines) against gamma at the lines only.
+(1000 lines, 0.01-1000 Hz) at nx = 4, experimental controller C_exp; the rows are in the
+Notes of :func:`run`.
 """
 
 from __future__ import annotations
@@ -42,6 +35,16 @@ def _row(name, value, unit, baseline_name, baseline, ratio, target):
 
 
 def run() -> list[dict]:
+    """Rows of the certification benchmark, measured in the same process.
+
+    Notes
+    -----
+    * J_WC(P_RCR, C_exp): :func:`rcrid.evaluate.worst_case` with its certificates (all
+      frequencies and the band) against the refined grid evaluation alone
+      (``certify=False``);
+    * gamma: :func:`rcrid.modelset.identify` with the known plant (gamma = supremum over the
+      band, refined between the lines) against gamma at the lines only.
+    """
     Po = three_mass()
     f = benchmark_grid()
     frf = FRF.from_system(Po, f)

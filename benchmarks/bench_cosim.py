@@ -1,14 +1,9 @@
-"""Co-simulation speed at Ts = 100 us: Python FMU master vs compiled runner, with an
-overhead breakdown of the Python master (FMU calls, Python glue, logging).
+"""Co-simulation speed at Ts = 100 us: Python FMU master vs compiled runner, and the overheads.
 
-Real-time factor (RTF) = simulated time / time of the stepping loop (FMU instantiation,
-extraction and file I/O excluded; they are reported separately for the runner). The
-machine is shared, so each RTF is given both from the loop's CPU time (the speed of the
-code) and from its wall-clock time (what a user saw during this run). Each engine is
-timed best-of-3 (by CPU time); the overhead breakdown runs its three variants interleaved
-on short runs, best of 15 each: "FMU calls" is the loop doing only the six FMI calls per
-step with the same buffers, "Python glue" the extra cost of the signal flow (sums, clamp,
-delay, quantization) without logging, "logging" the extra cost of recording the signals.
+The rows are the real-time factors of both engines, from CPU and from wall-clock time, the
+Python master's overhead split into FMU calls, glue and logging, and the closed-loop
+identification experiment's rows (:func:`rcrid.clexperiment.benchmark_rows`); the Notes of
+:func:`run` define them.
 """
 
 from __future__ import annotations
@@ -19,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from rcrid.codegen.plantfmu import three_mass_model
 
+from rcrid.clexperiment import benchmark_rows
 from rcrid.controllers import experimental_controller
 from rcrid.cosim import make_setup, reticle_setup
 from rcrid.plants import three_mass
@@ -125,14 +121,22 @@ def _reticle(work: Path) -> list[dict]:
 
 
 def run() -> list[dict]:
+    """Rows of the co-simulation benchmark.
+
+    Notes
+    -----
+    Real-time factor (RTF) = simulated time / time of the stepping loop (FMU instantiation,
+    extraction and file I/O excluded; they are reported separately for the runner). The
+    machine is shared, so each RTF is given both from the loop's CPU time (the speed of the
+    code) and from its wall-clock time (what a user saw during this run). Each engine is
+    timed best-of-3 (by CPU time); the overhead breakdown runs its three variants interleaved
+    on short runs, best of 15 each: "FMU calls" is the loop doing only the six FMI calls per
+    step with the same buffers, "Python glue" the extra cost of the signal flow (sums, clamp,
+    delay, quantization) without logging, "logging" the extra cost of recording the signals.
+    """
     with tempfile.TemporaryDirectory(prefix="rcrid-bench-cosim-") as tmp:
         work = Path(tmp)
         rows = _three_mass(work)
         rows += _reticle(work)
-        try:
-            from rcrid.clexperiment import benchmark_rows
-
-            rows += benchmark_rows(work)
-        except ImportError:
-            pass
+        rows += benchmark_rows(work)
     return rows

@@ -1,25 +1,8 @@
 """Identification solver: speed against scipy.optimize.least_squares, MIMO time, conditioning.
 
-Rows
-----
-1. SISO three-mass, nx = 6 on the 1000-line benchmark grid, fBW = 3.5 Hz (the issue's case),
-   then 0.45 and 345 Hz: full Lawson-SK-GN fit vs ``scipy.optimize.least_squares`` (trf,
-   2-point Jacobian) on the same RMFD parametrization (Popov form, rigid body, relative
-   degree 2, orthonormal basis) and the same criterion (coprime-factor error, uniform
-   weights), started at theta = 0; best of 5 (ours) and of 3 (scipy) runs. The baseline's
-   work (function evaluations, Jacobians) is in the row name: it depends on its trajectory,
-   which rounding-level changes of the basis can alter.
-2. gamma of our fit vs gamma of the baseline, per case.
-3. At 3.5 Hz, two stronger baselines (informational): scipy with the analytic Jacobian, and
-   scipy started from our first SK estimate with tolerances 1e-15.
-4. Reticle z/Rx/Ry 3x3 block, nx = 12, 1000 lines: time of :func:`rcrid.modelset.identify`;
-   the full decoupled 6x6 at nx = 12 (its rigid-body order) on the same grid, and at its
-   true order nx = 22 with its Kronecker indices (wall and CPU time, gamma, the largest
-   condition number and the smallest rank of the least-squares matrices).
-5. Condition number of the solver's least-squares matrix, nx = 12 over 5 decades
-   (synthetic 12th-order plant, modes 0.05..500 Hz), max over the final SK step and all GN
-   steps, against the same matrix in scaled monomials; and the max over every step,
-   including the first one from the default start weighting.
+The cases are the three-mass plant (SISO, nx = 6, 1000 lines) at the three benchmark
+bandwidths and the reticle stage's 3x3 and 6x6 blocks; the rows are in the Notes of
+:func:`run`.
 """
 
 from __future__ import annotations
@@ -200,6 +183,29 @@ def _cond_row():
 
 
 def run() -> list[dict]:
+    """Rows of the identification-solver benchmark.
+
+    Notes
+    -----
+    1. SISO three-mass, nx = 6 on the 1000-line benchmark grid, fBW = 3.5 Hz, then 0.45 and
+       345 Hz: full Lawson-SK-GN fit vs ``scipy.optimize.least_squares`` (trf, 2-point
+       Jacobian) on the same RMFD parametrization (Popov form, rigid body, relative degree 2,
+       orthonormal basis) and the same criterion (coprime-factor error, uniform weights),
+       started at theta = 0; best of 5 (ours) and of 3 (scipy) runs. The baseline's work
+       (function evaluations, Jacobians) is in the row name: it depends on its trajectory,
+       which rounding-level changes of the basis can alter.
+    2. gamma of our fit vs gamma of the baseline, per case.
+    3. At 3.5 Hz, two stronger baselines (informational): scipy with the analytic Jacobian,
+       and scipy started from our first SK estimate with tolerances 1e-15.
+    4. Reticle z/Rx/Ry 3x3 block, nx = 12, 1000 lines: time of :func:`rcrid.modelset.identify`;
+       the full decoupled 6x6 at nx = 12 (its rigid-body order) on the same grid, and at its
+       true order nx = 22 with its Kronecker indices (wall and CPU time, gamma, the largest
+       condition number and the smallest rank of the least-squares matrices).
+    5. Condition number of the solver's least-squares matrix, nx = 12 over 5 decades
+       (synthetic 12th-order plant, modes 0.05..500 Hz), max over the final SK step and all GN
+       steps, against the same matrix in scaled monomials; and the max over every step,
+       including the first one from the default start weighting.
+    """
     rows, t_siso = _siso_rows()
     rows += _reticle_row(t_siso)
     rows += _cond_row()

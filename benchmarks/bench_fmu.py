@@ -1,13 +1,10 @@
-"""Reticle-stage plant FMU: doStep throughput at Ts = 100 us (issue 7).
+"""Reticle-stage plant FMU: doStep throughput at Ts = 100 us.
 
-Each step is one full co-simulation exchange: set the 14 actuator voltages, doStep(Ts),
-get the 14 sensor outputs and the 6 decoupled coordinates. Measured
-
-* from a C driver that dlopens the FMU binary (FMI 2 and FMI 3), target >= 200 000 steps/s;
-* through fmpy's FMU2Slave / FMU3Slave Python wrappers, target >= 50 000 steps/s;
-
-and reported against real time (10 000 steps/s at Ts = 100 us) and against a numpy loop of
-the same exact-ZOH recursion measured in the same run.
+Each step is one full co-simulation exchange (set the 14 actuator voltages, doStep(Ts), get
+the 14 sensors and the 6 decoupled coordinates), measured from a C driver that dlopens the
+FMU binary (FMI 2 and 3, target >= 200 000 steps/s) and through fmpy's Python wrappers
+(target >= 50 000 steps/s), against real time (10 000 steps/s) and a numpy loop of the same
+exact-ZOH recursion in the same run.
 """
 
 from __future__ import annotations

@@ -1,13 +1,11 @@
 """Exact FRF evaluation: rcrid.frf.freqresp vs python-control's frequency_response.
 
-Case: the 14x14 representative reticle stage (fmus/reticle_stage.toml, 22 states) on the
-1000-point benchmark grid (0.01..1000 Hz), and the SISO three-mass plant on the same grid.
-Times are process CPU time (all threads of this process; the machine is shared, so
-wall-clock time mostly measures the other jobs), best of several runs. The baseline,
-control.frequency_response (SLICOT TB05AD per frequency), is timed in the same process.
-Targets (issue 3): < 50 ms and >= 10x faster.
-The two results are also compared (max relative difference) so that speed is not bought
-with accuracy.
+Cases: the 14x14 reticle stage (``fmus/reticle_stage.toml``, 22 states) and the SISO
+three-mass plant on the 1000-point benchmark grid (0.01..1000 Hz). Times are process CPU
+time (the machine is shared), best of several runs, against ``control.frequency_response``
+(SLICOT TB05AD per frequency) in the same process; targets < 50 ms and >= 10x faster, and
+the two results are compared (max relative difference) so that speed is not bought with
+accuracy.
 """
 
 from __future__ import annotations

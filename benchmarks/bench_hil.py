@@ -1,49 +1,10 @@
 """HIL rehearsal throughput (lock-step) and real-time behaviour (wall-clock).
 
-Lock-step (python-can ``virtual``, the in-process default):
-  ticks/s of the full rehearsal -- target emulator (exact-ZOH plant, DAC/ADC, E2E check,
-  watchdog), sensor and actuator frames through the bus, controller node (generated C
-  controller via ctypes for the three-mass loop, numpy StateSpace on the decoupled
-  coordinates for the reticle stage), every frame kept for the CAN log. Baseline: the
-  frame-free pure-Python closed loop with the same arithmetic
-  (:func:`hil.reference.reference_loop`),
-  timed in this run. Target: >= 20 000 ticks/s for the three-mass loop.
-
-Wall-clock at the target's real rate (10 kHz for 10 s, three-mass, C controller):
-  the controller node in its own process over the socket bus, against a plain-C UDP
-  loopback floor measured in the same run: two C processes (``udp_pingpong.c``, built with
-  gcc here) doing the same paced exchange -- a 16-byte "sensor set" at each absolute
-  deadline, its echo awaited until the next one (a later echo is a deadline miss and is
-  discarded). Latency p50/p99/max, tick jitter p99 and the miss rate, each with normal
-  scheduling and with SCHED_FIFO 20 where permitted. The floor's latencies are those of
-  on-time echoes (the HIL's include late replies); its miss is "no echo by the next
-  scheduled deadline", the HIL's "no complete reply at the next tick start" (when a loop
-  wakes late, its catch-up ticks leave almost no time for a reply in both).
-
-Wall-clock (1 kHz for 10 s, three-mass, C controller):
-  in-process (controller node on the Notifier thread of its virtual bus) and with the
-  controller node in its own process over the 127.0.0.1 socket bus, each with normal
-  scheduling and with SCHED_FIFO priority 20 (``--rt-priority``; skipped if refused).
-  Latency = sensor set
-  sent -> complete actuator set received; jitter = tick start lateness; deadline miss =
-  no on-time reply at the next tick (target < 0.1 %). Baselines: a loop that only sleeps
-  to the same absolute deadlines (OS wake-up lateness, p99), and a Python thread
-  ping-pong through queues (the floor of one cross-thread round trip, p50).
-
-Compiled nodes (``hil.compiled``: target emulator and controller node generated in C, the
-study's plant FMU through dlopen, the generated C controller), on the shipped studies:
-  lock-step in one program (frames through in-memory queues, nothing recorded for the CAN
-  log), ticks/s of the C loop (targets: >= 200 000 for three-mass, >= 20 000 for the
-  reticle stage), and the same nodes as two processes over 127.0.0.1 UDP in lock-step
-  (report); baseline: the Python nodes rehearsing the same study (plant FMU, C
-  controller through ctypes) in this run. And wall-clock at 10 kHz for 10 s with target and
-  controller node as two processes over 127.0.0.1 UDP, normal and SCHED_FIFO 20 +
-  mlockall where permitted, against the same C UDP floor as above.
-
-The machine is shared (2 cores, several users): the wall-clock figures are what this
-machine gives at the time of the run, not a property of the code alone. The lock-step loop
-is single-threaded, so its CPU-time rate (ticks per CPU second) is also reported: it does
-not depend on how many other processes compete for the cores.
+The rows cover the Python nodes in lock-step over python-can ``virtual``, the wall-clock
+loop in-process and over the 127.0.0.1 socket bus against a plain-C UDP floor
+(``udp_pingpong.c``), and the compiled nodes of :mod:`rcrid.hil.compiled`; cases, baselines
+and targets are in the Notes of :func:`run`. The wall-clock figures are what this (shared)
+machine gives at the time of the run; lock-step rates are also given per CPU second.
 """
 
 from __future__ import annotations
@@ -134,6 +95,53 @@ def _thread_pingpong_p50(n: int = 2000) -> float:
 
 
 def run() -> list[dict]:
+    """Rows of the HIL benchmark.
+
+    Notes
+    -----
+    Lock-step (python-can ``virtual``, the in-process default): ticks/s of the full rehearsal
+    -- target emulator (exact-ZOH plant, DAC/ADC, E2E check, watchdog), sensor and actuator
+    frames through the bus, controller node (generated C controller via ctypes for the
+    three-mass loop, numpy StateSpace on the decoupled coordinates for the reticle stage),
+    every frame kept for the CAN log. Baseline: the frame-free pure-Python closed loop with the
+    same arithmetic (:func:`rcrid.hil.reference.reference_loop`), timed in this run. Target:
+    >= 20 000 ticks/s for the three-mass loop.
+
+    Wall-clock at the target's real rate (10 kHz for 10 s, three-mass, C controller): the
+    controller node in its own process over the socket bus, against a plain-C UDP loopback
+    floor measured in the same run: two C processes (``udp_pingpong.c``, built with gcc here)
+    doing the same paced exchange -- a 16-byte "sensor set" at each absolute deadline, its echo
+    awaited until the next one (a later echo is a deadline miss and is discarded). Latency
+    p50/p99/max, tick jitter p99 and the miss rate, each with normal scheduling and with
+    SCHED_FIFO 20 where permitted. The floor's latencies are those of on-time echoes (the
+    HIL's include late replies); its miss is "no echo by the next scheduled deadline", the
+    HIL's "no complete reply at the next tick start" (when a loop wakes late, its catch-up
+    ticks leave almost no time for a reply in both).
+
+    Wall-clock (1 kHz for 10 s, three-mass, C controller): in-process (controller node on the
+    Notifier thread of its virtual bus) and with the controller node in its own process over
+    the 127.0.0.1 socket bus, each with normal scheduling and with SCHED_FIFO priority 20
+    (``--rt-priority``; skipped if refused). Latency = sensor set sent -> complete actuator set
+    received; jitter = tick start lateness; deadline miss = no on-time reply at the next tick
+    (target < 0.1 %). Baselines: a loop that only sleeps to the same absolute deadlines (OS
+    wake-up lateness, p99), and a Python thread ping-pong through queues (the floor of one
+    cross-thread round trip, p50).
+
+    Compiled nodes (:mod:`rcrid.hil.compiled`: target emulator and controller node generated
+    in C, the study's plant FMU through dlopen, the generated C controller), on the shipped
+    studies: lock-step in one program (frames through in-memory queues, nothing recorded for
+    the CAN log), ticks/s of the C loop (targets: >= 200 000 for three-mass, >= 20 000 for the
+    reticle stage), and the same nodes as two processes over 127.0.0.1 UDP in lock-step
+    (report); baseline: the Python nodes rehearsing the same study (plant FMU, C controller
+    through ctypes) in this run. And wall-clock at 10 kHz for 10 s with target and controller
+    node as two processes over 127.0.0.1 UDP, normal and SCHED_FIFO 20 + mlockall where
+    permitted, against the same C UDP floor as above.
+
+    The machine is shared (2 cores, several users): the wall-clock figures are what this
+    machine gives at the time of the run, not a property of the code alone. The lock-step loop
+    is single-threaded, so its CPU-time rate (ticks per CPU second) is also reported: it does
+    not depend on how many other processes compete for the cores.
+    """
     with tempfile.TemporaryDirectory(prefix="bench-hil-") as tmp:
         return _run(tmp)
 

@@ -1,33 +1,9 @@
 """Synthesis benchmarks: skewed-mu speed, H-infinity K-step, DK-iteration, comparison with dkpy.
 
-Case: three-mass plant, fBW = 3.5 Hz, model set built from the known nominal model (rigid body
-+ first flexible mode, gamma = exact size of Delta_o on the benchmark grid; see
-``tests/_synthesis_cases.py``), experimental controller C_exp.
-
-Rows
-----
-* skewed-mu over the 1000-point benchmark grid (SISO, M precomputed) vs the 0.2 s target;
-* mu for two full complex blocks (standard mu, the D-scale bound is exact) per frequency:
-  rcrid's golden-section on log d vs dkpy's LMI bisection (``SsvLmiBisection``, cvxpy, single
-  process), with the largest relative difference of the two values;
-* H-infinity K-step: rcrid.hinf.hinfsyn (finite gamma bracket, back-off 1.02) vs
-  ``control.hinfsyn`` (gamma iteration from 1e100, design at the estimated optimum): time and
-  fastest controller pole;
-* full DK-iteration on the three-mass case vs the 60 s target;
-* DK on one common generalized plant ``diag(I, I/beta0, I) G`` (beta0 = 4): rcrid's DK (in
-  skewed-mu mode, the thesis' algorithm, and in standard-mu mode) vs dkpy's
-  ``DkIterFixedOrder`` (SLICOT hinfsyn, LMI mu, SLICOT D-fit of order 2, 3
-  iterations, 40 frequencies because its LMI mu costs ~0.2 s per frequency). Both final
-  controllers are scored on the benchmark grid with the metric each DK minimizes: the
-  standard-mu peak (rcrid standard-mode vs dkpy) and the skewed-mu peak (= J_WC / beta0, rcrid
-  skewed-mode vs dkpy).
-
-* thesis-table figures for the three three-mass cases on identified model sets at the
-  orders selected by (7.3)-(7.4): J_WC(P_RCR, C_RP) (reduced controller) against
-  J_WC(P_RCR, C_exp), with the full/reduced controller orders, bandwidth and J(Po, C_RP).
-
-dkpy is optional (not a dependency of rcrid): ``pip install dkpy`` (pulls cvxpy). Without it the
-dkpy rows are reported with ``nan`` baselines and a note in the target column.
+Case: three-mass plant, fBW = 3.5 Hz, model set from the known nominal model
+(``tests/_synthesis_cases.py``), experimental controller C_exp; the rows are in the Notes of
+:func:`run`. dkpy is optional (``pip install dkpy``, not a dependency of rcrid); without it
+the dkpy rows have ``nan`` baselines and a note in the target column.
 """
 
 from __future__ import annotations
@@ -80,6 +56,32 @@ def _std_mu_peak(gp, K, f):
 
 
 def run() -> list[dict]:
+    """Rows of the synthesis benchmark.
+
+    Notes
+    -----
+    The model set is built from the known nominal model (rigid body + first flexible mode,
+    gamma = exact size of Delta_o on the benchmark grid).
+
+    * skewed-mu over the 1000-point benchmark grid (SISO, M precomputed) vs the 0.2 s target;
+    * mu for two full complex blocks (standard mu, the D-scale bound is exact) per frequency:
+      rcrid's golden-section on log d vs dkpy's LMI bisection (``SsvLmiBisection``, cvxpy,
+      single process), with the largest relative difference of the two values;
+    * H-infinity K-step: rcrid.hinf.hinfsyn (finite gamma bracket, back-off 1.02) vs
+      ``control.hinfsyn`` (gamma iteration from 1e100, design at the estimated optimum): time
+      and fastest controller pole;
+    * full DK-iteration on the three-mass case vs the 60 s target;
+    * DK on one common generalized plant ``diag(I, I/beta0, I) G`` (beta0 = 4): rcrid's DK (in
+      skewed-mu mode, the thesis' algorithm, and in standard-mu mode) vs dkpy's
+      ``DkIterFixedOrder`` (SLICOT hinfsyn, LMI mu, SLICOT D-fit of order 2, 3 iterations, 40
+      frequencies because its LMI mu costs ~0.2 s per frequency). Both final controllers are
+      scored on the benchmark grid with the metric each DK minimizes: the standard-mu peak
+      (rcrid standard-mode vs dkpy) and the skewed-mu peak (= J_WC / beta0, rcrid skewed-mode
+      vs dkpy);
+    * thesis-table figures for the three three-mass cases on identified model sets at the
+      orders selected by (7.3)-(7.4): J_WC(P_RCR, C_RP) (reduced controller) against
+      J_WC(P_RCR, C_exp), with the full/reduced controller orders, bandwidth and J(Po, C_RP).
+    """
     rows = []
     c = _case()
     gp, Cs = c["gp"], c["ms"].Cs_exp

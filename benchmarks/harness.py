@@ -1,16 +1,10 @@
 """Benchmark harness: discover ``bench_*.py`` modules, run them, print one table.
 
-Contract for a benchmark module ``benchmarks/bench_<topic>.py``::
-
-    def run() -> list[dict]:
-        return [{"name": "...", "value": 1.0, "unit": "ms",
-                 "baseline_name": "...", "baseline": 10.0, "ratio": 10.0,
-                 "target": ">= 10x"}]
-
-The baseline is measured in the same process run. ``ratio`` is whatever the entry defines
-(typically baseline / value for a speed-up); ``target`` is a short text. A module that
-raises is reported in the table and makes the harness exit non-zero; the other modules
-still run.
+A benchmark module ``benchmarks/bench_<topic>.py`` defines ``run() -> list[dict]`` whose
+rows have ``name``, ``value``, ``unit``, ``baseline_name``, ``baseline`` (measured in the
+same process run), ``ratio`` (as the row defines it, typically baseline / value) and
+``target`` (a short text). A module that raises is reported in the table and makes the
+harness exit non-zero; the other modules still run.
 """
 
 from __future__ import annotations

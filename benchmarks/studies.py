@@ -1,23 +1,11 @@
 """``python -m benchmarks.studies``: run the shipped studies, print their key figures.
 
-Every shipped study (``rcrid study --list``) runs at full size through all pipeline stages
-into ``OUT/<study>`` (default ``runs/studies``), and one table compares its key figures
-with the expected values and tolerances documented in ``docs/results.md`` (section
-"Shipped studies: expected key figures"; that table is parsed, so the document is the one
-source of the expectations). The exit status is non-zero when a figure is out of its
-tolerance, a stage fails, or an expectation marked ``xfail`` unexpectedly holds.
-
-Options: ``--only NAME`` (repeatable) runs a subset, ``--out DIR`` sets the parent folder,
-``--check`` re-reads existing run folders instead of running, ``--json FILE`` writes the
-rows as JSON.
-
-Notes
------
-The key figures (:func:`key_figures`) are read from a run folder: ``results.json`` and,
-for the HIL command peak, ``artifacts/hil/signals.npz``. Tolerances (:func:`within`):
-``exact`` (equality), ``rel X`` (``|v - e| <= X |e|``), ``abs X`` (``|v - e| <= X``),
-``max`` (``v <= e``). The same functions check the reduced runs of
-``tests/test_studies_e2e.py`` against its own expected values.
+Every shipped study runs at full size through all pipeline stages into ``OUT/<study>``
+(default ``runs/studies``) and its key figures (:func:`key_figures`) are compared, with the
+tolerances of :func:`within`, against the table "Shipped studies: expected key figures" of
+``docs/results.md``, which is parsed (the one source of the expectations). The exit status is
+non-zero when a figure is out of tolerance, a stage fails, or an ``xfail`` expectation holds;
+options are in ``--help``.
 """
 
 from __future__ import annotations
@@ -110,7 +98,14 @@ def key_figures(results: dict, run_dir: str | Path | None = None) -> dict[str, A
 
 
 def within(value, expected, tol: str) -> bool:
-    """Whether ``value`` meets ``expected`` under the tolerance text ``tol`` (see Notes)."""
+    """Whether ``value`` meets ``expected`` under the tolerance text ``tol`` (see Notes).
+
+    Notes
+    -----
+    Tolerances: ``exact`` (equality), ``rel X`` (``|v - e| <= X |e|``), ``abs X``
+    (``|v - e| <= X``), ``max`` (``v <= e``). The same functions check the reduced runs of
+    ``tests/test_studies_e2e.py`` against its own expected values.
+    """
     if value is None or expected is None:
         return value is None and expected is None
     kind, _, arg = tol.strip().partition(" ")

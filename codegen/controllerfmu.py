@@ -1,25 +1,10 @@
 """Controller FMUs: FMI 2.0 / 3.0 co-simulation FMUs of a generated controller C core.
 
-The FMU is the C core of :func:`codegen.csource.generate_c` (``NAME.h``/``NAME.c``,
-unchanged) plus the fixed FMI layer (:mod:`codegen.fmu`) and a ``model.c`` rendered from
-``templates/fmi/controller_model.c.j2``.
-
-Semantics -- one sample of computational delay, as on the real-time target:
-
-* ``doStep(t_k, Ts)`` samples the inputs ``r1..r<m>`` (references) and ``y1..y<m>``
-  (measurements) as set at ``t_k``, calls ``NAME_step`` once and makes the outputs
-  ``u1..u<p>`` (V) available at ``t_k + Ts``. Coupled to a plant FMU by a master that
-  sets the plant input from ``u`` before the plant's step, the command computed from
-  ``y(t_k)`` drives the plant over ``[t_{k+1}, t_{k+2})``: exactly one sample of delay.
-* Before the first ``doStep`` the outputs are the held output of ``NAME_init``
-  (``clamp(0)``).
-* The communication step must equal ``Ts`` (``canHandleVariableCommunicationStepSize =
-  false``, ``fixedInternalStepSize = DefaultExperiment stepSize = Ts``); any other step
-  returns an error status with a logged message.
-* Extra outputs: ``fault`` (``NAME_FAULT_*`` bits of the last step), ``sat1..sat<p>`` (1 if
-  the channel was clamped in the last step), ``n_faults`` (faulty steps since init).
-* Non-finite inputs are rejected by the FMI layer (error status, logged, value not
-  stored), before they reach the C core.
+The FMU is the C core of :func:`rcrid.codegen.csource.generate_c` (unchanged) plus the fixed
+FMI layer (:mod:`rcrid.codegen.fmu`) and a ``model.c`` rendered from
+``templates/fmi/controller_model.c.j2``. It has one sample of computational delay, as on the
+real-time target, and accepts only the communication step ``Ts``; its variables and
+semantics are specified in ``docs/fmus.md``.
 """
 
 from __future__ import annotations

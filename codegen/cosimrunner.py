@@ -1,17 +1,11 @@
 """Compiled co-simulation runner: the loop of :class:`rcrid.cosim.CosimMaster` in C.
 
-A Python master cannot exceed roughly 15x real time at 10 kHz with two FMUs
-(every FMI call through ctypes costs microseconds). The runner is a small C
-program rendered from ``templates/cosim/runner.c.j2`` for one loop
-configuration (value references, sizes, limits, the Tu/Ty multiply-add lists,
-start values are baked in), compiled with gcc, that dlopens both FMU binaries
-and calls them through the standard FMI 2.0/3.0 C API.
-
-It performs the same floating-point operations in the same order as the Python
-master (``-ffp-contract=off``: no fused multiply-adds), reads the scenario's
-precomputed signals from a binary file and writes the raw logs back, so the
-:class:`~rcrid.cosim.CosimResult` built from its output -- and the result files
-written from it -- are bit-for-bit identical to the Python master's.
+A Python master cannot exceed roughly 15x real time at 10 kHz with two FMUs (each FMI call
+through ctypes costs microseconds). The runner is a C program rendered from
+``templates/cosim/runner.c.j2`` for one loop configuration, that dlopens both FMU binaries
+and performs the same floating-point operations in the same order as the Python master
+(``-ffp-contract=off``), so its :class:`~rcrid.cosim.CosimResult` is bit-for-bit the Python
+master's.
 """
 
 from __future__ import annotations

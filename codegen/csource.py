@@ -1,22 +1,10 @@
 """Render the controller C core (``NAME.h``, ``NAME.c`` and the fixed ``rcrid_ctrl_core.h``).
 
 Entry point :func:`generate_c`. As in the Reference FMUs, the algorithm lives in one fixed,
-hand-written C source (``templates/c/rcrid_ctrl_core.h``, copied verbatim and reviewed once);
-the Jinja templates emit only the coefficient tables, the sizes and the API header. The
-generated API (see the header comment it writes), with ``real`` = ``double`` or ``float``::
-
-    typedef struct NAME_s NAME_t;            /* full definition in NAME.h, caller-owned */
-    void NAME_init(NAME_t *c);
-    void NAME_reset(NAME_t *c);
-    void NAME_clear_faults(NAME_t *c);
-    void NAME_step(NAME_t *c, const real r[NAME_NUM_REF], const real y[NAME_NUM_MEAS],
-                   real u[NAME_NUM_ACT], NAME_status_t *st);
-
-with ``NAME_NUM_REF``, ``NAME_NUM_MEAS``, ``NAME_NUM_ACT``, ``NAME_NUM_STATES``, ``NAME_TS``,
-``NAME_U_MIN`` / ``NAME_U_MAX`` / ``NAME_U_SAFE`` / ``NAME_E_MAX`` (const arrays) and
-``NAME_status_t`` (``fault``, ``latched``, ``count``, ``safe``, ``saturated[]``). The
-controller input is ``e = r - y``. The fault policy is documented in the header and in
-``docs/fmus.md``.
+hand-written C source (``templates/c/rcrid_ctrl_core.h``, copied verbatim); the Jinja
+templates emit only the coefficient tables, the sizes and the API header. The generated API
+is in the Notes of :func:`generate_c`; precision, fault policy and anti-windup are
+specified in ``docs/fmus.md``.
 """
 
 from __future__ import annotations
@@ -284,6 +272,24 @@ input_units, output_units, max_error, fault_hold
     ------
     CodegenError
         If the pole-proximity margin is insufficient or a coefficient is not finite.
+
+    Notes
+    -----
+    The generated API (see the header comment it writes), with ``real`` = ``double`` or
+    ``float``::
+
+        typedef struct NAME_s NAME_t;            /* full definition in NAME.h, caller-owned */
+        void NAME_init(NAME_t *c);
+        void NAME_reset(NAME_t *c);
+        void NAME_clear_faults(NAME_t *c);
+        void NAME_step(NAME_t *c, const real r[NAME_NUM_REF], const real y[NAME_NUM_MEAS],
+                       real u[NAME_NUM_ACT], NAME_status_t *st);
+
+    with ``NAME_NUM_REF``, ``NAME_NUM_MEAS``, ``NAME_NUM_ACT``, ``NAME_NUM_STATES``,
+    ``NAME_TS``, ``NAME_U_MIN`` / ``NAME_U_MAX`` / ``NAME_U_SAFE`` / ``NAME_E_MAX`` (const
+    arrays) and ``NAME_status_t`` (``fault``, ``latched``, ``count``, ``safe``,
+    ``saturated[]``). The controller input is ``e = r - y``. The fault policy is documented in
+    the header and in ``docs/fmus.md``.
     """
     name = _check_name(name)
     if isinstance(dctrl, DeltaRealization):

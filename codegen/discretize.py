@@ -1,19 +1,10 @@
 """Discretization of continuous controllers, in delta-operator form.
 
 A discrete controller is kept as ``x[k+1] = x[k] + Ts * (A_d x[k] + B_d e[k])``,
-``u[k] = C_d x[k] + D_d e[k]``, i.e. with the delta-operator matrices
-``A_d = (Phi - I) / Ts`` and ``B_d = Gamma / Ts``. They are computed directly (never as
-``(Phi - I) / Ts``), so the distance of a pole to ``z = 1`` keeps full relative precision
-even for the 0.45 Hz controllers at 10 kHz, where ``Phi`` is ``I`` up to ~1e-5.
-
-* Tustin (default), prewarped at a frequency ``w0``: ``s = (w0 / tan(w0 Ts / 2)) (z-1)/(z+1)``.
-  With ``T' = 2 tan(w0 Ts/2) / w0`` and ``M = I - A T'/2``:
-  ``A_d = M^-1 A T'/Ts``, ``B_d = M^-1 B T'/Ts``, ``C_d = C M^-1``, ``D_d = D + C M^-1 B T'/2``.
-* Zero-order hold: with ``Psi = (1/Ts) int_0^Ts exp(A s) ds`` (from one matrix exponential
-  of ``[[A, I], [0, 0]] Ts``), ``A_d = A Psi``, ``B_d = Psi B``, ``C_d = C``, ``D_d = D``.
-
-Reports: :func:`freqresp_error` (discrete vs continuous up to fs/4) and
-:func:`closed_loop_check` (ZOH plant, one sample of computational delay).
+``u[k] = C_d x[k] + D_d e[k]``, with ``A_d`` and ``B_d`` computed directly (never as
+``(Phi - I) / Ts``), so that a pole's distance to ``z = 1`` keeps full relative precision.
+:func:`discretize` (Tustin or ZOH, formulas in its Notes), :func:`freqresp_error` and
+:func:`closed_loop_check` (ZOH plant, one sample of delay) make and check it.
 """
 
 from __future__ import annotations
@@ -207,6 +198,19 @@ def discretize(controller, fs, method="tustin", prewarp_hz=None, plant=None):
     Returns
     -------
     DiscreteController
+
+    Notes
+    -----
+    The delta-operator matrices are ``A_d = (Phi - I) / Ts`` and ``B_d = Gamma / Ts``; computed
+    directly, the distance of a pole to ``z = 1`` keeps full relative precision even for the
+    0.45 Hz controllers at 10 kHz, where ``Phi`` is ``I`` up to ~1e-5.
+
+    * Tustin (default), prewarped at a frequency ``w0``:
+      ``s = (w0 / tan(w0 Ts / 2)) (z-1)/(z+1)``. With ``T' = 2 tan(w0 Ts/2) / w0`` and
+      ``M = I - A T'/2``: ``A_d = M^-1 A T'/Ts``, ``B_d = M^-1 B T'/Ts``, ``C_d = C M^-1``,
+      ``D_d = D + C M^-1 B T'/2``.
+    * Zero-order hold: with ``Psi = (1/Ts) int_0^Ts exp(A s) ds`` (from one matrix exponential
+      of ``[[A, I], [0, 0]] Ts``), ``A_d = A Psi``, ``B_d = Psi B``, ``C_d = C``, ``D_d = D``.
     """
     A, B, C, D = _ss_matrices(controller)
     if getattr(controller, "dt", 0) not in (0, None):

@@ -1,29 +1,10 @@
 """Common FMU builder: render, compile and zip FMI 2.0 / 3.0 co-simulation FMUs.
 
-Every FMU built by rcrid (plant FMUs, controller FMUs) consists of
-
-* the fixed FMI layer in ``templates/fmi`` -- ``fmi2Functions.c`` or ``fmi3Functions.c``
-  (call-sequence state machine), ``fmiCommon.c`` (variable-table checks, fixed-step time
-  base, FMU-state snapshots) and ``model.h`` (the interface to the model) -- copied
-  unchanged, one copy for all FMUs;
-* a generated ``config.h`` (value references, variable table, the pointer-free
-  ``ModelData`` struct) rendered from ``config.h.j2``;
-* a generated ``model.c`` (start values, one internal step, getters/setters), rendered by
-  the caller from a per-model template (``plant_model.c.j2``, ``controller_model.c.j2``);
-* optional extra sources (e.g. the controller C core).
-
-:func:`build_fmu` compiles these with
-``gcc -std=c99 -Wall -Wextra -Wpedantic -Werror -O2 -shared -fPIC`` against the FMI
-headers shipped with fmpy and zips ``modelDescription.xml``, ``binaries/linux64``
-(FMI 2) or ``binaries/x86_64-linux`` (FMI 3), ``sources/`` and, for FMI 3,
-``sources/buildDescription.xml``.
-
-Time semantics shared by all FMUs: time is ``startTime + n * h`` with an integer step
-count ``n`` and the internal step ``h`` fixed at build time. ``doStep`` accepts a
-communication step that is a positive integer multiple of ``h`` (at most
-``max_steps_per_dostep`` of them when that is nonzero) and a current communication point
-equal to the FMU time (tolerance ``1e-6 h``); anything else returns an error status with
-a logged message and changes nothing.
+Every FMU rcrid builds is the fixed FMI layer of ``templates/fmi`` (copied unchanged), a
+generated ``config.h`` and ``model.c``, and optional extra sources; :func:`build_fmu`
+compiles them with :data:`CFLAGS` against the FMI headers shipped with fmpy and zips the
+FMU. The layer's rules (time base, ``doStep``, call sequences, FMU state) are specified in
+``docs/fmus.md``.
 """
 
 from __future__ import annotations
@@ -63,7 +44,7 @@ __all__ = [
     "fmu_filename",
 ]
 
-#: compiler flags used for every FMU binary (issue 6: exactly these warnings)
+#: compiler flags used for every FMU binary (every warning is an error)
 #: ``-fvisibility=hidden``: only the ``fmi2*``/``fmi3*`` entry points (declared with
 #: FMI2_Export/FMI3_Export) are exported, so two FMUs loaded with RTLD_GLOBAL cannot bind
 #: each other's internal functions

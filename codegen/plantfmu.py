@@ -1,33 +1,9 @@
 """Plant FMUs: exact ZOH co-simulation FMUs (FMI 2.0 and 3.0) of LTI plant models.
 
-A plant FMU is generated from a :class:`PlantModel` (built from a model data file in
-``fmus/`` through :func:`rcrid.plants.load_plant_file`) by rendering
-``templates/fmi/plant_model.c.j2`` and building it with the fixed FMI layer
-(:mod:`codegen.fmu`).
-
-Semantics (see the header of the generated ``model.c``):
-
-* Exact zero-order-hold discretization with the internal step ``h`` (default 1e-4 s),
-  computed here at build time from ``expm([[A, B], [0, 0]] h)``. The communication step
-  must be a positive integer multiple of ``h``.
-* Inputs ``u1..u<nu>`` are actuator voltages in V, held over the communication step. The
-  plant force is ``k_act / k_nominal * clamp(u, -u_max, u_max)``, where ``k_nominal`` is
-  the force constant already contained in the model input (1 N/N for the three-mass
-  model, whose model input is a force; the nominal force constant for the reticle stage,
-  whose model input is a voltage). With default parameters the gain is exactly 1 for the
-  reticle stage and ``k_act = 10 N/V`` for the three-mass system (benchmarks.md,
-  deployment). Clamped channel-steps are counted in the Int32 output ``n_clamped``.
-* Outputs ``y1..y<ny>`` are the sensor positions in m at the current communication
-  point, ``y = quant(C x + D F + noise)``; for plants with a decoupling matrix ``Ty``
-  the extra outputs ``q_x, q_y, q_z, q_Rx, q_Ry, q_Rz`` (m, rad) are ``Ty y``.
-* Noise: ``noise_std * n_i[k]`` with ``n_i[k]`` standard normal from a counter-based
-  generator of ``(noise_seed, k, i)`` (splitmix64 + Box-Muller, see
-  :func:`reference_noise`), so the noise depends only on the step count ``k`` and the
-  seed and is restored exactly with the FMU state. Quantization: round half up to
-  multiples of ``quant_step`` (0 = off).
-* Parameters (fixed): ``k_act`` (N/V), ``u_max`` (V), ``noise_std`` (m),
-  ``noise_seed`` (Int32), ``quant_step`` (m), ``x0_1..x0_<nx>`` (initial state in the
-  model's state coordinates).
+A :class:`PlantModel` (from a plant data file in ``fmus/`` through
+:func:`rcrid.plants.load_plant_file`) is rendered into ``templates/fmi/plant_model.c.j2`` and
+built with the fixed FMI layer (:mod:`rcrid.codegen.fmu`); the FMU's semantics (ZOH, inputs,
+outputs, parameters, noise, quantization) are specified in ``docs/fmus.md``.
 """
 
 from __future__ import annotations
@@ -175,28 +151,16 @@ def zoh_matrices(A, B, h: float) -> tuple[np.ndarray, np.ndarray]:
     return E[:nx, :nx].copy(), E[:nx, nx:].copy()
 
 
-def three_mass_model(k_act: float = 10.0) -> PlantModel:
-    """Three-mass plant of benchmarks.md sec. 1 (from :func:`rcrid.plants.three_mass`).
+def three_mass_model() -> PlantModel:
+    """Three-mass plant of the data file ``fmus/three_mass.toml``.
 
-    The model input is the force F on m1 (N); the FMU input is the actuator voltage with
-    ``k_act = 10 N/V`` and range +-10 V (benchmarks.md, deployment).
+    The model input is the force F on m1 (N); the FMU input is the actuator voltage, with
+    the actuator constant (N/V) and the input range (V) of the file's ``[deployment]``.
     """
-    from rcrid import plants
+    from rcrid.plants import load_plant_file
 
-    try:
-        from rcrid.plants import load_plant_file
-    except ImportError:  # plants data files not available yet
-        load_plant_file = None
-    path = _fmus_dir() / "three_mass.toml"
-    if load_plant_file is not None and path.is_file():
-        return plant_model_from_definition(load_plant_file(path), name="three_mass")
-    A, B, C, D = _ss_matrices(plants.three_mass())
-    return PlantModel(
-        name="three_mass", A=A, B=B, C=C, D=D, input_names=["F"], output_names=["x1"],
-        k_nominal=1.0, k_act=k_act, u_max=10.0, model_input_unit="N",
-        description="Three-mass-spring-damper chain (benchmarks.md sec. 1): force on m1 "
-                    "via an actuator of 10 N/V, position x1 of m1.",
-    )
+    return plant_model_from_definition(load_plant_file(_fmus_dir() / "three_mass.toml"),
+                                       name="three_mass")
 
 
 def _fmus_dir() -> Path:

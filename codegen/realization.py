@@ -1,32 +1,10 @@
 """Numerically robust discrete realization of a controller for C code.
 
-Choice: **delta-operator, real Schur form, power-of-two state scaling**.
-
-* State update ``x[k+1] = x[k] + Ts * (A x[k] + B e[k] + L (u_sat[k] - v[k]))`` and output
-  ``v[k] = C x[k] + D e[k]``, ``u_sat = clamp(v, u_min, u_max)``. ``A`` is the delta-operator
-  matrix ``(Phi - I)/Ts``; it is never formed from ``Phi`` (see :mod:`codegen.discretize`).
-* ``A`` is brought to upper quasi-triangular real Schur form by an orthogonal transformation
-  (condition number 1: ``B`` and ``C`` are not amplified), then diagonally scaled by powers of
-  two (exact in floating point) to balance row and column norms.
-* Why (error analysis, tested in ``tests/test_realization.py``): the spectrum of a block upper
-  triangular matrix is the union of the spectra of its diagonal blocks, whatever the
-  off-diagonal entries are. Rounding the stored coefficients therefore moves a real pole
-  ``z = 1 + Ts mu`` only through the rounding of its own diagonal entry: ``|d mu| <= c u |mu|``
-  (``u`` = unit roundoff, ``c`` = a small count of roundings, see :func:`pole_margins`). The
-  displacement is *relative to the pole's distance to z = 1*, so the margin
-  ``|1 - z| / |dz|`` is ``~1/(c u)`` no matter how close the pole is to ``z = 1``. A shift-form
-  realization stores ``Phi = I + Ts A`` and loses that: its displacement is ``~u`` absolute,
-  and for the 0.45 Hz case at 10 kHz (``|1 - z| ~ 2e-5 .. 5e-4``) the margin in float32 drops
-  to ~1e2..1e4 for a triangular ``Phi`` and far below 1 for companion/dense forms.
-  Integrators are stored as an exact ``0.0`` on the diagonal, so they stay exactly at ``z = 1``.
-* Anti-windup: observer-type back-calculation of the clamped output, ``L (u_sat - v)``,
-  with ``L`` the minimum-gain stabilizing solution of the ``Q = 0`` Riccati equation for the
-  shifted pair ``(A + alpha I, C)`` (computed from a Lyapunov equation on the Schur block of
-  the slow modes, see :func:`_aw_gain`): every controller mode slower than
-  ``alpha = 2 pi f_aw`` (integrators in particular) is mirrored to ``-conj(mu) - 2 alpha``,
-  faster modes are left exactly where they are. While saturated, the state follows the
-  stable dynamics ``A - L C`` driven by the applied (clamped) command instead of winding up.
-  When no channel saturates ``u_sat - v = 0`` exactly, so the linear controller is unchanged.
+Choice: delta-operator, real Schur form, power-of-two state scaling, and observer-type
+anti-windup. :func:`realize` builds the :class:`DeltaRealization` (the reasons, with the
+error analysis tested in ``tests/test_realization.py``, are in its Notes),
+:func:`pole_margins` bounds the pole displacement by coefficient rounding and
+:class:`ReferenceStepper` steps it in Python exactly as the C core does.
 """
 
 from __future__ import annotations
@@ -403,6 +381,37 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
     Returns
     -------
     DeltaRealization
+
+    Notes
+    -----
+    * State update ``x[k+1] = x[k] + Ts * (A x[k] + B e[k] + L (u_sat[k] - v[k]))`` and output
+      ``v[k] = C x[k] + D e[k]``, ``u_sat = clamp(v, u_min, u_max)``. ``A`` is the
+      delta-operator matrix ``(Phi - I)/Ts``; it is never formed from ``Phi`` (see
+      :mod:`rcrid.codegen.discretize`).
+    * ``A`` is brought to upper quasi-triangular real Schur form by an orthogonal
+      transformation (condition number 1: ``B`` and ``C`` are not amplified), then diagonally
+      scaled by powers of two (exact in floating point) to balance row and column norms.
+    * Why (error analysis, tested in ``tests/test_realization.py``): the spectrum of a block
+      upper triangular matrix is the union of the spectra of its diagonal blocks, whatever the
+      off-diagonal entries are. Rounding the stored coefficients therefore moves a real pole
+      ``z = 1 + Ts mu`` only through the rounding of its own diagonal entry:
+      ``|d mu| <= c u |mu|`` (``u`` = unit roundoff, ``c`` = a small count of roundings, see
+      :func:`pole_margins`). The displacement is *relative to the pole's distance to z = 1*,
+      so the margin ``|1 - z| / |dz|`` is ``~1/(c u)`` no matter how close the pole is to
+      ``z = 1``. A shift-form realization stores ``Phi = I + Ts A`` and loses that: its
+      displacement is ``~u`` absolute, and for the 0.45 Hz case at 10 kHz
+      (``|1 - z| ~ 2e-5 .. 5e-4``) the margin in float32 drops to ~1e2..1e4 for a triangular
+      ``Phi`` and far below 1 for companion/dense forms. Integrators are stored as an exact
+      ``0.0`` on the diagonal, so they stay exactly at ``z = 1``.
+    * Anti-windup: observer-type back-calculation of the clamped output, ``L (u_sat - v)``,
+      with ``L`` the minimum-gain stabilizing solution of the ``Q = 0`` Riccati equation for
+      the shifted pair ``(A + alpha I, C)`` (computed from a Lyapunov equation on the Schur
+      block of the slow modes, see :func:`_aw_gain`): every controller mode slower than
+      ``alpha = 2 pi f_aw`` (integrators in particular) is mirrored to ``-conj(mu) - 2 alpha``,
+      faster modes are left exactly where they are. While saturated, the state follows the
+      stable dynamics ``A - L C`` driven by the applied (clamped) command instead of winding
+      up. When no channel saturates ``u_sat - v = 0`` exactly, so the linear controller is
+      unchanged.
     """
     if isinstance(dctrl, control.StateSpace):
         dctrl = DiscreteController.from_statespace(dctrl)

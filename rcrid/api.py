@@ -1,44 +1,10 @@
 """The Python API of rcrid: one function per step, systems in and out as python-control objects.
 
 The chain from data to a deployable controller is ``FRF -> identify -> synthesize ->
-discretize -> generate_c / build_fmus -> cosimulate -> rehearse``; :func:`run_study` runs
-all of it from a study file into a run folder, with caching and a report. Every function
-here is a thin wrapper over the stage code that the ``rcrid`` command runs, so a result
-computed through the API is the one the pipeline computes for the same settings.
-
-Notes
------
-Units and conventions:
-
-* Frequency arguments named ``omega`` are angular frequencies in rad/s, as in
-  python-control. Keywords that end in ``_hz`` are in Hz, and only where the study file
-  uses Hz (``fbw_hz``, ``fs_hz``, ``prewarp_hz``). An :class:`~rcrid.frf.FRF` stores its grid
-  in Hz (``f_hz``) with ``H`` of shape ``(N, ny, nu)``; ``FRF.omega`` is the same grid in
-  rad/s, and :meth:`~rcrid.frf.FRF.to_frd` / :meth:`~rcrid.frf.FRF.from_frd` convert to and
-  from python-control's ``FrequencyResponseData`` (``(ny, nu, N)`` on rad/s).
-* Systems are :class:`control.StateSpace`. The three-mass plant is identified and controlled
-  in force units (N -> m); a controller designed that way outputs N, and dividing it by the
-  actuator constant (N/V) gives the deployable controller in V (``C / k_act``).
-* Nothing here draws on screen or switches the matplotlib backend; figures are PNG files,
-  written with matplotlib's object API only when a folder is given (``figures_dir``, or the
-  ``workdir`` of :func:`cosimulate`).
-
-Examples
---------
-Identify a model set of the three-mass system from its exact FRF and check it:
-
->>> import numpy as np
->>> import rcrid
->>> from rcrid.plants import three_mass
->>> P = three_mass()                                     # StateSpace, N -> m
->>> frf = rcrid.FRF.from_system(P, np.logspace(-1, 3, 300))
->>> frf.H.shape, frf.to_frd().frdata.shape
-((300, 1, 1), (1, 1, 300))
->>> ident = rcrid.identify(frf, fbw_hz=3.5, orders=(2, 4), progress_bar=False)
->>> ident.selected_order in ident.model_sets, ident.gamma.shape
-(True, (2,))
->>> bool(ident.W[ident.orders.index(ident.selected_order)] == min(ident.W))
-True
+discretize -> generate_c / build_fmus -> cosimulate -> rehearse``; :func:`run_study` runs all
+of it from a study file into a run folder. Every function is a thin wrapper over the stage
+code that the ``rcrid`` command runs, so the API computes what the pipeline computes; units
+and conventions (rad/s ``omega``, Hz only in ``_hz`` keywords) are in ``docs/api.md``.
 """
 
 from __future__ import annotations
@@ -193,6 +159,34 @@ def identify(frf: FRF, fbw_hz: float, orders=(2, 4, 6, 8), *, alpha: float = 0.0
     ------
     rcrid.errors.IdentificationError
         No valid model set at ``nx0``.
+
+    Notes
+    -----
+    Frequency arguments named ``omega`` are angular frequencies in rad/s, as in python-control;
+    keywords that end in ``_hz`` are in Hz, only where the study file uses Hz (``fbw_hz``,
+    ``fs_hz``, ``prewarp_hz``). An :class:`~rcrid.frf.FRF` stores its grid in Hz (``f_hz``)
+    with ``H`` of shape ``(N, ny, nu)``; ``FRF.omega`` is the same grid in rad/s, and
+    :meth:`~rcrid.frf.FRF.to_frd` / :meth:`~rcrid.frf.FRF.from_frd` convert to and from
+    python-control's ``FrequencyResponseData`` (``(ny, nu, N)`` on rad/s). The three-mass plant
+    is identified and controlled in force units (N -> m); dividing its controller by the
+    actuator constant (N/V) gives the deployable controller in V (``C / k_act``).
+
+    Examples
+    --------
+    Identify a model set of the three-mass system from its exact FRF and check it:
+
+    >>> import numpy as np
+    >>> import rcrid
+    >>> from rcrid.plants import three_mass
+    >>> P = three_mass()                                     # StateSpace, N -> m
+    >>> frf = rcrid.FRF.from_system(P, np.logspace(-1, 3, 300))
+    >>> frf.H.shape, frf.to_frd().frdata.shape
+    ((300, 1, 1), (1, 1, 300))
+    >>> ident = rcrid.identify(frf, fbw_hz=3.5, orders=(2, 4), progress_bar=False)
+    >>> ident.selected_order in ident.model_sets, ident.gamma.shape
+    (True, (2,))
+    >>> bool(ident.W[ident.orders.index(ident.selected_order)] == min(ident.W))
+    True
     """
     from rcrid.controllers import experimental_controller
     from rcrid.ordersel import select_order

@@ -1,46 +1,11 @@
 """Stage cache files that hold data only: one ``.npz`` per stage, arrays plus a JSON document.
 
-A cache file is read with ``numpy.load(..., allow_pickle=False)``; its member ``__doc__``
-is UTF-8 JSON that describes the payload, and every larger array is a member of its own.
-Nothing in the file can name a function or run code: a file that is not in this format,
-names a class outside rcrid's own packages, or holds an object array is refused (and the
-stage recomputed), never executed.
-
-Notes
------
-What the encoding covers, and how:
-
-* JSON values (None, bool, int, float including NaN/inf, str, lists, str-keyed dicts) as
-  they are; tuples, sets, dicts with other keys, complex numbers, bytes and numpy scalars
-  as tagged JSON objects (``{"__t": "tuple", "v": [...]}``);
-* numpy arrays of booleans, numbers or strings: up to ``INLINE_MAX`` elements inline in the
-  JSON, larger ones as members of the ``.npz`` (``allow_pickle=False`` refuses object
-  arrays on both sides);
-* python-control ``StateSpace`` objects as their matrices, sample time, signal names and
-  name; ``can.Message`` as its fields;
-* instances of classes defined in rcrid's packages (``rcrid``, ``codegen``, ``hil``) as the
-  class name and their attributes; on reading, the class is looked up in those packages
-  only and the instance is rebuilt by setting its attributes (no constructor, no
-  ``__setstate__``);
-* paths and strings that point into the run folder as paths relative to it, so that a run
-  folder can be moved or copied and its cache stays valid; a relative path that would
-  leave the folder is refused.
-
-Anything else (a function, an open file, a third-party object) raises
-:class:`CacheEncodeError`: the stage is then simply not cached.
-
-Data only is not enough for a run folder received from someone else: a cached payload
-names files of the folder, such as the FMUs a later stage loads and runs. Every cache file
-therefore carries an HMAC-SHA256 over its document and arrays under a per-user key that
-lives outside any run folder (``$RCRID_CACHE_KEY_FILE``, default
-``$XDG_CONFIG_HOME/rcrid/cache-key`` or ``~/.config/rcrid/cache-key``, created on first use
-with mode 0600). A file written under another key (another user, another machine) is
-refused like a corrupt one, so the stages are recomputed and their files written anew; a
-folder moved or copied by the same user keeps its cache. When the key cannot be created or
-read, nothing is cached (a warning says why).
-
-Only dataclasses of rcrid's packages, and classes of those packages without ``__del__``,
-are rebuilt: no finalizer ever runs on data read from a file.
+A cache file is read with ``numpy.load(..., allow_pickle=False)``; its member ``__doc__`` is
+UTF-8 JSON that describes the payload, and every larger array is a member of its own.
+Nothing in the file can name a function or run code, and every file carries an HMAC under a
+per-user key (:func:`key_file`): a file that is not in this format, or not written under
+this user's key, is refused and the stage recomputed, never executed. What the encoding
+covers is in the Notes of :func:`write_cache`.
 """
 
 from __future__ import annotations
@@ -97,7 +62,20 @@ class CacheKeyError(OSError):
 # the per-user key
 # --------------------------------------------------------------------------------------------
 def key_file() -> Path:
-    """Where the per-user cache key lives (see the module notes)."""
+    """Where the per-user cache key lives (see the module notes).
+
+    Notes
+    -----
+    Data only is not enough for a run folder received from someone else: a cached payload
+    names files of the folder, such as the FMUs a later stage loads and runs. Every cache file
+    therefore carries an HMAC-SHA256 over its document and arrays under a per-user key that
+    lives outside any run folder (``$RCRID_CACHE_KEY_FILE``, default
+    ``$XDG_CONFIG_HOME/rcrid/cache-key`` or ``~/.config/rcrid/cache-key``, created on first use
+    with mode 0600). A file written under another key (another user, another machine) is
+    refused like a corrupt one, so the stages are recomputed and their files written anew; a
+    folder moved or copied by the same user keeps its cache. When the key cannot be created or
+    read, nothing is cached (a warning says why).
+    """
     env = os.environ.get("RCRID_CACHE_KEY_FILE", "").strip()
     if env:
         return Path(env).expanduser()
@@ -526,6 +504,30 @@ def write_cache(path: str | Path, key: str, payload: Any, root: str | Path) -> N
         The payload holds something the format cannot store; nothing is written.
     CacheKeyError
         The per-user key cannot be created or read; nothing is written.
+
+    Notes
+    -----
+    What the encoding covers, and how:
+
+    * JSON values (None, bool, int, float including NaN/inf, str, lists, str-keyed dicts) as
+      they are; tuples, sets, dicts with other keys, complex numbers, bytes and numpy scalars
+      as tagged JSON objects (``{"__t": "tuple", "v": [...]}``);
+    * numpy arrays of booleans, numbers or strings: up to ``INLINE_MAX`` elements inline in
+      the JSON, larger ones as members of the ``.npz`` (``allow_pickle=False`` refuses object
+      arrays on both sides);
+    * python-control ``StateSpace`` objects as their matrices, sample time, signal names and
+      name; ``can.Message`` as its fields;
+    * instances of classes defined in rcrid's packages (``rcrid``, ``rcrid.codegen``,
+      ``rcrid.hil``) as the class name and their attributes; on reading, the class is looked up
+      in those packages only and the instance is rebuilt by setting its attributes (no
+      constructor, no ``__setstate__``); only dataclasses, and classes without ``__del__``, are
+      rebuilt, so no finalizer ever runs on data read from a file;
+    * paths and strings that point into the run folder as paths relative to it, so that a run
+      folder can be moved or copied and its cache stays valid; a relative path that would
+      leave the folder is refused.
+
+    Anything else (a function, an open file, a third-party object) raises
+    :class:`CacheEncodeError`: the stage is then simply not cached.
     """
     path = Path(path)
     enc = _Encoder(Path(root))

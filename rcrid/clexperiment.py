@@ -1,48 +1,11 @@
 """Closed-loop identification experiment through the FMUs.
 
-The experimental controller C_exp (Table 7.1), exported as a controller FMU, runs in
-closed loop with the plant FMU (compiled co-simulation runner by default). A periodic
-random-phase multisine (:mod:`rcrid.multisine`) is added to the plant input after the
-DAC (the ``r1`` excitation; with ``channels = "r2r1"`` a second experiment excites the
-reference, ``r2``); seeded white noise is added to the sensor. From the
-steady-state periods the FRF is estimated at the excited lines with the FRF estimator
-(:func:`rcrid.estimation.estimate_four_block`, ``channels="r1"``): the indirect closed-loop
-estimate ``Po = T_{y r1} T_{u r1}^-1``, i.e. ``mean_p Y_p / mean_p U_p`` per line for a SISO
-loop (``U`` the plant input actually applied, ``Y`` the measured sensor signal, ``p`` the
-periods), with the noise variance from the spread over the periods. The
-estimated FRF (converted from V to N with the actuator constant, as the exact-model path
-works in N) is then identified exactly like the exact-model FRF (order selection (7.3)-(7.4)
-over the model orders, robust-control-relevant model sets).
-
-What the experiment is compared with, and the tolerance
--------------------------------------------------------
-* **Order.** The order selected from the experiment must equal the order selected by the
-  exact-model path of the study (exact continuous FRF on the benchmark grid).
-* **gamma(nx).** The experiment measures the *sampled* plant: the ZOH-discretized plant
-  seen from the DAC to the ADC, ``P_zoh(e^{j w Ts})``, not the continuous ``P(j w)``. The
-  noise-free reference of the experiment is therefore the exact FRF of the ZOH plant on the
-  same lines, identified with the same C_exp and weights. For both data sets the
-  identification minimizes ``gamma = max_k sigma_max(Fo_k - F_k)`` over the model factors
-  ``F``, with data factors ``Fo`` fixed by the data, C_exp and the weights; since
-  ``sigma_max(Fo1_k - Fo2_k) = sigma_max(W (T(P1, C) - T(P2, C)) V)`` at every line
-  (inner/co-inner factors, :mod:`rcrid.modelset`), the triangle inequality gives, for the
-  optimal fits,
-
-      |gamma_exp(nx) - gamma_ref(nx)| <= d_noise = max_k sigma_max(W (T(P_hat) - T(P_zoh)) V).
-
-  ``d_noise`` is the experiment's noise level expressed in gamma units (it is computed
-  from the estimation error, which is known in simulation; ``d_noise_3sigma`` gives the
-  same from the per-line variance estimate, as it would be on a real stage). The
-  tolerance used is ``tol = d_noise + fit_tol * gamma_ref``: ``fit_tol`` (default 0.1 %)
-  is slack for the Lawson-SK-GN fits being local optima with a relative stopping
-  tolerance (both paths start from the same initialization, so in practice the observed
-  differences stay below ``d_noise`` itself).
-  The same bound with ``d_zoh = max_k sigma_max(W (T(P_zoh) - T(P)) V)`` is reported for
-  the sampling effect against the continuous exact FRF on the same lines.
-
-The controller and weights: C_exp and the weights are computed once from the exact model
-(the controller that runs in the loop) and used for every path, so that the comparison
-isolates the data.
+C_exp (Table 7.1), as a controller FMU, runs in closed loop with the plant FMU; a periodic
+random-phase multisine is added to the plant input after the DAC, and the FRF is estimated
+at the excited lines from the steady-state periods (:func:`rcrid.estimation.estimate_four_block`)
+and then identified like the exact-model FRF. :func:`closed_loop_identification` says in its
+Notes what the result is compared with and with which tolerance; ``docs/cosim.md`` gives the
+measured figures.
 """
 
 from __future__ import annotations
@@ -55,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from rcrid.errors import InputError
+from rcrid.multisine import design_multisine, log_lines
 from rcrid.scenarios import Scenario
 
 log = logging.getLogger(__name__)
@@ -178,18 +142,8 @@ def excited_lines(cfg: ExperimentConfig) -> np.ndarray:
     The log-spaced DFT bins of :func:`rcrid.multisine.log_lines` (the FRF estimator's
     multisine design).
     """
-    try:
-        from rcrid.multisine import log_lines
-    except ImportError:  # pragma: no cover - estimator package not installed
-        log_lines = None
-    if log_lines is not None:
-        return np.asarray(log_lines(cfg.fs_hz, cfg.samples_per_period, cfg.f_min_hz,
-                                    cfg.f_max_hz, cfg.n_lines), dtype=np.int64)
-    df = 1.0 / cfg.period
-    target = np.geomspace(max(cfg.f_min_hz, df), cfg.f_max_hz, cfg.n_lines)
-    k = np.unique(np.round(target / df).astype(np.int64))
-    k = k[(k >= 1) & (k < cfg.samples_per_period // 2)]
-    return k
+    return np.asarray(log_lines(cfg.fs_hz, cfg.samples_per_period, cfg.f_min_hz,
+                                cfg.f_max_hz, cfg.n_lines), dtype=np.int64)
 
 
 def multisine(cfg: ExperimentConfig, lines: np.ndarray) -> np.ndarray:
@@ -222,11 +176,7 @@ def excitation(cfg: ExperimentConfig, n_channels: int = 1):
     """
     bins = excited_lines(cfg)
     N = cfg.samples_per_period
-    try:
-        from rcrid.multisine import design_multisine
-    except ImportError:  # pragma: no cover
-        design_multisine = None
-    if design_multisine is not None and N * bins.size * n_channels <= DESIGN_MAX_ELEMENTS:
+    if N * bins.size * n_channels <= DESIGN_MAX_ELEMENTS:
         ms = design_multisine(cfg.fs_hz, N, cfg.f_min_hz, cfg.f_max_hz, n_lines=cfg.n_lines,
                               phases="random", rms=cfg.amplitude, n_channels=n_channels,
                               mode="per_input", seed=cfg.seed)
@@ -443,6 +393,45 @@ def closed_loop_identification(cfg: ExperimentConfig, workdir: str | Path, *,
     at the excited lines; order selection on (a) the estimate, (b) the exact ZOH-plant FRF
     on the same lines, (c) the exact continuous FRF on the benchmark grid (the study's
     exact-model path).
+
+    Notes
+    -----
+    The excitation is the ``r1`` channel (with ``channels = "r2r1"`` a second experiment excites
+    the reference, ``r2``); seeded white noise is added to the sensor. The estimate is the
+    indirect closed-loop one, ``Po = T_{y r1} T_{u r1}^-1``, i.e. ``mean_p Y_p / mean_p U_p`` per
+    line for a SISO loop (``U`` the plant input actually applied, ``Y`` the measured sensor
+    signal, ``p`` the periods), with the noise variance from the spread over the periods. The
+    estimated FRF (converted from V to N with the actuator constant, as the exact-model path
+    works in N) is identified exactly like the exact-model FRF (order selection (7.3)-(7.4)
+    over the model orders, robust-control-relevant model sets). C_exp and the weights are
+    computed once from the exact model (the controller that runs in the loop) and used for
+    every path, so that the comparison isolates the data.
+
+    What the experiment is compared with, and the tolerance:
+
+    * **Order.** The order selected from the experiment must equal the order selected by the
+      exact-model path of the study (exact continuous FRF on the benchmark grid).
+    * **gamma(nx).** The experiment measures the *sampled* plant: the ZOH-discretized plant
+      seen from the DAC to the ADC, ``P_zoh(e^{j w Ts})``, not the continuous ``P(j w)``. The
+      noise-free reference of the experiment is therefore the exact FRF of the ZOH plant on
+      the same lines, identified with the same C_exp and weights. For both data sets the
+      identification minimizes ``gamma = max_k sigma_max(Fo_k - F_k)`` over the model factors
+      ``F``, with data factors ``Fo`` fixed by the data, C_exp and the weights; since
+      ``sigma_max(Fo1_k - Fo2_k) = sigma_max(W (T(P1, C) - T(P2, C)) V)`` at every line
+      (inner/co-inner factors, :mod:`rcrid.modelset`), the triangle inequality gives, for the
+      optimal fits::
+
+          |gamma_exp(nx) - gamma_ref(nx)| <= d_noise = max_k sigma_max(W (T(P_hat) - T(P_zoh)) V).
+
+      ``d_noise`` is the experiment's noise level expressed in gamma units (it is computed
+      from the estimation error, which is known in simulation; ``d_noise_3sigma`` gives the
+      same from the per-line variance estimate, as it would be on a real stage). The
+      tolerance used is ``tol = d_noise + fit_tol * gamma_ref``: ``fit_tol`` (default 0.1 %)
+      is slack for the Lawson-SK-GN fits being local optima with a relative stopping
+      tolerance (both paths start from the same initialization, so in practice the observed
+      differences stay below ``d_noise`` itself). The same bound with
+      ``d_zoh = max_k sigma_max(W (T(P_zoh) - T(P)) V)`` is reported for the sampling effect
+      against the continuous exact FRF on the same lines.
     """
     from rcrid.codegen.plantfmu import three_mass_model
     from rcrid.controllers import experimental_controller

@@ -1,15 +1,9 @@
 """The ``rcrid`` command-line interface.
 
 Each subcommand lives in its own module under :mod:`rcrid.commands` and exposes
-``register(subparsers)``, which adds its parser and sets ``func`` to a callable
-taking the parsed arguments and returning an exit status.
-
-Exit status: 0 success; 2 a user error (an :class:`~rcrid.errors.RcridError`, or bad
-command-line usage), or the ``exit_code`` of the error class; 1 an operating-system error
-(file not found, permission denied, ...); 3 a ``[verify]`` criterion failed (``rcrid run``,
-``cosim``, ``hil``; results and report are written, see :mod:`rcrid.verify`); 70 an internal
-error (a bug: please report it with the ``--debug`` traceback); 130 interrupted. Errors are
-printed as one line on stderr; the traceback is shown only with ``--debug``.
+``register(subparsers)``, which adds its parser and sets ``func`` to a callable taking the
+parsed arguments and returning an exit status; :func:`main` maps errors to the exit
+statuses listed in its Notes.
 """
 
 from __future__ import annotations
@@ -93,6 +87,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``rcrid`` command with ``argv`` (default ``sys.argv[1:]``); return the exit status.
+
+    Notes
+    -----
+    Exit status: 0 success; 2 a user error (an :class:`~rcrid.errors.RcridError`, or bad
+    command-line usage), or the ``exit_code`` of the error class; 1 an operating-system error
+    (file not found, permission denied, ...); 3 a ``[verify]`` criterion failed (``rcrid run``,
+    ``cosim``, ``hil``; results and report are written, see :mod:`rcrid.verify`); 70 an
+    internal error (a bug: please report it with the ``--debug`` traceback); 130 interrupted.
+    Errors are printed as one line on stderr; the traceback is shown only with ``--debug``.
+    """
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv == ["--version"]:  # answer without importing the command modules
         print(f"rcrid {__version__}")

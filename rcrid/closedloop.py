@@ -1,9 +1,8 @@
-"""Closed-loop maps and criteria: four-block T(P, C) (2.1), J(P, C) (2.2)/(6.7), bandwidth
-(Definition 20) and stability checks.
+"""Closed-loop maps and criteria: T(P, C) (2.1), J(P, C) (2.2)/(6.7), bandwidth, stability.
 
 Sign convention (thesis Fig. 2.1): ``u = r1 + C (r2 - y)``, ``y = P u``, so that
-
-    T(P, C) : [r2; r1] -> [y; u] = [P; I] (I + C P)^-1 [C  I].
+``T(P, C) : [r2; r1] -> [y; u] = [P; I] (I + C P)^-1 [C  I]``; the bandwidth is that of
+Definition 20.
 """
 
 from __future__ import annotations

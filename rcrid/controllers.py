@@ -1,13 +1,7 @@
-"""Experimental controller C_exp (thesis Table 7.1, benchmarks.md sec. 1).
+"""Experimental controller C_exp (thesis Table 7.1) and a PID in python-control form.
 
-With f~ = 0.85 fBW and w(f) = 2 pi f:
-
-    C_exp(s) = k_c (s + w(f~/10))/s * (s/w(f~/2) + 1)/(s/w(2 f~) + 1) * 1/(s/w(10 f~) + 1)
-
-an integrator with its zero at f~/10, a lead-lag with zero f~/2 and pole 2 f~, and a
-first-order low-pass at 10 f~. The gain k_c makes |Po(j w(f~)) C_exp(j w(f~))| = 1, evaluated
-on the plant model or on its FRF (log-interpolated). For a MIMO (square, decoupled) plant the
-controller is diagonal: axis i uses fBW_i and the diagonal element Po_ii.
+:func:`experimental_controller` sets the gain of the fixed shape :func:`cexp_shape` from the
+plant (model or FRF); its Notes give the transfer function.
 """
 
 from __future__ import annotations
@@ -103,6 +97,18 @@ def experimental_controller(fbw_hz, plant, *, return_gain: bool = False):
     C : control.StateSpace
         Continuous-time controller, nu x ny, diagonal for MIMO (3 states per axis).
     k_c : ndarray, optional
+
+    Notes
+    -----
+    With f~ = 0.85 fBW and w(f) = 2 pi f::
+
+        C_exp(s) = k_c (s + w(f~/10))/s * (s/w(f~/2) + 1)/(s/w(2 f~) + 1) * 1/(s/w(10 f~) + 1)
+
+    an integrator with its zero at f~/10, a lead-lag with zero f~/2 and pole 2 f~, and a
+    first-order low-pass at 10 f~. The gain k_c makes |Po(j w(f~)) C_exp(j w(f~))| = 1,
+    evaluated on the plant model or on its FRF (log-interpolated). For a MIMO (square,
+    decoupled) plant the controller is diagonal: axis i uses fBW_i and the diagonal element
+    Po_ii.
     """
     ny, nu = _plant_dims(plant)
     if ny != nu:

@@ -1,34 +1,9 @@
 """Coprime factorizations for robust-control-relevant identification (thesis Ch. 3, 5.1).
 
-Everything is computed in the *shaped* coordinates of the loop-shaping weights
-(6.4)-(6.7): ``Ps = W2 P W1`` and ``Cs = W1^-1 C W2^-1`` (the closed-loop weights are
-``W = diag(W2, W1^-1)``, ``V = diag(W2^-1, W1)``). Choice and reason:
-
-* ``W1 = K (s + wI)/s`` has an integrator and ``W2^-1`` is improper, so the unshaped factors
-  ``D_C = W2^-1 D_Cs`` and ``N_C = W1 N_Cs`` are not in RH-infinity. In shaped coordinates all
-  factors are stable and proper, and the criterion, ``Delta_o`` and ``gamma`` are identical:
-  ``W (T(Po,C) - T(P,C)) V = T(Pos,Cs) - T(Ps,Cs)`` and the perturbation ``Delta`` of the
-  dual-Youla set is the same in both coordinates (``N = W2^-1 Ns``, ``D = W1 Ds``,
-  ``N_C = W1 N_Cs``, ``D_C = W2^-1 D_Cs``).
-* ``Cs`` comes from :meth:`rcrid.weights.LoopWeights.shaped_controller` (minimal; the
-  integrator of ``C_exp`` cancels structurally against the zero at ``s = 0`` of ``W1^-1`` and
-  the improper ``W2^-1`` is absorbed by the roll-off of ``C_exp``); ``Ps`` is the series
-  connection ``W2 P W1`` (its integrators are kept: they are poles of the plant model).
-
-Identities (all verified on the grid in ``tests/test_coprime.py``):
-
-* LCF with co-inner numerator (Definition 5): ``[Cs, I] = De^-1 [Ne2, De]`` and
-  ``Ne Ne^H = I`` with ``Ne = [Ne2, Ne1] = [Ne2, De]`` (the thesis writes ``Ne^H Ne = I``,
-  which is dimensionally wrong for a wide matrix: co-inner means ``Ne Ne^~ = I``).
-  It is the normalized LCF of ``Cs`` (filter Riccati equation).
-* (Wu, Wy)-normalized RCF of C (Definition 6, (3.16)) = normalized RCF of ``Cs``:
-  ``Cs = NCs DCs^-1``, ``[NCs; DCs]^H [NCs; DCs] = I`` (control Riccati equation).
-* Plant factors of Theorem 1, (3.15): ``[Ns; Ds] = [Ps; I] (De + Ne2 Ps)^-1``. Realized
-  exactly as a closed loop of ``Ps`` with ``Cs`` (dimension n_P + n_C, state matrix = the
-  closed-loop matrix, so the factors are stable iff ``Cs`` stabilizes ``Ps``); Bezout:
-  ``De Ds + Ne2 Ns = I``.
-* Data factors (5.2): ``[Nos; Dos](xi_k) = [Pos; I](De + Ne2 Pos)^-1`` per frequency, equal to
-  ``T(Pos, Cs) Ne^H``.
+Everything is computed in the shaped coordinates of the loop-shaping weights (6.4)-(6.7),
+``Ps = W2 P W1`` and ``Cs = W1^-1 C W2^-1``, where all factors are stable and proper (reason
+in :class:`ControllerFactors`); each factor's identity is in its function's Notes and is
+verified on the grid in ``tests/test_coprime.py``.
 """
 
 from __future__ import annotations
@@ -70,6 +45,13 @@ def normalized_lcf(sys):
     Returns
     -------
     Nt, Mt : control.StateSpace
+
+    Notes
+    -----
+    LCF with co-inner numerator (Definition 5): ``[Cs, I] = De^-1 [Ne2, De]`` and
+    ``Ne Ne^H = I`` with ``Ne = [Ne2, Ne1] = [Ne2, De]`` (the thesis writes ``Ne^H Ne = I``,
+    which is dimensionally wrong for a wide matrix: co-inner means ``Ne Ne^~ = I``). It is the
+    normalized LCF of ``Cs`` (filter Riccati equation).
     """
     A, B, C, D = _mats(sys)
     ny, nu = D.shape
@@ -94,6 +76,11 @@ def normalized_rcf(sys):
     ``Ab^T X + X Ab - X B Rt^-1 B^T X + C^T (I + D D^T)^-1 C = 0``, ``Ab = A - B Rt^-1 D^T C``;
     ``F = -Rt^-1 (B^T X + D^T C)``: ``N = (A+BF, B Rt^-1/2, C+DF, D Rt^-1/2)``,
     ``M = (A+BF, B Rt^-1/2, F, Rt^-1/2)``.
+
+    Notes
+    -----
+    The (Wu, Wy)-normalized RCF of C (Definition 6, (3.16)) is the normalized RCF of ``Cs``:
+    ``Cs = NCs DCs^-1``, ``[NCs; DCs]^H [NCs; DCs] = I`` (control Riccati equation).
     """
     A, B, C, D = _mats(sys)
     ny, nu = D.shape
@@ -128,6 +115,22 @@ class ControllerFactors:
         ``[Ne2, De]``, co-inner.
     NC, DC : StateSpace (nu x ny), (ny x ny)
         Normalized RCF of ``Cs`` = (Wu, Wy)-normalized RCF of ``C`` in shaped coordinates.
+
+    Notes
+    -----
+    Shaped coordinates (the closed-loop weights are ``W = diag(W2, W1^-1)``,
+    ``V = diag(W2^-1, W1)``), choice and reason:
+
+    * ``W1 = K (s + wI)/s`` has an integrator and ``W2^-1`` is improper, so the unshaped factors
+      ``D_C = W2^-1 D_Cs`` and ``N_C = W1 N_Cs`` are not in RH-infinity. In shaped coordinates
+      all factors are stable and proper, and the criterion, ``Delta_o`` and ``gamma`` are
+      identical: ``W (T(Po,C) - T(P,C)) V = T(Pos,Cs) - T(Ps,Cs)`` and the perturbation
+      ``Delta`` of the dual-Youla set is the same in both coordinates (``N = W2^-1 Ns``,
+      ``D = W1 Ds``, ``N_C = W1 N_Cs``, ``D_C = W2^-1 D_Cs``).
+    * ``Cs`` comes from :meth:`rcrid.weights.LoopWeights.shaped_controller` (minimal; the
+      integrator of ``C_exp`` cancels structurally against the zero at ``s = 0`` of ``W1^-1``
+      and the improper ``W2^-1`` is absorbed by the roll-off of ``C_exp``); ``Ps`` is the series
+      connection ``W2 P W1`` (its integrators are kept: they are poles of the plant model).
     """
 
     Cs: control.StateSpace
@@ -168,6 +171,13 @@ def plant_factors(Ps: control.StateSpace, Cs: control.StateSpace):
     ------
     StabilityError
         If ``Cs`` does not stabilize ``Ps`` (the factors would not be in RH-infinity).
+
+    Notes
+    -----
+    Plant factors of Theorem 1, (3.15): ``[Ns; Ds] = [Ps; I] (De + Ne2 Ps)^-1``. Realized
+    exactly as a closed loop of ``Ps`` with ``Cs`` (dimension n_P + n_C, state matrix = the
+    closed-loop matrix, so the factors are stable iff ``Cs`` stabilizes ``Ps``); Bezout:
+    ``De Ds + Ne2 Ns = I``.
     """
     Ap, Bp, Cp, Dp = _mats(Ps)
     Ac, Bc, Cc, Dc = _mats(Cs)
@@ -213,6 +223,11 @@ def data_factors(Pos, Ne2, De):
     Returns
     -------
     Fo : ndarray (N, ny+nu, nu)
+
+    Notes
+    -----
+    Data factors (5.2): ``[Nos; Dos](xi_k) = [Pos; I](De + Ne2 Pos)^-1`` per frequency, equal
+    to ``T(Pos, Cs) Ne^H``.
     """
     N, ny, nu = Pos.shape
     M = De + Ne2 @ Pos

@@ -1,27 +1,10 @@
 """The controller file: one ``.npz`` format and one reader for all commands that take one.
 
-Layout (``numpy.savez``, no pickles): arrays ``A``, ``B``, ``C``, ``D`` (float64), and
-``meta_json`` (a 0-d unicode array holding a JSON object). The JSON carries
-``format = "rcrid-controller"``, ``version = 1``, the signal names, the signal units
-(``input_units``, ``output_units``; ``""`` = not stated) and whatever metadata the caller
-passes (fBW, model order, J values, DK history, ...). The pipeline writes it
-(``artifacts/controller.npz``); ``rcrid cosim``, ``rcrid hil`` and ``rcrid codegen`` read it
-with :func:`load_controller`, and :func:`load_for_study` converts it to the volts the
-deployed controller outputs. A plain ``.npz`` with arrays ``A, B, C, D`` and optionally
-``Ts`` (> 0: discrete, shift form) is read too, with no names, units or metadata.
-
-Notes
------
-Units. A controller designed on the three-mass model outputs force (N); the deployed one
-outputs volts, ``C_V = C_N / k_act`` with ``deploy.actuator_gain_N_per_V``. The output unit
-is read from ``output_units`` (files written before units were part of the format: from
-``meta["units_out"]``). A three-mass controller whose output unit is not stated is taken
-to be in the plant model's unit (N), with a warning; any other unit is refused. The reticle
-stage's decoupled commands are mapped to the actuators by ``Tu`` and are used as stored.
-
-Loading never unpickles (``allow_pickle=False``) and turns every way a file can be wrong
-(missing, a folder, empty, truncated, not a zip archive, object arrays, wrong shapes,
-non-finite entries) into one :class:`rcrid.errors.InputError` naming the file.
+The pipeline writes it (``artifacts/controller.npz``, :func:`save_controller`, layout in its
+Notes); ``rcrid cosim``, ``rcrid hil`` and ``rcrid codegen`` read it with
+:func:`load_controller`, which also reads a plain ``.npz`` of ``A, B, C, D[, Ts]`` and never
+unpickles, and :func:`load_for_study` converts it to the volts the deployed controller
+outputs.
 """
 
 from __future__ import annotations
@@ -101,6 +84,16 @@ def save_controller(path, C, meta: dict | None = None, input_names=None,
         Units of the controller inputs (errors, e.g. ``"m"``) and outputs (``"V"`` for a
         deployable controller, ``"N"`` for one in three-mass model units); a single string
         applies to every signal. Default: not stated (``""``).
+
+    Notes
+    -----
+    Layout (``numpy.savez``, no pickles): arrays ``A``, ``B``, ``C``, ``D`` (float64), and
+    ``meta_json`` (a 0-d unicode array holding a JSON object). The JSON carries
+    ``format = "rcrid-controller"``, ``version = 1``, the signal names, the signal units
+    (``input_units``, ``output_units``; ``""`` = not stated) and whatever metadata the caller
+    passes (fBW, model order, J values, DK history, ...). A plain ``.npz`` with arrays
+    ``A, B, C, D`` and optionally ``Ts`` (> 0: discrete, shift form) is read too, with no
+    names, units or metadata.
     """
     if isinstance(C, control.TransferFunction):
         C = control.ss(C)
@@ -172,6 +165,12 @@ def load_controller(path) -> tuple[control.StateSpace, dict]:
     InputError
         Missing file, a folder, empty or truncated file, object arrays, not a controller
         file, unsupported version, inconsistent shapes or non-finite matrices.
+
+    Notes
+    -----
+    Loading never unpickles (``allow_pickle=False``) and turns every way a file can be wrong
+    (missing, a folder, empty, truncated, not a zip archive, object arrays, wrong shapes,
+    non-finite entries) into one :class:`rcrid.errors.InputError` naming the file.
     """
     p = Path(path)
     z = read_npz(p, "controller file")
@@ -294,6 +293,13 @@ def load_for_study(path, *, shapes, what: str, model_unit: str | None = None,
     Notes
     -----
     :func:`rcrid.cases.load_controller_for_study` gives these from a study's plant case.
+
+    Units. A controller designed on the three-mass model outputs force (N); the deployed one
+    outputs volts, ``C_V = C_N / k_act`` with ``deploy.actuator_gain_N_per_V``. The output
+    unit is read from ``output_units`` (older files: from ``meta["units_out"]``). A three-mass
+    controller whose output unit is not stated is taken to be in the plant model's unit (N),
+    with a warning; any other unit is refused. The reticle stage's decoupled commands are
+    mapped to the actuators by ``Tu`` and are used as stored.
     """
     C, doc = load_controller(path)
     ny, nu = C.ninputs, C.noutputs

@@ -1,19 +1,8 @@
 """Skewed-mu DK-iteration (thesis Algorithm 5, (6.19)-(6.20)).
 
-One iteration, for the current shaped controller ``Cs`` with skewed-mu peak ``beta``:
-
-1. D-step: per frequency the scaling ``d(w) = argmin_d sigma_max(D Km M(Cs) D^-1)`` with
-   ``Km = diag(I, I/beta)`` (exact golden section on ``log d``);
-2. fit a stable, minimum-phase, biproper scalar ``D(s)`` of capped order to ``|d(w)|``
-   (log-magnitude least squares, Levenberg-Marquardt, parameters constrained positive so that
-   every pole and zero is in the open left half plane by construction), fit error reported;
-3. K-step: H-infinity synthesis (:func:`rcrid.hinf.hinfsyn`) on
-   ``diag(D I, I/beta, I) G diag(D^-1 I, I, I)``;
-4. skewed-mu analysis of the new controller gives the new ``beta`` (Km update) and J_WC.
-
-The iteration is not monotone, so the best iterate (smallest J_WC) is kept; it stops when the
-relative improvement of the best value falls below ``tol`` (MATLAB musyn uses 0.01) or at the
-iteration cap.
+:func:`dk_iteration` alternates D-scale fits (:func:`fit_dscale`), H-infinity K-steps
+(:func:`rcrid.hinf.hinfsyn`) and skewed-mu analysis, and keeps the best iterate; the steps
+are listed in its Notes.
 """
 
 from __future__ import annotations
@@ -439,6 +428,24 @@ def dk_iteration(
     Returns
     -------
     DKResult
+
+    Notes
+    -----
+    One iteration, for the current shaped controller ``Cs`` with skewed-mu peak ``beta``:
+
+    1. D-step: per frequency the scaling ``d(w) = argmin_d sigma_max(D Km M(Cs) D^-1)`` with
+       ``Km = diag(I, I/beta)`` (exact golden section on ``log d``);
+    2. fit a stable, minimum-phase, biproper scalar ``D(s)`` of capped order to ``|d(w)|``
+       (log-magnitude least squares, Levenberg-Marquardt, parameters constrained positive so
+       that every pole and zero is in the open left half plane by construction), fit error
+       reported;
+    3. K-step: H-infinity synthesis (:func:`rcrid.hinf.hinfsyn`) on
+       ``diag(D I, I/beta, I) G diag(D^-1 I, I, I)``;
+    4. skewed-mu analysis of the new controller gives the new ``beta`` (Km update) and J_WC.
+
+    The iteration is not monotone, so the best iterate (smallest J_WC) is kept; it stops when
+    the relative improvement of the best value falls below ``tol`` (MATLAB musyn uses 0.01) or
+    at the iteration cap.
     """
     from rcrid.progress import progress
 

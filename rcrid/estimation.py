@@ -1,22 +1,8 @@
 """Closed-loop FRF estimation from periodic time data (four-block T(Po, C_exp), then Po).
 
-Set-up (thesis Fig. 2.1): ``u = r1 + C (r2 - y)``, ``y = Po u + v`` with measurement noise
-``v``. The excitations ``r = [r2; r1]`` (``ny + nu`` channels) are periodic multisines
-(:mod:`rcrid.multisine`), one experiment per channel or orthogonal; the recorded signals
-are ``z = [y; u]``. Per excited line ``k`` and period ``p``:
-
-    Z_pk = T_k R_pk + N_pk   (Z: (ny+nu) x n_exp, R: (ny+nu) x n_exp)
-
-so ``T_pk = Z_pk R_pk^-1`` (``n_exp >= ny + nu``; least squares if more). The estimate is
-the mean over the periods kept after transient removal, and its per-line noise variance
-is the sample variance over the periods divided by their number (variance of the mean,
-``E|T_hat - T|^2``). The plant follows from the r1 columns,
-
-    Po = T_{y r1} T_{u r1}^-1 = (Po Si)(Si)^-1,
-
-with its variance from first-order propagation of the per-period deviations
-``(dT_{y r1} - Po dT_{u r1}) T_{u r1}^-1``. If only ``r1`` is excited (``channels="r1"``)
-the same formulas give ``[Po Si; Si]`` and ``Po``.
+:func:`estimate_four_block` estimates ``T`` per excited line from multisine periods
+(:mod:`rcrid.multisine`), with its variance, and the plant ``Po`` from the r1 columns; the
+estimator's formulas are in its Notes.
 """
 
 from __future__ import annotations
@@ -150,6 +136,26 @@ def estimate_four_block(r, z, fs_hz: float, n_period: int, bins, ny: int, nu: in
     Returns
     -------
     FourBlockEstimate
+
+    Notes
+    -----
+    Set-up (thesis Fig. 2.1): ``u = r1 + C (r2 - y)``, ``y = Po u + v`` with measurement noise
+    ``v``. The excitations ``r = [r2; r1]`` (``ny + nu`` channels) are periodic multisines
+    (:mod:`rcrid.multisine`), one experiment per channel or orthogonal; the recorded signals
+    are ``z = [y; u]``. Per excited line ``k`` and period ``p``::
+
+        Z_pk = T_k R_pk + N_pk   (Z: (ny+nu) x n_exp, R: (ny+nu) x n_exp)
+
+    so ``T_pk = Z_pk R_pk^-1`` (``n_exp >= ny + nu``; least squares if more). The estimate is
+    the mean over the periods kept after transient removal, and its per-line noise variance
+    is the sample variance over the periods divided by their number (variance of the mean,
+    ``E|T_hat - T|^2``). The plant follows from the r1 columns::
+
+        Po = T_{y r1} T_{u r1}^-1 = (Po Si)(Si)^-1,
+
+    with its variance from first-order propagation of the per-period deviations
+    ``(dT_{y r1} - Po dT_{u r1}) T_{u r1}^-1``. If only ``r1`` is excited (``channels="r1"``)
+    the same formulas give ``[Po Si; Si]`` and ``Po``.
     """
     if channels not in ("r2r1", "r1"):
         raise InputError(f"channels must be 'r2r1' or 'r1', got {channels!r}")

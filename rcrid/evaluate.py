@@ -1,19 +1,8 @@
 """Per-controller evaluation (the thesis-table figures) and the Theorem 1-2 checks.
 
-For a controller ``C`` (unshaped, nu x ny, continuous time):
-
-* bandwidth on the true plant (Definition 20, :func:`rcrid.closedloop.bandwidth`);
-* ``J(Po, C)`` and ``J(P_hat, C)``: exact H-infinity norms of the shaped four-block over all
-  frequencies (SLICOT AB13DD), and their values at the lines;
-* ``J_WC(P_RCR, C)``: the skewed-mu upper bound on the grid, every local maximum refined,
-  and a certificate that bounds it at every frequency (:func:`rcrid.skewmu.certify_mu`),
-  over all frequencies and over the band of the grid; with the best lower bound;
-* closed-loop poles with Po (internal stability).
-
-Theorem checks, each on a consistent frequency set: ``J_WC <= J(P_hat, C_exp) + gamma``
-(3.21) over all frequencies (it holds at every frequency for C_exp) and
-``J_WC <= J(Po, C_exp) + 2 gamma`` (3.23) on the data lines (where gamma is measured), with
-the tightness ``J_WC / bound``.
+:func:`evaluate_controller` computes a controller's bandwidth, J on the true plant and on
+the model, the certified worst case J_WC and the closed-loop poles; :func:`theorem_checks`
+checks the bounds (3.21) and (3.23). Their Notes say on which frequency set each holds.
 """
 
 from __future__ import annotations
@@ -201,6 +190,18 @@ def evaluate_controller(C, Po, P_hat, gp: GenPlant, weights, f_hz=None,
     gp : GenPlant                   generalized plant of the model set (shaped coordinates)
     weights : rcrid.weights.LoopWeights
     f_hz : ndarray, optional        analysis grid = the band's lines (default benchmark grid)
+
+    Notes
+    -----
+    For a controller ``C`` (unshaped, nu x ny, continuous time):
+
+    * bandwidth on the true plant (Definition 20, :func:`rcrid.closedloop.bandwidth`);
+    * ``J(Po, C)`` and ``J(P_hat, C)``: exact H-infinity norms of the shaped four-block over
+      all frequencies (SLICOT AB13DD), and their values at the lines;
+    * ``J_WC(P_RCR, C)``: the skewed-mu upper bound on the grid, every local maximum refined,
+      and a certificate that bounds it at every frequency (:func:`rcrid.skewmu.certify_mu`),
+      over all frequencies and over the band of the grid; with the best lower bound;
+    * closed-loop poles with Po (internal stability).
     """
     from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
 
@@ -288,6 +289,13 @@ def theorem_checks(ev: ControllerEvaluation, gamma: float, rtol: float = 1e-9,
     The two checks use consistent frequency sets (see :class:`TheoremCheck`), so a failure
     is a defect, not an artefact of comparing a supremum over all frequencies with one over
     the lines.
+
+    Notes
+    -----
+    Each check uses a consistent frequency set: ``J_WC <= J(P_hat, C_exp) + gamma`` (3.21)
+    over all frequencies (it holds at every frequency for C_exp) and
+    ``J_WC <= J(Po, C_exp) + 2 gamma`` (3.23) on the data lines (where gamma is measured),
+    with the tightness ``J_WC / bound``.
     """
     Jwc = ev.J_WC_peak if np.isfinite(ev.J_WC_peak) else ev.J_WC
     Jl = ev.J_WC_lines if np.isfinite(ev.J_WC_lines) else Jwc

@@ -1,56 +1,10 @@
 """Lawson - Sanathanan-Koerner - Gauss-Newton solver for coprime-factor identification (Ch. 5).
 
-Problem (5.3) in shaped coordinates (see :mod:`rcrid.coprime`): find ``theta`` minimizing
-``max_k sigma_max(Fo_k - F(xi_k, theta))`` with the data factors ``Fo = [Nos; Dos]`` and the
-model factors ``F = Xs M^-1``, ``Xs = Wd [B; A]``, ``Wd = diag(W2, W1^-1)`` (so that
-``Ps = (W2 B)(W1^-1 A)^-1 = W2 B A^-1 W1``) and ``M = [Ne2, De] Xs``.
-
-Algorithms
-----------
-* Lawson (Algorithm 1, (5.4)-(5.5)): per-frequency weights ``w_k`` updated with
-  ``sigma_max`` of the error (for MIMO the largest singular value of the coprime-factor
-  error), normalized to sum 1; floored at ``lawson_floor * max(w)`` so the basis weights stay
-  positive. Not monotone: the iterate with the smallest ``gamma`` is kept.
-* SK (Algorithm 2): with ``G = Fo E - I`` (``E = [Ne2, De]``) the error is exactly
-  ``Fo - F = G Xs M^-1`` ((5.9), Theorem 8); freezing ``M`` at the previous iterate gives a
-  linear least-squares problem in ``theta`` (Theorem 9). Best iterate kept.
-* GN (Algorithm 3) with Levenberg-Marquardt damping on the true Hadamard-weighted criterion
-  (5.6): exact Jacobian ``dF/dtheta_t = (I - F E) Wd Phi_t M^-1`` (the thesis' (5.22) uses
-  the SK matrix, which is only the Jacobian at a perfect fit). A step is accepted only if
-  it lowers the cost (step control); the damping is decreased by 3 after a success and
-  increased by 4 after a failure.
-
-Numerics
---------
-* Polynomials are expressed in an orthonormal basis built by weighted Arnoldi on the grid
-  points ``j omega_k`` (:meth:`rcrid.rmfd.PolyBasis.arnoldi`) and rebuilt in every SK
-  iteration with the current scalar weight ``sqrt(w_k) ||M_k^-1|| ||G_k Wd_k||``; in GN the
-  basis of the last SK iterate is kept. The basis maps to state space without monomial
-  coefficients (:func:`rcrid.rmfd.to_statespace`).
-* Every linear least-squares problem is solved on the stacked ``[Re; Im]`` matrix after
-  scaling its columns to unit norm: Householder QR of ``[J, r]`` (the tall matrix is
-  touched once), then an SVD of the small triangular factor (rank decision with ``rcond``,
-  and all Levenberg-Marquardt trial steps of one GN iteration from the same SVD). The normal
-  equations are never formed. The step is the minimum-norm solution on the numerical rank
-  (truncated SVD); the condition number of the column-scaled matrix (= that of R) and the
-  rank are recorded per step (``history``, :attr:`FitResult.max_cond`,
-  :attr:`FitResult.min_rank`). A rank below the number of parameters means the index set
-  does not fit the data's structure (e.g. inadmissible p.c.c. indices).
-* Residuals are projected on an orthonormal basis of ``null([Ne2, De])`` (the error always
-  lies there), which halves the rows without changing any norm.
-
-Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
-linearized cost is below ``sk_tol`` or the true cost has not improved on the best SK iterate
-for ``sk_patience`` iterations; GN when the relative cost decrease is below ``gn_tol``;
-Lawson when ``gamma`` is below ``gamma_abs_tol * max(1, max_k sigma_max(Fo_k))`` (rounding
-level: the data are reproduced) or has not improved by ``lawson_tol``
-(relative) in ``lawson_patience`` iterations. Any loop stops as soon as ``gamma`` reaches the
-rounding level; GN does not start when SK has reached it.
-
-Cost: per SK or GN iteration one Arnoldi basis (SK only), one Householder QR of the
-``2 N ny nu x (p + 1)`` matrix, one ``p x p`` SVD and a few evaluations of the model on the
-grid. Small per-line matrix products use ``einsum`` and per-problem constants are computed
-once in :class:`FitProblem`, so a SISO fit on 1000 lines spends most of its time in LAPACK.
+:func:`fit` solves problem (5.3) in shaped coordinates (see :mod:`rcrid.coprime`) for one
+RMFD structure: Lawson weights around SK and Gauss-Newton iterations, each linear step a QR
+and SVD of the stacked real and imaginary parts. The problem is stated in
+:class:`FitProblem`; algorithms, numerics, tolerances and cost are in the Notes of
+:func:`fit`.
 """
 
 from __future__ import annotations
@@ -98,6 +52,13 @@ class FitProblem:
     Fo : (N, ny+nu, nu) data factors ``[Nos; Dos]``
     E : (N, nu, ny+nu) ``[Ne2, De]`` on the grid
     wd : (N, ny+nu) diagonal of ``Wd = diag(W2, W1^-1)`` on the grid
+
+    Notes
+    -----
+    Problem (5.3): find ``theta`` minimizing ``max_k sigma_max(Fo_k - F(xi_k, theta))`` with the
+    data factors ``Fo = [Nos; Dos]`` and the model factors ``F = Xs M^-1``,
+    ``Xs = Wd [B; A]``, ``Wd = diag(W2, W1^-1)`` (so that
+    ``Ps = (W2 B)(W1^-1 A)^-1 = W2 B A^-1 W1``) and ``M = [Ne2, De] Xs``.
     """
 
     f_hz: np.ndarray
@@ -484,6 +445,57 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     Returns
     -------
     FitResult
+
+    Notes
+    -----
+    Algorithms:
+
+    * Lawson (Algorithm 1, (5.4)-(5.5)): per-frequency weights ``w_k`` updated with
+      ``sigma_max`` of the error (for MIMO the largest singular value of the coprime-factor
+      error), normalized to sum 1; floored at ``lawson_floor * max(w)`` so the basis weights
+      stay positive. Not monotone: the iterate with the smallest ``gamma`` is kept.
+    * SK (Algorithm 2): with ``G = Fo E - I`` (``E = [Ne2, De]``) the error is exactly
+      ``Fo - F = G Xs M^-1`` ((5.9), Theorem 8); freezing ``M`` at the previous iterate gives
+      a linear least-squares problem in ``theta`` (Theorem 9). Best iterate kept.
+    * GN (Algorithm 3) with Levenberg-Marquardt damping on the true Hadamard-weighted
+      criterion (5.6): exact Jacobian ``dF/dtheta_t = (I - F E) Wd Phi_t M^-1`` (the thesis'
+      (5.22) uses the SK matrix, which is only the Jacobian at a perfect fit). A step is
+      accepted only if it lowers the cost (step control); the damping is decreased by 3 after
+      a success and increased by 4 after a failure.
+
+    Numerics:
+
+    * Polynomials are expressed in an orthonormal basis built by weighted Arnoldi on the grid
+      points ``j omega_k`` (:meth:`rcrid.rmfd.PolyBasis.arnoldi`) and rebuilt in every SK
+      iteration with the current scalar weight ``sqrt(w_k) ||M_k^-1|| ||G_k Wd_k||``; in GN
+      the basis of the last SK iterate is kept. The basis maps to state space without
+      monomial coefficients (:func:`rcrid.rmfd.to_statespace`).
+    * Every linear least-squares problem is solved on the stacked ``[Re; Im]`` matrix after
+      scaling its columns to unit norm: Householder QR of ``[J, r]`` (the tall matrix is
+      touched once), then an SVD of the small triangular factor (rank decision with
+      ``rcond``, and all Levenberg-Marquardt trial steps of one GN iteration from the same
+      SVD). The normal equations are never formed. The step is the minimum-norm solution on
+      the numerical rank (truncated SVD); the condition number of the column-scaled matrix
+      (= that of R) and the rank are recorded per step (``history``,
+      :attr:`FitResult.max_cond`, :attr:`FitResult.min_rank`). A rank below the number of
+      parameters means the index set does not fit the data's structure (e.g. inadmissible
+      p.c.c. indices).
+    * Residuals are projected on an orthonormal basis of ``null([Ne2, De])`` (the error
+      always lies there), which halves the rows without changing any norm.
+
+    Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
+    linearized cost is below ``sk_tol`` or the true cost has not improved on the best SK
+    iterate for ``sk_patience`` iterations; GN when the relative cost decrease is below
+    ``gn_tol``; Lawson when ``gamma`` is below ``gamma_abs_tol * max(1, max_k sigma_max(Fo_k))``
+    (rounding level: the data are reproduced) or has not improved by ``lawson_tol``
+    (relative) in ``lawson_patience`` iterations. Any loop stops as soon as ``gamma`` reaches
+    the rounding level; GN does not start when SK has reached it.
+
+    Cost: per SK or GN iteration one Arnoldi basis (SK only), one Householder QR of the
+    ``2 N ny nu x (p + 1)`` matrix, one ``p x p`` SVD and a few evaluations of the model on the
+    grid. Small per-line matrix products use ``einsum`` and per-problem constants are computed
+    once in :class:`FitProblem`, so a SISO fit on 1000 lines spends most of its time in
+    LAPACK.
     """
     with one_blas_thread():
         return _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta)

@@ -1,21 +1,10 @@
 """Frequency-response data: the :class:`FRF` type, exact vectorized evaluation, and file I/O.
 
-Conventions
------------
-* Frequencies are in Hz, strictly increasing and positive.
-* A response array has shape ``(N, ny, nu)``: frequency first, then output, then input.
-  ``H[k, i, j]`` is the response from input ``j`` to output ``i`` at ``f_hz[k]``.
-* ``freqresp`` evaluates an LTI model exactly (to rounding) on a grid without a Python
-  loop over frequencies (see :func:`ss_freqresp`): after balancing, clusters of
-  (near-)multiple eigenvalues -- the defective double eigenvalue 0 of every rigid-body
-  mode -- are split off with an ordered complex Schur form and a Sylvester equation and
-  evaluated through their nilpotent part (verified against triangular back
-  substitution); the well-separated rest is evaluated in modal form when its eigenvector
-  matrix is well conditioned. Everything then is one matrix product over all
-  frequencies. ``ss_freqresp(..., method="schur")`` is the plain, always accurate back
-  substitution on the Schur form (a loop over the states, vectorized over frequencies).
-* ``noise_var`` is the variance of the estimate per line and entry, ``E|H_hat - H|^2``.
-* File formats: see :func:`save_frf` and :data:`_CSV_DOC`.
+Frequencies are in Hz, strictly increasing and positive; a response has shape
+``(N, ny, nu)``, ``H[k, i, j]`` from input ``j`` to output ``i`` at ``f_hz[k]``, and
+``noise_var`` is the per-line variance ``E|H_hat - H|^2``. :func:`freqresp` evaluates a model
+exactly without a loop over frequencies (method in :func:`ss_freqresp`); the file formats
+are those of :func:`save_frf` and :data:`_CSV_DOC`.
 """
 
 from __future__ import annotations

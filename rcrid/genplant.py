@@ -1,34 +1,9 @@
 """Generalized plant G of the robust-control-relevant model set (thesis (6.12)) and M = Fl(G, C).
 
-Model set (Definition 7), in shaped coordinates (loop-shaping weights absorbed, (6.4)-(6.8))::
-
-    P_RCR = { Ps = (Ns + Dcs Delta)(Ds - Ncs Delta)^-1 ,  ||Delta||inf <= gamma }
-
-with ``Ps = W2 P W1``, ``Ns = W2 N_hat``, ``Ds = W1^-1 D_hat`` (so ``Ps_hat = Ns Ds^-1``) and the
-shaped controller factors ``Ncs = W1^-1 N_C``, ``Dcs = W2 D_C`` (so ``Cs = Ncs Dcs^-1``; the
-(Wu, Wy)-normalization (3.16) says ``[Ncs; Dcs]`` is inner). With unit weights in shaped
-coordinates, (6.12) reads (derived from the loop ``u = r1 + C (r2 - y)``, ``y = P u``)::
-
-    inputs  [p (ny); w2 = r2 (ny); w1 = r1 (nu); u_c (nu)]
-    outputs [q (nu); z_y = y (ny); z_u = u (nu); e = r2 - y (ny)]
-
-        q   = gamma Ds^-1 (Ncs p + w1 + u_c)
-        z_y = (Dcs + Ps Ncs) p + Ps (w1 + u_c)
-        z_u = w1 + u_c
-        e   = w2 - z_y
-
-    G = [ gamma Ds^-1 Ncs    0   gamma Ds^-1   gamma Ds^-1 ]
-        [ Dcs + Ps Ncs       0   Ps            Ps          ]
-        [ 0                  0   I             I           ]
-        [ -(Dcs + Ps Ncs)    I   -Ps           -Ps         ]
-
-which is (6.12) with Wy = Wu = V1 = V2 = I; gamma is absorbed in the first block row so that
-the uncertainty ball is the unit ball, and the controller closes ``u_c = Cs e``. The realization
-below shares the states of ``[Ns; Ds]`` between ``Ds^-1`` and ``Ps = Ns Ds^-1`` and the states of
-``[Ncs; Dcs]`` between its two blocks, so the order of G is ``n([Ns; Ds]) + n([Ncs; Dcs])``.
-
-For ``Cs = C_exp,s = Ncs Dcs^-1`` the block M11 vanishes (the dual-Youla-Kucera property), which
-is tested.
+:func:`generalized_plant` builds G in shaped coordinates with gamma absorbed, so that the
+uncertainty ball is the unit ball (derivation in its Notes); :func:`lft_lower_ss` and
+:func:`lft_lower_frf` close the controller, and :func:`exact_model_set` gives the set of the
+true plant for the Theorem checks.
 """
 
 from __future__ import annotations
@@ -186,6 +161,41 @@ def generalized_plant(Ns, Ds, Ncs, Dcs, gamma: float) -> GenPlant:
     ------
     InputError
         Wrong dimensions, unstable factors, non-invertible ``Ds(inf)``, bad gamma.
+
+    Notes
+    -----
+    Model set (Definition 7), in shaped coordinates (loop-shaping weights absorbed,
+    (6.4)-(6.8))::
+
+        P_RCR = { Ps = (Ns + Dcs Delta)(Ds - Ncs Delta)^-1 ,  ||Delta||inf <= gamma }
+
+    with ``Ps = W2 P W1``, ``Ns = W2 N_hat``, ``Ds = W1^-1 D_hat`` (so ``Ps_hat = Ns Ds^-1``)
+    and the shaped controller factors ``Ncs = W1^-1 N_C``, ``Dcs = W2 D_C`` (so
+    ``Cs = Ncs Dcs^-1``; the (Wu, Wy)-normalization (3.16) says ``[Ncs; Dcs]`` is inner). With
+    unit weights in shaped coordinates, (6.12) reads (derived from the loop
+    ``u = r1 + C (r2 - y)``, ``y = P u``)::
+
+        inputs  [p (ny); w2 = r2 (ny); w1 = r1 (nu); u_c (nu)]
+        outputs [q (nu); z_y = y (ny); z_u = u (nu); e = r2 - y (ny)]
+
+            q   = gamma Ds^-1 (Ncs p + w1 + u_c)
+            z_y = (Dcs + Ps Ncs) p + Ps (w1 + u_c)
+            z_u = w1 + u_c
+            e   = w2 - z_y
+
+        G = [ gamma Ds^-1 Ncs    0   gamma Ds^-1   gamma Ds^-1 ]
+            [ Dcs + Ps Ncs       0   Ps            Ps          ]
+            [ 0                  0   I             I           ]
+            [ -(Dcs + Ps Ncs)    I   -Ps           -Ps         ]
+
+    which is (6.12) with Wy = Wu = V1 = V2 = I; gamma is absorbed in the first block row so
+    that the uncertainty ball is the unit ball, and the controller closes ``u_c = Cs e``. The
+    realization shares the states of ``[Ns; Ds]`` between ``Ds^-1`` and ``Ps = Ns Ds^-1`` and
+    the states of ``[Ncs; Dcs]`` between its two blocks, so the order of G is
+    ``n([Ns; Ds]) + n([Ncs; Dcs])``.
+
+    For ``Cs = C_exp,s = Ncs Dcs^-1`` the block M11 vanishes (the dual-Youla-Kucera property),
+    which is tested.
     """
     if not (np.isfinite(gamma) and gamma >= 0):
         raise InputError(f"gamma must be finite and >= 0, got {gamma}")

@@ -1,18 +1,7 @@
 """H-infinity K-step through SLICOT SB10AD (slycot), with a finite gamma bracket and back-off.
 
-python-control's ``hinfsyn`` starts the gamma iteration at 1e100 and designs at the estimated
-optimum, where the controller can have absurdly fast poles (lessons.md). Here:
-
-* the assumptions (D12 full column rank, D21 full row rank, stabilizability/detectability,
-  no invariant zeros of (A, B2, C1, D12) / (A, B1, C2, D21) on the imaginary axis) are checked
-  up front and reported with diagnostics;
-* gamma is bracketed: the lower end from frequency-response bounds that no controller can beat
-  (``sigma_max(Pi_12^perp G11)``, ``sigma_max(G11 Pi_21^perp)`` on a grid, and Parrott's bound on
-  D11), the upper end from a known stabilizing controller or by doubling;
-* gamma_opt is found by bisection on log gamma with feasibility = SB10AD (job 4) succeeds and the
-  closed loop is stable;
-* the controller is designed at ``backoff * gamma_opt``; if its fastest pole exceeds
-  ``max_pole`` or the Riccati conditioning is poor, the back-off is increased step by step.
+:func:`hinfsyn` checks the assumptions, brackets gamma, bisects for gamma_opt and designs at
+``backoff * gamma_opt`` (see its Notes); :func:`hinf_at_gamma` designs at a given gamma.
 """
 
 from __future__ import annotations
@@ -277,6 +266,22 @@ def hinfsyn(
     SynthesisError
         Assumptions violated, no admissible gamma found, Riccati failure, or a controller whose
         poles/conditioning stay unacceptable for every back-off tried.
+
+    Notes
+    -----
+    python-control's ``hinfsyn`` starts the gamma iteration at 1e100 and designs at the
+    estimated optimum, where the controller can have absurdly fast poles. Here:
+
+    * the assumptions (D12 full column rank, D21 full row rank, stabilizability/detectability,
+      no invariant zeros of (A, B2, C1, D12) / (A, B1, C2, D21) on the imaginary axis) are
+      checked up front and reported with diagnostics;
+    * gamma is bracketed: the lower end from frequency-response bounds that no controller can
+      beat (``sigma_max(Pi_12^perp G11)``, ``sigma_max(G11 Pi_21^perp)`` on a grid, and
+      Parrott's bound on D11), the upper end from a known stabilizing controller or by doubling;
+    * gamma_opt is found by bisection on log gamma with feasibility = SB10AD (job 4) succeeds
+      and the closed loop is stable;
+    * the controller is designed at ``backoff * gamma_opt``; if its fastest pole exceeds
+      ``max_pole`` or the Riccati conditioning is poor, the back-off is increased step by step.
     """
     if backoff < 1:
         raise SynthesisError(f"backoff must be >= 1, got {backoff}")

@@ -1,19 +1,7 @@
 """JUnit XML for the verification checks: one test case per criterion and stage.
 
-Notes
------
-The file follows the JUnit dialect that pytest writes with ``--junitxml`` (the "xunit2"
-family, which CI systems such as GitHub Actions reporters, GitLab and Jenkins load): a
-``<testsuites>`` root holding one ``<testsuite>`` named ``rcrid.<study>`` with the counts
-``tests``, ``failures``, ``errors``, ``skipped``, a ``time`` in seconds with at most three
-decimals, ``timestamp`` and ``hostname``, a ``<properties>`` block (study, study hash,
-command, rcrid version), and one ``<testcase classname="rcrid.<study>.<stage>"
-name="<criterion>">`` per check. A failed check holds ``<failure message=... type=...>``, a
-skipped one ``<skipped message=... type=...>``; every case carries its measured value,
-limit and margin in ``<system-out>``.
-
-The stage's run time (from ``results.json``) is the time of its first test case and 0 for
-the others, so that the suite's time is the time spent in the verified stages.
+The dialect is that of pytest's ``--junitxml`` (the "xunit2" family that GitHub Actions
+reporters, GitLab and Jenkins load); :func:`junit_tree` describes the document.
 """
 
 from __future__ import annotations
@@ -52,7 +40,21 @@ def _num(x) -> str:
 
 
 def junit_tree(section: dict, study, results: dict | None = None) -> ET.ElementTree:
-    """The JUnit document of a ``verify`` section (see the module docstring)."""
+    """The JUnit document of a ``verify`` section.
+
+    Notes
+    -----
+    A ``<testsuites>`` root holding one ``<testsuite>`` named ``rcrid.<study>`` with the
+    counts ``tests``, ``failures``, ``errors``, ``skipped``, a ``time`` in seconds with at most
+    three decimals, ``timestamp`` and ``hostname``, a ``<properties>`` block (study, study
+    hash, command, rcrid version), and one ``<testcase classname="rcrid.<study>.<stage>"
+    name="<criterion>">`` per check. A failed check holds ``<failure message=... type=...>``,
+    a skipped one ``<skipped message=... type=...>``; every case carries its measured value,
+    limit and margin in ``<system-out>``.
+
+    The stage's run time (from ``results.json``) is the time of its first test case and 0 for
+    the others, so that the suite's time is the time spent in the verified stages.
+    """
     results = results or {}
     name = getattr(study, "name", str(study))
     stages = results.get("stages", {})

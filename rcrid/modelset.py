@@ -2,26 +2,8 @@
 
 :func:`identify` runs the whole identification for one order: shaped controller and its
 coprime factors, data factors (5.2), the Lawson-SK-GN fit (:mod:`rcrid.fit`), the nominal
-model, the size of the uncertainty (5.32)-(5.34) and the model set.
-
-Coordinates
------------
-All factors that must lie in RH-infinity are given in the *shaped* coordinates of the
-loop-shaping weights (``Ps = W2 P W1``, ``Cs = W1^-1 C W2^-1``), where the set is::
-
-    P_RCR = { Ps = (Ns + Dcs Delta)(Ds - Ncs Delta)^-1 : ||Delta||_inf <= gamma }
-
-and equivalently, unshaped, ``P = (N_hat + D_C Delta)(D_hat - N_C Delta)^-1`` with the same
-``Delta`` (``N_hat = W2^-1 Ns``, ``D_hat = W1 Ds``, ``N_C = W1 Ncs``, ``D_C = W2^-1 Dcs``).
-``N_C`` has the integrator of ``W1`` and ``D_C`` is improper, so they are given on the grid
-only (:attr:`ModelSet.NC_frf`, :attr:`ModelSet.DC_frf`). ``N_hat``/``D_hat`` are stable and
-proper and are returned as state-space systems (the integrator of ``W1`` is cancelled
-analytically against the zero of ``Ds`` at ``s = 0``).
-
-Theorem 2 and the uncertainty size: with these factors
-``W (T(Po, C) - T(P_hat, C)) V = [Dcs; -Ncs] Delta_o [Ne2, De]`` (inner x Delta x co-inner), so
-``sigma_max(Delta_o(j w_k)) = sigma_max(Fo_k - F_k)`` at every line: gamma (5.34) equals the
-identification criterion (5.3) at its optimum. Both are computed and compared.
+model, the size of the uncertainty (5.32)-(5.34) and the :class:`ModelSet` (coordinates in
+its Notes).
 """
 
 from __future__ import annotations
@@ -193,6 +175,20 @@ class ModelSet:
     Derived (methods/properties): ``No``, ``Do`` (unshaped data factors on the grid),
     ``NC_frf``, ``DC_frf`` (unshaped controller factors on the grid), ``J_hat()``, ``J_o()``,
     ``theorem2_bound()``, ``magnitude_bounds()``, ``member_frf(Delta)``.
+
+    Notes
+    -----
+    All factors that must lie in RH-infinity are given in the *shaped* coordinates of the
+    loop-shaping weights (``Ps = W2 P W1``, ``Cs = W1^-1 C W2^-1``), where the set is::
+
+        P_RCR = { Ps = (Ns + Dcs Delta)(Ds - Ncs Delta)^-1 : ||Delta||_inf <= gamma }
+
+    and equivalently, unshaped, ``P = (N_hat + D_C Delta)(D_hat - N_C Delta)^-1`` with the
+    same ``Delta`` (``N_hat = W2^-1 Ns``, ``D_hat = W1 Ds``, ``N_C = W1 Ncs``,
+    ``D_C = W2^-1 Dcs``). ``N_C`` has the integrator of ``W1`` and ``D_C`` is improper, so they
+    are given on the grid only (:attr:`ModelSet.NC_frf`, :attr:`ModelSet.DC_frf`).
+    ``N_hat``/``D_hat`` are stable and proper and are returned as state-space systems (the
+    integrator of ``W1`` is cancelled analytically against the zero of ``Ds`` at ``s = 0``).
     """
 
     f_hz: np.ndarray
@@ -398,6 +394,14 @@ def identify(frf: FRF, C_exp, weights, nx: int, *, indices="generic", rigid_body
         C_exp does not stabilize the data.
     IdentificationError
         The identified model is not stabilized by C_exp (no valid model set at this order).
+
+    Notes
+    -----
+    Theorem 2 and the uncertainty size: with the factors of :class:`ModelSet`,
+    ``W (T(Po, C) - T(P_hat, C)) V = [Dcs; -Ncs] Delta_o [Ne2, De]`` (inner x Delta x
+    co-inner), so ``sigma_max(Delta_o(j w_k)) = sigma_max(Fo_k - F_k)`` at every line: gamma
+    (5.34) equals the identification criterion (5.3) at its optimum. Both are computed and
+    compared.
     """
     nu, ny = frf.nu, frf.ny
     if C_exp.ninputs != ny or C_exp.noutputs != nu:

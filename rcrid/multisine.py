@@ -1,23 +1,9 @@
 """Periodic multisine excitation design for FRF measurements.
 
-A multisine with period ``N`` samples at sample rate ``fs`` excites the DFT bins
-``k`` (frequencies ``k fs / N``) exactly, so that after transient removal every period is
-identical (no leakage) and the spectra of the periods can be averaged.
-
-* Excited lines: log-spaced DFT bins between ``f_min`` and ``f_max`` (duplicates after
-  rounding to bins removed), so that every decade gets about the same number of lines.
-* Phases: random (uniform, seeded) or Schroeder, ``phi_k = -2 pi sum_{l<k} (b_k - b_l) p_l``
-  (bins ``b``, relative powers ``p``; ``-pi k (k-1) / K`` for consecutive flat lines), which
-  keeps the crest factor low.
-* The crest factor ``max|x| / rms(x)`` of every signal is reported.
-* MIMO (``n_channels > 1``), ``n_channels`` experiments:
-
-  - ``"per_input"``: experiment ``e`` excites only channel ``e``;
-  - ``"orthogonal"``: every channel is excited in every experiment, channel ``i`` of
-    experiment ``e`` with the phase shift ``2 pi i e / n`` (the DFT matrix, Dobrowiecki,
-    Pintelon and Schoukens 2006), so that the excitation matrix ``R_k`` (channels x
-    experiments) is ``sqrt(n)`` times a unitary matrix at every line: all inputs carry power
-    in all experiments and the FRF follows from ``H_k = Z_k R_k^-1`` with condition number 1.
+A multisine with period ``N`` samples at sample rate ``fs`` excites the DFT bins ``k``
+(frequencies ``k fs / N``) exactly, so that after transient removal every period is
+identical (no leakage) and the period spectra can be averaged. :func:`log_lines` picks the
+bins, :func:`design_multisine` the phases and the MIMO experiments (see its Notes).
 """
 
 from __future__ import annotations
@@ -163,6 +149,24 @@ def design_multisine(fs_hz: float, n_period: int, f_min_hz: float, f_max_hz: flo
     Returns
     -------
     Multisine
+
+    Notes
+    -----
+    * Excited lines: log-spaced DFT bins between ``f_min`` and ``f_max`` (duplicates after
+      rounding to bins removed), so that every decade gets about the same number of lines.
+    * Phases: random (uniform, seeded) or Schroeder,
+      ``phi_k = -2 pi sum_{l<k} (b_k - b_l) p_l`` (bins ``b``, relative powers ``p``;
+      ``-pi k (k-1) / K`` for consecutive flat lines), which keeps the crest factor low.
+    * The crest factor ``max|x| / rms(x)`` of every signal is reported.
+    * MIMO (``n_channels > 1``), ``n_channels`` experiments:
+
+      - ``"per_input"``: experiment ``e`` excites only channel ``e``;
+      - ``"orthogonal"``: every channel is excited in every experiment, channel ``i`` of
+        experiment ``e`` with the phase shift ``2 pi i e / n`` (the DFT matrix, Dobrowiecki,
+        Pintelon and Schoukens 2006), so that the excitation matrix ``R_k`` (channels x
+        experiments) is ``sqrt(n)`` times a unitary matrix at every line: all inputs carry
+        power in all experiments and the FRF follows from ``H_k = Z_k R_k^-1`` with condition
+        number 1.
     """
     if phases not in ("schroeder", "random"):
         raise InputError(f"phases must be 'schroeder' or 'random', got {phases!r}")

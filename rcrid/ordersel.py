@@ -1,22 +1,10 @@
 """Robust-control-relevant model order selection (thesis Section 3.4, Section 7.2).
 
-Cost (3.24)-(3.25): ``W(nx) = gamma(nx) + phi * nx``. Tuning (7.3)-(7.4): increasing the
-order from ``nx0`` to ``nx1`` must improve the Theorem 2 bound ``J(Po, C_exp) + 2 gamma`` by at
-least the fraction ``alpha``; that gives
-
-    phi = alpha * (J(Po, C_exp) + 2 gamma(nx0)) / (nx1 - nx0)          (7.4, rule="thesis")
-
-Note on (7.3) vs (7.4): W(nx1) <= W(nx0) means ``gamma0 - gamma1 >= phi (nx1 - nx0)``, while
-(7.3) means ``2 (gamma0 - gamma1) >= alpha (J + 2 gamma0)``. The two agree only with half the
-printed phi, ``alpha (J + 2 gamma0) / (2 (nx1 - nx0))`` (``rule="break_even"``). The printed
-(7.4) is the default (it is what the thesis' order selection used); with it an order increase
-must improve the Theorem 2 bound by ``2 alpha`` rather than ``alpha``. ``J(Po, C_exp)`` is the
-grid value from the FRF.
-
-:func:`select_order` runs a list of orders, each warm-started from the previous one (its
-denominator weighting and Lawson weights). :func:`sweep_fbw` repeats it over bandwidths
-and accepts a ``concurrent.futures``-style executor (``submit`` returning futures with
-``result()``), e.g. ``ProcessPoolExecutor`` or a ``dask.distributed.Client``.
+The cost is ``W(nx) = gamma(nx) + phi * nx`` (3.24)-(3.25) with the slope of
+:func:`phi_from_alpha` (the rules and why two exist are in its Notes). :func:`select_order`
+runs a list of orders, each warm-started from the previous one; :func:`sweep_fbw` repeats
+it over bandwidths on any ``concurrent.futures``-style executor (e.g.
+``ProcessPoolExecutor`` or a ``dask.distributed.Client``).
 """
 
 from __future__ import annotations
@@ -33,7 +21,22 @@ __all__ = ["OrderSelection", "phi_from_alpha", "select_order", "sweep_fbw", "swe
 
 def phi_from_alpha(J_o: float, gamma_nx0: float, nx0: int = 2, nx1: int = 4,
                    alpha: float = 0.05, rule: str = "thesis") -> float:
-    """Regularization slope phi of (7.4) (``rule="thesis"``) or the (7.3) break-even slope."""
+    """Regularization slope phi of (7.4) (``rule="thesis"``) or the (7.3) break-even slope.
+
+    Notes
+    -----
+    Tuning (7.3)-(7.4): increasing the order from ``nx0`` to ``nx1`` must improve the Theorem 2
+    bound ``J(Po, C_exp) + 2 gamma`` by at least the fraction ``alpha``; that gives::
+
+        phi = alpha * (J(Po, C_exp) + 2 gamma(nx0)) / (nx1 - nx0)          (7.4, rule="thesis")
+
+    (7.3) vs (7.4): W(nx1) <= W(nx0) means ``gamma0 - gamma1 >= phi (nx1 - nx0)``, while (7.3)
+    means ``2 (gamma0 - gamma1) >= alpha (J + 2 gamma0)``. The two agree only with half the
+    printed phi, ``alpha (J + 2 gamma0) / (2 (nx1 - nx0))`` (``rule="break_even"``). The
+    printed (7.4) is the default (it is what the thesis' order selection used); with it an
+    order increase must improve the Theorem 2 bound by ``2 alpha`` rather than ``alpha``.
+    ``J(Po, C_exp)`` is the grid value from the FRF.
+    """
     if not 0 <= alpha <= 1:
         raise InputError(f"alpha must be in [0, 1], got {alpha}")
     if nx1 <= nx0:

@@ -1,59 +1,11 @@
 """The one-command pipeline: FRF -> model set -> robust controller -> artifacts -> verification.
 
-:func:`run_pipeline` runs the stages of a study in order, each a function of the study and
-of the payloads of the stages it depends on:
-
-==============  ==========================================================================
-stage           what it does
-==============  ==========================================================================
-frf             the plant FRF: exact model FRF, a data file, or the closed-loop experiment
-                through the plant FMU (``frf.source``)
-experimental    C_exp (Table 7.1) and the loop-shaping weights (7.5)-(7.6), J(Po, C_exp)
-identification  P_RCR(nx) for every order, gamma, J(P_hat, C_exp), J_WC(P_RCR, C_exp),
-                the Theorem 2 bound, W(nx) and the selected order
-synthesis       skewed-mu DK-iteration on the selected model set, controller reduction,
-                evaluation of C_exp and C_RP (thesis tables 7.3-7.5), theorem checks
-discretization  the deployable controller at fs (Tustin prewarped at crossover or ZOH),
-                its frequency-response error and the delayed closed-loop check
-artifacts       C sources, controller FMUs (FMI 2 and 3), plant FMUs and the DBC
-cosim           co-simulation of the controller FMU against the plant FMU
-hil             lock-step HIL rehearsal on the virtual CAN bus
-report          report.html (always rebuilt; cheap), after the ``[verify]`` criteria are
-                evaluated into results.json (:mod:`rcrid.verify`)
-==============  ==========================================================================
-
-Caching
--------
-Every stage but the report is cached in ``DIR/cache/<stage>.npz`` under a key: the SHA-256
-of the stage name, the study tables the stage reads, the content (SHA-256) of every input
-file those tables name (``plant.file``, ``frf.file``), the keys of the stages it depends on,
-and a fingerprint of rcrid's own source files. A rerun into the same folder
-(``--force``) loads every stage whose key is unchanged and recomputes the others, so a
-change of, say, ``[cosim]`` reruns only ``artifacts`` (its DBC is sized for the scenario),
-``cosim``, ``hil`` and ``report``, and an edited FRF file
-reruns everything from ``frf`` on. The cache files hold data only (:mod:`rcrid.cachefile`:
-arrays and JSON, read with ``allow_pickle=False``); a file that is not valid is refused and
-its stage recomputed. Each file is authenticated with a per-user key kept outside the run
-folder, so the cache of a run folder received from someone else is refused too and its
-stages (and their files, e.g. FMU binaries) are made anew. Paths inside the run folder are
-stored relative to it, so a run folder can be moved or copied and rerun from its cache.
-Delete ``DIR/cache`` to start over.
-
-True system
------------
-Identification uses only the FRF. The evaluation figures that need the true system (J(Po, C)
-exactly, closed-loop poles, bandwidth) and the verification stages (plant FMU) use the
-study's plant model ``[plant]``, also when the FRF comes from a file or from the experiment:
-it is the reference the controller is verified against.
-
-Units
------
-The three-mass plant is identified and controlled in force units (N -> m), as in the thesis.
-The deployed controller outputs volts: ``C_V = C / k_act`` with the study's actuator constant
-(``deploy.actuator_gain_N_per_V``). The reticle stage is designed on the decoupled block of
-``Ty P Tu`` whose inputs are already volts; its deployed controller is mapped to the 14
-actuators with Tu and fed from the 14 sensors through Ty (block DOFs only; the other DOFs are
-closed by the diagonal experimental controller).
+:func:`run_pipeline` runs the stages of a study in order (``frf``, ``experimental``,
+``identification``, ``synthesis``, ``discretization``, ``artifacts``, ``cosim``, ``hil``,
+``report``), each a function of the study and of the payloads of the stages it depends on,
+and each but the report cached under a hash of its inputs (:func:`stage_keys`). What each
+stage computes, the cache rule, and which stages use the true plant model are in
+``docs/architecture.md`` and ``docs/results.md``.
 """
 
 from __future__ import annotations

@@ -1,12 +1,10 @@
-"""Benchmark plant models (benchmarks.md), built from mass, damping and stiffness matrices.
+"""Benchmark plant models, built from mass, damping and stiffness matrices.
 
 All models are continuous-time python-control :class:`~control.StateSpace` objects with
-states ``[q; dq/dt]`` (generalized positions first, then velocities) unless stated.
-
-* :func:`three_mass` -- SISO three-mass-spring-damper chain, force (N) -> position x1 (m).
-* :func:`two_mass` -- 2x2 two masses with a diagonal damper (benchmarks.md sec. 2).
-* :func:`reticle_stage` -- representative 14x14 reticle stage (``fmus/reticle_stage.toml``).
-* :func:`load_plant_file` -- validated reader of the plant data files under ``fmus/``.
+states ``[q; dq/dt]`` (positions first, then velocities) unless stated: :func:`three_mass`
+(SISO chain, force (N) -> x1 (m)), :func:`two_mass` (2x2, diagonal damper),
+:func:`reticle_stage` (representative 14x14 stage) and :func:`load_plant_file`, the validated
+reader of the plant data files under ``fmus/`` that hold every parameter with unit and reason.
 """
 
 from __future__ import annotations
@@ -632,7 +630,8 @@ def _build_reticle(r: _Reader, model: dict) -> ReticleStage:
         raise r.err("amplifier.enabled", "must be true or false")
     fa = r.num(amp, "bandwidth", "amplifier.", "Hz", positive=True) if amp else None
     if enabled and fa < 2000:
-        raise r.err("amplifier.bandwidth", f"must be >= 2000 Hz (benchmarks.md), got {fa}")
+        raise r.err("amplifier.bandwidth",
+                    f"must be >= 2000 Hz (the benchmark's amplifier), got {fa}")
     name = r.string(model, "name", "model.")
     mech = mechanical_ss(M, D, K, Bq, Cq)
     if enabled:
@@ -667,7 +666,7 @@ def _build_reticle(r: _Reader, model: dict) -> ReticleStage:
 
 # =========================================================================== shipped plants
 def three_mass() -> control.StateSpace:
-    """Three-mass-spring-damper chain of benchmarks.md sec. 1 (thesis Fig. 7.1).
+    """Three-mass-spring-damper chain of the three-mass benchmark (thesis Fig. 7.1).
 
     m1 -(k1, d1)- m2 -(k2, d2)- m3; the force F (N) acts on m1, the output is x1 (m).
     One rigid-body mode and two flexible modes: resonances 12.0 and 28.4 Hz,
@@ -698,7 +697,7 @@ def three_mass_custom(m, k, d) -> control.StateSpace:
 
 
 def two_mass(setting: str = "proportional") -> control.StateSpace:
-    """Two masses with a diagonal damper (benchmarks.md sec. 2), 2x2, 6 states.
+    """Two masses with a diagonal damper (two-mass benchmark, thesis Section 4.3), 2x2, 6 states.
 
     Parameters
     ----------

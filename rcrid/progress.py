@@ -1,15 +1,9 @@
 """Progress bars for loops that can take more than a few seconds.
 
-Use :func:`progress` instead of ``tqdm`` directly::
-
-    from rcrid.progress import progress
-    for nx in progress(orders, desc="identification", unit="order"):
-        ...
-
-Bars are written to stderr. They are off when stderr is not a terminal (CI, pipes, log
-files) and when the CLI runs with ``--quiet`` (which calls :func:`set_quiet`). The
-environment variable ``RCRID_PROGRESS`` overrides both: ``0`` turns bars off, ``1`` forces
-them on (useful to look at them in a captured terminal).
+Use :func:`progress` instead of ``tqdm`` directly. Bars are written to stderr; they are off
+when stderr is not a terminal (CI, pipes, log files) and with the CLI's ``--quiet``
+(:func:`set_quiet`). The environment variable ``RCRID_PROGRESS`` overrides both: ``0`` turns
+bars off, ``1`` forces them on.
 """
 
 from __future__ import annotations
@@ -77,6 +71,14 @@ def progress(
     -------
     tqdm.tqdm
         Iterates exactly like ``iterable`` whether or not the bar is shown.
+
+    Examples
+    --------
+    ::
+
+        from rcrid.progress import progress
+        for nx in progress(orders, desc="identification", unit="order"):
+            ...
     """
     file = kwargs.pop("file", sys.stderr)
     kwargs.setdefault("dynamic_ncols", True)

@@ -1,19 +1,8 @@
 """Controller order reduction that keeps J_WC: exact integrators/unstable part, reduced rest.
 
-The controller is ``C = W1 Cs W2`` (6.6) (for MIMO ``C = W1 Cs W2`` since C is nu x ny; the
-thesis' "W2 Cs W1" is the SISO-commutative form). The integrators of ``C`` are those of ``W1``
-and its roll-off is that of ``W2``, so the reduction works on the shaped controller ``Cs`` and
-the weights are re-attached exactly: ``C_r = W1 Cs_r W2``. This keeps the integrators exact by
-construction (reducing ``C`` itself moves them off ``s = 0`` by rounding, which breaks the exact
-cancellation against the zero of ``W1^-1`` in the shaped loop). Poles of ``Cs`` with
-``Re >= alpha`` are kept exactly as well: SLICOT AB09MD (balanced truncation) and AB09ND
-(singular perturbation approximation, which keeps the DC gain) split off the alpha-unstable
-part in real Schur form and reduce only the alpha-stable part. Both are tried at every order and
-the better one (smaller J_WC) is kept.
-
-The order is the lowest one whose J_WC (skewed-mu peak on the grid) is within ``tol`` (1 %) of
-the full-order controller's; it is then verified again with the refined skewed-mu peak.
-python-control's ``balred`` is avoided (segfault, python-control #1177).
+:func:`reduce_controller` reduces the shaped controller ``Cs`` (balanced truncation and
+singular perturbation, SLICOT AB09MD/AB09ND) and re-attaches the weights exactly; its Notes
+give the reasons and the order rule.
 """
 
 from __future__ import annotations
@@ -139,6 +128,25 @@ def reduce_controller(Cs, gp: GenPlant, weights, f_hz=None, tol: float = 0.01,
         Admissible relative increase of J_WC (0.01 = 1 %).
     min_order : int
         Smallest shaped-controller order tried.
+
+    Notes
+    -----
+    The controller is ``C = W1 Cs W2`` (6.6) (for MIMO ``C = W1 Cs W2`` since C is nu x ny;
+    the thesis' "W2 Cs W1" is the SISO-commutative form). The integrators of ``C`` are those
+    of ``W1`` and its roll-off is that of ``W2``, so the reduction works on the shaped
+    controller ``Cs`` and the weights are re-attached exactly: ``C_r = W1 Cs_r W2``. This keeps
+    the integrators exact by construction (reducing ``C`` itself moves them off ``s = 0`` by
+    rounding, which breaks the exact cancellation against the zero of ``W1^-1`` in the shaped
+    loop). Poles of ``Cs`` with ``Re >= alpha`` are kept exactly as well: SLICOT AB09MD
+    (balanced truncation) and AB09ND (singular perturbation approximation, which keeps the DC
+    gain) split off the alpha-unstable part in real Schur form and reduce only the
+    alpha-stable part. Both are tried at every order and the better one (smaller J_WC) is
+    kept.
+
+    The order is the lowest one whose J_WC (skewed-mu peak on the grid) is within ``tol``
+    (1 %) of the full-order controller's; it is then verified again with the refined skewed-mu
+    peak. python-control's ``balred`` is not used: it crashes on some of these systems
+    (https://github.com/python-control/python-control/issues/1177).
     """
     from rcrid.dk import analyze
     from rcrid.evaluate import worst_case

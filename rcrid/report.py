@@ -1,15 +1,8 @@
 """The self-contained HTML report of a run.
 
-:func:`render_report` assembles sections of paragraphs, tables and figures into one HTML
-file. Figures are embedded as base64 data URIs and the page loads nothing from a network,
-so it can be mailed to a colleague or opened offline. The page's template is
-``templates/report/report.html.j2``.
-
-Examples
---------
->>> fig = Figure_("figures/cost.png", "W(nx)")
->>> sec = Section("Order selection", figures=[fig])
->>> render_report("runs/x/report.html", "three_mass_3p5hz", [sec])  # doctest: +SKIP
+:func:`render_report` assembles sections of paragraphs, tables and figures into one HTML file
+(template ``templates/report/report.html.j2``). Figures are embedded as base64 data URIs and
+the page loads nothing from a network, so it can be mailed or opened offline.
 """
 
 from __future__ import annotations
@@ -115,6 +108,12 @@ def render_report(
     -------
     Path
         The written file.
+
+    Examples
+    --------
+    >>> fig = Figure_("figures/cost.png", "W(nx)")
+    >>> sec = Section("Order selection", figures=[fig])
+    >>> render_report("runs/x/report.html", "three_mass_3p5hz", [sec])  # doctest: +SKIP
     """
     env = jinja2.Environment(
         loader=jinja2.FunctionLoader(

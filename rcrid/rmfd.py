@@ -1,55 +1,11 @@
 """Right matrix fraction description (RMFD) parametrization of the nominal model (thesis Ch. 4).
 
-The nominal model is ``P(s) = B(s) A(s)^-1`` with ``A`` (nu x nu) and ``B`` (ny x nu)
-polynomial matrices whose structure is fixed by the pseudo-canonical controllability (p.c.c.)
-indices ``mu = (mu_1, ..., mu_nu)``, ``sum(mu) = nx``.
-
-Convention (a deliberate correction of (4.18)-(4.20))
------------------------------------------------------
-``A`` is in column *Popov* form: column reduced with column degrees ``mu_j``, leading
-column-coefficient matrix ``Gamma`` unit upper triangular (indices sorted non-increasing)::
-
-    [A(s)]_ij = delta_ij p_{mu_j}(s) + sum_{k < n_ij} alpha_{ijk} p_k(s)
-    n_jj = mu_j,   n_ij = mu_j + 1 if mu_i > mu_j  else  min(mu_i, mu_j)   (i != j)
-    [B(s)]_ij = sum_{k < nu_j} beta_{ijk} p_k(s)
-
-(``alpha_{ij mu_j}`` is the entry ``Gamma_ij``), with ``nu_j = mu_j`` (strictly proper) or
-``nu_j = mu_j - 1`` (relative degree >= 2, Theorem 4 / (4.26)). ``p_k`` is a polynomial basis
-of exact degree ``k`` (scaled monomials or a weighted Arnoldi orthonormal basis,
-:class:`PolyBasis`). This form is strictly proper for *every* theta (column-reducedness) and
-unique: the unimodular freedom ``A -> A U`` that keeps column degrees is removed by the
-degree bounds. For equal indices (all SISO cases, ``{3,3}``, ``{4,4,4}``) it is the
-thesis' parametrization with ``nu_j = mu_j`` numerator coefficients; the number of parameters
-is ``nx (nu + ny) - sum_{mu_i - mu_j >= 2} (mu_i - mu_j - 1)`` (the codimension of the systems
-with Kronecker indices ``mu``), minus ``ny nu`` for relative degree 2 and ``2 nu^2`` for the
-rigid-body constraint.
-
-Why not (4.18) literally: the thesis takes row-structured ``A`` (Example 1: off-diagonal
-entries of row ``i`` of degree ``mu_i - 1``) with a *free* numerator whose column ``j`` has
-``max(mu_max - 1, mu_j)`` coefficients. For the specific indices ``{4, 2}`` that is not
-strictly proper: ``A = [[s^4, a s^3], [0, s^2]]``, ``B = [[0, 0], [0, s^2]]`` gives
-``B A^-1 -> [[0, 0], [0, 1]]``; it also has 14 instead of 12 numerator parameters
-(non-identifiable). A free column-reduced ``A`` with ``Gamma = I`` is not unique either for
-unequal indices (``A -> A [[1, 0], [c, 1]]``). The admissibility test of C_r (Definition 15)
-is independent of this choice.
-
-Index choice: the generic (4.34) and specific (4.39) indices need index differences of at
-most 1 or 2; a plant that decouples into blocks of unequal McMillan degree (Theorem 7) has
-neither. :func:`kronecker_indices` reads the ordered controllability indices of a prior
-realization (admissible by construction); for the decoupled reticle stage they are
-``(2, 2, 4, 4, 4, 6)``. The Popov form above does not need sorted indices (``Gamma`` is then a
-permuted unit triangular matrix).
-
-Rigid-body constraint (Theorem 5, ``no = nu``): ``alpha_{ijk} = 0`` for ``k = 0, 1`` in a
-basis whose ``p_k`` for ``k >= 2`` are divisible by ``s^2``; then ``A(s) = s^2 Abar(s)`` and
-``P`` has ``nu`` rigid-body modes (double poles at 0). Both basis builders guarantee it.
-
-Parameter vector ``theta`` (4.21)-(4.23): ``theta = [theta_1; ...; theta_nu]``,
-``theta_j = [alpha_j; beta_j]``, ``alpha_j = [alpha_{i j k}]`` ordered ``i`` (row) major,
-``k`` minor over the free ``k``, ``beta_j`` likewise over rows ``i = 1..ny``.
-
-Theorem 9 (linear in theta): ``vec([B(xi); A(xi)]) = b(xi) + Phi(xi) theta`` (the thesis
-writes ``b - Phi theta``; the sign is a convention), implemented in :func:`phi_b`.
+The nominal model is ``P(s) = B(s) A(s)^-1`` with polynomial matrices ``A`` (nu x nu) and
+``B`` (ny x nu) whose structure is fixed by the pseudo-canonical controllability (p.c.c.)
+indices ``mu``, ``sum(mu) = nx``. :class:`RMFDStructure` holds the structure (in column
+Popov form, a deliberate correction of (4.18)-(4.20); reasons in its Notes),
+:class:`PolyBasis` the polynomial basis, :func:`phi_b` the linear map of Theorem 9 and
+:func:`to_statespace` the realization.
 """
 
 from __future__ import annotations
@@ -429,6 +385,55 @@ class RMFDStructure:
         Enforce relative degree >= 2 (numerator column degree ``mu_j - 2``, (4.26)).
     rigid_body : bool
         Enforce ``nu`` rigid-body modes (Theorem 5): needs every ``mu_j >= 2`` and even nx.
+
+    Notes
+    -----
+    Convention (a deliberate correction of (4.18)-(4.20)): ``A`` is in column *Popov* form:
+    column reduced with column degrees ``mu_j``, leading column-coefficient matrix ``Gamma``
+    unit upper triangular (indices sorted non-increasing)::
+
+        [A(s)]_ij = delta_ij p_{mu_j}(s) + sum_{k < n_ij} alpha_{ijk} p_k(s)
+        n_jj = mu_j,   n_ij = mu_j + 1 if mu_i > mu_j  else  min(mu_i, mu_j)   (i != j)
+        [B(s)]_ij = sum_{k < nu_j} beta_{ijk} p_k(s)
+
+    (``alpha_{ij mu_j}`` is the entry ``Gamma_ij``), with ``nu_j = mu_j`` (strictly proper) or
+    ``nu_j = mu_j - 1`` (relative degree >= 2, Theorem 4 / (4.26)). ``p_k`` is a polynomial
+    basis of exact degree ``k`` (scaled monomials or a weighted Arnoldi orthonormal basis,
+    :class:`PolyBasis`). This form is strictly proper for *every* theta (column-reducedness)
+    and unique: the unimodular freedom ``A -> A U`` that keeps column degrees is removed by the
+    degree bounds. For equal indices (all SISO cases, ``{3,3}``, ``{4,4,4}``) it is the thesis'
+    parametrization with ``nu_j = mu_j`` numerator coefficients; the number of parameters is
+    ``nx (nu + ny) - sum_{mu_i - mu_j >= 2} (mu_i - mu_j - 1)`` (the codimension of the
+    systems with Kronecker indices ``mu``), minus ``ny nu`` for relative degree 2 and
+    ``2 nu^2`` for the rigid-body constraint.
+
+    Why not (4.18) literally: the thesis takes row-structured ``A`` (Example 1: off-diagonal
+    entries of row ``i`` of degree ``mu_i - 1``) with a *free* numerator whose column ``j`` has
+    ``max(mu_max - 1, mu_j)`` coefficients. For the specific indices ``{4, 2}`` that is not
+    strictly proper: ``A = [[s^4, a s^3], [0, s^2]]``, ``B = [[0, 0], [0, s^2]]`` gives
+    ``B A^-1 -> [[0, 0], [0, 1]]``; it also has 14 instead of 12 numerator parameters
+    (non-identifiable). A free column-reduced ``A`` with ``Gamma = I`` is not unique either for
+    unequal indices (``A -> A [[1, 0], [c, 1]]``). The admissibility test of C_r
+    (Definition 15) is independent of this choice.
+
+    Index choice: the generic (4.34) and specific (4.39) indices need index differences of at
+    most 1 or 2; a plant that decouples into blocks of unequal McMillan degree (Theorem 7) has
+    neither. :func:`kronecker_indices` reads the ordered controllability indices of a prior
+    realization (admissible by construction); for the decoupled reticle stage they are
+    ``(2, 2, 4, 4, 4, 6)``. The Popov form above does not need sorted indices (``Gamma`` is
+    then a permuted unit triangular matrix).
+
+    Rigid-body constraint (Theorem 5, ``no = nu``): ``alpha_{ijk} = 0`` for ``k = 0, 1`` in a
+    basis whose ``p_k`` for ``k >= 2`` are divisible by ``s^2``; then ``A(s) = s^2 Abar(s)``
+    and ``P`` has ``nu`` rigid-body modes (double poles at 0). Both basis builders guarantee
+    it.
+
+    Parameter vector ``theta`` (4.21)-(4.23): ``theta = [theta_1; ...; theta_nu]``,
+    ``theta_j = [alpha_j; beta_j]``, ``alpha_j = [alpha_{i j k}]`` ordered ``i`` (row) major,
+    ``k`` minor over the free ``k``, ``beta_j`` likewise over rows ``i = 1..ny``.
+
+    Theorem 9 (linear in theta): ``vec([B(xi); A(xi)]) = b(xi) + Phi(xi) theta`` (the thesis
+    writes ``b - Phi theta``; the sign is a convention), implemented in :func:`phi_b`.
     """
 
     mu: tuple

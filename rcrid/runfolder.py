@@ -1,37 +1,10 @@
 """Run folders: where every rcrid command that produces results writes them.
 
-Layout (documented in docs/results.md)::
-
-    DIR/
-      results.json    figures and verdicts of the run, with "schema_version"
-      manifest.json   package versions, platform, study hashes, start/end time, status
-      log.txt         the log of the run (DEBUG from rcrid, INFO from libraries)
-      study.toml      verbatim copy of the study file (when the run has one)
-      study.json      the normalized study, every default filled in
-      figures/        PNG/SVG figures
-      artifacts/      controllers, C sources, FMUs, FRF data, time series
-
-A run never writes into an existing non-empty folder unless ``force=True`` (``--force`` on
-the command line); with ``force`` it writes its files over the old ones and deletes
-nothing. The folder is checked (created and probed for writing) when the
-:class:`RunFolder` is constructed, i.e. before any work starts.
-
-A :class:`RunFolder` holds an exclusive lock on ``DIR/.rcrid.lock`` (``fcntl.flock``) from
-its construction, before it writes anything into the folder, until :meth:`RunFolder.close`:
-a second run into the same folder fails at once with "in use by another rcrid run" and
-changes nothing. The operating system releases the lock when the process ends, also on
-SIGKILL; the lock file stays, and a folder holding only it counts as empty.
-
-JSON files are written atomically (temporary file and rename) with the permissions of any
-normal file (``0666`` less the umask).
-
-Examples
---------
->>> with RunFolder("runs/x", command="demo", study=study) as run:   # doctest: +SKIP
-...     with run.stage("frf"):
-...         save_frf(frf, run.artifact("frf_model.npz"))
-...         run.add_artifact("frf_model", run.artifact("frf_model.npz"))
-...     run.results["fbw_hz"] = study.design.fbw_hz
+A :class:`RunFolder` checks its folder (refusing a non-empty one without ``force``) and takes
+an exclusive lock on ``DIR/.rcrid.lock`` before it writes anything, then writes
+``results.json``, ``manifest.json``, ``log.txt``, the study copies, ``figures/`` and
+``artifacts/``; JSON files are written atomically. The layout, the lock and the JSON
+schemas are documented in ``docs/results.md``.
 """
 
 from __future__ import annotations
@@ -375,6 +348,29 @@ class RunFolder:
         Written to results.json by :meth:`write_results` and on close. Stages add keys.
     manifest : dict
         Written to manifest.json on open and on close.
+
+    Notes
+    -----
+    A run never writes into an existing non-empty folder unless ``force=True`` (``--force`` on
+    the command line); with ``force`` it writes its files over the old ones and deletes
+    nothing. The folder is checked (created and probed for writing) at construction, i.e.
+    before any work starts.
+
+    The exclusive lock on ``DIR/.rcrid.lock`` (``fcntl.flock``) is taken at construction,
+    before anything is written into the folder, and held until :meth:`RunFolder.close`: a
+    second run into the same folder fails at once with "in use by another rcrid run" and
+    changes nothing. The operating system releases the lock when the process ends, also on
+    SIGKILL; the lock file stays, and a folder holding only it counts as empty. JSON files are
+    written atomically (temporary file and rename) with the permissions of any normal file
+    (``0666`` less the umask).
+
+    Examples
+    --------
+    >>> with RunFolder("runs/x", command="demo", study=study) as run:   # doctest: +SKIP
+    ...     with run.stage("frf"):
+    ...         save_frf(frf, run.artifact("frf_model.npz"))
+    ...         run.add_artifact("frf_model", run.artifact("frf_model.npz"))
+    ...     run.results["fbw_hz"] = study.design.fbw_hz
     """
 
     def __init__(

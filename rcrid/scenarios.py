@@ -1,21 +1,9 @@
 """Co-simulation scenarios: reference moves, disturbances and sensor noise.
 
-A :class:`Scenario` holds every exogenous signal of a closed-loop run as arrays
-sampled at ``t_k = k * Ts`` (k = 0 .. n_steps-1). The arrays are generated once,
-up front, so that every consumer (the pure-Python reference loop, the FMU
-master and the compiled runner) sees bit-identical inputs; the random sensor
-noise in particular comes from a seeded :class:`numpy.random.Generator` and is
-never drawn inside a loop.
-
-Signal conventions (the loop itself is described in :mod:`rcrid.cosim`):
-
-``r``      (N, n_ref)  reference of each controlled coordinate (m or rad).
-``d_in``   (N, n_in)   input disturbance, added to the plant input *after* the
-                       DAC clamp, in the plant's input units (V for a plant with
-                       voltage inputs). ``d_in[k]`` acts over [t_k, t_{k+1}).
-``d_out``  (N, n_out)  output disturbance, added to the sensor signals (m).
-``noise``  (N, n_out)  sensor noise (m), added after ``d_out``.
-``quant``  float       sensor quantization step (m); 0 disables it.
+A :class:`Scenario` holds every exogenous signal of a closed-loop run as arrays sampled at
+``t_k = k * Ts``, generated once up front (the sensor noise from a seeded generator), so that
+the reference loop, the FMU master and the compiled runner see bit-identical inputs; the
+signals, shapes and units are listed in its Notes.
 """
 
 from __future__ import annotations
@@ -195,6 +183,19 @@ class Scenario:
     name : str
     meta : dict
         Free-form description (move parameters, seeds) written to the results.
+
+    Notes
+    -----
+    Signal conventions (``k = 0 .. n_steps-1``; the loop itself is described in
+    ``docs/cosim.md``)::
+
+        r      (N, n_ref)  reference of each controlled coordinate (m or rad).
+        d_in   (N, n_in)   input disturbance, added to the plant input *after* the DAC clamp,
+                           in the plant's input units (V for a plant with voltage inputs);
+                           d_in[k] acts over [t_k, t_{k+1}).
+        d_out  (N, n_out)  output disturbance, added to the sensor signals (m).
+        noise  (N, n_out)  sensor noise (m), added after d_out.
+        quant  float       sensor quantization step (m); 0 disables it.
     """
 
     Ts: float

@@ -1,43 +1,10 @@
 """Skewed structured singular value for one full uncertainty block plus one performance block.
 
-The structure handled here is the one of the robust-control-relevant model set (thesis
-Definition 23, (6.15)-(6.17)): the frequency response ``M(jw)`` of the weighted closed loop is
-partitioned as ::
-
-        [ q ]   [ M11  M12 ] [ p ]        p = Delta_u q,   sigma_max(Delta_u) <= 1
-        [ z ] = [ M21  M22 ] [ w ]
-
-with ``q`` of dimension ``nq`` (the signal into the uncertainty), ``p`` of dimension ``np_``
-(the signal out of it), ``w`` the performance inputs and ``z`` the performance outputs. The
-uncertainty size ``gamma`` is absorbed in ``M`` (the first block row of (6.12) carries it), so
-the uncertainty ball is the unit ball. The skewed-mu value is ::
-
-    mu_s(M) = max_{sigma_max(Delta_u) <= 1} sigma_max(Fu(M, Delta_u)),
-    Fu(M, Delta_u) = M22 + M21 Delta_u (I - M11 Delta_u)^-1 M12.
-
-Upper bound (exact for this structure: two full complex blocks, so the D-scale bound equals mu)
----------------------------------------------------------------------------------------------
-With ``Km = diag(I, I/beta)`` and ``D = diag(d I, I)``, ``mu_s <= beta`` iff there is ``d > 0``
-with ``sigma_max(D Km M D^-1) <= 1``. Writing ``t = d**2`` and ``s = beta**-2`` this is the
-linear matrix inequality ``t M1^H M1 + s M2^H M2 <= diag(t I, I)`` (``M1``, ``M2`` the block
-rows), whose feasible set in ``(t, s)`` is convex. For fixed ``t`` the smallest ``beta`` follows
-in closed form (push-through identity)::
-
-    beta(t)^2 = lambda_max( (A + (C + t E)(I - F - t G)^-1 (C + t E)^H) / t + B ),
-    A = M21 M21^H, B = M22 M22^H, C = M21 M11^H, E = M22 M12^H, F = M11 M11^H, G = M12 M12^H,
-
-valid for ``0 < t < t_max`` (``sigma_max([M11, d M12]) < 1``). Because the feasible set is
-convex, ``beta(t)`` is quasi-convex, hence unimodal in ``log t``: a golden-section search on
-``log d`` finds the optimum, and no separate bisection on ``beta`` is needed (the closed form
-*is* the bisection's limit). All of this is vectorized over frequencies.
-
-Lower bound
------------
-At the optimal ``d`` the scaled matrix ``X = D Km M D^-1`` has ``sigma_max(X) = 1``. Its top
-singular vectors (combined from the two largest ones when the maximum singular value is
-repeated, which is the non-smooth case) give a rank-one ``Delta_u`` of norm one, and
-``sigma_max(Fu(M, Delta_u))`` is a lower bound. A few steps of a power-type fixed-point
-iteration ``Delta_u <- (L^H a)(R b)^H / norms`` polish it; the best value is kept.
+The structure is that of the robust-control-relevant model set (thesis Definition 23,
+(6.15)-(6.17)), with gamma absorbed in ``M`` so that the uncertainty ball is the unit ball.
+:func:`skewed_mu` gives upper and lower bounds per frequency (method in its Notes),
+:func:`skewed_mu_peak` the refined peak over frequency and :func:`certify_mu` a bound that
+holds at every frequency.
 """
 
 from __future__ import annotations
@@ -256,6 +223,44 @@ def skewed_mu(
     Returns
     -------
     SkewMuResult
+
+    Notes
+    -----
+    The frequency response ``M(jw)`` of the weighted closed loop is partitioned as::
+
+            [ q ]   [ M11  M12 ] [ p ]        p = Delta_u q,   sigma_max(Delta_u) <= 1
+            [ z ] = [ M21  M22 ] [ w ]
+
+    with ``q`` of dimension ``nq`` (the signal into the uncertainty), ``p`` of dimension
+    ``np_`` (the signal out of it), ``w`` the performance inputs and ``z`` the performance
+    outputs. The uncertainty size ``gamma`` is absorbed in ``M`` (the first block row of (6.12)
+    carries it), so the uncertainty ball is the unit ball. The skewed-mu value is::
+
+        mu_s(M) = max_{sigma_max(Delta_u) <= 1} sigma_max(Fu(M, Delta_u)),
+        Fu(M, Delta_u) = M22 + M21 Delta_u (I - M11 Delta_u)^-1 M12.
+
+    Upper bound (exact for this structure: two full complex blocks, so the D-scale bound
+    equals mu). With ``Km = diag(I, I/beta)`` and ``D = diag(d I, I)``, ``mu_s <= beta`` iff
+    there is ``d > 0`` with ``sigma_max(D Km M D^-1) <= 1``. Writing ``t = d**2`` and
+    ``s = beta**-2`` this is the linear matrix inequality
+    ``t M1^H M1 + s M2^H M2 <= diag(t I, I)`` (``M1``, ``M2`` the block rows), whose feasible
+    set in ``(t, s)`` is convex. For fixed ``t`` the smallest ``beta`` follows in closed form
+    (push-through identity)::
+
+        beta(t)^2 = lambda_max( (A + (C + t E)(I - F - t G)^-1 (C + t E)^H) / t + B ),
+        A = M21 M21^H, B = M22 M22^H, C = M21 M11^H, E = M22 M12^H, F = M11 M11^H, G = M12 M12^H,
+
+    valid for ``0 < t < t_max`` (``sigma_max([M11, d M12]) < 1``). Because the feasible set is
+    convex, ``beta(t)`` is quasi-convex, hence unimodal in ``log t``: a golden-section search on
+    ``log d`` finds the optimum, and no separate bisection on ``beta`` is needed (the closed
+    form *is* the bisection's limit). All of this is vectorized over frequencies.
+
+    Lower bound. At the optimal ``d`` the scaled matrix ``X = D Km M D^-1`` has
+    ``sigma_max(X) = 1``. Its top singular vectors (combined from the two largest ones when the
+    maximum singular value is repeated, which is the non-smooth case) give a rank-one
+    ``Delta_u`` of norm one, and ``sigma_max(Fu(M, Delta_u))`` is a lower bound. A few steps of
+    a power-type fixed-point iteration ``Delta_u <- (L^H a)(R b)^H / norms`` polish it; the
+    best value is kept.
     """
     M = _check_blocks(M, nq, np_)
     N = M.shape[0]

@@ -1,29 +1,10 @@
 """Study files: the TOML description of one rcrid study, with defaults and validation.
 
 A study file names the plant, where its FRF comes from, the design targets, the synthesis
-settings, the deployment target and the verification scenarios. It is read with
-:mod:`tomllib` and validated completely on load:
-
-* an unknown table or key is an error that lists the valid keys (and suggests the closest);
-* a value of the wrong type or out of range is an error that names the dotted key path
-  (``design.alpha``) and the expected value;
-* all problems of a file are reported together in one :class:`~rcrid.errors.StudyError`,
-  whose ``problems`` attribute holds them one by one.
-
-The result is an immutable :class:`Study` made of frozen dataclasses, one per table, with
-every default filled in. :meth:`Study.hash` is a stable SHA-256 of the normalized content
-(defaults included, key order and formatting irrelevant), used to tag run folders and to
-cache stages; :meth:`Study.section_hash` hashes a subset of the tables.
-
-The full key reference is the ``SCHEMA`` text produced by :func:`schema_reference`
-(``rcrid study --schema`` prints it) and the short table in README.md.
-
-Examples
---------
->>> from rcrid.study import load_study
->>> s = load_study("studies/three_mass_3p5hz.toml")     # doctest: +SKIP
->>> s.design.fbw_hz, s.deploy.fs_hz                     # doctest: +SKIP
-(3.5, 10000.0)
+settings, the deployment target and the verification scenarios. :func:`load_study` validates
+it completely (all problems together in one :class:`~rcrid.errors.StudyError`, see its
+Notes) into an immutable :class:`Study` with every default filled in; the key reference is
+:func:`schema_reference` (``rcrid study --schema``) and ``docs/study-reference.md``.
 """
 
 from __future__ import annotations
@@ -1519,6 +1500,25 @@ def load_study(path: str | Path) -> Study:
     ------
     StudyError
         The file is missing, unreadable, not TOML, or does not match the schema.
+
+    The file is read with :mod:`tomllib` and validated completely on load:
+
+    * an unknown table or key is an error that lists the valid keys (and suggests the closest);
+    * a value of the wrong type or out of range is an error that names the dotted key path
+      (``design.alpha``) and the expected value;
+    * all problems of a file are reported together in one :class:`~rcrid.errors.StudyError`,
+      whose ``problems`` attribute holds them one by one.
+
+    :meth:`Study.hash` is a stable SHA-256 of the normalized content (defaults included, key
+    order and formatting irrelevant), used to tag run folders and to cache stages;
+    :meth:`Study.section_hash` hashes a subset of the tables.
+
+    Examples
+    --------
+    >>> from rcrid.study import load_study
+    >>> s = load_study("studies/three_mass_3p5hz.toml")     # doctest: +SKIP
+    >>> s.design.fbw_hz, s.deploy.fs_hz                     # doctest: +SKIP
+    (3.5, 10000.0)
     """
     p = find_study(path)
     try:

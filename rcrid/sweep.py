@@ -1,17 +1,9 @@
 """Bandwidth sweeps: identification and order selection for many fBW, in parallel, resumable.
 
-:func:`run_sweep` evaluates :func:`sweep_point` (identification over the study's orders plus
-order selection, for one target bandwidth) for every fBW on a local process pool or on a
-Dask distributed cluster. Each finished point is written at once to ``DIR/points/`` as its
-own JSON file (atomically), so an interrupted sweep resumes where it stopped: points whose
-file exists are never recomputed. At the end ``DIR/sweep.json`` lists every point in fBW
-order and ``DIR/figures/order_vs_fbw.png`` shows the selected order against fBW (Fig. 7.3).
-
-Each point runs on its own FRF grid, widened to two decades either side of its fBW
-(:func:`point_grid`), and reports the J of C_exp on its selected model set (exact norms and
-the certified worst case). A point without a result says why (``gap``): C_exp does not
-stabilize the plant, or the failure is not a property of the case; the figure draws it as
-a gap.
+:func:`run_sweep` evaluates :func:`sweep_point` for every fBW on a local process pool or a
+Dask cluster, writing each finished point at once to ``DIR/points/`` so that an interrupted
+sweep resumes where it stopped, and at the end ``DIR/sweep.json`` and the order-vs-fBW
+figure (Fig. 7.3); the Notes of :func:`sweep_point` say what a point holds.
 """
 
 from __future__ import annotations
@@ -80,6 +72,14 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
         their reason is listed in ``"failed"``. When the case itself cannot be identified
         (an :class:`~rcrid.errors.RcridError`, e.g. C_exp does not stabilize the plant at
         this bandwidth), ``selected_order`` is ``None`` and ``"error"`` says why.
+
+    Notes
+    -----
+    Each point runs identification over the study's orders plus order selection on its own FRF
+    grid, widened to two decades either side of its fBW (:func:`point_grid`), and reports the J
+    of C_exp on its selected model set (exact norms and the certified worst case). A point
+    without a result says why (``gap``): C_exp does not stabilize the plant, or the failure is
+    not a property of the case; the figure draws it as a gap.
     """
     from rcrid.pipeline import identification_table
 

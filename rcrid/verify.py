@@ -1,50 +1,11 @@
 """Verification gates: the study's ``[verify]`` criteria evaluated against what a run produced.
 
-Each criterion of :class:`rcrid.study.VerifySpec` belongs to one stage -- ``robust`` (the
-continuous robust controller C_RP with the plant model), ``discretization`` (the deployed
-discrete controller), ``cosim`` (controller FMU against the plant FMU) or ``hil`` (the
-rehearsal on the virtual bus) -- and becomes a :class:`Check` with limit, measured value,
-margin and pass/fail, which ``rcrid run``, ``rcrid cosim`` and ``rcrid hil`` store in
-``results.json`` (section ``verify``), print on stderr when failed, write as JUnit XML
-(``--junit FILE``, :mod:`rcrid.junit`) and turn into exit status :data:`EXIT_VERIFY_FAILED`
-(unless ``--no-verify``).
-
-Notes
------
-A few checks are always on: closed-loop stability of the robust, of the discretized and
-of the co-simulated (sampled) loop, no CRC or stale-frame errors in a rehearsal without
-injected faults, and the watchdog's safe state within ``hil.watchdog_ticks`` ticks of an
-outage under injected faults. Criteria whose stage did not run are reported as skipped,
-with the reason.
-
-Measured values (the functions below are plain numpy on the logged signals, each tested
-against an independent computation):
-
-* ``max_tracking_error_m``: ``max_k |e_k|`` with ``e = r - Ty y`` (true position, without
-  sensor noise), over every sample and every translational coordinate (coordinates named
-  ``R*``/``q_R*`` are rotations in rad and are not compared with a limit in m).
-* ``max_rms_error_m``: ``sqrt(mean(e_k^2))`` over ``t_k >= settle_after_s`` (default: the end
-  of the move), the largest over the translational coordinates.
-* ``max_settling_time_s``: on the moving coordinate, in the window from the end of the move
-  ``t_e`` to the first disturbance after it (or the end of the scenario): ``t_{j+1} - t_e``
-  with ``j`` the last sample with ``|e_j| > settle_band_m``; 0 when the error never leaves the
-  band; not settled (fails) when it is still outside at the end of the window.
-* ``max_overshoot``: ``max(0, max sign(d) (y_k - r_e)) / |d|`` over the move and the settling
-  window, with ``d`` the move distance and ``r_e`` the reference at the end of the move.
-* ``max_saturation_fraction``: samples with any actuator at or beyond its DAC limit / samples.
-* ``max_reference_deviation``: ``max|m - m_ref| / max|m_ref|`` against
-  :func:`rcrid.cosim.simulate_reference` (the pure-Python loop).
-* ``min_modulus_margin``: ``1 / ||S||_inf`` from the exact H-infinity norm (SLICOT AB13DD,
-  not a grid) of the output sensitivity ``(I + P C)^-1`` and, MIMO, of the input sensitivity
-  ``(I + C P)^-1``: the smaller margin of the two; 0 for an unstable loop.
-* ``max_deadline_miss_fraction``: ticks without an on-time actuator set / (ticks - 1) (tick 0
-  cannot have one: the first set answers sensor set 0).
-* safe state: for every outage (``watchdog_ticks`` consecutive ticks in ``run`` without an
-  on-time set) the number of ticks from its first missing tick to the first tick in the safe
-  state with every output at 0 V; the limit is ``watchdog_ticks``.
-
-Margins are in the criterion's unit and positive when the check passes: ``limit - measured``
-for an upper limit, ``measured - limit`` for a lower one.
+Each criterion of :class:`rcrid.study.VerifySpec` belongs to one stage (``robust``,
+``discretization``, ``cosim`` or ``hil``) and becomes a :class:`Check` with limit, measured
+value, margin (positive when it passes) and pass/fail, which ``rcrid run``, ``rcrid cosim``
+and ``rcrid hil`` store in ``results.json``, write as JUnit XML (:mod:`rcrid.junit`) and turn
+into exit status :data:`EXIT_VERIFY_FAILED`. Every criterion, its unit and its measured
+value, and the checks that are always on, are listed in ``docs/study-reference.md``.
 """
 
 from __future__ import annotations

@@ -1,16 +1,7 @@
-"""Loop-shaping weights W1, W2 (thesis (7.5)-(7.6)) and their closed-loop forms (6.5).
+"""Loop-shaping weights W1, W2 (thesis (7.5)-(7.6)) and the shaped plant and controller (6.4)-(6.6).
 
-    W1(s) = K (s + w(fI))/s,      fI = fBW/5      (integral action)
-    W2(s) = K / (s/w(fR) + 1),    fR = 4 fBW      (roll-off)
-
-The same gain K in both ("equally distributed"), chosen so that |W2 Po W1| = 1 at fBW on
-the plant FRF (benchmarks.md; thesis: "the bandwidth of W2 Po W1 is fBW"). MIMO: diagonal,
-one (fBW_i, K_i) per axis using Po_ii.
-
-Shaped plant and controller (6.4), (6.6): Ps = W2 P W1 and Cs = W1^-1 C W2^-1, i.e.
-C = W1 Cs W2 (the thesis' (6.6) "C = W2 Cs W1" is the SISO-commutative form; for MIMO the
-dimensions force C = W1 Cs W2 since C is nu x ny, W1 nu x nu, W2 ny x ny). Then
-J = ||W T(P,C) V||inf = ||T(Ps, Cs)||inf with W = diag(W2, W1^-1), V = diag(W2^-1, W1).
+:func:`loop_shaping_weights` builds the weights from the bandwidth and the plant;
+:class:`LoopWeights` forms ``Ps = W2 P W1`` and ``Cs = W1^-1 C W2^-1`` (see their Notes).
 """
 
 from __future__ import annotations
@@ -49,6 +40,13 @@ class LoopWeights:
     W2 : control.StateSpace   (ny x ny) output weight, first-order roll-off per axis
     K : ndarray (n,)          gain per axis (same in W1 and W2)
     fbw_hz, fI_hz, fR_hz : ndarray (n,)   bandwidth, integrator corner, roll-off corner
+
+    Notes
+    -----
+    Shaped plant and controller (6.4), (6.6): Ps = W2 P W1 and Cs = W1^-1 C W2^-1, i.e.
+    C = W1 Cs W2 (the thesis' (6.6) "C = W2 Cs W1" is the SISO-commutative form; for MIMO the
+    dimensions force C = W1 Cs W2 since C is nu x ny, W1 nu x nu, W2 ny x ny). Then
+    J = ||W T(P,C) V||inf = ||T(Ps, Cs)||inf with W = diag(W2, W1^-1), V = diag(W2^-1, W1).
     """
 
     W1: control.StateSpace
@@ -279,6 +277,17 @@ def loop_shaping_weights(fbw_hz, plant) -> LoopWeights:
     Returns
     -------
     LoopWeights
+
+    Notes
+    -----
+    ::
+
+        W1(s) = K (s + w(fI))/s,      fI = fBW/5      (integral action)
+        W2(s) = K / (s/w(fR) + 1),    fR = 4 fBW      (roll-off)
+
+    The same gain K in both ("equally distributed"), chosen so that |W2 Po W1| = 1 at fBW on
+    the plant FRF (the thesis: "the bandwidth of W2 Po W1 is fBW"). MIMO: diagonal, one
+    (fBW_i, K_i) per axis using Po_ii.
     """
     ny, nu = _plant_dims(plant)
     if ny != nu:

@@ -1,4 +1,4 @@
-"""Controller FMUs (issue 6, "Controller FMU"): FMI 2.0/3.0 co-simulation FMUs of the
+"""Controller FMUs: FMI 2.0/3.0 co-simulation FMUs of the
 generated C core, built with the fixed FMI layer."""
 
 from __future__ import annotations

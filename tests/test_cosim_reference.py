@@ -27,7 +27,7 @@ TS = 1e-4
 
 
 def three_mass_ss() -> ct.StateSpace:
-    """Three-mass chain of benchmarks.md, force (N) -> x1 (m), built independently here."""
+    """Three-mass benchmark chain, force (N) -> x1 (m), built independently here."""
     m = np.array([1.0, 0.48682, 0.891195])
     k1, k2, d = 7986.88, 4134.93, 2.856
     K = np.array([[k1, -k1, 0], [-k1, k1 + k2, -k2], [0, -k2, k2]])

@@ -178,7 +178,7 @@ def test_bad_input():
 
 
 def test_generalized_plant_from_model_set(three_mass_sets):
-    """Consumer check (issue 5 adapter): M = Fl(G, Cs) has M11 = 0, M22 = T(Ps_hat, Cs)."""
+    """Consumer check (the synthesis adapter): M = Fl(G, Cs) has M11 = 0, M22 = T(Ps_hat, Cs)."""
     from rcrid import genplant
 
     frf, out = three_mass_sets

@@ -1,4 +1,4 @@
-"""Plant FMUs (issue 7): exact ZOH against an independent scipy simulation, validation,
+"""Plant FMUs: exact ZOH against an independent scipy simulation, validation,
 simulate_fmu, bad input, noise/quantization/clamping parameters, build-time validation."""
 
 from __future__ import annotations

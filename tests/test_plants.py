@@ -158,7 +158,7 @@ def _edit(path, old, new):
 
 def test_plant_file_missing_field(tmp_path):
     p = _copy(tmp_path, "three_mass")
-    _edit(p, 'k2 = { value = 4134.93, unit = "N/m", why = "benchmarks.md sec. 1" }\n', "")
+    _edit(p, 'k2 = { value = 4134.93, unit = "N/m", why = "benchmark" }\n', "")
     with pytest.raises(InputError, match=r"field 'parameters.k2': missing"):
         load_plant_file(p)
 
@@ -202,7 +202,7 @@ def test_plant_file_bad_damping_coupling(tmp_path):
 
 def test_plant_file_missing_why_and_bad_toml(tmp_path):
     p = _copy(tmp_path, "two_mass")
-    _edit(p, 'm2 = { value = 0.5, unit = "kg", why = "benchmarks.md sec. 2" }',
+    _edit(p, 'm2 = { value = 0.5, unit = "kg", why = "benchmark" }',
           'm2 = { value = 0.5, unit = "kg" }')
     with pytest.raises(InputError, match=r"parameters.m2': missing 'why'"):
         load_plant_file(p)

@@ -87,7 +87,7 @@ def test_admissibility_invariant_under_similarity():
 CASES = [((6,), 1, True), ((4, 2), 2, False), ((3, 3), 2, False), ((4, 4, 4), 3, True)]
 
 
-# scaled monomials only at low degree (companion forms are ill-conditioned, see lessons.md)
+# scaled monomials only at low degree (companion forms are ill-conditioned)
 @pytest.mark.parametrize("mu,ny,rigid,kind",
                          [c + (k,) for c in CASES for k in ("monomial", "arnoldi")]
                          + [((12,), 1, True, "arnoldi"), ((6, 6), 2, True, "arnoldi"),

@@ -311,7 +311,7 @@ def test_every_shipped_study_loads(path):
                 assert got == value, f"{table}.{key}"
 
 
-def test_benchmark_cases_match_benchmarks_md():
+def test_benchmark_cases_match_the_benchmark_description():
     fbw = {"three_mass_0p45hz": 0.45, "three_mass_3p5hz": 3.5, "three_mass_345hz": 345.0}
     for name, f in fbw.items():
         s = load_study(REPO / "studies" / f"{name}.toml")

@@ -1,27 +1,11 @@
 """Plant cases: one module per ``plant.kind``, found through a registry.
 
-A plant case (:class:`~rcrid.cases.base.PlantCase`) answers every plant-specific question
-of the pipeline -- design plant, true plant and plant FMU, default experimental controller,
-input gain and units, decoupling, deployment embedding -- so that no module outside this
-package looks at ``plant.kind``. :func:`case_for` gives the case of a study.
-
-Registering a new case costs one module and one line::
-
-    from rcrid.cases import PlantCase, register_case
-
-    class MyCase(PlantCase):
-        kind = "my_stage"
-        ...
-
-    register_case("my_stage", MyCase)
-
-Installed packages can also register cases through the entry-point group
-``rcrid.plant_cases`` (name = kind, value = ``module:Class``), loaded on first use.
-
-Notes
------
-The shipped cases are registered lazily by module path, so importing this package does not
-import python-control; the case class is imported when a study of that kind is first used.
+A plant case (:class:`~rcrid.cases.base.PlantCase`) answers every plant-specific question of
+the pipeline, so that no module outside this package looks at ``plant.kind``;
+:func:`case_for` gives the case of a study. A new case is one module and one
+:func:`register_case` call (or an entry point in the group ``rcrid.plant_cases``); the
+shipped cases are registered lazily by module path, so importing this package does not
+import python-control.
 """
 
 from __future__ import annotations
@@ -67,6 +51,21 @@ def register_case(kind: str, cls: type[PlantCase] | str) -> None:
     """Register the plant case class ``cls`` (or its ``"module:Class"`` path) for ``kind``.
 
     A later registration of the same kind replaces the earlier one.
+
+    Examples
+    --------
+    ::
+
+        from rcrid.cases import PlantCase, register_case
+
+        class MyCase(PlantCase):
+            kind = "my_stage"
+            ...
+
+        register_case("my_stage", MyCase)
+
+    Installed packages can also register cases through the entry-point group
+    ``rcrid.plant_cases`` (name = kind, value = ``module:Class``), loaded on first use.
     """
     if not isinstance(kind, str) or not kind.isidentifier():
         raise InputError(f"a plant kind must be an identifier, got {kind!r}")

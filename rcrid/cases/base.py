@@ -1,22 +1,11 @@
 """The plant-case protocol: what the application needs to know about one kind of plant.
 
-A plant case is bound to one study (read duck-typed: ``study.plant``, ``study.design``,
-``study.deploy``, ``study.resolve``) and answers every plant-specific question of the
-pipeline: the design plant, the true plant used for verification (and the plant FMU that
-integrates it), the default experimental controller, the input gain and units, the
-decoupling Tu/Ty, and how a designed controller is embedded for deployment.
-
-Notes
------
-Units. A case's design plant ``Po`` maps *model inputs* (N for a force-input plant, V for a
-plant whose model already contains the actuator) to the controlled coordinates. The
-deployed controller outputs volts; :meth:`PlantCase.input_gain` is the number of model
-input units per volt (the actuator constant ``deploy.actuator_gain_N_per_V`` for a force
-input, 1 for a voltage input), so ``C_V = C / input_gain``.
-
-Layering. This package sits above the core numerics, simulation, code generation and HIL,
-and below the application (study, run folder, pipeline, report, CLI). It never imports
-those; a case reads the study object it is given.
+A :class:`PlantCase` is bound to one study (read duck-typed: ``study.plant``,
+``study.design``, ``study.deploy``, ``study.resolve``) and answers every plant-specific
+question of the pipeline: design plant, true plant and plant FMU, default experimental
+controller, input gain and units, decoupling Tu/Ty, and the deployment embedding. The
+package sits above the core numerics, simulation, code generation and HIL, and below the
+application, which it never imports.
 """
 
 from __future__ import annotations
@@ -56,6 +45,14 @@ class PlantCase:
     ----------
     study : rcrid.study.Study
         The study the case serves (read only).
+
+    Notes
+    -----
+    Units. A case's design plant ``Po`` maps *model inputs* (N for a force-input plant, V for a
+    plant whose model already contains the actuator) to the controlled coordinates. The
+    deployed controller outputs volts; :meth:`PlantCase.input_gain` is the number of model
+    input units per volt (the actuator constant ``deploy.actuator_gain_N_per_V`` for a force
+    input, 1 for a voltage input), so ``C_V = C / input_gain``.
     """
 
     #: the ``plant.kind`` string of the case

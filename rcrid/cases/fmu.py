@@ -1,24 +1,10 @@
 """Plant case ``kind = "fmu"``: your plant as an FMI 2.0 or 3.0 co-simulation FMU.
 
-``plant.fmu`` is the path of the FMU (built by any tool), ``plant.inputs`` / ``plant.outputs``
-name its input and output variables in loop order, and ``plant.input_units`` /
-``plant.output_units`` give their units. The FRF comes from the closed-loop experiment through
-the FMU (``[frf] source = "experiment"``; C_exp from ``[controller]``, since there is no
-model to tune Table 7.1 on) or from a file. Co-simulation and the HIL rehearsal run against the
-FMU itself.
-
-Notes
------
-FMUs rcrid did not build. Only the co-simulation interface is used (an FMI 2 FMU that also
-offers Model Exchange is fine); the master steps it at the controller's ``Ts`` with a constant
-step (so ``canHandleVariableCommunicationStepSize = false`` and another default step size do
-not matter); inputs not named in ``plant.inputs`` keep their start values. Checked when the
-study is loaded: a co-simulation interface, a binary for this platform, and every named
-variable with the right causality and a Real/Float64 type.
-
-The reference loop of the co-simulation (``max_rel_deviation_from_reference``) runs on the
-identified nominal model P_hat: its deviation measures how well P_hat reproduces the FMU in
-the loop, not a code-generation error.
+``plant.fmu`` is the path of the FMU (built by any tool), ``plant.inputs`` /
+``plant.outputs`` name its variables in loop order and ``plant.input_units`` /
+``plant.output_units`` give their units. The FRF comes from the closed-loop experiment
+through the FMU (C_exp from ``[controller]``) or from a file; co-simulation and the HIL
+rehearsal run against the FMU itself (what is required of the FMU is in :class:`FMUCase`).
 """
 
 from __future__ import annotations
@@ -54,7 +40,21 @@ class _GivenFMU(dict):
 
 
 class FMUCase(PlantCase):
-    """A plant given as a co-simulation FMU."""
+    """A plant given as a co-simulation FMU.
+
+    Notes
+    -----
+    FMUs rcrid did not build. Only the co-simulation interface is used (an FMI 2 FMU that also
+    offers Model Exchange is fine); the master steps it at the controller's ``Ts`` with a
+    constant step (so ``canHandleVariableCommunicationStepSize = false`` and another default
+    step size do not matter); inputs not named in ``plant.inputs`` keep their start values.
+    Checked when the study is loaded: a co-simulation interface, a binary for this platform,
+    and every named variable with the right causality and a Real/Float64 type.
+
+    The reference loop of the co-simulation (``max_rel_deviation_from_reference``) runs on the
+    identified nominal model P_hat: its deviation measures how well P_hat reproduces the FMU in
+    the loop, not a code-generation error.
+    """
 
     kind = "fmu"
     summary = "your plant as an FMI 2.0/3.0 co-simulation FMU (any tool)"

@@ -1,18 +1,11 @@
 """Plant case ``kind = "frf"``: a measured FRF and nothing else.
 
-The study gives the FRF of the machine (``[frf] source = "file"``, ``file = ...``: ``.csv``,
-``.npz`` or ``.mat``, see :func:`rcrid.frf.load_frf`) and, optionally, the units it expects
-(``plant.input_units`` / ``plant.output_units``; a file whose units contradict them is
-refused). There is no model of the machine: the evaluation figures that need the true system
-are computed on the measured FRF (grid values, no exact norm, no closed-loop poles), and the
-deployment is verified against a plant FMU built from the identified nominal model P_hat of
-the selected order. The results (``verification``) and the report say so.
-
-Notes
------
-Input units as for ``state_space``: all inputs in ``V`` means the FRF already contains the
-actuator (input gain 1); any other unit is divided out with ``deploy.actuator_gain_N_per_V``
-when the controller is deployed.
+The study gives the FRF of the machine (``[frf] source = "file"``, read by
+:func:`rcrid.frf.load_frf`) and optionally its units (a file whose units contradict them is
+refused). Without a model, the figures that need the true system are computed on the
+measured FRF (grid values, no exact norm, no closed-loop poles), and the deployment is
+verified against a plant FMU of the identified nominal model P_hat; results and report say
+so. Input units as for ``state_space`` (see :class:`FRFCase`).
 """
 
 from __future__ import annotations
@@ -28,7 +21,14 @@ _C_IDENT = re.compile(r"[^A-Za-z0-9_]")
 
 
 class FRFCase(PlantCase):
-    """A plant known only by its measured FRF."""
+    """A plant known only by its measured FRF.
+
+    Notes
+    -----
+    Input units as for ``state_space``: all inputs in ``V`` means the FRF already contains the
+    actuator (input gain 1); any other unit is divided out with ``deploy.actuator_gain_N_per_V``
+    when the controller is deployed.
+    """
 
     kind = "frf"
     summary = "a measured FRF only; verification against the identified model P_hat"

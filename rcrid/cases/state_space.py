@@ -1,20 +1,10 @@
 """Plant case ``kind = "state_space"``: your plant as a continuous-time A, B, C, D.
 
-``plant.file`` is a ``.npz``, ``.mat`` (arrays ``A``, ``B``, ``C``, ``D``) or ``.toml`` file
-(top-level arrays of the same names), read by :func:`rcrid.lti.load_state_space`;
-``plant.inputs`` / ``plant.outputs`` name the signals and ``plant.input_units`` /
-``plant.output_units`` give their units. Any square size works. The same model is the design
-plant, the true plant of the verification and the plant FMU (exact-ZOH builder,
-:mod:`codegen.plantfmu`).
-
-Notes
------
-Input units. If every input is in ``V``, the model already contains the actuator and the
-deployed controller drives it directly (input gain 1). Otherwise (``N``, ``N m``, ``A``, ...)
-the model input is what the actuator delivers and the deployed controller is divided by
-``deploy.actuator_gain_N_per_V``, the actuator constant in model input units per volt; the
-plant FMU multiplies its voltage inputs by the same constant. Default units: ``N`` in, ``m``
-out.
+``plant.file`` (``.npz``, ``.mat`` or ``.toml`` with arrays ``A``, ``B``, ``C``, ``D``) is read
+by :func:`rcrid.lti.load_state_space`; ``plant.inputs`` / ``plant.outputs`` name the signals
+and ``plant.input_units`` / ``plant.output_units`` give their units (default ``N`` in, ``m``
+out). Any square size works; the same model is the design plant, the true plant and the
+plant FMU (:mod:`rcrid.codegen.plantfmu`). Units: see :class:`StateSpaceCase`.
 """
 
 from __future__ import annotations
@@ -30,7 +20,16 @@ _C_IDENT = re.compile(r"[^A-Za-z0-9_]")
 
 
 class StateSpaceCase(PlantCase):
-    """A user plant given as continuous-time state-space matrices."""
+    """A user plant given as continuous-time state-space matrices.
+
+    Notes
+    -----
+    Input units. If every input is in ``V``, the model already contains the actuator and the
+    deployed controller drives it directly (input gain 1). Otherwise (``N``, ``N m``, ``A``,
+    ...) the model input is what the actuator delivers and the deployed controller is divided
+    by ``deploy.actuator_gain_N_per_V``, the actuator constant in model input units per volt;
+    the plant FMU multiplies its voltage inputs by the same constant.
+    """
 
     kind = "state_space"
     summary = "your plant as continuous A, B, C, D (.npz, .mat or .toml)"

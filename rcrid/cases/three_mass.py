@@ -1,6 +1,6 @@
 """Plant case ``kind = "three_mass"``: the SISO three-mass-spring-damper chain.
 
-Force on m1 (N) -> position x1 (m) (benchmarks.md sec. 1, thesis Chapter 7); ``plant.file``
+Force on m1 (N) -> position x1 (m) (three-mass benchmark, thesis Chapter 7); ``plant.file``
 may replace the shipped ``fmus/three_mass.toml``. The model input is a force, so the
 deployed controller is divided by the actuator constant ``deploy.actuator_gain_N_per_V``
 and the plant FMU integrates the same model with that constant.

@@ -1,6 +1,6 @@
 """Plant case ``kind = "two_mass"``: two masses with a diagonal damper, 2x2.
 
-Forces [F1, F2] (N) -> positions [x1, x2] (m) (benchmarks.md sec. 2, thesis Section 4.3),
+Forces [F1, F2] (N) -> positions [x1, x2] (m) (two-mass benchmark, thesis Section 4.3),
 in the ``"general"`` (default) or ``"proportional"`` damping setting. It deploys like the
 three-mass plant: the controller outputs volts (divided by the actuator constant
 ``deploy.actuator_gain_N_per_V``) and the plant FMU is the exact-ZOH FMU of the same model.

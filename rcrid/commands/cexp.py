@@ -1,13 +1,9 @@
 """``rcrid cexp``: experimental controller C_exp (Table 7.1) and J(Po, C_exp) per case.
 
-For each case (a bandwidth in Hz, or a study file/name whose ``design.fbw_hz`` and
-``plant.kind`` are used) it designs C_exp with k_c from the plant, the loop-shaping weights
-(7.5)-(7.6), checks closed-loop stability, and prints the bandwidth of C_exp (Definition 20,
-per loop) and J(Po, C_exp) = ||T(Ps, Cs)||inf on the benchmark grid and exactly.
-
-    rcrid cexp                      # the three-mass cases 0.45, 3.5 and 345 Hz
-    rcrid cexp 1.0 10 --plant two_mass
-    rcrid cexp three_mass_3p5hz --json out.json
+For each case (a bandwidth in Hz, or a study whose ``design.fbw_hz`` and ``plant.kind`` are
+used) :func:`cexp_case` designs C_exp and the loop-shaping weights (7.5)-(7.6), checks
+closed-loop stability, and reports the bandwidth of C_exp (Definition 20, per loop) and
+J(Po, C_exp) on the benchmark grid and exactly (usage in :func:`run`).
 """
 
 from __future__ import annotations
@@ -116,6 +112,16 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``rcrid cexp``; return the exit status.
+
+    Examples
+    --------
+    ::
+
+        rcrid cexp                      # the three-mass cases 0.45, 3.5 and 345 Hz
+        rcrid cexp 1.0 10 --plant two_mass
+        rcrid cexp three_mass_3p5hz --json out.json
+    """
     rows = [cexp_case(f, k, study=s) for f, k, s in _cases_from_args(args.targets, args.plant)]
     hdr = (f"{'plant':<14}{'fBW [Hz]':>10}{'f_bw C_exp [Hz]':>22}{'J grid':>12}"
            f"{'J exact':>12}{'f_peak [Hz]':>13}")

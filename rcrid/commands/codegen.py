@@ -1,12 +1,10 @@
 """``rcrid codegen CONTROLLER --out DIR``: C sources and controller FMUs of a controller.
 
-Writes ``DIR/NAME.h``, ``DIR/NAME.c`` (controller C core, :func:`codegen.csource.generate_c`),
-``DIR/NAME_fmi2.fmu``, ``DIR/NAME_fmi3.fmu`` (:mod:`codegen.controllerfmu`) and
-``DIR/NAME_report.json`` (discretization report).
-
-``CONTROLLER`` is a controller file written by :func:`rcrid.ctrlio.save_controller`
-(continuous time, discretized here), or a plain ``.npz`` with arrays ``A, B, C, D`` and
-optionally ``Ts`` (> 0: already discrete, shift form; absent or 0: continuous).
+Writes ``DIR/NAME.h``, ``DIR/NAME.c`` (:func:`rcrid.codegen.csource.generate_c`), the FMI 2
+and 3 controller FMUs (:mod:`rcrid.codegen.controllerfmu`) and ``DIR/NAME_report.json``
+(discretization report). ``CONTROLLER`` is a controller file of :mod:`rcrid.ctrlio`
+(continuous, discretized here) or a plain ``.npz`` of ``A, B, C, D`` and optionally ``Ts``
+(> 0: already discrete, shift form).
 """
 
 from __future__ import annotations

@@ -1,19 +1,11 @@
 """``rcrid hil``: rehearse a controller against the real-time target emulator over CAN.
 
-``STUDY_OR_RUN`` is a study file / shipped study name, or a run folder (with
-``study.toml``); the controller is the run's robust controller when the run
-folder holds one, else the experimental controller C_exp of the study's
-bandwidth (as for ``rcrid cosim``). The plant is the study's plant FMU (or the
-exact-ZOH Python plant with ``--plant python``), the controller the generated C
-code through ctypes (or its Python reference stepper with ``--controller
-python``). The scenario is the study's ``[cosim]`` table, the settings the
-``[hil]`` table. Everything goes to the run folder ``--out``:
-``artifacts/hil/`` holds the DBC, the CAN log, the signals (npz, csv) and
-``summary.json``.
-
-The sensor frames are sized for the scenario (see ``hil/README.md``); a rehearsal in
-which a sensor value leaves the frame range fails (exit 2) with the reason, after its
-signals and log are saved.
+``STUDY_OR_RUN`` is a study or a run folder; the controller is the run's robust controller
+when there is one, else the study's C_exp. The plant is the study's plant FMU (or
+``--plant python``), the controller the generated C code (or ``--controller python``), the
+scenario ``[cosim]`` and the settings ``[hil]``; ``artifacts/hil/`` of ``--out`` holds the
+DBC, the CAN log, the signals and ``summary.json``. A sensor value outside the frame range
+(frames are sized for the scenario, see ``hil/README.md``) fails the rehearsal (exit 2).
 """
 
 from __future__ import annotations
