@@ -1,7 +1,7 @@
 """ctypes binding of a generated controller C core (for tests, cosim and benchmarks).
 
 :func:`compile_shared` builds the generated ``NAME.c`` plus a small shim (sizeof, batch loop)
-into a shared library with exactly the warning flags of :data:`codegen.csource.GCC_FLAGS`;
+into a shared library with exactly the warning flags of :data:`rcrid.codegen.csource.GCC_FLAGS`;
 :class:`CController` loads it and owns one instance (``NAME_t`` storage allocated from Python).
 """
 

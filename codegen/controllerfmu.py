@@ -31,12 +31,12 @@ def controller_variable_names(real) -> dict[str, list[str]]:
 
 
 def controller_fmu_spec(csrc) -> FmuSpec:
-    """The :class:`codegen.fmu.FmuSpec` of the controller FMU for generated C sources.
+    """The :class:`rcrid.codegen.fmu.FmuSpec` of the controller FMU for generated C sources.
 
     Parameters
     ----------
     csrc : codegen.csource.CSources
-        Result of :func:`codegen.csource.generate_c` (``.name``, ``.header``, ``.source``,
+        Result of :func:`rcrid.codegen.csource.generate_c` (``.name``, ``.header``, ``.source``,
         ``.realization``).
     """
     real = csrc.realization
@@ -97,6 +97,6 @@ def controller_fmu_spec(csrc) -> FmuSpec:
 def build_controller_fmus(csrc, out_dir, versions=(2, 3)) -> dict[int, Path]:
     """Build ``<out_dir>/<NAME>_fmi2.fmu`` and ``<NAME>_fmi3.fmu``; returns version -> path.
 
-    ``csrc`` is the result of :func:`codegen.csource.generate_c`.
+    ``csrc`` is the result of :func:`rcrid.codegen.csource.generate_c`.
     """
     return build_fmus(controller_fmu_spec(csrc), out_dir, versions)

@@ -248,7 +248,7 @@ def generate_c(dctrl, name, outdir, *, precision="double", u_min=-10.0, u_max=10
     ----------
     dctrl : DeltaRealization, DiscreteController or discrete StateSpace
         A ready realization (used as is), the output of
-        :func:`codegen.discretize.discretize`, or a discrete python-control StateSpace
+        :func:`rcrid.codegen.discretize.discretize`, or a discrete python-control StateSpace
         (controller input ``e = r - y``, (m,), output ``u``, (p,)).
     name : str
         C identifier used as the prefix of every symbol (``NAME_step``, ``NAME_t``...).
@@ -256,7 +256,7 @@ def generate_c(dctrl, name, outdir, *, precision="double", u_min=-10.0, u_max=10
         Directory to write into (created if missing).
     precision, u_min, u_max, antiwindup, aw_hz, min_margin, input_names, output_names, \
 input_units, output_units, max_error, fault_hold
-        Passed to :func:`codegen.realization.realize` (ignored for a DeltaRealization).
+        Passed to :func:`rcrid.codegen.realization.realize` (ignored for a DeltaRealization).
         ``precision`` is ``"double"`` or ``"float32"``.
     study_hash, controller_sha256, regen : str, optional
         Provenance written into the header (study hash, SHA-256 of the controller file, the

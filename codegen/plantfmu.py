@@ -238,7 +238,7 @@ def plant_variable_names(model: PlantModel) -> dict[str, list[str]]:
 
 def plant_fmu_spec(model: PlantModel, step: float = DEFAULT_STEP, *,
                    stop_time: float = 1.0) -> FmuSpec:
-    """The :class:`codegen.fmu.FmuSpec` of the plant FMU (renders ``model.c``)."""
+    """The :class:`rcrid.codegen.fmu.FmuSpec` of the plant FMU (renders ``model.c``)."""
     if not (np.isfinite(step) and step > 0):
         raise InputError(f"internal step must be positive, got {step!r}")
     nx, nu, ny = model.A.shape[0], model.B.shape[1], model.C.shape[0]

@@ -353,7 +353,7 @@ def realize(dctrl, *, precision="double", u_min=-10.0, u_max=10.0, antiwindup="o
     Parameters
     ----------
     dctrl : DiscreteController or discrete StateSpace
-        From :func:`codegen.discretize.discretize` (preferred: exact delta matrices) or a
+        From :func:`rcrid.codegen.discretize.discretize` (preferred: exact delta matrices) or a
         shift-form discrete StateSpace.
     precision : {"double", "float32"}
         Arithmetic of the generated C code (inputs, outputs, coefficients, states, sums).

@@ -1,36 +1,10 @@
 """Compiled HIL nodes: the target emulator and the controller node as one generated C program.
 
-:func:`render_nodes` renders ``templates/hil/hil_node.c.j2`` for one rehearsal
-configuration: the frame layout tables are *data* taken from the
-:class:`hil.layout.FrameLayout` objects compiled from the loaded DBC (identifiers,
-lengths, byte offsets, widths, signedness, scales, offsets, raw limits; heartbeat and
-status fields from the same DBC messages), the Tu/Ty maps are the multiply-add lists of
-:class:`rcrid.cosim.SparseMap`, and the controller is the generated C core
-(``codegen.csource.generate_c``, used through the public ``NAME_init/NAME_reset/NAME_step``
-API of ``NAME.h`` at one call site). :func:`build_nodes` compiles it with gcc;
-:func:`run_compiled_lockstep` writes the run's inputs (reference, disturbances, the
-fault schedules), starts the program, reads what the C nodes recorded (every tick,
-every frame the target sent or processed, the counters, the fault events, the last
-status page of each kind received by the node) and returns a
-:class:`hil.runner.HILResult`, so ``hil.record.save_result`` writes ``signals.npz`` and
-the BLF/ASC log from it exactly as for the Python nodes.
-
-Notes
------
-The C nodes follow :mod:`hil.target` and :mod:`hil.node` operation for operation in IEEE
-double (``-ffp-contract=off``; encode ``rint`` = round half to even as Python's ``round``;
-an offset of 0 is not added), the plant is the same plant FMU binary loaded with
-``dlopen`` and driven with the same FMI call sequence as :class:`hil.plant.FMUPlant`, so a
-lock-step run is bit-identical to :func:`hil.runner.run_lockstep` with ``FMUPlant`` and the
-C controller through ctypes (tested on the three-mass and reticle studies, faults
-included). The frames travel between the two nodes through in-memory FIFO queues in the
-same order as over python-can ``virtual`` in the Python lock-step.
-
-Fault injection is :class:`hil.faults.FaultyBus`'s, applied to the frames of each
-direction (sensor, heartbeat and status frames target -> node; actuator and heartbeat
-frames node -> target; ``ids`` selects the identifiers as for ``FaultyBus``); the
-per-frame decisions are computed here from the same explicit indices and the same seeded
-generator, so a seeded run injects the same faults at the same frames as the Python run.
+:func:`render_nodes` renders ``templates/hil/hil_node.c.j2`` with the frame layout tables
+taken as data from the loaded DBC and the generated C controller core; :func:`build_nodes`
+compiles it and :func:`run_compiled_lockstep` runs it and returns a
+:class:`rcrid.hil.runner.HILResult`, bit-identical to the Python lock-step run (how, in its
+Notes; operation and measurements in ``hil/README.md``).
 """
 
 from __future__ import annotations
@@ -77,7 +51,7 @@ PlantFMU = FMUInfo
 def plant_fmu_info(path, inputs: list[str] | None, outputs: list[str] | None,
                    start: dict | None) -> PlantFMU:
     """Value references and identifiers of a plant FMU, with the same default channel
-    choice as :class:`hil.plant.FMUPlant` (real inputs/outputs in description order)."""
+    choice as :class:`rcrid.hil.plant.FMUPlant` (real inputs/outputs in description order)."""
     return fmu_info(path, inputs, outputs, start)
 
 
@@ -127,7 +101,17 @@ def _byte_field(msg, name) -> tuple[int, int]:
 def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int, n_cu: int,
                  Ts: float, quant: float, u_min, u_max, wd_timeout: int, wd_recover: int,
                  hb_period: int, Ty=None, Tu=None, name: str = "hil_node") -> str:
-    """C source of the compiled nodes for one configuration (see module docstring)."""
+    """C source of the compiled nodes for one configuration (see module docstring).
+
+    Notes
+    -----
+    The frame layout tables are *data* taken from the :class:`rcrid.hil.layout.FrameLayout`
+    objects compiled from the loaded DBC (identifiers, lengths, byte offsets, widths,
+    signedness, scales, offsets, raw limits; heartbeat and status fields from the same DBC
+    messages), the Tu/Ty maps are multiply-add lists of a sparse map, and the controller is
+    the generated C core (:func:`rcrid.codegen.csource.generate_c`, used through the public
+    ``NAME_init/NAME_reset/NAME_step`` API of ``NAME.h`` at one call site).
+    """
     import jinja2
 
     from rcrid import __version__
@@ -205,7 +189,7 @@ def build_nodes(source: str, c_source: Path, build_dir: Path) -> Path:
 
 
 def fault_schedule(faults: dict | None, n: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """Per-frame fault codes of :class:`hil.faults.FaultyBus` for its first ``n`` frames.
+    """Per-frame fault codes of :class:`rcrid.hil.faults.FaultyBus` for its first ``n`` frames.
 
     Returns ``(codes uint8 (n,), affected uint8 (2048,), delay_frames)``: the decision for
     frame ``idx`` is exactly ``FaultyBus._choose(idx)`` with the same seed, ``affected``
@@ -261,12 +245,38 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
     csources : codegen.csource.CSources
         The generated controller (``NAME.c``/``NAME.h``).
     signals, reference, cfg, d_in, w, act_faults, sen_faults, stall
-        As for :func:`hil.runner.run_lockstep`.
+        As for :func:`rcrid.hil.runner.run_lockstep`.
     Ty, Tu : arrays, optional
         Sensor and actuator maps around the controller
-        (as :class:`hil.controller.MappedController`).
+        (as :class:`rcrid.hil.controller.MappedController`).
     build_dir : path, optional
         Where the program is generated and compiled (default: a temporary folder).
+
+    Notes
+    -----
+    The run's inputs (reference, disturbances, the fault schedules) are written to a file, the
+    program is started, and what the C nodes recorded (every tick, every frame the target sent
+    or processed, the counters, the fault events, the last status page of each kind received by
+    the node) is read into a :class:`rcrid.hil.runner.HILResult`, so
+    :func:`rcrid.hil.record.save_result` writes ``signals.npz`` and the BLF/ASC log from it
+    exactly as for the Python nodes.
+
+    The C nodes follow :mod:`rcrid.hil.target` and :mod:`rcrid.hil.node` operation for
+    operation in IEEE double (``-ffp-contract=off``; encode ``rint`` = round half to even as
+    Python's ``round``; an offset of 0 is not added), the plant is the same plant FMU binary
+    loaded with ``dlopen`` and driven with the same FMI call sequence as
+    :class:`rcrid.hil.plant.FMUPlant`, so a lock-step run is bit-identical to
+    :func:`rcrid.hil.runner.run_lockstep` with ``FMUPlant`` and the C controller through
+    ctypes (tested on the three-mass and reticle studies, faults included). The frames travel
+    between the two nodes through in-memory FIFO queues in the same order as over python-can
+    ``virtual`` in the Python lock-step.
+
+    Fault injection is :class:`rcrid.hil.faults.FaultyBus`'s, applied to the frames of each
+    direction (sensor, heartbeat and status frames target -> node; actuator and heartbeat
+    frames node -> target; ``ids`` selects the identifiers as for ``FaultyBus``); the
+    per-frame decisions are computed from the same explicit indices and the same seeded
+    generator (:func:`fault_schedule`), so a seeded run injects the same faults at the same
+    frames as the Python run.
     """
     import fmpy
     from rcrid.hil.runner import HILResult, make_codec
@@ -455,7 +465,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
     (SIGKILL) that long after the start, and with ``restart_after_s`` a fresh one is
     started that much later (the target's watchdog goes safe and recovers).
 
-    Returns a :class:`hil.runner.HILResult`; ``timing`` has latency p50/p99/max,
+    Returns a :class:`rcrid.hil.runner.HILResult`; ``timing`` has latency p50/p99/max,
     tick-start jitter, overruns and the deadline-miss rate as the Python wall-clock runs.
     """
     import fmpy
@@ -645,7 +655,7 @@ def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None 
 
     Returns ``(args, kwargs)``: ``(plant, csources, signals, reference, cfg)`` and the
     maps and disturbances of its scenario, the sensor and actuator frames sized as in
-    :func:`hil.rehearsal.rehearse` (classic unless ``hil.can_fd`` or the range needs FD).
+    :func:`rcrid.hil.rehearsal.rehearse` (classic unless ``hil.can_fd`` or the range needs FD).
     """
     from rcrid.codegen.csource import generate_c
     from rcrid.hil.rehearsal import frame_layout, hil_signals

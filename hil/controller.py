@@ -1,21 +1,11 @@
 """Controller side: the :class:`ControllerStep` interface and its implementations.
 
-A controller step maps the reference ``r`` (n_r,) and the measurement ``y``
-(n_y,) of one sample to the actuator vector ``u`` (n_u,), in volts::
-
-    u = ctrl.step(r, y)
-    ctrl.reset()
-
-Implementations:
-
-* :class:`StateSpaceController` -- a discrete python-control StateSpace driven by
-  the error ``e = r - y`` (same arithmetic as :class:`rcrid.cosim.StateSpaceStepper`);
-* :class:`CControllerStep` -- the generated C controller through ctypes
-  (``codegen.cbinding.CController``, ``.step(r, y) -> (u, status)``);
-* :class:`ReferenceStepperStep` -- the Python reference of the generated C step;
-* :class:`MappedController` -- wraps another step with the sensor map ``Ty``
-  (sensors -> controlled coordinates) and the actuator map ``Tu``;
-* :class:`StallingController` -- fault injection: sleeps once for a given time.
+A controller step maps the reference ``r`` (n_r,) and the measurement ``y`` (n_y,) of one
+sample to the actuator vector ``u`` (n_u,) in volts (``u = ctrl.step(r, y)``,
+``ctrl.reset()``). Implementations: :class:`StateSpaceController` (a discrete StateSpace on
+``e = r - y``), :class:`CControllerStep` (the generated C controller through ctypes),
+:class:`ReferenceStepperStep` (its Python reference), :class:`MappedController` (the maps
+``Ty`` and ``Tu`` around another step) and :class:`StallingController` (fault injection).
 """
 
 from __future__ import annotations
@@ -72,7 +62,7 @@ class StateSpaceController(StateSpaceStepper):
 
 
 class CControllerStep:
-    """Adapter for ``codegen.cbinding.CController`` (generated C controller via ctypes).
+    """Adapter for ``rcrid.codegen.cbinding.CController`` (generated C controller via ctypes).
 
     ``step`` returns the actuator vector as a list; the last status (``saturated``
     flags, ``fault``) is kept in :attr:`status` and faults are counted in
@@ -126,7 +116,7 @@ class CControllerStep:
 
 
 class ReferenceStepperStep:
-    """Adapter for ``codegen.realization.ReferenceStepper`` (the Python reference of the
+    """Adapter for ``rcrid.codegen.realization.ReferenceStepper`` (the Python reference of the
     generated C step, ``step(r, y) -> (u, saturated, fault)``): returns ``u`` and keeps
     the last ``saturated`` flags and fault code (faults counted in :attr:`faults`)."""
 

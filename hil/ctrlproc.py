@@ -1,14 +1,10 @@
-"""The controller node as its own OS process, connected over :class:`hil.socketbus.SocketBus`.
+"""The controller node as its own OS process, connected over :class:`rcrid.hil.socketbus.SocketBus`.
 
-Started by :func:`hil.remote.run_socket` as ``python -m hil.ctrlproc ...``. It
-loads the DBC, the controller and the reference from files, connects to the
-target on 127.0.0.1, runs the node on its bus's Notifier thread and checks the
-node's sensor watchdog from the main thread. It exits when the target closes
-the connection, writing the node's counters and log to ``--out``.
-
-``--die-after N`` is fault injection: the process calls ``os._exit`` right after
-receiving its ``N+1``-th sensor set, like a crashing controller (no clean-up,
-no goodbye frame).
+Started by :func:`rcrid.hil.remote.run_socket`, it loads the DBC, the controller and the
+reference from files, connects to the target on 127.0.0.1, runs the node on its bus's
+Notifier thread with the node's sensor watchdog checked from the main thread, and exits
+when the target closes the connection, writing the node's counters and log to ``--out``.
+``--die-after N`` is fault injection: ``os._exit`` right after the ``N+1``-th sensor set.
 """
 
 from __future__ import annotations
@@ -32,8 +28,8 @@ def save_process_spec(path, sys_d=None, *, Ty=None, Tu=None, c_library=None) -> 
     :func:`rcrid.ctrlio.save_controller` (a continuous-time controller with metadata).
 
     Either a discrete StateSpace ``sys_d`` (stepped by
-    :class:`hil.controller.StateSpaceController`) or ``c_library``, the argument of
-    ``codegen.cbinding.CController`` (the generated C controller).
+    :class:`rcrid.hil.controller.StateSpaceController`) or ``c_library``, the argument of
+    ``rcrid.codegen.cbinding.CController`` (the generated C controller).
     """
     data = {}
     if c_library is not None:
@@ -69,7 +65,7 @@ def load_process_spec(path):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hil.ctrlproc")
+    ap = argparse.ArgumentParser(prog="python -m rcrid.hil.ctrlproc")
     ap.add_argument("--port", type=int, required=True)
     ap.add_argument("--dbc", required=True)
     ap.add_argument("--controller", required=True)

@@ -1,52 +1,11 @@
 """Generate the DBC that defines every HIL frame, per study, from its signal list.
 
-The generated DBC file is the single source of truth for the frame layout: it is
-written to disk, loaded back with :mod:`cantools`, and both the fast struct
-codec (:mod:`hil.layout`) and the log replay decode from the loaded database.
-
-Frames (all standard 11-bit identifiers, all little-endian, byte aligned)
---------------------------------------------------------------------------
-Every frame starts with ``<MSG>_CRC`` (bits 0..7) and ``<MSG>_ALIVE`` (bits
-8..15), see :mod:`hil.e2e`.
-
-========== ============ ======================================================
-frame      identifier   payload after the E2E header
-========== ============ ======================================================
-ACT_i      0x110 + i    actuator commands, int16/24/32, controller -> target
-SEN_i      0x150 + i    sensor values, target -> controller
-HB_TGT     0x701        target state (init/run/safe) + uint32 tick counter
-HB_CTRL    0x702        controller-node state + uint32 count of sensor sets
-TGT_STATUS 0x708        multiplexed by PAGE: counters (see below)
-========== ============ ======================================================
-
-Variants
---------
-``classic`` (8-byte frames):
-    actuators: 3 per frame, int16, scale ``limit/32767`` V (±10 V -> ±32767;
-    raw -32768 is never sent, the range is kept symmetric), resolution 0.305 mV;
-    int24: 2 per frame, ``limit/(2^23-1)`` (1.19 uV); int32: 1 per frame,
-    ``limit/(2^31-1)`` (4.66 nV);
-    sensors: 2 per frame, signed 24 bit, default 1 nm/LSB, range ±8.388607 mm.
-``fd`` (64-byte CAN FD frames):
-    actuators: 31 (int16), 20 (int24) or 15 (int32) per frame, scales as above;
-    sensors: 15 per frame, int32, default 0.1 nm/LSB, range ±214.7 mm.
-
-The defaults above are those of a bare :class:`SignalSpec`; the rehearsal of a study sizes
-the sensor values for its scenario (:func:`choose_sensor_frames`: the LSB is the ADC step,
-classic when 24 bits carry twice the scenario's sensor peak, else CAN FD) and the actuator
-values for its commands (:func:`choose_actuator_frames`: the range is always the DAC range
-±limit, the width the narrowest of int16/24/32 that resolves the scenario's command peak
-into :data:`ACTUATOR_STEPS` steps).
-
-Heartbeat and status frames are 8 bytes in both variants. TGT_STATUS pages:
-0: TICK (uint32), STATE; 1: CRC_ERRORS, STALE (uint16), WD_TRIPS (uint8);
-2: MISSED, LATE (uint16), INCOMPLETE (uint8); 3+j: SAT_<2j>, SAT_<2j+1>
-(uint16 DAC saturation counts of actuator channels 2j, 2j+1). Counters in the
-status frame saturate at their maximum (they are a monitor; the exact counts are
-in the run log).
-
-The data ID used by the CRC is the low byte of the identifier; the allocation
-above keeps it unique (checked in :func:`build_dbc`).
+The generated DBC file is the single source of truth for the frame layout: it is written to
+disk, loaded back with :mod:`cantools`, and both the fast struct codec
+(:mod:`rcrid.hil.layout`) and the log replay decode from the loaded database.
+:func:`build_dbc` writes it (frames, variants and status pages in its Notes and in
+``hil/README.md``); :func:`choose_sensor_frames` and :func:`choose_actuator_frames` size
+the values for a study's scenario.
 """
 
 from __future__ import annotations
@@ -341,6 +300,46 @@ def build_dbc(signals: HILSignals) -> str:
     ------
     InputError
         Unknown variant, no channels, duplicate names, non-positive limits/resolutions.
+
+    Notes
+    -----
+    Frames (all standard 11-bit identifiers, all little-endian, byte aligned). Every frame
+    starts with ``<MSG>_CRC`` (bits 0..7) and ``<MSG>_ALIVE`` (bits 8..15), see
+    :mod:`rcrid.hil.e2e`.
+
+    ========== ============ ======================================================
+    frame      identifier   payload after the E2E header
+    ========== ============ ======================================================
+    ACT_i      0x110 + i    actuator commands, int16/24/32, controller -> target
+    SEN_i      0x150 + i    sensor values, target -> controller
+    HB_TGT     0x701        target state (init/run/safe) + uint32 tick counter
+    HB_CTRL    0x702        controller-node state + uint32 count of sensor sets
+    TGT_STATUS 0x708        multiplexed by PAGE: counters (see below)
+    ========== ============ ======================================================
+
+    Variants. ``classic`` (8-byte frames): actuators 3 per frame, int16, scale
+    ``limit/32767`` V (+-10 V -> +-32767; raw -32768 is never sent, the range is kept
+    symmetric), resolution 0.305 mV; int24: 2 per frame, ``limit/(2^23-1)`` (1.19 uV); int32:
+    1 per frame, ``limit/(2^31-1)`` (4.66 nV); sensors 2 per frame, signed 24 bit, default
+    1 nm/LSB, range +-8.388607 mm. ``fd`` (64-byte CAN FD frames): actuators 31 (int16), 20
+    (int24) or 15 (int32) per frame, scales as above; sensors 15 per frame, int32, default
+    0.1 nm/LSB, range +-214.7 mm.
+
+    These defaults are those of a bare :class:`SignalSpec`; the rehearsal of a study sizes the
+    sensor values for its scenario (:func:`choose_sensor_frames`: the LSB is the ADC step,
+    classic when 24 bits carry twice the scenario's sensor peak, else CAN FD) and the actuator
+    values for its commands (:func:`choose_actuator_frames`: the range is always the DAC range
+    +-limit, the width the narrowest of int16/24/32 that resolves the scenario's command peak
+    into :data:`ACTUATOR_STEPS` steps).
+
+    Heartbeat and status frames are 8 bytes in both variants. TGT_STATUS pages: 0: TICK
+    (uint32), STATE; 1: CRC_ERRORS, STALE (uint16), WD_TRIPS (uint8); 2: MISSED, LATE
+    (uint16), INCOMPLETE (uint8); 3+j: SAT_<2j>, SAT_<2j+1> (uint16 DAC saturation counts of
+    actuator channels 2j, 2j+1). Counters in the status frame saturate at their maximum (they
+    are a monitor; the exact counts are in the run log).
+
+    The data ID used by the CRC is the low byte of the identifier; the allocation above keeps
+    it unique (checked here).
     """
     if signals.variant not in _VARIANTS:
         raise InputError(f"unknown frame variant {signals.variant!r}; use 'classic' or 'fd'")

@@ -1,30 +1,9 @@
 """End-to-end (E2E) protection of HIL frames: CRC and alive counter.
 
-Every frame exchanged by the target emulator and the controller node carries
-
-* byte 0: an 8-bit CRC,
-* byte 1: an 8-bit alive counter,
-
-followed by the payload signals. The CRC is the one of AUTOSAR E2E Profile 2
-(CRC-8H2F: polynomial 0x2F, initial value 0xFF, final XOR 0xFF, no reflection)
-computed over bytes ``1 .. n-1`` of the frame followed by one data-ID byte.
-This is exactly what :func:`cantools.autosar.end_to_end.compute_profile2_crc`
-computes when given an integer data ID; our table-driven implementation is used
-in the hot path (about 10x faster) and is verified against the cantools helper
-in the tests.
-
-Differences from Profile 2, on purpose:
-
-* the alive counter is a full byte (Profile 2 uses a 4-bit nibble) so that the
-  freshness window is 127 frames instead of 15;
-* the data ID is fixed per frame (the low byte of the CAN identifier, kept
-  unique by :mod:`hil.dbc`), not a table indexed by the counter.
-
-Freshness rule (:class:`AliveChecker`): a frame is *fresh* if its counter is
-1..127 ahead of the last accepted counter of the same frame identifier (modulo
-256). A delta of 0 is a duplicate, a delta of 128..255 is an older frame; both
-are *stale* and rejected. After :meth:`AliveChecker.resync` (start-up, or after
-a watchdog timeout) the next frame of each identifier is accepted as-is.
+Every frame carries an 8-bit CRC in byte 0 and an 8-bit alive counter in byte 1. The CRC is
+that of AUTOSAR E2E Profile 2 (CRC-8H2F, :func:`crc8h2f`); the alive counter is a full byte
+and the freshness rule is :class:`AliveChecker`'s. The differences from Profile 2, on
+purpose, are in the Notes of :func:`crc8h2f`.
 """
 
 from __future__ import annotations
@@ -67,6 +46,21 @@ def crc8h2f(data: bytes | bytearray | memoryview, data_id: int) -> int:
     -------
     int
         CRC in 0..255.
+
+    Notes
+    -----
+    CRC-8H2F: polynomial 0x2F, initial value 0xFF, final XOR 0xFF, no reflection, computed
+    over bytes ``1 .. n-1`` of the frame followed by one data-ID byte. This is exactly what
+    :func:`cantools.autosar.end_to_end.compute_profile2_crc` computes when given an integer
+    data ID; this table-driven implementation is used in the hot path (about 10x faster) and
+    is verified against the cantools helper in the tests.
+
+    Differences from Profile 2, on purpose:
+
+    * the alive counter is a full byte (Profile 2 uses a 4-bit nibble) so that the freshness
+      window is 127 frames instead of 15;
+    * the data ID is fixed per frame (the low byte of the CAN identifier, kept unique by
+      :mod:`rcrid.hil.dbc`), not a table indexed by the counter.
     """
     table = CRC8H2F_TABLE
     crc = 0xFF
@@ -112,6 +106,14 @@ class AliveChecker:
     gaps : int
         Counter values skipped between accepted frames (lost frames as seen by
         the counter; informational, frames are not rejected for it).
+
+    Notes
+    -----
+    Freshness rule: a frame is *fresh* if its counter is 1..127 ahead of the last accepted
+    counter of the same frame identifier (modulo 256). A delta of 0 is a duplicate, a delta of
+    128..255 is an older frame; both are *stale* and rejected. After :meth:`resync`
+    (start-up, or after a watchdog timeout) the next frame of each identifier is accepted
+    as-is.
     """
 
     __slots__ = ("_last", "stale", "gaps")

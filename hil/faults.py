@@ -1,20 +1,10 @@
 """Fault injection on the link: a python-can bus that wraps another bus.
 
-:class:`FaultyBus` applies faults to the frames *sent* through it and passes
+:class:`FaultyBus` applies faults (drop, duplicate, corrupt, stale, reorder, delay; chosen
+per sent frame, deterministic for a given seed) to the frames *sent* through it and passes
 received frames through unchanged. Every injected fault is recorded in
-:attr:`FaultyBus.injected` (counts) and :attr:`FaultyBus.events` (send index,
-kind, identifier, alive counter), so tests can compare what was injected with
-what the receiver counted.
-
-Faults (chosen per sent frame, deterministic for a given seed):
-
-``drop``       the frame is not forwarded;
-``duplicate``  the frame is forwarded twice;
-``corrupt``    one payload bit is flipped after the CRC was computed;
-``stale``      the frame is re-sent with the previous alive counter of its
-               identifier (and a valid CRC), i.e. a sender that did not count;
-``reorder``    the frame is held and forwarded right after the next frame;
-``delay``      the frame is held and forwarded after ``delay_frames`` further frames.
+:attr:`FaultyBus.injected` (counts) and :attr:`FaultyBus.events`, so tests can compare what
+was injected with what the receiver counted.
 """
 
 from __future__ import annotations
@@ -46,6 +36,20 @@ class FaultyBus(can.BusABC):
     delay_frames : int
         Hold time of ``delay`` in frames.
     seed : int
+
+    Notes
+    -----
+    Faults (chosen per sent frame, deterministic for a given seed):
+
+    ``drop``       the frame is not forwarded;
+    ``duplicate``  the frame is forwarded twice;
+    ``corrupt``    one payload bit is flipped after the CRC was computed;
+    ``stale``      the frame is re-sent with the previous alive counter of its identifier
+                   (and a valid CRC), i.e. a sender that did not count;
+    ``reorder``    the frame is held and forwarded right after the next frame;
+    ``delay``      the frame is held and forwarded after ``delay_frames`` further frames.
+
+    :attr:`events` holds (send index, kind, identifier, alive counter) per injected fault.
     """
 
     def __init__(self, inner: can.BusABC, rates: dict | None = None,

@@ -1,21 +1,10 @@
 """Fast frame codec: a precompiled :mod:`struct` layout derived from the DBC.
 
-cantools encodes a frame in about 5.6 us and decodes in 1.5 us; at 10 kHz and
-several frames per tick that is too slow. :class:`FrameLayout` reads a loaded
-cantools :class:`~cantools.database.can.Message`, checks that it follows the HIL
-conventions (little-endian, byte-aligned signals of 8/16/24/32 bits, E2E header
-in bytes 0 and 1, no multiplexing), and compiles one ``struct.Struct`` plus a
-small generated encode/decode function for it. Nothing about the layout is
-written by hand: change the DBC and the codec follows. The tests check the
-codec against ``cantools`` encode/decode with hypothesis.
-
-Encoding clamps explicitly: a value outside the signal's DBC ``[minimum,
-maximum]`` is clamped to it and counted per channel (the codec never relies on
-cantools' ``strict`` check or on integer wrapping). Non-finite values are
-encoded as 0 and counted as clamped as well.
-
-Quantization is ``raw = round((value - offset) / scale)`` (round half to even),
-``value = raw * scale + offset`` on decode.
+cantools encodes a frame in about 5.6 us and decodes in 1.5 us, too slow for several frames
+per tick at 10 kHz. :class:`FrameLayout` checks that a loaded cantools message follows the
+HIL conventions and compiles one ``struct.Struct`` and a small encode/decode function for it,
+so the codec follows the DBC (tested against cantools with hypothesis); clamping and
+quantization are in its Notes.
 """
 
 from __future__ import annotations
@@ -51,11 +40,22 @@ class FrameLayout:
         than the integer type).
     starts, bits, signed : tuple
         First byte, width in bits and signedness of each value signal (the compiled
-        nodes' frame tables, :mod:`hil.compiled`, are generated from these).
+        nodes' frame tables, :mod:`rcrid.hil.compiled`, are generated from these).
     struct : struct.Struct
         The compiled byte layout.
     source : str
         Generated Python source of the encoder/decoder (for inspection).
+
+    Notes
+    -----
+    The conventions checked: little-endian, byte-aligned signals of 8/16/24/32 bits, E2E header
+    in bytes 0 and 1, no multiplexing. Nothing about the layout is written by hand.
+
+    Encoding clamps explicitly: a value outside the signal's DBC ``[minimum, maximum]`` is
+    clamped to it and counted per channel (the codec never relies on cantools' ``strict``
+    check or on integer wrapping). Non-finite values are encoded as 0 and counted as clamped
+    as well. Quantization is ``raw = round((value - offset) / scale)`` (round half to even),
+    ``value = raw * scale + offset`` on decode.
     """
 
     def __init__(self, message: cantools.database.can.Message) -> None:
@@ -230,7 +230,7 @@ class HILCodec:
     Parameters
     ----------
     db : cantools Database
-        Loaded with :func:`hil.dbc.load_dbc`.
+        Loaded with :func:`rcrid.hil.dbc.load_dbc`.
 
     Attributes
     ----------

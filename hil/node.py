@@ -1,24 +1,9 @@
 """Controller node: runs the controller on each complete sensor set, sends actuator frames.
 
-The node is a python-can :class:`~can.Listener`; it is attached to one
-:class:`~can.Notifier` per bus in the wall-clock and multi-process modes, and
-fed directly (``handle``) by the single-threaded lock-step runner.
-
-* Sensor frames are validated exactly like the target validates actuator
-  frames (CRC, alive counter, set assembly; :class:`hil.target.SetAssembler`).
-* When the set with counter ``c`` is complete, the node computes
-  ``v = ctrl.step(r[k], s)`` with ``k`` the tick reconstructed from ``c``
-  (unwrapped against the last set, or against the tick of the last target
-  heartbeat if that is newer), encodes ``v`` with alive counter ``c`` (the
-  echo lets the target match replies to sensor sets) and sends it. Values
-  beyond the frame full scale (±10 V) are clamped and counted per channel in
-  ``clamp_counts``.
-* Its own watchdog: if no complete sensor set arrived for ``wd_timeout * Ts``
-  seconds (checked in :meth:`poll`), the node goes ``safe``: it stops sending
-  and resets the controller state (no wind-up on stale data). It resumes with the
-  ``wd_recover``-th complete set received after that, with a freshly reset controller
-  (a renewed outage trips the watchdog again and restarts the count).
-* Every ``hb_period`` sets it sends HB_CTRL (state, number of sets processed).
+The node is a python-can :class:`~can.Listener`, attached to one :class:`~can.Notifier` per
+bus in the wall-clock and multi-process modes and fed directly (``handle``) by the
+single-threaded lock-step runner. Its validation, tick reconstruction, clamping, watchdog
+and heartbeat are described in the Notes of :class:`ControllerNode`.
 """
 
 from __future__ import annotations
@@ -62,6 +47,23 @@ class ControllerNode(can.Listener):
     die_after : int, optional
         Fault injection for the process transport: after this many sets the
         callback ``on_die`` is called (the process exits there).
+
+    Notes
+    -----
+    * Sensor frames are validated exactly like the target validates actuator frames (CRC,
+      alive counter, set assembly; :class:`rcrid.hil.target.SetAssembler`).
+    * When the set with counter ``c`` is complete, the node computes ``v = ctrl.step(r[k], s)``
+      with ``k`` the tick reconstructed from ``c`` (unwrapped against the last set, or against
+      the tick of the last target heartbeat if that is newer), encodes ``v`` with alive counter
+      ``c`` (the echo lets the target match replies to sensor sets) and sends it. Values
+      beyond the frame full scale (+-10 V) are clamped and counted per channel in
+      ``clamp_counts``.
+    * Its own watchdog: if no complete sensor set arrived for ``wd_timeout * Ts`` seconds
+      (checked in :meth:`poll`), the node goes ``safe``: it stops sending and resets the
+      controller state (no wind-up on stale data). It resumes with the ``wd_recover``-th
+      complete set received after that, with a freshly reset controller (a renewed outage
+      trips the watchdog again and restarts the count).
+    * Every ``hb_period`` sets it sends HB_CTRL (state, number of sets processed).
     """
 
     def __init__(self, controller, codec: HILCodec, bus: can.BusABC, reference, Ts: float, *,

@@ -1,18 +1,10 @@
 """Plant side of the target emulator: the :class:`PlantStepper` interface.
 
-A plant stepper is advanced once per target tick::
-
-    y = plant.read()      # sensors at t_k (with the input held over the previous interval)
-    plant.write(u)        # input held over [t_k, t_{k+1})
-    plant.advance()       # to t_{k+1} = (k+1) * Ts, time computed from the integer k
-
-This is the order of :func:`rcrid.cosim.simulate_reference` (``y_k = C x_k + D
-u_{k-1}``), so the lock-step rehearsal reproduces the co-simulation.
-
-Implementations: :class:`ZOHPlant` (exact zero-order-hold discretization of a
-python-control StateSpace, same arithmetic as the co-simulation reference) and
-:class:`FMUPlant` (a plant FMU, FMI 2.0 or 3.0 co-simulation, driven through
-fmpy's ``FMU2Slave``/``FMU3Slave``).
+A plant stepper is advanced once per target tick (``read`` the sensors at ``t_k``, ``write``
+the input held over ``[t_k, t_{k+1})``, ``advance``), the order of the co-simulation
+reference loop, so the lock-step rehearsal reproduces the co-simulation. Implementations:
+:class:`ZOHPlant` (exact ZOH of a StateSpace) and :class:`FMUPlant` (a plant FMU, FMI 2.0
+or 3.0, through fmpy).
 """
 
 from __future__ import annotations
@@ -30,7 +22,18 @@ __all__ = ["FMUPlant", "PlantStepper", "ZOHPlant"]
 
 @runtime_checkable
 class PlantStepper(Protocol):
-    """What the target emulator needs from a plant."""
+    """What the target emulator needs from a plant.
+
+    Examples
+    --------
+    ::
+
+        y = plant.read()      # sensors at t_k (with the input held over the previous interval)
+        plant.write(u)        # input held over [t_k, t_{k+1})
+        plant.advance()       # to t_{k+1} = (k+1) * Ts, time computed from the integer k
+
+    This is the order of the co-simulation reference loop (``y_k = C x_k + D u_{k-1}``).
+    """
 
     n_u: int
     n_y: int

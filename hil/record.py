@@ -1,19 +1,9 @@
 """Nothing lost: write every tick and every frame of a rehearsal, and replay the CAN log.
 
-:func:`save_result` writes into a run directory
-
-* ``hil.dbc`` -- the frame layout used (single source of truth of the log);
-* ``traffic.blf`` (or ``.asc``) -- every frame the target sent and every frame it
-  processed, in processing order, in a python-can log format;
-* ``signals.npz`` and ``signals.csv`` -- one row per tick: time, target state,
-  new-command flag, plant output ``y``, sensor value sent ``s``, DAC output ``v``;
-  the npz also holds the reference and the controller node's commands;
-* ``summary.json`` -- counters, timing, injected faults.
-
-:func:`replay` reads the CAN log back with :class:`can.LogReader`, decodes the
-sensor frames with cantools (independent of the struct codec) and pushes the
-actuator frames through the target's own acceptance and watchdog logic
-(:class:`hil.target.ActuatorInput`), tick by tick. It reproduces the sensor
+:func:`save_result` writes the DBC, the CAN log (BLF or ASC) of every frame the target sent
+or processed, the per-tick signals (npz, csv) and ``summary.json`` into a run directory
+(files in its Notes); :func:`replay` decodes the log with cantools and pushes the actuator
+frames through the target's own acceptance and watchdog logic, reproducing the sensor
 signal, the DAC output and the target state of the run.
 """
 
@@ -48,7 +38,18 @@ def _jsonable(obj):
 
 
 def save_result(res, out_dir: str | Path, log_format: str = "blf") -> dict[str, Path]:
-    """Write a :class:`hil.runner.HILResult` to ``out_dir`` (see module docstring)."""
+    """Write a :class:`rcrid.hil.runner.HILResult` to ``out_dir`` (see module docstring).
+
+    Notes
+    -----
+    * ``hil.dbc`` -- the frame layout used (single source of truth of the log);
+    * ``traffic.blf`` (or ``.asc``) -- every frame the target sent and every frame it
+      processed, in processing order, in a python-can log format;
+    * ``signals.npz`` and ``signals.csv`` -- one row per tick: time, target state,
+      new-command flag, plant output ``y``, sensor value sent ``s``, DAC output ``v``; the npz
+      also holds the reference and the controller node's commands;
+    * ``summary.json`` -- counters, timing, injected faults.
+    """
     if log_format not in ("blf", "asc"):
         raise HILError(f"CAN log format must be 'blf' or 'asc', got {log_format!r}")
     out = Path(out_dir)

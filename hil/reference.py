@@ -1,17 +1,8 @@
 """Pure-Python discrete closed loop with the HIL's delay, quantization and hold semantics.
 
-No frames, no bus: the loop the lock-step rehearsal must reproduce exactly. With
-``u_lsb = 0`` it is the signal flow of :func:`rcrid.cosim.simulate_reference`
-(the tests check both equalities).
-
-Per tick ``k``::
-
-    y   = C x + D u_prev                        (plant output at t_k)
-    s   = q * floor((y + w_k) / q + 1/2)        (ADC quantization, q = 0: off)
-    u   = ctrl.step(r_k, s)
-    uq  = lsb * rint(clip(u, -lim, lim) / lsb)  (actuator frame quantization; lsb = 0: off)
-    u_in = v + d_in_k,  x = Ad x + Bd u_in      (v: DAC output held from the previous tick)
-    v  <- clip(uq, u_min, u_max) unless k is in ``hold`` (reply k lost: previous output held)
+No frames, no bus: :func:`reference_loop` is the loop the lock-step rehearsal must reproduce
+exactly, and with ``u_lsb = 0`` it is the signal flow of the co-simulation reference (the
+tests check both equalities); the per-tick equations are in its Notes.
 """
 
 from __future__ import annotations
@@ -45,6 +36,17 @@ def reference_loop(plant, controller, r, Ts: float, n_ticks: int, *, quant: floa
         Sensor disturbance + noise, input disturbance.
     hold : iterable of int
         Ticks whose controller reply is lost.
+
+    Notes
+    -----
+    Per tick ``k``::
+
+        y   = C x + D u_prev                        (plant output at t_k)
+        s   = q * floor((y + w_k) / q + 1/2)        (ADC quantization, q = 0: off)
+        u   = ctrl.step(r_k, s)
+        uq  = lsb * rint(clip(u, -lim, lim) / lsb)  (actuator frame quantization; lsb = 0: off)
+        u_in = v + d_in_k,  x = Ad x + Bd u_in      (v: DAC output held from the previous tick)
+        v  <- clip(uq, u_min, u_max) unless k is in ``hold`` (reply k lost: previous output held)
     """
     A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (plant.A, plant.B, plant.C, plant.D))
     if getattr(plant, "dt", 0):

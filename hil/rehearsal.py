@@ -23,7 +23,7 @@ log = logging.getLogger(__name__)
 
 class SensorRangeError(HILError):
     """Sensor values left the frame range during a rehearsal (they reached the controller
-    clipped). ``result`` is the :class:`hil.runner.HILResult`, kept as evidence."""
+    clipped). ``result`` is the :class:`rcrid.hil.runner.HILResult`, kept as evidence."""
 
     def __init__(self, message: str, result) -> None:
         super().__init__(message)
@@ -39,7 +39,7 @@ def hil_signals(loop, fd: bool, study_name: str, sensor_lsb: float | None = None
     """The DBC signal list of a loop: one sensor per plant output, one actuator per input.
 
     ``sensor_lsb`` (m) is the sensor resolution and ``actuator_bits`` the actuator value
-    width written to the DBC (None: the variant's default, see :mod:`hil.dbc`). The actuator
+    width written to the DBC (None: the variant's default, see :mod:`rcrid.hil.dbc`). The actuator
     full scale is the DAC range.
     """
     from rcrid.hil.dbc import HILSignals, SignalSpec
@@ -54,15 +54,15 @@ def hil_signals(loop, fd: bool, study_name: str, sensor_lsb: float | None = None
 def frame_layout(setup, scenario, fd: bool = False) -> dict:
     """Sensor and actuator frame layout for a scenario.
 
-    Sensors (:func:`hil.dbc.choose_sensor_frames`): the peak is that of the sensor values the
+    Sensors (:func:`rcrid.hil.dbc.choose_sensor_frames`): the peak is that of the sensor values the
     scenario produces in the frame-free co-simulation reference
     (:meth:`rcrid.cosim.CosimSetup.reference`: plant output plus output disturbance and
     noise, ADC-quantized), i.e. exactly what the target sends when the rehearsal reproduces
     the co-simulation. The resolution is the ADC step ``cosim.quantization_m`` (so quantized
-    values encode exactly), or :data:`hil.dbc.DEFAULT_SENSOR_RESOLUTION_M` when the
+    values encode exactly), or :data:`rcrid.hil.dbc.DEFAULT_SENSOR_RESOLUTION_M` when the
     scenario has none.
 
-    Actuators (:func:`hil.dbc.choose_actuator_frames`): the peak of the same reference
+    Actuators (:func:`rcrid.hil.dbc.choose_actuator_frames`): the peak of the same reference
     run's commands (clipped to the DAC range ±u_max, the actuator values' full scale).
 
     Returns the sensor dict with the actuator keys merged in (``actuator_bits``,
@@ -159,13 +159,13 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     rt_priority : int, optional
         Real-time scheduling priority for wall-clock runs.
     fault_rates : dict, optional
-        Fault-injection probabilities per kind (:data:`hil.faults.FAULT_KINDS`).
+        Fault-injection probabilities per kind (:data:`rcrid.hil.faults.FAULT_KINDS`).
     nodes : {"python", "compiled"}, optional
-        Default the study's ``hil.nodes``. The Python nodes (:mod:`hil.target`,
-        :mod:`hil.node`; the reference) or the compiled nodes (:mod:`hil.compiled`:
+        Default the study's ``hil.nodes``. The Python nodes (:mod:`rcrid.hil.target`,
+        :mod:`rcrid.hil.node`; the reference) or the compiled nodes (:mod:`rcrid.hil.compiled`:
         lock-step, plant FMU, generated C controller).
     act_faults, sen_faults, stall : optional
-        Lock-step fault injection in :class:`hil.faults.FaultyBus` form (explicit ``at``
+        Lock-step fault injection in :class:`rcrid.hil.faults.FaultyBus` form (explicit ``at``
         indices or ``rates``/``seed``) on the actuator / sensor data frames, and a
         controller that skips the sensor sets of ticks ``[stall[0], stall[0] + stall[1])``.
     signals : (HILSignals, dict), optional

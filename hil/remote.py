@@ -1,19 +1,9 @@
 """HIL rehearsal with the controller node in a separate OS process (socket transport).
 
 The target emulator runs in this process on the server side of a
-:class:`hil.socketbus.SocketBus` (127.0.0.1, ephemeral port); the controller node
-runs in ``python -m hil.ctrlproc`` on the client side. The target's bus has one
-:class:`can.Notifier` feeding a time-stamping reader.
-
-Modes:
-
-``lockstep``
-    After sending sensor set ``k`` the target blocks on the reader until the
-    complete reply ``k`` has arrived, the peer has gone, or ``reply_timeout_s``
-    passed (counted in ``reply_timeouts``). Without faults this reproduces the
-    in-process lock-step run exactly.
-``wallclock``
-    The same paced loop as :func:`hil.runner.run_wallclock`.
+:class:`rcrid.hil.socketbus.SocketBus` (127.0.0.1, ephemeral port), the controller node in
+:mod:`rcrid.hil.ctrlproc` on the client side; :func:`run_socket` runs in lock-step (the
+in-process lock-step result, exactly, without faults) or wall-clock mode (see its Notes).
 """
 
 from __future__ import annotations
@@ -66,7 +56,7 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
     ----------
     controller : python-control StateSpace (discrete), or dict
         The controller the child process steps: a discrete StateSpace, or a dict
-        with keys of :func:`hil.ctrlproc.save_process_spec` (``sys_d``, ``Ty``, ``Tu``,
+        with keys of :func:`rcrid.hil.ctrlproc.save_process_spec` (``sys_d``, ``Ty``, ``Tu``,
         ``c_library``).
     mode : {"lockstep", "wallclock"}
     die_after : int, optional
@@ -74,13 +64,25 @@ def run_socket(plant, controller, signals, reference, cfg: HILConfig, *, mode: s
     stall_at, stall_s : optional
         The controller sleeps ``stall_s`` seconds in its ``stall_at``-th step.
     sen_faults : dict, optional
-        :class:`hil.faults.FaultyBus` arguments applied to the frames the target sends
+        :class:`rcrid.hil.faults.FaultyBus` arguments applied to the frames the target sends
         (sensor frames). In lock-step the reply wait is then capped at 50 ms, since a
         lost sensor set gets no reply.
 
     Returns
     -------
     hil.runner.HILResult
+
+    Notes
+    -----
+    The target's bus has one :class:`can.Notifier` feeding a time-stamping reader.
+
+    ``lockstep``
+        After sending sensor set ``k`` the target blocks on the reader until the complete
+        reply ``k`` has arrived, the peer has gone, or ``reply_timeout_s`` passed (counted in
+        ``reply_timeouts``). Without faults this reproduces the in-process lock-step run
+        exactly.
+    ``wallclock``
+        The same paced loop as :func:`rcrid.hil.runner.run_wallclock`.
     """
     if mode not in ("lockstep", "wallclock"):
         raise HILError(f"mode must be 'lockstep' or 'wallclock', got {mode!r}")

@@ -1,26 +1,9 @@
 """Run a HIL rehearsal: lock-step or wall-clock, in one process over python-can ``virtual``.
 
-Lock-step (:func:`run_lockstep`)
-    Deterministic and as fast as possible. One thread: each tick the target
-    sends its sensor frames, then the controller bus is drained into the
-    controller node (``bus.recv(0)`` until empty -- the node's replies are
-    already queued when it returns) and the target bus into the target. No
-    Notifier thread is involved, so nothing depends on thread scheduling and
-    a dropped frame costs no timeout. The node's clock is virtual time
-    ``(k + 1/2) Ts``.
-
-Wall-clock (:func:`run_wallclock`)
-    Real-time pacing at ``rate_hz`` (default 1 kHz): tick ``k`` starts at
-    ``t0 + k / rate_hz`` (absolute deadlines, no drift). The controller node
-    runs on the Notifier thread of its bus, the target's bus has a Notifier
-    feeding a time-stamping :class:`StampedReader`; at each tick start the
-    target drains that buffer and decides. A reply that is not complete at the
-    next tick start is a deadline miss: the previous output is held and the
-    miss counted. Each tick advances the *model* time by ``Ts`` (the study's
-    sample time), so with ``rate_hz = 1/Ts`` the rehearsal is true real time,
-    and at a lower rate it is slowed-down real time with the same closed loop.
-    Measured: latency (sensor send -> complete actuator set received), tick
-    start jitter, target overruns, deadline misses.
+:func:`run_lockstep` is deterministic and as fast as possible (one thread, virtual time, no
+Notifier); :func:`run_wallclock` paces the ticks in real time at ``rate_hz`` with the node on
+a Notifier thread and measures latency, jitter, overruns and deadline misses. How each
+works is in its Notes.
 """
 
 from __future__ import annotations
@@ -107,8 +90,9 @@ class HILResult:
     faults: dict = field(default_factory=dict)
     traffic: list = field(default_factory=list)
     dbc_text: str = ""
-    #: frame layout chosen for the scenario (:func:`hil.rehearsal.frame_layout`: sensors
-    #: :func:`hil.dbc.choose_sensor_frames`, actuators :func:`hil.dbc.choose_actuator_frames`);
+    #: frame layout chosen for the scenario (:func:`rcrid.hil.rehearsal.frame_layout`:
+    #: sensors :func:`rcrid.hil.dbc.choose_sensor_frames`, actuators
+    #: :func:`rcrid.hil.dbc.choose_actuator_frames`);
     #: empty when the caller gave the signal list directly
     layout: dict = field(default_factory=dict)
 
@@ -251,7 +235,7 @@ def make_codec(signals: HILSignals) -> tuple[str, HILCodec]:
 def virtual_pair(fd: bool, preserve_timestamps: bool) -> tuple[can.BusABC, can.BusABC]:
     """Two python-can ``virtual`` buses on a fresh channel (target side, controller side).
 
-    They are :class:`hil.vbus.CopyVirtualBus` instances (``virtual`` with a cheaper copy).
+    They are :class:`rcrid.hil.vbus.CopyVirtualBus` instances (``virtual`` with a cheaper copy).
     """
     ch = f"rcrid-hil-{uuid.uuid4().hex[:12]}"
     kw = dict(channel=ch, receive_own_messages=False, preserve_timestamps=preserve_timestamps)
@@ -326,7 +310,7 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
     d_in, w : arrays, optional
         Input disturbance (n_ticks, n_u) and sensor disturbance + noise (n_ticks, n_y).
     act_faults, sen_faults : dict, optional
-        :class:`hil.faults.FaultyBus` arguments for actuator frames (controller ->
+        :class:`rcrid.hil.faults.FaultyBus` arguments for actuator frames (controller ->
         target) and sensor frames (target -> controller).
     stall : (int, int), optional
         The controller does not process the sensor sets of ticks ``[start, start+n)``.
@@ -338,6 +322,14 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
         > 0: for buses that deliver asynchronously (``socketcan``), block up to
         ``wait_s`` for the node to receive sensor set ``k`` and for the target to
         receive its complete reply.
+
+    Notes
+    -----
+    One thread: each tick the target sends its sensor frames, then the controller bus is
+    drained into the controller node (``bus.recv(0)`` until empty -- the node's replies are
+    already queued when it returns) and the target bus into the target. No Notifier thread is
+    involved, so nothing depends on thread scheduling and a dropped frame costs no timeout.
+    The node's clock is virtual time ``(k + 1/2) Ts``.
     """
     dbc_text, tgt_bus, ctrl_bus, target, node = _build(
         plant, controller, signals, reference, cfg, d_in, w, buses, sen_faults, act_faults,
@@ -443,6 +435,18 @@ def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILCon
 
     The controller node runs on its bus's Notifier thread; a supervisor thread
     checks its sensor watchdog every half watchdog period.
+
+    Notes
+    -----
+    Real-time pacing at ``rate_hz`` (default 1 kHz): tick ``k`` starts at ``t0 + k / rate_hz``
+    (absolute deadlines, no drift). The controller node runs on the Notifier thread of its
+    bus, the target's bus has a Notifier feeding a time-stamping :class:`StampedReader`; at
+    each tick start the target drains that buffer and decides. A reply that is not complete at
+    the next tick start is a deadline miss: the previous output is held and the miss counted.
+    Each tick advances the *model* time by ``Ts`` (the study's sample time), so with
+    ``rate_hz = 1/Ts`` the rehearsal is true real time, and at a lower rate it is slowed-down
+    real time with the same closed loop. Measured: latency (sensor send -> complete actuator
+    set received), tick start jitter, target overruns, deadline misses.
     """
     dbc_text, tgt_bus, ctrl_bus, target, node = _build(
         plant, controller, signals, reference, cfg, d_in, w, buses, sen_faults, act_faults,

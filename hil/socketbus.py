@@ -1,30 +1,11 @@
 """A python-can bus over a TCP connection on 127.0.0.1 (two OS processes).
 
-:class:`SocketBus` is a :class:`can.BusABC` subclass, so the target emulator and
-the controller node use it exactly like the ``virtual`` or ``socketcan`` buses
-(``send``, ``recv``, one :class:`can.Notifier` per bus). One side is the
-``server`` (binds, by default to an ephemeral port, and accepts exactly one
-peer), the other the ``client``.
-
-Only the loopback address ``127.0.0.1`` is accepted; there is no multicast and no
-other address. TCP gives ordered, loss-free delivery, so faults on this
-transport come only from the peer (e.g. a controller process that dies) or
-from :class:`hil.faults.FaultyBus` wrapped around it.
-
-Wire format, one record per CAN frame (little-endian)::
-
-    u16 n          number of bytes that follow (14 + len(data))
-    u32 arbitration_id
-    u8  flags      bit0 extended id, bit1 FD, bit2 bit-rate switch, bit3 remote,
-                   bit4 error frame, bit5 error state indicator
-    u8  len(data)  0..64
-    f64 timestamp  sender's timestamp (s)
-    data
-
-When the peer closes the connection (or dies), the next ``recv`` raises
-:class:`can.CanOperationError` once (a Notifier passes it to its listeners'
-``on_error``), and :attr:`SocketBus.peer_closed` becomes true; later ``recv``
-calls return ``None`` after their timeout and ``send`` raises.
+:class:`SocketBus` is a :class:`can.BusABC`, so the target emulator and the controller node
+use it like the ``virtual`` or ``socketcan`` buses; one side is the ``server`` (one peer,
+ephemeral port by default), the other the ``client``. Only ``127.0.0.1`` is accepted. TCP
+delivers in order without loss, so faults come only from the peer or from a wrapping
+:class:`rcrid.hil.faults.FaultyBus`; the wire format and the end of a connection are in the
+Notes of :class:`SocketBus`.
 """
 
 from __future__ import annotations
@@ -72,6 +53,23 @@ class SocketBus(can.BusABC):
     role : {"server", "client"}
     connect_timeout : float
         Client: how long to retry connecting (s).
+
+    Notes
+    -----
+    Wire format, one record per CAN frame (little-endian)::
+
+        u16 n          number of bytes that follow (14 + len(data))
+        u32 arbitration_id
+        u8  flags      bit0 extended id, bit1 FD, bit2 bit-rate switch, bit3 remote,
+                       bit4 error frame, bit5 error state indicator
+        u8  len(data)  0..64
+        f64 timestamp  sender's timestamp (s)
+        data
+
+    When the peer closes the connection (or dies), the next ``recv`` raises
+    :class:`can.CanOperationError` once (a Notifier passes it to its listeners' ``on_error``),
+    and :attr:`peer_closed` becomes true; later ``recv`` calls return ``None`` after their
+    timeout and ``send`` raises.
     """
 
     def __init__(self, channel: str = f"{LOOPBACK}:0", role: str = "client",

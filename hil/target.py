@@ -1,38 +1,10 @@
 """Real-time target emulator: sample tick, DAC/ADC, watchdog, heartbeat, status.
 
-Signal flow at tick ``k`` (time ``t_k = k * Ts``), the same as
-:func:`rcrid.cosim.simulate_reference`::
-
-    v_k   = watchdog/decision(actuator sets received during tick k-1)   (see below)
-    v_dac = clamp(v_k, u_min, u_max)   (0 V in the safe state)          per-channel counters
-    y_k   = plant.read()
-    plant input over [t_k, t_{k+1}) = v_dac + d_in_k
-    s_k   = quantize(y_k + w_k)        (ADC/encoder step q, halves up; 0: off)
-    send sensor frames with alive counter k mod 256, then (every hb_period ticks)
-    HB_TGT and one TGT_STATUS page
-
-**One sample of I/O delay.** The controller answers sensor set ``k`` with an
-actuator set carrying the same alive counter; it is applied at tick ``k+1``.
-A set is *on time* if it is complete (all its frames valid) when tick ``k+1``
-starts. Otherwise the previous command is held and the tick is counted in
-``missed``; a set that completes later is counted ``late`` and never applied;
-fragments of incomplete sets are counted ``incomplete``.
-
-**Rejection.** A frame with a wrong CRC (or length) is counted in
-``crc_errors``; a duplicate or older alive counter in ``stale``
-(:class:`hil.e2e.AliveChecker`). Rejected frames are never applied.
-
-**Watchdog** (CANopen consumer-heartbeat idea). The target starts in ``run``
-with 0 V. After ``wd_timeout`` consecutive ticks without an on-time set it goes
-``safe``: all outputs 0 V, command forgotten, alive counters re-synchronized.
-It returns to ``run`` only after ``wd_recover`` consecutive on-time sets; the
-last of them is applied at once. A missing set during recovery restarts the
-count.
-
-**DAC saturation.** ``sat_counts[i]`` counts ticks in which channel ``i`` is at
-or beyond its limit (the frame full scale equals the ±10 V DAC range, so a
-command beyond it arrives clamped at the rail; values beyond ±10 V are counted
-where they are clamped, in the controller node).
+:class:`TargetEmulator` runs the signal flow of the co-simulation reference loop with one
+sample of I/O delay: it applies at tick ``k+1`` the actuator set that answers sensor set
+``k`` if it is complete on time, rejects bad or stale frames, goes safe (0 V) after a
+watchdog timeout and counts DAC saturation; the rules are in its Notes and in
+``hil/README.md``.
 """
 
 from __future__ import annotations
@@ -115,7 +87,7 @@ class ActuatorInput:
     """Actuator-frame acceptance, deadline decision and watchdog of the target.
 
     Kept separate from the plant so that a CAN log can be replayed through the
-    exact same logic (:func:`hil.record.replay`).
+    exact same logic (:func:`rcrid.hil.record.replay`).
     """
 
     def __init__(self, codec: HILCodec, u_min, u_max, wd_timeout: int = 10,
@@ -248,6 +220,40 @@ class TargetEmulator:
         Heartbeat/status period in ticks.
     record : bool
         Keep every sent and processed frame for the CAN log.
+
+    Notes
+    -----
+    Signal flow at tick ``k`` (time ``t_k = k * Ts``)::
+
+        v_k   = watchdog/decision(actuator sets received during tick k-1)   (see below)
+        v_dac = clamp(v_k, u_min, u_max)   (0 V in the safe state)          per-channel counters
+        y_k   = plant.read()
+        plant input over [t_k, t_{k+1}) = v_dac + d_in_k
+        s_k   = quantize(y_k + w_k)        (ADC/encoder step q, halves up; 0: off)
+        send sensor frames with alive counter k mod 256, then (every hb_period ticks)
+        HB_TGT and one TGT_STATUS page
+
+    **One sample of I/O delay.** The controller answers sensor set ``k`` with an actuator set
+    carrying the same alive counter; it is applied at tick ``k+1``. A set is *on time* if it
+    is complete (all its frames valid) when tick ``k+1`` starts. Otherwise the previous
+    command is held and the tick is counted in ``missed``; a set that completes later is
+    counted ``late`` and never applied; fragments of incomplete sets are counted
+    ``incomplete``.
+
+    **Rejection.** A frame with a wrong CRC (or length) is counted in ``crc_errors``; a
+    duplicate or older alive counter in ``stale`` (:class:`rcrid.hil.e2e.AliveChecker`).
+    Rejected frames are never applied.
+
+    **Watchdog** (CANopen consumer-heartbeat idea). The target starts in ``run`` with 0 V.
+    After ``wd_timeout`` consecutive ticks without an on-time set it goes ``safe``: all
+    outputs 0 V, command forgotten, alive counters re-synchronized. It returns to ``run`` only
+    after ``wd_recover`` consecutive on-time sets; the last of them is applied at once. A
+    missing set during recovery restarts the count.
+
+    **DAC saturation.** ``sat_counts[i]`` counts ticks in which channel ``i`` is at or beyond
+    its limit (the frame full scale equals the +-10 V DAC range, so a command beyond it
+    arrives clamped at the rail; values beyond +-10 V are counted where they are clamped, in
+    the controller node).
     """
 
     def __init__(self, plant, codec: HILCodec, bus: can.BusABC, n_ticks: int, *,

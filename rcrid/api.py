@@ -400,7 +400,7 @@ def generate_c(controller, name: str, outdir: str | Path, *, precision: str = "d
     u_min, u_max : float
         Output clamp (actuator range, V).
     **kwargs
-        Passed to :func:`codegen.csource.generate_c` (anti-windup, signal names and units).
+        Passed to :func:`rcrid.codegen.csource.generate_c` (anti-windup, signal names and units).
 
     Returns
     -------
@@ -504,7 +504,7 @@ def rehearse(study, setup, workdir: str | Path, *, transport: str = "virtual",
         python-can virtual bus, TCP loopback, or a (v)can interface.
     mode : {"lockstep", "wallclock"}
     **kwargs
-        Passed to :func:`hil.rehearsal.rehearse` (``duration_s``, ``rate_hz``, faults...).
+        Passed to :func:`rcrid.hil.rehearsal.rehearse` (``duration_s``, ``rate_hz``, faults...).
 
     Returns
     -------

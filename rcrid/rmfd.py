@@ -122,6 +122,12 @@ def admissible(sys, mu, tol: float = RANK_TOL) -> tuple[bool, float]:
     ``A_s^k b_j`` divided by ``||b_j||`` (an input scaling): the indices are admissible iff
     ``sigma_min / sigma_max > tol``.
 
+    Returns
+    -------
+    ok : bool
+    ratio : float
+        ``sigma_min / sigma_max`` of the scaled C_r (a distance to inadmissibility).
+
     Notes
     -----
     The columns are *not* normalized one by one. A column that is zero in exact arithmetic
@@ -132,12 +138,6 @@ def admissible(sys, mu, tol: float = RANK_TOL) -> tuple[bool, float]:
     With ``||A_s|| = 1`` a genuine column keeps its size relative to ``||b_j||``, so a
     weakly controllable mode (the 140 Hz torsion of that plant, reached only through
     non-proportional damping) still counts: (2, 2, 4, 4, 4, 6) gives 4.5e-8.
-
-    Returns
-    -------
-    ok : bool
-    ratio : float
-        ``sigma_min / sigma_max`` of the scaled C_r (a distance to inadmissibility).
     """
     As, Bs = _krylov_frame(sys)
     Cr = controllability_submatrix(As, Bs, mu)

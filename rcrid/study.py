@@ -1490,16 +1490,16 @@ def load_study(path: str | Path) -> Study:
     path : str or Path
         A ``.toml`` file, or the name of a shipped study (see :func:`find_study`).
 
+    Raises
+    ------
+    StudyError
+        The file is missing, unreadable, not TOML, or does not match the schema.
+
     Notes
     -----
     Relative paths in the study resolve against the study file's folder; for the copy of
     a study in a run folder (``DIR/study.toml``), against the folder of the original study
     (recorded in ``DIR/manifest.json``).
-
-    Raises
-    ------
-    StudyError
-        The file is missing, unreadable, not TOML, or does not match the schema.
 
     The file is read with :mod:`tomllib` and validated completely on load:
 

@@ -534,7 +534,7 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
 
 
 def hil_checks(spec, res, watchdog_ticks: int) -> list[Check]:
-    """Checks of a HIL rehearsal (:class:`hil.runner.HILResult`)."""
+    """Checks of a HIL rehearsal (:class:`rcrid.hil.runner.HILResult`)."""
     summ = res.summary()
     tg = res.target
     injected = sum(int(c) for side in (res.faults or {}).values()

@@ -312,7 +312,7 @@ class PlantCase:
         return "verified against the plant FMU of the study's plant model"
 
     def plant_model(self):
-        """The :class:`codegen.plantfmu.PlantModel` of the true plant (FMU input V)."""
+        """The :class:`rcrid.codegen.plantfmu.PlantModel` of the true plant (FMU input V)."""
         raise NotImplementedError
 
     def given_plant_fmus(self) -> dict | None:
@@ -351,7 +351,7 @@ class PlantCase:
         return self.embed_controller(C * (1.0 / self.input_gain()))
 
     def codegen_options(self, controller_file=None) -> dict:
-        """Keyword arguments of :func:`codegen.csource.generate_c` from ``[deploy]``: the
+        """Keyword arguments of :func:`rcrid.codegen.csource.generate_c` from ``[deploy]``: the
         precision, the fault policy and the provenance (study hash; with
         ``controller_file``, its SHA-256 and the command that regenerates the sources)."""
         from rcrid.codegen.csource import codegen_provenance

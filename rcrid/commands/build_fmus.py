@@ -42,7 +42,7 @@ def plant_file(name: str) -> Path:
 
 
 def load_plant_model(path):
-    """Read and validate a plant data file into a :class:`codegen.plantfmu.PlantModel`.
+    """Read and validate a plant data file into a :class:`rcrid.codegen.plantfmu.PlantModel`.
 
     Validation (missing or inconsistent fields, named in the error) is done by
     :func:`rcrid.plants.load_plant_file`; a file that fails it is refused here, before
