@@ -101,7 +101,7 @@ def _byte_field(msg, name) -> tuple[int, int]:
 def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int, n_cu: int,
                  Ts: float, quant: float, u_min, u_max, wd_timeout: int, wd_recover: int,
                  hb_period: int, Ty=None, Tu=None, name: str = "hil_node") -> str:
-    """C source of the compiled nodes for one configuration (see module docstring).
+    """C source of the compiled nodes for one configuration (see Notes).
 
     Notes
     -----
@@ -236,7 +236,7 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
                           Ty=None, Tu=None, d_in=None, w=None, act_faults: dict | None = None,
                           sen_faults: dict | None = None, stall=None,
                           build_dir: str | Path | None = None) -> object:
-    """Lock-step rehearsal through the compiled nodes (see module docstring).
+    """Lock-step rehearsal through the compiled nodes (see Notes).
 
     Parameters
     ----------

@@ -294,7 +294,7 @@ def _sg(name: str, start: int, length: int, signed: bool, scale: float, offset: 
 
 
 def build_dbc(signals: HILSignals) -> str:
-    """Render the DBC text for ``signals`` (see module docstring for the layout).
+    """Render the DBC text for ``signals`` (layout in the Notes).
 
     Raises
     ------

@@ -97,7 +97,7 @@ def check_crc(frame: bytes | bytearray, data_id: int) -> bool:
 
 
 class AliveChecker:
-    """Per-identifier alive-counter freshness check (see module docstring).
+    """Per-identifier alive-counter freshness check (rule in the Notes).
 
     Attributes
     ----------

@@ -38,7 +38,7 @@ def _jsonable(obj):
 
 
 def save_result(res, out_dir: str | Path, log_format: str = "blf") -> dict[str, Path]:
-    """Write a :class:`rcrid.hil.runner.HILResult` to ``out_dir`` (see module docstring).
+    """Write a :class:`rcrid.hil.runner.HILResult` to ``out_dir`` (files in the Notes).
 
     Notes
     -----
@@ -82,7 +82,7 @@ def save_result(res, out_dir: str | Path, log_format: str = "blf") -> dict[str, 
 
 def replay(log_path: str | Path, dbc_path: str | Path, *, u_min=-10.0, u_max=10.0,
            wd_timeout: int = 10, wd_recover: int = 5) -> dict[str, np.ndarray]:
-    """Replay a HIL CAN log (see module docstring).
+    """Replay a HIL CAN log through the target's acceptance and watchdog logic.
 
     Returns
     -------

@@ -297,7 +297,7 @@ def run_lockstep(plant, controller, signals: HILSignals, reference, cfg: HILConf
                  d_in=None, w=None, act_faults: dict | None = None,
                  sen_faults: dict | None = None, stall=None, progress=None,
                  buses=None, wait_s: float = 0.0, transport: str = "virtual") -> HILResult:
-    """Deterministic lock-step rehearsal (see module docstring).
+    """Deterministic lock-step rehearsal (see Notes).
 
     Parameters
     ----------
@@ -431,7 +431,7 @@ def run_wallclock(plant, controller, signals: HILSignals, reference, cfg: HILCon
                   d_in=None, w=None, act_faults: dict | None = None,
                   sen_faults: dict | None = None, buses=None,
                   transport: str = "virtual") -> HILResult:
-    """Wall-clock rehearsal at ``cfg.rate_hz`` over python-can ``virtual`` (see module docstring).
+    """Wall-clock rehearsal at ``cfg.rate_hz`` over python-can ``virtual`` (see Notes).
 
     The controller node runs on its bus's Notifier thread; a supervisor thread
     checks its sensor watchdog every half watchdog period.

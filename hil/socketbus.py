@@ -44,7 +44,7 @@ def _parse(channel: str) -> tuple[str, int]:
 
 
 class SocketBus(can.BusABC):
-    """python-can bus over TCP on 127.0.0.1 (see module docstring).
+    """python-can bus over TCP on 127.0.0.1 (wire format in the Notes).
 
     Parameters
     ----------

@@ -133,7 +133,7 @@ class ActuatorInput:
 
     # decision at the start of tick k ----------------------------------------
     def decide(self, k: int) -> list[float]:
-        """DAC output for tick ``k`` (see module docstring)."""
+        """DAC output for tick ``k`` (rules: :class:`TargetEmulator`, Notes)."""
         got = None
         if k > 0:
             got = self._complete.pop((k - 1) & 0xFF, None)

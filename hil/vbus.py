@@ -23,7 +23,7 @@ __all__ = ["CopyVirtualBus"]
 
 
 class CopyVirtualBus(VirtualBus):
-    """VirtualBus whose ``send`` copies frames without ``deepcopy`` (see module docstring)."""
+    """VirtualBus whose ``send`` copies frames without ``deepcopy``."""
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()

@@ -72,7 +72,8 @@ class ExperimentConfig:
     orders, alpha, nx0, nx1
         Order selection (7.3)-(7.4).
     fit_tol : float
-        Relative fit tolerance in the gamma comparison (see module docstring).
+        Relative fit tolerance in the gamma comparison (see
+        :func:`closed_loop_identification`, Notes).
     """
 
     fbw_hz: float = 3.5
@@ -315,7 +316,7 @@ def weighted_distance(H1, H2, C_exp, weights, f_hz) -> np.ndarray:
 
 @dataclass
 class ExperimentResult:
-    """Outcome of :func:`closed_loop_identification` (see the module docstring)."""
+    """Outcome of :func:`closed_loop_identification` (comparison and tolerance in its Notes)."""
 
     config: ExperimentConfig
     f_hz: np.ndarray

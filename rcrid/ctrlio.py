@@ -256,7 +256,7 @@ def controller_in_volts(C, doc: dict, *, model_unit: str | None, actuator_gain: 
 
     ``model_unit`` is the plant model's input unit for which ``actuator_gain`` (model unit
     per V) converts (``"N"`` for the three-mass system); ``None``: the controller is used as
-    stored. See the module Notes.
+    stored. The unit rules are in the Notes of :func:`load_for_study`.
     """
     unit = output_unit(doc)
     src = doc.get("path", "controller file")

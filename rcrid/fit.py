@@ -25,7 +25,7 @@ __all__ = ["FitOptions", "FitProblem", "FitResult", "embed", "fit", "model_facto
 
 @dataclass
 class FitOptions:
-    """Solver settings (see the module docstring for their meaning)."""
+    """Solver settings (their meaning: :func:`fit`, Notes)."""
 
     max_lawson: int = 30
     max_sk: int = 20

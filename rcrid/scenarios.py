@@ -168,7 +168,7 @@ def sensor_noise(n_steps: int, n_out: int, sigma: float | Sequence[float], seed:
 
 @dataclass
 class Scenario:
-    """All exogenous signals of one closed-loop run (see module docstring).
+    """All exogenous signals of one closed-loop run (conventions in the Notes).
 
     Attributes
     ----------

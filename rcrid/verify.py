@@ -194,7 +194,7 @@ def _set(spec, stage: str) -> list[tuple[str, float]]:
 
 
 # --------------------------------------------------------------------------------------------
-# metrics on signals (plain numpy; see the module Notes)
+# metrics on signals (plain numpy; definitions in docs/study-reference.md)
 # --------------------------------------------------------------------------------------------
 def is_rotation(name: str) -> bool:
     """Coordinates named ``R*`` or ``q_R*`` are rotations (rad)."""

@@ -175,7 +175,7 @@ class FMUCase(PlantCase):
 
     def setup(self, workdir, controller=None, *, versions=(2, 3), controller_file=None,
               **overrides):
-        """Controller FMUs for ``controller`` and the given plant FMU (see module Notes)."""
+        """Controller FMUs for ``controller`` and the given plant FMU (see the class Notes)."""
         from pathlib import Path
 
         import numpy as np

@@ -2,8 +2,9 @@
 
 Runs :func:`rcrid.sweep.run_sweep` on a local process pool (default) or a Dask distributed
 cluster (``--executor dask``: an existing scheduler with ``--scheduler ADDRESS``, or a
-LocalCluster on 127.0.0.1). The sweep folder is resumable: rerunning the same command after
-an interruption computes only the points that are missing.
+LocalCluster on 127.0.0.1) and logs to ``DIR/log.txt``. The sweep folder is resumable:
+rerunning the same command after an interruption computes only the points that are missing
+(and appends to the log).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import os
 from pathlib import Path
 
 from rcrid.errors import RunFolderError
+from rcrid.logsetup import attach_file, detach_file
 from rcrid.runfolder import check_output_dir, write_json
 from rcrid.study import load_study
 
@@ -64,8 +66,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         check_output_dir(out, force=True)
     write_json(meta_path, meta)
-    res = run_sweep(study, fbw, out, executor=args.executor, workers=args.workers,
-                    scheduler=args.scheduler)
+    handler = attach_file(out / "log.txt")  # INFO stays off the console unless --verbose
+    try:
+        res = run_sweep(study, fbw, out, executor=args.executor, workers=args.workers,
+                        scheduler=args.scheduler)
+    finally:
+        detach_file(handler)
     print(f"rcrid sweep: {study.name}, {len(fbw)} bandwidths {fbw[0]:.4g}..{fbw[-1]:.4g} Hz "
           f"-> {out}")
     print(f"  computed {res['computed']}, reused {res['reused']}, failed {len(res['failed'])}, "
