@@ -272,6 +272,8 @@ def synthesize(ident: Identification, *, order: int | None = None, omega=None,
     Returns
     -------
     Synthesis
+        Robust controller C_RP (``nu`` x ``ny``, continuous, model units), the DK history,
+        the certified J_WC and the orders before and after reduction.
     """
     from rcrid.dk import dk_iteration
     from rcrid.evaluate import worst_case
@@ -323,7 +325,7 @@ class Discretization:
     ----------
     sys : control.StateSpace
         Discrete controller in shift form, ``dt = 1 / fs_hz``.
-    delta : codegen.discretize.DiscreteController
+    delta : rcrid.codegen.discretize.DiscreteController
         The same controller in delta-operator form (what :func:`generate_c` realizes; better
         conditioned than ``sys`` at high sample rates).
     report : dict
@@ -362,6 +364,8 @@ def discretize(controller, fs_hz: float, method: str = "tustin", *, prewarp: boo
     Returns
     -------
     Discretization
+        Discrete controller (``dt = 1 / fs_hz``) in shift and delta form, with the
+        frequency-response error and the delayed closed-loop check.
 
     Examples
     --------
@@ -396,7 +400,9 @@ def generate_c(controller, name: str, outdir: str | Path, *, precision: str = "d
     name : str
         C identifier, the prefix of every symbol (``NAME_step``...).
     outdir : path
-    precision : {"double", "float"}
+        Folder for the two files (created if needed).
+    precision : {"double", "float32"}
+        Arithmetic of the generated C.
     u_min, u_max : float
         Output clamp (actuator range, V).
     **kwargs
@@ -404,7 +410,7 @@ def generate_c(controller, name: str, outdir: str | Path, *, precision: str = "d
 
     Returns
     -------
-    codegen.csource.CSources
+    rcrid.codegen.csource.CSources
         ``.header`` and ``.source`` paths; unpacks as ``h, c = ...``.
     """
     from rcrid.codegen.csource import generate_c as _generate_c
@@ -414,7 +420,23 @@ def generate_c(controller, name: str, outdir: str | Path, *, precision: str = "d
 
 
 def load_study(path):
-    """Read and validate a study file (TOML); see docs/study-reference.md."""
+    """Read and validate a study file (TOML).
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.toml`` study file, or the name of a shipped study.
+
+    Returns
+    -------
+    rcrid.study.Study
+        Immutable, every default filled in (keys in ``docs/study-reference.md``).
+
+    Raises
+    ------
+    rcrid.errors.StudyError
+        Every problem of the file, each naming its key.
+    """
     from rcrid.study import load_study as _load
 
     return _load(path)
@@ -508,7 +530,7 @@ def rehearse(study, setup, workdir: str | Path, *, transport: str = "virtual",
 
     Returns
     -------
-    hil.runner.HILResult
+    rcrid.hil.runner.HILResult
         Time series, frame statistics and ``summary()``.
     """
     from rcrid.hil.rehearsal import rehearse as _rehearse

@@ -671,10 +671,24 @@ _META_KEYS = ("input_units", "output_units", "input_names", "output_names")
 def save_frf(frf: FRF, path) -> Path:
     """Write an FRF to ``.npz``, ``.csv`` or ``.mat`` (by file suffix).
 
+    Parameters
+    ----------
+    frf : FRF
+        Response ``H`` of shape ``(N, ny, nu)`` on ``f_hz`` in Hz.
+    path : str or Path
+        Target file; its suffix (``.npz``, ``.csv`` or ``.mat``) selects the format.
+
+    Returns
+    -------
+    Path
+        The file written.
+
+    Notes
+    -----
     ``.mat`` follows MATLAB's ``idfrd`` layout: ``Frequency`` (N x 1, rad/s when
     ``FrequencyUnit`` is ``'rad/s'``; we write Hz with ``FrequencyUnit = 'Hz'``),
     ``ResponseData`` (ny x nu x N complex), plus ``InputUnit``/``OutputUnit`` cell arrays
-    and optional ``NoiseVariance`` (ny x nu x N).
+    and optional ``NoiseVariance`` (ny x nu x N). The CSV layout is :data:`_CSV_DOC`.
     """
     frf.validate()
     path = Path(path)
@@ -759,6 +773,18 @@ def _real_array(arr, field_name, path):
 
 def load_frf(path) -> FRF:
     """Read an FRF from ``.npz``, ``.csv`` or ``.mat`` (see :func:`save_frf` for layouts).
+
+    Parameters
+    ----------
+    path : str or Path
+        A file written by :func:`save_frf`, by MATLAB's ``idfrd`` (``.mat``) or by hand
+        (``.csv``).
+
+    Returns
+    -------
+    FRF
+        Response ``H`` of shape ``(N, ny, nu)`` on ``f_hz`` in Hz, with units, names and
+        ``noise_var`` where the file has them.
 
     Raises
     ------
