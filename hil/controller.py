@@ -32,9 +32,12 @@ __all__ = [
 class ControllerStep(Protocol):
     """What the controller node needs from a controller."""
 
-    def step(self, r, y): ...
+    def step(self, r, y):
+        """Actuator commands ``u``, shape ``(n_u,)``, in V, from the reference ``r`` and the
+        measurement ``y`` of one sample (shapes ``(n_r,)``, ``(n_y,)``, in m or rad)."""
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Back to the initial (zero) controller state."""
 
 
 class StateSpaceController(StateSpaceStepper):

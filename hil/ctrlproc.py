@@ -65,6 +65,7 @@ def load_process_spec(path):
 
 
 def main(argv=None) -> int:
+    """Entry point of the controller-node process; return its exit status."""
     ap = argparse.ArgumentParser(prog="python -m rcrid.hil.ctrlproc")
     ap.add_argument("--port", type=int, required=True)
     ap.add_argument("--dbc", required=True)

@@ -39,13 +39,17 @@ class PlantStepper(Protocol):
     n_y: int
     Ts: float
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Back to the initial state at ``t = 0``."""
 
-    def read(self) -> np.ndarray: ...
+    def read(self) -> np.ndarray:
+        """Sensor values at the current tick ``t_k``, shape ``(n_y,)``, in m (or rad)."""
 
-    def write(self, u) -> None: ...
+    def write(self, u) -> None:
+        """Hold the plant input ``u``, shape ``(n_u,)``, in V, over ``[t_k, t_{k+1})``."""
 
-    def advance(self) -> None: ...
+    def advance(self) -> None:
+        """Integrate to ``t_{k+1} = (k + 1) Ts`` (time from the integer step count)."""
 
 
 class ZOHPlant:

@@ -61,6 +61,7 @@ def _unavailable(name: str, exc: BaseException):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``rcrid`` argument parser with every command module's subcommand registered."""
     parser = argparse.ArgumentParser(
         prog="rcrid",
         description=(

@@ -27,6 +27,7 @@ def set_quiet(quiet: bool) -> None:
 
 
 def is_quiet() -> bool:
+    """Whether :func:`set_quiet` turned progress output off."""
     return _quiet
 
 

@@ -13,6 +13,7 @@ from rcrid.study import load_study
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """Add ``--out``, ``--force`` and the verification options to a run-like subparser."""
     p.add_argument("--out", required=True, metavar="DIR", help="run folder to write")
     p.add_argument("--force", action="store_true",
                    help="write into an existing run folder; stages whose inputs are unchanged "
@@ -40,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_study(study, args: argparse.Namespace, command: str = "run") -> int:
+    """Run ``study`` through every stage into ``args.out``; return the exit status."""
     from rcrid.pipeline import PipelineError, run_pipeline
 
     try:
@@ -68,6 +70,7 @@ def _f(x, digits=4):
 
 
 def print_summary(res: dict, out) -> None:
+    """Print the key figures of a run (the content of its results.json) to stdout."""
     print(f"rcrid {res.get('command')}: study {res.get('study')} -> {out}")
     print(f"  fBW {_f(res.get('fbw_hz'))} Hz, fs {_f(res.get('fs_hz'))} Hz, selected order "
           f"{_f(res.get('selected_order'))}, phi {_f(res.get('phi'))}")
