@@ -106,7 +106,15 @@ def _ss(X, what):
 def four_block_ss(P, C) -> control.StateSpace:
     """State-space realization of T(P, C).
 
-    States ``[xP; xC]``, inputs ``[r2; r1]``, outputs ``[y; u]``.
+    Parameters
+    ----------
+    P, C : control.StateSpace or control.TransferFunction
+        Plant (ny x nu) and controller (nu x ny), both continuous or both discrete.
+
+    Returns
+    -------
+    control.StateSpace
+        States ``[xP; xC]``, inputs ``[r2; r1]`` (ny + nu), outputs ``[y; u]`` (ny + nu).
     """
     P = _ss(P, "P")
     C = _ss(C, "C")
@@ -151,8 +159,23 @@ def _unstable(poles, dt, margin):
 def check_closed_loop_stable(P, C, margin: float = 1e-9) -> np.ndarray:
     """Check internal stability of the loop (P, C) on the state-space realization of T(P, C).
 
-    Returns the closed-loop poles; raises :class:`StabilityError` listing the unstable or
-    marginally stable ones (real part >= -margin, or |z| >= 1 - margin for discrete time).
+    Parameters
+    ----------
+    P, C : control.StateSpace or control.TransferFunction
+        Plant (ny x nu) and controller (nu x ny).
+    margin : float
+        Stability margin: a pole with real part >= -margin (rad/s), or discrete with
+        ``|z| >= 1 - margin``, counts as unstable.
+
+    Returns
+    -------
+    ndarray, complex, shape (n_P + n_C,)
+        The closed-loop poles (rad/s, or z for discrete time).
+
+    Raises
+    ------
+    StabilityError
+        Listing the unstable or marginally stable poles.
     """
     T, poles = _closed_loop_poles(P, C)
     scale = max(1.0, np.max(np.abs(poles))) if poles.size else 1.0
@@ -254,7 +277,25 @@ def band_sup(fun, f_hz, *, centers_hz=(), n_between: int = 2, n_iter: int = 20,
 def hinf_norm(sys, tol: float = 1e-10):
     """Exact H-infinity norm and peak frequency in Hz (SLICOT AB13DD, Bruinsma-Steinbuch).
 
-    ``sys`` must be stable; for an unstable or marginally stable system ``inf`` is returned.
+    Parameters
+    ----------
+    sys : control.StateSpace or control.TransferFunction
+        Stable system, continuous or discrete time.
+    tol : float
+        Relative accuracy of AB13DD.
+
+    Returns
+    -------
+    norm : float
+        ``sup_w sigma_max(G(jw))`` (discrete: on the unit circle); ``inf`` for an unstable
+        or marginally stable system.
+    f_peak_hz : float
+        Frequency of the peak in Hz (``nan`` when unstable, 0 for a static gain).
+
+    Raises
+    ------
+    RcridError
+        The realization is too badly conditioned for an exact norm (see Notes).
 
     Notes
     -----

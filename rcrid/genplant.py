@@ -326,7 +326,28 @@ def generalized_plant_lcf(Ps, Ne2, De, Ncs, Dcs, gamma: float) -> GenPlant:
 # lower LFTs
 # --------------------------------------------------------------------------------------------
 def lft_lower_ss(G, K, nmeas: int, ncon: int) -> control.StateSpace:
-    """Fl(G, K) for state-space G (last ``nmeas`` outputs, last ``ncon`` inputs) and K."""
+    """Fl(G, K) for state-space G (last ``nmeas`` outputs, last ``ncon`` inputs) and K.
+
+    Parameters
+    ----------
+    G : control.StateSpace or control.TransferFunction
+        Generalized plant, continuous time, ``(p1 + nmeas) x (m1 + ncon)``.
+    K : control.StateSpace or control.TransferFunction
+        Controller ``ncon x nmeas`` closing ``u = K y`` (positive feedback, as in
+        :func:`rcrid.hinf.hinfsyn`).
+    nmeas, ncon : int
+        Number of measurements (last outputs of G) and controls (last inputs of G).
+
+    Returns
+    -------
+    control.StateSpace
+        ``p1 x m1``, states ``[x_G; x_K]``.
+
+    Raises
+    ------
+    SynthesisError
+        ``I - D22 Dk`` is singular (the interconnection is ill posed).
+    """
     A, B, C, D = ss_data(G, "G")
     Ak, Bk, Ck, Dk = ss_data(K, "K")
     if Dk.shape != (ncon, nmeas):
@@ -354,7 +375,21 @@ def lft_lower_ss(G, K, nmeas: int, ncon: int) -> control.StateSpace:
 
 
 def lft_lower_frf(Gf: np.ndarray, Kf: np.ndarray, nmeas: int, ncon: int) -> np.ndarray:
-    """Pointwise Fl(G(jw), K(jw)); ``Gf`` (N, p, m), ``Kf`` (N, ncon, nmeas)."""
+    """Pointwise Fl(G(jw), K(jw)) on a frequency grid.
+
+    Parameters
+    ----------
+    Gf : ndarray, complex, shape (N, p, m)
+        Response of the generalized plant, measurements last among the ``p`` outputs,
+        controls last among the ``m`` inputs.
+    Kf : ndarray, complex, shape (N, ncon, nmeas)
+        Response of the controller on the same grid.
+    nmeas, ncon : int
+
+    Returns
+    -------
+    ndarray, complex, shape (N, p - nmeas, m - ncon)
+    """
     p1 = Gf.shape[1] - nmeas
     m1 = Gf.shape[2] - ncon
     G11, G12 = Gf[:, :p1, :m1], Gf[:, :p1, m1:]

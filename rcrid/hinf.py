@@ -371,8 +371,28 @@ def hinfsyn(
 def hinf_at_gamma(P, nmeas: int, ncon: int, gamma: float) -> tuple[control.StateSpace, np.ndarray]:
     """Central H-infinity controller for a fixed ``gamma`` (SB10AD job 4).
 
-    Returns ``(K, rcond)``; raises :class:`SynthesisError` with SLICOT's diagnosis (e.g. a
-    failed X/Y-Riccati solve or a too small gamma) or if the closed loop is not stable.
+    Parameters
+    ----------
+    P : control.StateSpace
+        Generalized plant; last ``nmeas`` outputs are measurements, last ``ncon`` inputs are
+        controls.
+    nmeas, ncon : int
+    gamma : float
+        Performance level, positive and finite (above the optimum).
+
+    Returns
+    -------
+    K : control.StateSpace
+        Controller ``ncon x nmeas``.
+    rcond : ndarray
+        SB10AD's reciprocal condition numbers of the Riccati solutions and the matrices it
+        inverts.
+
+    Raises
+    ------
+    SynthesisError
+        With SLICOT's diagnosis (e.g. a failed X/Y-Riccati solve or a too small gamma), or
+        if the closed loop is not stable.
     """
     if not (np.isfinite(gamma) and gamma > 0):
         raise SynthesisError(f"gamma must be positive and finite, got {gamma}")

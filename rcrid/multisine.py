@@ -30,8 +30,27 @@ def log_lines(fs_hz: float, n_period: int, f_min_hz: float, f_max_hz: float,
               n_lines: int) -> np.ndarray:
     """Log-spaced DFT bins (integers) in [f_min, f_max] for a period of ``n_period`` samples.
 
-    Returns unique bins in increasing order (may be fewer than ``n_lines`` at the low end,
-    where the bins are sparse).
+    Parameters
+    ----------
+    fs_hz : float
+        Sample rate in Hz.
+    n_period : int
+        Samples per period (>= 4); the bin spacing is ``fs_hz / n_period`` Hz.
+    f_min_hz, f_max_hz : float
+        Band in Hz, ``0 < f_min_hz < f_max_hz < fs_hz / 2``.
+    n_lines : int
+        Number of log-spaced target frequencies.
+
+    Returns
+    -------
+    ndarray, int, shape (n,)
+        Unique bins ``k`` (frequency ``k fs_hz / n_period``) in increasing order,
+        ``n <= n_lines`` (fewer at the low end, where the bins are sparse).
+
+    Raises
+    ------
+    InputError
+        A bad rate, period or band, or no bin in the band.
     """
     if not (np.isfinite(fs_hz) and fs_hz > 0):
         raise InputError(f"sample rate must be positive, got {fs_hz}")

@@ -115,6 +115,41 @@ def select_order(frf, C_exp, weights, orders=(2, 4, 6, 8), *, alpha: float = 0.0
     ``plant``: the known system the FRF samples (a model FRF); gamma is then the supremum
     over the whole band, not only the lines (:func:`rcrid.modelset.identify`), so that the
     order selection uses the same frequency set as the guarantees on the model set.
+
+    Parameters
+    ----------
+    frf : FRF
+        Plant data, ``H`` of shape ``(N, ny, nu)`` on ``f_hz`` in Hz.
+    C_exp : control.StateSpace
+        Experimental controller, ``nu x ny``, stabilizing the plant.
+    weights : rcrid.weights.LoopWeights
+        Loop-shaping weights of the criterion.
+    orders : sequence of int
+        Model orders nx, increasing.
+    alpha : float
+        Required relative improvement of the Theorem 2 bound per order step (7.3).
+    nx0, nx1 : int
+        Orders that set the slope phi (7.4).
+    indices, rigid_body, reldeg2, options
+        Model structure and solver settings, passed to :func:`rcrid.modelset.identify`.
+    progress_bar : bool
+        Show a bar over the orders.
+    keep_models : bool
+        Keep every :class:`~rcrid.modelset.ModelSet` in the result.
+    rule : {"thesis", "break_even"}
+        Slope rule of :func:`phi_from_alpha`.
+    plant : control.StateSpace, optional
+        The known system the FRF samples (see above).
+
+    Returns
+    -------
+    OrderSelection
+        gamma(nx), W(nx), phi, J(Po, C_exp) and the selected order.
+
+    Raises
+    ------
+    IdentificationError
+        No order has a valid model set.
     """
     orders = sorted(int(n) for n in orders)
     if nx0 not in orders:

@@ -154,8 +154,20 @@ def step_signal(t: np.ndarray, t_step: float, amplitude: float) -> np.ndarray:
 def sensor_noise(n_steps: int, n_out: int, sigma: float | Sequence[float], seed: int) -> np.ndarray:
     """Seeded white Gaussian sensor noise, (n_steps, n_out), standard deviation ``sigma`` (m).
 
-    Uses ``numpy.random.default_rng(seed)`` (PCG64); the same seed gives the same
-    array on every platform numpy supports.
+    Parameters
+    ----------
+    n_steps, n_out : int
+        Samples and sensor channels.
+    sigma : float or sequence of float, shape (n_out,)
+        Standard deviation per channel in m, finite and >= 0 (all zero: no noise).
+    seed : int
+        Seed of ``numpy.random.default_rng`` (PCG64); the same seed gives the same array on
+        every platform numpy supports.
+
+    Returns
+    -------
+    ndarray, shape (n_steps, n_out)
+        Noise in m.
     """
     sig = np.broadcast_to(np.asarray(sigma, dtype=float), (n_out,))
     if np.any(sig < 0) or not np.all(np.isfinite(sig)):
