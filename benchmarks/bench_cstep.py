@@ -1,14 +1,9 @@
 """Step time of the generated controller C core vs a pure-Python/numpy step loop.
 
 Cases: an 8-state SISO controller (C_exp at 3.5 Hz with two notches and a low-pass) and a
-6x6 controller with 40 states, each in double and float32. The C figures come from one timing
-driver (``gcc -std=c99 -Wall -Wextra -Wpedantic -Werror -O2``, the flags the code is tested
-with), not from ctypes calls; it cycles through 1024 precomputed random input vectors and
-sums the outputs so that nothing is optimized away. The baseline, timed side by side in the
-same driver, is the naive dense shift-form update of the same order and precision
-(``u = clamp(C x + D e)``, ``x = Phi x + G e``) -- without the fault checks, the anti-windup
-and the compensated sum of the rcrid step. Times are process CPU time (the machine is
-shared), best of 5 runs. A numpy step loop is reported for scale.
+6x6 controller with 40 states, each in double and float32, timed in one C driver against the
+naive dense shift-form update of the same order and precision; the method is in the Notes of
+:func:`run`.
 """
 
 from __future__ import annotations
@@ -197,6 +192,19 @@ def _numpy_ns_per_step(real, amp, n=20_000):
 
 
 def run() -> list[dict]:
+    """Rows of the C-step benchmark.
+
+    Notes
+    -----
+    The C figures come from one timing driver (``gcc -std=c99 -Wall -Wextra -Wpedantic -Werror
+    -O2``, the flags the code is tested with), not from ctypes calls; it cycles through 1024
+    precomputed random input vectors and sums the outputs so that nothing is optimized away.
+    The baseline, timed side by side in the same driver, is the naive dense shift-form update
+    of the same order and precision (``u = clamp(C x + D e)``, ``x = Phi x + G e``) -- without
+    the fault checks, the anti-windup and the compensated sum of the rcrid step. Times are
+    process CPU time (the machine is shared), best of 5 runs. A numpy step loop is reported for
+    scale.
+    """
     if shutil.which("gcc") is None:
         raise RuntimeError("gcc not found")
     rows = []

@@ -1,14 +1,9 @@
 """python-can ``virtual`` bus with a cheaper per-frame copy.
 
-:class:`can.interfaces.virtual.VirtualBus` ``send`` hands every receiver a
-``copy.deepcopy`` of the message, which costs about 5 us per frame (the generic
-deepcopy machinery, memo dictionary and channel copy), about a third of a
-lock-step tick. :class:`CopyVirtualBus` is the same bus -- same channel
-registry, so it talks to plain ``virtual`` buses on the same channel -- whose
-``send`` builds each receiver's copy directly (new :class:`can.Message`, new
-``bytearray`` payload): the receiver still gets an independent object, only
-faster. ``recv(0)`` takes a non-blocking fast path (pops the unbounded receive queue's
-deque without taking its lock; blocking receives go through ``queue.Queue.get`` as usual).
+:class:`CopyVirtualBus` is python-can's ``virtual`` bus (same channel registry, so it talks
+to plain ``virtual`` buses) whose ``send`` builds each receiver's copy directly instead of by
+``copy.deepcopy``, and whose ``recv(0)`` takes a non-blocking fast path; the measurements and
+the reasons are in its Notes.
 """
 
 from __future__ import annotations
@@ -23,7 +18,18 @@ __all__ = ["CopyVirtualBus"]
 
 
 class CopyVirtualBus(VirtualBus):
-    """VirtualBus whose ``send`` copies frames without ``deepcopy``."""
+    """VirtualBus whose ``send`` copies frames without ``deepcopy``.
+
+    Notes
+    -----
+    :class:`can.interfaces.virtual.VirtualBus` ``send`` hands every receiver a
+    ``copy.deepcopy`` of the message, which costs about 5 us per frame (the generic deepcopy
+    machinery, memo dictionary and channel copy), about a third of a lock-step tick. Here
+    ``send`` builds each receiver's copy directly (new :class:`can.Message`, new ``bytearray``
+    payload): the receiver still gets an independent object, only faster. ``recv(0)`` pops the
+    unbounded receive queue's deque without taking its lock; blocking receives go through
+    ``queue.Queue.get`` as usual.
+    """
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()

@@ -1,13 +1,10 @@
 """Reading user-supplied files safely: size limits, no unpickling, one clear error per problem.
 
 Every input file rcrid reads (FRF data, controller files) goes through
-:func:`check_input_file` first, then :func:`read_npz` or :func:`read_text`. Each failure is
-an :class:`rcrid.errors.InputError` (or the subclass the caller asks for) whose one-line
-message names the file and what is wrong with it: missing, a folder or device, empty,
-larger than the limit (checked before reading, with the reason for the limit), not an
-``.npz`` archive, truncated, holding object arrays (never unpickled), binary data where
-text is expected, or text that is not UTF-8. A ``MemoryError`` while reading is reported
-as such, with the file and its size, never as an empty message.
+:func:`check_input_file`, then :func:`read_npz` or :func:`read_text`. Each failure is one
+:class:`rcrid.errors.InputError` (or the caller's subclass) naming the file and the problem
+(listed in the Notes of :func:`check_input_file`); a ``MemoryError`` is reported with the
+file and its size.
 """
 
 from __future__ import annotations
@@ -28,6 +25,14 @@ def check_input_file(path, what: str, *, max_bytes: int, reason: str = "",
     """Refuse a path that is not a readable, non-empty regular file of at most ``max_bytes``.
 
     Returns the file size in bytes.
+
+    Notes
+    -----
+    The problems reported, each as a one-line message naming the file: missing, a folder or
+    device, empty, larger than the limit (checked before reading, with the reason for the
+    limit), unreadable; and, by :func:`read_npz` and :func:`read_text`: not an ``.npz``
+    archive, truncated, holding object arrays (never unpickled), binary data where text is
+    expected, or text that is not UTF-8.
     """
     p = Path(path)
     if p.is_dir():

@@ -19,7 +19,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 #: longest module docstring, in lines, quotes included
-MAX_MODULE_DOC_LINES = 12
+MAX_MODULE_DOC_LINES = 10
 
 #: file names and paths that are not part of the repository, and tracker references
 FORBIDDEN = re.compile(r"benchmarks\.md|thesis\.txt|lessons\.md|\.\./shared"

@@ -1,12 +1,9 @@
 """``rcrid cosim``: co-simulate the controller FMU against the plant FMU for a study.
 
-``STUDY_OR_RUN`` is a study file / shipped study name, or a run folder (with
-``study.toml``). The controller is the run's robust controller when the run folder holds
-one (``results.json`` artifact ``controller``, read with :mod:`rcrid.ctrlio` and converted
-to volts as documented there), else the experimental controller C_exp of the study's
-bandwidth. The scenario is the study's
-``[cosim]`` table. Results (``cosim.npz``, ``cosim.csv``, summary, plots, the C sources
-and FMUs) go to the run folder ``--out``.
+``STUDY_OR_RUN`` is a study or a run folder; the controller is the run's robust controller
+when there is one (read with :mod:`rcrid.ctrlio`, in volts), else the study's C_exp. The
+scenario is the study's ``[cosim]`` table; ``cosim.npz``, ``cosim.csv``, the summary, plots,
+C sources and FMUs go to the run folder ``--out``.
 """
 
 from __future__ import annotations
