@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 MAX_MODULE_DOC_LINES = 10
 
 #: file names and paths that are not part of the repository, and tracker references
-FORBIDDEN = re.compile(r"benchmarks\.md|thesis\.txt|lessons\.md|\.\./shared"
+FORBIDDEN = re.compile(r"benchmarks\.md|thesis\.txt|lessons\.md|\.\./shared|/work/|/home/\w"
                        r"|\bissues? ?#?\d+", re.IGNORECASE)
 
 #: packages whose module docstrings are checked
@@ -55,7 +55,7 @@ def _text(path: Path) -> str | None:
 
 
 def test_forbidden_pattern_catches_what_it_should():
-    for bad in ("see benchmarks.md sec. 1", "(lessons.md)", "/work/../shared/x",
+    for bad in ("see benchmarks.md sec. 1", "(lessons.md)", "/work/../shared/x", "/home/me/x",
                 "thesis.txt line 3", "issue 6", "Issue 12", "issue #3", "issues 4"):
         assert FORBIDDEN.search(bad), bad
     for good in ("(3.21) in the thesis", "color: #222;", "#define N 3", "# 3 masses",
