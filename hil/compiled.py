@@ -115,7 +115,7 @@ def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int,
     import jinja2
 
     from rcrid import __version__
-    from rcrid.cosim import SparseMap
+    from rcrid.sim.loop import SparseMap
 
     nu, ny = codec.n_act, codec.n_sen
     if len(plant.vr_in) != nu or len(plant.vr_out) != ny:
@@ -661,7 +661,7 @@ def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None 
     from rcrid.hil.rehearsal import frame_layout, hil_signals
     from rcrid.hil.runner import HILConfig
 
-    from rcrid.cosim import scenario_from_study
+    from rcrid.cases import scenario_from_study
 
     loop = setup.loop
     sc = scenario_from_study(study, setup, duration_s=duration_s or study.hil.duration_s or None)

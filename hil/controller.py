@@ -15,8 +15,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from rcrid.cosim import SparseMap, StateSpaceStepper
 from rcrid.errors import InputError
+from rcrid.sim.loop import SparseMap
+from rcrid.sim.reference import StateSpaceStepper
 
 __all__ = [
     "CControllerStep",
@@ -143,7 +144,7 @@ class ReferenceStepperStep:
 class MappedController:
     """``v = Tu step(r, Ty y)``: sensor and actuator maps around a controller.
 
-    The maps are applied as :class:`rcrid.cosim.SparseMap` (the same operation
+    The maps are applied as :class:`rcrid.sim.loop.SparseMap` (the same operation
     order as the co-simulation masters). ``None`` means identity.
     """
 

@@ -14,8 +14,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from rcrid.cosim import zoh
 from rcrid.errors import HILError, InputError
+from rcrid.sim.reference import zoh
 
 __all__ = ["FMUPlant", "PlantStepper", "ZOHPlant"]
 
@@ -68,7 +68,7 @@ class ZOHPlant:
     Notes
     -----
     ``read`` returns ``C x + D u_prev`` and ``advance`` computes ``x = Ad x + Bd u``
-    with numpy in exactly the form used by :func:`rcrid.cosim.simulate_reference`,
+    with numpy in exactly the form used by :func:`rcrid.sim.reference.simulate_reference`,
     so both agree bit for bit.
     """
 
@@ -114,7 +114,7 @@ class ZOHPlant:
 class FMUPlant:
     """A plant FMU (FMI 2.0 or 3.0 co-simulation) as a plant stepper.
 
-    Built on :class:`rcrid.cosim.FMUInstance` (fmpy's ``FMU2Slave``/``FMU3Slave``,
+    Built on :class:`rcrid.sim.fmu.FMUInstance` (fmpy's ``FMU2Slave``/``FMU3Slave``,
     with the hot-path get/set/doStep through the raw ctypes function pointers and
     preallocated buffers).
 
@@ -162,7 +162,7 @@ class FMUPlant:
         self.reset()
 
     def reset(self) -> None:
-        from rcrid.cosim import FMUInstance
+        from rcrid.sim.fmu import FMUInstance
 
         if self._inst is not None:
             self._inst.close()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rcrid.cosim import zoh
+from rcrid.sim.reference import zoh
 
 __all__ = ["reference_loop"]
 

@@ -447,11 +447,11 @@ def _move_window(res) -> dict | None:
 
 
 def sampled_loop_radius(setup) -> float:
-    """Spectral radius of the linear sampled loop of a :class:`rcrid.cosim.CosimSetup`: the
+    """Spectral radius of the linear sampled loop of a :class:`rcrid.sim.setup.CosimSetup`: the
     model the plant FMU integrates (ZOH), the realized controller, one sample of delay."""
     import numpy as np
 
-    from rcrid.cosim import closed_loop_poles
+    from rcrid.sim.reference import closed_loop_poles
 
     ctrl = setup.realization.to_statespace()
     return float(np.max(np.abs(closed_loop_poles(setup.plant_ss, ctrl, setup.loop))))
@@ -459,11 +459,11 @@ def sampled_loop_radius(setup) -> float:
 
 def cosim_checks(spec, res, *, deviation: float | None = None,
                  reference: Callable[[], Any] | None = None, setup=None) -> list[Check]:
-    """Checks of a co-simulation result (:class:`rcrid.cosim.CosimResult`).
+    """Checks of a co-simulation result (:class:`rcrid.sim.results.CosimResult`).
 
     ``deviation`` is the reference deviation when the caller computed it; otherwise
     ``reference()`` is called (only when ``max_reference_deviation`` is set) for the
-    reference loop's result. ``setup`` (the :class:`rcrid.cosim.CosimSetup`) gives the
+    reference loop's result. ``setup`` (the :class:`rcrid.sim.setup.CosimSetup`) gives the
     always-on stability check of the sampled loop.
     """
     import numpy as np

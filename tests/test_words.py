@@ -28,9 +28,6 @@ FORBIDDEN = re.compile(r"benchmarks\.md|thesis\.txt|lessons\.md|\.\./shared|/wor
 #: packages whose module docstrings are checked
 PACKAGES = ("rcrid", "codegen", "hil", "benchmarks")
 
-#: modules whose docstring is not checked
-EXEMPT = {"rcrid/cosim.py"}
-
 #: text files of the repository that are read for FORBIDDEN
 TEXT_SUFFIXES = {".py", ".md", ".toml", ".j2", ".c", ".h", ".txt", ".cfg", ".ini", ".yml",
                  ".yaml", ".json", ".dbc", ""}
@@ -91,8 +88,7 @@ def _module_doc(path: Path) -> tuple[str, int] | None:
 
 def _modules() -> list[Path]:
     return sorted(p for pkg in PACKAGES for p in (REPO / pkg).rglob("*.py")
-                  if "__pycache__" not in p.parts
-                  and p.relative_to(REPO).as_posix() not in EXEMPT)
+                  if "__pycache__" not in p.parts)
 
 
 def module_doc_problem(doc: str, n_lines: int) -> str | None:
