@@ -277,7 +277,7 @@ def test_exit_status_is_documented_beside_the_others():
                 cli.EXIT_INTERNAL}) == 4
     readme = (REPO / "README.md").read_text()
     assert "status **3**" in readme and "2 for a user error" in readme
-    assert "3 a ``[verify]`` criterion failed" in cli.__doc__
+    assert "3 a ``[verify]`` criterion failed" in cli.main.__doc__  # with the other statuses
 
 
 # -- end to end: a broken criterion gives exit 3, a JUnit failure, and results + report ------
