@@ -1,9 +1,9 @@
 """Co-simulation speed at Ts = 100 us: Python FMU master vs compiled runner, and the overheads.
 
 The rows are the real-time factors of both engines, from CPU and from wall-clock time, the
-Python master's overhead split into FMU calls, glue and logging, and the closed-loop
-identification experiment's rows (:func:`rcrid.clexperiment.benchmark_rows`); the Notes of
-:func:`run` define them.
+Python master's overhead split into FMU calls, glue and logging, the CPU cost per step of the
+compiled runner's loop (its two FMUs' set/doStep/get included) and the closed-loop
+identification experiment's rows (:func:`rcrid.clexperiment.benchmark_rows`); see :func:`run`.
 """
 
 from __future__ import annotations
@@ -87,6 +87,9 @@ def _three_mass(work: Path) -> list[dict]:
              c.realtime_factor_cpu, "x real time", "Python master RTF, CPU",
              full.realtime_factor_cpu, c.realtime_factor_cpu / full.realtime_factor_cpu,
              ">= 500x"),
+        _row("  compiled runner loop, CPU per step", 1e6 * c.cpu_time / long.n_steps,
+             "us/step", "Python master, CPU per step", 1e6 * full.cpu_time / sc.n_steps,
+             c.cpu_time / long.n_steps / (full.cpu_time / sc.n_steps), "(profile)"),
         _row("three-mass compiled runner RTF, wall", c.realtime_factor, "x real time",
              "RTF, CPU", c.realtime_factor_cpu, c.realtime_factor / c.realtime_factor_cpu,
              "info (machine load)"),
@@ -102,7 +105,7 @@ def _three_mass(work: Path) -> list[dict]:
 
 def _reticle(work: Path) -> list[dict]:
     s = reticle_setup(work / "rs", versions=(2,))
-    sc = make_scenario(Ts=TS, duration=0.5, n_ref=6, n_in=14, n_out=14,
+    sc = make_scenario(Ts=TS, duration=2.0, n_ref=6, n_in=14, n_out=14,
                        move={"distance": 1e-4, "duration": 0.05, "axis": 2, "t_start": 0.01},
                        noise_sigma=1e-9, seed=3)
     m = s.master(2)
@@ -115,6 +118,9 @@ def _reticle(work: Path) -> list[dict]:
              c.realtime_factor_cpu, "x real time", "Python master RTF, CPU",
              py.realtime_factor_cpu, c.realtime_factor_cpu / py.realtime_factor_cpu,
              ">= 50x"),
+        _row("  compiled runner loop, CPU per step", 1e6 * c.cpu_time / sc.n_steps,
+             "us/step", "Python master, CPU per step", 1e6 * py.cpu_time / 2000,
+             c.cpu_time / sc.n_steps / (py.cpu_time / 2000), "(profile)"),
         _row("reticle compiled runner RTF, wall", c.realtime_factor, "x real time",
              "RTF, CPU", c.realtime_factor_cpu, c.realtime_factor / c.realtime_factor_cpu,
              "info (machine load)"),
