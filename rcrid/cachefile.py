@@ -34,8 +34,9 @@ FORMAT = "rcrid-stage-cache"
 VERSION = 1
 #: arrays with at most this many elements are written inline in the JSON document
 INLINE_MAX = 64
-#: top-level packages whose classes a cache file may name
-TRUSTED_PACKAGES = ("rcrid", "codegen", "hil")
+#: top-level packages whose classes a cache file may name (rcrid.codegen and rcrid.hil are
+#: inside it; top-level ``codegen`` or ``hil`` packages are somebody else's)
+TRUSTED_PACKAGES = ("rcrid",)
 
 _MEMBER_RE = re.compile(r"^a[0-9]{1,9}$")
 _MODULE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")

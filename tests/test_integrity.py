@@ -188,6 +188,10 @@ def _write_doc(path: Path, doc, **arrays):
     {"__t": "obj", "cls": "subprocess:Popen", "v": {}},
     {"__t": "obj", "cls": "rcrid.pipeline:Path", "v": {}},  # re-exported, not rcrid's
     {"__t": "obj", "cls": "rcrid.__main__:x", "v": {}},
+    # rcrid's own packages are rcrid.codegen and rcrid.hil: top-level packages of these names
+    # belong to somebody else and are never imported from a cache file
+    {"__t": "obj", "cls": "hil.dbc:HILSignals", "v": {}},
+    {"__t": "obj", "cls": "codegen:X", "v": {}},
     {"__t": "obj", "cls": "rcrid.frf:FRF", "v": {"__class__": 1}},
     {"__t": "path", "rel": "../outside"},
     {"__t": "nd", "dtype": "|O", "shape": [1], "v": [1]},
