@@ -294,9 +294,18 @@ def hinf_norm(sys, tol: float = 1e-10):
         wt = np.angle(poles)
         zs = np.exp(1j * np.concatenate([[0.0, np.pi], np.abs(wt)]
                                         + ([[wpk]] if np.isfinite(wpk) else [])))
-    from rcrid.frf import _dense_freqresp
+    from rcrid.frf import _dense_freqresp, ss_freqresp
 
-    samp = float(np.max(np.linalg.norm(_dense_freqresp(A, B, C, D, zs), ord=2, axis=(1, 2))))
+    # all samples by the vectorized evaluation (one Schur form; for a DK closed loop of 140
+    # states the dense LU solve at its 2n + 2 points cost twice AB13DD itself), and the
+    # samples that come within 0.1 % of the norm again by a dense LU solve per point, which
+    # alone decides (the fast evaluation is checked against it to 1e-5)
+    sv = np.linalg.norm(ss_freqresp(A, B, C, D, zs), ord=2, axis=(1, 2))
+    near = ~(sv < gpeak * (1 - 1e-3))  # NaN counts as near
+    samp = float(np.max(sv[~near])) if np.any(~near) else 0.0
+    if np.any(near):
+        samp = max(samp, float(np.max(np.linalg.norm(
+            _dense_freqresp(A, B, C, D, zs[near]), ord=2, axis=(1, 2)))))
     if samp > gpeak * (1 + 100 * tol):
         raise RcridError(
             f"H-infinity norm (SLICOT AB13DD) = {gpeak:.10g} is below the response "

@@ -12,7 +12,9 @@ part in real Schur form and reduce only the alpha-stable part. Both are tried at
 the better one (smaller J_WC) is kept.
 
 The order is the lowest one whose J_WC (skewed-mu peak on the grid) is within ``tol`` (1 %) of
-the full-order controller's; it is then verified again with the refined skewed-mu peak.
+the full-order controller's (a coarse scan, then every order below the first coarse success
+down to the last coarse failure, see :func:`reduce_controller`); it is then verified again
+with the refined skewed-mu peak.
 python-control's ``balred`` is avoided (segfault, python-control #1177).
 """
 
@@ -123,7 +125,7 @@ def _unshape(Cs, weights):
 
 
 def reduce_controller(Cs, gp: GenPlant, weights, f_hz=None, tol: float = 0.01,
-                      min_order: int = 0) -> ReductionResult:
+                      min_order: int = 0, coarse_step: int = 4) -> ReductionResult:
     """Lowest-order reduction of ``C = W1 Cs W2`` keeping J_WC within ``tol`` of full order.
 
     Parameters
@@ -139,6 +141,18 @@ def reduce_controller(Cs, gp: GenPlant, weights, f_hz=None, tol: float = 0.01,
         Admissible relative increase of J_WC (0.01 = 1 %).
     min_order : int
         Smallest shaped-controller order tried.
+    coarse_step : int
+        Order step of the first scan (1: every order from the smallest upwards).
+
+    Notes
+    -----
+    The orders are scanned upwards in steps of ``coarse_step`` from the number of kept
+    (alpha-unstable) poles until one passes, then every order between the last one that
+    failed and that one, upwards: the result is the lowest passing order of that interval,
+    and every order tried below it failed. Each trial costs two skewed-mu evaluations on the
+    grid (balanced truncation and singular perturbation), which for a 6x6 controller makes
+    the scan the larger part of the reduction: it tries about ``r / coarse_step +
+    coarse_step`` orders for a result of order ``r`` instead of ``r``.
     """
     from rcrid.dk import analyze
     from rcrid.evaluate import worst_case
@@ -184,15 +198,29 @@ def reduce_controller(Cs, gp: GenPlant, weights, f_hz=None, tol: float = 0.01,
                 best = (meth, Cr, float(j))
         return best
 
-    chosen = None
-    for order in range(max(n_unst, min_order), full + 1):
+    def passes(order):
         b = best_at(order)
-        if b is not None and b[2] <= jfull * (1 + tol):
-            chosen = (order, *b)
+        return (order, *b) if b is not None and b[2] <= jfull * (1 + tol) else None
+
+    # coarse scan upwards in steps of `step`, then every order between the last coarse
+    # failure and the first coarse success (the full order always passes)
+    start = max(n_unst, min_order)
+    step = max(1, min(coarse_step, full - start))
+    chosen, last_fail = None, start - 1
+    for order in list(range(start, full, step)) + [full]:
+        chosen = passes(order)
+        if chosen is not None:
+            break
+        last_fail = order
+    for order in range(last_fail + 1, chosen[0]):
+        b = passes(order)
+        if b is not None:
+            chosen = b
             break
     order, meth, Cr, j = chosen
-    jfv = worst_case(gp, Cmin, f).peak_upper
-    jv = worst_case(gp, Cr, f).peak_upper
+    # the refined peaks (golden section at every local maximum; no certificate needed here)
+    jfv = worst_case(gp, Cmin, f, certify=False).peak_upper
+    jv = worst_case(gp, Cr, f, certify=False).peak_upper
     while jv > jfv * (1 + tol) and order < full:
         # the grid scan was optimistic between grid points: step up until the refined check passes
         order += 1
@@ -200,7 +228,7 @@ def reduce_controller(Cs, gp: GenPlant, weights, f_hz=None, tol: float = 0.01,
         if b is None:
             continue
         meth, Cr, j = b
-        jv = worst_case(gp, Cr, f).peak_upper
+        jv = worst_case(gp, Cr, f, certify=False).peak_upper
     C_r = _unshape(Cr, weights)
     C_full = _unshape(Cmin, weights)
     return ReductionResult(C=C_r, Cs=Cr, order=int(C_r.nstates), full_order=int(C_full.nstates),

@@ -349,3 +349,28 @@ def test_hinf_norm_finds_a_resonance_peak_of_a_badly_scaled_realization():
     Si = np.diag(2.0 ** -np.arange(T.nstates))
     T2 = control.ss(S @ T.A @ Si, S @ T.B, T.C @ Si, T.D)
     assert abs(hinf_norm(T2)[0] - gpeak) <= 1e-9 * gpeak
+
+
+def test_hinf_norm_refuses_an_underestimate_of_ab13dd(monkeypatch):
+    """The sampled check at the poles catches a norm below the response: AB13DD patched to
+    return 0.9 of the true norm of a lightly damped 2x2 system must raise, and the true
+    value must pass (the fast samples decide only far below the norm)."""
+    import slycot
+
+    from rcrid.errors import RcridError
+
+    G = control.ss(control.tf([[[1.0], [0.5]], [[0.2], [1.0, 1.0]]],
+                              [[[1.0, 0.02, 100.0], [1.0, 1.0]],
+                               [[1.0, 3.0], [1.0, 0.01, 400.0]]]))
+    true, fpk = hinf_norm(G)
+    f = np.unique(np.r_[np.geomspace(0.01, 100, 5000), fpk])
+    assert true >= np.max(np.linalg.norm(freqresp(G, f), 2, axis=(1, 2))) * (1 - 1e-9)
+    orig = slycot.ab13dd
+
+    def low(*a, **k):
+        g, w = orig(*a, **k)
+        return 0.9 * np.asarray(g), w
+
+    monkeypatch.setattr(slycot, "ab13dd", low)
+    with pytest.raises(RcridError, match="below the response"):
+        hinf_norm(G)

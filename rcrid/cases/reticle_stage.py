@@ -117,8 +117,34 @@ class ReticleStageCase(PlantCase):
         from rcrid.clexperiment import ExperimentConfig, reticle_frf_experiment
 
         cfg = ExperimentConfig.from_study(self.study, **overrides)
-        return reticle_frf_experiment(cfg, workdir, self.block(), engine=engine,
-                                      plant_fmus=plant_fmus)
+        frf, info = reticle_frf_experiment(cfg, workdir, self.block(), engine=engine,
+                                           plant_fmus=plant_fmus)
+        return frf, _four_block_to_file(info, workdir)
+
+
+def _four_block_to_file(info: dict, workdir) -> dict:
+    """Replace the four-block estimate ``info["T"]`` (an FRF) by a file in ``workdir``.
+
+    The info goes into results.json, which is rewritten after every stage: for the six DOFs
+    the estimate (lines x 12 x 12, with its noise variance) is 1.9 MB of JSON, and encoding
+    it some twenty times cost a quarter of a minute. It is kept, unchanged, as
+    ``four_block.npz`` in ``workdir`` (``artifacts/experiment`` of a run folder;
+    ``rcrid.frf.load_frf`` reads it), and results.json names the file and its shape.
+    """
+    T = info.get("T")
+    if T is None or workdir is None:
+        return info
+    from pathlib import Path
+
+    from rcrid.frf import save_frf
+
+    folder = Path(workdir)
+    folder.mkdir(parents=True, exist_ok=True)
+    save_frf(T, folder / "four_block.npz")
+    out = dict(info)
+    out["T"] = {"file": f"{folder.name}/four_block.npz", "shape": [int(x) for x in T.H.shape],
+                "meaning": "four-block estimate [y; u] / [r2, r1] of the excited channels"}
+    return out
 
 
 def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
