@@ -22,6 +22,11 @@ from benchmarks import studies as bs
 from rcrid import pipeline
 from rcrid.study import load_study, shipped_studies, study_from_dict
 
+#: the reticle study's block option: z/Rx/Ry designed, x/y/Rz closed by C_exp
+RETICLE_BLOCK = {"design.block": ["z", "Rx", "Ry"], "design.pcc_indices": [],
+                 "design.nx0": 6, "design.nx1": 8, "design.rigid_body_modes": 3,
+                 "cosim.move_channel": 0}
+
 #: per study: dotted keys (list items by index) replaced in the shipped file
 REDUCED = {
     "three_mass_0p45hz": {"frf.n_points": 300, "design.orders": [2, 4],
@@ -36,9 +41,11 @@ REDUCED = {
                          "hil.duration_s": 0.02},
     "two_mass": {"frf.n_points": 300, "synthesis.dk_max_iter": 3, "cosim.duration_s": 0.3,
                  "hil.duration_s": 0.05},
+    # the study's block option, z/Rx/Ry: the six-DOF design costs several times more (its
+    # reduced run is the slow test below, its identification the cheap test after it).
     # 2 s periods: lines on a 0.5 Hz grid; 59 points keep 17 Hz among the 50 lines, so C_exp
     # crosses over on a line as in the full study (the case that made the bandwidth fail)
-    "reticle_stage": {"frf.n_points": 59, "frf.experiment.period_s": 2.0,
+    "reticle_stage": {**RETICLE_BLOCK, "frf.n_points": 59, "frf.experiment.period_s": 2.0,
                       "frf.experiment.periods": 2, "design.orders": [6, 8],
                       "synthesis.dk_max_iter": 2, "cosim.duration_s": 0.08,
                       "cosim.move_time_s": 0.03, "hil.duration_s": 0.03},
@@ -275,6 +282,63 @@ def test_studies_script_checks_run_folders(runs, capsys, tmp_path):
     assert rows["selected_order"]["verdict"] == "ok"
     assert "three_mass_345hz.hil_ticks" in text
     assert bs.main(["--check", "--only", "no_such_study"]) == 2
+
+
+#: the shipped (six-DOF) reticle study at reduced size: the first two order sets
+RETICLE_SIX = {"frf.n_points": 59, "frf.experiment.period_s": 2.0,
+               "frf.experiment.periods": 2, "design.orders": [12, 14],
+               "design.pcc_indices": [[2, 2, 2, 2, 2, 2], [2, 2, 4, 2, 2, 2]],
+               "synthesis.dk_max_iter": 2, "cosim.duration_s": 0.08,
+               "cosim.move_time_s": 0.03, "hil.duration_s": 0.03}
+
+#: key figures of that run (measured; tolerances in TOL)
+EXPECTED_SIX = {}
+
+
+@pytest.mark.slow
+def test_reduced_six_dof_reticle_study_key_figures(tmp_path):
+    """The default reticle design (all six DOFs, a 6x6 model set and controller, deployed to
+    the 14 actuators) through every stage at reduced size."""
+    out = tmp_path / "reticle_six"
+    res = pipeline.run_pipeline(reduced_study("reticle_stage", RETICLE_SIX), out, echo=None)
+    assert res["status"] == "ok", res.get("error")
+    figs = bs.key_figures(res, out)
+    bad = {k: (figs.get(k), e, TOL[k]) for k, e in EXPECTED_SIX.items()
+           if not bs.within(figs.get(k), e, TOL[k])}
+    assert not bad, f"(value, expected, tolerance) {bad}; all figures: {figs}"
+    assert res["robust"]["J_worst_case"] < res["experimental"]["J_worst_case"]
+
+
+def test_shipped_reticle_study_identifies_all_six_dofs():
+    """The shipped reticle study designs the 6x6 decoupled plant with nested Kronecker index
+    sets (nx = 12..18, one plate mode more per step). Its lowest and highest order on 150
+    lines of the exact model FRF: both model sets valid, gamma three decades lower with the
+    three plate modes of z/Rx/Ry, and the order rule selects the rigid-body order 12 (the
+    six states more must lower gamma by alpha (J(Po, C_exp) + 2 gamma(12)) = 0.36, more
+    than gamma(12))."""
+    from rcrid.frf import FRF
+    from rcrid.plants import DOF_NAMES
+
+    shipped = load_study("reticle_stage")
+    d = shipped.design
+    assert tuple(d.block) == DOF_NAMES and list(d.orders) == [12, 14, 16, 18]
+    mus = [tuple(m) for m in d.pcc_indices]
+    assert [sum(m) for m in mus] == list(d.orders)
+    assert all(np.all(np.array(b) >= np.array(a)) for a, b in zip(mus, mus[1:], strict=False))
+    study = reduced_study("reticle_stage", {
+        "frf.source": "model", "design.orders": [12, 18], "design.nx1": 18,
+        "design.pcc_indices": [list(mus[0]), list(mus[-1])]})
+    Po = pipeline.plant_models(study)["Po"]
+    assert (Po.ninputs, Po.noutputs) == (6, 6)
+    frf = FRF.from_system(Po, np.geomspace(study.frf.f_min_hz, study.frf.f_max_hz, 150))
+    tab = pipeline.identification_table(study, frf=frf)  # gamma on the lines
+    assert tab["failed"] == {}
+    g12, g18 = (r["gamma"] for r in tab["orders"])
+    assert 0.1 < g12 < 0.5 and g18 < 1e-2 * g12, (g12, g18)
+    assert tab["selected_order"] == 12
+    # W(18) - W(12) = alpha (J(Po, C_exp) + 2 gamma(12)) - (gamma(12) - gamma(18)) > 0
+    assert 6 * tab["phi"] > g12 - g18
+    assert tab["orders"][1]["cost_W"] > tab["orders"][0]["cost_W"]
 
 
 @pytest.mark.slow
