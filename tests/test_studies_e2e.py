@@ -178,6 +178,11 @@ def test_reduced_study_runs_every_stage(name, runs):
         from rcrid.frf import load_frf
 
         assert np.any(np.isclose(load_frf(out / res["artifacts"]["frf"]).f_hz, 17.0))
+        # the four-block estimate is a file next to the experiment, not data in results.json
+        T = res["frf"]["experiment"]["T"]
+        Tf = load_frf(out / "artifacts" / T["file"])
+        assert list(Tf.H.shape) == T["shape"] == [Tf.f_hz.size, 6, 6]
+        assert (out / "results.json").stat().st_size < 200_000
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -291,8 +296,13 @@ RETICLE_SIX = {"frf.n_points": 59, "frf.experiment.period_s": 2.0,
                "synthesis.dk_max_iter": 2, "cosim.duration_s": 0.08,
                "cosim.move_time_s": 0.03, "hil.duration_s": 0.03}
 
-#: key figures of that run (measured; tolerances in TOL)
-EXPECTED_SIX = {}
+#: key figures of that run (measured; tolerances in TOL; 72 s CPU against some 20 s for
+#: the reduced z/Rx/Ry run)
+EXPECTED_SIX = {
+    "stages_ok": 9, "selected_order": 12, "gamma_selected": 0.2818, "J_exp_true": 6.659,
+    "J_exp_wc": 6.938, "J_rp_true": 3.652, "J_rp_wc": 3.732, "bw_rp_hz": 19.10,
+    "order_rp": 36, "cosim_peak_error_m": 4.733e-5, "cosim_peak_command_V": 0.07648,
+    "cosim_saturation": 0, "hil_ticks": 300, "hil_peak_command_V": 0.06858, **_DEPLOYED}
 
 
 @pytest.mark.slow
