@@ -295,6 +295,10 @@ def test_expected_studies_are_shipped():
     assert set(shipped_studies()) == names
 
 
+def _as_lists(x):
+    return [_as_lists(v) for v in x] if isinstance(x, list | tuple) else x
+
+
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
 def test_every_shipped_study_loads(path):
     s = load_study(path)
@@ -306,7 +310,7 @@ def test_every_shipped_study_loads(path):
         for key, value in values.items():
             got = getattr(getattr(s, table), key)
             if isinstance(value, list) and not (value and isinstance(value[0], dict)):
-                assert list(got) == value
+                assert _as_lists(got) == value, f"{table}.{key}"  # nested: pcc_indices
             elif not isinstance(value, dict | list):
                 assert got == value, f"{table}.{key}"
 
@@ -323,7 +327,8 @@ def test_benchmark_cases_match_benchmarks_md():
         assert (s.deploy.u_min, s.deploy.u_max) == (-10.0, 10.0)
         assert s.cosim.move_m == 1e-3
     r = load_study(REPO / "studies" / "reticle_stage.toml")
-    assert r.frf.source == "experiment" and r.design.block == ("z", "Rx", "Ry")
+    assert r.frf.source == "experiment"
+    assert r.design.block == ("x", "y", "z", "Rx", "Ry", "Rz")  # all six DOFs
 
 
 def test_find_study_by_name(tmp_path, monkeypatch):
