@@ -310,23 +310,27 @@ def _dense_loop_diag(P, C, f):
 
 
 def test_bandwidth_crossing_on_a_grid_line_of_the_reticle_block():
-    """The reticle block (z, Rx, Ry of Ty P Tu, other DOFs closed by C_exp) with C_exp at
-    20 Hz crosses at 17 Hz, which lies on the 0.1 Hz line grid of the experiment: the grid
-    value there is 1 to within the accuracy of the response, and the refinement must not
-    depend on which side of 1 it falls (it used to raise from brentq)."""
+    """The reticle stage (all six DOFs of Ty P Tu, and the z/Rx/Ry block with the other DOFs
+    closed by C_exp) with C_exp at 20 Hz crosses at 17 Hz, which lies on the 0.1 Hz line
+    grid of the experiment: the grid value there is 1 to within the accuracy of the
+    response, and the refinement must not depend on which side of 1 it falls (it used to
+    raise from brentq)."""
+    from rcrid.cases.reticle_stage import reticle_block_plant
     from rcrid.pipeline import plant_models
     from rcrid.study import load_study
 
-    Po = plant_models(load_study("reticle_stage"))["Po"]
-    C = experimental_controller(20.0, Po)
-    for f in (np.r_[1.0, 5.0, 17.0, 30.0, 100.0], np.arange(1, 2001) * 0.1):
-        bw = bandwidth(Po, C, f)
-        assert bw.shape == (3,)
-        assert bw == pytest.approx(np.full(3, 17.0), rel=1e-4)
-        for i in range(3):
-            assert _dense_loop_diag(Po, C, bw[i])[i] == pytest.approx(1.0, rel=1e-9)
-            # the smallest crossing: the loop gain is above 1 just below it
-            assert _dense_loop_diag(Po, C, bw[i] * (1 - 1e-6))[i] > 1.0
+    P6 = plant_models(load_study("reticle_stage"))["Po"]
+    for Po in (P6, reticle_block_plant(P6, [2, 3, 4], 20.0)):
+        n = Po.ninputs
+        C = experimental_controller(20.0, Po)
+        for f in (np.r_[1.0, 5.0, 17.0, 30.0, 100.0], np.arange(1, 2001) * 0.1):
+            bw = bandwidth(Po, C, f)
+            assert bw.shape == (n,)
+            assert bw == pytest.approx(np.full(n, 17.0), rel=1e-4)
+            for i in range(n):
+                assert _dense_loop_diag(Po, C, bw[i])[i] == pytest.approx(1.0, rel=1e-9)
+                # the smallest crossing: the loop gain is above 1 just below it
+                assert _dense_loop_diag(Po, C, bw[i] * (1 - 1e-6))[i] > 1.0
 
 
 def test_hinf_norm_finds_a_resonance_peak_of_a_badly_scaled_realization():
