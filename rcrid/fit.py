@@ -39,6 +39,15 @@ Numerics
 * Residuals are projected on an orthonormal basis of ``null([Ne2, De])`` (the error always
   lies there), which halves the rows without changing any norm.
 
+Starts: a warm start (``init_theta`` / ``init_Minv`` / ``init_weights``, e.g. the previous
+order of a sweep) is followed by a run from the default start (``FitOptions.cold_start``),
+and the better result is returned (the accepted one first, then the smaller ``gamma``). The
+warm start alone can stall at its first iterate: on the sampled three-mass plant with noise,
+every order-8 iterate from the order-6 model's weighting that fits the resonances better
+fits the noise with an unstable pole (rejected by ``accept``), so the order-8 fit returned
+the order-6 model (gamma 4.6e-3, 1.9e5 times the noise level); the default start reaches
+2.3e-8 there (noise level 2.5e-8), and 1 % lower at order 6 too.
+
 Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
 linearized cost is below ``sk_tol`` or the true cost has not improved on the best SK iterate
 for ``sk_patience`` iterations; GN when the relative cost decrease is below ``gn_tol``;
@@ -86,6 +95,7 @@ class FitOptions:
     lm_lambda0: float = 1e-4
     rcond: float = 1e-14
     lawson: bool = True
+    cold_start: bool = True
 
 
 @dataclass
@@ -189,6 +199,8 @@ class FitResult:
         singular directions the minimum-norm step used; -1 for entries without a step)
     time_s : float
     accepted : bool      whether the returned iterate passed the ``accept`` test
+    start : str          'warm' (from ``init_*``) or 'default' (the default start), the
+        start the returned iterate came from (:attr:`FitOptions.cold_start`)
     """
 
     theta: np.ndarray
@@ -201,6 +213,7 @@ class FitResult:
     history: list = field(default_factory=list)
     time_s: float = 0.0
     accepted: bool = True
+    start: str = "default"
 
     @property
     def max_cond(self) -> float:
@@ -486,7 +499,17 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     FitResult
     """
     with one_blas_thread():
-        return _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta)
+        res = _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta)
+        warm = init_Minv is not None or init_weights is not None or init_theta is not None
+        if not (warm and (options or FitOptions()).cold_start):
+            return res
+        # a warm start can stall at its first iterate (see FitOptions.cold_start): also
+        # run the default start and keep the better result, the accepted one first
+        cold = _fit(prob, struct, options, None, None, accept, None)
+        best = cold if (cold.accepted, -cold.gamma) > (res.accepted, -res.gamma) else res
+        best.start = "default" if best is cold else "warm"
+        best.time_s = res.time_s + cold.time_s
+        return best
 
 
 def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> FitResult:

@@ -83,3 +83,35 @@ def test_sweep_on_process_pool():
     with ProcessPoolExecutor(max_workers=1) as ex:
         r = sweep_fbw([3.5], three_mass(), (2, 4), f_hz=F, executor=ex)
     assert r[0].fbw_hz == 3.5 and r[0].selected in (2, 4) and r[0].gamma[1] < r[0].gamma[0]
+
+
+def test_true_order_fit_on_noisy_sampled_plant_reaches_the_noise_level():
+    """At the true order of the sampled (ZOH) plant the optimal fit on data with noise lies
+    within d_noise of the noise-free one (triangle inequality, :mod:`rcrid.clexperiment`).
+    The fit warm-started from order 6 stalls at its first iterate (the order-6 model,
+    gamma 4.5e-3, 30x the noise level): every iterate that fits the resonances better
+    fits the noise with a pole C_exp does not stabilize. The returned model must reach
+    the noise level, and the order sweep must stay monotone."""
+    import control
+
+    from rcrid.clexperiment import weighted_distance
+
+    P = three_mass()
+    C = experimental_controller(3.5, P)
+    w = loop_shaping_weights(3.5, P)
+    f = np.unique(np.round(np.geomspace(0.01, 1000.0, 200) / 0.01)) * 0.01
+    Hz = control.frequency_response(control.sample_system(P, 1e-4, "zoh"),
+                                    2 * np.pi * f).complex.reshape(-1)
+    rng = np.random.default_rng(1)
+    Hn = Hz * (1 + 1e-5 * (rng.standard_normal(f.size) + 1j * rng.standard_normal(f.size))
+               / np.sqrt(2))
+    d_noise = float(np.max(weighted_distance(Hn, Hz, C, w, f)))
+    kw = dict(progress_bar=False, keep_models=True)
+    ref = select_order(FRF(f, Hz), C, w, (2, 4, 6, 8), **kw)
+    exp = select_order(FRF(f, Hn), C, w, (2, 4, 6, 8), **kw)
+    assert ref.gamma[-1] < 1e-8 and 1e-5 < d_noise < 1e-3  # order 8 fits the sampled plant
+    assert np.all(np.diff(exp.gamma) <= 0)
+    for g_exp, g_ref in zip(exp.gamma, ref.gamma, strict=True):
+        assert abs(g_exp - g_ref) <= d_noise + 1e-3 * g_ref, (exp.gamma, ref.gamma, d_noise)
+    ms = exp.model_sets[8]
+    assert ms.fit.accepted and ms.gamma == pytest.approx(ms.fit.gamma, rel=1e-6)
