@@ -10,7 +10,10 @@ Algorithms
 * Lawson (Algorithm 1, (5.4)-(5.5)): per-frequency weights ``w_k`` updated with
   ``sigma_max`` of the error (for MIMO the largest singular value of the coprime-factor
   error), normalized to sum 1; floored at ``lawson_floor * max(w)`` so the basis weights stay
-  positive. Not monotone: the iterate with the smallest ``gamma`` is kept.
+  positive. Not monotone: the iterate with the smallest ``gamma`` is kept. The SK and GN
+  iterates minimize the weighted cost, not ``gamma``, so the smallest-``gamma`` accepted
+  intermediate iterate of every Lawson iteration is a candidate for the returned model too
+  (kept aside: the Lawson loop's progress and stopping are judged on the last iterates).
 * SK (Algorithm 2): with ``G = Fo E - I`` (``E = [Ne2, De]``) the error is exactly
   ``Fo - F = G Xs M^-1`` ((5.9), Theorem 8); freezing ``M`` at the previous iterate gives a
   linear least-squares problem in ``theta`` (Theorem 9). Best iterate kept.
@@ -535,6 +538,7 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
     since_improve = 0
     n_accepted = 0
     best_ok = False
+    low_best = None  # smallest-gamma accepted intermediate (SK or GN) iterate
     gtol = opt.gamma_abs_tol * prob.fo_scale
     if init_theta is not None:
         th_c, basis_c = init_theta
@@ -554,6 +558,7 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
         sw = np.sqrt(w)
         # ------------------------------------------------------------- SK iterations
         sk_best = None
+        low = None  # the smallest-gamma SK or GN iterate of this Lawson iteration
         sk_stall = 0
         prev_lin = np.inf
         GW = prob.QGW * sw[:, None, None]
@@ -572,6 +577,8 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             gam = float(sig.max())
             history.append(dict(stage="sk", lawson=j, it=i, cost=cost, gamma=gam, cond=cond,
                                 lam=np.nan, rank=rank))
+            if np.isfinite(cost) and (low is None or gam < low[0]):
+                low = (gam, theta, basis, cost, sig)
             if np.isfinite(cost) and (sk_best is None or cost < sk_best[0]):
                 sk_best = (cost, theta, basis, des, F, Minv_new, err, sig)
                 sk_stall = 0
@@ -626,6 +633,8 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
                 break
             rel = (cost - c_new) / max(cost, 1e-300)
             theta, F, Minv, err, cost, sig = th_new, F_new, Minv_new, err_new, c_new, sig_new
+            if low is None or sig.max() < low[0]:
+                low = (float(sig.max()), theta, basis, cost, sig)
             lam = max(lam / 3.0, 1e-12)
             history.append(dict(stage="gn", lawson=j, it=i, cost=cost, gamma=float(sig.max()),
                                 cond=cond, lam=lam, rank=rank))
@@ -647,6 +656,13 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             best = (gam, theta.copy(), basis, cost, sig.copy(), w.copy())
             best_minv = Minv.copy()
             best_ok = ok
+        # the iterates minimize the weighted cost, not gamma: an intermediate SK or GN
+        # iterate can have a smaller gamma than the last one. The smallest accepted one is
+        # kept aside (it does not steer the Lawson loop) and returned if it beats ``best``.
+        if low is not None and low[0] < gam and (low_best is None or low[0] < low_best[0]) \
+                and (best is None or not best_ok or low[0] < best[0]):
+            if accept is None or bool(accept(low[1], low[2])):
+                low_best = (low[0], low[1].copy(), low[2], low[3], low[4].copy(), w.copy())
         if (best_ok and best[0] <= gtol) or since_improve >= opt.lawson_patience:
             break
         # ------------------------------------------------------------- Lawson update (5.5)
@@ -658,6 +674,8 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
         w = w / w.sum()
         w = np.maximum(w, opt.lawson_floor * w.max())
         w = w / w.sum()
+    if low_best is not None and (not best_ok or low_best[0] < best[0]):
+        best, best_ok = low_best, True
     gam, theta, basis, cost, sig, wb = best
     return FitResult(theta=theta, basis=basis, struct=struct, gamma=gam, cost=cost, weights=wb,
                      sigma=sig, history=history, time_s=time.perf_counter() - t0,

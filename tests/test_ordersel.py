@@ -110,7 +110,7 @@ def test_true_order_fit_on_noisy_sampled_plant_reaches_the_noise_level():
     ref = select_order(FRF(f, Hz), C, w, (2, 4, 6, 8), **kw)
     exp = select_order(FRF(f, Hn), C, w, (2, 4, 6, 8), **kw)
     assert ref.gamma[-1] < 1e-8 and 1e-5 < d_noise < 1e-3  # order 8 fits the sampled plant
-    assert np.all(np.diff(exp.gamma) <= 0)
+    assert np.all(np.diff(exp.gamma) <= 1e-8 * exp.gamma[:-1])  # monotone up to rounding
     for g_exp, g_ref in zip(exp.gamma, ref.gamma, strict=True):
         assert abs(g_exp - g_ref) <= d_noise + 1e-3 * g_ref, (exp.gamma, ref.gamma, d_noise)
     ms = exp.model_sets[8]
