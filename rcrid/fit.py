@@ -43,13 +43,19 @@ Numerics
   lies there), which halves the rows without changing any norm.
 
 Starts: a warm start (``init_theta`` / ``init_Minv`` / ``init_weights``, e.g. the previous
-order of a sweep) is followed by a run from the default start (``FitOptions.cold_start``),
-and the better result is returned (the accepted one first, then the smaller ``gamma``). The
-warm start alone can stall at its first iterate: on the sampled three-mass plant with noise,
-every order-8 iterate from the order-6 model's weighting that fits the resonances better
-fits the noise with an unstable pole (rejected by ``accept``), so the order-8 fit returned
-the order-6 model (gamma 4.6e-3, 1.9e5 times the noise level); the default start reaches
-2.3e-8 there (noise level 2.5e-8), and 1 % lower at order 6 too.
+order of a sweep) can stall at its first iterate: on the sampled three-mass plant with
+noise, every order-8 iterate from the order-6 model's weighting that fits the resonances
+better fits the noise with an unstable pole (rejected by ``accept``), so the order-8 fit
+returned the order-6 model (gamma 4.6e-3, 1.9e5 times the noise level 2.5e-8). The fit is
+then repeated from the default start and the better result is returned (the accepted one
+first, then the smaller ``gamma``); there it reaches 2.3e-8. Which start wins depends on
+the data at every order (on a 167-line copy of that case the default start at order 8 has
+no admissible iterate, but the order-8 fit warm-started from the order-6 model that came
+from the default start at order 4 reaches the noise level), so ``FitOptions.cold_start``
+is ``"always"`` by default: every warm fit is repeated from the default start (twice the
+cost: 2.1x CPU on the three-mass sweep, 2.6x on a noisy 6x6 reticle sweep).
+``"stalled"`` repeats only a warm fit that has no accepted iterate or did not lower
+``gamma`` below its first iterate's by ``lawson_tol``; ``"never"`` keeps the warm result.
 
 Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
 linearized cost is below ``sk_tol`` or the true cost has not improved on the best SK iterate
@@ -98,7 +104,7 @@ class FitOptions:
     lm_lambda0: float = 1e-4
     rcond: float = 1e-14
     lawson: bool = True
-    cold_start: bool = True
+    cold_start: str = "always"
 
 
 @dataclass
@@ -203,7 +209,7 @@ class FitResult:
     time_s : float
     accepted : bool      whether the returned iterate passed the ``accept`` test
     start : str          'warm' (from ``init_*``) or 'default' (the default start), the
-        start the returned iterate came from (:attr:`FitOptions.cold_start`)
+        start the returned iterate came from (``FitOptions.cold_start``)
     """
 
     theta: np.ndarray
@@ -503,11 +509,18 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     """
     with one_blas_thread():
         res = _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta)
+        opt = options or FitOptions()
+        if opt.cold_start not in ("stalled", "always", "never"):
+            raise InputError(f"cold_start must be 'stalled', 'always' or 'never', got "
+                             f"{opt.cold_start!r}")
         warm = init_Minv is not None or init_weights is not None or init_theta is not None
-        if not (warm and (options or FitOptions()).cold_start):
+        if warm:
+            res.start = "warm"
+        if not warm or opt.cold_start == "never" or (opt.cold_start == "stalled"
+                                                     and not _stalled(res, opt)):
             return res
-        # a warm start can stall at its first iterate (see FitOptions.cold_start): also
-        # run the default start and keep the better result, the accepted one first
+        # a warm start can stall at its first iterate (module docstring, "Starts"): run the
+        # default start too and keep the better result, the accepted one first
         cold = _fit(prob, struct, options, None, None, accept, None)
         best = cold if (cold.accepted, -cold.gamma) > (res.accepted, -res.gamma) else res
         best.start = "default" if best is cold else "warm"
@@ -680,6 +693,16 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
     return FitResult(theta=theta, basis=basis, struct=struct, gamma=gam, cost=cost, weights=wb,
                      sigma=sig, history=history, time_s=time.perf_counter() - t0,
                      accepted=best_ok)
+
+
+def _stalled(res: FitResult, opt: FitOptions) -> bool:
+    """Whether a warm-started fit made no progress: no accepted iterate, or (with a first
+    iterate ``init_theta``) ``gamma`` not below that iterate's by the fraction
+    ``lawson_tol``."""
+    if not res.accepted:
+        return True
+    init = [h["gamma"] for h in res.history if h["stage"] == "init"]
+    return bool(init) and res.gamma >= (1.0 - opt.lawson_tol) * init[0]
 
 
 def _usable(Minv) -> bool:

@@ -115,3 +115,14 @@ def test_true_order_fit_on_noisy_sampled_plant_reaches_the_noise_level():
         assert abs(g_exp - g_ref) <= d_noise + 1e-3 * g_ref, (exp.gamma, ref.gamma, d_noise)
     ms = exp.model_sets[8]
     assert ms.fit.accepted and ms.gamma == pytest.approx(ms.fit.gamma, rel=1e-6)
+    # warm starts alone (the order sweep without the repeated default starts) stall at the
+    # first iterate of order 8, the order-6 model, far above the noise level
+    from rcrid.fit import FitOptions
+
+    warm_only = select_order(FRF(f, Hn), C, w, (2, 4, 6, 8),
+                             options=FitOptions(cold_start="never"), **kw)
+    assert warm_only.model_sets[8].fit.start == "warm"
+    assert warm_only.gamma[3] == pytest.approx(warm_only.gamma[2], rel=1e-6)
+    assert warm_only.gamma[3] > 10 * d_noise
+    with pytest.raises(InputError, match="cold_start"):
+        select_order(FRF(f, Hn), C, w, (2, 4), options=FitOptions(cold_start="yes"), **kw)
