@@ -1,22 +1,10 @@
 """Render the controller C core (``NAME.h``, ``NAME.c`` and the fixed ``rcrid_ctrl_core.h``).
 
 Entry point :func:`generate_c`. As in the Reference FMUs, the algorithm lives in one fixed,
-hand-written C source (``templates/c/rcrid_ctrl_core.h``, copied verbatim and reviewed once);
-the Jinja templates emit only the coefficient tables, the sizes and the API header. The
-generated API (see the header comment it writes), with ``real`` = ``double`` or ``float``::
-
-    typedef struct NAME_s NAME_t;            /* full definition in NAME.h, caller-owned */
-    void NAME_init(NAME_t *c);
-    void NAME_reset(NAME_t *c);
-    void NAME_clear_faults(NAME_t *c);
-    void NAME_step(NAME_t *c, const real r[NAME_NUM_REF], const real y[NAME_NUM_MEAS],
-                   real u[NAME_NUM_ACT], NAME_status_t *st);
-
-with ``NAME_NUM_REF``, ``NAME_NUM_MEAS``, ``NAME_NUM_ACT``, ``NAME_NUM_STATES``, ``NAME_TS``,
-``NAME_U_MIN`` / ``NAME_U_MAX`` / ``NAME_U_SAFE`` / ``NAME_E_MAX`` (const arrays) and
-``NAME_status_t`` (``fault``, ``latched``, ``count``, ``safe``, ``saturated[]``). The
-controller input is ``e = r - y``. The fault policy is documented in the header and in
-``docs/fmus.md``.
+hand-written C source (``templates/c/rcrid_ctrl_core.h``, copied verbatim); the Jinja
+templates emit only the coefficient tables, the sizes and the API header. The generated API
+is in the Notes of :func:`generate_c`; precision, fault policy and anti-windup are
+specified in ``docs/fmus.md``.
 """
 
 from __future__ import annotations
@@ -37,9 +25,13 @@ from rcrid.codegen.realization import DeltaRealization, check_precision, realize
 from rcrid import __version__
 from rcrid.errors import CodegenError, InputError
 
-__all__ = ["CORE_FILE", "GCC_FLAGS", "CSources", "codegen_provenance", "coefficient_checksum",
-           "core_source", "file_sha256",
-           "discretization_text", "generate_c", "render_c"]
+__all__ = ["CORE_FILE", "GCC_FLAGS", "STATE_BLOCK", "CSources", "codegen_provenance",
+           "coefficient_checksum", "core_source", "file_sha256", "discretization_text",
+           "generate_c", "render_c", "state_dim"]
+
+#: states updated together by the C step (four accumulators; the state arrays are padded to
+#: a multiple of it)
+STATE_BLOCK = 4
 
 #: the warning flags the generated code is tested with
 GCC_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2"]
@@ -115,6 +107,22 @@ def _rows(M, precision, shape):
     return [", ".join(_lit(v, precision) for v in row) for row in full]
 
 
+def state_dim(n: int) -> int:
+    """Array dimension of ``n`` states in the C core: ``n`` rounded up to a multiple of
+    :data:`STATE_BLOCK`, at least one block (the step updates a block of states at a time;
+    the padding states have zero rows and columns and stay exactly 0)."""
+    return max(STATE_BLOCK, -(-int(n) // STATE_BLOCK) * STATE_BLOCK)
+
+
+def _check_structure(real: DeltaRealization) -> None:
+    """The C step skips the columns left of ``k - 1`` in row ``k`` of ``A``: they must be 0
+    (upper quasi-triangular, as :func:`rcrid.codegen.realization.realize` makes it)."""
+    A = np.asarray(real.A, float)
+    if A.size and np.any(np.tril(A, -2) != 0.0):
+        raise CodegenError("the realization's A is not upper quasi-triangular (non-zero below "
+                           "the sub-diagonal); build it with codegen.realization.realize")
+
+
 def _c_comment(s: str) -> str:
     return str(s).replace("*/", "* /").replace("\n", " ")
 
@@ -134,7 +142,7 @@ def coefficient_checksum(real: DeltaRealization) -> str:
     """SHA-256 of the emitted coefficients (the C literals of every table, in table order)."""
     prec = real.precision
     n, m, p = real.nstates, real.ninputs, real.noutputs
-    nd = max(n, 1)
+    nd = state_dim(n)
     parts = [_lit(real.ts, prec)]
     for M, shape in ((np.asarray(real.A).T, (nd, nd)), (np.asarray(real.B).T, (m, nd)),
                      (np.asarray(real.L).T, (p, nd)), (real.C, (p, nd)), (real.D, (p, m)),
@@ -182,7 +190,8 @@ def render_c(real: DeltaRealization, name: str, study_hash: str | None = None,
     name = _check_name(name)
     prec = real.precision
     n, m, p = real.nstates, real.ninputs, real.noutputs
-    nd = max(n, 1)
+    _check_structure(real)
+    nd = state_dim(n)
     info = real.info
     if method_text is None:
         method_text = discretization_text(info)
@@ -216,6 +225,7 @@ def render_c(real: DeltaRealization, name: str, study_hash: str | None = None,
         "real_t": real_t,
         "real_max": "DBL_MAX" if prec == "double" else "FLT_MAX",
         "zero_lit": lit(0.0),
+        "one_lit": lit(1.0),
         "unit_roundoff": f"{real.unit_roundoff:.3g}",
         "nstates": n,
         "nstates_dim": nd,
@@ -260,7 +270,7 @@ def generate_c(dctrl, name, outdir, *, precision="double", u_min=-10.0, u_max=10
     ----------
     dctrl : DeltaRealization, DiscreteController or discrete StateSpace
         A ready realization (used as is), the output of
-        :func:`codegen.discretize.discretize`, or a discrete python-control StateSpace
+        :func:`rcrid.codegen.discretize.discretize`, or a discrete python-control StateSpace
         (controller input ``e = r - y``, (m,), output ``u``, (p,)).
     name : str
         C identifier used as the prefix of every symbol (``NAME_step``, ``NAME_t``...).
@@ -268,7 +278,7 @@ def generate_c(dctrl, name, outdir, *, precision="double", u_min=-10.0, u_max=10
         Directory to write into (created if missing).
     precision, u_min, u_max, antiwindup, aw_hz, min_margin, input_names, output_names, \
 input_units, output_units, max_error, fault_hold
-        Passed to :func:`codegen.realization.realize` (ignored for a DeltaRealization).
+        Passed to :func:`rcrid.codegen.realization.realize` (ignored for a DeltaRealization).
         ``precision`` is ``"double"`` or ``"float32"``.
     study_hash, controller_sha256, regen : str, optional
         Provenance written into the header (study hash, SHA-256 of the controller file, the
@@ -284,6 +294,24 @@ input_units, output_units, max_error, fault_hold
     ------
     CodegenError
         If the pole-proximity margin is insufficient or a coefficient is not finite.
+
+    Notes
+    -----
+    The generated API (see the header comment it writes), with ``real`` = ``double`` or
+    ``float``::
+
+        typedef struct NAME_s NAME_t;            /* full definition in NAME.h, caller-owned */
+        void NAME_init(NAME_t *c);
+        void NAME_reset(NAME_t *c);
+        void NAME_clear_faults(NAME_t *c);
+        void NAME_step(NAME_t *c, const real r[NAME_NUM_REF], const real y[NAME_NUM_MEAS],
+                       real u[NAME_NUM_ACT], NAME_status_t *st);
+
+    with ``NAME_NUM_REF``, ``NAME_NUM_MEAS``, ``NAME_NUM_ACT``, ``NAME_NUM_STATES``,
+    ``NAME_TS``, ``NAME_U_MIN`` / ``NAME_U_MAX`` / ``NAME_U_SAFE`` / ``NAME_E_MAX`` (const
+    arrays) and ``NAME_status_t`` (``fault``, ``latched``, ``count``, ``safe``,
+    ``saturated[]``). The controller input is ``e = r - y``. The fault policy is documented in
+    the header and in ``docs/fmus.md``.
     """
     name = _check_name(name)
     if isinstance(dctrl, DeltaRealization):

@@ -1,35 +1,10 @@
-"""The closed loop around the plant: its static description (:class:`LoopConfig`) and the
-fixed multiply-add order of the ``Tu``/``Ty`` maps (:class:`SparseMap`).
+"""The closed loop around the plant: its description (:class:`LoopConfig`) and the Tu/Ty maps.
 
-Notes
------
 Three implementations run this signal flow: :func:`rcrid.sim.reference.simulate_reference`
 (numpy, the reference of the others), :class:`rcrid.sim.master.CosimMaster` (FMUs through
-fmpy's low-level ctypes pointers) and :class:`rcrid.sim.runner.CompiledRunner` (the same
-loop as a generated C program, bit-for-bit identical to the Python master).
-
-Signal flow at sample ``k`` (time ``t_k = k * Ts``, computed from the integer
-``k``, never accumulated)::
-
-    y_k    = plant output at t_k                      (n_out sensors)
-    s_k    = y_k + w_k,  w_k = d_out_k + noise_k       (sensor disturbance + noise)
-    s_k    = q * floor(s_k / q + 1/2)                  (optional quantization q)
-    m_k    = Ty s_k                                    (controlled coordinates)
-    u_k    = controller(r_k, m_k)                      (controller output)
-    v_k    = Tu u_k                                    (actuator commands, before DAC)
-    vs_k   = clamp(v_k, u_min, u_max)                  (DAC range, counted)
-    plant input over [t_k, t_{k+1}) = g * vs_{k-1} + d_in_k,   vs_{-1} = 0
-
-``g`` is a per-input gain after the DAC (e.g. an actuator constant in N/V when
-the plant model's input is a force; 1 when the plant input is already in V).
-
-**Computational delay.** The controller output computed at step ``k`` from the
-measurement at ``t_k`` is applied to the plant at step ``k+1`` -- one full
-sample, exactly as on the real-time target, where the DAC is written at the
-start of the next interrupt. With ``Tu``/``Ty`` absent they are identities.
-Matrix products with ``Tu``/``Ty`` inside the loop are evaluated as a fixed
-sequence of multiply-adds over the nonzero entries (:class:`SparseMap`), in the
-same order in Python and in C, so the two masters agree bit for bit.
+fmpy's low-level ctypes pointers) and :class:`rcrid.sim.runner.CompiledRunner` (a generated
+C program, bit-for-bit identical to the Python master). The signal flow and the one sample
+of computational delay are in the Notes of :class:`LoopConfig` and in ``docs/cosim.md``.
 """
 
 from __future__ import annotations
@@ -114,6 +89,31 @@ class LoopConfig:
         Number of plant inputs and sensors.
     input_names, output_names, ref_names : list of str, optional
         Signal names for results and plots.
+
+    Notes
+    -----
+    Signal flow at sample ``k`` (time ``t_k = k * Ts``, computed from the integer
+    ``k``, never accumulated)::
+
+        y_k    = plant output at t_k                      (n_out sensors)
+        s_k    = y_k + w_k,  w_k = d_out_k + noise_k       (sensor disturbance + noise)
+        s_k    = q * floor(s_k / q + 1/2)                  (optional quantization q)
+        m_k    = Ty s_k                                    (controlled coordinates)
+        u_k    = controller(r_k, m_k)                      (controller output)
+        v_k    = Tu u_k                                    (actuator commands, before DAC)
+        vs_k   = clamp(v_k, u_min, u_max)                  (DAC range, counted)
+        plant input over [t_k, t_{k+1}) = g * vs_{k-1} + d_in_k,   vs_{-1} = 0
+
+    ``g`` is a per-input gain after the DAC (e.g. an actuator constant in N/V when
+    the plant model's input is a force; 1 when the plant input is already in V).
+
+    **Computational delay.** The controller output computed at step ``k`` from the
+    measurement at ``t_k`` is applied to the plant at step ``k+1`` -- one full
+    sample, exactly as on the real-time target, where the DAC is written at the
+    start of the next interrupt. With ``Tu``/``Ty`` absent they are identities.
+    Matrix products with ``Tu``/``Ty`` inside the loop are evaluated as a fixed
+    sequence of multiply-adds over the nonzero entries (:class:`SparseMap`), in the
+    same order in Python and in C, so the two masters agree bit for bit.
     """
 
     Ts: float
