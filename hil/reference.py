@@ -1,23 +1,8 @@
 """Pure-Python discrete closed loop with the HIL's delay, quantization and hold semantics.
 
-No frames, no bus: the loop the lock-step rehearsal must reproduce exactly. With
-``u_lsb = 0`` it is the signal flow of :func:`rcrid.sim.reference.simulate_reference`
-(the tests check both equalities).
-
-Per tick ``k``::
-
-    y   = C x + D u_prev                        (plant output at t_k)
-    s   = q * floor((y + w_k) / q + 1/2)        (ADC quantization, q = 0: off)
-    u   = ctrl.step(r_k, s)
-    uq  = lsb * rint(clip(u, -lim, lim) / lsb)  (actuator frame quantization; lsb = 0: off)
-    v   = c_{k-d+1}                             (DAC output: the target's FIFO of d - 1
-                                                 decided commands; v = c_k for d = 1)
-    u_in = v + d_in_k,  x = Ad x + Bd u_in
-    c  <- clip(uq, u_min, u_max) unless k is in ``hold`` (reply k lost: previous command
-          held); c is the command decided at tick k + 1
-
-``d = delay_samples >= 1`` is the target's I/O delay (:mod:`hil.target`): the answer to the
-measurement at tick ``k`` reaches the DAC at tick ``k + d``.
+No frames, no bus: :func:`reference_loop` is the loop the lock-step rehearsal must reproduce
+exactly, and with ``u_lsb = 0`` it is the signal flow of the co-simulation reference (the
+tests check both equalities); the per-tick equations are in its Notes.
 """
 
 from __future__ import annotations
@@ -53,6 +38,24 @@ def reference_loop(plant, controller, r, Ts: float, n_ticks: int, *, quant: floa
         Ticks whose controller reply is lost.
     delay_samples : int
         I/O delay ``d >= 1`` in ticks.
+
+    Notes
+    -----
+    Per tick ``k``::
+
+        y   = C x + D u_prev                        (plant output at t_k)
+        s   = q * floor((y + w_k) / q + 1/2)        (ADC quantization, q = 0: off)
+        u   = ctrl.step(r_k, s)
+        uq  = lsb * rint(clip(u, -lim, lim) / lsb)  (actuator frame quantization; lsb = 0: off)
+        v   = c_{k-d+1}                             (DAC output: the target's FIFO of d - 1
+                                                     decided commands; v = c_k for d = 1)
+        u_in = v + d_in_k,  x = Ad x + Bd u_in
+        c  <- clip(uq, u_min, u_max) unless k is in ``hold`` (reply k lost: previous command
+              held); c is the command decided at tick k + 1
+
+    ``d = delay_samples >= 1`` is the target's I/O delay
+    (:class:`rcrid.hil.target.TargetEmulator`): the answer to the measurement at tick ``k``
+    reaches the DAC at tick ``k + d``.
     """
     from rcrid.hil.target import _check_delay
 

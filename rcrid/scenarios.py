@@ -1,21 +1,9 @@
 """Co-simulation scenarios: reference moves, disturbances and sensor noise.
 
-A :class:`Scenario` holds every exogenous signal of a closed-loop run as arrays
-sampled at ``t_k = k * Ts`` (k = 0 .. n_steps-1). The arrays are generated once,
-up front, so that every consumer (the pure-Python reference loop, the FMU
-master and the compiled runner) sees bit-identical inputs; the random sensor
-noise in particular comes from a seeded :class:`numpy.random.Generator` and is
-never drawn inside a loop.
-
-Signal conventions (the loop itself is described in :mod:`rcrid.sim.loop`):
-
-``r``      (N, n_ref)  reference of each controlled coordinate (m or rad).
-``d_in``   (N, n_in)   input disturbance, added to the plant input *after* the
-                       DAC clamp, in the plant's input units (V for a plant with
-                       voltage inputs). ``d_in[k]`` acts over [t_k, t_{k+1}).
-``d_out``  (N, n_out)  output disturbance, added to the sensor signals (m).
-``noise``  (N, n_out)  sensor noise (m), added after ``d_out``.
-``quant``  float       sensor quantization step (m); 0 disables it.
+A :class:`Scenario` holds every exogenous signal of a closed-loop run as arrays sampled at
+``t_k = k * Ts``, generated once up front (the sensor noise from a seeded generator), so that
+the reference loop, the FMU master and the compiled runner see bit-identical inputs; the
+signals, shapes and units are listed in its Notes.
 """
 
 from __future__ import annotations
@@ -166,8 +154,20 @@ def step_signal(t: np.ndarray, t_step: float, amplitude: float) -> np.ndarray:
 def sensor_noise(n_steps: int, n_out: int, sigma: float | Sequence[float], seed: int) -> np.ndarray:
     """Seeded white Gaussian sensor noise, (n_steps, n_out), standard deviation ``sigma`` (m).
 
-    Uses ``numpy.random.default_rng(seed)`` (PCG64); the same seed gives the same
-    array on every platform numpy supports.
+    Parameters
+    ----------
+    n_steps, n_out : int
+        Samples and sensor channels.
+    sigma : float or sequence of float, shape (n_out,)
+        Standard deviation per channel in m, finite and >= 0 (all zero: no noise).
+    seed : int
+        Seed of ``numpy.random.default_rng`` (PCG64); the same seed gives the same array on
+        every platform numpy supports.
+
+    Returns
+    -------
+    ndarray, shape (n_steps, n_out)
+        Noise in m.
     """
     sig = np.broadcast_to(np.asarray(sigma, dtype=float), (n_out,))
     if np.any(sig < 0) or not np.all(np.isfinite(sig)):
@@ -180,7 +180,7 @@ def sensor_noise(n_steps: int, n_out: int, sigma: float | Sequence[float], seed:
 
 @dataclass
 class Scenario:
-    """All exogenous signals of one closed-loop run (see module docstring).
+    """All exogenous signals of one closed-loop run (conventions in the Notes).
 
     Attributes
     ----------
@@ -195,6 +195,19 @@ class Scenario:
     name : str
     meta : dict
         Free-form description (move parameters, seeds) written to the results.
+
+    Notes
+    -----
+    Signal conventions (``k = 0 .. n_steps-1``; the loop itself is described in
+    ``docs/cosim.md``)::
+
+        r      (N, n_ref)  reference of each controlled coordinate (m or rad).
+        d_in   (N, n_in)   input disturbance, added to the plant input *after* the DAC clamp,
+                           in the plant's input units (V for a plant with voltage inputs);
+                           d_in[k] acts over [t_k, t_{k+1}).
+        d_out  (N, n_out)  output disturbance, added to the sensor signals (m).
+        noise  (N, n_out)  sensor noise (m), added after d_out.
+        quant  float       sensor quantization step (m); 0 disables it.
     """
 
     Ts: float
