@@ -76,6 +76,20 @@ def test_no_references_outside_the_repository_or_to_a_tracker():
     assert not hits, "text that refers outside the code:\n" + "\n".join(hits)
 
 
+#: a line git leaves where a merge conflicted
+CONFLICT = re.compile(r"^(<{7} |>{7} |={7}$)")
+
+
+def test_no_file_holds_an_unresolved_merge_conflict():
+    assert CONFLICT.search("<<<<<<< HEAD") and CONFLICT.search("=" * 7)
+    assert not CONFLICT.search("=" * 8) and not CONFLICT.search("a <<<<<<< b")
+    me = Path(__file__).resolve()
+    hits = [f"{path.relative_to(REPO)}:{n}"
+            for path in _tracked() if path.resolve() != me and (text := _text(path))
+            for n, line in enumerate(text.splitlines(), 1) if CONFLICT.search(line)]
+    assert not hits, "unresolved merge conflicts:\n" + "\n".join(hits)
+
+
 def _module_doc(path: Path) -> tuple[str, int] | None:
     tree = ast.parse(path.read_text(encoding="utf-8"))
     if not (tree.body and isinstance(tree.body[0], ast.Expr)
