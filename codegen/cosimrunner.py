@@ -23,6 +23,7 @@ import struct
 import subprocess
 import tempfile
 import time
+import uuid
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -163,14 +164,23 @@ def compile_runner(source: str, build_dir: Path | None = None) -> Path:
             (d / "cosim_runner.c").read_text() == source:
         return exe
     d.mkdir(parents=True, exist_ok=True)
-    c_path = d / "cosim_runner.c"
-    c_path.write_text(source)
-    tmp_exe = d / f".cosim_runner.{os.getpid()}"
-    cmd = [cc, *CFLAGS, f"-I{inc}", str(c_path), "-o", str(tmp_exe), "-ldl", "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise CodegenError(f"compiling the co-simulation runner failed:\n{proc.stderr[-4000:]}")
-    os.replace(tmp_exe, exe)
+    # several processes (and threads) may build the same runner into the shared cache at
+    # once: each compiles from and to names of its own, then renames into place -- the
+    # executable first, so that a matching cosim_runner.c always has its executable
+    tag = f"{os.getpid()}.{uuid.uuid4().hex[:8]}"
+    tmp_c, tmp_exe = d / f".cosim_runner.{tag}.c", d / f".cosim_runner.{tag}"
+    try:
+        tmp_c.write_text(source)
+        cmd = [cc, *CFLAGS, f"-I{inc}", str(tmp_c), "-o", str(tmp_exe), "-ldl", "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise CodegenError(
+                f"compiling the co-simulation runner failed:\n{proc.stderr[-4000:]}")
+        os.replace(tmp_exe, exe)
+        os.replace(tmp_c, d / "cosim_runner.c")
+    finally:
+        for f in (tmp_c, tmp_exe):
+            f.unlink(missing_ok=True)
     return exe
 
 

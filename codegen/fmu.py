@@ -28,6 +28,7 @@ a logged message and changes nothing.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.resources
 import os
@@ -402,8 +403,44 @@ def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path, *,
         raise InputError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    if reuse and _up_to_date(out_path, spec, fmi_version):
-        return out_path
+    with _build_lock(out_path):
+        if reuse and _up_to_date(out_path, spec, fmi_version):
+            return out_path
+        return _build_fmu(spec, fmi_version, out_path)
+
+
+@contextlib.contextmanager
+def _build_lock(out_path: Path):
+    """Exclusive lock on building ``out_path``: of two processes (or threads) building the
+    same FMU at once, the second waits and then finds the first one's FMU up to date.
+
+    The lock file lives in a per-user folder of the temporary directory, named by a hash
+    of the FMU's absolute path, so that the output folder holds only FMUs. Where file
+    locks are not available, builds are not serialized; they stay correct (each writes a
+    temporary file and renames it into place), only the work is done twice.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    digest = hashlib.sha256(str(out_path.resolve()).encode()).hexdigest()[:32]
+    try:
+        d = Path(tempfile.gettempdir()) / f"rcrid-build-locks-{os.getuid()}"
+        d.mkdir(mode=0o700, exist_ok=True)
+        fd = os.open(d / f"{digest}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    except OSError:  # no writable temporary directory: build without the lock
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _build_fmu(spec: FmuSpec, fmi_version: int, out_path: Path) -> Path:
+    """The build itself (caller holds the lock of ``out_path``)."""
     files = _sources(spec, fmi_version)
     c_files = _c_files(files)
     ctx = dict(
