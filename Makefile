@@ -32,9 +32,13 @@ demo: $(STAMP_BASE)
 	$(BIN)/rcrid demo --out $(DEMO_OUT) --force
 
 # ruff and pytest both run, so that one report shows every problem; either failing fails.
+# pytest runs on one worker per core, each test file (or xdist group) on one worker, the
+# expensive ones first (tests/conftest.py); `make test PYTEST_JOBS=0` runs it serially.
+PYTEST_JOBS ?= auto
+PYTEST_PARALLEL := -n $(PYTEST_JOBS) --dist loadgroup --no-loadscope-reorder
 test: $(STAMP_TEST)
 	@lint=0; $(BIN)/ruff check . || lint=1; \
-	$(BIN)/python -m pytest -q; tests=$$?; \
+	$(BIN)/python -m pytest -q $(PYTEST_PARALLEL); tests=$$?; \
 	if [ $$lint -ne 0 ]; then echo "make test: ruff found problems (see above)"; fi; \
 	if [ $$tests -ne 0 ]; then exit $$tests; fi; exit $$lint
 

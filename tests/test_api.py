@@ -18,6 +18,9 @@ import rcrid.api
 from rcrid.errors import FRFError
 from rcrid.frf import FRF
 
+# the chain compares with the session's small_run (shared with test_pipeline): one worker
+pytestmark = pytest.mark.xdist_group("small_run")
+
 # --------------------------------------------------------------------------------------------
 # exports and doctests
 # --------------------------------------------------------------------------------------------
@@ -144,35 +147,15 @@ print(matplotlib.get_backend())
 # --------------------------------------------------------------------------------------------
 # the chain end to end, against the pipeline on the same study
 # --------------------------------------------------------------------------------------------
-SMALL = """
-[study]
-name = "api_small"
-[plant]
-kind = "three_mass"
-[frf]
-n_points = 400
-[design]
-fbw_hz = 3.5
-orders = [2, 4]
-[synthesis]
-dk_max_iter = 2
-d_order = 2
-[cosim]
-duration_s = 0.3
-move_time_s = 0.1
-[hil]
-duration_s = 0.05
-"""
 
 
 @pytest.fixture(scope="module")
-def chain(tmp_path_factory):
+def chain(tmp_path_factory, small_run):
+    """The verbs one by one on the study that ``small_run`` ran with ``rcrid.run_study``."""
     from rcrid.plants import three_mass
-    from rcrid.study import loads_study
 
     d = tmp_path_factory.mktemp("api")
-    study = loads_study(SMALL)
-    results = rcrid.run_study(study, d / "run")
+    study, _, results = small_run
     Po = three_mass()
     s = study.frf
     f = np.logspace(np.log10(s.f_min_hz), np.log10(s.f_max_hz), s.n_points)

@@ -4,48 +4,26 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from _small_study import SMALL
 
 from rcrid import pipeline
 from rcrid.errors import RunFolderError
 from rcrid.study import loads_study
 
-SMALL = """
-[study]
-name = "pipe_small"
-[plant]
-kind = "three_mass"
-[frf]
-n_points = 400
-[design]
-fbw_hz = 3.5
-orders = [2, 4]
-[synthesis]
-dk_max_iter = 2
-d_order = 2
-[cosim]
-duration_s = 0.3
-move_time_s = 0.1
-[hil]
-duration_s = 0.05
-"""
+# the tests of small_run (a session fixture, shared with test_api) run on one worker
+pytestmark = pytest.mark.xdist_group("small_run")
+
 
 RESULT_KEYS = ("fbw_hz", "fs_hz", "orders", "phi", "selected_order", "experimental", "robust",
                "discrete", "cosim", "hil", "artifacts", "versions", "schema_version")
 ORDER_KEYS = ("nx", "gamma", "J_nominal", "J_worst_case", "J_wc_bound", "cost_W")
 CTRL_KEYS = ("bandwidth_hz", "J_true", "J_nominal", "J_worst_case", "order")
-
-
-@pytest.fixture(scope="module")
-def small_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("pipe") / "run"
-    study = loads_study(SMALL)
-    res = pipeline.run_pipeline(study, out, echo=None)
-    return study, out, res
 
 
 def test_every_stage_runs_and_results_have_the_documented_keys(small_run):
@@ -100,7 +78,11 @@ def test_results_are_consistent_with_the_theory(small_run):
 
 
 def test_rerun_recomputes_only_what_a_change_affects(small_run, tmp_path):
-    study, out, first = small_run
+    """Rerun on a copy of the run folder (the shared run stays as it was): a moved run
+    folder keeps its cache."""
+    study, shared, first = small_run
+    out = tmp_path / "run"
+    shutil.copytree(shared, out, symlinks=True)
     before = dict(first["artifacts"])
     changed = study.replace({"cosim.noise_std": 2e-9})
     res = pipeline.run_pipeline(changed, out, force=True, echo=None)

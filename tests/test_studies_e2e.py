@@ -96,6 +96,16 @@ EXPECTED = {
 NAMES = list(shipped_studies())
 
 
+def _on_one_worker(name: str):
+    """pytest-xdist group of the tests of one study's reduced run (the ``runs`` fixture
+    makes it once per worker: all of its tests go to the same one)."""
+    return pytest.mark.xdist_group(f"study_{name}")
+
+
+#: the parameter ``name`` of the per-study tests, each in its study's group
+STUDY_PARAMS = [pytest.param(n, marks=_on_one_worker(n)) for n in NAMES]
+
+
 def _drop_none(obj):
     if isinstance(obj, dict):
         return {k: _drop_none(v) for k, v in obj.items() if v is not None}
@@ -143,7 +153,7 @@ def test_every_shipped_study_has_a_reduced_size_and_expected_figures():
         reduced_study(name, REDUCED[name])  # every override names an existing key
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", STUDY_PARAMS)
 def test_reduced_study_key_figures(name, runs):
     out, res = runs(name)
     assert res["status"] == "ok", res.get("error")
@@ -159,7 +169,7 @@ def test_reduced_study_key_figures(name, runs):
         res["selected_order"]
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", STUDY_PARAMS)
 def test_reduced_study_runs_every_stage(name, runs):
     out, res = runs(name)
     status = {s.name: res["stages"].get(s.name, {}).get("status") for s in pipeline.STAGES}
@@ -173,7 +183,7 @@ def test_reduced_study_runs_every_stage(name, runs):
         assert np.any(np.isclose(load_frf(out / res["artifacts"]["frf"]).f_hz, 17.0))
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", STUDY_PARAMS)
 def test_key_figure_tolerance_catches_a_10x_controller_gain(name, runs):
     """The J(Po, C_RP) check fails for the robust controller scaled by 10 or by 0.1."""
     from rcrid.closedloop import criterion_J
@@ -195,6 +205,7 @@ def test_key_figure_tolerance_catches_a_10x_controller_gain(name, runs):
         assert not bs.within(Jk, EXPECTED[name]["J_rp_true"], TOL["J_rp_true"]), (k, Jk)
 
 
+@_on_one_worker("three_mass_0p45hz")
 def test_the_0p45hz_rehearsal_carries_its_commands_at_their_resolution(runs):
     """The 0.45 Hz loop commands well below 1 mV, less than one LSB of int16 frames at
     +-10 V (0.305 mV): there the rehearsal saw 0 or one step and ran almost open loop. The
@@ -220,6 +231,7 @@ def test_the_0p45hz_rehearsal_carries_its_commands_at_their_resolution(runs):
     assert np.abs(y_hil - y_cos).max() <= 1e-4 * np.abs(y_cos).max()
 
 
+@_on_one_worker("three_mass_345hz")
 def test_the_345hz_move_saturates_the_actuator_briefly(runs):
     """The benchmark's anti-windup test: at least one case saturates the actuator briefly.
     The deployed robust controller of the 345 Hz study clamps on a few samples of the 1 mm
@@ -259,6 +271,7 @@ def test_checker_verdicts():
     assert rows == {"a": "ok", "b": "XPASS"}
 
 
+@_on_one_worker("three_mass_345hz")
 def test_studies_script_checks_run_folders(runs, capsys, tmp_path):
     """``python -m benchmarks.studies --check`` on a reduced run: the table shows every
     documented figure, and the exit status is 1 since a reduced run differs from the
