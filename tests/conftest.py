@@ -12,6 +12,8 @@ Each worker keeps BLAS to one thread: the workers already use every core.
 
 from __future__ import annotations
 
+import math
+import os
 from pathlib import Path
 
 import pytest
@@ -40,6 +42,23 @@ def pytest_configure(config):
         except ImportError:
             return
         _BLAS_LIMIT = threadpool_limits(limits=1, user_api="blas")
+
+
+def pytest_xdist_auto_num_workers(config):
+    """Workers for ``-n auto``: the CPUs this process may run on (its affinity, capped by a
+    cgroup v2 CPU quota as in a container), not the machine's physical cores (xdist's
+    default counts one core for two hyper-threads, and a container's host's cores)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        n = os.cpu_count() or 1
+    try:
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            n = min(n, math.ceil(int(quota) / int(period)))
+    except (OSError, ValueError):
+        pass
+    return max(1, n)
 
 
 def _group(item) -> str | None:
