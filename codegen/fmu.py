@@ -414,10 +414,12 @@ def _build_lock(out_path: Path):
     """Exclusive lock on building ``out_path``: of two processes (or threads) building the
     same FMU at once, the second waits and then finds the first one's FMU up to date.
 
-    The lock file lives in a per-user folder of the temporary directory, named by a hash
-    of the FMU's absolute path, so that the output folder holds only FMUs. Where file
-    locks are not available, builds are not serialized; they stay correct (each writes a
-    temporary file and renames it into place), only the work is done twice.
+    The lock file lives in rcrid's per-user cache folder (``$RCRID_CACHE``, else
+    ``$XDG_CACHE_HOME``, else ``~/.cache``; ``rcrid/build-locks/``, beside the compiled
+    co-simulation runners), named by a hash of the FMU's absolute path: the output folder
+    holds only FMUs and the system temporary directory nothing. Where file locks are not
+    available, builds are not serialized; they stay correct (each writes a temporary file
+    and renames it into place), only the work is done twice.
     """
     try:
         import fcntl
@@ -426,10 +428,11 @@ def _build_lock(out_path: Path):
         return
     digest = hashlib.sha256(str(out_path.resolve()).encode()).hexdigest()[:32]
     try:
-        d = Path(tempfile.gettempdir()) / f"rcrid-build-locks-{os.getuid()}"
-        d.mkdir(mode=0o700, exist_ok=True)
+        base = os.environ.get("RCRID_CACHE") or os.environ.get("XDG_CACHE_HOME")
+        d = (Path(base) if base else Path.home() / ".cache") / "rcrid" / "build-locks"
+        d.mkdir(mode=0o700, parents=True, exist_ok=True)
         fd = os.open(d / f"{digest}.lock", os.O_RDWR | os.O_CREAT, 0o600)
-    except OSError:  # no writable temporary directory: build without the lock
+    except (OSError, RuntimeError):  # no writable cache folder (or no home): no lock
         yield
         return
     try:

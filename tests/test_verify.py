@@ -489,8 +489,9 @@ def test_changing_only_the_criteria_reevaluates_from_the_cache(tmp_path):
     p = _rcrid("run", "small.toml", "--out", "run", "--force", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     res = json.loads((run / "results.json").read_text())
-    assert all(res["stages"][s]["status"] == "cached" for s in
-               ("frf", "identification", "synthesis", "cosim", "hil"))
+    status = {s: res["stages"][s]["status"] for s in
+              ("frf", "identification", "synthesis", "cosim", "hil")}
+    assert set(status.values()) == {"cached"}, (status, p.stderr[-2000:])
     assert res["verify"]["status"] == "pass"
     assert "Verification passed" in (run / "report.html").read_text()
 
