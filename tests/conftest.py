@@ -21,14 +21,19 @@ import pytest
 #: work units (xdist group or test file) scheduled first, most expensive first
 #: (measured with ``--durations``); the rest follow in file order
 HEAVY_FIRST = (
-    "study_reticle_stage",
-    "test_your_system_doc.py",
-    "study_two_mass",
-    "study_three_mass_3p5hz",
     "test_cases.py",
+    "test_integrity.py",
+    "study_reticle_stage",
+    "study_two_mass",
+    "test_verify.py",
+    "test_your_system_doc.py",
     "small_run",
-    "study_three_mass_0p45hz",
+    "test_cosim_cli.py",
+    "test_hil_cli.py",
+    "study_three_mass_3p5hz",
+    "test_certify.py",
     "study_three_mass_345hz",
+    "study_three_mass_0p45hz",
 )
 
 _BLAS_LIMIT = None
