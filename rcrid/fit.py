@@ -1,56 +1,10 @@
 """Lawson - Sanathanan-Koerner - Gauss-Newton solver for coprime-factor identification (Ch. 5).
 
-Problem (5.3) in shaped coordinates (see :mod:`rcrid.coprime`): find ``theta`` minimizing
-``max_k sigma_max(Fo_k - F(xi_k, theta))`` with the data factors ``Fo = [Nos; Dos]`` and the
-model factors ``F = Xs M^-1``, ``Xs = Wd [B; A]``, ``Wd = diag(W2, W1^-1)`` (so that
-``Ps = (W2 B)(W1^-1 A)^-1 = W2 B A^-1 W1``) and ``M = [Ne2, De] Xs``.
-
-Algorithms
-----------
-* Lawson (Algorithm 1, (5.4)-(5.5)): per-frequency weights ``w_k`` updated with
-  ``sigma_max`` of the error (for MIMO the largest singular value of the coprime-factor
-  error), normalized to sum 1; floored at ``lawson_floor * max(w)`` so the basis weights stay
-  positive. Not monotone: the iterate with the smallest ``gamma`` is kept.
-* SK (Algorithm 2): with ``G = Fo E - I`` (``E = [Ne2, De]``) the error is exactly
-  ``Fo - F = G Xs M^-1`` ((5.9), Theorem 8); freezing ``M`` at the previous iterate gives a
-  linear least-squares problem in ``theta`` (Theorem 9). Best iterate kept.
-* GN (Algorithm 3) with Levenberg-Marquardt damping on the true Hadamard-weighted criterion
-  (5.6): exact Jacobian ``dF/dtheta_t = (I - F E) Wd Phi_t M^-1`` (the thesis' (5.22) uses
-  the SK matrix, which is only the Jacobian at a perfect fit). A step is accepted only if
-  it lowers the cost (step control); the damping is decreased by 3 after a success and
-  increased by 4 after a failure.
-
-Numerics
---------
-* Polynomials are expressed in an orthonormal basis built by weighted Arnoldi on the grid
-  points ``j omega_k`` (:meth:`rcrid.rmfd.PolyBasis.arnoldi`) and rebuilt in every SK
-  iteration with the current scalar weight ``sqrt(w_k) ||M_k^-1|| ||G_k Wd_k||``; in GN the
-  basis of the last SK iterate is kept. The basis maps to state space without monomial
-  coefficients (:func:`rcrid.rmfd.to_statespace`).
-* Every linear least-squares problem is solved on the stacked ``[Re; Im]`` matrix after
-  scaling its columns to unit norm: Householder QR of ``[J, r]`` (the tall matrix is
-  touched once), then an SVD of the small triangular factor (rank decision with ``rcond``,
-  and all Levenberg-Marquardt trial steps of one GN iteration from the same SVD). The normal
-  equations are never formed. The step is the minimum-norm solution on the numerical rank
-  (truncated SVD); the condition number of the column-scaled matrix (= that of R) and the
-  rank are recorded per step (``history``, :attr:`FitResult.max_cond`,
-  :attr:`FitResult.min_rank`). A rank below the number of parameters means the index set
-  does not fit the data's structure (e.g. inadmissible p.c.c. indices).
-* Residuals are projected on an orthonormal basis of ``null([Ne2, De])`` (the error always
-  lies there), which halves the rows without changing any norm.
-
-Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
-linearized cost is below ``sk_tol`` or the true cost has not improved on the best SK iterate
-for ``sk_patience`` iterations; GN when the relative cost decrease is below ``gn_tol``;
-Lawson when ``gamma`` is below ``gamma_abs_tol * max(1, max_k sigma_max(Fo_k))`` (rounding
-level: the data are reproduced) or has not improved by ``lawson_tol``
-(relative) in ``lawson_patience`` iterations. Any loop stops as soon as ``gamma`` reaches the
-rounding level; GN does not start when SK has reached it.
-
-Cost: per SK or GN iteration one Arnoldi basis (SK only), one Householder QR of the
-``2 N ny nu x (p + 1)`` matrix, one ``p x p`` SVD and a few evaluations of the model on the
-grid. Small per-line matrix products use ``einsum`` and per-problem constants are computed
-once in :class:`FitProblem`, so a SISO fit on 1000 lines spends most of its time in LAPACK.
+:func:`fit` solves problem (5.3) in shaped coordinates (see :mod:`rcrid.coprime`) for one
+RMFD structure: Lawson weights around SK and Gauss-Newton iterations, each linear step a QR
+and SVD of the stacked real and imaginary parts. The problem is stated in
+:class:`FitProblem`; algorithms, numerics, tolerances and cost are in the Notes of
+:func:`fit`.
 """
 
 from __future__ import annotations
@@ -71,7 +25,7 @@ __all__ = ["FitOptions", "FitProblem", "FitResult", "embed", "fit", "model_facto
 
 @dataclass
 class FitOptions:
-    """Solver settings (see the module docstring for their meaning)."""
+    """Solver settings (their meaning: :func:`fit`, Notes)."""
 
     max_lawson: int = 30
     max_sk: int = 20
@@ -86,6 +40,7 @@ class FitOptions:
     lm_lambda0: float = 1e-4
     rcond: float = 1e-14
     lawson: bool = True
+    cold_start: str = "always"
 
 
 @dataclass
@@ -98,6 +53,13 @@ class FitProblem:
     Fo : (N, ny+nu, nu) data factors ``[Nos; Dos]``
     E : (N, nu, ny+nu) ``[Ne2, De]`` on the grid
     wd : (N, ny+nu) diagonal of ``Wd = diag(W2, W1^-1)`` on the grid
+
+    Notes
+    -----
+    Problem (5.3): find ``theta`` minimizing ``max_k sigma_max(Fo_k - F(xi_k, theta))`` with the
+    data factors ``Fo = [Nos; Dos]`` and the model factors ``F = Xs M^-1``,
+    ``Xs = Wd [B; A]``, ``Wd = diag(W2, W1^-1)`` (so that
+    ``Ps = (W2 B)(W1^-1 A)^-1 = W2 B A^-1 W1``) and ``M = [Ne2, De] Xs``.
     """
 
     f_hz: np.ndarray
@@ -189,6 +151,8 @@ class FitResult:
         singular directions the minimum-norm step used; -1 for entries without a step)
     time_s : float
     accepted : bool      whether the returned iterate passed the ``accept`` test
+    start : str          'warm' (from ``init_*``) or 'default' (the default start), the
+        start the returned iterate came from (``FitOptions.cold_start``)
     """
 
     theta: np.ndarray
@@ -201,6 +165,7 @@ class FitResult:
     history: list = field(default_factory=list)
     time_s: float = 0.0
     accepted: bool = True
+    start: str = "default"
 
     @property
     def max_cond(self) -> float:
@@ -484,9 +449,96 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     Returns
     -------
     FitResult
+
+    Notes
+    -----
+    Algorithms:
+
+    * Lawson (Algorithm 1, (5.4)-(5.5)): per-frequency weights ``w_k`` updated with
+      ``sigma_max`` of the error (for MIMO the largest singular value of the coprime-factor
+      error), normalized to sum 1; floored at ``lawson_floor * max(w)`` so the basis weights
+      stay positive. Not monotone: the iterate with the smallest ``gamma`` is kept. The SK
+      and GN iterates minimize the weighted cost, not ``gamma``, so the smallest-``gamma``
+      accepted intermediate iterate of every Lawson iteration is a candidate for the
+      returned model too (kept aside: the Lawson loop's progress and stopping are judged
+      on the last iterates).
+    * SK (Algorithm 2): with ``G = Fo E - I`` (``E = [Ne2, De]``) the error is exactly
+      ``Fo - F = G Xs M^-1`` ((5.9), Theorem 8); freezing ``M`` at the previous iterate gives
+      a linear least-squares problem in ``theta`` (Theorem 9). Best iterate kept.
+    * GN (Algorithm 3) with Levenberg-Marquardt damping on the true Hadamard-weighted
+      criterion (5.6): exact Jacobian ``dF/dtheta_t = (I - F E) Wd Phi_t M^-1`` (the thesis'
+      (5.22) uses the SK matrix, which is only the Jacobian at a perfect fit). A step is
+      accepted only if it lowers the cost (step control); the damping is decreased by 3 after
+      a success and increased by 4 after a failure.
+
+    Numerics:
+
+    * Polynomials are expressed in an orthonormal basis built by weighted Arnoldi on the grid
+      points ``j omega_k`` (:meth:`rcrid.rmfd.PolyBasis.arnoldi`) and rebuilt in every SK
+      iteration with the current scalar weight ``sqrt(w_k) ||M_k^-1|| ||G_k Wd_k||``; in GN
+      the basis of the last SK iterate is kept. The basis maps to state space without
+      monomial coefficients (:func:`rcrid.rmfd.to_statespace`).
+    * Every linear least-squares problem is solved on the stacked ``[Re; Im]`` matrix after
+      scaling its columns to unit norm: Householder QR of ``[J, r]`` (the tall matrix is
+      touched once), then an SVD of the small triangular factor (rank decision with
+      ``rcond``, and all Levenberg-Marquardt trial steps of one GN iteration from the same
+      SVD). The normal equations are never formed. The step is the minimum-norm solution on
+      the numerical rank (truncated SVD); the condition number of the column-scaled matrix
+      (= that of R) and the rank are recorded per step (``history``,
+      :attr:`FitResult.max_cond`, :attr:`FitResult.min_rank`). A rank below the number of
+      parameters means the index set does not fit the data's structure (e.g. inadmissible
+      p.c.c. indices).
+    * Residuals are projected on an orthonormal basis of ``null([Ne2, De])`` (the error
+      always lies there), which halves the rows without changing any norm.
+
+    Starts: a warm start (``init_theta`` / ``init_Minv`` / ``init_weights``, e.g. the previous
+    order of a sweep) can stall at its first iterate: on the sampled three-mass plant with
+    noise, every order-8 iterate from the order-6 model's weighting that fits the resonances
+    better fits the noise with an unstable pole (rejected by ``accept``), so the order-8 fit
+    returned the order-6 model (gamma 4.6e-3, 1.9e5 times the noise level 2.5e-8). The fit is
+    then repeated from the default start and the better result is returned (the accepted one
+    first, then the smaller ``gamma``); there it reaches 2.3e-8. Which start wins depends on
+    the data at every order (on a 167-line copy of that case the default start at order 8 has
+    no admissible iterate, but the order-8 fit warm-started from the order-6 model that came
+    from the default start at order 4 reaches the noise level), so ``FitOptions.cold_start``
+    is ``"always"`` by default: every warm fit is repeated from the default start (twice the
+    cost: 2.1x CPU on the three-mass sweep, 2.6x on a noisy 6x6 reticle sweep).
+    ``"stalled"`` repeats only a warm fit that has no accepted iterate or did not lower
+    ``gamma`` below its first iterate's by ``lawson_tol``; ``"never"`` keeps the warm result.
+
+    Tolerances (defaults in :class:`FitOptions`): SK stops when the relative change of the
+    linearized cost is below ``sk_tol`` or the true cost has not improved on the best SK
+    iterate for ``sk_patience`` iterations; GN when the relative cost decrease is below
+    ``gn_tol``; Lawson when ``gamma`` is below ``gamma_abs_tol * max(1, max_k sigma_max(Fo_k))``
+    (rounding level: the data are reproduced) or has not improved by ``lawson_tol``
+    (relative) in ``lawson_patience`` iterations. Any loop stops as soon as ``gamma`` reaches
+    the rounding level; GN does not start when SK has reached it.
+
+    Cost: per SK or GN iteration one Arnoldi basis (SK only), one Householder QR of the
+    ``2 N ny nu x (p + 1)`` matrix, one ``p x p`` SVD and a few evaluations of the model on the
+    grid. Small per-line matrix products use ``einsum`` and per-problem constants are computed
+    once in :class:`FitProblem`, so a SISO fit on 1000 lines spends most of its time in
+    LAPACK.
     """
     with one_blas_thread():
-        return _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta)
+        res = _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta)
+        opt = options or FitOptions()
+        if opt.cold_start not in ("stalled", "always", "never"):
+            raise InputError(f"cold_start must be 'stalled', 'always' or 'never', got "
+                             f"{opt.cold_start!r}")
+        warm = init_Minv is not None or init_weights is not None or init_theta is not None
+        if warm:
+            res.start = "warm"
+        if not warm or opt.cold_start == "never" or (opt.cold_start == "stalled"
+                                                     and not _stalled(res, opt)):
+            return res
+        # a warm start can stall at its first iterate (Notes, "Starts"): run the
+        # default start too and keep the better result, the accepted one first
+        cold = _fit(prob, struct, options, None, None, accept, None)
+        best = cold if (cold.accepted, -cold.gamma) > (res.accepted, -res.gamma) else res
+        best.start = "default" if best is cold else "warm"
+        best.time_s = res.time_s + cold.time_s
+        return best
 
 
 def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> FitResult:
@@ -512,6 +564,7 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
     since_improve = 0
     n_accepted = 0
     best_ok = False
+    low_best = None  # smallest-gamma accepted intermediate (SK or GN) iterate
     gtol = opt.gamma_abs_tol * prob.fo_scale
     if init_theta is not None:
         th_c, basis_c = init_theta
@@ -531,6 +584,7 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
         sw = np.sqrt(w)
         # ------------------------------------------------------------- SK iterations
         sk_best = None
+        low = None  # the smallest-gamma SK or GN iterate of this Lawson iteration
         sk_stall = 0
         prev_lin = np.inf
         GW = prob.QGW * sw[:, None, None]
@@ -549,6 +603,8 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             gam = float(sig.max())
             history.append(dict(stage="sk", lawson=j, it=i, cost=cost, gamma=gam, cond=cond,
                                 lam=np.nan, rank=rank))
+            if np.isfinite(cost) and (low is None or gam < low[0]):
+                low = (gam, theta, basis, cost, sig)
             if np.isfinite(cost) and (sk_best is None or cost < sk_best[0]):
                 sk_best = (cost, theta, basis, des, F, Minv_new, err, sig)
                 sk_stall = 0
@@ -603,6 +659,8 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
                 break
             rel = (cost - c_new) / max(cost, 1e-300)
             theta, F, Minv, err, cost, sig = th_new, F_new, Minv_new, err_new, c_new, sig_new
+            if low is None or sig.max() < low[0]:
+                low = (float(sig.max()), theta, basis, cost, sig)
             lam = max(lam / 3.0, 1e-12)
             history.append(dict(stage="gn", lawson=j, it=i, cost=cost, gamma=float(sig.max()),
                                 cond=cond, lam=lam, rank=rank))
@@ -624,6 +682,13 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             best = (gam, theta.copy(), basis, cost, sig.copy(), w.copy())
             best_minv = Minv.copy()
             best_ok = ok
+        # the iterates minimize the weighted cost, not gamma: an intermediate SK or GN
+        # iterate can have a smaller gamma than the last one. The smallest accepted one is
+        # kept aside (it does not steer the Lawson loop) and returned if it beats ``best``.
+        if low is not None and low[0] < gam and (low_best is None or low[0] < low_best[0]) \
+                and (best is None or not best_ok or low[0] < best[0]):
+            if accept is None or bool(accept(low[1], low[2])):
+                low_best = (low[0], low[1].copy(), low[2], low[3], low[4].copy(), w.copy())
         if (best_ok and best[0] <= gtol) or since_improve >= opt.lawson_patience:
             break
         # ------------------------------------------------------------- Lawson update (5.5)
@@ -635,10 +700,22 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
         w = w / w.sum()
         w = np.maximum(w, opt.lawson_floor * w.max())
         w = w / w.sum()
+    if low_best is not None and (not best_ok or low_best[0] < best[0]):
+        best, best_ok = low_best, True
     gam, theta, basis, cost, sig, wb = best
     return FitResult(theta=theta, basis=basis, struct=struct, gamma=gam, cost=cost, weights=wb,
                      sigma=sig, history=history, time_s=time.perf_counter() - t0,
                      accepted=best_ok)
+
+
+def _stalled(res: FitResult, opt: FitOptions) -> bool:
+    """Whether a warm-started fit made no progress: no accepted iterate, or (with a first
+    iterate ``init_theta``) ``gamma`` not below that iterate's by the fraction
+    ``lawson_tol``."""
+    if not res.accepted:
+        return True
+    init = [h["gamma"] for h in res.history if h["stage"] == "init"]
+    return bool(init) and res.gamma >= (1.0 - opt.lawson_tol) * init[0]
 
 
 def _usable(Minv) -> bool:

@@ -1,50 +1,11 @@
 """Verification gates: the study's ``[verify]`` criteria evaluated against what a run produced.
 
-Each criterion of :class:`rcrid.study.VerifySpec` belongs to one stage -- ``robust`` (the
-continuous robust controller C_RP with the plant model), ``discretization`` (the deployed
-discrete controller), ``cosim`` (controller FMU against the plant FMU) or ``hil`` (the
-rehearsal on the virtual bus) -- and becomes a :class:`Check` with limit, measured value,
-margin and pass/fail, which ``rcrid run``, ``rcrid cosim`` and ``rcrid hil`` store in
-``results.json`` (section ``verify``), print on stderr when failed, write as JUnit XML
-(``--junit FILE``, :mod:`rcrid.junit`) and turn into exit status :data:`EXIT_VERIFY_FAILED`
-(unless ``--no-verify``).
-
-Notes
------
-A few checks are always on: closed-loop stability of the robust, of the discretized and
-of the co-simulated (sampled) loop, no CRC or stale-frame errors in a rehearsal without
-injected faults, and the watchdog's safe state within ``hil.watchdog_ticks`` ticks of an
-outage under injected faults. Criteria whose stage did not run are reported as skipped,
-with the reason.
-
-Measured values (the functions below are plain numpy on the logged signals, each tested
-against an independent computation):
-
-* ``max_tracking_error_m``: ``max_k |e_k|`` with ``e = r - Ty y`` (true position, without
-  sensor noise), over every sample and every translational coordinate (coordinates named
-  ``R*``/``q_R*`` are rotations in rad and are not compared with a limit in m).
-* ``max_rms_error_m``: ``sqrt(mean(e_k^2))`` over ``t_k >= settle_after_s`` (default: the end
-  of the move), the largest over the translational coordinates.
-* ``max_settling_time_s``: on the moving coordinate, in the window from the end of the move
-  ``t_e`` to the first disturbance after it (or the end of the scenario): ``t_{j+1} - t_e``
-  with ``j`` the last sample with ``|e_j| > settle_band_m``; 0 when the error never leaves the
-  band; not settled (fails) when it is still outside at the end of the window.
-* ``max_overshoot``: ``max(0, max sign(d) (y_k - r_e)) / |d|`` over the move and the settling
-  window, with ``d`` the move distance and ``r_e`` the reference at the end of the move.
-* ``max_saturation_fraction``: samples with any actuator at or beyond its DAC limit / samples.
-* ``max_reference_deviation``: ``max|m - m_ref| / max|m_ref|`` against
-  :func:`rcrid.sim.reference.simulate_reference` (the pure-Python loop).
-* ``min_modulus_margin``: ``1 / ||S||_inf`` from the exact H-infinity norm (SLICOT AB13DD,
-  not a grid) of the output sensitivity ``(I + P C)^-1`` and, MIMO, of the input sensitivity
-  ``(I + C P)^-1``: the smaller margin of the two; 0 for an unstable loop.
-* ``max_deadline_miss_fraction``: ticks without an on-time actuator set / (ticks - 1) (tick 0
-  cannot have one: the first set answers sensor set 0).
-* safe state: for every outage (``watchdog_ticks`` consecutive ticks in ``run`` without an
-  on-time set) the number of ticks from its first missing tick to the first tick in the safe
-  state with every output at 0 V; the limit is ``watchdog_ticks``.
-
-Margins are in the criterion's unit and positive when the check passes: ``limit - measured``
-for an upper limit, ``measured - limit`` for a lower one.
+Each criterion of :class:`rcrid.study.VerifySpec` belongs to one stage (``robust``,
+``discretization``, ``cosim`` or ``hil``) and becomes a :class:`Check` with limit, measured
+value, margin (positive when it passes) and pass/fail, which ``rcrid run``, ``rcrid cosim``
+and ``rcrid hil`` store in ``results.json``, write as JUnit XML (:mod:`rcrid.junit`) and turn
+into exit status :data:`EXIT_VERIFY_FAILED`. Every criterion, its unit and its measured
+value, and the checks that are always on, are listed in ``docs/study-reference.md``.
 """
 
 from __future__ import annotations
@@ -78,6 +39,7 @@ __all__ = [
     "safe_state_ticks",
     "sampled_loop_radius",
     "saturation_fraction",
+    "saturation_recovery",
     "settling_time",
     "summarize",
     "verify_pipeline",
@@ -123,6 +85,8 @@ CRITERIA: dict[str, CriterionDef] = {
     "max_settling_time_s": CriterionDef("cosim", "max", "s", "settling time of the move"),
     "max_overshoot": CriterionDef("cosim", "max", "1", "overshoot / move distance"),
     "max_saturation_fraction": CriterionDef("cosim", "max", "1", "saturated samples"),
+    "max_recovery_time_s": CriterionDef(
+        "cosim", "max", "s", "recovery from the last saturated sample to the settle band"),
     "max_reference_deviation": CriterionDef(
         "cosim", "max", "1", "deviation from the Python reference loop"),
     "link_errors": CriterionDef(
@@ -233,7 +197,7 @@ def _set(spec, stage: str) -> list[tuple[str, float]]:
 
 
 # --------------------------------------------------------------------------------------------
-# metrics on signals (plain numpy; see the module Notes)
+# metrics on signals (plain numpy; definitions in docs/study-reference.md)
 # --------------------------------------------------------------------------------------------
 def is_rotation(name: str) -> bool:
     """Coordinates named ``R*`` or ``q_R*`` are rotations (rad)."""
@@ -309,6 +273,67 @@ def saturation_fraction(sat) -> float:
     s = np.asarray(sat, bool)
     s = s.reshape(s.shape[0], -1)
     return float(np.mean(np.any(s, axis=1))) if s.shape[0] else math.nan
+
+
+def saturation_recovery(t, sat, e, band: float | None, names: Sequence[str] | None = None
+                        ) -> dict[str, Any]:
+    """Saturated samples per actuator and the recovery from the last saturated sample.
+
+    Parameters
+    ----------
+    t : array (N,)
+        Sample times in s.
+    sat : array (N, p) of bool
+        Actuator ``i`` at or beyond its limit in sample ``k``.
+    e : array (N,) or (N, q)
+        Tracking errors compared with ``band`` (the largest magnitude over the columns).
+    band : float or None
+        Half-width of the settling band (``verify.settle_band_m``); None: no recovery time.
+    names : sequence of str, optional
+        Actuator names (default ``u0``, ``u1``, ...).
+
+    Returns
+    -------
+    dict
+        ``count`` (name -> samples at the limit), ``total`` (samples with any actuator at
+        its limit), ``first_s`` / ``last_s`` (time of the first / last such sample, None
+        without one), ``band_m`` and ``recovery_time_s``: ``t_{j+1} - t_last`` with ``j``
+        the last sample with ``max |e_j| > band``; 0 when the error is within the band from
+        the last saturated sample on; ``inf`` when it is still outside at the last sample
+        (not recovered; results.json writes it as null); None without a saturated sample or
+        without a band. ``recovered``: whether the error is back within the band for good
+        (None when the recovery time is None).
+    """
+    import numpy as np
+
+    t = np.asarray(t, float).ravel()
+    s = np.asarray(sat, bool).reshape(len(t), -1)
+    err = np.abs(np.asarray(e, float)).reshape(len(t), -1)
+    err = np.max(err, axis=1) if err.shape[1] else np.zeros(len(t))
+    names = [f"u{i}" for i in range(s.shape[1])] if names is None else list(names)
+    if len(names) != s.shape[1]:
+        raise ValueError(f"{len(names)} names for {s.shape[1]} actuators")
+    rows = np.flatnonzero(np.any(s, axis=1))
+    out: dict[str, Any] = {"count": {n: int(c) for n, c in zip(names, s.sum(axis=0),
+                                                                 strict=True)},
+                           "total": int(rows.size), "first_s": None, "last_s": None,
+                           "band_m": None if band is None else float(band),
+                           "recovery_time_s": None, "recovered": None}
+    if rows.size == 0:
+        return out
+    k = int(rows[-1])
+    out["first_s"], out["last_s"] = float(t[rows[0]]), float(t[k])
+    if band is None:
+        return out
+    outside = np.flatnonzero(err[k:] > band)
+    if outside.size == 0:
+        out["recovery_time_s"] = 0.0
+    elif k + int(outside[-1]) == len(t) - 1:
+        out["recovery_time_s"] = math.inf
+    else:
+        out["recovery_time_s"] = float(t[k + int(outside[-1]) + 1] - t[k])
+    out["recovered"] = not math.isinf(out["recovery_time_s"])
+    return out
 
 
 def reference_deviation(m, m_ref) -> float:
@@ -558,6 +583,23 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
             sf = saturation_fraction(res.sat)
             out.append(_check(key, limit, sf, f"{int(np.any(res.sat, axis=1).sum())} of "
                               f"{res.n_steps} samples"))
+        elif key == "max_recovery_time_s":
+            if not trans:
+                out.append(_skip(key, limit, "no translational coordinate"))
+                continue
+            rec = saturation_recovery(res.t, res.sat, res.e[:, trans], spec.settle_band_m,
+                                      names=res.input_names)
+            if rec["total"] == 0:
+                out.append(_check(key, limit, 0.0, "no sample at an actuator limit"))
+            elif math.isinf(rec["recovery_time_s"]):
+                out.append(Check(key, "cosim", float(limit), "s", math.inf, "fail",
+                                 f"not back within +-{spec.settle_band_m:g} m by the end "
+                                 f"(last saturated sample at t = {rec['last_s']:.4g} s)"))
+            else:
+                out.append(_check(key, limit, rec["recovery_time_s"],
+                                  f"from the last saturated sample at t = "
+                                  f"{rec['last_s']:.4g} s ({rec['total']} samples at a limit) "
+                                  f"to +-{spec.settle_band_m:g} m"))
         elif key == "max_reference_deviation":
             dev = deviation
             if dev is None:
@@ -573,7 +615,7 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
 
 
 def hil_checks(spec, res, watchdog_ticks: int) -> list[Check]:
-    """Checks of a HIL rehearsal (:class:`hil.runner.HILResult`)."""
+    """Checks of a HIL rehearsal (:class:`rcrid.hil.runner.HILResult`)."""
     summ = res.summary()
     tg = res.target
     injected = sum(int(c) for side in (res.faults or {}).values()

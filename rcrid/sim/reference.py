@@ -23,7 +23,7 @@ def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]
     """Zero-order-hold discretization ``(Ad, Bd)`` of ``dx/dt = A x + B u`` with step ``h``.
 
     The same computation the plant FMU is built with
-    (:func:`codegen.plantfmu.zoh_matrices`: one matrix exponential of
+    (:func:`rcrid.codegen.plantfmu.zoh_matrices`: one matrix exponential of
     ``[[A, B], [0, 0]] * h``), so the reference and the FMU integrate identically.
     """
     from rcrid.codegen.plantfmu import zoh_matrices
