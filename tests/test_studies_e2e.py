@@ -258,6 +258,7 @@ def test_the_345hz_move_saturates_the_actuator_briefly(runs):
     assert max(res["cosim"]["peak_error"].values()) < 0.1 * 1e-3  # < 10 % of the move
 
 
+@_on_one_worker("three_mass_3p5hz")
 def test_the_demo_blow_saturates_and_results_and_report_show_it(runs):
     """The demo's hammer blow clamps the actuator; results.json gives the samples at the
     limit per actuator and the recovery (the reduced run ends before the error is back in
