@@ -9,6 +9,7 @@ FMU. The layer's rules (time base, ``doStep``, call sequences, FMU state) are sp
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.resources
 import os
@@ -383,8 +384,47 @@ def build_fmu(spec: FmuSpec, fmi_version: int, out_path: str | Path, *,
         raise InputError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    if reuse and _up_to_date(out_path, spec, fmi_version):
-        return out_path
+    with _build_lock(out_path):
+        if reuse and _up_to_date(out_path, spec, fmi_version):
+            return out_path
+        return _build_fmu(spec, fmi_version, out_path)
+
+
+@contextlib.contextmanager
+def _build_lock(out_path: Path):
+    """Exclusive lock on building ``out_path``: of two processes (or threads) building the
+    same FMU at once, the second waits and then finds the first one's FMU up to date.
+
+    The lock file lives in rcrid's per-user cache folder (``$RCRID_CACHE``, else
+    ``$XDG_CACHE_HOME``, else ``~/.cache``; ``rcrid/build-locks/``, beside the compiled
+    co-simulation runners), named by a hash of the FMU's absolute path: the output folder
+    holds only FMUs and the system temporary directory nothing. Where file locks are not
+    available, builds are not serialized; they stay correct (each writes a temporary file
+    and renames it into place), only the work is done twice.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    digest = hashlib.sha256(str(out_path.resolve()).encode()).hexdigest()[:32]
+    try:
+        base = os.environ.get("RCRID_CACHE") or os.environ.get("XDG_CACHE_HOME")
+        d = (Path(base) if base else Path.home() / ".cache") / "rcrid" / "build-locks"
+        d.mkdir(mode=0o700, parents=True, exist_ok=True)
+        fd = os.open(d / f"{digest}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    except (OSError, RuntimeError):  # no writable cache folder (or no home): no lock
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _build_fmu(spec: FmuSpec, fmi_version: int, out_path: Path) -> Path:
+    """The build itself (caller holds the lock of ``out_path``)."""
     files = _sources(spec, fmi_version)
     c_files = _c_files(files)
     ctx = dict(
