@@ -454,9 +454,19 @@ def test_frf_kind_identification_stage_theorem_check_holds_at_all_frequencies(tm
     W, C = ms.weights, ms.C_exp
     f = np.unique(np.concatenate([np.geomspace(1e-2, 1e5, 3000), np.linspace(470, 490, 801)]))
     T = four_block_ss(W.shaped_plant(ms.P_hat), W.shaped_controller(C))
-    sampled = np.linalg.norm(freqresp(T, f), ord=2, axis=(1, 2)).max()
-    assert row["J_nominal"] >= sampled * (1 - 1e-12)
-    assert row["J_nominal"] == pytest.approx(criterion_J(ms.P_hat, C, W, f).grid, rel=1e-6)
+    sig = np.linalg.norm(freqresp(T, f), ord=2, axis=(1, 2))
+    assert row["J_nominal"] >= sig.max() * (1 - 1e-12)
+    assert sig.max() == pytest.approx(criterion_J(ms.P_hat, C, W, f).grid, rel=1e-12)
+    # ... and attained: the grid peak refined between its neighbours reaches it
+    from scipy.optimize import minimize_scalar
+
+    k = int(np.argmax(sig))
+    lo, hi = np.log(f[max(k - 1, 0)]), np.log(f[min(k + 1, f.size - 1)])
+    peak = minimize_scalar(
+        lambda x: -np.linalg.norm(freqresp(T, np.array([np.exp(x)]))[0], ord=2),
+        bounds=(lo, hi), method="bounded", options={"xatol": 1e-12})
+    assert row["J_nominal"] >= -peak.fun * (1 - 1e-12)
+    assert row["J_nominal"] == pytest.approx(-peak.fun, rel=1e-8)
     # M11 = 0 and unit-norm factors: the certified peak is J(P^, C_exp) + gamma up to the
     # mixing of the two performance channels (tight to 1e-5 here)
     assert row["J_worst_case_peak"] >= row["J_nominal_bound"] * (1 - 1e-4)
