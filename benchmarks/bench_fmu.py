@@ -242,12 +242,11 @@ def fmpy_rate(paths: dict, n: int = 30_000, low_level: bool = False,
 
 
 def numpy_rate(n: int = 30_000) -> float:
-    from rcrid.codegen.plantfmu import zoh_matrices
-
     from rcrid.commands.build_fmus import load_plant_model, plant_file
+    from rcrid.lti import zoh
 
     m = load_plant_model(plant_file("reticle_stage"))
-    Ad, Bd = zoh_matrices(m.A, m.B, TS)
+    Ad, Bd = zoh(m.A, m.B, TS)
     C, Ty = m.C, m.Ty
     x = np.zeros(Ad.shape[0])
     u = np.full(m.B.shape[1], 1e-3)

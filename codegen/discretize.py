@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
-import scipy.linalg as sla
 
 from rcrid.errors import CodegenError, InputError
 from rcrid.lti import ss_matrices as _ss_matrices
+from rcrid.lti import zoh
 
 __all__ = [
     "DiscreteController",
@@ -36,7 +36,6 @@ __all__ = [
     "freqresp_continuous",
     "freqresp_delta",
     "freqresp_error",
-    "zoh_delta",
 ]
 
 
@@ -133,19 +132,6 @@ def _resolvent(A, B, C, D, s):
     M = s[:, None, None] * np.eye(n)[None] - A[None]
     X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (s.size,) + B.shape))
     return C[None] @ X + D[None]
-
-
-def zoh_delta(A, B, ts):
-    """Delta-operator ZOH matrices ``(A Psi, Psi B)`` with ``Psi = (1/Ts) int_0^Ts e^{As} ds``."""
-    n = A.shape[0]
-    if n == 0:
-        return A.copy(), B.copy()
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = A * ts
-    M[:n, n:] = np.eye(n) * ts
-    E = sla.expm(M)
-    Psi = E[:n, n:] / ts
-    return A @ Psi, Psi @ B
 
 
 def crossover_frequency(plant, controller, f_min_hz=1e-3, f_max_hz=None, n_grid=4000):
@@ -255,7 +241,7 @@ def discretize(controller, fs, method="tustin", prewarp_hz=None, plant=None):
     elif method == "zoh":
         if prewarp_hz is not None:
             raise InputError("prewarp_hz applies to method='tustin' only")
-        Ad, Bd = zoh_delta(A, B, ts)
+        Ad, Bd = zoh(A, B, ts, delta=True)
         Cd, Dd = C.copy(), D.copy()
     else:
         raise InputError(f"unknown discretization method {method!r}; use 'tustin' or 'zoh'")
@@ -317,7 +303,7 @@ def closed_loop_check(plant, dctrl, delay_samples=1):
         raise InputError(f"plant is {ny}x{nu} but controller is "
                          f"{dctrl.noutputs}x{dctrl.ninputs}; need controller nu x ny")
     ts = dctrl.ts
-    Apd, Bpd = zoh_delta(Ap, Bp, ts)
+    Apd, Bpd = zoh(Ap, Bp, ts, delta=True)
     d = int(delay_samples)
     if d < 0:
         raise InputError("delay_samples must be >= 0")

@@ -8,7 +8,7 @@ A plant FMU is generated from a :class:`PlantModel` (built from a model data fil
 Semantics (see the header of the generated ``model.c``):
 
 * Exact zero-order-hold discretization with the internal step ``h`` (default 1e-4 s),
-  computed here at build time from ``expm([[A, B], [0, 0]] h)``. The communication step
+  computed here at build time by :func:`rcrid.lti.zoh`. The communication step
   must be a positive integer multiple of ``h``.
 * Inputs ``u1..u<nu>`` are actuator voltages in V, held over the communication step. The
   plant force is ``k_act / k_nominal * clamp(u, -u_max, u_max)``, where ``k_nominal`` is
@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
 from rcrid.codegen.fmu import (
     FmuSpec,
     FmuVariable,
@@ -48,10 +47,10 @@ from rcrid.codegen.fmu import (
 
 from rcrid.errors import CodegenError, InputError
 from rcrid.lti import ss_matrices as _ss_matrices
+from rcrid.lti import zoh
 
 __all__ = [
     "PlantModel",
-    "zoh_matrices",
     "plant_model_from_definition",
     "three_mass_model",
     "plant_fmu_spec",
@@ -159,22 +158,6 @@ class PlantModel:
         return self.k_act / self.k_nominal
 
 
-def zoh_matrices(A, B, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ZOH discretization ``Ad = expm(A h)``, ``Bd = int_0^h expm(A s) ds B``.
-
-    Computed from one matrix exponential of the augmented matrix ``[[A, B], [0, 0]] h``
-    (Van Loan), which is exact for singular ``A`` (rigid-body modes).
-    """
-    A = np.atleast_2d(np.asarray(A, dtype=float))
-    B = np.atleast_2d(np.asarray(B, dtype=float))
-    nx, nu = B.shape
-    M = np.zeros((nx + nu, nx + nu))
-    M[:nx, :nx] = A * h
-    M[:nx, nx:] = B * h
-    E = scipy.linalg.expm(M)
-    return E[:nx, :nx].copy(), E[:nx, nx:].copy()
-
-
 def three_mass_model(k_act: float = 10.0) -> PlantModel:
     """Three-mass plant of benchmarks.md sec. 1 (from :func:`rcrid.plants.three_mass`).
 
@@ -279,7 +262,7 @@ def plant_fmu_spec(model: PlantModel, step: float = DEFAULT_STEP, *,
         raise InputError(f"internal step must be positive, got {step!r}")
     nx, nu, ny = model.A.shape[0], model.B.shape[1], model.C.shape[0]
     nq = 0 if model.Ty is None else model.Ty.shape[0]
-    Ad, Bd = zoh_matrices(model.A, model.B, step)
+    Ad, Bd = zoh(model.A, model.B, step)
     if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(Bd))):
         raise CodegenError(f"ZOH discretization of {model.name} with h={step} is not finite")
 

@@ -23,7 +23,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from rcrid.errors import HILError, InputError
-from rcrid.sim.reference import zoh
+from rcrid.lti import ss_matrices, zoh
 
 __all__ = ["FMUPlant", "PlantStepper", "ZOHPlant"]
 
@@ -68,7 +68,7 @@ class ZOHPlant:
     def __init__(self, sys, Ts: float, x0=None) -> None:
         if not (np.isfinite(Ts) and Ts > 0):
             raise InputError(f"Ts must be a positive sample time, got {Ts}")
-        A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (sys.A, sys.B, sys.C, sys.D))
+        A, B, C, D = ss_matrices(sys)
         dt = getattr(sys, "dt", 0) or 0
         if dt in (0, None):
             self.Ad, self.Bd = zoh(A, B, Ts)

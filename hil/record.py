@@ -31,20 +31,9 @@ from rcrid.hil.layout import HILCodec
 from rcrid.hil.target import ActuatorInput
 
 from rcrid.errors import HILError
+from rcrid.jsonable import to_jsonable
 
 __all__ = ["replay", "save_result"]
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def save_result(res, out_dir: str | Path, log_format: str = "blf") -> dict[str, Path]:
@@ -75,7 +64,8 @@ def save_result(res, out_dir: str | Path, log_format: str = "blf") -> dict[str, 
               for side, f in res.faults.items()}
     summary = {"summary": res.summary(), "target": res.target, "node": res.node,
                "faults": faults, "frames_logged": len(res.traffic)}
-    paths["summary"].write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")
+    paths["summary"].write_text(json.dumps(to_jsonable(summary), indent=2, allow_nan=False),
+                                encoding="utf-8")
     return paths
 
 

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rcrid.sim.reference import zoh
+from rcrid.lti import ss_matrices, zoh
+from rcrid.quantizer import quantize
 
 __all__ = ["reference_loop"]
 
@@ -46,7 +47,7 @@ def reference_loop(plant, controller, r, Ts: float, n_ticks: int, *, quant: floa
     hold : iterable of int
         Ticks whose controller reply is lost.
     """
-    A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (plant.A, plant.B, plant.C, plant.D))
+    A, B, C, D = ss_matrices(plant)
     if getattr(plant, "dt", 0):
         Ad, Bd = A, B
     else:
@@ -63,7 +64,7 @@ def reference_loop(plant, controller, r, Ts: float, n_ticks: int, *, quant: floa
         y = C @ x + D @ u_prev
         s = y if w is None else y + w[k]
         if quant > 0:
-            s = quant * np.floor(s / quant + 0.5)
+            s = quantize(s, quant)
         u = np.asarray(controller.step(r[min(k, r.shape[0] - 1)], s), float).reshape(-1)
         if u_lsb > 0:
             u = np.clip(np.rint(np.clip(u, -u_lim, u_lim) / u_lsb), -round(u_lim / u_lsb),

@@ -75,6 +75,8 @@ def frame_layout(setup, scenario, fd: bool = False) -> dict:
         choose_sensor_frames,
     )
 
+    from rcrid.quantizer import quantize
+
     ref = setup.reference(scenario)
     lim = _dac_limit(setup.loop)
     cmd = np.abs(np.clip(ref.v, -lim, lim))
@@ -84,7 +86,7 @@ def frame_layout(setup, scenario, fd: bool = False) -> dict:
     s = ref.y + (scenario.d_out + scenario.noise)
     q = float(scenario.quant)
     if q > 0:
-        s = q * np.floor(s / q + 0.5)
+        s = quantize(s, q)
     a = np.abs(s)
     peak = float(a.max()) if np.all(np.isfinite(a)) else float("inf")
     sen = choose_sensor_frames(peak, q if q > 0 else DEFAULT_SENSOR_RESOLUTION_M, fd=fd)

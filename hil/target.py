@@ -38,7 +38,6 @@ where they are clamped, in the controller node).
 from __future__ import annotations
 
 import math
-from math import floor
 
 import can
 import numpy as np
@@ -47,18 +46,11 @@ from rcrid.hil.e2e import AliveChecker, check_crc, protect
 from rcrid.hil.layout import HILCodec
 
 from rcrid.errors import InputError
+from rcrid.quantizer import quantize
 
 __all__ = ["RUN", "SAFE", "ActuatorInput", "SetAssembler", "TargetEmulator"]
 
 INIT, RUN, SAFE = 0, 1, 2
-
-
-def _quantize(x: float, q: float) -> float:
-    """``q * floor(x / q + 1/2)`` in IEEE double, as numpy computes it (inf/NaN propagate)."""
-    t = x / q + 0.5
-    if t - t == 0.0:  # finite
-        return q * float(floor(t))
-    return q * t
 
 
 class SetAssembler:
@@ -335,7 +327,7 @@ class TargetEmulator:
             sl = [a + b for a, b in zip(sl, wk, strict=True)]
         q = self.quant
         if q > 0:
-            sl = [_quantize(x, q) for x in sl]
+            sl = [quantize(x, q) for x in sl]
         alive = k & 0xFF
         send = self.bus.send
         fd = self._fd

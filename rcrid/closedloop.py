@@ -15,6 +15,7 @@ import numpy as np
 
 from rcrid.errors import InputError, RcridError, StabilityError
 from rcrid.frf import FRF, benchmark_grid, freqresp
+from rcrid.lti import ss_matrices
 
 __all__ = [
     "Criterion",
@@ -117,8 +118,8 @@ def four_block_ss(P, C) -> control.StateSpace:
                          f"{C.noutputs}x{C.ninputs}")
     if P.dt != C.dt and not (P.isctime() and C.isctime()):
         raise InputError(f"P and C have different sample times ({P.dt} vs {C.dt})")
-    Ap, Bp, Cp, Dp = (np.asarray(x, float) for x in (P.A, P.B, P.C, P.D))
-    Ac, Bc, Cc, Dc = (np.asarray(x, float) for x in (C.A, C.B, C.C, C.D))
+    Ap, Bp, Cp, Dp = ss_matrices(P)
+    Ac, Bc, Cc, Dc = ss_matrices(C)
     Mw = np.eye(nu) + Dc @ Dp
     if np.linalg.cond(Mw) > 1e12:
         raise StabilityError("I + Dc Dp is singular: the feedback loop is not well posed")
@@ -279,7 +280,7 @@ def hinf_norm(sys, tol: float = 1e-10):
             return np.inf, np.nan
     if S.nstates == 0:
         return float(np.linalg.norm(S.D, 2)), 0.0
-    A, B, C, D = (np.asarray(x, float) for x in (S.A, S.B, S.C, S.D))
+    A, B, C, D = ss_matrices(S)
     _, (sc, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
     A, B, C = A * (1 / sc)[:, None] * sc[None, :], B / sc[:, None], C * sc[None, :]
     dico = "C" if S.isctime() else "D"
@@ -474,7 +475,7 @@ def _point_response(X, f: float) -> np.ndarray:
     """Response of an LTI system at one frequency by a dense LU solve (backward stable)."""
     if isinstance(X, control.TransferFunction):
         return freqresp(X, [f])[0]
-    A, B, Cm, D = (np.asarray(M, float) for M in (X.A, X.B, X.C, X.D))
+    A, B, Cm, D = ss_matrices(X)
     if A.shape[0] == 0:
         return D.astype(complex)
     dt = X.dt

@@ -35,6 +35,7 @@ import control
 import numpy as np
 
 from rcrid.errors import InputError
+from rcrid.jsonable import to_jsonable
 
 __all__ = ["save_controller", "load_controller", "load_for_study", "controller_in_volts",
            "output_unit", "find_run_controller", "read_npz", "FORMAT", "VERSION"]
@@ -47,29 +48,12 @@ VERSION = 1
 MAX_BYTES = 64 * 2**20
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        if np.iscomplexobj(x):
-            return {"real": x.real.tolist(), "imag": x.imag.tolist()}
-        return x.tolist()
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if np.isfinite(v) else repr(v)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    if isinstance(x, complex):
-        return {"real": x.real, "imag": x.imag}
-    if x is None or isinstance(x, (str, int, bool)):
-        return x
-    if isinstance(x, os.PathLike):
-        return os.fspath(x)
-    raise InputError(f"metadata value of type {type(x).__name__} is not JSON-serializable")
+def _meta_json(meta):
+    # non-finite values stay readable ("inf"), as in the DK history
+    try:
+        return to_jsonable(meta or {}, nonfinite="string")
+    except TypeError as exc:
+        raise InputError(f"controller metadata is not JSON-serializable: {exc}") from None
 
 
 def _strings(vals, n, what, default):
@@ -118,7 +102,7 @@ def save_controller(path, C, meta: dict | None = None, input_names=None,
            "output_names": _strings(output_names, nu, "output names", lambda i: f"u{i}"),
            "input_units": _strings(input_units, ny, "input units", lambda i: ""),
            "output_units": _strings(output_units, nu, "output units", lambda i: ""),
-           "nstates": int(mats["A"].shape[0]), "meta": _jsonable(meta or {})}
+           "nstates": int(mats["A"].shape[0]), "meta": _meta_json(meta)}
     p = Path(path)
     if p.suffix != ".npz":
         p = p.with_name(p.name + ".npz")

@@ -32,6 +32,7 @@ import scipy.linalg
 
 from rcrid.blas import one_blas_thread
 from rcrid.errors import FRFError, InputError
+from rcrid.lti import ss_matrices
 
 __all__ = [
     "FRF",
@@ -281,8 +282,7 @@ def _ss_data(sys):
     if isinstance(sys, control.TransferFunction):
         return None
     if isinstance(sys, control.StateSpace):
-        return (np.asarray(sys.A, float), np.asarray(sys.B, float), np.asarray(sys.C, float),
-                np.asarray(sys.D, float), sys.dt)
+        return (*ss_matrices(sys), sys.dt)
     raise InputError(
         "freqresp expects a python-control StateSpace or TransferFunction, "
         f"got {type(sys).__name__}"

@@ -8,7 +8,7 @@ import numpy as np
 
 from rcrid.errors import InputError
 
-__all__ = ["ss_matrices", "load_state_space"]
+__all__ = ["ss_matrices", "plain_ss", "zoh", "load_state_space"]
 
 
 def ss_matrices(sys, what: str = "system", *, continuous: bool = False):
@@ -48,6 +48,69 @@ def ss_matrices(sys, what: str = "system", *, continuous: bool = False):
         if not np.all(np.isfinite(M)):
             raise InputError(f"{what} matrix {name} contains NaN or Inf")
     return A, B, C, D
+
+
+def plain_ss(sys, what: str = "system") -> control.StateSpace:
+    """A copy of ``sys`` as a plain StateSpace: the same matrices and ``dt``, no signal names.
+
+    Parameters
+    ----------
+    sys : control.StateSpace or control.TransferFunction
+    what : str
+        Name used in error messages.
+    """
+    A, B, C, D = ss_matrices(sys, what)
+    return control.ss(A, B, C, D, sys.dt)
+
+
+def zoh(A, B, h: float, *, delta: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization of ``dx/dt = A x + B u`` with step ``h``.
+
+    Parameters
+    ----------
+    A : array (n, n)
+    B : array (n, m) (a vector is taken as one column per state)
+    h : float
+        Step (s).
+    delta : bool
+        Return the delta-operator form instead of the shift form.
+
+    Returns
+    -------
+    Ad, Bd : ndarray
+        Shift form: ``Ad = expm(A h)``, ``Bd = int_0^h expm(A s) ds B``. Delta form:
+        ``(A Psi, Psi B)`` with ``Psi = (1/h) int_0^h expm(A s) ds``, so that
+        ``Ad = I + h A Psi`` and ``Bd = h Psi B`` without the cancellation of
+        ``(Ad - I) / h`` at fast sampling.
+
+    Notes
+    -----
+    One matrix exponential of an augmented matrix (Van Loan): ``[[A, B], [0, 0]] h`` for
+    the shift form, ``[[A, I], [0, 0]] h`` for the delta form. Both are exact for a
+    singular ``A`` (rigid-body modes). The plant FMU, the reference loop, the HIL plant and
+    the delta-form discretization of controllers all call this function, so they integrate
+    identically.
+    """
+    import scipy.linalg
+
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    n = A.shape[0] if A.size else 0
+    B = np.asarray(B, dtype=float)
+    B = B.reshape(n, -1) if B.ndim != 2 else B
+    if delta:
+        if n == 0:
+            return A.reshape(0, 0).copy(), B.copy()
+        M = np.zeros((2 * n, 2 * n))
+        M[:n, :n] = A * h
+        M[:n, n:] = np.eye(n) * h
+        Psi = scipy.linalg.expm(M)[:n, n:] / h
+        return A @ Psi, Psi @ B
+    nu = B.shape[1]
+    M = np.zeros((n + nu, n + nu))
+    M[:n, :n] = A * h
+    M[:n, n:] = B * h
+    E = scipy.linalg.expm(M)
+    return E[:n, :n].copy(), E[:n, n:].copy()
 
 
 def load_state_space(path, key: str = "file") -> control.StateSpace:

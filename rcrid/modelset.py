@@ -36,6 +36,7 @@ from rcrid.coprime import ControllerFactors, controller_factors, data_factors, p
 from rcrid.errors import FRFError, IdentificationError, InputError, StabilityError
 from rcrid.fit import FitOptions, FitProblem, FitResult, embed, fit, model_factors
 from rcrid.frf import FRF, freqresp
+from rcrid.lti import ss_matrices
 from rcrid.rmfd import (
     RMFDStructure,
     check_admissible,
@@ -328,7 +329,7 @@ def _unshape_factors(ND, weights, ny, nu):
     W2_i^-1 = (s/wR_i + 1)/K_i: ``N_hat = K^-1 [(Cn + Cn A / wR)(sI - A)^-1 B + Cn B / wR]``
     using ``Dn = 0``.
     """
-    A, B, C, D = (np.asarray(x, float) for x in (ND.A, ND.B, ND.C, ND.D))
+    A, B, C, D = ss_matrices(ND)
     Cn, Dn = C[:ny], D[:ny]
     Cd, Dd = C[ny:], D[ny:]
     K = np.asarray(weights.K, float)
@@ -469,7 +470,7 @@ def _band_gamma(plant, P_hat, Ps_hat, Ds, fac, weights, f, C_exp):
     ny = P_hat.noutputs
 
     def fr(sys, ff):  # any order of frequencies (the golden-section points are not sorted)
-        abcd = [np.asarray(x, float) for x in (sys.A, sys.B, sys.C, sys.D)]
+        abcd = list(ss_matrices(sys))
         s = 2j * np.pi * np.asarray(ff, float)
         if s.size <= 64:  # a few points (golden section): one LU solve per point is cheaper
             return _dense_freqresp(*abcd, s)

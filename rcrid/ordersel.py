@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcrid.errors import IdentificationError, InputError, StabilityError
+from rcrid.lti import ss_matrices
 from rcrid.modelset import identify, prepare_problem
 
 __all__ = ["OrderSelection", "phi_from_alpha", "select_order", "sweep_fbw", "sweep_case"]
@@ -231,7 +232,7 @@ def sweep_fbw(fbw_list, plant, orders=(2, 4, 6, 8), *, executor=None, f_hz=None,
         return [sweep_case(fb, plant, orders, f_hz, **kw)
                 for fb in progress(fbw_list, desc="fBW sweep", unit="case")]
     if hasattr(plant, "A") and hasattr(plant, "B"):  # StateSpace does not pickle
-        plant = tuple(np.asarray(x, float) for x in (plant.A, plant.B, plant.C, plant.D))
+        plant = tuple(ss_matrices(plant))
     futures = [executor.submit(sweep_case, fb, plant, orders, f_hz, **kw) for fb in fbw_list]
     return [fu.result() for fu in futures]
 

@@ -75,7 +75,9 @@ from rcrid import __version__
 from rcrid.cases import case_for
 from rcrid.cases.reticle_stage import reticle_block_plant  # noqa: F401  (re-exported)
 from rcrid.errors import RcridError
-from rcrid.runfolder import RunFolder, to_jsonable
+from rcrid.jsonable import to_jsonable
+from rcrid.lti import plain_ss
+from rcrid.runfolder import RunFolder
 from rcrid.study import Study
 
 __all__ = [
@@ -450,7 +452,7 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
     if Po is None:
         # no model of the machine: the evaluation and the verification run against the
         # identified nominal model of the selected order
-        Po = control_ss(ms.P_hat)
+        Po = plain_ss(ms.P_hat)
         true_plant = f"identified nominal model P_hat (n_x = {ms.nx})"
     f = frf.f_hz
     gp = from_modelset(ms)
@@ -494,7 +496,7 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
     return {"files": {"controller": path, "identified_model": mpath}, "dk": dk, "C_rp": C_rp,
             "C_deploy": C_deploy,
             "true_plant": true_plant,
-            "P_hat": control_ss(ms.P_hat) if case.needs_identified_model else None,
+            "P_hat": plain_ss(ms.P_hat) if case.needs_identified_model else None,
             "nx": int(ms.nx),
             "order_full": int(order_full), "order_reduced": int(order_red),
             "reduction": red_info, "eval_exp": ev_exp, "eval_rp": ev_rp, "theorem": th,
@@ -517,13 +519,6 @@ def _codegen_options(s: Study, dctrl) -> dict:
             "input_names": None, "output_names": None, "input_units": None,
             "max_error": s.deploy_max_error(), "fault_hold_samples": int(dep.fault_hold_samples),
             "name": dep.name, "study_hash": s.hash()}
-
-
-def control_ss(P):
-    """A plain continuous StateSpace copy of ``P`` (no signal names)."""
-    import control
-
-    return control.ss(np.asarray(P.A), np.asarray(P.B), np.asarray(P.C), np.asarray(P.D))
 
 
 def _case(s: Study, p: dict | None = None):

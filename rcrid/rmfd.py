@@ -61,6 +61,7 @@ import numpy as np
 import scipy.linalg
 
 from rcrid.errors import IdentificationError, InputError
+from rcrid.lti import ss_matrices
 
 __all__ = [
     "PolyBasis",
@@ -714,14 +715,13 @@ def from_statespace(sys, struct: RMFDStructure, basis: PolyBasis | None = None, 
             f"system is {sys.noutputs}x{sys.ninputs}, structure is {struct.ny}x{struct.nu}"
         )
     if s is None:
-        ev = np.abs(np.linalg.eigvals(np.asarray(sys.A, float)))
+        ev = np.abs(np.linalg.eigvals(ss_matrices(sys)[0]))
         ev = ev[ev > 0]
         lo, hi = (ev.min() / 10, ev.max() * 10) if ev.size else (0.1, 10.0)
         s = 1j * np.geomspace(lo, hi, 4 * struct.nx + 8)
     s = np.asarray(s, complex)
     if basis is None:
         basis = PolyBasis.arnoldi(s, np.ones(s.size), struct.max_degree, rigid=struct.rigid_body)
-    G = ss_freqresp(np.asarray(sys.A, float), np.asarray(sys.B, float),
-                    np.asarray(sys.C, float), np.asarray(sys.D, float), s)
+    G = ss_freqresp(*ss_matrices(sys), s)
     theta, res = from_frequency_response(struct, basis, s, G)
     return theta, basis, res

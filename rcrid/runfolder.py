@@ -37,12 +37,10 @@ Examples
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import datetime as _dt
 import hashlib
 import json
 import logging
-import math
 import os
 import platform
 import secrets
@@ -57,6 +55,7 @@ from typing import Any
 
 from rcrid import __version__
 from rcrid.errors import RunFolderError
+from rcrid.jsonable import to_jsonable
 
 try:
     import fcntl
@@ -70,7 +69,6 @@ __all__ = [
     "RunFolder",
     "check_output_dir",
     "package_versions",
-    "to_jsonable",
     "write_json",
     "file_sha256",
 ]
@@ -159,35 +157,6 @@ def _git_info() -> dict[str, Any] | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return {"commit": commit, "dirty": bool(dirty)}
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Convert results to strict JSON data.
-
-    numpy scalars and arrays become numbers and lists, paths strings, dataclasses dicts,
-    complex numbers ``{"re": .., "im": ..}``, and non-finite floats ``null`` (strict JSON has
-    no NaN or infinity).
-    """
-    if obj is None or isinstance(obj, bool | str):
-        return obj
-    if isinstance(obj, int):
-        return int(obj)
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, complex):
-        return {"re": to_jsonable(obj.real), "im": to_jsonable(obj.imag)}
-    if isinstance(obj, Path):
-        return obj.as_posix()
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple | set | frozenset):
-        return [to_jsonable(v) for v in obj]
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return to_jsonable(dataclasses.asdict(obj))
-    tolist = getattr(obj, "tolist", None)  # numpy arrays and scalars
-    if callable(tolist):
-        return to_jsonable(tolist())
-    raise TypeError(f"cannot write {type(obj).__name__} to JSON: {obj!r:.80}")
 
 
 def write_json(path: str | Path, data: Any) -> None:

@@ -392,10 +392,11 @@ def modulus_margin(P, C) -> tuple[float, float]:
     import numpy as np
 
     from rcrid.closedloop import four_block_ss, hinf_norm
+    from rcrid.lti import ss_matrices
 
     T = four_block_ss(P, C)
     ny, nu = P.noutputs, P.ninputs
-    A, B, Cm, D = (np.asarray(x, float) for x in (T.A, T.B, T.C, T.D))
+    A, B, Cm, D = ss_matrices(T)
     # inputs [r2; r1], outputs [y; u]: T_y,r2 = P C (I + P C)^-1, so S_o = I - T_y,r2;
     # T_u,r1 = (I + C P)^-1 = S_i
     So = control.ss(A, B[:, :ny], -Cm[:ny], np.eye(ny) - D[:ny, :ny], T.dt)

@@ -23,6 +23,7 @@ import numpy as np
 from rcrid.controllers import _per_axis, _plant_dims, plant_response_at
 from rcrid.errors import InputError
 from rcrid.frf import FRF, freqresp
+from rcrid.lti import ss_matrices
 
 __all__ = ["LoopWeights", "loop_shaping_weights"]
 
@@ -230,7 +231,7 @@ def minimal_part(A, B, C, D, tol=1e-10):
 
 def shaped_controller_ss(C: control.StateSpace, w: LoopWeights) -> control.StateSpace:
     """Minimal realization of Cs = W1^-1 C W2^-1 (see :meth:`LoopWeights.shaped_controller`)."""
-    A, B, Cc, D = (np.asarray(x, float) for x in (C.A, C.B, C.C, C.D))
+    A, B, Cc, D = ss_matrices(C)
     if np.any(D != 0):
         raise InputError(
             "the controller must be strictly proper (D = 0): W2^-1 grows like s, so "

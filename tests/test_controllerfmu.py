@@ -251,13 +251,12 @@ def test_coupled_with_plant_fmu_gives_exactly_one_sample_delay(ctrl, cores, plan
                                                               version):
     """Controller FMU + three-mass plant FMU under a plain master reproduce the loop
     u_k = K(r_k - y_k), plant input over [t_k, t_k+1) = u_{k-1} (one sample delay)."""
-    from rcrid.codegen.plantfmu import zoh_matrices
-
     from rcrid.commands.build_fmus import load_plant_model, plant_file
+    from rcrid.lti import zoh
 
     csrc, fmus = ctrl["siso"]
     model = load_plant_model(plant_file("three_mass"))
-    Ad, Bd = zoh_matrices(model.A, model.B * model.input_gain, TS)
+    Ad, Bd = zoh(model.A, model.B * model.input_gain, TS)
     N = 2000
     r = np.where(np.arange(N) >= 10, 1e-5, 0.0)
     # reference loop with the C core through ctypes

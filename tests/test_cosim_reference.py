@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rcrid.errors import InputError, StabilityError
+from rcrid.lti import zoh
 from rcrid.plots import cosim_figures
 from rcrid.scenarios import Scenario, jerk_limited_move, make_scenario, sensor_noise
 from rcrid.sim.loop import LoopConfig, SparseMap
@@ -17,7 +18,6 @@ from rcrid.sim.reference import (
     check_stable,
     closed_loop_poles,
     simulate_reference,
-    zoh,
 )
 from rcrid.sim.results import CosimResult, load_results, save_results
 

@@ -118,6 +118,32 @@ def test_embed_block_controller_equals_full_diagonal():
     assert np.allclose(freqresp(C, f), freqresp(full, f), rtol=1e-10, atol=0)
 
 
+def test_block_plant_and_embedding_close_the_same_other_loops():
+    """The plant a block controller is designed on is the decoupled stage with the other
+    DOFs closed by exactly the C_exp the deployed controller embeds it in: closing the
+    embedding of a zero block controller gives the block plant."""
+    import control
+
+    from rcrid.cases.reticle_stage import embed_block_controller, reticle_block_plant
+    from rcrid.frf import freqresp
+    from rcrid.plants import reticle_stage
+
+    # the decoupling is near perfect on the shipped stage: couple the DOFs so that the
+    # other loops shape the block plant
+    mix = np.eye(6) + 0.2 * np.ones((6, 6))
+    Pd = reticle_stage().decoupled() * control.ss([], [], [], mix)
+    blk = [2, 3, 4]
+    zero = control.ss(-np.eye(1), np.zeros((1, 3)), np.zeros((3, 1)), np.zeros((3, 3)))
+    C6 = embed_block_controller(zero, ("z", "Rx", "Ry"), 20.0, Pd)
+    closed = control.feedback(Pd, C6)[blk, blk]
+    f = np.array([0.5, 5.0, 20.0, 200.0])
+    want = freqresp(reticle_block_plant(Pd, blk, 20.0), f)
+    assert np.allclose(freqresp(closed, f), want, rtol=1e-8, atol=0)
+    # a different C_exp on the other DOFs changes the block plant: the test can fail
+    other = freqresp(reticle_block_plant(Pd, blk, 40.0), f)
+    assert not np.allclose(other, want, rtol=1e-3, atol=0)
+
+
 def test_embed_discrete_block_controller():
     """A delta-form discrete block controller is embedded in delta form; the result equals
     the discretized full diagonal C_exp."""

@@ -5,8 +5,6 @@ from __future__ import annotations
 import control
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 from rcrid.hil.controller import MappedController, StateSpaceController
 from rcrid.hil.dbc import HILSignals, SignalSpec
 from rcrid.hil.plant import ZOHPlant
@@ -282,14 +280,3 @@ def test_bad_configuration_is_rejected(loop):
                      np.full((5, 1), np.nan), cfg)
     with pytest.raises(InputError, match="discrete"):
         StateSpaceController(three_mass())
-
-
-@given(st.floats(allow_nan=True, allow_infinity=True, width=64),
-       st.sampled_from([1e-9, 1e-10, 2.5e-9, 1e-6]))
-def test_target_quantizer_equals_numpy_form(x, q):
-    from rcrid.hil.target import _quantize
-
-    with np.errstate(over="ignore", invalid="ignore"):
-        ref = q * np.floor(np.float64(x) / q + 0.5)
-    got = _quantize(x, q)
-    assert (np.isnan(ref) and np.isnan(got)) or got == ref

@@ -16,7 +16,6 @@ from rcrid.runfolder import (
     RunFolder,
     check_output_dir,
     file_sha256,
-    to_jsonable,
 )
 from rcrid.study import load_study
 
@@ -140,19 +139,6 @@ def test_paths_stay_inside_the_folder(tmp_path):
             run.artifact("../escape.txt")
         with pytest.raises(RunFolderError, match="outside"):
             run.add_artifact("x", tmp_path / "elsewhere.txt")
-
-
-def test_to_jsonable_is_strict():
-    data = {
-        "a": np.float64(1.5), "b": np.arange(3), "c": float("nan"), "d": np.int32(7),
-        "e": 1 + 2j, "f": Path("x/y"), "g": (1, np.inf),
-    }
-    out = to_jsonable(data)
-    assert out == {"a": 1.5, "b": [0, 1, 2], "c": None, "d": 7, "e": {"re": 1.0, "im": 2.0},
-                   "f": "x/y", "g": [1, None]}
-    json.dumps(out, allow_nan=False)
-    with pytest.raises(TypeError, match="cannot write"):
-        to_jsonable(object())
 
 
 def test_a_caught_stage_failure_still_marks_the_run_failed(tmp_path):

@@ -92,20 +92,14 @@ class ReticleStageCase(PlantCase):
     def default_deploy_controller(self):
         """The diagonal C_exp on all six DOFs of ``Ty P Tu``, checked to stabilize the
         sampled loop (one sample of delay) against the full 14x14 plant."""
-        import control
-
         from rcrid.controllers import experimental_controller
-        from rcrid.sim.loop import LoopConfig
-        from rcrid.sim.reference import check_stable
 
         st = self.definition()
         if self.controller_source() != "table71":
             C = super().default_deploy_controller()
         else:
             C = experimental_controller(self.study.design.fbw_hz, st.decoupled())
-        ts = 1.0 / self.study.deploy.fs_hz
-        loop = LoopConfig(Ts=ts, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
-        check_stable(st.P, control.sample_system(C, ts, "tustin"), loop)
+        _check_sampled_loop(st, C, 1.0 / self.study.deploy.fs_hz)
         return C
 
     def setup(self, workdir, controller=None, *, versions=(2, 3), controller_file=None,
@@ -127,6 +121,30 @@ class ReticleStageCase(PlantCase):
         return frf, {"build_s": build_s, **info}
 
 
+def _other_dofs_c_exp(P6, idx: list[int], fbw_hz: float):
+    """``(rest, C_rest)``: the DOFs of the decoupled plant ``P6`` outside the block ``idx``
+    and the diagonal experimental controller (Table 7.1 at ``fbw_hz``) that closes them,
+    designed on ``P6[rest, rest]``: the plant the block is designed on and the controller
+    it is embedded in close the same loops."""
+    from rcrid.controllers import experimental_controller
+
+    rest = [i for i in range(P6.ninputs) if i not in idx]
+    return rest, experimental_controller(fbw_hz, P6[rest, rest])
+
+
+def _check_sampled_loop(st, C, ts: float) -> None:
+    """Raise :class:`rcrid.errors.StabilityError` unless the decoupled controller ``C``
+    (Tustin at ``ts``, mapped by Tu, fed through Ty) stabilizes the full 14x14 plant of the
+    stage definition ``st`` in the sampled loop with one sample of delay."""
+    import control
+
+    from rcrid.sim.loop import LoopConfig
+    from rcrid.sim.reference import check_stable
+
+    loop = LoopConfig(Ts=ts, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
+    check_stable(st.P, control.sample_system(C, ts, "tustin"), loop)
+
+
 def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
     """The plant seen by a controller on the DOFs ``idx`` of the decoupled reticle stage.
 
@@ -138,13 +156,10 @@ def reticle_block_plant(P6, idx: list[int], fbw_hz: float):
     """
     import control
 
-    from rcrid.controllers import experimental_controller
-
     n = P6.ninputs
     if len(idx) == n:
         return P6
-    rest = [i for i in range(n) if i not in idx]
-    Co = experimental_controller(fbw_hz, P6[rest, rest])
+    rest, Co = _other_dofs_c_exp(P6, idx, fbw_hz)
     # K acts on the other DOFs only: u_rest = -Co y_rest
     S = np.zeros((n, len(rest)))
     S[rest, range(len(rest))] = 1.0
@@ -165,20 +180,18 @@ def embed_block_controller(C_block, block, fbw_hz: float, decoupled=None):
     import control
 
     from rcrid.codegen.discretize import DiscreteController as CGDiscrete
-    from rcrid.controllers import experimental_controller
 
     for d in block:
         if d not in DOF_NAMES:
             raise InputError(f"unknown DOF {d!r} in the block; expected one of {DOF_NAMES}")
     idx = [DOF_NAMES.index(d) for d in block]
-    rest = [i for i in range(6) if i not in idx]
-    if not rest:
+    if set(idx) >= set(range(6)):
         return C_block
     if decoupled is None:
         from rcrid.plants import reticle_stage
 
         decoupled = reticle_stage().decoupled()
-    C_rest = experimental_controller(fbw_hz, decoupled[rest, rest])
+    rest, C_rest = _other_dofs_c_exp(decoupled, idx, fbw_hz)
     order = idx + rest  # position in C of each DOF
     perm = np.zeros((6, 6))
     for pos, dof in enumerate(order):
@@ -214,18 +227,13 @@ def reticle_setup(workdir, *, fbw_hz: float | list[float] = 20.0, versions=(2, 3
     delay) is checked to be stable against the full 14x14 plant before anything is built.
     Returns the :class:`rcrid.sim.setup.CosimSetup`.
     """
-    import control
-
     from rcrid.codegen.plantfmu import plant_model_from_definition
     from rcrid.controllers import experimental_controller
     from rcrid.plants import reticle_stage
-    from rcrid.sim.loop import LoopConfig
-    from rcrid.sim.reference import check_stable
     from rcrid.sim.setup import make_setup
 
     st = reticle_stage()
     C = experimental_controller(fbw_hz, st.decoupled())
-    loop = LoopConfig(Ts=1e-4, n_in=st.P.ninputs, n_out=st.P.noutputs, Tu=st.Tu, Ty=st.Ty)
-    check_stable(st.P, control.sample_system(C, loop.Ts, "tustin"), loop)
+    _check_sampled_loop(st, C, 1e-4)
     model = plant_model_from_definition(st, name="reticle_stage")
     return make_setup(model, C, workdir, name=name, versions=versions, Tu=st.Tu, **kw)

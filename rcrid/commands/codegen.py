@@ -48,7 +48,9 @@ def unstable_poles(sys):
     """
     import numpy as np
 
-    A = np.atleast_2d(np.asarray(sys.A, float))
+    from rcrid.lti import ss_matrices
+
+    A = ss_matrices(sys)[0]
     if A.size == 0:
         return np.zeros(0, complex)
     p = np.linalg.eigvals(A)

@@ -13,7 +13,8 @@ Signal flow at sample ``k`` (time ``t_k = k * Ts``, computed from the integer
 
     y_k    = plant output at t_k                      (n_out sensors)
     s_k    = y_k + w_k,  w_k = d_out_k + noise_k       (sensor disturbance + noise)
-    s_k    = q * floor(s_k / q + 1/2)                  (optional quantization q)
+    s_k    = q * floor(s_k / q + 1/2)                  (optional quantization q,
+                                                        rcrid.quantizer.quantize)
     m_k    = Ty s_k                                    (controlled coordinates)
     u_k    = controller(r_k, m_k)                      (controller output)
     v_k    = Tu u_k                                    (actuator commands, before DAC)
@@ -34,7 +35,6 @@ same order in Python and in C, so the two masters agree bit for bit.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,7 +42,7 @@ import numpy as np
 from rcrid.errors import InputError
 from rcrid.scenarios import Scenario
 
-__all__ = ["SparseMap", "LoopConfig", "quantize"]
+__all__ = ["SparseMap", "LoopConfig"]
 
 
 class SparseMap:
@@ -178,8 +178,3 @@ class LoopConfig:
         got = {"r": sc.n_ref, "d_in": sc.n_in, "d_out": sc.n_out}
         if exp != got:
             raise InputError(f"scenario channel counts {got} do not match the loop {exp}")
-
-
-def quantize(x: float, q: float) -> float:
-    """Round to the nearest multiple of ``q`` (halves up): ``q * floor(x/q + 0.5)``."""
-    return q * math.floor(x / q + 0.5)

@@ -3,13 +3,13 @@ stepped through the loop of :mod:`rcrid.sim.loop` with preallocated ctypes buffe
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 
 import numpy as np
 
 from rcrid.errors import InputError
+from rcrid.quantizer import quantize
 from rcrid.scenarios import Scenario
 from rcrid.sim.fmu import ControllerPorts, CosimError, FMUInstance, PlantPorts
 from rcrid.sim.loop import LoopConfig
@@ -113,7 +113,6 @@ class CosimMaster:
         Y, M, U, V = [], [], [], []
         hold = [0.0] * n_in
         rng_out, rng_in, rng_ref, rng_act = range(n_out), range(n_in), range(n_ref), range(n_act)
-        floor = math.floor
         if mode == "calls":
             for k in range(N):
                 t = k * Ts
@@ -122,40 +121,6 @@ class CosimMaster:
                     self._fail(ctrl, plant, k)
             Z = np.zeros
             return Z((N, n_out)), Z((N, n_ref)), Z((N, n_act)), Z((N, n_in))
-        siso = n_in == n_out == n_ref == n_act == 1 and tymap is None and tumap is None
-        if siso:
-            lo0, hi0 = lo[0], hi[0]
-            g0 = gain[0]
-            h0 = 0.0
-            for k in range(N):
-                t = k * Ts
-                st = pget()
-                y = ybuf[0]
-                s = y + w[k][0]
-                if q > 0.0:
-                    s = q * floor(s / q + 0.5)
-                if has_ref:
-                    cin[0] = r[k][0]
-                    cin[1] = s
-                else:
-                    cin[0] = s
-                st |= cset() | cstep(t, Ts) | cget()
-                u = ubuf[0]
-                pin[0] = g0 * h0 + d_in[k][0]
-                st |= pset() | pstep(t, Ts)
-                if st > 1:
-                    self._fail(ctrl, plant, k)
-                h0 = hi0 if u > hi0 else (lo0 if u < lo0 else u)
-                if log:
-                    Y.append(y)
-                    M.append(s)
-                    U.append(u)
-            if not log:
-                Z = np.zeros
-                return Z((N, 1)), Z((N, 1)), Z((N, 1)), Z((N, 1))
-            Ya = np.array(Y)[:, None]
-            Ua = np.array(U)[:, None]
-            return Ya, np.array(M)[:, None], Ua, Ua.copy()
         for k in range(N):
             t = k * Ts
             st = pget()
@@ -163,7 +128,7 @@ class CosimMaster:
             wk = w[k]
             s = [y[i] + wk[i] for i in rng_out]
             if q > 0.0:
-                s = [q * floor(x / q + 0.5) for x in s]
+                s = [quantize(x, q) for x in s]
             m = s if tymap is None else tymap.apply(s)
             if has_ref:
                 rk = r[k]

@@ -10,26 +10,14 @@ import time
 import numpy as np
 
 from rcrid.errors import InputError, StabilityError
-from rcrid.lti import ss_matrices as _plant_matrices
+from rcrid.lti import ss_matrices, zoh
+from rcrid.quantizer import quantize
 from rcrid.scenarios import Scenario
 from rcrid.sim.loop import LoopConfig
 from rcrid.sim.results import CosimResult
 
-__all__ = ["zoh", "StateSpaceStepper", "simulate_reference", "closed_loop_poles",
+__all__ = ["StateSpaceStepper", "simulate_reference", "closed_loop_poles",
            "check_stable"]
-
-
-def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretization ``(Ad, Bd)`` of ``dx/dt = A x + B u`` with step ``h``.
-
-    The same computation the plant FMU is built with
-    (:func:`codegen.plantfmu.zoh_matrices`: one matrix exponential of
-    ``[[A, B], [0, 0]] * h``), so the reference and the FMU integrate identically.
-    """
-    from rcrid.codegen.plantfmu import zoh_matrices
-
-    A = np.atleast_2d(np.asarray(A, float))
-    return zoh_matrices(A, np.asarray(B, float).reshape(A.shape[0], -1), h)
 
 
 class StateSpaceStepper:
@@ -48,10 +36,10 @@ class StateSpaceStepper:
     """
 
     def __init__(self, sys, u_min=None, u_max=None):
-        if isinstance(sys, tuple):
-            A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in sys)
-        else:
-            A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (sys.A, sys.B, sys.C, sys.D))
+        # a python-control system, an (A, B, C, D) tuple, or any object with those matrices
+        # (the HIL controller process reads them without python-control)
+        mats = sys if isinstance(sys, tuple) else (sys.A, sys.B, sys.C, sys.D)
+        A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in mats)
         self.A, self.B, self.C, self.D = A, B, C, D
         self.n_ref = B.shape[1]
         self.n_act = C.shape[0]
@@ -105,7 +93,7 @@ def simulate_reference(
     CosimResult
     """
     loop.check_scenario(scenario)
-    A, B, C, D = _plant_matrices(plant)
+    A, B, C, D = ss_matrices(plant)
     if C.shape[0] != loop.n_out or B.shape[1] != loop.n_in:
         raise InputError(
             f"plant is {C.shape[0]}x{B.shape[1]}, loop expects {loop.n_out}x{loop.n_in}"
@@ -131,7 +119,7 @@ def simulate_reference(
         y = C @ x + D @ u_prev_in
         s = y + w[k]
         if q > 0:
-            s = q * np.floor(s / q + 0.5)
+            s = quantize(s, q)
         m = s if Ty is None else Ty @ s
         out = controller.step(scenario.r[k], m)
         u = np.asarray(out[0] if isinstance(out, tuple) else out, float).reshape(-1)
@@ -155,11 +143,11 @@ def closed_loop_poles(plant, ctrl_d, loop: LoopConfig) -> np.ndarray:
     State ``[x_plant (ZOH), x_ctrl, hold]``; the plant feedthrough must be zero.
     Raises :class:`StabilityError` never; returns the eigenvalues (z-plane).
     """
-    A, B, C, D = _plant_matrices(plant)
+    A, B, C, D = ss_matrices(plant)
     if np.any(D != 0):
         raise InputError("closed_loop_poles assumes a strictly proper plant (D = 0)")
     Ad, Bd = zoh(A, B, loop.Ts)
-    Ac, Bc, Cc, Dc = _plant_matrices(ctrl_d)
+    Ac, Bc, Cc, Dc = ss_matrices(ctrl_d)
     Tu = np.eye(loop.n_in) if loop.Tu is None else loop.Tu
     Ty = np.eye(loop.n_out) if loop.Ty is None else loop.Ty
     n, nc, ni = Ad.shape[0], Ac.shape[0], loop.n_in

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rcrid.jsonable import to_jsonable
 from rcrid.scenarios import Scenario
 from rcrid.sim.loop import LoopConfig
 
@@ -152,23 +153,11 @@ def save_results(res: CosimResult, out_dir: str | Path, *, csv_max_rows: int = 2
     paths["csv"] = p
     summ = res.summary()
     summ["csv_decimation"] = dec
-    summ["meta"] = _jsonable(res.meta)
+    summ["meta"] = res.meta
     p = out / f"{prefix}_summary.json"
-    p.write_text(json.dumps(summ, indent=2))
+    p.write_text(json.dumps(to_jsonable(summ), indent=2, allow_nan=False))
     paths["summary"] = p
     return paths
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 def load_results(path: str | Path) -> dict[str, np.ndarray]:
