@@ -136,7 +136,9 @@ int main(int argc, char **argv)
 
 
 def _build_fmus() -> dict:
-    from rcrid.commands.build_fmus import build_plant_file, default_build_dir, plant_file
+    from rcrid.codegen.plantfmu import build_plant_file, default_build_dir
+
+    from rcrid.plants import plant_file
 
     return build_plant_file(plant_file("reticle_stage"), default_build_dir())
 
@@ -242,8 +244,10 @@ def fmpy_rate(paths: dict, n: int = 30_000, low_level: bool = False,
 
 
 def numpy_rate(n: int = 30_000) -> float:
-    from rcrid.commands.build_fmus import load_plant_model, plant_file
+    from rcrid.codegen.plantfmu import load_plant_model
+
     from rcrid.lti import zoh
+    from rcrid.plants import plant_file
 
     m = load_plant_model(plant_file("reticle_stage"))
     Ad, Bd = zoh(m.A, m.B, TS)

@@ -246,8 +246,8 @@ def _compiled_lockstep(studies: dict, tmp: str) -> list[dict]:
     """Compiled nodes in lock-step against the Python nodes on the same study."""
     from pathlib import Path
 
-    from rcrid.hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep, study_run_args
-    from rcrid.hil.rehearsal import rehearse
+    from rcrid.hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep
+    from rcrid.hil.rehearsal import rehearse, study_run_args
 
     rows = []
     for name, seconds, target in (("three_mass_3p5hz", 20.0, 200000),
@@ -350,7 +350,8 @@ def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0,
             continue
         runs = [(f"HIL 10 kHz {seconds:g} s ctrl process/socket, {sched}", t)]
         if studies is not None:
-            from rcrid.hil.compiled import run_compiled_wallclock, study_run_args
+            from rcrid.hil.compiled import run_compiled_wallclock
+            from rcrid.hil.rehearsal import study_run_args
 
             st, setup = studies["three_mass_3p5hz"]
             d = Path(tmp) / "c_wall"

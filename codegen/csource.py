@@ -35,6 +35,7 @@ from rcrid.codegen.discretize import DiscreteController
 from rcrid.codegen.realization import DeltaRealization, check_precision, realize
 
 from rcrid import __version__
+from rcrid.cnames import C_KEYWORDS
 from rcrid.errors import CodegenError, InputError
 
 __all__ = ["CORE_FILE", "GCC_FLAGS", "CSources", "codegen_provenance", "coefficient_checksum",
@@ -44,9 +45,6 @@ __all__ = ["CORE_FILE", "GCC_FLAGS", "CSources", "codegen_provenance", "coeffici
 #: the warning flags the generated code is tested with
 GCC_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O2"]
 
-_C_KEYWORDS = set("""auto break case char const continue default do double else enum extern
-float for goto if inline int long register restrict return short signed sizeof static struct
-switch typedef union unsigned void volatile while _Bool _Complex _Imaginary""".split())
 _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,40}$")
 
 
@@ -70,7 +68,7 @@ class CSources:
 
 
 def _check_name(name: str) -> str:
-    if not isinstance(name, str) or not _IDENT.match(name) or name in _C_KEYWORDS \
+    if not isinstance(name, str) or not _IDENT.match(name) or name in C_KEYWORDS \
             or keyword.iskeyword(name):
         raise InputError(f"controller name {name!r} must be a C identifier (letter first, then "
                          "letters/digits/_, at most 41 characters, not a keyword)")

@@ -55,6 +55,11 @@ __all__ = [
     "three_mass_model",
     "plant_fmu_spec",
     "build_plant_fmus",
+    "build_plant_file",
+    "build_default_plant_fmus",
+    "load_plant_model",
+    "plant_step",
+    "default_build_dir",
     "plant_variable_names",
     "reference_noise",
     "DEFAULT_STEP",
@@ -183,9 +188,9 @@ def three_mass_model(k_act: float = 10.0) -> PlantModel:
 
 
 def _fmus_dir() -> Path:
-    import importlib.resources
+    from rcrid.plants import _fmus_dir
 
-    return Path(str(importlib.resources.files("rcrid.fmus")))
+    return _fmus_dir()
 
 
 def _attr(defn, *names, default=None):
@@ -378,3 +383,51 @@ def reference_noise(seed: int, step: int, channel: int) -> float:
     u1 = _uniform01(seed, step, 2 * channel)
     u2 = _uniform01(seed, step, 2 * channel + 1)
     return float(np.sqrt(-2.0 * np.log(u1)) * np.cos(6.283185307179586 * u2))
+
+
+def default_build_dir() -> Path:
+    """``fmus/build`` next to the shipped plant data files."""
+    from rcrid.plants import _fmus_dir
+
+    return _fmus_dir() / "build"
+
+
+def load_plant_model(path) -> PlantModel:
+    """Read and validate a plant data file into a :class:`PlantModel`.
+
+    Validation (missing or inconsistent fields, named in the error) is done by
+    :func:`rcrid.plants.load_plant_file`; a file that fails it is refused here, before
+    anything is generated.
+    """
+    from rcrid.plants import load_plant_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"plant data file not found: {path}")
+    return plant_model_from_definition(load_plant_file(path))
+
+
+def plant_step(model, default: float = 1e-4) -> float:
+    """Internal step h: the model's deployment sample time, else ``default``."""
+    ts = getattr(model, "ts", None)
+    return float(ts) if ts else default
+
+
+def build_plant_file(path, out_dir=None, *, step: float | None = None,
+                     versions=(2, 3)) -> dict[int, Path]:
+    """Build the plant FMUs of one data file; returns FMI version -> ``.fmu`` path
+    (default folder :func:`default_build_dir`, default step :func:`plant_step`)."""
+    model = load_plant_model(path)
+    out = Path(out_dir) if out_dir is not None else default_build_dir()
+    return build_plant_fmus(model, out, step=step or plant_step(model), versions=versions)
+
+
+def build_default_plant_fmus(out_dir=None, versions=(2, 3)) -> dict[tuple[str, int], Path]:
+    """Build every shipped plant FMU; returns ``(name, version) -> path``."""
+    from rcrid.plants import plant_file, shipped_plants
+
+    paths = {}
+    for name in shipped_plants():
+        for v, p in build_plant_file(plant_file(name), out_dir, versions=versions).items():
+            paths[(name, v)] = p
+    return paths

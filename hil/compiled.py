@@ -55,8 +55,7 @@ from rcrid.hil.faults import FAULT_KINDS
 from rcrid.errors import CodegenError, HILError, InputError
 
 __all__ = ["PlantFMU", "build_nodes", "plant_fmu_info", "render_nodes",
-           "run_compiled_lockstep", "run_compiled_udp_lockstep", "run_compiled_wallclock",
-           "study_run_args"]
+           "run_compiled_lockstep", "run_compiled_udp_lockstep", "run_compiled_wallclock"]
 
 CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"]
 _KIND_CODE = {k: i + 1 for i, k in enumerate(FAULT_KINDS)}
@@ -636,35 +635,3 @@ def _wall_timing(rtinfo, target, cfg, done, wall, cpu) -> dict:
               "rt_priority": cfg.rt_priority if rtinfo["rt_active"] else None,
               "mlockall": rtinfo["mlockall"], "nodes": "compiled", "cpu_s": cpu}
     return timing
-
-
-def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None = None,
-                   rate_hz: float | None = None, record: bool = True, rt_priority=None,
-                   fmi: int = 2):
-    """Arguments of :func:`run_compiled_lockstep` / :func:`run_compiled_wallclock` for a study.
-
-    Returns ``(args, kwargs)``: ``(plant, csources, signals, reference, cfg)`` and the
-    maps and disturbances of its scenario, the sensor and actuator frames sized as in
-    :func:`hil.rehearsal.rehearse` (classic unless ``hil.can_fd`` or the range needs FD).
-    """
-    from rcrid.codegen.csource import generate_c
-    from rcrid.hil.rehearsal import frame_layout, hil_signals
-    from rcrid.hil.runner import HILConfig
-
-    from rcrid.cases import scenario_from_study
-
-    loop = setup.loop
-    sc = scenario_from_study(study, setup, duration_s=duration_s or study.hil.duration_s or None)
-    lay = frame_layout(setup, sc, bool(study.hil.can_fd))
-    sig = hil_signals(loop, lay["variant"] == "fd", study.name, sensor_lsb=lay["sensor_lsb_m"],
-                      actuator_bits=lay["actuator_bits"])
-    cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
-                    quant=sc.quant, wd_timeout=study.hil.watchdog_ticks,
-                    wd_recover=study.hil.recover_frames,
-                    rate_hz=study.hil_rate_hz if rate_hz is None else rate_hz, record=record,
-                    rt_priority=rt_priority)
-    pp = setup.plant_ports
-    plant = plant_fmu_info(setup.plant_fmus[fmi], pp.inputs, pp.outputs, pp.start)
-    srcs = generate_c(setup.realization, f"{study.deploy.name}_hil", Path(c_dir))
-    return (plant, srcs, sig, sc.r, cfg), dict(Ty=loop.Ty, Tu=loop.Tu, d_in=sc.d_in,
-                                               w=sc.d_out + sc.noise)

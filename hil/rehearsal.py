@@ -16,7 +16,7 @@ from pathlib import Path
 from rcrid.errors import HILError, InputError
 
 __all__ = ["SensorRangeError", "check_sensor_range", "frame_layout", "hil_signals", "rehearse",
-           "study_signals"]
+           "study_run_args", "study_signals"]
 
 log = logging.getLogger(__name__)
 
@@ -98,12 +98,16 @@ def study_signals(study, setup, *, fd: bool | None = None, duration_s: float | N
     frames sized for its ``[cosim]`` scenario (over ``duration_s``, default the HIL
     duration; :func:`frame_layout`). The pipeline writes the deployed DBC from it and hands
     the same pair to :func:`rehearse`."""
-    from rcrid.cases import scenario_from_study
-
     fd = bool(study.hil.can_fd) if fd is None else bool(fd)
     dur = study.hil_duration_s if duration_s is None else duration_s
-    layout = frame_layout(setup, scenario_from_study(study, setup, duration_s=dur), fd)
+    layout = frame_layout(setup, _study_scenario(study, setup, dur), fd)
     return _signals_for(setup.loop, study.name, layout), layout
+
+
+def _study_scenario(study, setup, duration_s):
+    """The study's ``[cosim]`` scenario over ``duration_s`` (the same as
+    :func:`rcrid.cases.scenario_from_study`)."""
+    return setup.scenario(study.cosim, name=f"{study.name}:cosim", duration_s=duration_s)
 
 
 def _signals_for(loop, name: str, layout: dict):
@@ -193,8 +197,6 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     from rcrid.hil.plant import FMUPlant, ZOHPlant
     from rcrid.hil.runner import HILConfig
 
-    from rcrid.cases import scenario_from_study
-
     hs = study.hil
     if transport not in ("virtual", "socket", "socketcan"):
         raise InputError(f"transport must be virtual, socket or socketcan, got {transport!r}")
@@ -215,7 +217,7 @@ def rehearse(study, setup, c_dir: str | Path, *, transport: str = "virtual",
     duration = (hs.duration_s or None) if duration_s is None else duration_s
     fd = bool(hs.can_fd) if fd is None else bool(fd)
     loop = setup.loop
-    sc = scenario_from_study(study, setup, duration_s=duration)
+    sc = _study_scenario(study, setup, duration)
     # frames sized for this scenario: sensors classic, or CAN FD where classic cannot carry
     # them; actuators int16/24/32 as the command peak needs
     if signals is None:
@@ -320,3 +322,33 @@ def _dispatch(stepper, ctrl, signals, sc, cfg, kw, *, transport, mode, vcan, c_l
     sen = ({"rates": fault_rates, "seed": fault_seed, "ids": range(SEN_BASE, SEN_BASE + 0x40)}
            if fault_rates else None)
     return run_socket(stepper, spec, signals, sc.r, cfg, mode=mode, sen_faults=sen, **kw)
+
+
+def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None = None,
+                   rate_hz: float | None = None, record: bool = True, rt_priority=None,
+                   fmi: int = 2):
+    """Arguments of :func:`run_compiled_lockstep` / :func:`run_compiled_wallclock` for a study.
+
+    Returns ``(args, kwargs)``: ``(plant, csources, signals, reference, cfg)`` and the
+    maps and disturbances of its scenario, the sensor and actuator frames sized as in
+    :func:`rehearse` (classic unless ``hil.can_fd`` or the range needs FD).
+    """
+    from rcrid.codegen.csource import generate_c
+    from rcrid.hil.compiled import plant_fmu_info
+    from rcrid.hil.runner import HILConfig
+
+    loop = setup.loop
+    sc = _study_scenario(study, setup, duration_s or study.hil.duration_s or None)
+    lay = frame_layout(setup, sc, bool(study.hil.can_fd))
+    sig = hil_signals(loop, lay["variant"] == "fd", study.name, sensor_lsb=lay["sensor_lsb_m"],
+                      actuator_bits=lay["actuator_bits"])
+    cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
+                    quant=sc.quant, wd_timeout=study.hil.watchdog_ticks,
+                    wd_recover=study.hil.recover_frames,
+                    rate_hz=study.hil_rate_hz if rate_hz is None else rate_hz, record=record,
+                    rt_priority=rt_priority)
+    pp = setup.plant_ports
+    plant = plant_fmu_info(setup.plant_fmus[fmi], pp.inputs, pp.outputs, pp.start)
+    srcs = generate_c(setup.realization, f"{study.deploy.name}_hil", Path(c_dir))
+    return (plant, srcs, sig, sc.r, cfg), dict(Ty=loop.Ty, Tu=loop.Tu, d_in=sc.d_in,
+                                               w=sc.d_out + sc.noise)

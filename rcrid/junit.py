@@ -21,13 +21,14 @@ from __future__ import annotations
 import datetime
 import re
 import socket
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from rcrid import __version__
-from rcrid.verify import VERIFY_STAGES, failure_lines
+from rcrid.verify import EXIT_VERIFY_FAILED, VERIFY_STAGES, failure_lines
 
-__all__ = ["junit_tree", "write_junit"]
+__all__ = ["junit_tree", "write_junit", "add_verify_arguments", "conclude"]
 
 
 # characters XML 1.0 cannot carry (control characters other than tab, newline, return;
@@ -110,3 +111,37 @@ def write_junit(path: str | Path, section: dict, study, results: dict | None = N
     tree.write(tmp, encoding="utf-8", xml_declaration=True)
     tmp.replace(path)
     return path
+
+
+def add_verify_arguments(p) -> None:
+    """``--junit FILE`` and ``--no-verify`` for a command that verifies."""
+    p.add_argument("--junit", metavar="FILE", default=None,
+                   help="write the verification checks as JUnit XML (one test case per "
+                        "criterion and stage)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="report failed [verify] criteria without failing (exit 0)")
+
+
+def conclude(section: dict | None, args, study, results: dict | None = None,
+             stream=None) -> int:
+    """Write the JUnit file, print one line per failed check, return the exit status.
+
+    Returns :data:`EXIT_VERIFY_FAILED` when a check failed and ``args.no_verify`` is not
+    set, else 0.
+    """
+    stream = sys.stderr if stream is None else stream
+    if section is None:
+        return 0
+    no_verify = bool(getattr(args, "no_verify", False))
+    junit = getattr(args, "junit", None)
+    if junit:
+        write_junit(junit, section, study, results)
+    lines = failure_lines(section)
+    print(f"verify: {section['status']} ({section['failed']} failed, {section['passed']} "
+          f"passed, {section['skipped']} skipped)" + (f"; JUnit {junit}" if junit else ""))
+    word = "verify (not enforced)" if no_verify else "verify failed"
+    for ln in lines:
+        print(f"rcrid: {word}: {ln}", file=stream)
+    if lines and not no_verify:
+        return EXIT_VERIFY_FAILED
+    return 0

@@ -22,6 +22,7 @@ from pathlib import Path
 import control
 import numpy as np
 
+from rcrid.cnames import C_KEYWORDS
 from rcrid.errors import InputError
 
 __all__ = [
@@ -33,6 +34,7 @@ __all__ = [
     "mechanical_ss",
     "plant_file",
     "reticle_stage",
+    "shipped_plants",
     "three_mass",
     "two_mass",
 ]
@@ -282,11 +284,21 @@ class _Reader:
         return tuple(names), tuple(units)
 
 
+def _fmus_dir() -> Path:
+    return Path(str(importlib.resources.files("rcrid.fmus")))
+
+
+def shipped_plants() -> tuple[str, ...]:
+    """Names of the plant data files shipped in ``fmus/`` (sorted)."""
+    return tuple(sorted(p.stem for p in _fmus_dir().glob("*.toml")))
+
+
 def plant_file(name: str) -> Path:
     """Path of a shipped plant data file (``"three_mass"``, ``"two_mass"``, ``"reticle_stage"``)."""
-    p = Path(str(importlib.resources.files("rcrid.fmus"))) / f"{name}.toml"
+    p = _fmus_dir() / f"{name}.toml"
     if not p.is_file():
-        raise InputError(f"no shipped plant file {p.name}")
+        raise InputError(f"no shipped plant data file {p.name}; available: "
+                         + ", ".join(shipped_plants()))
     return p
 
 
@@ -354,9 +366,7 @@ _PLANT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,47}$")
 
 
 def _check_name(r: _Reader, name: str) -> str:
-    from rcrid.codegen.csource import _C_KEYWORDS
-
-    if not _PLANT_NAME.match(name) or name in _C_KEYWORDS or keyword.iskeyword(name):
+    if not _PLANT_NAME.match(name) or name in C_KEYWORDS or keyword.iskeyword(name):
         raise r.err("model.name", f"{name!r} must be a C identifier (a letter, then letters, "
                     "digits or _, at most 48 characters, not a keyword): it names the FMU, "
                     "its shared library and its C symbols")

@@ -50,7 +50,6 @@ for an upper limit, ``measured - limit`` for a lower one.
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -61,8 +60,6 @@ __all__ = [
     "VERIFY_STAGES",
     "Check",
     "CriterionDef",
-    "add_verify_arguments",
-    "conclude",
     "cosim_checks",
     "discretization_checks",
     "failed_stage_section",
@@ -709,39 +706,3 @@ def failed_stage_section(study, stage: str, message: str, command: str = "run") 
     for vstage in VERIFY_STAGES:
         rows += not_run(study.verify, vstage, f"stage {stage} failed")
     return summarize(rows, command)
-
-
-def add_verify_arguments(p) -> None:
-    """``--junit FILE`` and ``--no-verify`` for a command that verifies."""
-    p.add_argument("--junit", metavar="FILE", default=None,
-                   help="write the verification checks as JUnit XML (one test case per "
-                        "criterion and stage)")
-    p.add_argument("--no-verify", action="store_true",
-                   help="report failed [verify] criteria without failing (exit 0)")
-
-
-def conclude(section: dict | None, args, study, results: dict | None = None,
-             stream=None) -> int:
-    """Write the JUnit file, print one line per failed check, return the exit status.
-
-    Returns :data:`EXIT_VERIFY_FAILED` when a check failed and ``args.no_verify`` is not
-    set, else 0.
-    """
-    stream = sys.stderr if stream is None else stream
-    if section is None:
-        return 0
-    no_verify = bool(getattr(args, "no_verify", False))
-    junit = getattr(args, "junit", None)
-    if junit:
-        from rcrid.junit import write_junit
-
-        write_junit(junit, section, study, results)
-    lines = failure_lines(section)
-    print(f"verify: {section['status']} ({section['failed']} failed, {section['passed']} "
-          f"passed, {section['skipped']} skipped)" + (f"; JUnit {junit}" if junit else ""))
-    word = "verify (not enforced)" if no_verify else "verify failed"
-    for ln in lines:
-        print(f"rcrid: {word}: {ln}", file=stream)
-    if lines and not no_verify:
-        return EXIT_VERIFY_FAILED
-    return 0

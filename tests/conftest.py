@@ -19,6 +19,6 @@ def fmus_build_dir() -> Path:
 def plant_fmus(fmus_build_dir) -> dict:
     """Build the shipped plant FMUs: ``{(name, fmi_version): path}``, e.g.
     ``plant_fmus[("reticle_stage", 3)]`` -> ``fmus/build/reticle_stage_fmi3.fmu``."""
-    from rcrid.commands.build_fmus import build_default_plant_fmus
+    from rcrid.codegen.plantfmu import build_default_plant_fmus
 
     return build_default_plant_fmus(fmus_build_dir)

@@ -229,8 +229,7 @@ def control_discrete():
 
 def test_units_of_rotational_coordinates_are_rad(tmp_path):
     import control
-
-    from rcrid.commands.codegen import generate_controller_artifacts
+    from rcrid.codegen.artifacts import generate_controller_artifacts
 
     k = control.c2d(control.ss(np.diag([-50.0, -80.0]), np.eye(2), np.diag([30.0, 40.0]),
                                np.zeros((2, 2))), TS, "tustin")
@@ -251,8 +250,10 @@ def test_coupled_with_plant_fmu_gives_exactly_one_sample_delay(ctrl, cores, plan
                                                               version):
     """Controller FMU + three-mass plant FMU under a plain master reproduce the loop
     u_k = K(r_k - y_k), plant input over [t_k, t_k+1) = u_{k-1} (one sample delay)."""
-    from rcrid.commands.build_fmus import load_plant_model, plant_file
+    from rcrid.codegen.plantfmu import load_plant_model
+
     from rcrid.lti import zoh
+    from rcrid.plants import plant_file
 
     csrc, fmus = ctrl["siso"]
     model = load_plant_model(plant_file("three_mass"))

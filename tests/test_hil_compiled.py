@@ -171,7 +171,7 @@ def test_study_key_hil_nodes(tmp_path):
 
 
 def _wallclock_args(studies, name, dur, rate):
-    from rcrid.hil.compiled import study_run_args
+    from rcrid.hil.rehearsal import study_run_args
 
     st, setup, wd = studies[name]
     args, kw = study_run_args(st, setup, wd / f"cw{rate}", duration_s=dur, rate_hz=rate)
@@ -262,7 +262,8 @@ def test_compiled_wallclock_faults_are_counted(studies, tmp_path):
 def test_compiled_udp_lockstep_equals_in_process(studies, tmp_path, name):
     """Lock-step with the compiled nodes as two processes over 127.0.0.1 UDP (tick
     markers) gives the in-process compiled run bit for bit, faults included."""
-    from rcrid.hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep, study_run_args
+    from rcrid.hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep
+    from rcrid.hil.rehearsal import study_run_args
 
     st, setup, wd = studies[name]
     args, kw = study_run_args(st, setup, wd / "cu", duration_s=DUR)

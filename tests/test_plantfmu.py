@@ -11,10 +11,10 @@ import pytest
 import scipy.signal
 from _fmu_driver import FMICallException, Slave
 from fmpy.validation import validate_fmu
-from rcrid.codegen.plantfmu import reference_noise
+from rcrid.codegen.plantfmu import build_plant_file, load_plant_model, reference_noise
 
-from rcrid.commands.build_fmus import build_plant_file, load_plant_model, plant_file
 from rcrid.errors import InputError
+from rcrid.plants import plant_file
 
 TS = 1e-4
 PLANTS = ["three_mass", "reticle_stage"]

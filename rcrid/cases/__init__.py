@@ -30,6 +30,7 @@ import importlib
 import logging
 from importlib.metadata import entry_points
 
+from rcrid.cases import base as _base
 from rcrid.cases.base import PlantCase
 from rcrid.errors import InputError
 
@@ -116,6 +117,15 @@ def get_case(kind: str) -> type[PlantCase]:
     return entry
 
 
+def _kinds_with(key: str) -> list[str]:
+    return [k for k in known_kinds() if key in get_case(k).plant_keys]
+
+
+# the base class names the kinds that take a plant key in its messages; it does not import
+# the registry (which imports it)
+_base._kinds_with = _kinds_with
+
+
 def case_for(study) -> PlantCase:
     """The plant case bound to ``study`` (a new instance; it caches what it loads)."""
     return get_case(study.plant.kind)(study)
@@ -164,44 +174,7 @@ def cosim_study(study, workdir, *, controller=None, engine: str = "c",
 
 
 def scenario_from_study(study, setup, *, duration_s: float | None = None):
-    """The ``[cosim]`` scenario of a study for a setup.
-
-    The move is on ``cosim.move_channel``: an index into ``setup.channel_index`` (the
-    controlled coordinates of a designed block) when the setup has one, else into the
-    controlled coordinates. Input disturbances are given in the
-    plant model's input units (N for the three-mass system, V for the reticle stage)
-    and converted to FMU input volts. ``setup`` is a :class:`rcrid.sim.setup.CosimSetup`;
-    returns the :class:`rcrid.scenarios.Scenario`.
-    """
-    from rcrid.scenarios import make_scenario
-
-    cs = study.cosim
-    loop = setup.loop
-    axis = cs.move_channel
-    chan = setup.channel_index
-    if chan is not None:
-        if axis >= len(chan):
-            raise InputError(f"cosim.move_channel {axis} is outside the {len(chan)} designed "
-                             f"channels; set cosim.move_channel to 0..{len(chan) - 1}")
-        axis = int(chan[axis])
-    if axis >= loop.n_ref:
-        raise InputError(f"cosim.move_channel {axis} is out of range 0..{loop.n_ref - 1}")
-    ins, outs = [], []
-    for d in cs.disturbances:
-        if d.kind == "input_step":
-            if d.channel >= loop.n_in:
-                raise InputError(f"input disturbance channel {d.channel} >= {loop.n_in}")
-            amp = d.amplitude / setup.model_input_per_volt[d.channel]
-            ins.append({"t": d.time_s, "amplitude": amp, "channel": d.channel})
-        else:
-            if d.channel >= loop.n_out:
-                raise InputError(f"output disturbance channel {d.channel} >= {loop.n_out}")
-            outs.append({"t": d.time_s, "amplitude": d.amplitude, "channel": d.channel})
-    return make_scenario(
-        Ts=loop.Ts, duration=cs.duration_s if duration_s is None else duration_s,
-        n_ref=loop.n_ref, n_in=loop.n_in, n_out=loop.n_out,
-        move={"distance": cs.move_m, "duration": cs.move_time_s, "t_start": cs.move_start_s,
-              "axis": axis} if cs.move_m != 0 else None,
-        input_steps=ins, output_steps=outs, noise_sigma=cs.noise_std, seed=cs.seed,
-        quant=cs.quantization_m, name=f"{study.name}:cosim",
-    )
+    """The ``[cosim]`` scenario of a study for a setup
+    (:meth:`rcrid.sim.setup.CosimSetup.scenario` of ``study.cosim``, named after the study);
+    ``duration_s`` overrides ``cosim.duration_s``."""
+    return setup.scenario(study.cosim, name=f"{study.name}:cosim", duration_s=duration_s)

@@ -40,9 +40,9 @@ def _dims(plant) -> tuple[int, int]:
 
 
 def _kinds_with(key: str) -> list[str]:
-    from rcrid import cases
-
-    return [k for k in cases.known_kinds() if key in cases.get_case(k).plant_keys]
+    """The registered kinds that take ``plant.<key>`` (for hints in messages). The registry
+    (:mod:`rcrid.cases`, which imports this module) installs the lookup."""
+    return []
 
 
 class PlantCase:

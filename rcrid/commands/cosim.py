@@ -43,7 +43,7 @@ def register(subparsers) -> None:
                    help="auto: the run's controller if present, else C_exp; exp: C_exp")
     p.add_argument("--controller-file", default=None, metavar="NPZ",
                    help="controller file (rcrid.ctrlio) to co-simulate instead")
-    from rcrid.verify import add_verify_arguments
+    from rcrid.junit import add_verify_arguments
 
     add_verify_arguments(p)
     p.set_defaults(func=run)
@@ -126,7 +126,9 @@ def run(args: argparse.Namespace) -> int:
         rf.results["verify"] = verify.for_command(study, "cosim", "cosim", verify.cosim_checks(
             study.verify, res, reference=lambda: setup.reference(sc), setup=setup))
     _print_summary(summ, study.name, args.out)
-    return verify.conclude(rf.results["verify"], args, study, rf.results)
+    from rcrid.junit import conclude
+
+    return conclude(rf.results["verify"], args, study, rf.results)
 
 
 def _unit(name: str) -> str:

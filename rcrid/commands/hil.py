@@ -72,7 +72,7 @@ def register(subparsers) -> None:
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="wall-clock mode: run the tick loop, bus threads and controller process "
                         "under SCHED_FIFO priority N (1-99) if the OS permits")
-    from rcrid.verify import add_verify_arguments
+    from rcrid.junit import add_verify_arguments
 
     add_verify_arguments(p)
     p.set_defaults(func=run)
@@ -135,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
         rf.results["verify"] = verify.for_command(study, "hil", "hil", verify.hil_checks(
             study.verify, res, study.hil.watchdog_ticks))
     _print_table(summ, study.name, args.out)
-    return verify.conclude(rf.results["verify"], args, study, rf.results)
+    from rcrid.junit import conclude
+
+    return conclude(rf.results["verify"], args, study, rf.results)
 
 
 def _record(rf, res, study, c_src, args) -> dict:

@@ -17,7 +17,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="write into an existing run folder; stages whose inputs are unchanged "
                         "are loaded from its cache")
-    from rcrid.verify import add_verify_arguments
+    from rcrid.junit import add_verify_arguments
 
     add_verify_arguments(p)
 
@@ -54,7 +54,7 @@ def run_study(study, args: argparse.Namespace, command: str = "run") -> int:
                         study)
         raise
     print_summary(res, args.out)
-    from rcrid.verify import conclude
+    from rcrid.junit import conclude
 
     return conclude(res.get("verify"), args, study, res)
 

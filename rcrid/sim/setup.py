@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from rcrid.errors import InputError
-from rcrid.scenarios import Scenario
+from rcrid.scenarios import Scenario, make_scenario
 from rcrid.sim.fmu import ControllerPorts, PlantPorts
 from rcrid.sim.loop import LoopConfig
 from rcrid.sim.master import CosimMaster
@@ -91,6 +91,46 @@ class CosimSetup:
         if engine == "reference":
             return self.reference(scenario)
         raise InputError(f"engine must be 'c', 'python' or 'reference', got {engine!r}")
+
+    def scenario(self, cosim, *, name: str = "cosim", duration_s: float | None = None) -> Scenario:
+        """The scenario of a ``[cosim]`` table (a study's ``cosim``) for this setup.
+
+        The move is on ``cosim.move_channel``: an index into :attr:`channel_index` (the
+        controlled coordinates of a designed block) when there is one, else into the
+        controlled coordinates. Input disturbances are given in the
+        plant model's input units (N for the three-mass system, V for the reticle stage)
+        and converted to FMU input volts. ``duration_s`` overrides ``cosim.duration_s``.
+        """
+        cs = cosim
+        loop = self.loop
+        axis = cs.move_channel
+        chan = self.channel_index
+        if chan is not None:
+            if axis >= len(chan):
+                raise InputError(f"cosim.move_channel {axis} is outside the {len(chan)} designed "
+                                 f"channels; set cosim.move_channel to 0..{len(chan) - 1}")
+            axis = int(chan[axis])
+        if axis >= loop.n_ref:
+            raise InputError(f"cosim.move_channel {axis} is out of range 0..{loop.n_ref - 1}")
+        ins, outs = [], []
+        for d in cs.disturbances:
+            if d.kind == "input_step":
+                if d.channel >= loop.n_in:
+                    raise InputError(f"input disturbance channel {d.channel} >= {loop.n_in}")
+                amp = d.amplitude / self.model_input_per_volt[d.channel]
+                ins.append({"t": d.time_s, "amplitude": amp, "channel": d.channel})
+            else:
+                if d.channel >= loop.n_out:
+                    raise InputError(f"output disturbance channel {d.channel} >= {loop.n_out}")
+                outs.append({"t": d.time_s, "amplitude": d.amplitude, "channel": d.channel})
+        return make_scenario(
+            Ts=loop.Ts, duration=cs.duration_s if duration_s is None else duration_s,
+            n_ref=loop.n_ref, n_in=loop.n_in, n_out=loop.n_out,
+            move={"distance": cs.move_m, "duration": cs.move_time_s, "t_start": cs.move_start_s,
+                  "axis": axis} if cs.move_m != 0 else None,
+            input_steps=ins, output_steps=outs, noise_sigma=cs.noise_std, seed=cs.seed,
+            quant=cs.quantization_m, name=name,
+        )
 
 
 def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0,
