@@ -299,3 +299,41 @@ if __name__ == "__main__":  # print the key figures of the reduced runs (to revi
             figs = {k: (float(f"{v:.4g}") if isinstance(v, float) else v)
                     for k, v in bs.key_figures(res, out).items() if v is not None}
             print(f"{name!r}: {figs},")
+
+
+def _results_key_owners() -> dict[str, list[str]]:
+    """The table of docs/architecture.md: results.json key -> modules that compute it."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "architecture.md").read_text()
+    block = text.split("<!-- results-keys -->")[1].split("<!-- /results-keys -->")[0]
+    owners = {}
+    for line in block.splitlines():
+        cells = line.split("|")
+        if len(cells) < 4 or not cells[1].strip().startswith("`"):
+            continue
+        for key in re.findall(r"`([^`]+)`", cells[1]):
+            owners[key] = re.findall(r"`(rcrid[\w.]*)`", cells[2])
+    return owners
+
+
+def test_the_results_key_table_names_real_modules():
+    import importlib.util
+
+    owners = _results_key_owners()
+    assert len(owners) > 20
+    for key, mods in owners.items():
+        assert mods, f"{key}: no owner module in docs/architecture.md"
+        for m in mods:
+            assert importlib.util.find_spec(m) is not None, f"{key}: no module {m}"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_results_key_has_an_owner_in_the_architecture(name, runs):
+    """A reader finds the module behind any key of results.json in one step."""
+    out, _ = runs(name)
+    keys = set(json.loads((out / "results.json").read_text()))
+    missing = sorted(keys - set(_results_key_owners()))
+    assert not missing, (f"{name}: results.json keys missing from the table in "
+                         f"docs/architecture.md: {missing}")
