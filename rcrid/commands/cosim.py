@@ -86,6 +86,8 @@ def _load(path, study):
 
 def run(args: argparse.Namespace) -> int:
     from rcrid.cases import scenario_from_study, setup_for_study
+    from rcrid.jsonable import to_jsonable
+    from rcrid.pipeline import cosim_saturation
     from rcrid.plots import cosim_figures
     from rcrid.runfolder import RunFolder
     from rcrid.sim.results import save_results
@@ -119,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         rf.add_artifact("plant_fmu", setup.plant_fmus[args.fmi])
         summ = res.summary()
         summ["controller"] = ctrl_desc
+        summ["saturation"] = to_jsonable(cosim_saturation(study, res))
         summ["delay_samples"] = 1
         rf.results["cosim"] = summ
         from rcrid import verify
