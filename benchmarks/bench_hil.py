@@ -245,8 +245,8 @@ def _socketcan(studies: dict, tmp: str) -> list[dict]:
         check_can_interface,
         run_compiled_udp_lockstep,
         run_compiled_wallclock,
-        study_run_args,
     )
+    from rcrid.hil.rehearsal import study_run_args
 
     from rcrid.errors import HILError
 

@@ -380,8 +380,8 @@ def test_compiled_nodes_over_socketcan(studies, tmp_path, name):
         run_compiled_lockstep,
         run_compiled_udp_lockstep,
         run_compiled_wallclock,
-        study_run_args,
     )
+    from rcrid.hil.rehearsal import study_run_args
 
     st, setup, wd = studies[name]
     args, kw = study_run_args(st, setup, wd / "cc", duration_s=DUR)
