@@ -1,22 +1,10 @@
 """Render the controller C core (``NAME.h``, ``NAME.c`` and the fixed ``rcrid_ctrl_core.h``).
 
 Entry point :func:`generate_c`. As in the Reference FMUs, the algorithm lives in one fixed,
-hand-written C source (``templates/c/rcrid_ctrl_core.h``, copied verbatim and reviewed once);
-the Jinja templates emit only the coefficient tables, the sizes and the API header. The
-generated API (see the header comment it writes), with ``real`` = ``double`` or ``float``::
-
-    typedef struct NAME_s NAME_t;            /* full definition in NAME.h, caller-owned */
-    void NAME_init(NAME_t *c);
-    void NAME_reset(NAME_t *c);
-    void NAME_clear_faults(NAME_t *c);
-    void NAME_step(NAME_t *c, const real r[NAME_NUM_REF], const real y[NAME_NUM_MEAS],
-                   real u[NAME_NUM_ACT], NAME_status_t *st);
-
-with ``NAME_NUM_REF``, ``NAME_NUM_MEAS``, ``NAME_NUM_ACT``, ``NAME_NUM_STATES``, ``NAME_TS``,
-``NAME_U_MIN`` / ``NAME_U_MAX`` / ``NAME_U_SAFE`` / ``NAME_E_MAX`` (const arrays) and
-``NAME_status_t`` (``fault``, ``latched``, ``count``, ``safe``, ``saturated[]``). The
-controller input is ``e = r - y``. The fault policy is documented in the header and in
-``docs/fmus.md``.
+hand-written C source (``templates/c/rcrid_ctrl_core.h``, copied verbatim); the Jinja
+templates emit only the coefficient tables, the sizes and the API header. The generated API
+is in the Notes of :func:`generate_c`; precision, fault policy and anti-windup are
+specified in ``docs/fmus.md``.
 """
 
 from __future__ import annotations
@@ -126,7 +114,7 @@ def state_dim(n: int) -> int:
 
 def _check_structure(real: DeltaRealization) -> None:
     """The C step skips the columns left of ``k - 1`` in row ``k`` of ``A``: they must be 0
-    (upper quasi-triangular, as :func:`codegen.realization.realize` makes it)."""
+    (upper quasi-triangular, as :func:`rcrid.codegen.realization.realize` makes it)."""
     A = np.asarray(real.A, float)
     if A.size and np.any(np.tril(A, -2) != 0.0):
         raise CodegenError("the realization's A is not upper quasi-triangular (non-zero below "
@@ -280,7 +268,7 @@ def generate_c(dctrl, name, outdir, *, precision="double", u_min=-10.0, u_max=10
     ----------
     dctrl : DeltaRealization, DiscreteController or discrete StateSpace
         A ready realization (used as is), the output of
-        :func:`codegen.discretize.discretize`, or a discrete python-control StateSpace
+        :func:`rcrid.codegen.discretize.discretize`, or a discrete python-control StateSpace
         (controller input ``e = r - y``, (m,), output ``u``, (p,)).
     name : str
         C identifier used as the prefix of every symbol (``NAME_step``, ``NAME_t``...).
@@ -288,7 +276,7 @@ def generate_c(dctrl, name, outdir, *, precision="double", u_min=-10.0, u_max=10
         Directory to write into (created if missing).
     precision, u_min, u_max, antiwindup, aw_hz, min_margin, input_names, output_names, \
 input_units, output_units, max_error, fault_hold
-        Passed to :func:`codegen.realization.realize` (ignored for a DeltaRealization).
+        Passed to :func:`rcrid.codegen.realization.realize` (ignored for a DeltaRealization).
         ``precision`` is ``"double"`` or ``"float32"``.
     study_hash, controller_sha256, regen : str, optional
         Provenance written into the header (study hash, SHA-256 of the controller file, the
@@ -304,6 +292,24 @@ input_units, output_units, max_error, fault_hold
     ------
     CodegenError
         If the pole-proximity margin is insufficient or a coefficient is not finite.
+
+    Notes
+    -----
+    The generated API (see the header comment it writes), with ``real`` = ``double`` or
+    ``float``::
+
+        typedef struct NAME_s NAME_t;            /* full definition in NAME.h, caller-owned */
+        void NAME_init(NAME_t *c);
+        void NAME_reset(NAME_t *c);
+        void NAME_clear_faults(NAME_t *c);
+        void NAME_step(NAME_t *c, const real r[NAME_NUM_REF], const real y[NAME_NUM_MEAS],
+                       real u[NAME_NUM_ACT], NAME_status_t *st);
+
+    with ``NAME_NUM_REF``, ``NAME_NUM_MEAS``, ``NAME_NUM_ACT``, ``NAME_NUM_STATES``,
+    ``NAME_TS``, ``NAME_U_MIN`` / ``NAME_U_MAX`` / ``NAME_U_SAFE`` / ``NAME_E_MAX`` (const
+    arrays) and ``NAME_status_t`` (``fault``, ``latched``, ``count``, ``safe``,
+    ``saturated[]``). The controller input is ``e = r - y``. The fault policy is documented in
+    the header and in ``docs/fmus.md``.
     """
     name = _check_name(name)
     if isinstance(dctrl, DeltaRealization):

@@ -1,9 +1,8 @@
-"""Closed-loop maps and criteria: four-block T(P, C) (2.1), J(P, C) (2.2)/(6.7), bandwidth
-(Definition 20) and stability checks.
+"""Closed-loop maps and criteria: T(P, C) (2.1), J(P, C) (2.2)/(6.7), bandwidth, stability.
 
 Sign convention (thesis Fig. 2.1): ``u = r1 + C (r2 - y)``, ``y = P u``, so that
-
-    T(P, C) : [r2; r1] -> [y; u] = [P; I] (I + C P)^-1 [C  I].
+``T(P, C) : [r2; r1] -> [y; u] = [P; I] (I + C P)^-1 [C  I]``; the bandwidth is that of
+Definition 20.
 """
 
 from __future__ import annotations
@@ -108,7 +107,15 @@ def _ss(X, what):
 def four_block_ss(P, C) -> control.StateSpace:
     """State-space realization of T(P, C).
 
-    States ``[xP; xC]``, inputs ``[r2; r1]``, outputs ``[y; u]``.
+    Parameters
+    ----------
+    P, C : control.StateSpace or control.TransferFunction
+        Plant (ny x nu) and controller (nu x ny), both continuous or both discrete.
+
+    Returns
+    -------
+    control.StateSpace
+        States ``[xP; xC]``, inputs ``[r2; r1]`` (ny + nu), outputs ``[y; u]`` (ny + nu).
     """
     P = _ss(P, "P")
     C = _ss(C, "C")
@@ -153,8 +160,23 @@ def _unstable(poles, dt, margin):
 def check_closed_loop_stable(P, C, margin: float = 1e-9) -> np.ndarray:
     """Check internal stability of the loop (P, C) on the state-space realization of T(P, C).
 
-    Returns the closed-loop poles; raises :class:`StabilityError` listing the unstable or
-    marginally stable ones (real part >= -margin, or |z| >= 1 - margin for discrete time).
+    Parameters
+    ----------
+    P, C : control.StateSpace or control.TransferFunction
+        Plant (ny x nu) and controller (nu x ny).
+    margin : float
+        Stability margin: a pole with real part >= -margin (rad/s), or discrete with
+        ``|z| >= 1 - margin``, counts as unstable.
+
+    Returns
+    -------
+    ndarray, complex, shape (n_P + n_C,)
+        The closed-loop poles (rad/s, or z for discrete time).
+
+    Raises
+    ------
+    StabilityError
+        Listing the unstable or marginally stable poles.
     """
     T, poles = _closed_loop_poles(P, C)
     scale = max(1.0, np.max(np.abs(poles))) if poles.size else 1.0
@@ -256,7 +278,25 @@ def band_sup(fun, f_hz, *, centers_hz=(), n_between: int = 2, n_iter: int = 20,
 def hinf_norm(sys, tol: float = 1e-10):
     """Exact H-infinity norm and peak frequency in Hz (SLICOT AB13DD, Bruinsma-Steinbuch).
 
-    ``sys`` must be stable; for an unstable or marginally stable system ``inf`` is returned.
+    Parameters
+    ----------
+    sys : control.StateSpace or control.TransferFunction
+        Stable system, continuous or discrete time.
+    tol : float
+        Relative accuracy of AB13DD.
+
+    Returns
+    -------
+    norm : float
+        ``sup_w sigma_max(G(jw))`` (discrete: on the unit circle); ``inf`` for an unstable
+        or marginally stable system.
+    f_peak_hz : float
+        Frequency of the peak in Hz (``nan`` when unstable, 0 for a static gain).
+
+    Raises
+    ------
+    RcridError
+        The realization is too badly conditioned for an exact norm (see Notes).
 
     Notes
     -----
@@ -295,9 +335,18 @@ def hinf_norm(sys, tol: float = 1e-10):
         wt = np.angle(poles)
         zs = np.exp(1j * np.concatenate([[0.0, np.pi], np.abs(wt)]
                                         + ([[wpk]] if np.isfinite(wpk) else [])))
-    from rcrid.frf import _dense_freqresp
+    from rcrid.frf import _dense_freqresp, ss_freqresp
 
-    samp = float(np.max(np.linalg.norm(_dense_freqresp(A, B, C, D, zs), ord=2, axis=(1, 2))))
+    # all samples by the vectorized evaluation (one Schur form; for a DK closed loop of 140
+    # states the dense LU solve at its 2n + 2 points cost twice AB13DD itself), and the
+    # samples that come within 0.1 % of the norm again by a dense LU solve per point, which
+    # alone decides (the fast evaluation is checked against it to 1e-5)
+    sv = np.linalg.norm(ss_freqresp(A, B, C, D, zs), ord=2, axis=(1, 2))
+    near = ~(sv < gpeak * (1 - 1e-3))  # NaN counts as near
+    samp = float(np.max(sv[~near])) if np.any(~near) else 0.0
+    if np.any(near):
+        samp = max(samp, float(np.max(np.linalg.norm(
+            _dense_freqresp(A, B, C, D, zs[near]), ord=2, axis=(1, 2)))))
     if samp > gpeak * (1 + 100 * tol):
         raise RcridError(
             f"H-infinity norm (SLICOT AB13DD) = {gpeak:.10g} is below the response "

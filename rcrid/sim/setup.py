@@ -166,7 +166,7 @@ def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0
     plant_fmus : dict, optional
         Reuse already built plant FMUs (FMI version -> path).
     codegen_options : dict, optional
-        Extra keyword arguments of :func:`codegen.csource.generate_c` (precision, fault
+        Extra keyword arguments of :func:`rcrid.codegen.csource.generate_c` (precision, fault
         policy, provenance).
     """
     import control
