@@ -252,8 +252,8 @@ def _socketcan(studies: dict, tmp: str) -> list[dict]:
         check_can_interface,
         run_compiled_udp_lockstep,
         run_compiled_wallclock,
-        study_run_args,
     )
+    from rcrid.hil.rehearsal import study_run_args
 
     from rcrid.errors import HILError
 
@@ -306,8 +306,8 @@ def _compiled_lockstep(studies: dict, tmp: str) -> list[dict]:
     """Compiled nodes in lock-step against the Python nodes on the same study."""
     from pathlib import Path
 
-    from rcrid.hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep, study_run_args
-    from rcrid.hil.rehearsal import rehearse
+    from rcrid.hil.compiled import run_compiled_lockstep, run_compiled_udp_lockstep
+    from rcrid.hil.rehearsal import rehearse, study_run_args
 
     rows = []
     for name, seconds, target in (("three_mass_3p5hz", 20.0, 200000),
@@ -428,7 +428,8 @@ def _realtime_10khz(cc, P, sig, tmp: str, seconds: float = 10.0,
                           f"{sched}", t, f"C UDP loopback 10 kHz, {sched}", floor)
     if studies is None:
         return rows
-    from rcrid.hil.compiled import cpu_pair, run_compiled_wallclock, spin_us, study_run_args
+    from rcrid.hil.compiled import cpu_pair, run_compiled_wallclock, spin_us
+    from rcrid.hil.rehearsal import study_run_args
 
     st, setup = studies["three_mass_3p5hz"]
     d = Path(tmp) / "c_wall"

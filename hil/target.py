@@ -10,7 +10,6 @@ and counts DAC saturation; the rules are in its Notes and in ``hil/README.md``.
 from __future__ import annotations
 
 import math
-from math import floor
 
 import can
 import numpy as np
@@ -19,6 +18,7 @@ from rcrid.hil.e2e import AliveChecker, check_crc, protect
 from rcrid.hil.layout import HILCodec
 
 from rcrid.errors import InputError
+from rcrid.quantizer import quantize
 
 __all__ = ["RUN", "SAFE", "ActuatorInput", "SetAssembler", "TargetEmulator"]
 
@@ -32,14 +32,6 @@ def _check_delay(d) -> None:
             "target applies the answer to sensor set k at tick k + delay_samples, at the "
             "earliest the tick after the measurement (0, a direct feed-through loop, is "
             "simulated by rcrid.sim only)")
-
-
-def _quantize(x: float, q: float) -> float:
-    """``q * floor(x / q + 1/2)`` in IEEE double, as numpy computes it (inf/NaN propagate)."""
-    t = x / q + 0.5
-    if t - t == 0.0:  # finite
-        return q * float(floor(t))
-    return q * t
 
 
 class SetAssembler:
@@ -371,7 +363,7 @@ class TargetEmulator:
             sl = [a + b for a, b in zip(sl, wk, strict=True)]
         q = self.quant
         if q > 0:
-            sl = [_quantize(x, q) for x in sl]
+            sl = [quantize(x, q) for x in sl]
         alive = k & 0xFF
         send = self.bus.send
         fd = self._fd

@@ -11,7 +11,6 @@ value, and the checks that are always on, are listed in ``docs/study-reference.m
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -22,8 +21,6 @@ __all__ = [
     "VERIFY_STAGES",
     "Check",
     "CriterionDef",
-    "add_verify_arguments",
-    "conclude",
     "cosim_checks",
     "discretization_checks",
     "failed_stage_section",
@@ -417,10 +414,11 @@ def modulus_margin(P, C) -> tuple[float, float]:
     import numpy as np
 
     from rcrid.closedloop import four_block_ss, hinf_norm
+    from rcrid.lti import ss_matrices
 
     T = four_block_ss(P, C)
     ny, nu = P.noutputs, P.ninputs
-    A, B, Cm, D = (np.asarray(x, float) for x in (T.A, T.B, T.C, T.D))
+    A, B, Cm, D = ss_matrices(T)
     # inputs [r2; r1], outputs [y; u]: T_y,r2 = P C (I + P C)^-1, so S_o = I - T_y,r2;
     # T_u,r1 = (I + C P)^-1 = S_i
     So = control.ss(A, B[:, :ny], -Cm[:ny], np.eye(ny) - D[:ny, :ny], T.dt)
@@ -752,39 +750,3 @@ def failed_stage_section(study, stage: str, message: str, command: str = "run") 
     for vstage in VERIFY_STAGES:
         rows += not_run(study.verify, vstage, f"stage {stage} failed")
     return summarize(rows, command)
-
-
-def add_verify_arguments(p) -> None:
-    """``--junit FILE`` and ``--no-verify`` for a command that verifies."""
-    p.add_argument("--junit", metavar="FILE", default=None,
-                   help="write the verification checks as JUnit XML (one test case per "
-                        "criterion and stage)")
-    p.add_argument("--no-verify", action="store_true",
-                   help="report failed [verify] criteria without failing (exit 0)")
-
-
-def conclude(section: dict | None, args, study, results: dict | None = None,
-             stream=None) -> int:
-    """Write the JUnit file, print one line per failed check, return the exit status.
-
-    Returns :data:`EXIT_VERIFY_FAILED` when a check failed and ``args.no_verify`` is not
-    set, else 0.
-    """
-    stream = sys.stderr if stream is None else stream
-    if section is None:
-        return 0
-    no_verify = bool(getattr(args, "no_verify", False))
-    junit = getattr(args, "junit", None)
-    if junit:
-        from rcrid.junit import write_junit
-
-        write_junit(junit, section, study, results)
-    lines = failure_lines(section)
-    print(f"verify: {section['status']} ({section['failed']} failed, {section['passed']} "
-          f"passed, {section['skipped']} skipped)" + (f"; JUnit {junit}" if junit else ""))
-    word = "verify (not enforced)" if no_verify else "verify failed"
-    for ln in lines:
-        print(f"rcrid: {word}: {ln}", file=stream)
-    if lines and not no_verify:
-        return EXIT_VERIFY_FAILED
-    return 0

@@ -10,7 +10,6 @@ computational delay (``delay_samples``) are in the Notes of :class:`LoopConfig` 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,7 +17,7 @@ import numpy as np
 from rcrid.errors import InputError
 from rcrid.scenarios import Scenario
 
-__all__ = ["SparseMap", "LoopConfig", "quantize"]
+__all__ = ["SparseMap", "LoopConfig"]
 
 
 class SparseMap:
@@ -192,8 +191,3 @@ class LoopConfig:
         got = {"r": sc.n_ref, "d_in": sc.n_in, "d_out": sc.n_out}
         if exp != got:
             raise InputError(f"scenario channel counts {got} do not match the loop {exp}")
-
-
-def quantize(x: float, q: float) -> float:
-    """Round to the nearest multiple of ``q`` (halves up): ``q * floor(x/q + 0.5)``."""
-    return q * math.floor(x / q + 0.5)

@@ -3,13 +3,13 @@ stepped through the loop of :mod:`rcrid.sim.loop` with preallocated ctypes buffe
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 
 import numpy as np
 
 from rcrid.errors import InputError
+from rcrid.quantizer import quantize
 from rcrid.scenarios import Scenario
 from rcrid.sim.fmu import ControllerPorts, CosimError, FMUInstance, PlantPorts
 from rcrid.sim.loop import LoopConfig
@@ -111,9 +111,11 @@ class CosimMaster:
         gain = loop.input_gain.tolist()
         tymap, tumap = loop.ty_map(), loop.tu_map()
         Y, M, U, V = [], [], [], []
-        pipe = [[0.0] * n_in for _ in range(loop.delay_samples)]
+        # delay line: slot j holds the clamped command of step k - d (ring of d entries)
+        d = loop.delay_samples
+        j = 0
+        pipe = [[0.0] * n_in for _ in range(d)]
         rng_out, rng_in, rng_ref, rng_act = range(n_out), range(n_in), range(n_ref), range(n_act)
-        floor = math.floor
         if mode == "calls":
             for k in range(N):
                 t = k * Ts
@@ -122,49 +124,6 @@ class CosimMaster:
                     self._fail(ctrl, plant, k)
             Z = np.zeros
             return Z((N, n_out)), Z((N, n_ref)), Z((N, n_act)), Z((N, n_in))
-        siso = n_in == n_out == n_ref == n_act == 1 and tymap is None and tumap is None
-        # delay line: slot j holds the clamped command of step k - d (ring of d entries)
-        d = loop.delay_samples
-        j = 0
-        if siso:
-            lo0, hi0 = lo[0], hi[0]
-            g0 = gain[0]
-            pipe0 = [0.0] * d
-            for k in range(N):
-                t = k * Ts
-                st = pget()
-                y = ybuf[0]
-                s = y + w[k][0]
-                if q > 0.0:
-                    s = q * floor(s / q + 0.5)
-                if has_ref:
-                    cin[0] = r[k][0]
-                    cin[1] = s
-                else:
-                    cin[0] = s
-                st |= cset() | cstep(t, Ts) | cget()
-                u = ubuf[0]
-                vs = hi0 if u > hi0 else (lo0 if u < lo0 else u)
-                if d:
-                    h0 = pipe0[j]
-                    pipe0[j] = vs
-                    j = j + 1 if j + 1 < d else 0
-                else:
-                    h0 = vs
-                pin[0] = g0 * h0 + d_in[k][0]
-                st |= pset() | pstep(t, Ts)
-                if st > 1:
-                    self._fail(ctrl, plant, k)
-                if log:
-                    Y.append(y)
-                    M.append(s)
-                    U.append(u)
-            if not log:
-                Z = np.zeros
-                return Z((N, 1)), Z((N, 1)), Z((N, 1)), Z((N, 1))
-            Ya = np.array(Y)[:, None]
-            Ua = np.array(U)[:, None]
-            return Ya, np.array(M)[:, None], Ua, Ua.copy()
         for k in range(N):
             t = k * Ts
             st = pget()
@@ -172,7 +131,7 @@ class CosimMaster:
             wk = w[k]
             s = [y[i] + wk[i] for i in rng_out]
             if q > 0.0:
-                s = [q * floor(x / q + 0.5) for x in s]
+                s = [quantize(x, q) for x in s]
             m = s if tymap is None else tymap.apply(s)
             if has_ref:
                 rk = r[k]
