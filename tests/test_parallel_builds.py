@@ -47,7 +47,8 @@ def test_concurrent_processes_build_one_plant_fmu_once(tmp_path):
     folder holds nothing but the FMU."""
     script = textwrap.dedent(f"""
         import sys, zipfile
-        from rcrid.commands.build_fmus import build_plant_file, plant_file
+        from rcrid.codegen.plantfmu import build_plant_file
+        from rcrid.plants import plant_file
         p = build_plant_file(plant_file("three_mass"), {str(tmp_path)!r}, versions=(2,))[2]
         with zipfile.ZipFile(p) as z:
             md = z.read("modelDescription.xml").decode()
