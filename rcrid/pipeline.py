@@ -1,7 +1,8 @@
 """The one-command pipeline: FRF -> model set -> robust controller -> artifacts -> verification.
 
 :func:`run_pipeline` runs the stages of a study in order, each a function of the study and
-of the payloads of the stages it depends on:
+of the results of the stages it depends on, returning its own result (a frozen dataclass of
+:mod:`rcrid.stages`):
 
 ==============  ==========================================================================
 stage           what it does
@@ -76,6 +77,21 @@ from rcrid.cases import case_for
 from rcrid.cases.reticle_stage import reticle_block_plant  # noqa: F401  (re-exported)
 from rcrid.errors import RcridError
 from rcrid.runfolder import RunFolder, to_jsonable
+from rcrid.stages import (
+    RESULT_TYPES,
+    ArtifactsResult,
+    CosimStageResult,
+    DiscretizationResult,
+    ExperimentalResult,
+    FRFResult,
+    HILStageResult,
+    IdentificationResult,
+    OrderTable,
+    ReportResult,
+    StageResult,
+    StageResults,
+    SynthesisResult,
+)
 from rcrid.study import Study
 
 __all__ = [
@@ -117,18 +133,19 @@ class StageDef:
     sections : tuple of str
         Study tables the stage reads (part of its cache key).
     needs : tuple of str
-        Stages whose payloads it uses (their keys are part of its cache key).
+        Stages whose results it uses (their keys are part of its cache key).
     func : callable
-        ``func(ctx, payloads) -> payload``: ``payloads`` maps each needed stage to its payload.
+        ``func(ctx, results) -> StageResult``: ``results`` holds the result of each needed
+        stage (:class:`rcrid.stages.StageResults`).
     cached : bool
-        Whether the payload is cached on disk.
+        Whether the result is cached on disk.
     """
 
     name: str
     what: str
     sections: tuple[str, ...]
     needs: tuple[str, ...]
-    func: Callable[[Context, dict[str, Any]], dict[str, Any]]
+    func: Callable[[Context, StageResults], StageResult]
     cached: bool = True
 
 
@@ -247,7 +264,7 @@ def check_study_inputs(study: Study) -> None:
         _load_study_frf(study, Po)
 
 
-def _stage_frf(ctx: Context, _: dict) -> dict:
+def _stage_frf(ctx: Context, _: StageResults) -> FRFResult:
     from rcrid.frf import FRF, save_frf
 
     s = ctx.study
@@ -264,15 +281,15 @@ def _stage_frf(ctx: Context, _: dict) -> dict:
     path = save_frf(frf, ctx.run.artifact("frf.npz"))
     info.update(n_points=int(frf.f_hz.size), ny=int(frf.ny), nu=int(frf.nu),
                 f_min_hz=float(frf.f_hz[0]), f_max_hz=float(frf.f_hz[-1]))
-    return {"frf": frf, "Po": pm["Po"], "info": info, "files": {"frf": path}}
+    return FRFResult(frf=frf, Po=pm["Po"], info=info, files={"frf": path})
 
 
-def _stage_experimental(ctx: Context, p: dict) -> dict:
+def _stage_experimental(ctx: Context, p: StageResults) -> ExperimentalResult:
     from rcrid.closedloop import bandwidth, criterion_J
     from rcrid.weights import loop_shaping_weights
 
     s = ctx.study
-    frf, Po = p["frf"]["frf"], p["frf"]["Po"]
+    frf, Po = p.frf.frf, p.frf.Po
     fbw = s.design.fbw_hz
     # C_exp (Table 7.1 unless [controller] gives one) and the weights are set from the
     # data (the FRF), as on the real stage
@@ -284,19 +301,20 @@ def _stage_experimental(ctx: Context, p: dict) -> dict:
         # no exact norm and no closed-loop poles (checked later against the identified model)
         J = criterion_J(frf, C, W, frf.f_hz, exact=False)
         bw = np.atleast_1d(bandwidth(frf, C, frf.f_hz))
-        return {"C_exp": C, "weights": W, "J_true": None, "J_true_grid": float(J.grid),
-                "bandwidth_hz": bw, "controller": case.controller_name(),
-                "true_plant": "measured FRF (grid values)"}
+        return ExperimentalResult(C_exp=C, weights=W, J_true=None, J_true_grid=float(J.grid),
+                                  bandwidth_hz=bw, controller=case.controller_name(),
+                                  true_plant="measured FRF (grid values)")
     case.check_experimental_controller(Po, C)
     J = criterion_J(Po, C, W, frf.f_hz)
     bw = np.atleast_1d(bandwidth(Po, C, frf.f_hz))
-    return {"C_exp": C, "weights": W, "J_true": float(J.exact), "J_true_grid": float(J.grid),
-            "bandwidth_hz": bw, "controller": case.controller_name()}
+    return ExperimentalResult(C_exp=C, weights=W, J_true=float(J.exact),
+                              J_true_grid=float(J.grid), bandwidth_hz=bw,
+                              controller=case.controller_name())
 
 
 def identification_table(study: Study, frf=None, C_exp=None, weights=None,
                          keep_models: bool = False, progress_bar: bool = False,
-                         plant=None) -> dict:
+                         plant=None) -> OrderTable:
     """Order selection for a study: gamma(nx), W(nx), phi and the selected order.
 
     Without ``frf``/``C_exp``/``weights`` they are computed from the study's exact model FRF
@@ -331,12 +349,12 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
                        indices=indices, rigid_body=rigid, reldeg2=d.min_relative_degree >= 2,
                        progress_bar=progress_bar, keep_models=keep_models, plant=plant)
     J_true = float(criterion_J(Po, C_exp, weights, frf.f_hz).exact) if Po is not None else None
-    rows = [{"nx": int(n), "gamma": _num(g), "cost_W": _num(w)}
-            for n, g, w in zip(sel.orders, sel.gamma, sel.W, strict=True)]
-    return {"orders": rows, "phi": float(sel.phi), "selected_order": int(sel.selected),
-            "J_o_grid": float(sel.J_o), "J_true": J_true, "nx0_used": sel.nx0_used,
-            "nx1_used": sel.nx1_used, "order_rule_note": sel.note,
-            "failed": {str(k): v for k, v in sel.errors.items()}, "selection": sel}
+    rows = [{"nx": int(n), "gamma": _num(g), "cost_W": _num(cost)}
+            for n, g, cost in zip(sel.orders, sel.gamma, sel.W, strict=True)]
+    return OrderTable(orders=rows, phi=float(sel.phi), selected_order=int(sel.selected),
+                      J_o_grid=float(sel.J_o), J_true=J_true, nx0_used=sel.nx0_used,
+                      nx1_used=sel.nx1_used, order_rule_note=sel.note,
+                      failed={str(k): v for k, v in sel.errors.items()}, selection=sel)
 
 
 def _num(x) -> float | None:
@@ -344,21 +362,21 @@ def _num(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
-def _stage_identification(ctx: Context, p: dict) -> dict:
+def _stage_identification(ctx: Context, p: StageResults) -> IdentificationResult:
     from rcrid.closedloop import criterion_J
     from rcrid.evaluate import lines_peak, worst_case
     from rcrid.genplant import from_modelset
 
-    frf = p["frf"]["frf"]
-    C, W = p["experimental"]["C_exp"], p["experimental"]["weights"]
-    known = p["frf"]["Po"] if ctx.study.frf.source == "model" else None
+    frf = p.frf.frf
+    C, W = p.experimental.C_exp, p.experimental.weights
+    known = p.frf.Po if ctx.study.frf.source == "model" else None
     tab = identification_table(ctx.study, frf, C, W, keep_models=True, progress_bar=True,
                                plant=known)
-    sel = tab.pop("selection")
+    sel = tab.selection
     # (3.23) on the set where gamma is measured: J(Po, C_exp) from the data at the lines
     J_o = float(criterion_J(frf, C, W, frf.f_hz, exact=False).grid)
     rows = []
-    for r in tab["orders"]:
+    for r in tab.orders:
         nx = r["nx"]
         ms = sel.model_sets.get(nx)
         row = dict(r, J_nominal=None, J_worst_case=None, J_worst_case_lower=None,
@@ -392,13 +410,13 @@ def _stage_identification(ctx: Context, p: dict) -> dict:
                     f"lines = {J_lines:.10g} vs J(Po, C_exp) + 2 gamma = "
                     f"{row['J_wc_bound']:.10g} (3.23, data lines)")
         rows.append(row)
-    tab["orders"] = rows
-    tab["band"] = _band_info(ctx.study, frf, known is not None)
-    selected = sel.model_sets.get(tab["selected_order"])
-    if selected is None:
-        raise RcridError(f"no model set at the selected order {tab['selected_order']}")
-    return {"table": tab, "model_sets": {nx: ms for nx, ms in sel.model_sets.items()},
-            "selected": selected}
+    if sel.model_sets.get(tab.selected_order) is None:
+        raise RcridError(f"no model set at the selected order {tab.selected_order}")
+    return IdentificationResult(
+        orders=rows, phi=tab.phi, selected_order=tab.selected_order,
+        nx0_used=tab.nx0_used, nx1_used=tab.nx1_used, order_rule_note=tab.order_rule_note,
+        failed=tab.failed, band=_band_info(ctx.study, frf, known is not None),
+        model_sets=dict(sel.model_sets))
 
 
 def _band_info(study: Study, frf, known: bool) -> dict:
@@ -433,7 +451,7 @@ def _band_info(study: Study, frf, known: bool) -> dict:
     }
 
 
-def _stage_synthesis(ctx: Context, p: dict) -> dict:
+def _stage_synthesis(ctx: Context, p: StageResults) -> SynthesisResult:
     from rcrid.closedloop import criterion_J
     from rcrid.dk import dk_iteration
     from rcrid.evaluate import evaluate_controller, theorem_checks
@@ -442,9 +460,9 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
 
     s = ctx.study
     syn = s.synthesis
-    frf, Po = p["frf"]["frf"], p["frf"]["Po"]
-    C_exp, W = p["experimental"]["C_exp"], p["experimental"]["weights"]
-    ms = p["identification"]["selected"]
+    frf, Po = p.frf.frf, p.frf.Po
+    C_exp, W = p.experimental.C_exp, p.experimental.weights
+    ms = p.identification.selected
     case = case_for(s)
     true_plant = "plant model"
     if Po is None:
@@ -491,14 +509,12 @@ def _stage_synthesis(ctx: Context, p: dict) -> dict:
     mpath = ctx.run.artifact("identified_model.npz")
     np.savez(mpath, A=np.asarray(ms.P_hat.A), B=np.asarray(ms.P_hat.B),
              C=np.asarray(ms.P_hat.C), D=np.asarray(ms.P_hat.D), nx=int(ms.nx))
-    return {"files": {"controller": path, "identified_model": mpath}, "dk": dk, "C_rp": C_rp,
-            "C_deploy": C_deploy,
-            "true_plant": true_plant,
-            "P_hat": control_ss(ms.P_hat) if case.needs_identified_model else None,
-            "nx": int(ms.nx),
-            "order_full": int(order_full), "order_reduced": int(order_red),
-            "reduction": red_info, "eval_exp": ev_exp, "eval_rp": ev_rp, "theorem": th,
-            "dk_seconds": t_dk}
+    return SynthesisResult(
+        files={"controller": path, "identified_model": mpath}, dk=dk, C_rp=C_rp,
+        C_deploy=C_deploy, true_plant=true_plant,
+        P_hat=control_ss(ms.P_hat) if case.needs_identified_model else None,
+        nx=int(ms.nx), order_full=int(order_full), order_reduced=int(order_red),
+        reduction=red_info, eval_exp=ev_exp, eval_rp=ev_rp, theorem=th, dk_seconds=t_dk)
 
 
 def _codegen_options(s: Study, dctrl) -> dict:
@@ -526,15 +542,14 @@ def control_ss(P):
     return control.ss(np.asarray(P.A), np.asarray(P.B), np.asarray(P.C), np.asarray(P.D))
 
 
-def _case(s: Study, p: dict | None = None):
+def _case(s: Study, p: StageResults | None = None):
     """The study's plant case; a case without a model of the machine gets the identified
-    model P_hat of the selected order (from the synthesis or discretization payload)."""
+    model P_hat of the selected order (from the synthesis or discretization result)."""
     case = case_for(s)
-    if case.needs_identified_model and p:
-        for stage in ("synthesis", "discretization"):
-            pl = p.get(stage) or {}
-            if pl.get("P_hat") is not None:
-                case.use_identified_model(pl["P_hat"], pl.get("nx"))
+    if case.needs_identified_model and p is not None:
+        for res in (p.synthesis, p.discretization):
+            if res is not None and res.P_hat is not None:
+                case.use_identified_model(res.P_hat, res.nx)
                 break
     return case
 
@@ -549,13 +564,13 @@ def _require_deployable(s: Study) -> None:
         raise NotApplicable(f"no plant FMU for plant kind {s.plant.kind!r}")
 
 
-def _deploy_controller(s: Study, p: dict):
+def _deploy_controller(s: Study, p: StageResults):
     """The controller that is deployed (the case embeds it, e.g. a reticle block controller
     in the 6 DOFs with C_exp on the other DOFs)."""
-    return _case(s, p).embed_controller(p["synthesis"]["C_deploy"])
+    return _case(s, p).embed_controller(p.synthesis.C_deploy)
 
 
-def _stage_discretization(ctx: Context, p: dict) -> dict:
+def _stage_discretization(ctx: Context, p: StageResults) -> DiscretizationResult:
     from rcrid.codegen.discretize import discretization_report, discretize
 
     s = ctx.study
@@ -570,27 +585,26 @@ def _stage_discretization(ctx: Context, p: dict) -> dict:
                        plant=design_plant if (dep.method == "tustin" and dep.prewarp
                                               and prewarp is None) else None)
     rep = discretization_report(dctrl, plant=design_plant, delay_samples=dep.delay_samples)
-    return {"controller": C, "dctrl": dctrl, "report": rep,
-            "P_hat": p["synthesis"].get("P_hat"), "nx": p["synthesis"].get("nx"),
-            "verification": case.verification_note()}
+    return DiscretizationResult(controller=C, dctrl=dctrl, report=rep, P_hat=p.synthesis.P_hat,
+                                nx=p.synthesis.nx, verification=case.verification_note())
 
 
-def _deploy_plant(s: Study, p: dict | None = None):
+def _deploy_plant(s: Study, p: StageResults | None = None):
     """Continuous plant from the controller outputs (V) to the controlled coordinates."""
     return _case(s, p).deploy_plant()
 
 
-def _stage_artifacts(ctx: Context, p: dict) -> dict:
+def _stage_artifacts(ctx: Context, p: StageResults) -> ArtifactsResult:
     from rcrid.ctrlio import save_controller
     from rcrid.hil.rehearsal import study_signals
 
     s = ctx.study
     _require_deployable(s)
-    dctrl = p["discretization"]["dctrl"]
+    dctrl = p.discretization.dctrl
     # the deployed (continuous) controller with the options that regenerate its C sources
     opts = _codegen_options(s, dctrl)
     ctrl_file = save_controller(ctx.run.artifact("deploy/controller.npz"),
-                                p["discretization"]["controller"],
+                                p.discretization.controller,
                                 {"study": s.name, "study_hash": s.hash(), "units_in": "m",
                                  "units_out": "V", "deploy": opts}, output_units="V")
     setup = _case(s, p).setup(ctx.run.artifact("deploy"), dctrl, controller_file=ctrl_file)
@@ -607,15 +621,15 @@ def _stage_artifacts(ctx: Context, p: dict) -> dict:
     src = Path(setup.controller_fmus[min(setup.controller_fmus)]).parent
     for c in sorted(src.glob("*.[ch]")):
         arts[f"c_{c.suffix[1:]}_{c.stem}"] = c
-    return {"setup": setup, "hil_frames": hil_frames, "files": arts}
+    return ArtifactsResult(setup=setup, hil_frames=hil_frames, files=arts)
 
 
-def _stage_cosim(ctx: Context, p: dict) -> dict:
+def _stage_cosim(ctx: Context, p: StageResults) -> CosimStageResult:
     from rcrid.cosim import save_results, scenario_from_study
 
     s = ctx.study
     _require_deployable(s)
-    setup = p["artifacts"]["setup"]
+    setup = p.artifacts.setup
     sc = scenario_from_study(s, setup)
     res = setup.run(sc, engine="c", fmi_version=2)
     ref = setup.reference(sc)
@@ -623,31 +637,31 @@ def _stage_cosim(ctx: Context, p: dict) -> dict:
     paths = save_results(res, ctx.run.artifact("cosim"), figures_dir=ctx.run.figures_dir)
     summ = res.summary()
     summ["max_rel_deviation_from_reference"] = dev
-    return {"summary": summ, "result": res,
-            "files": {f"cosim_{k}": pth for k, pth in paths.items()}}
+    return CosimStageResult(summary=summ, result=res,
+                            files={f"cosim_{k}": pth for k, pth in paths.items()})
 
 
-def _stage_hil(ctx: Context, p: dict) -> dict:
+def _stage_hil(ctx: Context, p: StageResults) -> HILStageResult:
     from rcrid.hil.rehearsal import rehearse
 
     s = ctx.study
     _require_deployable(s)
-    setup = p["artifacts"]["setup"]
+    setup = p.artifacts.setup
     # lock-step on the virtual bus: plant FMU, generated C controller through ctypes
     res = rehearse(s, setup, ctx.run.artifact("hil/c"), transport="virtual", mode="lockstep",
-                   signals=p["artifacts"]["hil_frames"])
+                   signals=p.artifacts.hil_frames)
     from rcrid.hil.record import save_result
 
     paths = save_result(res, ctx.run.artifact("hil"), log_format="blf")
-    return {"summary": res.summary(), "result": res,
-            "files": {f"hil_{k}": pth for k, pth in paths.items()}}
+    return HILStageResult(summary=res.summary(), result=res,
+                          files={f"hil_{k}": pth for k, pth in paths.items()})
 
 
-def _stage_report(ctx: Context, p: dict) -> dict:
+def _stage_report(ctx: Context, p: StageResults) -> ReportResult:
     from rcrid.report import build_report
 
     path = build_report(ctx.study, ctx.run, p)
-    return {"path": str(path), "files": {"report": path}}
+    return ReportResult(path=str(path), files={"report": path})
 
 
 STAGES: list[StageDef] = [
@@ -677,11 +691,13 @@ STAGES: list[StageDef] = [
 # --------------------------------------------------------------------------------------------
 # driver
 # --------------------------------------------------------------------------------------------
-def _load_cache(path: Path, key: str, root: Path, refused: list[str] | None = None):
-    """The cached payload of a stage, or None (missing, other key, or refused).
+def _load_cache(path: Path, key: str, root: Path, refused: list[str] | None = None,
+                stage: str | None = None) -> StageResult | None:
+    """The cached result of a stage, or None (missing, other key, or refused).
 
-    A refusal is a warning the first time in a run (``refused`` collects them); the
-    others go to the log file only.
+    ``stage`` (default: the file's name) selects the result class the payload is rebuilt
+    as (:meth:`rcrid.stages.StageResult.from_cache_payload`). A refusal is a warning the
+    first time in a run (``refused`` collects them); the others go to the log file only.
     """
     from rcrid.cachefile import CacheRefused, read_cache
     from rcrid.logsetup import FILE_ONLY
@@ -689,7 +705,10 @@ def _load_cache(path: Path, key: str, root: Path, refused: list[str] | None = No
     if not path.is_file():
         return None
     try:
-        return read_cache(path, key, root)
+        payload = read_cache(path, key, root)
+        if payload is None:
+            return None
+        return RESULT_TYPES[stage or path.stem].from_cache_payload(payload)
     except CacheRefused as exc:  # never trusted: recomputed
         first = not refused
         if refused is not None:
@@ -699,11 +718,11 @@ def _load_cache(path: Path, key: str, root: Path, refused: list[str] | None = No
         return None
 
 
-def _store_cache(path: Path, key: str, payload: dict, root: Path) -> None:
+def _store_cache(path: Path, key: str, result: StageResult, root: Path) -> None:
     from rcrid.cachefile import CacheEncodeError, CacheKeyError, write_cache
 
     try:
-        write_cache(path, key, payload, root)
+        write_cache(path, key, result.to_cache_payload(), root)
     except (CacheEncodeError, CacheKeyError) as exc:
         log.warning("stage %s is not cached: %s", path.stem, exc)
         path.unlink(missing_ok=True)
@@ -740,7 +759,7 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
     say = echo if echo is not None and not is_quiet() else (lambda _m: None)
     check_study_inputs(study)
     keys = stage_keys(study)
-    payloads: dict[str, dict] = {}
+    done = StageResults()
     skipped: dict[str, str] = {}
     refused: list[str] = []
     with RunFolder(out, force=force, command=command, study=study) as run:
@@ -761,15 +780,15 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
             if st.name == "report":  # the [verify] gates, before the report that shows them
                 from rcrid.verify import verify_pipeline
 
-                run.results["verify"] = verify_pipeline(study, payloads, run.results)
-            inputs = {d: payloads[d] for d in st.needs if d in payloads}
+                run.results["verify"] = verify_pipeline(study, done, run.results)
+            inputs = done.only(st.needs)
             cpath = cache_dir / f"{st.name}.npz"
-            payload = (_load_cache(cpath, keys[st.name], run.path, refused) if st.cached
-                       else None)
-            if payload is not None:
-                payloads[st.name] = payload
+            result = (_load_cache(cpath, keys[st.name], run.path, refused, st.name)
+                      if st.cached else None)
+            if result is not None:
+                done.set(st.name, result)
                 run.results["stages"][st.name] = {"status": "cached", "key": keys[st.name]}
-                _record(run, st.name, payload)
+                _record(run, st.name, result)
                 say(f"[{i}/{n}] {st.name}: cached")
                 continue
             say(f"[{i}/{n}] {st.name}: {st.what} ...")
@@ -777,10 +796,10 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
             try:
                 with run.stage(st.name) as entry:
                     try:
-                        payload = st.func(ctx, inputs)
+                        result = st.func(ctx, inputs)
                     except NotApplicable as exc:
                         entry["reason"] = str(exc)
-                        payload = None
+                        result = None
                     entry["key"] = keys[st.name]
             except KeyboardInterrupt:
                 run.results["interrupted_stage"] = st.name
@@ -788,15 +807,15 @@ def run_pipeline(study: Study, out: str | Path, *, force: bool = False,
             except Exception as exc:
                 run.results["failed_stage"] = st.name
                 raise PipelineError(st.name, exc) from exc
-            if payload is None:
+            if result is None:
                 skipped[st.name] = run.results["stages"][st.name]["reason"]
                 run.results["stages"][st.name]["status"] = "not applicable"
                 say(f"[{i}/{n}] {st.name}: not applicable ({skipped[st.name]})")
                 continue
-            payloads[st.name] = payload
+            done.set(st.name, result)
             if st.cached:
-                _store_cache(cpath, keys[st.name], payload, run.path)
-            _record(run, st.name, payload)
+                _store_cache(cpath, keys[st.name], result, run.path)
+            _record(run, st.name, result)
             run.write_results()
             say(f"[{i}/{n}] {st.name}: done in {time.perf_counter() - t0:.1f} s")
         return run.results
@@ -819,57 +838,54 @@ def _eval_row(ev, order: int | None = None) -> dict:
             "max_closed_loop_pole_real": float(np.max(np.real(ev.poles_Po)))}
 
 
-def _record(run: RunFolder, name: str, payload: dict) -> None:
+def _record(run: RunFolder, name: str, result: StageResult) -> None:
     """Copy a stage's files and figures into results.json (the keys of docs/results.md).
 
     Called for computed and for cached stages alike, so that a rerun lists every file.
     """
-    for key, path in payload.get("files", {}).items():
+    for key, path in result.files.items():
         if Path(path).is_file():
             run.add_artifact(key, path)
     r = run.results
-    if name == "frf":
-        r["frf"] = payload["info"]
-    elif name == "experimental":
-        bw = [float(b) for b in payload["bandwidth_hz"]]
+    if isinstance(result, FRFResult):
+        r["frf"] = result.info
+    elif isinstance(result, ExperimentalResult):
+        bw = [float(b) for b in result.bandwidth_hz]
         r["experimental"] = {"bandwidth_hz": bw[0] if len(bw) == 1 else bw,
-                             "J_true": payload["J_true"], "J_true_grid": payload["J_true_grid"],
+                             "J_true": result.J_true, "J_true_grid": result.J_true_grid,
                              "J_nominal": None, "J_worst_case": None,
-                             "order": int(payload["C_exp"].nstates),
-                             "controller": payload.get("controller")}
-    elif name == "identification":
-        tab = payload["table"]
-        r["orders"] = tab["orders"]
-        r["phi"] = tab["phi"]
-        r["selected_order"] = tab["selected_order"]
-        r["identification_failures"] = tab["failed"]
-        if "band" in tab:
-            r["frequency_sets"] = tab["band"]
-        r["order_rule"] = {"nx0": tab.get("nx0_used"), "nx1": tab.get("nx1_used"),
-                           "note": tab.get("order_rule_note")}
-        sel = next(o for o in tab["orders"] if o["nx"] == tab["selected_order"])
+                             "order": int(result.C_exp.nstates),
+                             "controller": result.controller}
+    elif isinstance(result, IdentificationResult):
+        r["orders"] = result.orders
+        r["phi"] = result.phi
+        r["selected_order"] = result.selected_order
+        r["identification_failures"] = result.failed
+        r["frequency_sets"] = result.band
+        r["order_rule"] = {"nx0": result.nx0_used, "nx1": result.nx1_used,
+                           "note": result.order_rule_note}
+        sel = next(o for o in result.orders if o["nx"] == result.selected_order)
         r.setdefault("experimental", {}).update(J_nominal=sel["J_nominal"],
                                                 J_worst_case=sel["J_worst_case"])
         r["gamma_selected"] = sel["gamma"]
-    elif name == "synthesis":
-        ex = _eval_row(payload["eval_exp"])
+    elif isinstance(result, SynthesisResult):
+        ex = _eval_row(result.eval_exp)
         r["experimental"] = {**r.get("experimental", {}), **ex}
-        rob = _eval_row(payload["eval_rp"])
-        rob.update(order_full=payload["order_full"], order_reduced=payload["order_reduced"],
-                   dk_iterations=len(payload["dk"].history) - 1,
-                   dk_best_iteration=payload["dk"].best_iteration,
-                   dk_stop_reason=payload["dk"].stop_reason,
-                   dk_seconds=round(payload["dk_seconds"], 3), reduction=payload["reduction"])
+        rob = _eval_row(result.eval_rp)
+        rob.update(order_full=result.order_full, order_reduced=result.order_reduced,
+                   dk_iterations=len(result.dk.history) - 1,
+                   dk_best_iteration=result.dk.best_iteration,
+                   dk_stop_reason=result.dk.stop_reason,
+                   dk_seconds=round(result.dk_seconds, 3), reduction=result.reduction)
         r["robust"] = rob
-        r["true_plant"] = payload.get("true_plant", "plant model")
-        th = payload["theorem"]
-        r["theorem_checks"] = to_jsonable(th.__dict__)
-        r["dk_history"] = [to_jsonable(h.__dict__) for h in payload["dk"].history]
-    elif name == "discretization":
-        r["verification"] = {"against": payload.get("verification")}
-        rep = payload["report"]
+        r["true_plant"] = result.true_plant
+        r["theorem_checks"] = to_jsonable(result.theorem.__dict__)
+        r["dk_history"] = [to_jsonable(h.__dict__) for h in result.dk.history]
+    elif isinstance(result, DiscretizationResult):
+        r["verification"] = {"against": result.verification}
+        rep = result.report
         r["discrete"] = {"max_rel_response_error": rep.get("freqresp_max_rel_err"),
                          "closed_loop_stable": rep.get("closed_loop_stable"),
                          **to_jsonable(rep)}
-    elif name in ("cosim", "hil"):
-        r[name] = to_jsonable(payload["summary"])
+    elif isinstance(result, CosimStageResult | HILStageResult):
+        r[name] = to_jsonable(result.summary)

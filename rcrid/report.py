@@ -140,7 +140,7 @@ def render_report(
 
 
 # --------------------------------------------------------------------------------------------
-# the run report: figures and tables from the pipeline's stage payloads
+# the run report: figures and tables from the pipeline's stage results
 # --------------------------------------------------------------------------------------------
 def _freq(sys, f):
     from rcrid.frf import FRF, freqresp
@@ -238,8 +238,9 @@ def _guarantees_section(r: dict) -> Section | None:
                    tables=[Table("Frequency set of each figure", ["figure", "holds on"], rows)])
 
 
-def build_report(study, run, payloads: dict) -> Path:
-    """Write ``run.path / "report.html"`` from the pipeline payloads that exist.
+def build_report(study, run, stages) -> Path:
+    """Write ``run.path / "report.html"`` from the stage results that exist
+    (``stages``: :class:`rcrid.stages.StageResults`).
 
     Sections follow the thesis' Chapter 7: coprime-factor fit (Fig. 7.4), model set
     (Fig. 7.5), order selection (Fig. 7.6, Table 7.2), controllers (Fig. 7.11), open loop
@@ -255,7 +256,8 @@ def build_report(study, run, payloads: dict) -> Path:
     sections: list[Section] = []
     fig = run.figure
     missing = [n for n in ("frf", "experimental", "identification", "synthesis",
-                           "discretization", "artifacts", "cosim", "hil") if n not in payloads]
+                           "discretization", "artifacts", "cosim", "hil")
+               if stages.get(n) is None]
     intro = [f"Study {study.name}: {study.study.description or study.plant.kind}; target "
              f"bandwidth {study.design.fbw_hz:g} Hz, sample rate {study.deploy.fs_hz:g} Hz.",
              f"Study hash {study.hash()[:16]}; results schema {r.get('schema_version')}."]
@@ -273,14 +275,14 @@ def build_report(study, run, payloads: dict) -> Path:
     if r.get("verify"):
         sections.append(verification_section(r["verify"]))
 
-    frf_p = payloads.get("frf")
-    exp_p = payloads.get("experimental")
-    id_p = payloads.get("identification")
-    syn_p = payloads.get("synthesis")
+    frf_p = stages.frf
+    exp_p = stages.experimental
+    id_p = stages.identification
+    syn_p = stages.synthesis
     if frf_p and id_p:
-        frf = frf_p["frf"]
+        frf = frf_p.frf
         f = frf.f_hz
-        ms = id_p["selected"]
+        ms = id_p.selected
         n_in = ms.Fo.shape[2]
         labels = [f"[{i},{j}]" for i in range(ms.Fo.shape[1]) for j in range(n_in)]
         figs = [Figure_(plots.coprime_fit(f, ms.Fo, ms.F_hat, fig("coprime_fit.png"),
@@ -301,30 +303,30 @@ def build_report(study, run, payloads: dict) -> Path:
                 fig("model_set.png"), title="diagonal of the plant: data and nominal model"),
                 f"Diagonal entries of the data and of P̂({ms.nx})."))
         sections.append(Section("Identification", figures=figs))
-        tab = id_p["table"]
+        tab = id_p
         rows = [[o["nx"], o["gamma"], o["J_nominal"], o["J_worst_case"], o["J_wc_bound"],
-                 o["cost_W"], "selected" if o["nx"] == tab["selected_order"] else ""]
-                for o in tab["orders"]]
-        gam = [o["gamma"] if o["gamma"] is not None else np.nan for o in tab["orders"]]
-        cost = [o["cost_W"] if o["cost_W"] is not None else np.nan for o in tab["orders"]]
+                 o["cost_W"], "selected" if o["nx"] == tab.selected_order else ""]
+                for o in tab.orders]
+        gam = [o["gamma"] if o["gamma"] is not None else np.nan for o in tab.orders]
+        cost = [o["cost_W"] if o["cost_W"] is not None else np.nan for o in tab.orders]
         sec = Section(
             "Order selection",
-            paragraphs=[f"φ = {tab['phi']:.4g} from α = {study.design.alpha:g} (7.3)-(7.4); "
-                        f"selected order n*x = {tab['selected_order']}."]
-            + [f"Order {k} has no valid model set: {v}" for k, v in tab["failed"].items()]
-            + ([f"Order selection rule: {tab['order_rule_note']}."]
-               if tab.get("order_rule_note") else []),
+            paragraphs=[f"φ = {tab.phi:.4g} from α = {study.design.alpha:g} (7.3)-(7.4); "
+                        f"selected order n*x = {tab.selected_order}."]
+            + [f"Order {k} has no valid model set: {v}" for k, v in tab.failed.items()]
+            + ([f"Order selection rule: {tab.order_rule_note}."]
+               if tab.order_rule_note else []),
             tables=[Table("Order selection for C_exp (cf. Table 7.2)",
                           ["nx", "γ(nx)", "J(P̂, C_exp)", "J_WC(P_RCR, C_exp)",
                            "J(Po, C_exp) + 2γ", "W(nx)", ""], rows)],
-            figures=[Figure_(plots.order_cost([o["nx"] for o in tab["orders"]], gam, cost,
-                                              tab["selected_order"], fig("order_cost.png")),
+            figures=[Figure_(plots.order_cost([o["nx"] for o in tab.orders], gam, cost,
+                                              tab.selected_order, fig("order_cost.png")),
                              "γ(nx) and W(nx) = γ(nx) + φ·nx (cf. Fig. 7.6).")])
         sections.append(sec)
     if syn_p and exp_p and frf_p:
-        f = frf_p["frf"].f_hz
-        Po = frf_p["Po"] if frf_p["Po"] is not None else frf_p["frf"]
-        C_exp, C_rp, W = exp_p["C_exp"], syn_p["C_rp"], exp_p["weights"]
+        f = frf_p.frf.f_hz
+        Po = frf_p.Po if frf_p.Po is not None else frf_p.frf
+        C_exp, C_rp, W = exp_p.C_exp, syn_p.C_rp, exp_p.weights
         Lx, Sx, Tx = _loops(Po, C_exp, f)
         Lr, Sr, Tr = _loops(Po, C_rp, f)
         Ps = W.shaped_plant(_freq(Po, f), f)
@@ -389,10 +391,10 @@ def build_report(study, run, payloads: dict) -> Path:
              ["max relative response error up to fs/4", d.get("max_rel_response_error")],
              ["closed loop stable (ZOH plant + delay)", d.get("closed_loop_stable")]])]))
     for name, title in (("cosim", "Co-simulation"), ("hil", "HIL rehearsal")):
-        p = payloads.get(name)
-        if not p:
+        p = stages.get(name)
+        if p is None:
             continue
-        res = p["result"]
+        res = p.result
         summ = r.get(name, {})
         if name == "cosim":
             panels = [("tracking error [m]", {n: res.e[:, i] for i, n in

@@ -89,7 +89,7 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
             "n_points": study.frf.n_points}
     try:
         table = identification_table(study, keep_models=True)
-        checks = _selected_figures(table.pop("selection"), table)
+        checks = _selected_figures(table)
     except RcridError as exc:
         # a property of the case (e.g. C_exp does not stabilize the plant at this fBW):
         # recorded as the point's result, so that a resumed sweep does not retry it
@@ -99,14 +99,14 @@ def sweep_point(study: Study, fbw_hz: float) -> dict[str, Any]:
     return {
         "fbw_hz": float(fbw_hz),
         "grid": grid,
-        "order_rule_note": table.get("order_rule_note"),
-        "selected_order": table["selected_order"],
-        "gamma": {str(r["nx"]): r["gamma"] for r in table["orders"]},
-        "cost_W": {str(r["nx"]): r["cost_W"] for r in table["orders"]},
-        "phi": table["phi"],
-        "J_true": table["J_true"],
+        "order_rule_note": table.order_rule_note,
+        "selected_order": table.selected_order,
+        "gamma": {str(r["nx"]): r["gamma"] for r in table.orders},
+        "cost_W": {str(r["nx"]): r["cost_W"] for r in table.orders},
+        "phi": table.phi,
+        "J_true": table.J_true,
         **checks,
-        "failed": table.get("failed", {}),
+        "failed": table.failed,
         "seconds": round(time.perf_counter() - t0, 3),
     }
 
@@ -149,13 +149,13 @@ def _gap_reason(study: Study) -> str:
     return "C_exp stabilizes the plant: the failure is not a property of the case"
 
 
-def _selected_figures(sel, table) -> dict[str, Any]:
+def _selected_figures(table) -> dict[str, Any]:
     """J(P^, C_exp) (exact) and the certified J_WC(P_RCR, C_exp) at the selected order."""
     from rcrid.closedloop import criterion_J
     from rcrid.evaluate import worst_case
     from rcrid.genplant import from_modelset
 
-    ms = sel.model_sets[table["selected_order"]]
+    ms = table.selection.model_sets[table.selected_order]
     Jn = float(criterion_J(ms.P_hat, ms.C_exp, ms.weights, ms.f_hz).exact)
     pk = worst_case(from_modelset(ms), ms.Cs, ms.f_hz)
     cert = pk.certificate

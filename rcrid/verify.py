@@ -662,14 +662,15 @@ def failure_lines(section: dict) -> list[str]:
     return [c.line() for c in _checks_from(section) if c.status == "fail"]
 
 
-def verify_pipeline(study, payloads: dict, results: dict) -> dict:
-    """Evaluate every criterion of ``study`` on the pipeline's payloads (the ``verify``
-    section); stages without a payload give skipped checks with the stage's reason."""
+def verify_pipeline(study, stages_done, results: dict) -> dict:
+    """Evaluate every criterion of ``study`` on the pipeline's stage results
+    (``stages_done``: :class:`rcrid.stages.StageResults`; the ``verify`` section); stages
+    without a result give skipped checks with the stage's reason."""
     spec = study.verify
     checks: list[Check] = []
     stages = results.get("stages", {})
     for vstage, pstage in VERIFY_STAGES.items():
-        p = payloads.get(pstage)
+        p = stages_done.get(pstage)
         if p is None:
             st = stages.get(pstage) or {}
             reason = f"stage {pstage} {st.get('status', 'did not run')}"
@@ -677,17 +678,18 @@ def verify_pipeline(study, payloads: dict, results: dict) -> dict:
                 reason += f" ({st['reason']})"
             checks += not_run(spec, vstage, reason)
         elif vstage == "robust":
-            fr = payloads.get("frf") or {}
-            checks += robust_checks(spec, results.get("robust", {}), p.get("C_rp"),
-                                    fr.get("Po"))
+            fr = stages_done.frf
+            checks += robust_checks(spec, results.get("robust", {}), p.C_rp,
+                                    fr.Po if fr is not None else None)
         elif vstage == "discretization":
-            checks += discretization_checks(spec, p["dctrl"], p["report"])
+            checks += discretization_checks(spec, p.dctrl, p.report)
         elif vstage == "cosim":
             dev = (results.get("cosim") or {}).get("max_rel_deviation_from_reference")
-            checks += cosim_checks(spec, p["result"], deviation=dev,
-                                   setup=(payloads.get("artifacts") or {}).get("setup"))
+            art = stages_done.artifacts
+            checks += cosim_checks(spec, p.result, deviation=dev,
+                                   setup=art.setup if art is not None else None)
         else:
-            checks += hil_checks(spec, p["result"], study.hil.watchdog_ticks)
+            checks += hil_checks(spec, p.result, study.hil.watchdog_ticks)
     return summarize(checks, results.get("command", "run"))
 
 

@@ -170,8 +170,8 @@ def test_no_module_outside_the_cases_package_branches_on_the_plant_kind():
 
 
 def test_the_cases_package_imports_no_application_module():
-    app = ("rcrid.study", "rcrid.pipeline", "rcrid.runfolder", "rcrid.report", "rcrid.sweep",
-           "rcrid.cli", "rcrid.commands")
+    app = ("rcrid.study", "rcrid.pipeline", "rcrid.stages", "rcrid.runfolder", "rcrid.report",
+           "rcrid.sweep", "rcrid.cli", "rcrid.commands")
     for p in sorted((REPO / "rcrid" / "cases").glob("*.py")):
         text = p.read_text()
         for mod in app:
@@ -439,18 +439,20 @@ def test_frf_kind_identification_stage_theorem_check_holds_at_all_frequencies(tm
     from rcrid.study import load_study
 
     study = load_study(_frf_study(tmp_path)).replace({"design.orders": [2, 4]})
-    payloads = {}
+    from rcrid.stages import StageResults
+
+    payloads = StageResults()
     with RunFolder(tmp_path / "run", command="test", study=study) as run:
         ctx = pipeline.Context(study, run)
         for st in pipeline.STAGES:
             if st.name in ("frf", "experimental", "identification"):
-                payloads[st.name] = st.func(ctx, {d: payloads[d] for d in st.needs})
-    rows = {r["nx"]: r for r in payloads["identification"]["table"]["orders"]}
+                payloads.set(st.name, st.func(ctx, payloads.only(st.needs)))
+    rows = {r["nx"]: r for r in payloads.identification.orders}
     assert all(r["bounds_hold"] is True for r in rows.values())
     row = rows[4]
     assert row["J_worst_case_peak"] <= row["J_nominal_bound"] * (1 + 1e-9)
     # J(P^, C_exp) is a supremum: at least the response sampled densely around the mode
-    ms = payloads["identification"]["model_sets"][4]
+    ms = payloads.identification.model_sets[4]
     W, C = ms.weights, ms.C_exp
     f = np.unique(np.concatenate([np.geomspace(1e-2, 1e5, 3000), np.linspace(470, 490, 801)]))
     T = four_block_ss(W.shaped_plant(ms.P_hat), W.shaped_controller(C))

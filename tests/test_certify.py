@@ -143,15 +143,16 @@ def _design(study, out):
     """Run the design stages of the pipeline; return (results, payloads)."""
     from rcrid import pipeline
     from rcrid.runfolder import RunFolder
+    from rcrid.stages import StageResults
 
-    payloads = {}
+    payloads = StageResults()
     with RunFolder(out, command="test", study=study) as run:
         ctx = pipeline.Context(study, run)
         for st in pipeline.STAGES:
             if st.name not in DESIGN_STAGES:
                 continue
-            payloads[st.name] = st.func(ctx, {d: payloads[d] for d in st.needs})
-            pipeline._record(run, st.name, payloads[st.name])
+            payloads.set(st.name, st.func(ctx, payloads.only(st.needs)))
+            pipeline._record(run, st.name, payloads.get(st.name))
         return dict(run.results), payloads
 
 
@@ -191,7 +192,7 @@ def test_three_mass_345hz_true_plant_is_inside_the_certified_worst_case(tmp_path
     assert sel["gamma_set"] == "band"
     assert sel["gamma"] > sel["gamma_lines"] * 1.02  # the peak between the lines
     assert abs(sel["f_gamma_hz"] - 8.50) < 0.05
-    ms = p["identification"]["selected"]
+    ms = p.identification.selected
     np.testing.assert_allclose(ms.gamma_lines, ms.sigma.max())
 
 

@@ -220,11 +220,11 @@ def test_pcc_indices_from_the_study_reach_the_true_order():
                                            "frf.n_points": 400})
     generic = pipeline.identification_table(base)
     specific = pipeline.identification_table(base.replace({"design.pcc_indices": [[4, 2]]}))
-    g_gen = {o["nx"]: o["gamma"] for o in generic["orders"]}
-    g_spec = {o["nx"]: o["gamma"] for o in specific["orders"]}
+    g_gen = {o["nx"]: o["gamma"] for o in generic.orders}
+    g_spec = {o["nx"]: o["gamma"] for o in specific.orders}
     assert g_spec[6] < 1e-8
     assert g_gen[6] > 1e-2  # structurally inadmissible: no exact fit at the true order
-    assert specific["selected_order"] == 6
+    assert specific.selected_order == 6
 
 
 def test_deployed_dbc_is_the_one_the_rehearsal_uses(tmp_path):
@@ -247,3 +247,137 @@ channel = 0
     assert deployed == used
     assert "BO_ 272 ACT_0: 64 CONTROLLER" in deployed
     assert f"|{lay['actuator_bits']}@1-" in deployed
+
+
+# --------------------------------------------------------------------------------------------
+# typed stage results through the cache
+# --------------------------------------------------------------------------------------------
+def _same(a, b, path="result", seen=None):
+    """Deep equality of two stage results (arrays, StateSpace, dataclasses, rcrid objects);
+    returns the first path where they differ, or None."""
+    import dataclasses
+
+    import control
+    import numpy as np
+
+    seen = set() if seen is None else seen
+    if type(a) is not type(b):
+        return f"{path}: {type(a).__name__} != {type(b).__name__}"
+    if isinstance(a, np.ndarray):
+        ok = a.dtype == b.dtype and a.shape == b.shape and np.array_equal(
+            a, b, equal_nan=a.dtype.kind in "fc")
+        return None if ok else f"{path}: arrays differ"
+    if isinstance(a, control.StateSpace):
+        for m in "ABCD":
+            bad = _same(np.asarray(getattr(a, m)), np.asarray(getattr(b, m)), f"{path}.{m}")
+            if bad:
+                return bad
+        return None if a.dt == b.dt else f"{path}.dt"
+    if isinstance(a, float) and np.isnan(a):
+        return None if np.isnan(b) else f"{path}: nan != {b}"
+    if isinstance(a, dict):
+        if list(a) != list(b):
+            return f"{path}: keys {list(a)} != {list(b)}"
+        for k in a:
+            bad = _same(a[k], b[k], f"{path}[{k!r}]", seen)
+            if bad:
+                return bad
+        return None
+    if isinstance(a, list | tuple):
+        if len(a) != len(b):
+            return f"{path}: length"
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            bad = _same(x, y, f"{path}[{i}]", seen)
+            if bad:
+                return bad
+        return None
+    if type(a).__module__.split(".")[0] == "can":  # can.Message compares by identity
+        return None if a.equals(b) else f"{path}: {a} != {b}"
+    if dataclasses.is_dataclass(a) or type(a).__module__.split(".")[0] == "rcrid":
+        if id(a) in seen:
+            return None
+        seen.add(id(a))
+        return _same(dict(vars(a)), dict(vars(b)), path, seen)
+    return None if a == b else f"{path}: {a!r} != {b!r}"
+
+
+class _Record:
+    """What :func:`pipeline._record` writes, without a run folder."""
+
+    def __init__(self):
+        self.results: dict = {}
+        self.artifacts: dict = {}
+
+    def add_artifact(self, key, path):
+        self.artifacts[key] = path
+
+
+def test_every_stage_result_round_trips_through_the_cache(small_run):
+    """Each stage's cache file holds its typed result; written again and read back it is
+    the same, field by field, and it gives back the results.json sections of the run."""
+    from rcrid.stages import RESULT_TYPES, ReportResult
+
+    study, out, res = small_run
+    keys = pipeline.stage_keys(study)
+    rec = _Record()
+    for st in pipeline.STAGES:
+        if not st.cached:
+            continue
+        first = pipeline._load_cache(out / "cache" / f"{st.name}.npz", keys[st.name], out,
+                                     stage=st.name)
+        assert type(first) is RESULT_TYPES[st.name], st.name
+        again = out / "cache-roundtrip" / f"{st.name}.npz"
+        pipeline._store_cache(again, keys[st.name], first, out)
+        second = pipeline._load_cache(again, keys[st.name], out, stage=st.name)
+        assert _same(first, second) is None, _same(first, second)
+        pipeline._record(rec, st.name, second)
+    for section, value in rec.results.items():
+        assert json.loads(json.dumps(value)) == json.loads(json.dumps(res[section])), section
+    assert {k: Path(p).relative_to(out).as_posix() for k, p in rec.artifacts.items()} == {
+        k: v for k, v in res["artifacts"].items() if k != "report"}
+    rep = ReportResult(path=str(out / "report.html"), files={"report": out / "report.html"})
+    assert ReportResult.from_cache_payload(rep.to_cache_payload()) == rep
+
+
+def test_a_cached_result_that_is_not_the_class_is_refused():
+    from rcrid.cachefile import CacheRefused
+    from rcrid.stages import FRFResult, ReportResult
+
+    good = ReportResult(path="report.html").to_cache_payload()
+    assert ReportResult.from_cache_payload(good) == ReportResult(path="report.html")
+    bad = [
+        {**good, "result": "FRFResult"},                              # another stage
+        {"result": "ReportResult", "fields": {"path": "r.html"}},     # a field missing
+        {**good, "fields": {**good["fields"], "extra": 1}},           # a field too many
+        {**good, "fields": {**good["fields"], "path": 3}},            # wrong type
+        {**good, "fields": {**good["fields"], "files": ["report"]}},  # wrong container
+        ["ReportResult", good["fields"]],                             # not a mapping
+    ]
+    for payload in bad:
+        with pytest.raises(CacheRefused):
+            ReportResult.from_cache_payload(payload)
+    fields = {"frf": None, "Po": None, "info": {}, "files": {}}
+    with pytest.raises(CacheRefused, match="FRFResult.frf"):  # None where an FRF belongs
+        FRFResult.from_cache_payload({"result": "FRFResult", "fields": fields})
+
+
+def test_a_cache_file_with_other_fields_is_recomputed(small_run, tmp_path):
+    """A cache file that is valid as data (right key, this user's) but whose result lacks a
+    field of its class is refused: the stage is recomputed, the others stay cached."""
+    import shutil
+
+    from rcrid.cachefile import read_cache, write_cache
+
+    study, out, res = small_run
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    key = pipeline.stage_keys(study)["discretization"]
+    path = copy / "cache" / "discretization.npz"
+    payload = read_cache(path, key, copy)
+    del payload["fields"]["verification"]
+    write_cache(path, key, payload, copy)
+    again = pipeline.run_pipeline(study, copy, force=True, echo=None)
+    status = {n: s["status"] for n, s in again["stages"].items()}
+    assert status["discretization"] == "ok"
+    assert status["frf"] == status["synthesis"] == status["cosim"] == "cached"
+    assert again["discrete"] == res["discrete"]

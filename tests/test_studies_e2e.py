@@ -14,6 +14,7 @@ expectations documented in docs/results.md, as ``make studies`` does.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -277,6 +278,79 @@ def test_studies_script_checks_run_folders(runs, capsys, tmp_path):
     assert bs.main(["--check", "--only", "no_such_study"]) == 2
 
 
+#: the reduced study whose whole results.json is recorded (tests/data, see ``--record``)
+RECORDED = "three_mass_3p5hz"
+RECORDED_FILE = Path(__file__).parent / "data" / f"results_reduced_{RECORDED}.json"
+#: results.json keys that vary from run to run (timings, and the stage keys that hash
+#: rcrid's own source) or with the installed packages
+VOLATILE = frozenset({"seconds", "dk_seconds", "wall_time_s", "wall_s", "cpu_time_s", "cpu_s",
+                      "realtime_factor", "realtime_factor_cpu", "ticks_per_s",
+                      "ticks_per_cpu_s", "key", "versions"})
+
+
+def stable_results(res):
+    """results.json without :data:`VOLATILE` keys (at any depth), as JSON reads it back."""
+    def strip(o):
+        if isinstance(o, dict):
+            return {k: strip(v) for k, v in o.items() if k not in VOLATILE}
+        if isinstance(o, list):
+            return [strip(v) for v in o]
+        return o
+
+    return strip(json.loads(json.dumps(res, allow_nan=True)))
+
+
+def _differences(got, want, path="", out=None):
+    """Where two results.json documents differ: keys and their order, types, list lengths,
+    strings, booleans and integers exactly, floats to 1e-9 relative (BLAS rounding)."""
+    out = [] if out is None else out
+    if isinstance(want, dict) and isinstance(got, dict):
+        if list(got) != list(want):
+            out.append(f"{path or '/'}: keys {list(got)} != {list(want)}")
+        for k in want:
+            if k in got:
+                _differences(got[k], want[k], f"{path}/{k}", out)
+    elif isinstance(want, list) and isinstance(got, list):
+        if len(got) != len(want):
+            out.append(f"{path}: {len(got)} items != {len(want)}")
+        for i, (g, w) in enumerate(zip(got, want, strict=False)):
+            _differences(g, w, f"{path}[{i}]", out)
+    elif type(got) is not type(want):
+        out.append(f"{path}: {type(got).__name__} {got!r} != {type(want).__name__} {want!r}")
+    elif isinstance(want, float):
+        if not (got == pytest.approx(want, rel=1e-9, abs=1e-300, nan_ok=True)):
+            out.append(f"{path}: {got!r} != {want!r}")
+    elif got != want:
+        out.append(f"{path}: {got!r} != {want!r}")
+    return out
+
+
+def test_results_json_is_the_recorded_one(runs):
+    """The whole results.json of the reduced run of RECORDED (timings aside) is the one
+    recorded in tests/data: a change of any key, of its place or of any value shows here.
+    An intended change of results.json is recorded anew with
+    ``PYTHONPATH=. python tests/test_studies_e2e.py --record``."""
+    out, res = runs(RECORDED)
+    want = json.loads(RECORDED_FILE.read_text())
+    got = stable_results(json.loads((out / "results.json").read_text()))
+    bad = _differences(got, want)
+    assert not bad, "\n".join(bad[:20])
+
+
+def test_recorded_results_comparison_sees_a_changed_value_and_a_moved_key():
+    want = json.loads(RECORDED_FILE.read_text())
+    assert not _differences(want, want)
+    changed = json.loads(RECORDED_FILE.read_text())
+    changed["robust"]["J_true"] *= 1 + 1e-6
+    assert _differences(changed, want) == [
+        f"/robust/J_true: {changed['robust']['J_true']!r} != {want['robust']['J_true']!r}"]
+    moved = dict(want)
+    moved["phi"] = moved.pop("phi")
+    assert len(_differences(moved, want)) == 1
+    renamed = {("J_nom" if k == "J_nominal" else k): v for k, v in want["robust"].items()}
+    assert _differences({**want, "robust": renamed}, want)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_full_study_matches_documented_expectations(name, tmp_path):
@@ -290,8 +364,15 @@ def test_full_study_matches_documented_expectations(name, tmp_path):
 if __name__ == "__main__":  # print the key figures of the reduced runs (to review EXPECTED)
     import sys
     import tempfile
-    from pathlib import Path
 
+    if sys.argv[1:] == ["--record"]:  # record results.json of the reduced RECORDED run
+        with tempfile.TemporaryDirectory() as tmp:
+            pipeline.run_pipeline(reduced_study(RECORDED, REDUCED[RECORDED]),
+                                  Path(tmp) / RECORDED, echo=None)
+            res = json.loads((Path(tmp) / RECORDED / "results.json").read_text())
+        RECORDED_FILE.write_text(json.dumps(stable_results(res), indent=1) + "\n")
+        print(f"recorded {RECORDED_FILE}")
+        sys.exit(0)
     with tempfile.TemporaryDirectory() as tmp:
         for name in sys.argv[1:] or NAMES:
             out = Path(tmp) / name
