@@ -54,8 +54,8 @@ __all__ = [
 
 
 def _sqrtm_inv(R):
-    w, V = np.linalg.eigh(R)
-    return (V / np.sqrt(w)) @ V.T
+    lam, V = np.linalg.eigh(R)
+    return (V / np.sqrt(lam)) @ V.T
 
 
 def normalized_lcf(sys):

@@ -7,9 +7,9 @@ model factors ``F = Xs M^-1``, ``Xs = Wd [B; A]``, ``Wd = diag(W2, W1^-1)`` (so 
 
 Algorithms
 ----------
-* Lawson (Algorithm 1, (5.4)-(5.5)): per-frequency weights ``w_k`` updated with
+* Lawson (Algorithm 1, (5.4)-(5.5)): per-frequency weights ``lw_k`` updated with
   ``sigma_max`` of the error (for MIMO the largest singular value of the coprime-factor
-  error), normalized to sum 1; floored at ``lawson_floor * max(w)`` so the basis weights stay
+  error), normalized to sum 1; floored at ``lawson_floor * max(lw)`` so the basis weights stay
   positive. Not monotone: the iterate with the smallest ``gamma`` is kept.
 * SK (Algorithm 2): with ``G = Fo E - I`` (``E = [Ne2, De]``) the error is exactly
   ``Fo - F = G Xs M^-1`` ((5.9), Theorem 8); freezing ``M`` at the previous iterate gives a
@@ -24,7 +24,7 @@ Numerics
 --------
 * Polynomials are expressed in an orthonormal basis built by weighted Arnoldi on the grid
   points ``j omega_k`` (:meth:`rcrid.rmfd.PolyBasis.arnoldi`) and rebuilt in every SK
-  iteration with the current scalar weight ``sqrt(w_k) ||M_k^-1|| ||G_k Wd_k||``; in GN the
+  iteration with the current scalar weight ``sqrt(lw_k) ||M_k^-1|| ||G_k Wd_k||``; in GN the
   basis of the last SK iterate is kept. The basis maps to state space without monomial
   coefficients (:func:`rcrid.rmfd.to_statespace`).
 * Every linear least-squares problem is solved on the stacked ``[Re; Im]`` matrix after
@@ -58,6 +58,7 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -261,7 +262,59 @@ def _ls_rows(Z, r):
 _GEQRF = scipy.linalg.get_lapack_funcs("geqrf", dtype=np.float64)
 
 
-def _qr_rows(MT):
+class _QR(NamedTuple):
+    """:func:`_qr_rows`: ``min ||J x - r|| = min ||R (cn x) - c||`` plus ``rho^2``."""
+
+    R: np.ndarray  # (p, p) upper triangular
+    c: np.ndarray  # (p,) Q^T r
+    rho: float  # norm of r outside range(J)
+    cn: np.ndarray  # (p,) column norms of J
+
+
+class _LstSq(NamedTuple):
+    """:func:`_lstsq_rows`: the minimum-norm least-squares solution and its diagnostics."""
+
+    x: np.ndarray  # solution
+    cond: float  # condition number of the column-scaled matrix
+    rank: int  # numerical rank at rcond
+    res2: float  # squared residual norm ||J x - r||^2
+
+
+class _Sparsity(NamedTuple):
+    """:func:`_sparsity`: parameter ``t`` sits at row ``rows[t]``, column ``cols[t]`` of
+    ``[B; A]`` on basis polynomial ``ks[t]``; ``ST`` (p, q nu) selects those entries."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    ks: np.ndarray
+    ST: np.ndarray
+
+
+class _LawsonIterate(NamedTuple):
+    """The best Lawson iterate so far (the one :func:`fit` returns)."""
+
+    gamma: float  # max_k sigma_max of the coprime-factor error
+    theta: np.ndarray
+    basis: PolyBasis
+    cost: float  # Lawson-weighted cost (5.6)
+    sigma: np.ndarray  # (N,) per-line sigma_max of the error
+    lawson_weights: np.ndarray  # (N,) the Lawson weights it was computed with
+
+
+class _SKIterate(NamedTuple):
+    """The best SK iterate of one Lawson step (the start of its GN iterations)."""
+
+    cost: float
+    theta: np.ndarray
+    basis: PolyBasis
+    design: _Design
+    F: np.ndarray  # (N, ny+nu, nu) model factors
+    Minv: np.ndarray  # (N, nu, nu) M^-1 at theta
+    err: np.ndarray  # Fo - F
+    sigma: np.ndarray  # (N,) per-line sigma_max of err
+
+
+def _qr_rows(MT) -> _QR:
     """Householder QR of ``[J / cn, r] = MT.T`` with the columns of J scaled to unit norm.
 
     ``MT`` (p+1, m) is overwritten. ``min ||J x - r|| = min ||R (cn x) - c||`` plus ``rho^2``:
@@ -271,8 +324,9 @@ def _qr_rows(MT):
 
     Returns
     -------
-    R : (p, p) upper triangular, c : (p,), rho : float (norm of r outside range(J)),
-    cn : (p,) column norms of J
+    _QR
+        ``R`` (p, p) upper triangular, ``c`` (p,), ``rho`` (norm of r outside range(J)),
+        ``cn`` (p,) column norms of J.
     """
     p = MT.shape[0] - 1
     m = MT.shape[1]
@@ -288,7 +342,7 @@ def _qr_rows(MT):
     Ra = np.triu(qr[:k])
     if k <= p:  # fewer rows than columns: pad R (rank deficient, handled by the SVD)
         Ra = np.vstack([Ra, np.zeros((p + 1 - k, p + 1))])
-    return Ra[:p, :p], Ra[:p, p], float(abs(Ra[p, p])), cn
+    return _QR(Ra[:p, :p], Ra[:p, p], float(abs(Ra[p, p])), cn)
 
 
 def _svd_solve(R, c, rcond):
@@ -303,22 +357,24 @@ def _svd_solve(R, c, rcond):
     return x, cond, int(keep.sum())
 
 
-def _lstsq_rows(MT, rcond):
+def _lstsq_rows(MT, rcond) -> _LstSq:
     """Solve ``min ||J x - r||`` for ``MT.T = [J, r]`` (overwritten): QR of the column-scaled
     matrix, then an SVD of R.
 
     Returns
     -------
-    x, cond, rank, res2 : solution, condition number of the column-scaled matrix, numerical
-        rank and the squared residual norm ``||J x - r||^2`` (from the factors).
+    _LstSq
+        ``x`` the solution, ``cond`` the condition number of the column-scaled matrix,
+        ``rank`` the numerical rank and ``res2`` the squared residual norm
+        ``||J x - r||^2`` (from the factors).
     """
-    R, c, rho, cn = _qr_rows(MT)
-    x, cond, rank = _svd_solve(R, c, rcond)
-    e = R @ x - c
-    return x / cn, cond, rank, float(e @ e + rho * rho)
+    qr = _qr_rows(MT)
+    x, cond, rank = _svd_solve(qr.R, qr.c, rcond)
+    e = qr.R @ x - qr.c
+    return _LstSq(x / qr.cn, cond, rank, float(e @ e + qr.rho * qr.rho))
 
 
-def _lstsq(J, r, rcond):
+def _lstsq(J, r, rcond) -> _LstSq:
     """:func:`_lstsq_rows` for a real matrix ``J`` (m, p) and right-hand side ``r`` (m,)."""
     MT = np.empty((J.shape[1] + 1, J.shape[0]))
     MT[:-1] = J.T
@@ -327,7 +383,7 @@ def _lstsq(J, r, rcond):
 
 
 @functools.lru_cache(maxsize=256)
-def _sparsity(struct: RMFDStructure):
+def _sparsity(struct: RMFDStructure) -> _Sparsity:
     """Parameter positions of Theorem 9 and the selection matrix ``S^T`` (p, q nu)."""
     rows, cols, ks = struct.param_index()
     q, nu = struct.ny + struct.nu, struct.nu
@@ -335,7 +391,7 @@ def _sparsity(struct: RMFDStructure):
     ST[np.arange(ks.size), rows * nu + cols] = 1.0
     for a in (rows, cols, ks, ST):
         a.setflags(write=False)
-    return rows, cols, ks, ST
+    return _Sparsity(rows, cols, ks, ST)
 
 
 class _Design:
@@ -414,8 +470,9 @@ def _sigma_scaled(err):
     return scale * np.sqrt(np.maximum(np.linalg.eigvalsh(gram)[:, -1], 0.0))
 
 
-def _line_stats(err, w=None):
-    """Per-line ``sigma_max`` and the weighted cost ``sum_k w_k ||err_k||_F^2`` of (5.6).
+def _line_stats(err, lawson_weights=None):
+    """Per-line ``sigma_max`` and the weighted cost ``sum_k lw_k ||err_k||_F^2`` of (5.6)
+    (``lw = lawson_weights``).
 
     The squared Frobenius norms are computed once and serve both (for a single row or column
     ``sigma_max`` is the Frobenius norm). Lines whose squares leave the normal range
@@ -424,12 +481,12 @@ def _line_stats(err, w=None):
     Returns
     -------
     sigma : ndarray (N,)
-    cost : float or None (None without ``w``)
+    cost : float or None (None without ``lawson_weights``)
     """
     N, p, m = err.shape
     ef = np.ascontiguousarray(err).reshape(N, p * m).view(float)
     sq = np.einsum("ij,ij->i", ef, ef)
-    cost = None if w is None else float(w @ sq)
+    cost = None if lawson_weights is None else float(lawson_weights @ sq)
     if p == 1 or m == 1:
         sig = np.sqrt(sq)
         bad = ~((sq > 1e-290) & (sq < 1e300))
@@ -496,19 +553,19 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
     N = prob.f_hz.size
     nu = prob.nu
     if init_weights is None:
-        w = np.full(N, 1.0 / N)
+        lw = np.full(N, 1.0 / N)  # the Lawson weights
     else:
-        w = np.asarray(init_weights, float).copy()
-        if w.shape != (N,) or np.any(~np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        lw = np.asarray(init_weights, float).copy()
+        if lw.shape != (N,) or np.any(~np.isfinite(lw)) or np.any(lw < 0) or lw.sum() <= 0:
             raise InputError("init_weights must be (N,) non-negative and finite")
-        w = w / w.sum()
+        lw = lw / lw.sum()
     eye = prob.default_minv(struct.max_degree)
     Minv = eye if init_Minv is None else np.asarray(init_Minv, complex)
     if Minv.shape != (N, nu, nu) or not _usable(Minv):
         Minv = eye
     best_minv = Minv
     history: list = []
-    best = None  # (gamma, theta, basis, cost, sigma, w)
+    best: _LawsonIterate | None = None
     since_improve = 0
     n_accepted = 0
     best_ok = False
@@ -517,27 +574,28 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
         th_c, basis_c = init_theta
         F_c, _, Minv_c = model_factors(prob, struct, basis_c, th_c)
         if _usable(Minv_c):
-            sig_c, cost_c = _line_stats(prob.Fo - F_c, w)
+            sig_c, cost_c = _line_stats(prob.Fo - F_c, lw)
             ok_c = True if accept is None else bool(accept(th_c, basis_c))
             history.append(dict(stage="init", lawson=-1, it=0, cost=cost_c,
                                 gamma=float(sig_c.max()), cond=np.nan, lam=np.nan, rank=-1))
             Minv = Minv_c
             if ok_c:
-                best = (float(sig_c.max()), np.asarray(th_c, float).copy(), basis_c, cost_c,
-                        sig_c, w.copy())
+                best = _LawsonIterate(float(sig_c.max()), np.asarray(th_c, float).copy(),
+                                      basis_c, cost_c, sig_c, lw.copy())
                 best_minv, best_ok, n_accepted = Minv_c.copy(), True, 1
     n_lawson = opt.max_lawson if opt.lawson else 1
     for j in range(n_lawson):
-        sw = np.sqrt(w)
+        sw = np.sqrt(lw)
         # ------------------------------------------------------------- SK iterations
-        sk_best = None
+        sk_best: _SKIterate | None = None
         sk_stall = 0
         prev_lin = np.inf
         GW = prob.QGW * sw[:, None, None]
         for i in range(opt.max_sk):
-            bw = sw * prob.gnorm * np.linalg.norm(Minv.reshape(N, -1), axis=1)
-            bw = np.maximum(bw * (1.0 / np.max(bw)), 1e-300)  # scale of bw = scale of theta
-            basis, Pb = PolyBasis.arnoldi(prob.s, bw, struct.max_degree,
+            # the Arnoldi weight of the basis (its scale is the scale of theta)
+            aw = sw * prob.gnorm * np.linalg.norm(Minv.reshape(N, -1), axis=1)
+            aw = np.maximum(aw * (1.0 / np.max(aw)), 1e-300)
+            basis, Pb = PolyBasis.arnoldi(prob.s, aw, struct.max_degree,
                                           rigid=struct.rigid_body, values=True)
             des = _Design(struct, Pb)
             # Theorem 9: G Xs(theta) M^-1 = G Wd b M^-1 + sum_t theta_t G Wd Phi_t M^-1
@@ -545,12 +603,12 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             theta, cond, rank, lin = _lstsq_rows(MT, opt.rcond)
             F, Xs, Minv_new = model_factors(prob, struct, basis, theta, design=des)
             err = prob.Fo - F
-            sig, cost = _line_stats(err, w)
+            sig, cost = _line_stats(err, lw)
             gam = float(sig.max())
             history.append(dict(stage="sk", lawson=j, it=i, cost=cost, gamma=gam, cond=cond,
                                 lam=np.nan, rank=rank))
-            if np.isfinite(cost) and (sk_best is None or cost < sk_best[0]):
-                sk_best = (cost, theta, basis, des, F, Minv_new, err, sig)
+            if np.isfinite(cost) and (sk_best is None or cost < sk_best.cost):
+                sk_best = _SKIterate(cost, theta, basis, des, F, Minv_new, err, sig)
                 sk_stall = 0
             else:
                 sk_stall += 1
@@ -567,7 +625,8 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
                 "SK iterations produced no finite model; check that C_exp stabilizes the data "
                 "and that the FRF is finite"
             )
-        cost, theta, basis, des, F, Minv, err, sig = sk_best
+        cost, theta, basis, des = sk_best.cost, sk_best.theta, sk_best.basis, sk_best.design
+        F, Minv, err, sig = sk_best.F, sk_best.Minv, sk_best.err, sk_best.sigma
         # ------------------------------------------------------------- GN / LM iterations
         # (skipped when SK already reproduces the data to rounding level, gamma <= gtol)
         lam = opt.lm_lambda0
@@ -594,7 +653,7 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
                 th_new = theta + d / cn
                 F_new, _, Minv_new = model_factors(prob, struct, basis, th_new, design=des)
                 err_new = prob.Fo - F_new
-                sig_new, c_new = _line_stats(err_new, w)
+                sig_new, c_new = _line_stats(err_new, lw)
                 if np.isfinite(c_new) and c_new < cost:
                     accepted = True
                     break
@@ -616,29 +675,29 @@ def _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta) -> 
             n_accepted += 1
         # progress = a better *accepted* iterate (or none accepted yet): iterates that are
         # rejected (e.g. not stabilized by C_exp) do not keep the Lawson loop running
-        if best is None or not best_ok or (ok and gam < best[0] * (1 - opt.lawson_tol)):
+        if best is None or not best_ok or (ok and gam < best.gamma * (1 - opt.lawson_tol)):
             since_improve = 0
         else:
             since_improve += 1
-        if (ok or n_accepted == 0) and (best is None or gam < best[0] or (ok and not best_ok)):
-            best = (gam, theta.copy(), basis, cost, sig.copy(), w.copy())
+        if (ok or n_accepted == 0) and (best is None or gam < best.gamma
+                                        or (ok and not best_ok)):
+            best = _LawsonIterate(gam, theta.copy(), basis, cost, sig.copy(), lw.copy())
             best_minv = Minv.copy()
             best_ok = ok
-        if (best_ok and best[0] <= gtol) or since_improve >= opt.lawson_patience:
+        if (best_ok and best.gamma <= gtol) or since_improve >= opt.lawson_patience:
             break
         # ------------------------------------------------------------- Lawson update (5.5)
-        w = w * sig
-        if not np.all(np.isfinite(w)) or w.sum() <= 0:
+        lw = lw * sig
+        if not np.all(np.isfinite(lw)) or lw.sum() <= 0:
             break
         if not _usable(Minv):
             Minv = best_minv
-        w = w / w.sum()
-        w = np.maximum(w, opt.lawson_floor * w.max())
-        w = w / w.sum()
-    gam, theta, basis, cost, sig, wb = best
-    return FitResult(theta=theta, basis=basis, struct=struct, gamma=gam, cost=cost, weights=wb,
-                     sigma=sig, history=history, time_s=time.perf_counter() - t0,
-                     accepted=best_ok)
+        lw = lw / lw.sum()
+        lw = np.maximum(lw, opt.lawson_floor * lw.max())
+        lw = lw / lw.sum()
+    return FitResult(theta=best.theta, basis=best.basis, struct=struct, gamma=best.gamma,
+                     cost=best.cost, weights=best.lawson_weights, sigma=best.sigma,
+                     history=history, time_s=time.perf_counter() - t0, accepted=best_ok)
 
 
 def _usable(Minv) -> bool:
@@ -672,11 +731,11 @@ def embed(prob: FitProblem, struct_prev: RMFDStructure, basis_prev: PolyBasis, t
     Xt = Xp * np.stack([qv[int(d)] for d in inc], axis=1)[:, None, :]
     # accuracy where it matters: the weight of the SK problem at the embedded model
     Minv = np.linalg.inv(prob.E @ (prob.wd[:, :, None] * Xt))
-    bw = prob.gnorm * np.linalg.norm(Minv, axis=(1, 2))
-    if not np.all(np.isfinite(bw)):
+    aw = prob.gnorm * np.linalg.norm(Minv, axis=(1, 2))  # the Arnoldi weight of the basis
+    if not np.all(np.isfinite(aw)):
         return None
-    bw = np.maximum(bw / bw.max(), 1e-300)
-    basis = PolyBasis.arnoldi(s, bw, struct.max_degree, rigid=struct.rigid_body)
+    aw = np.maximum(aw / aw.max(), 1e-300)
+    basis = PolyBasis.arnoldi(s, aw, struct.max_degree, rigid=struct.rigid_body)
     des = _Design(struct, basis.evaluate(s))
     # unknowns: theta and one scale c_j per column (the leading coefficient is fixed to 1):
     # b + Phi theta = Xt diag(c)
@@ -687,7 +746,7 @@ def embed(prob: FitProblem, struct_prev: RMFDStructure, basis_prev: PolyBasis, t
                                           np.broadcast_to(np.eye(nu), (N, nu, nu))), 0, -1)
     for j in range(nu):
         A[:, :, j, p + j] = -Xt[:, :, j]
-    scale = bw * prob._wdmax
+    scale = aw * prob._wdmax
     A = A * scale[:, None, None, None]
     rhs = -des.b * scale[:, None, None]
     x = _lstsq(_stack(A), _stack(rhs), 1e-14)[0]

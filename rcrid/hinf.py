@@ -18,6 +18,7 @@ optimum, where the controller can have absurdly fast poles (lessons.md). Here:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import control
 import numpy as np
@@ -85,13 +86,49 @@ class HinfResult:
     log: list = field(default_factory=list)
 
 
-def _partition(P, nmeas, ncon):
+class _Partition(NamedTuple):
+    """The generalized plant's matrices and the sizes of its exogenous channels: inputs
+    ``[w; u]`` with ``m1`` exogenous inputs, outputs ``[z; y]`` with ``p1`` performance
+    outputs."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    m1: int
+    p1: int
+
+
+class _Central(NamedTuple):
+    """SLICOT SB10AD's central controller ``(Ak, Bk, Ck, Dk)``, the closed loop's ``Ac`` and
+    the reciprocal condition numbers ``rcond`` (4,)."""
+
+    Ak: np.ndarray
+    Bk: np.ndarray
+    Ck: np.ndarray
+    Dk: np.ndarray
+    Ac: np.ndarray
+    rcond: np.ndarray
+
+
+class _Trial(NamedTuple):
+    """One design at a fixed gamma: ``ok`` (feasible, closed loop stable), the ``central``
+    controller (None when SB10AD failed), SB10AD's ``info`` (6: closed loop not stable) and
+    its message."""
+
+    ok: bool
+    central: _Central | None
+    info: int | None
+    msg: str
+
+
+def _partition(P, nmeas, ncon) -> _Partition:
     A, B, C, D = ss_data(P, "generalized plant")
     m1 = B.shape[1] - ncon
     p1 = C.shape[0] - nmeas
     if m1 < 0 or p1 < 0 or nmeas <= 0 or ncon <= 0:
         raise SynthesisError(f"bad channel sizes nmeas={nmeas}, ncon={ncon} for P {D.shape}")
-    return A, B, C, D, m1, p1
+    return _Partition(A, B, C, D, m1, p1)
 
 
 def _pbh_unstable(A, X, side, tol):
@@ -198,7 +235,7 @@ def gamma_lower_bound(P, nmeas: int, ncon: int, w: np.ndarray | None = None) -> 
     return out
 
 
-def _sb10(P, nmeas, ncon, gamma):
+def _sb10(P, nmeas, ncon, gamma) -> tuple[_Central | None, int | None, str]:
     import slycot
     from slycot.exceptions import SlycotArithmeticError, SlycotParameterError
 
@@ -212,17 +249,16 @@ def _sb10(P, nmeas, ncon, gamma):
     except (SlycotParameterError, ValueError) as exc:
         return None, -1, " ".join(str(exc).split())
     _, Ak, Bk, Ck, Dk, Ac, Bc, Cc, Dc, rcond = out
-    return (Ak, Bk, Ck, Dk, Ac, rcond), 0, ""
+    return _Central(Ak, Bk, Ck, Dk, Ac, rcond), 0, ""
 
 
-def _feasible(P, nmeas, ncon, gamma):
+def _feasible(P, nmeas, ncon, gamma) -> _Trial:
     res, info, msg = _sb10(P, nmeas, ncon, gamma)
     if res is None:
-        return False, res, info, msg
-    Ac = res[4]
-    if Ac.size and np.max(np.linalg.eigvals(Ac).real) >= 0:
-        return False, res, 6, "closed loop not stable"
-    return True, res, 0, ""
+        return _Trial(False, res, info, msg)
+    if res.Ac.size and np.max(np.linalg.eigvals(res.Ac).real) >= 0:
+        return _Trial(False, res, 6, "closed loop not stable")
+    return _Trial(True, res, 0, "")
 
 
 def _norm(sys) -> float:
@@ -296,36 +332,36 @@ def hinfsyn(
         ghi, max_doublings = max(float(gamma_upper), glo * (1 + 10 * gtol)), 30
     else:
         ghi, max_doublings = max(glo, 1e-6) * 2, 60
-    ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
+    trial = _feasible(P, nmeas, ncon, ghi)
     tries = 0
-    while not ok and tries < max_doublings:
-        last = f"info={info}: {_INFO.get(info, msg)}"
-        if info in (1, 2, 3, 4, 5):  # structural failures: a larger gamma does not help
+    while not trial.ok and tries < max_doublings:
+        last = f"info={trial.info}: {_INFO.get(trial.info, trial.msg)}"
+        if trial.info in (1, 2, 3, 4, 5):  # structural failures: a larger gamma does not help
             break
         ghi *= 2
         tries += 1
-        ok, res, info, msg = _feasible(P, nmeas, ncon, ghi)
-    if not ok:
+        trial = _feasible(P, nmeas, ncon, ghi)
+    if not trial.ok:
         raise SynthesisError(
             f"H-infinity synthesis failed: no admissible controller found up to gamma={ghi:.4g} "
-            f"(lower bound {glo:.4g}); SLICOT SB10AD reported {last or _INFO.get(info, msg)}"
+            f"(lower bound {glo:.4g}); SLICOT SB10AD reported "
+            f"{last or _INFO.get(trial.info, trial.msg)}"
         )
     log.append(f"gamma upper bound {ghi:.6g}")
     # bisection on log gamma; the lower end must be infeasible (guards the bound's numerics)
     lo = max(glo, ghi * 1e-8)
-    if lo < ghi and _feasible(P, nmeas, ncon, lo)[0]:
+    if lo < ghi and _feasible(P, nmeas, ncon, lo).ok:
         log.append(f"lower bound {lo:.6g} is feasible (inaccurate bound): lowering it")
         glo_cert = 0.0
         for _ in range(40):
-            if not _feasible(P, nmeas, ncon, lo)[0]:
+            if not _feasible(P, nmeas, ncon, lo).ok:
                 break
             ghi, lo = lo, lo / 4
     hi = ghi
     n_bis = 0
     while hi / lo > 1 + gtol and n_bis < 60:
         mid = np.sqrt(lo * hi)
-        okm, _, _, _ = _feasible(P, nmeas, ncon, mid)
-        if okm:
+        if _feasible(P, nmeas, ncon, mid).ok:
             hi = mid
         else:
             lo = mid
@@ -337,12 +373,13 @@ def hinfsyn(
     bo = backoff
     for _ in range(8):
         g = gopt * bo
-        okd, resd, infod, msgd = _feasible(P, nmeas, ncon, g)
-        if not okd:
-            log.append(f"design at {g:.6g} failed: {_INFO.get(infod, msgd)}")
+        design = _feasible(P, nmeas, ncon, g)
+        if not design.ok:
+            log.append(f"design at {g:.6g} failed: {_INFO.get(design.info, design.msg)}")
             bo = 1 + 2 * (bo - 1) if bo > 1 else 1.01
             continue
-        Ak, Bk, Ck, Dk, Ac, rcond = resd
+        Ak, Bk, Ck, Dk, rcond = (design.central.Ak, design.central.Bk, design.central.Ck,
+                                 design.central.Dk, design.central.rcond)
         fast = float(np.max(np.abs(np.linalg.eigvals(Ak)))) if Ak.size else 0.0
         rc = float(np.min(rcond[2:])) if len(rcond) >= 4 else float(np.min(rcond))
         if fast > max_pole or rc < rcond_min:
@@ -377,8 +414,7 @@ def hinf_at_gamma(P, nmeas: int, ncon: int, gamma: float) -> tuple[control.State
             f"H-infinity design at gamma={gamma:.6g} failed: SLICOT SB10AD info={info}: "
             f"{_INFO.get(info, msg)}"
         )
-    Ak, Bk, Ck, Dk, Ac, rcond = res
-    if Ac.size and np.max(np.linalg.eigvals(Ac).real) >= 0:
+    if res.Ac.size and np.max(np.linalg.eigvals(res.Ac).real) >= 0:
         raise SynthesisError(f"H-infinity design at gamma={gamma:.6g}: closed loop not stable "
                              "(gamma below the optimum?)")
-    return control.ss(Ak, Bk, Ck, Dk), np.asarray(rcond, float)
+    return control.ss(res.Ak, res.Bk, res.Ck, res.Dk), np.asarray(res.rcond, float)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import control
 import numpy as np
@@ -45,7 +46,8 @@ from rcrid.rmfd import (
     to_statespace,
 )
 
-__all__ = ["ModelSet", "identify", "mobius_disc", "prepare_problem", "resolve_indices"]
+__all__ = ["ModelSet", "MobiusDisc", "identify", "mobius_disc", "prepare_problem",
+           "resolve_indices"]
 
 
 def resolve_indices(indices, nx: int, nu: int, prior=None) -> tuple:
@@ -129,16 +131,31 @@ def prepare_problem(frf: FRF, C_exp, weights, *, check_stability: bool = True):
     return FitProblem(f, Fo, E, wd), fac, g
 
 
-def mobius_disc(a, b, c, d, gamma):
-    """Image of the disc ``|Delta| <= gamma`` under ``(a + b Delta)/(c + d Delta)``.
+class MobiusDisc(NamedTuple):
+    """:func:`mobius_disc`: the image of a disc under a Moebius map, per frequency.
 
-    Returns
-    -------
+    Attributes
+    ----------
     lo, hi : ndarray
         Smallest and largest modulus over the image (``hi = inf`` when the pole
         ``Delta = -c/d`` lies in the disc, then the image is the exterior of a circle).
     center, radius : ndarray
         Of the image circle (``|c| != gamma |d|``).
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    center: np.ndarray
+    radius: np.ndarray
+
+
+def mobius_disc(a, b, c, d, gamma) -> MobiusDisc:
+    """Image of the disc ``|Delta| <= gamma`` under ``(a + b Delta)/(c + d Delta)``.
+
+    Returns
+    -------
+    MobiusDisc
+        ``lo``, ``hi``, ``center``, ``radius`` of the image.
     """
     a, b, c, d = (np.asarray(x, complex) for x in (a, b, c, d))
     den = np.abs(c) ** 2 - gamma**2 * np.abs(d) ** 2
@@ -148,7 +165,7 @@ def mobius_disc(a, b, c, d, gamma):
     inside = den > 0
     lo = np.where(inside, np.maximum(m - radius, 0.0), np.where(m >= radius, 0.0, radius - m))
     hi = np.where(inside, m + radius, np.inf)
-    return lo, hi, center, radius
+    return MobiusDisc(lo, hi, center, radius)
 
 
 @dataclass
@@ -316,9 +333,9 @@ class ModelSet:
         c = self.F_hat[:, 1, 0]
         b = g["DC"][:, 0, 0]
         d = -g["NC"][:, 0, 0]
-        lo, hi, _, _ = mobius_disc(a, b, c, d, gam)
+        disc = mobius_disc(a, b, c, d, gam)
         scale = np.abs(self.weights.w1(self.f_hz)[:, 0] * self.weights.w2(self.f_hz)[:, 0])
-        return lo / scale, hi / scale
+        return disc.lo / scale, disc.hi / scale
 
 
 def _unshape_factors(ND, weights, ny, nu):

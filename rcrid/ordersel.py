@@ -80,8 +80,8 @@ class OrderSelection:
 
     def table(self) -> list[dict]:
         """Rows ``{nx, gamma, W, bound}`` with bound = J_o + 2 gamma (Theorem 2)."""
-        return [dict(nx=n, gamma=float(g), W=float(w), bound=float(self.J_o + 2 * g))
-                for n, g, w in zip(self.orders, self.gamma, self.W, strict=True)]
+        return [dict(nx=n, gamma=float(g), W=float(cost), bound=float(self.J_o + 2 * g))
+                for n, g, cost in zip(self.orders, self.gamma, self.W, strict=True)]
 
     def format(self) -> str:
         lines = [f"phi = {self.phi:.4g}, J(Po, C_exp) = {self.J_o:.4g}",
@@ -194,11 +194,11 @@ def sweep_case(fbw_hz, plant, orders=(2, 4, 6, 8), f_hz=None, **kw) -> OrderSele
     frf = plant if isinstance(plant, FRF) else FRF.from_system(
         plant, benchmark_grid() if f_hz is None else f_hz)
     C = experimental_controller(fbw_hz, frf)
-    w = loop_shaping_weights(fbw_hz, frf)
+    weights = loop_shaping_weights(fbw_hz, frf)
     kw.setdefault("progress_bar", False)
     kw.setdefault("keep_models", False)
     try:
-        out = select_order(frf, C, w, orders, **kw)
+        out = select_order(frf, C, weights, orders, **kw)
     except StabilityError as exc:
         raise StabilityError(f"fBW = {fbw_hz:.6g} Hz: {exc}") from None
     out.fbw_hz = float(fbw_hz)

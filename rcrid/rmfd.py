@@ -320,7 +320,7 @@ class PolyBasis:
             Highest degree.
         rigid : bool
             If True, ``p_2, ..., p_n`` are ``s^2`` times polynomials orthonormal for the
-            weight ``w |s|^2`` (so that ``alpha_{ij0} = alpha_{ij1} = 0`` imposes ``s^2 | A``);
+            weight ``weight |s|^2`` (so that ``alpha_{ij0} = alpha_{ij1} = 0`` imposes ``s^2 | A``);
             ``p_0, p_1`` are the normalized ``1`` and ``s``.
         values : bool
             Also return ``P = basis.evaluate(s)``, obtained from the orthonormalized vectors
@@ -338,20 +338,20 @@ class PolyBasis:
         matrix-vector product.
         """
         s = np.asarray(s, complex).ravel()
-        w = np.asarray(weight, float).ravel()
-        if w.shape != s.shape:
-            raise InputError(f"weight has shape {w.shape}, expected {s.shape}")
-        if not (w.min() > 0 and w.max() < np.inf):  # also catches NaN
+        aw = np.asarray(weight, float).ravel()
+        if aw.shape != s.shape:
+            raise InputError(f"weight has shape {aw.shape}, expected {s.shape}")
+        if not (aw.min() > 0 and aw.max() < np.inf):  # also catches NaN
             raise IdentificationError("Arnoldi weights must be positive and finite")
         N = s.size
         if 2 * N < n + 1:
             raise InputError(f"{N} frequencies cannot support a degree-{n} polynomial basis")
-        V = np.zeros((n + 1, N), complex)  # row k: w p_k(s)
+        V = np.zeros((n + 1, N), complex)  # row k: aw p_k(s)
         Vf = V.view(float)  # (n+1, 2N) interleaved [Re, Im]: real inner products are dots
         H = np.zeros((n + 1, n))
-        nrm = float(np.sqrt(w @ w))
+        nrm = float(np.sqrt(aw @ aw))
         c0 = 1.0 / nrm
-        V[0] = w * c0
+        V[0] = aw * c0
         for k in range(n):
             v = s * V[k]
             vf = v.view(float)
@@ -377,10 +377,10 @@ class PolyBasis:
         basis = cls(H, c0, rigid=rigid)
         if not values:
             return basis
-        # V = diag(w) P line by line (the recurrence is linear and acts per line, so the
+        # V = diag(aw) P line by line (the recurrence is linear and acts per line, so the
         # division only adds rounding); lines with tiny weights are evaluated directly
-        P = V.T * (1.0 / w)[:, None]
-        tiny = w < 1e-100 * w.max()
+        P = V.T * (1.0 / aw)[:, None]
+        tiny = aw < 1e-100 * aw.max()
         if tiny.any():
             P[tiny] = basis.evaluate(s[tiny])
         return basis, P

@@ -157,12 +157,12 @@ def _diag_tf(entries):
     return control.tf(num, den)
 
 
-def _w1_tf(w: LoopWeights, i):
-    return control.tf([w.K[i], w.K[i] * _w(w.fI_hz[i])], [1.0, 0.0])
+def _w1_tf(weights: LoopWeights, i):
+    return control.tf([weights.K[i], weights.K[i] * _w(weights.fI_hz[i])], [1.0, 0.0])
 
 
-def _w2_tf(w: LoopWeights, i):
-    return control.tf([w.K[i]], [1.0 / _w(w.fR_hz[i]), 1.0])
+def _w2_tf(weights: LoopWeights, i):
+    return control.tf([weights.K[i]], [1.0 / _w(weights.fR_hz[i]), 1.0])
 
 
 def balance_abc(A, B, C):
@@ -228,7 +228,7 @@ def minimal_part(A, B, C, D, tol=1e-10):
                       np.asarray(d.D).T)
 
 
-def shaped_controller_ss(C: control.StateSpace, w: LoopWeights) -> control.StateSpace:
+def shaped_controller_ss(C: control.StateSpace, weights: LoopWeights) -> control.StateSpace:
     """Minimal realization of Cs = W1^-1 C W2^-1 (see :meth:`LoopWeights.shaped_controller`)."""
     A, B, Cc, D = (np.asarray(x, float) for x in (C.A, C.B, C.C, C.D))
     if np.any(D != 0):
@@ -236,8 +236,8 @@ def shaped_controller_ss(C: control.StateSpace, w: LoopWeights) -> control.State
             "the controller must be strictly proper (D = 0): W2^-1 grows like s, so "
             "Cs = W1^-1 C W2^-1 would be improper"
         )
-    Dk = np.diag(1 / w.K)
-    Dr = np.diag(1 / (w.K * _w(w.fR_hz)))
+    Dk = np.diag(1 / weights.K)
+    Dr = np.diag(1 / (weights.K * _w(weights.fR_hz)))
     # X = C W2^-1 = C Dk + s C Dr;  s Cc (sI-A)^-1 B = Cc (sI-A)^-1 A B + Cc B
     Bx = B @ Dk + A @ B @ Dr
     Dx = Cc @ B @ Dr
@@ -245,16 +245,17 @@ def shaped_controller_ss(C: control.StateSpace, w: LoopWeights) -> control.State
     # Dk diag(1/(s+wI)) [Cc A (sI-A)^-1 Bx + Cc Bx] + Dk [Dx - diag(wI/(s+wI)) Dx]
     # (A Bx commuted: Cc (sI-A)^-1 A Bx = Cc A (sI-A)^-1 Bx).  Realize with states [x; z]:
     #   x' = A x + Bx e,  z' = -WI z + (Cc A x + Cc Bx e - WI Dx e),  y = Dk z + Dk Dx e
-    WI = np.diag(_w(w.fI_hz))
-    n, m = A.shape[0], w.n
+    WI = np.diag(_w(weights.fI_hz))
+    n, m = A.shape[0], weights.n
     Ay = np.block([[A, np.zeros((n, m))], [Cc @ A, -WI]])
     By = np.vstack([Bx, Cc @ Bx - WI @ Dx])
     Cy = np.hstack([np.zeros((m, n)), Dk])
     Dy = Dk @ Dx
     # the x-modes with A v = 0 (integrators of C) are now unobservable: y sees x only via Cc A x
     # verify the reduction against the pointwise formula (it must not drop observable modes)
-    fchk = np.geomspace(np.min(w.fI_hz) / 100, np.max(w.fR_hz) * 100, 25)
-    ref = (1 / w.w1(fchk))[:, :, None] * freqresp(C, fchk) * (1 / w.w2(fchk))[:, None, :]
+    fchk = np.geomspace(np.min(weights.fI_hz) / 100, np.max(weights.fR_hz) * 100, 25)
+    ref = ((1 / weights.w1(fchk))[:, :, None] * freqresp(C, fchk)
+           * (1 / weights.w2(fchk))[:, None, :])
     scale = np.maximum(np.abs(ref).max(axis=(1, 2)), np.finfo(float).tiny)[:, None, None]
     for tol in (1e-10, 1e-13):
         Cs = minimal_part(Ay, By, Cy, Dy, tol=tol)
@@ -306,10 +307,10 @@ def loop_shaping_weights(fbw_hz, plant) -> LoopWeights:
     )
 
 
-def weights_frf_check(w: LoopWeights, f_hz) -> float:
+def weights_frf_check(weights: LoopWeights, f_hz) -> float:
     """Max relative difference between the StateSpace weights and the analytic diagonals."""
-    a = freqresp(w.W1, f_hz)
-    b = freqresp(w.W2, f_hz)
-    e1 = np.abs(np.diagonal(a, axis1=1, axis2=2) - w.w1(f_hz)) / np.abs(w.w1(f_hz))
-    e2 = np.abs(np.diagonal(b, axis1=1, axis2=2) - w.w2(f_hz)) / np.abs(w.w2(f_hz))
+    a = freqresp(weights.W1, f_hz)
+    b = freqresp(weights.W2, f_hz)
+    e1 = np.abs(np.diagonal(a, axis1=1, axis2=2) - weights.w1(f_hz)) / np.abs(weights.w1(f_hz))
+    e2 = np.abs(np.diagonal(b, axis1=1, axis2=2) - weights.w2(f_hz)) / np.abs(weights.w2(f_hz))
     return float(max(e1.max(), e2.max()))
