@@ -102,6 +102,7 @@ __all__ = [
     "stage_keys",
     "identification_table",
     "plant_models",
+    "PlantModels",
     "check_study_inputs",
     "code_fingerprint",
 ]
@@ -228,20 +229,32 @@ def _grid(study: Study) -> np.ndarray:
     return np.logspace(np.log10(f.f_min_hz), np.log10(f.f_max_hz), f.n_points)
 
 
-def plant_models(study: Study) -> dict[str, Any]:
-    """The study's design plant ``Po`` (the system identified and controlled) and extras.
+@dataclass(frozen=True)
+class PlantModels:
+    """The study's design plant and what goes with it (:func:`plant_models`).
 
-    Returns
-    -------
-    dict
-        ``Po`` (StateSpace in the case's model units, e.g. three-mass N -> m, reticle block
-        of Ty P Tu in V -> m/rad; None when the case has no model), ``definition`` (the
-        plant file definition or None), ``block`` (indices of the designed coordinates or
-        None).
+    Attributes
+    ----------
+    Po : StateSpace or None
+        The design plant (the system identified and controlled) in the case's model units,
+        e.g. three-mass N -> m, reticle block of Ty P Tu in V -> m/rad; None when the case
+        has no model.
+    definition : object or None
+        The plant file definition.
+    block : object or None
+        Indices of the designed coordinates.
     """
+
+    Po: Any
+    definition: Any
+    block: Any
+
+
+def plant_models(study: Study) -> PlantModels:
+    """The study's design plant ``Po`` (the system identified and controlled) and extras."""
     case = case_for(study)
-    return {"Po": case.design_plant(), "definition": case.definition(),
-            "block": case.block_index()}
+    return PlantModels(Po=case.design_plant(), definition=case.definition(),
+                       block=case.block_index())
 
 
 # --------------------------------------------------------------------------------------------
@@ -259,7 +272,7 @@ def _load_study_frf(s: Study, Po=None):
 def check_study_inputs(study: Study) -> None:
     """Read the study's data files (plant file, FRF file) and check them against each other,
     so that a bad file is refused before anything is written (raises an InputError)."""
-    Po = plant_models(study)["Po"]
+    Po = plant_models(study).Po
     if study.frf.source == "file":
         _load_study_frf(study, Po)
 
@@ -271,17 +284,17 @@ def _stage_frf(ctx: Context, _: StageResults) -> FRFResult:
     pm = plant_models(s)
     info: dict[str, Any] = {"source": s.frf.source}
     if s.frf.source == "file":
-        frf = _load_study_frf(s, pm["Po"])
+        frf = _load_study_frf(s, pm.Po)
     elif s.frf.source == "experiment":
         frf, exp_info = case_for(s).frf_experiment(ctx.run.artifact("experiment"))
         info["experiment"] = to_jsonable(exp_info)
     else:
-        frf = FRF.from_system(pm["Po"], _grid(s))
+        frf = FRF.from_system(pm.Po, _grid(s))
     frf.validate()
     path = save_frf(frf, ctx.run.artifact("frf.npz"))
     info.update(n_points=int(frf.f_hz.size), ny=int(frf.ny), nu=int(frf.nu),
                 f_min_hz=float(frf.f_hz[0]), f_max_hz=float(frf.f_hz[-1]))
-    return FRFResult(frf=frf, Po=pm["Po"], info=info, files={"frf": path})
+    return FRFResult(frf=frf, Po=pm.Po, info=info, files={"frf": path})
 
 
 def _stage_experimental(ctx: Context, p: StageResults) -> ExperimentalResult:
@@ -330,7 +343,7 @@ def identification_table(study: Study, frf=None, C_exp=None, weights=None,
     d = study.design
     Po = None
     if frf is None:
-        Po = plant_models(study)["Po"]
+        Po = plant_models(study).Po
         if Po is None:  # no model: the study's measured FRF
             from rcrid.frf import load_frf
 

@@ -23,6 +23,7 @@ HIL ``summary``) keep their documented results.json keys (docs/results.md).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import types
 import typing
 from dataclasses import dataclass, field
@@ -105,19 +106,13 @@ class StageResult:
         return cls(**values)
 
 
+@functools.cache
 def _hints(cls: type) -> dict[str, Any]:
-    """The resolved field annotations of ``cls`` (unresolvable ones are not checked)."""
-    out: dict[str, Any] = {}
-    for klass in reversed(cls.__mro__):
-        if not dataclasses.is_dataclass(klass):
-            continue
-        mod = vars(__import__(klass.__module__, fromlist=["_"]))
-        for name, ann in vars(klass).get("__annotations__", {}).items():
-            try:
-                out[name] = eval(ann, mod) if isinstance(ann, str) else ann  # noqa: S307
-            except NameError:
-                out[name] = Any
-    return out
+    """The resolved field annotations of ``cls`` (``Any`` where one cannot be resolved)."""
+    try:
+        return typing.get_type_hints(cls)
+    except NameError:  # a name only known to type checkers: those fields are not checked
+        return {}
 
 
 def _is_instance(value: Any, hint: Any) -> bool:

@@ -141,7 +141,7 @@ def _gap_reason(study: Study) -> str:
     from rcrid.errors import StabilityError
     from rcrid.pipeline import plant_models
 
-    Po = plant_models(study)["Po"]
+    Po = plant_models(study).Po
     try:
         check_closed_loop_stable(Po, experimental_controller(study.design.fbw_hz, Po))
     except StabilityError as exc:

@@ -317,7 +317,7 @@ def test_bandwidth_crossing_on_a_grid_line_of_the_reticle_block():
     from rcrid.pipeline import plant_models
     from rcrid.study import load_study
 
-    Po = plant_models(load_study("reticle_stage"))["Po"]
+    Po = plant_models(load_study("reticle_stage")).Po
     C = experimental_controller(20.0, Po)
     for f in (np.r_[1.0, 5.0, 17.0, 30.0, 100.0], np.arange(1, 2001) * 0.1):
         bw = bandwidth(Po, C, f)

@@ -317,8 +317,10 @@ def test_every_stage_result_round_trips_through_the_cache(small_run):
     the same, field by field, and it gives back the results.json sections of the run."""
     from rcrid.stages import RESULT_TYPES, ReportResult
 
-    study, out, res = small_run
-    keys = pipeline.stage_keys(study)
+    _, out, _ = small_run
+    # the folder as it is now (another test reruns into it with a changed [cosim])
+    res = json.loads((out / "results.json").read_text())
+    keys = {name: st["key"] for name, st in res["stages"].items()}
     rec = _Record()
     for st in pipeline.STAGES:
         if not st.cached:
@@ -368,10 +370,12 @@ def test_a_cache_file_with_other_fields_is_recomputed(small_run, tmp_path):
 
     from rcrid.cachefile import read_cache, write_cache
 
-    study, out, res = small_run
+    study, out, _ = small_run
     copy = tmp_path / "run"
     shutil.copytree(out, copy)
+    res = json.loads((copy / "results.json").read_text())
     key = pipeline.stage_keys(study)["discretization"]
+    assert key == res["stages"]["discretization"]["key"]
     path = copy / "cache" / "discretization.npz"
     payload = read_cache(path, key, copy)
     del payload["fields"]["verification"]
@@ -379,5 +383,5 @@ def test_a_cache_file_with_other_fields_is_recomputed(small_run, tmp_path):
     again = pipeline.run_pipeline(study, copy, force=True, echo=None)
     status = {n: s["status"] for n, s in again["stages"].items()}
     assert status["discretization"] == "ok"
-    assert status["frf"] == status["synthesis"] == status["cosim"] == "cached"
+    assert status["frf"] == status["identification"] == status["synthesis"] == "cached"
     assert again["discrete"] == res["discrete"]

@@ -184,7 +184,7 @@ def test_key_figure_tolerance_catches_a_10x_controller_gain(name, runs):
 
     out, res = runs(name)
     study = reduced_study(name, REDUCED[name])
-    Po = pipeline.plant_models(study)["Po"]
+    Po = pipeline.plant_models(study).Po
     frf = load_frf(out / res["artifacts"]["frf"])
     W = loop_shaping_weights(study.design.fbw_hz, frf)
     C_V, doc = load_controller(out / res["artifacts"]["controller"])
