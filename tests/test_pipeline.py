@@ -385,3 +385,28 @@ def test_a_cache_file_with_other_fields_is_recomputed(small_run, tmp_path):
     assert status["discretization"] == "ok"
     assert status["frf"] == status["identification"] == status["synthesis"] == "cached"
     assert again["discrete"] == res["discrete"]
+
+
+def test_stage_results_hold_each_stage_by_its_type_and_hand_out_only_the_needed_ones():
+    import dataclasses
+
+    from rcrid.stages import RESULT_TYPES, ReportResult, StageResults
+
+    assert set(RESULT_TYPES) == {s.name for s in pipeline.STAGES}
+    assert [f.name for f in dataclasses.fields(StageResults)] == [s.name for s in
+                                                                  pipeline.STAGES]
+    done = StageResults()
+    rep = ReportResult(path="report.html")
+    with pytest.raises(TypeError):
+        done.set("frf", rep)  # a result of another stage
+    with pytest.raises(TypeError):
+        StageResults(report={"path": "report.html"})  # a dict is not a result
+    with pytest.raises(KeyError):
+        done.get("nonsense")
+    done.set("report", rep)
+    assert done.report is rep and "report" in done and "frf" not in done
+    assert done.names() == ["report"]
+    view = done.only(("frf", "experimental"))
+    assert view.report is None and view.names() == []
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rep.path = "other.html"
