@@ -38,8 +38,11 @@ from rcrid.codegen.discretize import DiscreteController
 from rcrid.dk import DKResult
 from rcrid.evaluate import ControllerEvaluation, TheoremCheck
 from rcrid.frf import FRF
+from rcrid.hil.runner import HILResult
 from rcrid.modelset import ModelSet
 from rcrid.ordersel import OrderSelection
+from rcrid.sim.results import CosimResult
+from rcrid.sim.setup import CosimSetup
 from rcrid.weights import LoopWeights
 
 __all__ = [
@@ -377,7 +380,7 @@ class ArtifactsResult(StageResult):
 
     stage: ClassVar[str] = "artifacts"
 
-    setup: Any
+    setup: CosimSetup
     hil_frames: tuple
 
 
@@ -398,7 +401,7 @@ class CosimStageResult(StageResult):
     stage: ClassVar[str] = "cosim"
 
     summary: dict[str, Any]
-    result: Any
+    result: CosimResult
 
 
 @dataclass(frozen=True)
@@ -416,7 +419,7 @@ class HILStageResult(StageResult):
     stage: ClassVar[str] = "hil"
 
     summary: dict[str, Any]
-    result: Any
+    result: HILResult
 
 
 @dataclass(frozen=True)
