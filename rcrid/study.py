@@ -756,7 +756,8 @@ class HILSpec:
     nodes: str = _opt(
         _Enum("python", "compiled"), default="python",
         doc="target emulator and controller node: the Python nodes (reference) or the "
-        "compiled C nodes (lock-step over the virtual transport)",
+        "compiled C nodes (lock-step in one program over virtual; otherwise, and always in "
+        "wall-clock, two processes over 127.0.0.1 UDP or socketcan)",
     )
 
 
@@ -893,7 +894,8 @@ class VerifySpec:
     )
     settle_band_m: float | None = _opt(
         _Float(gt=0, unit="m"), default=None,
-        doc="half-width of the settling band of max_settling_time_s (required with it)",
+        doc="half-width of the settling band of max_settling_time_s and max_recovery_time_s "
+        "(required with them)",
     )
     max_overshoot: float | None = _opt(
         _Float(ge=0), default=None,
@@ -904,6 +906,12 @@ class VerifySpec:
         _Float(ge=0, le=1), default=None,
         doc="upper limit of the fraction of samples with any actuator at or beyond its DAC "
         "limit; a loop that rides the rails is not the designed loop",
+    )
+    max_recovery_time_s: float | None = _opt(
+        _Float(ge=0, unit="s"), default=None,
+        doc="upper limit of the time from the last sample with an actuator at its limit until "
+        "the error stays within settle_band_m (the translational coordinates); passes when "
+        "nothing saturates; recovery from saturation",
     )
     max_reference_deviation: float | None = _opt(
         _Float(ge=0), default=None,
@@ -929,6 +937,8 @@ class VerifySpec:
     def _check(self):
         if self.max_settling_time_s is not None and self.settle_band_m is None:
             yield "settle_band_m", "a band in m, required with max_settling_time_s"
+        if self.max_recovery_time_s is not None and self.settle_band_m is None:
+            yield "settle_band_m", "a band in m, required with max_recovery_time_s"
 
 
 _SECTIONS: dict[str, type] = {
@@ -1198,13 +1208,6 @@ def _cross_checks(b: dict[str, Any]) -> list[str]:
     errs = list(cases.get_case(b["plant"].kind).check_tables(b))
     design: DesignSpec = b["design"]
     deploy: DeploySpec = b["deploy"]
-    hil: HILSpec = b["hil"]
-    if hil.nodes == "compiled" and (hil.mode != "lockstep" or hil.transport != "virtual"):
-        errs.append(
-            f'hil.nodes = "compiled": expected hil.mode = "lockstep" and hil.transport = '
-            f'"virtual" (got "{hil.mode}", "{hil.transport}"); the compiled nodes run '
-            'lock-step in one program, or set hil.nodes = "python"'
-        )
     nyquist = deploy.fs_hz / 2
     if not design.fbw_hz < nyquist:
         errs.append(

@@ -304,7 +304,8 @@ def _same(a, b, path="result", seen=None):
 class _Record:
     """What :func:`pipeline._record` writes, without a run folder."""
 
-    def __init__(self):
+    def __init__(self, study):
+        self.study = study
         self.results: dict = {}
         self.artifacts: dict = {}
 
@@ -317,11 +318,11 @@ def test_every_stage_result_round_trips_through_the_cache(small_run):
     the same, field by field, and it gives back the results.json sections of the run."""
     from rcrid.stages import RESULT_TYPES, ReportResult
 
-    _, out, _ = small_run
+    study, out, _ = small_run
     # the folder as it is now (another test reruns into it with a changed [cosim])
     res = json.loads((out / "results.json").read_text())
     keys = {name: st["key"] for name, st in res["stages"].items()}
-    rec = _Record()
+    rec = _Record(study)
     for st in pipeline.STAGES:
         if not st.cached:
             continue
