@@ -1,44 +1,10 @@
 """The Python API of rcrid: one function per step, systems in and out as python-control objects.
 
 The chain from data to a deployable controller is ``FRF -> identify -> synthesize ->
-discretize -> generate_c / build_fmus -> cosimulate -> rehearse``; :func:`run_study` runs
-all of it from a study file into a run folder, with caching and a report. Every function
-here is a thin wrapper over the stage code that the ``rcrid`` command runs, so a result
-computed through the API is the one the pipeline computes for the same settings.
-
-Notes
------
-Units and conventions:
-
-* Frequency arguments named ``omega`` are angular frequencies in rad/s, as in
-  python-control. Keywords that end in ``_hz`` are in Hz, and only where the study file
-  uses Hz (``fbw_hz``, ``fs_hz``, ``prewarp_hz``). An :class:`~rcrid.frf.FRF` stores its grid
-  in Hz (``f_hz``) with ``H`` of shape ``(N, ny, nu)``; ``FRF.omega`` is the same grid in
-  rad/s, and :meth:`~rcrid.frf.FRF.to_frd` / :meth:`~rcrid.frf.FRF.from_frd` convert to and
-  from python-control's ``FrequencyResponseData`` (``(ny, nu, N)`` on rad/s).
-* Systems are :class:`control.StateSpace`. The three-mass plant is identified and controlled
-  in force units (N -> m); a controller designed that way outputs N, and dividing it by the
-  actuator constant (N/V) gives the deployable controller in V (``C / k_act``).
-* Nothing here draws on screen or switches the matplotlib backend; figures are PNG files,
-  written with matplotlib's object API only when a folder is given (``figures_dir``, or the
-  ``workdir`` of :func:`cosimulate`).
-
-Examples
---------
-Identify a model set of the three-mass system from its exact FRF and check it:
-
->>> import numpy as np
->>> import rcrid
->>> from rcrid.plants import three_mass
->>> P = three_mass()                                     # StateSpace, N -> m
->>> frf = rcrid.FRF.from_system(P, np.logspace(-1, 3, 300))
->>> frf.H.shape, frf.to_frd().frdata.shape
-((300, 1, 1), (1, 1, 300))
->>> ident = rcrid.identify(frf, fbw_hz=3.5, orders=(2, 4), progress_bar=False)
->>> ident.selected_order in ident.model_sets, ident.gamma.shape
-(True, (2,))
->>> bool(ident.W[ident.orders.index(ident.selected_order)] == min(ident.W))
-True
+discretize -> generate_c / build_fmus -> cosimulate -> rehearse``; :func:`run_study` runs all
+of it from a study file into a run folder. Every function is a thin wrapper over the stage
+code that the ``rcrid`` command runs, so the API computes what the pipeline computes; units
+and conventions (rad/s ``omega``, Hz only in ``_hz`` keywords) are in ``docs/api.md``.
 """
 
 from __future__ import annotations
@@ -193,6 +159,34 @@ def identify(frf: FRF, fbw_hz: float, orders=(2, 4, 6, 8), *, alpha: float = 0.0
     ------
     rcrid.errors.IdentificationError
         No valid model set at ``nx0``.
+
+    Notes
+    -----
+    Frequency arguments named ``omega`` are angular frequencies in rad/s, as in python-control;
+    keywords that end in ``_hz`` are in Hz, only where the study file uses Hz (``fbw_hz``,
+    ``fs_hz``, ``prewarp_hz``). An :class:`~rcrid.frf.FRF` stores its grid in Hz (``f_hz``)
+    with ``H`` of shape ``(N, ny, nu)``; ``FRF.omega`` is the same grid in rad/s, and
+    :meth:`~rcrid.frf.FRF.to_frd` / :meth:`~rcrid.frf.FRF.from_frd` convert to and from
+    python-control's ``FrequencyResponseData`` (``(ny, nu, N)`` on rad/s). The three-mass plant
+    is identified and controlled in force units (N -> m); dividing its controller by the
+    actuator constant (N/V) gives the deployable controller in V (``C / k_act``).
+
+    Examples
+    --------
+    Identify a model set of the three-mass system from its exact FRF and check it:
+
+    >>> import numpy as np
+    >>> import rcrid
+    >>> from rcrid.plants import three_mass
+    >>> P = three_mass()                                     # StateSpace, N -> m
+    >>> frf = rcrid.FRF.from_system(P, np.logspace(-1, 3, 300))
+    >>> frf.H.shape, frf.to_frd().frdata.shape
+    ((300, 1, 1), (1, 1, 300))
+    >>> ident = rcrid.identify(frf, fbw_hz=3.5, orders=(2, 4), progress_bar=False)
+    >>> ident.selected_order in ident.model_sets, ident.gamma.shape
+    (True, (2,))
+    >>> bool(ident.W[ident.orders.index(ident.selected_order)] == min(ident.W))
+    True
     """
     from rcrid.controllers import experimental_controller
     from rcrid.ordersel import select_order
@@ -278,6 +272,8 @@ def synthesize(ident: Identification, *, order: int | None = None, omega=None,
     Returns
     -------
     Synthesis
+        Robust controller C_RP (``nu`` x ``ny``, continuous, model units), the DK history,
+        the certified J_WC and the orders before and after reduction.
     """
     from rcrid.dk import dk_iteration
     from rcrid.evaluate import worst_case
@@ -329,7 +325,7 @@ class Discretization:
     ----------
     sys : control.StateSpace
         Discrete controller in shift form, ``dt = 1 / fs_hz``.
-    delta : codegen.discretize.DiscreteController
+    delta : rcrid.codegen.discretize.DiscreteController
         The same controller in delta-operator form (what :func:`generate_c` realizes; better
         conditioned than ``sys`` at high sample rates).
     report : dict
@@ -368,6 +364,8 @@ def discretize(controller, fs_hz: float, method: str = "tustin", *, prewarp: boo
     Returns
     -------
     Discretization
+        Discrete controller (``dt = 1 / fs_hz``) in shift and delta form, with the
+        frequency-response error and the delayed closed-loop check.
 
     Examples
     --------
@@ -402,15 +400,17 @@ def generate_c(controller, name: str, outdir: str | Path, *, precision: str = "d
     name : str
         C identifier, the prefix of every symbol (``NAME_step``...).
     outdir : path
-    precision : {"double", "float"}
+        Folder for the two files (created if needed).
+    precision : {"double", "float32"}
+        Arithmetic of the generated C.
     u_min, u_max : float
         Output clamp (actuator range, V).
     **kwargs
-        Passed to :func:`codegen.csource.generate_c` (anti-windup, signal names and units).
+        Passed to :func:`rcrid.codegen.csource.generate_c` (anti-windup, signal names and units).
 
     Returns
     -------
-    codegen.csource.CSources
+    rcrid.codegen.csource.CSources
         ``.header`` and ``.source`` paths; unpacks as ``h, c = ...``.
     """
     from rcrid.codegen.csource import generate_c as _generate_c
@@ -420,7 +420,23 @@ def generate_c(controller, name: str, outdir: str | Path, *, precision: str = "d
 
 
 def load_study(path):
-    """Read and validate a study file (TOML); see docs/study-reference.md."""
+    """Read and validate a study file (TOML).
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.toml`` study file, or the name of a shipped study.
+
+    Returns
+    -------
+    rcrid.study.Study
+        Immutable, every default filled in (keys in ``docs/study-reference.md``).
+
+    Raises
+    ------
+    rcrid.errors.StudyError
+        Every problem of the file, each naming its key.
+    """
     from rcrid.study import load_study as _load
 
     return _load(path)
@@ -513,11 +529,11 @@ def rehearse(study, setup, workdir: str | Path, *, transport: str = "virtual",
         python-can virtual bus, TCP loopback, or a (v)can interface.
     mode : {"lockstep", "wallclock"}
     **kwargs
-        Passed to :func:`hil.rehearsal.rehearse` (``duration_s``, ``rate_hz``, faults...).
+        Passed to :func:`rcrid.hil.rehearsal.rehearse` (``duration_s``, ``rate_hz``, faults...).
 
     Returns
     -------
-    hil.runner.HILResult
+    rcrid.hil.runner.HILResult
         Time series, frame statistics and ``summary()``.
     """
     from rcrid.hil.rehearsal import rehearse as _rehearse
