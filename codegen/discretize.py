@@ -4,7 +4,7 @@ A discrete controller is kept as ``x[k+1] = x[k] + Ts * (A_d x[k] + B_d e[k])``,
 ``u[k] = C_d x[k] + D_d e[k]``, with ``A_d`` and ``B_d`` computed directly (never as
 ``(Phi - I) / Ts``), so that a pole's distance to ``z = 1`` keeps full relative precision.
 :func:`discretize` (Tustin or ZOH, formulas in its Notes), :func:`freqresp_error` and
-:func:`closed_loop_check` (ZOH plant, one sample of delay) make and check it.
+:func:`closed_loop_check` (ZOH plant, ``delay_samples`` of delay) make and check it.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
-import scipy.linalg as sla
 
 from rcrid.errors import CodegenError, InputError
 from rcrid.lti import ss_matrices as _ss_matrices
+from rcrid.lti import zoh
 
 __all__ = [
     "DiscreteController",
@@ -27,7 +27,6 @@ __all__ = [
     "freqresp_continuous",
     "freqresp_delta",
     "freqresp_error",
-    "zoh_delta",
 ]
 
 
@@ -124,19 +123,6 @@ def _resolvent(A, B, C, D, s):
     M = s[:, None, None] * np.eye(n)[None] - A[None]
     X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (s.size,) + B.shape))
     return C[None] @ X + D[None]
-
-
-def zoh_delta(A, B, ts):
-    """Delta-operator ZOH matrices ``(A Psi, Psi B)`` with ``Psi = (1/Ts) int_0^Ts e^{As} ds``."""
-    n = A.shape[0]
-    if n == 0:
-        return A.copy(), B.copy()
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = A * ts
-    M[:n, n:] = np.eye(n) * ts
-    E = sla.expm(M)
-    Psi = E[:n, n:] / ts
-    return A @ Psi, Psi @ B
 
 
 def crossover_frequency(plant, controller, f_min_hz=1e-3, f_max_hz=None, n_grid=4000):
@@ -259,7 +245,7 @@ def discretize(controller, fs, method="tustin", prewarp_hz=None, plant=None):
     elif method == "zoh":
         if prewarp_hz is not None:
             raise InputError("prewarp_hz applies to method='tustin' only")
-        Ad, Bd = zoh_delta(A, B, ts)
+        Ad, Bd = zoh(A, B, ts, delta=True)
         Cd, Dd = C.copy(), D.copy()
     else:
         raise InputError(f"unknown discretization method {method!r}; use 'tustin' or 'zoh'")
@@ -321,7 +307,7 @@ def closed_loop_check(plant, dctrl, delay_samples=1):
         raise InputError(f"plant is {ny}x{nu} but controller is "
                          f"{dctrl.noutputs}x{dctrl.ninputs}; need controller nu x ny")
     ts = dctrl.ts
-    Apd, Bpd = zoh_delta(Ap, Bp, ts)
+    Apd, Bpd = zoh(Ap, Bp, ts, delta=True)
     d = int(delay_samples)
     if d < 0:
         raise InputError("delay_samples must be >= 0")

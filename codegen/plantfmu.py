@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
 from rcrid.codegen.fmu import (
     FmuSpec,
     FmuVariable,
@@ -24,14 +23,19 @@ from rcrid.codegen.fmu import (
 
 from rcrid.errors import CodegenError, InputError
 from rcrid.lti import ss_matrices as _ss_matrices
+from rcrid.lti import zoh
 
 __all__ = [
     "PlantModel",
-    "zoh_matrices",
     "plant_model_from_definition",
     "three_mass_model",
     "plant_fmu_spec",
     "build_plant_fmus",
+    "build_plant_file",
+    "build_default_plant_fmus",
+    "load_plant_model",
+    "plant_step",
+    "default_build_dir",
     "plant_variable_names",
     "reference_noise",
     "DEFAULT_STEP",
@@ -135,22 +139,6 @@ class PlantModel:
         return self.k_act / self.k_nominal
 
 
-def zoh_matrices(A, B, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ZOH discretization ``Ad = expm(A h)``, ``Bd = int_0^h expm(A s) ds B``.
-
-    Computed from one matrix exponential of the augmented matrix ``[[A, B], [0, 0]] h``
-    (Van Loan), which is exact for singular ``A`` (rigid-body modes).
-    """
-    A = np.atleast_2d(np.asarray(A, dtype=float))
-    B = np.atleast_2d(np.asarray(B, dtype=float))
-    nx, nu = B.shape
-    M = np.zeros((nx + nu, nx + nu))
-    M[:nx, :nx] = A * h
-    M[:nx, nx:] = B * h
-    E = scipy.linalg.expm(M)
-    return E[:nx, :nx].copy(), E[:nx, nx:].copy()
-
-
 def three_mass_model() -> PlantModel:
     """Three-mass plant of the data file ``fmus/three_mass.toml``.
 
@@ -164,9 +152,9 @@ def three_mass_model() -> PlantModel:
 
 
 def _fmus_dir() -> Path:
-    import importlib.resources
+    from rcrid.plants import _fmus_dir
 
-    return Path(str(importlib.resources.files("rcrid.fmus")))
+    return _fmus_dir()
 
 
 def _attr(defn, *names, default=None):
@@ -243,7 +231,7 @@ def plant_fmu_spec(model: PlantModel, step: float = DEFAULT_STEP, *,
         raise InputError(f"internal step must be positive, got {step!r}")
     nx, nu, ny = model.A.shape[0], model.B.shape[1], model.C.shape[0]
     nq = 0 if model.Ty is None else model.Ty.shape[0]
-    Ad, Bd = zoh_matrices(model.A, model.B, step)
+    Ad, Bd = zoh(model.A, model.B, step)
     if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(Bd))):
         raise CodegenError(f"ZOH discretization of {model.name} with h={step} is not finite")
 
@@ -359,3 +347,51 @@ def reference_noise(seed: int, step: int, channel: int) -> float:
     u1 = _uniform01(seed, step, 2 * channel)
     u2 = _uniform01(seed, step, 2 * channel + 1)
     return float(np.sqrt(-2.0 * np.log(u1)) * np.cos(6.283185307179586 * u2))
+
+
+def default_build_dir() -> Path:
+    """``fmus/build`` next to the shipped plant data files."""
+    from rcrid.plants import _fmus_dir
+
+    return _fmus_dir() / "build"
+
+
+def load_plant_model(path) -> PlantModel:
+    """Read and validate a plant data file into a :class:`PlantModel`.
+
+    Validation (missing or inconsistent fields, named in the error) is done by
+    :func:`rcrid.plants.load_plant_file`; a file that fails it is refused here, before
+    anything is generated.
+    """
+    from rcrid.plants import load_plant_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"plant data file not found: {path}")
+    return plant_model_from_definition(load_plant_file(path))
+
+
+def plant_step(model, default: float = 1e-4) -> float:
+    """Internal step h: the model's deployment sample time, else ``default``."""
+    ts = getattr(model, "ts", None)
+    return float(ts) if ts else default
+
+
+def build_plant_file(path, out_dir=None, *, step: float | None = None,
+                     versions=(2, 3)) -> dict[int, Path]:
+    """Build the plant FMUs of one data file; returns FMI version -> ``.fmu`` path
+    (default folder :func:`default_build_dir`, default step :func:`plant_step`)."""
+    model = load_plant_model(path)
+    out = Path(out_dir) if out_dir is not None else default_build_dir()
+    return build_plant_fmus(model, out, step=step or plant_step(model), versions=versions)
+
+
+def build_default_plant_fmus(out_dir=None, versions=(2, 3)) -> dict[tuple[str, int], Path]:
+    """Build every shipped plant FMU; returns ``(name, version) -> path``."""
+    from rcrid.plants import plant_file, shipped_plants
+
+    paths = {}
+    for name in shipped_plants():
+        for v, p in build_plant_file(plant_file(name), out_dir, versions=versions).items():
+            paths[(name, v)] = p
+    return paths

@@ -30,8 +30,7 @@ from rcrid.errors import CodegenError, HILError, InputError
 
 __all__ = ["PlantFMU", "build_nodes", "check_can_interface", "cpu_pair", "plant_fmu_info",
            "render_nodes", "spin_us",
-           "run_compiled_lockstep", "run_compiled_udp_lockstep", "run_compiled_wallclock",
-           "study_run_args"]
+           "run_compiled_lockstep", "run_compiled_udp_lockstep", "run_compiled_wallclock"]
 
 CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"]
 _KIND_CODE = {k: i + 1 for i, k in enumerate(FAULT_KINDS)}
@@ -101,7 +100,8 @@ def _byte_field(msg, name) -> tuple[int, int]:
 
 def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int, n_cu: int,
                  Ts: float, quant: float, u_min, u_max, wd_timeout: int, wd_recover: int,
-                 hb_period: int, Ty=None, Tu=None, name: str = "hil_node") -> str:
+                 hb_period: int, Ty=None, Tu=None, name: str = "hil_node",
+                 delay_samples: int = 1) -> str:
     """C source of the compiled nodes for one configuration (see Notes).
 
     Notes
@@ -111,7 +111,9 @@ def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int,
     signedness, scales, offsets, raw limits; heartbeat and status fields from the same DBC
     messages), the Tu/Ty maps are multiply-add lists of a sparse map, and the controller is
     the generated C core (:func:`rcrid.codegen.csource.generate_c`, used through the public
-    ``NAME_init/NAME_reset/NAME_step`` API of ``NAME.h`` at one call site).
+    ``NAME_init/NAME_reset/NAME_step`` API of ``NAME.h`` at one call site). The target's
+    I/O delay ``delay_samples`` is the compile-time FIFO depth ``DELAY - 1`` before the DAC,
+    as in :class:`rcrid.hil.target.TargetEmulator`.
     """
     import jinja2
 
@@ -149,7 +151,8 @@ def render_nodes(codec, plant: PlantFMU, *, cname: str, n_ref: int, n_meas: int,
         name=name, version=__version__, cname=cname, plant=plant, Ts=float(Ts),
         quant=float(quant), n_act=nu, n_sen=ny, n_ref=n_ref, n_meas=n_meas, n_cu=n_cu,
         wd_timeout=int(wd_timeout), wd_recover=int(wd_recover), hb_period=max(1, int(hb_period)),
-        n_pages=n_pages, is_fd=codec.is_fd, hb_tgt_id=HB_TGT_ID, hb_ctrl_id=HB_CTRL_ID,
+        delay_samples=int(delay_samples), n_pages=n_pages, is_fd=codec.is_fd,
+        hb_tgt_id=HB_TGT_ID, hb_ctrl_id=HB_CTRL_ID,
         status_id=STATUS_ID, u_min=umin, u_max=umax, sat_tol=[0.5 * x for x in lsb],
         frames={"act": _frames(codec.actuators, codec.act_bases),
                 "sen": _frames(codec.sensors, codec.sen_bases)},
@@ -304,7 +307,8 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
         src = render_nodes(codec, plant, cname=cname, n_ref=n_ref, n_meas=n_meas, n_cu=n_cu,
                            Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min, u_max=cfg.u_max,
                            wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
-                           hb_period=cfg.hb_period, Ty=Ty, Tu=Tu)
+                           hb_period=cfg.hb_period, Ty=Ty, Tu=Tu,
+                           delay_samples=cfg.delay_samples)
         exe = build_nodes(src, Path(csources.source), bd)
         # every frame a node can send: data frames (a duplicated sensor frame can complete
         # at most one set), heartbeats and status
@@ -365,7 +369,8 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
     return HILResult(mode="lockstep", transport="compiled", Ts=cfg.Ts,
                      t=np.arange(done) * cfg.Ts, y=y, s=s, v=v, state=state, new=new, r=r,
                      node_tick=node_tick, node_v=node_v, target=target, node=node,
-                     timing=timing, faults=faults, traffic=traffic, dbc_text=dbc_text)
+                     timing=timing, faults=faults, traffic=traffic, dbc_text=dbc_text,
+                     delay_samples=cfg.delay_samples)
 
 
 def _ctrl_sizes(csources) -> tuple[int, int, int]:
@@ -567,7 +572,8 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
         src = render_nodes(codec, plant, cname=csources.name, n_ref=n_ref, n_meas=n_meas,
                            n_cu=n_cu, Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min,
                            u_max=cfg.u_max, wd_timeout=cfg.wd_timeout,
-                           wd_recover=cfg.wd_recover, hb_period=cfg.hb_period, Ty=Ty, Tu=Tu)
+                           wd_recover=cfg.wd_recover, hb_period=cfg.hb_period, Ty=Ty, Tu=Tu,
+                           delay_samples=cfg.delay_samples)
         exe = build_nodes(src, Path(csources.source), bd)
         sen_codes, sen_mask, delay = fault_schedule(
             sen_faults, (N + 1) * (len(codec.sensors) + 2) if sen_faults else 0)
@@ -697,7 +703,7 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
                      Ts=cfg.Ts, t=np.arange(done) * cfg.Ts,
                      y=y, s=s, v=v, state=state, new=new, r=r, node_tick=node_tick,
                      node_v=node_v, target=target, node=node, timing=timing, faults=faults,
-                     traffic=traffic, dbc_text=dbc_text)
+                     traffic=traffic, dbc_text=dbc_text, delay_samples=cfg.delay_samples)
 
 
 def run_compiled_udp_lockstep(plant: PlantFMU, csources, signals: HILSignals, reference,
@@ -748,35 +754,3 @@ def _on_time_misses(miss, late, T) -> dict:
     n = int(ok.sum())
     return {"on_time_ticks": n, "deadline_misses_on_time": int((miss & ok).sum()),
             "deadline_miss_rate_on_time": float((miss & ok).sum() / n) if n else 0.0}
-
-
-def study_run_args(study, setup, c_dir: str | Path, *, duration_s: float | None = None,
-                   rate_hz: float | None = None, record: bool = True, rt_priority=None,
-                   fmi: int = 2):
-    """Arguments of :func:`run_compiled_lockstep` / :func:`run_compiled_wallclock` for a study.
-
-    Returns ``(args, kwargs)``: ``(plant, csources, signals, reference, cfg)`` and the
-    maps and disturbances of its scenario, the sensor and actuator frames sized as in
-    :func:`rcrid.hil.rehearsal.rehearse` (classic unless ``hil.can_fd`` or the range needs FD).
-    """
-    from rcrid.codegen.csource import generate_c
-    from rcrid.hil.rehearsal import frame_layout, hil_signals
-    from rcrid.hil.runner import HILConfig
-
-    from rcrid.cases import scenario_from_study
-
-    loop = setup.loop
-    sc = scenario_from_study(study, setup, duration_s=duration_s or study.hil.duration_s or None)
-    lay = frame_layout(setup, sc, bool(study.hil.can_fd))
-    sig = hil_signals(loop, lay["variant"] == "fd", study.name, sensor_lsb=lay["sensor_lsb_m"],
-                      actuator_bits=lay["actuator_bits"])
-    cfg = HILConfig(Ts=loop.Ts, n_ticks=sc.n_steps, u_min=loop.u_min, u_max=loop.u_max,
-                    quant=sc.quant, wd_timeout=study.hil.watchdog_ticks,
-                    wd_recover=study.hil.recover_frames,
-                    rate_hz=study.hil_rate_hz if rate_hz is None else rate_hz, record=record,
-                    rt_priority=rt_priority)
-    pp = setup.plant_ports
-    plant = plant_fmu_info(setup.plant_fmus[fmi], pp.inputs, pp.outputs, pp.start)
-    srcs = generate_c(setup.realization, f"{study.deploy.name}_hil", Path(c_dir))
-    return (plant, srcs, sig, sc.r, cfg), dict(Ty=loop.Ty, Tu=loop.Tu, d_in=sc.d_in,
-                                               w=sc.d_out + sc.noise)

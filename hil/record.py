@@ -21,20 +21,9 @@ from rcrid.hil.layout import HILCodec
 from rcrid.hil.target import ActuatorInput
 
 from rcrid.errors import HILError
+from rcrid.jsonable import to_jsonable
 
 __all__ = ["replay", "save_result"]
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def save_result(res, out_dir: str | Path, log_format: str = "blf") -> dict[str, Path]:
@@ -76,13 +65,19 @@ def save_result(res, out_dir: str | Path, log_format: str = "blf") -> dict[str, 
               for side, f in res.faults.items()}
     summary = {"summary": res.summary(), "target": res.target, "node": res.node,
                "faults": faults, "frames_logged": len(res.traffic)}
-    paths["summary"].write_text(json.dumps(_jsonable(summary), indent=2), encoding="utf-8")
+    paths["summary"].write_text(json.dumps(to_jsonable(summary), indent=2, allow_nan=False),
+                                encoding="utf-8")
     return paths
 
 
 def replay(log_path: str | Path, dbc_path: str | Path, *, u_min=-10.0, u_max=10.0,
-           wd_timeout: int = 10, wd_recover: int = 5) -> dict[str, np.ndarray]:
+           wd_timeout: int = 10, wd_recover: int = 5,
+           delay_samples: int = 1) -> dict[str, np.ndarray]:
     """Replay a HIL CAN log through the target's acceptance and watchdog logic.
+
+    ``u_min``, ``u_max``, ``wd_timeout``, ``wd_recover`` and ``delay_samples`` are the
+    target's settings of the recorded run (``delay_samples``: its I/O delay, written in
+    the run's ``summary.json``).
 
     Returns
     -------
@@ -93,7 +88,7 @@ def replay(log_path: str | Path, dbc_path: str | Path, *, u_min=-10.0, u_max=10.
     """
     db = load_dbc(Path(dbc_path))
     codec = HILCodec(db)
-    inp = ActuatorInput(codec, u_min, u_max, wd_timeout, wd_recover)
+    inp = ActuatorInput(codec, u_min, u_max, wd_timeout, wd_recover, delay_samples)
     first_sen = codec.sensors[0].frame_id
     sen_slots = {lay.frame_id: (b, lay.names) for lay, b in
                  zip(codec.sensors, codec.sen_bases, strict=True)}

@@ -43,7 +43,8 @@ def study(tmp_path_factory):
 
 
 def _run(study, tmp_path, **kw):
-    from rcrid.hil.compiled import run_compiled_wallclock, study_run_args
+    from rcrid.hil.compiled import run_compiled_wallclock
+    from rcrid.hil.rehearsal import study_run_args
 
     st, setup, wd = study
     args, akw = study_run_args(st, setup, wd / "c", duration_s=DUR, rate_hz=RATE,

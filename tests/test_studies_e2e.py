@@ -107,6 +107,16 @@ EXPECTED = {
 NAMES = list(shipped_studies())
 
 
+def _on_one_worker(name: str):
+    """pytest-xdist group of the tests of one study's reduced run (the ``runs`` fixture
+    makes it once per worker: all of its tests go to the same one)."""
+    return pytest.mark.xdist_group(f"study_{name}")
+
+
+#: the parameter ``name`` of the per-study tests, each in its study's group
+STUDY_PARAMS = [pytest.param(n, marks=_on_one_worker(n)) for n in NAMES]
+
+
 def _drop_none(obj):
     if isinstance(obj, dict):
         return {k: _drop_none(v) for k, v in obj.items() if v is not None}
@@ -154,7 +164,7 @@ def test_every_shipped_study_has_a_reduced_size_and_expected_figures():
         reduced_study(name, REDUCED[name])  # every override names an existing key
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", STUDY_PARAMS)
 def test_reduced_study_key_figures(name, runs):
     out, res = runs(name)
     assert res["status"] == "ok", res.get("error")
@@ -170,7 +180,7 @@ def test_reduced_study_key_figures(name, runs):
         res["selected_order"]
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", STUDY_PARAMS)
 def test_reduced_study_runs_every_stage(name, runs):
     out, res = runs(name)
     status = {s.name: res["stages"].get(s.name, {}).get("status") for s in pipeline.STAGES}
@@ -189,7 +199,7 @@ def test_reduced_study_runs_every_stage(name, runs):
         assert (out / "results.json").stat().st_size < 200_000
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", STUDY_PARAMS)
 def test_key_figure_tolerance_catches_a_10x_controller_gain(name, runs):
     """The J(Po, C_RP) check fails for the robust controller scaled by 10 or by 0.1."""
     from rcrid.closedloop import criterion_J
@@ -211,6 +221,7 @@ def test_key_figure_tolerance_catches_a_10x_controller_gain(name, runs):
         assert not bs.within(Jk, EXPECTED[name]["J_rp_true"], TOL["J_rp_true"]), (k, Jk)
 
 
+@_on_one_worker("three_mass_0p45hz")
 def test_the_0p45hz_rehearsal_carries_its_commands_at_their_resolution(runs):
     """The 0.45 Hz loop commands well below 1 mV, less than one LSB of int16 frames at
     +-10 V (0.305 mV): there the rehearsal saw 0 or one step and ran almost open loop. The
@@ -236,6 +247,7 @@ def test_the_0p45hz_rehearsal_carries_its_commands_at_their_resolution(runs):
     assert np.abs(y_hil - y_cos).max() <= 1e-4 * np.abs(y_cos).max()
 
 
+@_on_one_worker("three_mass_345hz")
 def test_the_345hz_move_saturates_the_actuator_briefly(runs):
     """The benchmark's anti-windup test: at least one case saturates the actuator briefly.
     The deployed robust controller of the 345 Hz study clamps on a few samples of the 1 mm
@@ -247,6 +259,7 @@ def test_the_345hz_move_saturates_the_actuator_briefly(runs):
     assert max(res["cosim"]["peak_error"].values()) < 0.1 * 1e-3  # < 10 % of the move
 
 
+@_on_one_worker("three_mass_3p5hz")
 def test_the_demo_blow_saturates_and_results_and_report_show_it(runs):
     """The demo's hammer blow clamps the actuator; results.json gives the samples at the
     limit per actuator and the recovery (the reduced run ends before the error is back in
@@ -290,6 +303,7 @@ def test_checker_verdicts():
     assert rows == {"a": "ok", "b": "XPASS"}
 
 
+@_on_one_worker("three_mass_345hz")
 def test_studies_script_checks_run_folders(runs, capsys, tmp_path):
     """``python -m benchmarks.studies --check`` on a reduced run: the table shows every
     documented figure, and the exit status is 1 since a reduced run differs from the
@@ -472,3 +486,41 @@ if __name__ == "__main__":  # print the key figures of the reduced runs (to revi
             figs = {k: (float(f"{v:.4g}") if isinstance(v, float) else v)
                     for k, v in bs.key_figures(res, out).items() if v is not None}
             print(f"{name!r}: {figs},")
+
+
+def _results_key_owners() -> dict[str, list[str]]:
+    """The table of docs/architecture.md: results.json key -> modules that compute it."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "architecture.md").read_text()
+    block = text.split("<!-- results-keys -->")[1].split("<!-- /results-keys -->")[0]
+    owners = {}
+    for line in block.splitlines():
+        cells = line.split("|")
+        if len(cells) < 4 or not cells[1].strip().startswith("`"):
+            continue
+        for key in re.findall(r"`([^`]+)`", cells[1]):
+            owners[key] = re.findall(r"`(rcrid[\w.]*)`", cells[2])
+    return owners
+
+
+def test_the_results_key_table_names_real_modules():
+    import importlib.util
+
+    owners = _results_key_owners()
+    assert len(owners) > 20
+    for key, mods in owners.items():
+        assert mods, f"{key}: no owner module in docs/architecture.md"
+        for m in mods:
+            assert importlib.util.find_spec(m) is not None, f"{key}: no module {m}"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_results_key_has_an_owner_in_the_architecture(name, runs):
+    """A reader finds the module behind any key of results.json in one step."""
+    out, _ = runs(name)
+    keys = set(json.loads((out / "results.json").read_text()))
+    missing = sorted(keys - set(_results_key_owners()))
+    assert not missing, (f"{name}: results.json keys missing from the table in "
+                         f"docs/architecture.md: {missing}")

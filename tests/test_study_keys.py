@@ -362,16 +362,13 @@ def test_every_verify_key_changes_the_checks(bases, key):
 
 
 # -- run-time effects the stage key cannot show --------------------------------------------
-@pytest.mark.xfail(strict=True, reason=(
-    "deploy.delay_samples reaches only the discretization check: the co-simulation and the "
-    "HIL rehearsal hard-code one sample of computational delay"))
 def test_delay_samples_reaches_the_cosimulation(tmp_path):
     from rcrid.cases import scenario_from_study, setup_for_study
 
     s = load_study("three_mass_3p5hz").replace({"deploy.delay_samples": 2,
                                                 "cosim.duration_s": 0.05,
-                                                "cosim.move_time_s": 0.02})
-    s = dataclasses.replace(s, cosim=dataclasses.replace(s.cosim, disturbances=()))
+                                                "cosim.move_time_s": 0.02,
+                                                "cosim.disturbances": []})
     setup = setup_for_study(s, tmp_path / "fmus", versions=(2,))
     res = setup.run(scenario_from_study(s, setup), engine="reference", fmi_version=2)
     assert res.meta["delay_samples"] == 2

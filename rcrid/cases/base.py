@@ -29,9 +29,9 @@ def _dims(plant) -> tuple[int, int]:
 
 
 def _kinds_with(key: str) -> list[str]:
-    from rcrid import cases
-
-    return [k for k in cases.known_kinds() if key in cases.get_case(k).plant_keys]
+    """The registered kinds that take ``plant.<key>`` (for hints in messages). The registry
+    (:mod:`rcrid.cases`, which imports this module) installs the lookup."""
+    return []
 
 
 class PlantCase:
@@ -379,7 +379,8 @@ class PlantCase:
         kw = dict(fs_hz=dep.fs_hz, u_min=dep.u_min, u_max=dep.u_max, method=dep.method,
                   prewarp_hz=dep.prewarp_hz if dep.prewarp else None, name=dep.name,
                   versions=versions, Tu=Tu, plant_fmus=self.given_plant_fmus(),
-                  codegen_options=self.codegen_options(controller_file))
+                  codegen_options=self.codegen_options(controller_file),
+                  delay_samples=dep.delay_samples)
         kw.update(overrides)
         return make_setup(self.plant_model(), C, workdir, **kw)
 

@@ -23,8 +23,9 @@ def register(subparsers) -> None:
         help="co-simulate the controller FMU against the plant FMU",
         description=(
             "Build the controller and plant FMUs of STUDY_OR_RUN, run the study's [cosim] "
-            "scenario (jerk-limited move, step disturbances, seeded sensor noise) with one "
-            "sample of computational delay, and write results and plots to --out."
+            "scenario (jerk-limited move, step disturbances, seeded sensor noise) with the "
+            "study's computational delay (deploy.delay_samples), and write results and plots "
+            "to --out."
         ),
     )
     p.add_argument("target", metavar="STUDY_OR_RUN", help="study file/name or run folder")
@@ -40,7 +41,7 @@ def register(subparsers) -> None:
                    help="auto: the run's controller if present, else C_exp; exp: C_exp")
     p.add_argument("--controller-file", default=None, metavar="NPZ",
                    help="controller file (rcrid.ctrlio) to co-simulate instead")
-    from rcrid.verify import add_verify_arguments
+    from rcrid.junit import add_verify_arguments
 
     add_verify_arguments(p)
     p.set_defaults(func=run)
@@ -83,9 +84,10 @@ def _load(path, study):
 
 def run(args: argparse.Namespace) -> int:
     from rcrid.cases import scenario_from_study, setup_for_study
+    from rcrid.jsonable import to_jsonable
     from rcrid.pipeline import cosim_saturation
     from rcrid.plots import cosim_figures
-    from rcrid.runfolder import RunFolder, to_jsonable
+    from rcrid.runfolder import RunFolder
     from rcrid.sim.results import save_results
 
     study, run_dir = _resolve(args.target)
@@ -118,14 +120,15 @@ def run(args: argparse.Namespace) -> int:
         summ = res.summary()
         summ["controller"] = ctrl_desc
         summ["saturation"] = to_jsonable(cosim_saturation(study, res))
-        summ["delay_samples"] = 1
         rf.results["cosim"] = summ
         from rcrid import verify
 
         rf.results["verify"] = verify.for_command(study, "cosim", "cosim", verify.cosim_checks(
             study.verify, res, reference=lambda: setup.reference(sc), setup=setup))
     _print_summary(summ, study.name, args.out)
-    return verify.conclude(rf.results["verify"], args, study, rf.results)
+    from rcrid.junit import conclude
+
+    return conclude(rf.results["verify"], args, study, rf.results)
 
 
 def _unit(name: str) -> str:

@@ -1,7 +1,7 @@
 """The pure-Python reference loop (:func:`simulate_reference`: ZOH plant, discrete
-controller stepper, one sample of delay) and the linear stability check of the sampled loop
-(:func:`closed_loop_poles`, :func:`check_stable`); the reference every co-simulation engine
-is tested against."""
+controller stepper, ``loop.delay_samples`` samples of computational delay) and the linear
+stability check of the sampled loop with that delay (:func:`closed_loop_poles`,
+:func:`check_stable`); the reference every co-simulation engine is tested against."""
 
 from __future__ import annotations
 
@@ -10,26 +10,14 @@ import time
 import numpy as np
 
 from rcrid.errors import InputError, StabilityError
-from rcrid.lti import ss_matrices as _plant_matrices
+from rcrid.lti import ss_matrices, zoh
+from rcrid.quantizer import quantize
 from rcrid.scenarios import Scenario
 from rcrid.sim.loop import LoopConfig
 from rcrid.sim.results import CosimResult
 
-__all__ = ["zoh", "StateSpaceStepper", "simulate_reference", "closed_loop_poles",
+__all__ = ["StateSpaceStepper", "simulate_reference", "closed_loop_poles",
            "check_stable"]
-
-
-def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretization ``(Ad, Bd)`` of ``dx/dt = A x + B u`` with step ``h``.
-
-    The same computation the plant FMU is built with
-    (:func:`rcrid.codegen.plantfmu.zoh_matrices`: one matrix exponential of
-    ``[[A, B], [0, 0]] * h``), so the reference and the FMU integrate identically.
-    """
-    from rcrid.codegen.plantfmu import zoh_matrices
-
-    A = np.atleast_2d(np.asarray(A, float))
-    return zoh_matrices(A, np.asarray(B, float).reshape(A.shape[0], -1), h)
 
 
 class StateSpaceStepper:
@@ -48,10 +36,10 @@ class StateSpaceStepper:
     """
 
     def __init__(self, sys, u_min=None, u_max=None):
-        if isinstance(sys, tuple):
-            A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in sys)
-        else:
-            A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (sys.A, sys.B, sys.C, sys.D))
+        # a python-control system, an (A, B, C, D) tuple, or any object with those matrices
+        # (the HIL controller process reads them without python-control)
+        mats = sys if isinstance(sys, tuple) else (sys.A, sys.B, sys.C, sys.D)
+        A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in mats)
         self.A, self.B, self.C, self.D = A, B, C, D
         self.n_ref = B.shape[1]
         self.n_act = C.shape[0]
@@ -105,7 +93,7 @@ def simulate_reference(
     CosimResult
     """
     loop.check_scenario(scenario)
-    A, B, C, D = _plant_matrices(plant)
+    A, B, C, D = ss_matrices(plant)
     if C.shape[0] != loop.n_out or B.shape[1] != loop.n_in:
         raise InputError(
             f"plant is {C.shape[0]}x{B.shape[1]}, loop expects {loop.n_out}x{loop.n_in}"
@@ -122,7 +110,9 @@ def simulate_reference(
     M = np.empty((N, loop.n_ref))
     U = np.empty((N, loop.n_act))
     V = np.empty((N, loop.n_in))
-    hold = np.zeros(loop.n_in)
+    # the last d clamped commands, oldest first (d = 0: the command acts at once)
+    d = loop.delay_samples
+    pipe = [np.zeros(loop.n_in) for _ in range(d)]
     gain = loop.input_gain
     u_prev_in = np.zeros(loop.n_in)
     t0 = time.perf_counter()
@@ -131,17 +121,19 @@ def simulate_reference(
         y = C @ x + D @ u_prev_in
         s = y + w[k]
         if q > 0:
-            s = q * np.floor(s / q + 0.5)
+            s = quantize(s, q)
         m = s if Ty is None else Ty @ s
         out = controller.step(scenario.r[k], m)
         u = np.asarray(out[0] if isinstance(out, tuple) else out, float).reshape(-1)
         v = u if Tu is None else Tu @ u
         vs = np.minimum(np.maximum(v, loop.u_min), loop.u_max)
-        u_in = gain * hold + scenario.d_in[k]
+        u_in = gain * (pipe[0] if d else vs) + scenario.d_in[k]
         for _ in range(substeps):
             x = Ad @ x + Bd @ u_in
         u_prev_in = u_in
-        hold = vs
+        if d:
+            pipe.pop(0)
+            pipe.append(vs)
         Y[k], M[k], U[k], V[k] = y, m, u, v
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
@@ -150,27 +142,39 @@ def simulate_reference(
 
 
 def closed_loop_poles(plant, ctrl_d, loop: LoopConfig) -> np.ndarray:
-    """Poles of the linear (unsaturated) sampled loop including the one-sample delay.
+    """Poles of the linear (unsaturated) sampled loop including ``loop.delay_samples``.
 
-    State ``[x_plant (ZOH), x_ctrl, hold]``; the plant feedthrough must be zero.
-    Raises :class:`StabilityError` never; returns the eigenvalues (z-plane).
+    State ``[x_plant (ZOH), x_ctrl, q_1, ..., q_d]`` with ``q_j[k] = Tu u[k - j]`` (the
+    delay line; the plant input is ``g q_d``, or ``g Tu u[k]`` for ``d = 0``); the plant
+    feedthrough must be zero. Raises :class:`StabilityError` never; returns the
+    eigenvalues (z-plane).
     """
-    A, B, C, D = _plant_matrices(plant)
+    A, B, C, D = ss_matrices(plant)
     if np.any(D != 0):
         raise InputError("closed_loop_poles assumes a strictly proper plant (D = 0)")
     Ad, Bd = zoh(A, B, loop.Ts)
-    Ac, Bc, Cc, Dc = _plant_matrices(ctrl_d)
+    Ac, Bc, Cc, Dc = ss_matrices(ctrl_d)
     Tu = np.eye(loop.n_in) if loop.Tu is None else loop.Tu
     Ty = np.eye(loop.n_out) if loop.Ty is None else loop.Ty
     n, nc, ni = Ad.shape[0], Ac.shape[0], loop.n_in
-    # e = -Ty C x ; u = Cc xc + Dc e ; hold+ = Tu u
-    F = np.zeros((n + nc + ni, n + nc + ni))
+    d = loop.delay_samples
+    N = n + nc + d * ni
+    # e = -Ty C x ; u = Cc xc + Dc e ; q_1+ = Tu u ; q_j+ = q_{j-1} ; plant input g q_d
+    F = np.zeros((N, N))
     F[:n, :n] = Ad
-    F[:n, n + nc:] = Bd * loop.input_gain
     F[n:n + nc, :n] = -Bc @ Ty @ C
     F[n:n + nc, n:n + nc] = Ac
-    F[n + nc:, :n] = -Tu @ Dc @ Ty @ C
-    F[n + nc:, n:n + nc] = Tu @ Cc
+    if d == 0:
+        Bg = Bd * loop.input_gain
+        F[:n, :n] += Bg @ (-Tu @ Dc @ Ty @ C)
+        F[:n, n:n + nc] = Bg @ Tu @ Cc
+    else:
+        F[:n, N - ni:] = Bd * loop.input_gain
+        F[n + nc:n + nc + ni, :n] = -Tu @ Dc @ Ty @ C
+        F[n + nc:n + nc + ni, n:n + nc] = Tu @ Cc
+        for j in range(1, d):
+            q = n + nc + j * ni
+            F[q:q + ni, q - ni:q] = np.eye(ni)
     return np.linalg.eigvals(F)
 
 
@@ -179,7 +183,8 @@ def check_stable(plant, ctrl_d, loop: LoopConfig, margin: float = 0.0) -> float:
     rho = float(np.max(np.abs(closed_loop_poles(plant, ctrl_d, loop))))
     if rho >= 1.0 - margin:
         raise StabilityError(
-            f"sampled closed loop (with one sample delay) is unstable: spectral radius {rho:.6f}; "
-            "lower the controller bandwidth or check the plant/controller units"
+            f"sampled closed loop (with {loop.delay_samples} sample(s) of delay) is unstable: "
+            f"spectral radius {rho:.6f}; lower the controller bandwidth or check the "
+            "plant/controller units"
         )
     return rho

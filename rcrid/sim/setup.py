@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from rcrid.errors import InputError
-from rcrid.scenarios import Scenario
+from rcrid.scenarios import Scenario, make_scenario
 from rcrid.sim.fmu import ControllerPorts, PlantPorts
 from rcrid.sim.loop import LoopConfig
 from rcrid.sim.master import CosimMaster
@@ -92,13 +92,53 @@ class CosimSetup:
             return self.reference(scenario)
         raise InputError(f"engine must be 'c', 'python' or 'reference', got {engine!r}")
 
+    def scenario(self, cosim, *, name: str = "cosim", duration_s: float | None = None) -> Scenario:
+        """The scenario of a ``[cosim]`` table (a study's ``cosim``) for this setup.
+
+        The move is on ``cosim.move_channel``: an index into :attr:`channel_index` (the
+        controlled coordinates of a designed block) when there is one, else into the
+        controlled coordinates. Input disturbances are given in the
+        plant model's input units (N for the three-mass system, V for the reticle stage)
+        and converted to FMU input volts. ``duration_s`` overrides ``cosim.duration_s``.
+        """
+        cs = cosim
+        loop = self.loop
+        axis = cs.move_channel
+        chan = self.channel_index
+        if chan is not None:
+            if axis >= len(chan):
+                raise InputError(f"cosim.move_channel {axis} is outside the {len(chan)} designed "
+                                 f"channels; set cosim.move_channel to 0..{len(chan) - 1}")
+            axis = int(chan[axis])
+        if axis >= loop.n_ref:
+            raise InputError(f"cosim.move_channel {axis} is out of range 0..{loop.n_ref - 1}")
+        ins, outs = [], []
+        for d in cs.disturbances:
+            if d.kind == "input_step":
+                if d.channel >= loop.n_in:
+                    raise InputError(f"input disturbance channel {d.channel} >= {loop.n_in}")
+                amp = d.amplitude / self.model_input_per_volt[d.channel]
+                ins.append({"t": d.time_s, "amplitude": amp, "channel": d.channel})
+            else:
+                if d.channel >= loop.n_out:
+                    raise InputError(f"output disturbance channel {d.channel} >= {loop.n_out}")
+                outs.append({"t": d.time_s, "amplitude": d.amplitude, "channel": d.channel})
+        return make_scenario(
+            Ts=loop.Ts, duration=cs.duration_s if duration_s is None else duration_s,
+            n_ref=loop.n_ref, n_in=loop.n_in, n_out=loop.n_out,
+            move={"distance": cs.move_m, "duration": cs.move_time_s, "t_start": cs.move_start_s,
+                  "axis": axis} if cs.move_m != 0 else None,
+            input_steps=ins, output_steps=outs, noise_sigma=cs.noise_std, seed=cs.seed,
+            quant=cs.quantization_m, name=name,
+        )
+
 
 def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0,
                u_min: float = -10.0, u_max: float = 10.0, ctrl_limit: float | None = None,
                method: str = "tustin", prewarp_hz: float | None = None,
                name: str = "ctrl", k_act: float | None = None, Tu=None,
                versions=(2, 3), plant_fmus: dict | None = None,
-               codegen_options: dict | None = None) -> CosimSetup:
+               codegen_options: dict | None = None, delay_samples: int = 1) -> CosimSetup:
     """Build the plant FMUs and the controller FMUs for ``controller`` in ``workdir``.
 
     Parameters
@@ -128,6 +168,8 @@ def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0
     codegen_options : dict, optional
         Extra keyword arguments of :func:`rcrid.codegen.csource.generate_c` (precision, fault
         policy, provenance).
+    delay_samples : int
+        Computational delay of the loop in samples (:class:`rcrid.sim.loop.LoopConfig`).
     """
     import control
 
@@ -176,7 +218,7 @@ def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0
                       u_max=u_max, Tu=Tu, Ty=Ty, input_gain=1.0,
                       input_names=list(pn["inputs"]), output_names=list(pn["outputs"]),
                       ref_names=[q for q in pn["decoupled"]] if Ty is not None
-                      else list(model.output_names))
+                      else list(model.output_names), delay_samples=delay_samples)
     if abs(real.ts - ts) > 1e-12 * ts:
         raise InputError(f"controller sample time {real.ts} differs from 1/fs_hz = {ts}")
     return CosimSetup(
