@@ -319,7 +319,7 @@ def test_bandwidth_crossing_on_a_grid_line_of_the_reticle_block():
     from rcrid.pipeline import plant_models
     from rcrid.study import load_study
 
-    P6 = plant_models(load_study("reticle_stage"))["Po"]
+    P6 = plant_models(load_study("reticle_stage")).Po
     for Po in (P6, reticle_block_plant(P6, [2, 3, 4], 20.0)):
         n = Po.ninputs
         C = experimental_controller(20.0, Po)
