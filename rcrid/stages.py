@@ -1,24 +1,6 @@
-"""Typed results of the pipeline stages: one frozen dataclass per stage, and the set of them.
-
-Notes
------
-Each stage of :mod:`rcrid.pipeline` returns one :class:`StageResult` (``FRFResult`` ...
-``ReportResult``); :class:`StageResults` holds those of a run, one attribute per stage
-(``p.synthesis.C_deploy``), and is what the stages, :mod:`rcrid.verify` and
-:mod:`rcrid.report` read. A result is written to its stage cache as the mapping of its
-fields (:meth:`StageResult.to_cache_payload`) and rebuilt through the constructor
-(:meth:`StageResult.from_cache_payload`): a cache payload whose fields are not exactly
-those of the class, or whose values are not of the declared types, is refused
-(:class:`rcrid.cachefile.CacheRefused`) and the stage recomputed.
-
-Units follow the study: frequencies named ``*_hz`` are in Hz, ``omega`` in rad/s;
-controllers are continuous python-control ``StateSpace`` from the controlled coordinates
-(m or rad) to the model's input units (N for the three-mass plant, V for the reticle
-block), except ``C_deploy`` and the discretization's ``controller``, which output volts.
-Dictionaries that are copied into results.json as they are (``FRFResult.info``,
-``IdentificationResult.orders``, ``DiscretizationResult.report``, the co-simulation and
-HIL ``summary``) keep their documented results.json keys (docs/results.md).
-"""
+"""Typed results of the pipeline stages: one frozen dataclass per stage
+(:class:`StageResult`), and the set of them of one run (:class:`StageResults`), with their
+units and their stage-cache form in the Notes of :class:`StageResults`."""
 
 from __future__ import annotations
 
@@ -451,6 +433,25 @@ class StageResults:
 
     A stage receives the ones it needs (``StageResults.only``), so that it cannot read a
     stage outside its cache key.
+
+    Notes
+    -----
+    Each stage of :mod:`rcrid.pipeline` returns one :class:`StageResult` (``FRFResult`` ...
+    ``ReportResult``); this class holds those of a run, one attribute per stage
+    (``p.synthesis.C_deploy``), and is what the stages, :mod:`rcrid.verify` and
+    :mod:`rcrid.report` read. A result is written to its stage cache as the mapping of its
+    fields (:meth:`StageResult.to_cache_payload`) and rebuilt through the constructor
+    (:meth:`StageResult.from_cache_payload`): a cache payload whose fields are not exactly
+    those of the class, or whose values are not of the declared types, is refused
+    (:class:`rcrid.cachefile.CacheRefused`) and the stage recomputed.
+
+    Units follow the study: frequencies named ``*_hz`` are in Hz, ``omega`` in rad/s;
+    controllers are continuous python-control ``StateSpace`` from the controlled coordinates
+    (m or rad) to the model's input units (N for the three-mass plant, V for the reticle
+    block), except ``C_deploy`` and the discretization's ``controller``, which output volts.
+    Dictionaries that are copied into results.json as they are (``FRFResult.info``,
+    ``IdentificationResult.orders``, ``DiscretizationResult.report``, the co-simulation and
+    HIL ``summary``) keep their documented results.json keys (docs/results.md).
     """
 
     frf: FRFResult | None = None
