@@ -22,6 +22,7 @@ import pytest
 from benchmarks import studies as bs
 from rcrid import pipeline
 from rcrid.study import load_study, shipped_studies, study_from_dict
+from tests._studydata import drop_none
 
 #: the reticle study's block option: z/Rx/Ry designed, x/y/Rz closed by C_exp
 RETICLE_BLOCK = {"design.block": ["z", "Rx", "Ry"], "design.pcc_indices": [],
@@ -117,14 +118,6 @@ def _on_one_worker(name: str):
 STUDY_PARAMS = [pytest.param(n, marks=_on_one_worker(n)) for n in NAMES]
 
 
-def _drop_none(obj):
-    if isinstance(obj, dict):
-        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
-    if isinstance(obj, list):
-        return [_drop_none(v) for v in obj]
-    return obj
-
-
 def reduced_study(name: str, overrides: dict):
     """The shipped study ``name`` with the dotted keys of ``overrides`` replaced (list items
     by index, e.g. ``cosim.disturbances.0.time_s``), re-validated like a study file."""
@@ -138,7 +131,7 @@ def reduced_study(name: str, overrides: dict):
         if isinstance(node, dict) and last not in node:
             raise KeyError(f"{dotted}: no such key in study {name!r}")
         node[last] = value
-    return study_from_dict(_drop_none(data), source=base.source)
+    return study_from_dict(drop_none(data), source=base.source)
 
 
 @pytest.fixture(scope="module")

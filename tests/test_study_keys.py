@@ -26,6 +26,7 @@ from rcrid import pipeline, verify
 from rcrid import study as study_mod
 from rcrid.errors import StudyError
 from rcrid.study import load_study, study_from_dict
+from tests._studydata import drop_none
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -74,14 +75,6 @@ def _set(data: dict, dotted: str, value) -> None:
         node[int(last)] = value
     else:
         node[last] = value
-
-
-def _drop_none(obj):
-    if isinstance(obj, dict):
-        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
-    if isinstance(obj, list):
-        return [_drop_none(v) for v in obj]
-    return obj
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,7 +137,7 @@ def _bases(fmu: Path) -> list[dict]:
     value is used (a key of one plant kind needs a study of that kind)."""
     def load(p):
         s = load_study(p)
-        return {"data": _drop_none(s.to_dict()), "source": s.source}
+        return {"data": drop_none(s.to_dict()), "source": s.source}
 
     shipped = study_mod.shipped_studies()
     fmu_study = {"data": {
@@ -161,7 +154,7 @@ def _bases(fmu: Path) -> list[dict]:
 
 def _build(data: dict, source):
     try:
-        return study_from_dict(_drop_none(data), source=source)
+        return study_from_dict(drop_none(data), source=source)
     except StudyError:
         return None
 
@@ -174,7 +167,7 @@ def _changed(base: dict, key: str, special: dict):
     """
     f = FIELDS[key]
     check = f.metadata["check"]
-    data = _drop_none(_deepcopy(base["data"]))
+    data = drop_none(_deepcopy(base["data"]))
     if ".0." in key:  # an item of an array of tables: the base needs one entry
         arr = key.split(".0.")[0]
         if not _get(data, arr):
@@ -344,7 +337,7 @@ def test_every_verify_key_changes_the_checks(bases, key):
     name = key.split(".", 1)[1]
     if name in verify.CRITERIA and verify.CRITERIA[name].stage == "hil":
         # evaluated on a rehearsal result: setting it adds its criterion to the hil stage
-        s0 = study_from_dict(_drop_none({**bases[0]["data"], "verify": {}}),
+        s0 = study_from_dict(drop_none({**bases[0]["data"], "verify": {}}),
                              source=bases[0]["source"])
         s1 = s0.replace({key: 0.5 if name != "max_sensor_clamps" else 1})
         assert (name, getattr(s1.verify, name)) in verify._set(s1.verify, "hil")
