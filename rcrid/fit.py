@@ -587,12 +587,12 @@ def fit(prob: FitProblem, struct: RMFDStructure, options: FitOptions | None = No
     once in :class:`FitProblem`, so a SISO fit on 1000 lines spends most of its time in
     LAPACK.
     """
+    opt = options or FitOptions()
+    if opt.cold_start not in ("stalled", "always", "never"):
+        raise InputError(f"cold_start must be 'stalled', 'always' or 'never', got "
+                         f"{opt.cold_start!r}")
     with one_blas_thread():
         res = _fit(prob, struct, options, init_Minv, init_weights, accept, init_theta)
-        opt = options or FitOptions()
-        if opt.cold_start not in ("stalled", "always", "never"):
-            raise InputError(f"cold_start must be 'stalled', 'always' or 'never', got "
-                             f"{opt.cold_start!r}")
         warm = init_Minv is not None or init_weights is not None or init_theta is not None
         if warm:
             res.start = "warm"
