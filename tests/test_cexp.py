@@ -7,8 +7,8 @@ exact J must not be below the grid value.
 
 import pytest
 
+from rcrid.cexp import cexp_case
 from rcrid.cli import main
-from rcrid.commands.cexp import cexp_case
 
 REFERENCE = {
     # fBW: (bandwidth Hz, J on the benchmark grid, exact J, exact peak frequency Hz)

@@ -44,7 +44,7 @@ rcrid.hil.record rcrid.hil.rehearsal"""
 _cases = """rcrid.cases rcrid.cases.base rcrid.cases.three_mass rcrid.cases.two_mass
 rcrid.cases.reticle_stage rcrid.cases.state_space rcrid.cases.frf rcrid.cases.fmu"""
 _app = """rcrid.study rcrid.logsetup rcrid.runfolder rcrid.pipeline rcrid.stages rcrid.sweep
-rcrid.report
+rcrid.report rcrid.cexp
 rcrid.plots rcrid.verify rcrid.junit rcrid.api rcrid.cli rcrid.__main__ rcrid.commands
 rcrid.commands.run rcrid.commands.study rcrid.commands.demo rcrid.commands.sweep
 rcrid.commands.cexp rcrid.commands.codegen rcrid.commands.build_fmus rcrid.commands.cosim
