@@ -236,6 +236,31 @@ def fault_schedule(faults: dict | None, n: int) -> tuple[np.ndarray, np.ndarray,
     return codes, affected, int(faults.get("delay_frames", 3))
 
 
+def _build_and_schedule(codec, plant, csources, cfg, bd: Path, N: int, sizes, Ty, Tu,
+                        sen_faults, act_faults):
+    """Render and build the nodes of one run, and the fault schedules of its frames.
+
+    Returns ``(executable, (sen_codes, sen_mask, act_codes, act_mask, delay_frames))``.
+    Every frame a node can send is scheduled: data frames (a duplicated sensor frame can
+    complete at most one set), heartbeats and status.
+    """
+    n_ref, n_meas, n_cu = sizes
+    src = render_nodes(codec, plant, cname=csources.name, n_ref=n_ref, n_meas=n_meas,
+                       n_cu=n_cu, Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min,
+                       u_max=cfg.u_max, wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
+                       hb_period=cfg.hb_period, Ty=Ty, Tu=Tu, delay_samples=cfg.delay_samples)
+    exe = build_nodes(src, Path(csources.source), bd)
+    sen_codes, sen_mask, delay = fault_schedule(
+        sen_faults, (N + 1) * (len(codec.sensors) + 2) if sen_faults else 0)
+    act_codes, act_mask, delay_a = fault_schedule(
+        act_faults, (2 * N + 64) * (len(codec.actuators) + 1) if act_faults else 0)
+    if sen_faults and act_faults and delay != delay_a:
+        raise InputError("sensor and actuator faults must use the same delay_frames")
+    if act_faults:
+        delay = delay_a
+    return exe, (sen_codes, sen_mask, act_codes, act_mask, delay)
+
+
 def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, reference, cfg, *,
                           Ty=None, Tu=None, d_in=None, w=None, act_faults: dict | None = None,
                           sen_faults: dict | None = None, stall=None,
@@ -292,7 +317,6 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
         ref = ref.T
     if ref.ndim != 2 or not np.all(np.isfinite(ref)):
         raise InputError(f"reference must be a finite (N, n_r) array, got shape {ref.shape}")
-    cname = csources.name
     meta = _ctrl_sizes(csources)
     n_ref, n_meas, n_cu = meta
     if ref.shape[1] != n_ref:
@@ -304,22 +328,9 @@ def run_compiled_lockstep(plant: PlantFMU, csources, signals: HILSignals, refere
         build_dir = own_tmp.name
     bd = Path(build_dir)
     try:
-        src = render_nodes(codec, plant, cname=cname, n_ref=n_ref, n_meas=n_meas, n_cu=n_cu,
-                           Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min, u_max=cfg.u_max,
-                           wd_timeout=cfg.wd_timeout, wd_recover=cfg.wd_recover,
-                           hb_period=cfg.hb_period, Ty=Ty, Tu=Tu,
-                           delay_samples=cfg.delay_samples)
-        exe = build_nodes(src, Path(csources.source), bd)
-        # every frame a node can send: data frames (a duplicated sensor frame can complete
-        # at most one set), heartbeats and status
-        sen_codes, sen_mask, delay = fault_schedule(
-            sen_faults, (N + 1) * (len(codec.sensors) + 2) if sen_faults else 0)
-        act_codes, act_mask, delay_a = fault_schedule(
-            act_faults, (2 * N + 64) * (len(codec.actuators) + 1) if act_faults else 0)
-        if sen_faults and act_faults and delay != delay_a:
-            raise InputError("sensor and actuator faults must use the same delay_frames")
-        if act_faults:
-            delay = delay_a
+        exe, (sen_codes, sen_mask, act_codes, act_mask, delay) = _build_and_schedule(
+            codec, plant, csources, cfg, bd, N, (n_ref, n_meas, n_cu), Ty, Tu,
+            sen_faults, act_faults)
         st0, stn = (int(stall[0]), int(stall[1])) if stall else (0, 0)
         flags = (1 if d_in is not None else 0) | (2 if w is not None else 0) | \
             (4 if cfg.record else 0)
@@ -569,18 +580,9 @@ def run_compiled_wallclock(plant: PlantFMU, csources, signals: HILSignals, refer
     procs: list[subprocess.Popen] = []
     errs: list = []
     try:
-        src = render_nodes(codec, plant, cname=csources.name, n_ref=n_ref, n_meas=n_meas,
-                           n_cu=n_cu, Ts=cfg.Ts, quant=cfg.quant, u_min=cfg.u_min,
-                           u_max=cfg.u_max, wd_timeout=cfg.wd_timeout,
-                           wd_recover=cfg.wd_recover, hb_period=cfg.hb_period, Ty=Ty, Tu=Tu,
-                           delay_samples=cfg.delay_samples)
-        exe = build_nodes(src, Path(csources.source), bd)
-        sen_codes, sen_mask, delay = fault_schedule(
-            sen_faults, (N + 1) * (len(codec.sensors) + 2) if sen_faults else 0)
-        act_codes, act_mask, delay_a = fault_schedule(
-            act_faults, (2 * N + 64) * (len(codec.actuators) + 1) if act_faults else 0)
-        if act_faults:
-            delay = delay_a
+        exe, (sen_codes, sen_mask, act_codes, act_mask, delay) = _build_and_schedule(
+            codec, plant, csources, cfg, bd, N, (n_ref, n_meas, n_cu), Ty, Tu,
+            sen_faults, act_faults)
         flags = (1 if d_in is not None else 0) | (2 if w is not None else 0) | \
             (4 if cfg.record else 0)
         inp = bd / "input.bin"
