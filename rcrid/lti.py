@@ -8,7 +8,7 @@ import numpy as np
 
 from rcrid.errors import InputError
 
-__all__ = ["ss_matrices", "plain_ss", "zoh", "load_state_space"]
+__all__ = ["ss_matrices", "plain_ss", "zoh", "load_state_space", "spectral_split"]
 
 
 def ss_matrices(sys, what: str = "system", *, continuous: bool = False):
@@ -61,6 +61,65 @@ def plain_ss(sys, what: str = "system") -> control.StateSpace:
     """
     A, B, C, D = ss_matrices(sys, what)
     return control.ss(A, B, C, D, sys.dt)
+
+
+def spectral_split(A, B, C, select):
+    """Split ``(A, B, C)`` into two decoupled parts by the spectrum of ``A``.
+
+    An ordered real Schur form puts the eigenvalues chosen by ``select`` first, and a
+    Sylvester equation removes the coupling block, so that in the new coordinates
+    ``A = blkdiag(A1, A2)``: the transfer function is
+    ``C1 (sI - A1)^-1 B1 + C2 (sI - A2)^-1 B2``, and each part is the (unique) spectral
+    component of the system on its set of eigenvalues.
+
+    Parameters
+    ----------
+    A, B, C : ndarray
+        Shapes (n, n), (n, m), (p, n).
+    select : callable
+        ``select(lam) -> bool`` for an eigenvalue ``lam`` (complex); conjugate pairs must be
+        chosen together.
+
+    Returns
+    -------
+    first, second : tuple of ndarray
+        ``(A1, B1, C1)`` with the chosen eigenvalues (``A1`` quasi-upper triangular, its
+        eigenvalues on the diagonal) and ``(A2, B2, C2)`` with the others.
+    cond : float
+        ``1 + ||X||_2`` of the decoupling transformation ``[[I, X], [0, I]]``: the
+        condition number of the split (large when chosen and other eigenvalues are close).
+
+    Raises
+    ------
+    InputError
+        If the selection splits a conjugate pair or the Schur reordering loses it.
+    """
+    import scipy.linalg
+
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    C = np.asarray(C, float)
+    n = A.shape[0]
+    lam = np.linalg.eigvals(A) if n else np.zeros(0, complex)
+    chosen = np.array([bool(select(complex(x))) for x in lam], dtype=bool)
+    k = int(chosen.sum())
+    if k in (0, n):
+        empty = (np.zeros((0, 0)), np.zeros((0, B.shape[1])), np.zeros((C.shape[0], 0)))
+        full = (A.copy(), B.copy(), C.copy())
+        return (full, empty, 1.0) if k == n else (empty, full, 1.0)
+    T, Z, sdim = scipy.linalg.schur(A, output="real",
+                                    sort=lambda re, im: bool(select(complex(re, im))))
+    if sdim != k:
+        raise InputError(f"spectral split: {k} eigenvalues chosen but the ordered Schur form "
+                         f"has {sdim} (a conjugate pair split by the selection)")
+    T11, T12, T22 = T[:k, :k], T[:k, k:], T[k:, k:]
+    X = scipy.linalg.solve_sylvester(T11, -T22, -T12)
+    Bz = Z.T @ B
+    Cz = C @ Z
+    B1 = Bz[:k] - X @ Bz[k:]
+    C2 = Cz[:, k:] + Cz[:, :k] @ X
+    cond = 1.0 + float(np.linalg.norm(X, 2))
+    return (T11.copy(), B1, Cz[:, :k].copy()), (T22.copy(), Bz[k:].copy(), C2), cond
 
 
 def zoh(A, B, h: float, *, delta: bool = False) -> tuple[np.ndarray, np.ndarray]:

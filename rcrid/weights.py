@@ -227,43 +227,255 @@ def minimal_part(A, B, C, D, tol=1e-10):
                       np.asarray(d.D).T)
 
 
+#: relative distance of a controller pole from 0 or -w(fR) within which it is the weight's
+#: own pole and cancels exactly (rounding puts such poles about 1e-14 rad/s off)
+POLE_SNAP_RTOL = 1e-10
+#: a cluster of poles within POLE_WIDE |p| of such a point whose mean is within
+#: POLE_SNAP_RTOL of it is one repeated pole split by rounding (by about sqrt(eps) for a
+#: double pole)
+POLE_WIDE = 1e-6
+#: relative size below which a residue of the shaped controller is structurally zero
+RESIDUE_RTOL = 1e-8
+
+
 def shaped_controller_ss(C: control.StateSpace, weights: LoopWeights) -> control.StateSpace:
-    """Minimal realization of Cs = W1^-1 C W2^-1 (see :meth:`LoopWeights.shaped_controller`)."""
+    """Minimal realization of Cs = W1^-1 C W2^-1 (see :meth:`LoopWeights.shaped_controller`).
+
+    Parameters
+    ----------
+    C : control.StateSpace
+        Strictly proper controller, nu x ny.
+    weights : LoopWeights
+
+    Returns
+    -------
+    control.StateSpace
+        ``Cs``; its order is a function of the transfer function of ``C`` alone (the same for
+        every realization of ``C``, num/den or A, B, C, D, and for any BLAS).
+
+    Notes
+    -----
+    With ``a = w(fI)``, ``b = w(fR)``, ``Dk = diag(1/K)`` and ``Db = diag(1/b)``::
+
+        W1^-1 = Dk diag(s/(s + a)),   W2^-1 = (I + s Db) Dk
+
+    The cancellations are done by structure, not by a rank decision on rounding:
+
+    1. ``C`` is split into its spectral components (:func:`rcrid.lti.spectral_split`) at
+       ``s = 0`` (its integrators), at each ``s = -b`` (the poles of W2 that a controller
+       ``W1 Cs W2`` carries) and the rest. A cluster within ``POLE_SNAP_RTOL`` of such a
+       point is set to it exactly (``A0 = 0``, ``A_b = -b I``).
+    2. ``M = C W2^-1`` per component: ``Cp (sI-Ap)^-1 (Bp + Ap Bp Db) + Cp Bp Db``; on the
+       component at ``-b`` the input columns of the channels with ``b_k = b`` are exactly 0.
+    3. ``diag(s/(s+a)) M``, row j, by the exact division identity::
+
+           s/(s + a) M_j(s) = c_j A (A + aI)^-1 (sI - A)^-1 B' + D_j - a M_j(-a)/(s + a)
+
+       The integrator component has ``A0 = 0``, so its states drop out exactly; one new
+       state per channel at ``-a_j`` has the input ``-a_j M_j(-a_j)``, a value of the
+       transfer function (zero when ``C`` has the zeros of W1, as ``W1 Cs W2`` has).
+    4. The components at ``-b`` and the new states at ``-a`` have scalar dynamics, so their
+       minimal order is the rank of their residue matrix, an invariant of the transfer
+       function, decided with ``RESIDUE_RTOL`` against the size of the terms summed.
+
+    A controller pole at ``-a_j`` (or a weight with ``a_j = b_k``) has no such form; there
+    ``Cs`` is the exact series realization of order ``n + nu`` (no state removed). Repeated
+    integrators (a Jordan chain at ``s = 0``, e.g. a double integrator) are the one case
+    left to a numerical minimal realization (orthogonal staircases, :func:`minimal_part`),
+    whose rank decisions a rounding difference can change. The result
+    is checked against the pointwise product on a grid from ``fI/100`` to ``100 fR``.
+    """
     A, B, Cc, D = ss_matrices(C)
     if np.any(D != 0):
         raise InputError(
             "the controller must be strictly proper (D = 0): W2^-1 grows like s, so "
             "Cs = W1^-1 C W2^-1 would be improper"
         )
+    a = _w(weights.fI_hz)
+    b = _w(weights.fR_hz)
+    Dk = np.diag(1 / weights.K)
+    fchk = np.geomspace(np.min(weights.fI_hz) / 100, np.max(weights.fR_hz) * 100, 25)
+    ref = ((1 / weights.w1(fchk))[:, :, None] * freqresp(C, fchk)
+           * (1 / weights.w2(fchk))[:, None, :])
+    scale = np.maximum(np.abs(ref).max(axis=(1, 2)), np.finfo(float).tiny)[:, None, None]
+    Cs = _shaped_structural(A, B, Cc, a, b)
+    if isinstance(Cs, str):  # repeated integrators: the staircase reduction (rank decisions)
+        Cs = _shaped_minimal_numerical(A, B, Cc, weights, fchk, ref, scale)
+    elif Cs is None:
+        Cs = _shaped_series(A, B, Cc, weights)
+    else:
+        Ad, Bd, Cd, Dd = Cs
+        Cs = control.ss(Ad, Bd @ Dk, Dk @ Cd, Dk @ Dd @ Dk)
+    err = float(np.max(np.abs(freqresp(Cs, fchk) - ref) / scale))
+    if err > 1e-7:
+        raise InputError(  # pragma: no cover - a defect of the construction
+            f"cannot form the shaped controller Cs = W1^-1 C W2^-1 accurately (relative "
+            f"error {err:.3g} on the check grid)")
+    return control.ss(Cs.A, Cs.B, Cs.C, Cs.D, name="Cs")
+
+
+def _shaped_minimal_numerical(A, B, Cc, weights, fchk, ref, scale):
+    """The series realization reduced by orthogonal staircases (rank decisions at 1e-10,
+    then 1e-13), the first that matches the pointwise product; else the series itself."""
+    S = _shaped_series(A, B, Cc, weights)
+    for tol in (1e-10, 1e-13):
+        Cs = minimal_part(S.A, S.B, S.C, S.D, tol=tol)
+        if np.max(np.abs(freqresp(Cs, fchk) - ref) / scale) < 1e-7:
+            return Cs
+    return S
+
+
+def _shaped_series(A, B, Cc, weights):
+    """Cs = W1^-1 C W2^-1 as the exact realization of order n + nu (no state removed)."""
     Dk = np.diag(1 / weights.K)
     Dr = np.diag(1 / (weights.K * _w(weights.fR_hz)))
     # X = C W2^-1 = C Dk + s C Dr;  s Cc (sI-A)^-1 B = Cc (sI-A)^-1 A B + Cc B
     Bx = B @ Dk + A @ B @ Dr
     Dx = Cc @ B @ Dr
-    # Y = W1^-1 X, W1^-1 = Dk diag(s/(s+wI)).  s X = Cc (sI-A)^-1 A Bx + Cc Bx + s Dx
-    # Dk diag(1/(s+wI)) [Cc A (sI-A)^-1 Bx + Cc Bx] + Dk [Dx - diag(wI/(s+wI)) Dx]
-    # (A Bx commuted: Cc (sI-A)^-1 A Bx = Cc A (sI-A)^-1 Bx).  Realize with states [x; z]:
     #   x' = A x + Bx e,  z' = -WI z + (Cc A x + Cc Bx e - WI Dx e),  y = Dk z + Dk Dx e
     WI = np.diag(_w(weights.fI_hz))
     n, m = A.shape[0], weights.n
     Ay = np.block([[A, np.zeros((n, m))], [Cc @ A, -WI]])
     By = np.vstack([Bx, Cc @ Bx - WI @ Dx])
     Cy = np.hstack([np.zeros((m, n)), Dk])
-    Dy = Dk @ Dx
-    # the x-modes with A v = 0 (integrators of C) are now unobservable: y sees x only via Cc A x
-    # verify the reduction against the pointwise formula (it must not drop observable modes)
-    fchk = np.geomspace(np.min(weights.fI_hz) / 100, np.max(weights.fR_hz) * 100, 25)
-    ref = ((1 / weights.w1(fchk))[:, :, None] * freqresp(C, fchk)
-           * (1 / weights.w2(fchk))[:, None, :])
-    scale = np.maximum(np.abs(ref).max(axis=(1, 2)), np.finfo(float).tiny)[:, None, None]
-    for tol in (1e-10, 1e-13):
-        Cs = minimal_part(Ay, By, Cy, Dy, tol=tol)
-        if np.max(np.abs(freqresp(Cs, fchk) - ref) / scale) < 1e-7:
-            return control.ss(Cs.A, Cs.B, Cs.C, Cs.D, name="Cs")
-    Cs = control.ss(Ay, By, Cy, Dy)
-    if np.max(np.abs(freqresp(Cs, fchk) - ref) / scale) > 1e-7:  # pragma: no cover
-        raise InputError("cannot form the shaped controller Cs = W1^-1 C W2^-1 accurately")
-    return control.ss(Cs.A, Cs.B, Cs.C, Cs.D, name="Cs")  # non-minimal but exact
+    return control.ss(Ay, By, Cy, Dk @ Dx)
+
+
+def _scalar_block(lam, R, tol):
+    """Minimal realization ``(lam I_r, S_r V_r^T, U_r)`` of ``R / (s - lam)`` (rank by SVD)."""
+    if R.size == 0:
+        return None
+    U, sv, Vt = np.linalg.svd(R, full_matrices=False)
+    r = int(np.sum(sv > tol))
+    if r == 0:
+        return None
+    return lam * np.eye(r), sv[:r, None] * Vt[:r], U[:, :r]
+
+
+def _shaped_structural(A, B, Cc, a, b):
+    """``diag(s/(s+a)) C (I + s diag(1/b))`` by structure (the Notes of shaped_controller_ss),
+    as ``(A, B, C, D)``; None where a pole of C sits at some ``-a_j`` or a repeated pole at
+    ``-b`` is defective, ``"defective"`` for repeated integrators."""
+
+    from rcrid.lti import spectral_split
+
+    n, m = A.shape[0], a.size
+    p, q = Cc.shape[0], B.shape[1]
+    lam = np.linalg.eigvals(A) if n else np.zeros(0, complex)
+    tau0 = POLE_SNAP_RTOL * float(np.min(a))
+    bvals = np.unique(b)
+    for bj in bvals:
+        if np.any(np.abs(a - bj) <= 1e-6 * bj):
+            return None  # W1^-1 pole on a W2^-1 zero: no division identity
+    if np.any(np.abs(lam[:, None] + a[None, :]) <= 1e-6 * a[None, :]):
+        return None
+    comps = []  # (kind, value, A, B, C)
+    rest = (A, B, Cc)
+    try:
+        points = [("int", 0.0, tau0)] + [("b", float(bj), POLE_SNAP_RTOL * bj) for bj in bvals]
+        for kind, val, tau in points:
+            near = np.abs(lam + val) <= POLE_WIDE * tau / POLE_SNAP_RTOL
+            if not near.any():
+                continue
+            if abs(np.mean(lam[near]) + val) > tau:
+                continue  # real poles near the point, not the weight's own: no cancellation
+            part, rest, _ = spectral_split(
+                *rest, lambda x, val=val, tau=tau: abs(x + val) <= POLE_WIDE * tau / POLE_SNAP_RTOL)
+            k = part[0].shape[0]
+            if np.max(np.abs(part[0] + val * np.eye(k))) > tau * k:
+                # a repeated pole with a Jordan chain (a double integrator): not scalar
+                return "defective" if kind == "int" else None
+            comps.append((kind, val, *part))
+    except (InputError, np.linalg.LinAlgError, ValueError):
+        return None
+    comps.append(("rest", None, *rest))
+    # per component: dynamics, input of M = C W2^-1, rows of C (before the row factors)
+    xs = []                          # (A, B', C) of the components that keep states
+    Dm = np.zeros((p, q))
+    z_in = np.zeros((m, q))          # M_j(-a_j), row j
+    z_mag = np.zeros(m)              # size of the terms summed into it
+    R0 = np.zeros((p, q))            # residue of the integrators of C (times W2^-1)
+    for kind, val, Ap, Bp, Cp in comps:
+        k = Ap.shape[0]
+        if kind == "int":
+            Ap = np.zeros((k, k))    # simple integrators, exactly at s = 0
+            Bq = Bp
+        elif kind == "b":
+            Ap = -val * np.eye(k)
+            Bq = Bp * (1.0 - val / b)[None, :]   # exactly 0 in the channels with b_k = b
+        else:
+            Bq = Bp + Ap @ Bp / b[None, :]
+        Dm += Cp @ Bp / b[None, :]
+        if kind == "int":
+            R0 += Cp @ Bq
+        for j in range(m):
+            term = -Cp[j] @ np.linalg.solve(Ap + a[j] * np.eye(k), Bq)  # c (-aI - A)^-1 B'
+            z_in[j] += term
+            z_mag[j] += np.linalg.norm(term)
+        if kind == "int" or not k:
+            continue  # c_j A0 = 0: the integrators cancel exactly
+        if kind == "b":  # scalar dynamics: minimal order = rank of the residue
+            R = Cp @ Bq
+            blk = _scalar_block(-val, R, RESIDUE_RTOL * max(np.linalg.norm(Cp @ Bp, 2),
+                                                             np.finfo(float).tiny))
+            if blk is not None:
+                xs.append(blk)
+        else:
+            xs.append((Ap, Bq, Cp))
+    z_in += Dm
+    z_mag += np.linalg.norm(Dm, axis=1)
+    # the new states at -a_j: a channel group of one a whose residue has full rank is
+    # realized in series, s/(s+a) M = R0/(s+a) + G + Dm - a (G + Dm)/(s+a) with G the
+    # components that keep states (at low frequency the subtraction errs relative to |M|,
+    # not to the size of the realization's matrices); a group with a rank-deficient residue
+    # in the decoupled form of the Notes
+    coupled = np.zeros(m, bool)
+    z_blocks = []
+    for aj in np.unique(a):
+        rows = np.flatnonzero(a == aj)
+        R = -aj * z_in[rows]
+        tol = RESIDUE_RTOL * aj * max(float(np.max(z_mag[rows])), np.finfo(float).tiny)
+        sv = np.linalg.svd(R, compute_uv=False)
+        r = int(np.sum(sv > tol))
+        if r == rows.size:
+            coupled[rows] = True
+        elif r:
+            blk = _scalar_block(-aj, R, tol)
+            Cz = np.zeros((p, blk[2].shape[1]))
+            Cz[rows] = blk[2]
+            z_blocks.append((blk[0], blk[1], Cz))
+    nx = sum(x[0].shape[0] for x in xs)
+    nc = int(coupled.sum())
+    nz = sum(zb[0].shape[0] for zb in z_blocks)
+    N = nx + nc + nz
+    Ad, Bd, Cd = np.zeros((N, N)), np.zeros((N, q)), np.zeros((p, N))
+    cidx = nx + np.cumsum(coupled) - 1            # state of coupled row j
+    o = 0
+    for Ap, Bq, Cp in xs:
+        k = Ap.shape[0]
+        sl = slice(o, o + k)
+        Ad[sl, sl] = Ap
+        Bd[sl] = Bq
+        CA = Cp @ Ap
+        for j in range(p):
+            if coupled[j]:
+                Ad[cidx[j], sl] = Cp[j]          # z_j' gets c_j x
+                Cd[j, sl] = Cp[j]
+            else:                                # c_j A (A + a_j I)^-1
+                Cd[j, sl] = np.linalg.solve((Ap + a[j] * np.eye(k)).T, CA[j])
+        o += k
+    for j in np.flatnonzero(coupled):
+        Ad[cidx[j], cidx[j]] = -a[j]
+        Bd[cidx[j]] = Dm[j] - R0[j] / a[j]
+        Cd[j, cidx[j]] = -a[j]
+    o = nx + nc
+    for Az, Bz, Cz in z_blocks:
+        k = Az.shape[0]
+        Ad[o:o + k, o:o + k] = Az
+        Bd[o:o + k] = Bz
+        Cd[:, o:o + k] = Cz
+        o += k
+    return Ad, Bd, Cd, Dm
 
 
 def loop_shaping_weights(fbw_hz, plant) -> LoopWeights:
