@@ -399,16 +399,63 @@ def stable_results(res):
     return strip(json.loads(json.dumps(res, allow_nan=True)))
 
 
+#: (pattern on the path with list indices removed, rel, abs, what the figure is): the first
+#: pattern that matches gives a recorded float its tolerance, from how it is computed
+FLOAT_TOLERANCES = [
+    # the place of a maximum: near a smooth peak g(f) = g* (1 - k (df/f)^2), a value known
+    # to d fixes f only to sqrt(d / k); a peak on a flat band edge moves further (seen: a
+    # peak at 1e-5 Hz, the grid start, found at 1.0000115e-5 Hz on another BLAS)
+    (r"/(f_peak[^/]*|f_gamma_hz|freqresp_f_at_max_hz)$", 1e-4, 0.0, "argmax"),
+    # residuals of the D-scale fits, an iterative least squares: a diagnostic of the fit
+    (r"^/dk_history\[\]/fit_[^/]*$", 1e-4, 0.0, "fit residual"),
+    # bound - lower of a certificate that stops at rel_gap <= 1e-6: any value in that range
+    (r"/gap$", 0.0, 2e-5, "certificate gap"),
+    (r"/rel_gap$", 0.0, 1e-6, "certificate gap"),
+    # a discretization error at one frequency is rounding-level: only its smallness counts
+    (r"/freqresp_rel_err_at_prewarp$", 0.0, 1e-12, "rounding-level error"),
+    # norms and bounds: certified to 1e-6 relative; gamma of an exact order is rounding-level
+    (r"/(J_[^/]*|gamma[^/]*|bound[^/]*|peak|lower|mu|mu_lower|cost_W|phi|jwc_[^/]*|"
+     r"tight_[^/]*|margin|measured|fastest_pole)$", 1e-6, 1e-9, "norm or bound"),
+    # crossings and band edges: roots located to 1e-10 relative
+    (r"/(bandwidth_hz|f_lo_hz|f_hi_hz)$", 1e-8, 0.0, "crossing"),
+    # time responses of the deployed loop: simulations of a controller known to 1e-6
+    (r"^/cosim/(peak_error|rms_error|peak_command)/", 1e-6, 1e-15, "simulation"),
+]
+#: every other float: rounding only
+DEFAULT_TOLERANCE = (1e-9, 1e-12)
+#: key -> (sibling, level): the place of the maximum of a function whose maximum (the
+#: sibling) is below the level is the place of rounding noise, so only its type is compared
+#: (gamma of an order that fits the data exactly is about 1e-13)
+NOISE_PLACES = {"f_gamma_hz": ("gamma", 1e-9)}
+
+
+def float_tolerance(path: str) -> tuple[float, float]:
+    """``(rel, abs)`` of the recorded figure at ``path`` (:data:`FLOAT_TOLERANCES`)."""
+    import re
+
+    key = re.sub(r"\[\d+\]", "[]", path)
+    for pattern, rel, abs_, _ in FLOAT_TOLERANCES:
+        if re.search(pattern, key):
+            return rel, abs_
+    return DEFAULT_TOLERANCE
+
+
 def _differences(got, want, path="", out=None):
     """Where two results.json documents differ: keys and their order, types, list lengths,
-    strings, booleans and integers exactly, floats to 1e-9 relative (BLAS rounding)."""
+    strings, booleans and integers exactly, floats within the tolerance of what they are
+    (:func:`float_tolerance`)."""
     out = [] if out is None else out
     if isinstance(want, dict) and isinstance(got, dict):
         if list(got) != list(want):
             out.append(f"{path or '/'}: keys {list(got)} != {list(want)}")
         for k in want:
-            if k in got:
-                _differences(got[k], want[k], f"{path}/{k}", out)
+            if k not in got:
+                continue
+            sib = NOISE_PLACES.get(k)
+            if (sib and isinstance(want.get(sib[0]), float) and abs(want[sib[0]]) < sib[1]
+                    and isinstance(got[k], float) and isinstance(want[k], float)):
+                continue
+            _differences(got[k], want[k], f"{path}/{k}", out)
     elif isinstance(want, list) and isinstance(got, list):
         if len(got) != len(want):
             out.append(f"{path}: {len(got)} items != {len(want)}")
@@ -417,7 +464,8 @@ def _differences(got, want, path="", out=None):
     elif type(got) is not type(want):
         out.append(f"{path}: {type(got).__name__} {got!r} != {type(want).__name__} {want!r}")
     elif isinstance(want, float):
-        if not (got == pytest.approx(want, rel=1e-9, abs=1e-300, nan_ok=True)):
+        rel, abs_ = float_tolerance(path)
+        if not (got == pytest.approx(want, rel=rel, abs=abs_, nan_ok=True)):
             out.append(f"{path}: {got!r} != {want!r}")
     elif got != want:
         out.append(f"{path}: {got!r} != {want!r}")
@@ -440,9 +488,31 @@ def test_recorded_results_comparison_sees_a_changed_value_and_a_moved_key():
     want = json.loads(RECORDED_FILE.read_text())
     assert not _differences(want, want)
     changed = json.loads(RECORDED_FILE.read_text())
-    changed["robust"]["J_true"] *= 1 + 1e-6
+    changed["robust"]["J_true"] *= 1 + 1e-5
     assert _differences(changed, want) == [
         f"/robust/J_true: {changed['robust']['J_true']!r} != {want['robust']['J_true']!r}"]
+    # within the tolerance of what a figure is: a norm to 1e-6, a peak frequency to 1e-4
+    near = json.loads(RECORDED_FILE.read_text())
+    near["robust"]["J_true"] *= 1 + 5e-7
+    near["robust"]["f_peak_hz"] *= 1 + 5e-5
+    near["orders"][0]["certificate"]["f_peak_hz"] *= 1 + 2e-5
+    assert not _differences(near, want)
+    near["robust"]["f_peak_hz"] *= 1 + 1e-3
+    assert [d.split(":")[0] for d in _differences(near, want)] == ["/robust/f_peak_hz"]
+    # a count, a sample time or an unlisted float is compared to rounding
+    assert float_tolerance("/cosim/saturation/first_s") == DEFAULT_TOLERANCE
+    assert float_tolerance("/orders[3]/certificate/f_peak_hz")[0] == 1e-4
+    # the place of the maximum of a rounding-level gamma is noise; of a real one, not
+    noisy = json.loads(RECORDED_FILE.read_text())
+    exact = [i for i, o in enumerate(noisy["orders"]) if o["gamma"] < 1e-9]
+    real = [i for i, o in enumerate(noisy["orders"]) if o["gamma"] > 1e-3]
+    assert exact and real
+    noisy["orders"][exact[0]]["f_gamma_hz"] *= 1.1
+    assert not _differences(noisy, want)
+    noisy["orders"][real[0]]["f_gamma_hz"] *= 1.1
+    assert _differences(noisy, want) == [
+        f"/orders[{real[0]}]/f_gamma_hz: {noisy['orders'][real[0]]['f_gamma_hz']!r} != "
+        f"{want['orders'][real[0]]['f_gamma_hz']!r}"]
     moved = dict(want)
     moved["phi"] = moved.pop("phi")
     assert len(_differences(moved, want)) == 1
