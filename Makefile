@@ -1,6 +1,9 @@
 # Entry points: `make demo` and `make test` (see README.md). Both create .venv if it is
-# missing and (re)install the package when pyproject.toml changed; running them again
-# does no extra work.
+# missing and (re)install the package when pyproject.toml or constraints.txt changed;
+# running them again does no extra work. They install the exact versions of
+# constraints.txt (what CI tests); `make test-latest` runs the suite on the newest versions
+# that pyproject.toml allows, in .venv-latest, and `make lock` records those as the new
+# constraints.txt.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -8,8 +11,10 @@ STAMP_BASE := $(VENV)/.installed-base
 STAMP_TEST := $(VENV)/.installed-test
 STAMP_BENCH := $(VENV)/.installed-bench
 DEMO_OUT ?= runs/demo
+LOCK := constraints.txt
+LATEST := .venv-latest
 
-.PHONY: demo test bench studies lint install clean
+.PHONY: demo test test-latest lock bench studies lint install clean
 
 $(BIN)/python:
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), sys.version' 2>/dev/null || \
@@ -18,12 +23,12 @@ $(BIN)/python:
 		echo "'$(PYTHON) -m venv' failed; on Debian/Ubuntu install the venv module:" \
 		"apt-get install python3-venv"; exit 1; }
 
-$(STAMP_BASE): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e .
+$(STAMP_BASE): $(BIN)/python pyproject.toml $(LOCK)
+	$(BIN)/python -m pip install --quiet -c $(LOCK) -e .
 	touch $@
 
-$(STAMP_TEST): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e ".[test,dask]"
+$(STAMP_TEST): $(BIN)/python pyproject.toml $(LOCK)
+	$(BIN)/python -m pip install --quiet -c $(LOCK) -e ".[test,dask]"
 	touch $@ $(STAMP_BASE)
 
 install: $(STAMP_BASE)
@@ -42,8 +47,27 @@ test: $(STAMP_TEST)
 	if [ $$lint -ne 0 ]; then echo "make test: ruff found problems (see above)"; fi; \
 	if [ $$tests -ne 0 ]; then exit $$tests; fi; exit $$lint
 
+# Not part of CI: the newest releases inside the ranges of pyproject.toml, in a venv of its
+# own; prints the versions that differ from constraints.txt, then runs ruff and the suite
+# (its exit status is theirs).
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install --quiet --upgrade -e ".[test,dask]"
+	@echo "make test-latest: versions that differ from $(LOCK):"
+	@$(LATEST)/bin/python .ci/lockdiff.py $(LOCK)
+	@lint=0; $(LATEST)/bin/ruff check . || lint=1; \
+	$(LATEST)/bin/python -m pytest -q $(PYTEST_PARALLEL); tests=$$?; \
+	if [ $$tests -ne 0 ]; then echo "make test-latest: the suite fails on the newest" \
+		"versions (CI tests those of $(LOCK))"; exit $$tests; fi; exit $$lint
+
+# constraints.txt anew from the newest releases (after `make test-latest` passed)
+lock:
+	@test -x $(LATEST)/bin/python || { echo "run 'make test-latest' first"; exit 1; }
+	$(LATEST)/bin/python .ci/lockdiff.py $(LOCK) --freeze $(LOCK)
+
 $(STAMP_BENCH): $(STAMP_TEST)
-	$(BIN)/python -m pip install --quiet -e ".[test,dask,bench]"
+	$(BIN)/python -m pip install --quiet -c $(LOCK) -e ".[test,dask,bench]"
 	touch $@
 
 bench: $(STAMP_BENCH)
@@ -58,4 +82,4 @@ lint: $(STAMP_TEST)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) fmus/build .pytest_cache .ruff_cache build dist *.egg-info
+	rm -rf $(VENV) $(LATEST) fmus/build .pytest_cache .ruff_cache build dist *.egg-info
