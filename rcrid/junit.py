@@ -16,7 +16,8 @@ from pathlib import Path
 from rcrid import __version__
 from rcrid.verify import EXIT_VERIFY_FAILED, VERIFY_STAGES, failure_lines
 
-__all__ = ["junit_tree", "write_junit", "add_verify_arguments", "conclude"]
+__all__ = ["junit_tree", "write_junit", "add_verify_arguments", "conclude",
+           "check_junit_target"]
 
 
 # characters XML 1.0 cannot carry (control characters other than tab, newline, return;
@@ -113,6 +114,58 @@ def write_junit(path: str | Path, section: dict, study, results: dict | None = N
     tree.write(tmp, encoding="utf-8", xml_declaration=True)
     tmp.replace(path)
     return path
+
+
+def _is_junit_file(path: Path) -> bool:
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError, UnicodeDecodeError, ValueError):
+        return False
+    return root.tag in ("testsuites", "testsuite")
+
+
+def check_junit_target(path, *, force: bool = False, inputs=()) -> None:
+    """Refuse a ``--junit FILE`` that would clobber a file, before any work is done.
+
+    Parameters
+    ----------
+    path : str or Path or None
+        The ``--junit`` argument (None: nothing to check).
+    force : bool
+        ``--force``: an existing JUnit file (a ``testsuites`` or ``testsuite`` document) may
+        be replaced; any other file never is.
+    inputs : sequence of str or Path
+        Files the command reads (the study): never a JUnit target.
+
+    Raises
+    ------
+    InputError
+        The target is a folder, lies below a file, is one of ``inputs``, or exists (without
+        ``force``, or with it when it is not a JUnit file).
+    """
+    from rcrid.errors import InputError
+
+    if path is None:
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"--junit {path}: is a folder; name a file, e.g. {p / 'junit.xml'}")
+    for parent in p.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"--junit {path}: {parent} is a file, not a folder")
+            break
+    for src in inputs:
+        if src is not None and Path(src).exists() and p.exists() and p.samefile(src):
+            raise InputError(f"--junit {path}: is the study the command reads; name another "
+                             "file")
+    if p.exists():
+        if not force:
+            raise InputError(f"--junit {path}: the file exists; pass --force to replace an "
+                             "earlier JUnit file, or name another file")
+        if not _is_junit_file(p):
+            raise InputError(f"--junit {path}: the file exists and is not a JUnit XML file; "
+                             "--force replaces only those, name another file")
 
 
 def add_verify_arguments(p) -> None:

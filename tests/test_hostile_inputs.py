@@ -45,6 +45,7 @@ def _make_inputs(d: Path) -> None:
 
     rng = np.random.default_rng(0)
     (d / "empty.toml").write_bytes(b"")
+    (d / "good_study.toml").write_text(STUDY)
     (d / "empty.npz").write_bytes(b"")
     (d / "binary.toml").write_bytes(bytes(rng.integers(0, 256, 4096, dtype=np.uint8)))
     (d / "binary.csv").write_bytes(bytes(rng.integers(0, 256, 4096, dtype=np.uint8)))
@@ -175,6 +176,17 @@ CASES = {
     "hil-not-a-run": ["hil", "notarun", "--out", OUT],
     "hil-run-truncated": ["hil", "run_trunc", "--out", OUT],
     "hil-run-2x2": ["hil", "run_2x2", "--out", OUT],
+    # --junit FILE never clobbers a file, and is refused before any work
+    "run-junit-existing": ["run", "three_mass_345hz", "--out", OUT, "--junit", "empty.toml"],
+    "run-junit-force-not-junit": ["run", "three_mass_345hz", "--out", OUT, "--force",
+                                  "--junit", "binary.toml"],
+    "run-junit-folder": ["run", "three_mass_345hz", "--out", OUT, "--junit", "folder.toml"],
+    "run-junit-is-the-study": ["run", "good_study.toml", "--out", OUT, "--force", "--junit",
+                               "good_study.toml"],
+    "cosim-junit-existing": ["cosim", "three_mass_345hz", "--out", OUT, "--junit",
+                             "empty.npz"],
+    "hil-junit-force-not-junit": ["hil", "three_mass_345hz", "--out", OUT, "--force",
+                                  "--junit", "good_frf.npz"],
 }
 
 

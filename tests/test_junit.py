@@ -119,3 +119,23 @@ def test_any_message_text_gives_a_well_formed_valid_file(detail, tmp_path_factor
                                       and not "\ud800" <= c <= "\udfff") for c in detail):
         # nothing to replace: the text survives (XML parsers turn CR LF and CR into LF)
         assert got == detail.replace("\r\n", "\n").replace("\r", "\n")
+
+
+def test_junit_target_replaces_only_an_earlier_junit_file_with_force(tmp_path):
+    from rcrid.errors import InputError
+    from rcrid.junit import check_junit_target
+
+    earlier = write_junit(tmp_path / "checks.xml", _section(), STUDY)
+    check_junit_target(tmp_path / "new.xml")                      # a new file: fine
+    check_junit_target(earlier, force=True)                       # an earlier JUnit file
+    with pytest.raises(InputError, match="exists; pass --force"):
+        check_junit_target(earlier)
+    other = tmp_path / "results.json"
+    other.write_text("{}")
+    with pytest.raises(InputError, match="not a JUnit XML file"):
+        check_junit_target(other, force=True)
+    with pytest.raises(InputError, match="is the study"):
+        check_junit_target(earlier, force=True, inputs=[earlier])
+    with pytest.raises(InputError, match="is a file, not a folder"):
+        check_junit_target(other / "x.xml")
+    assert other.read_text() == "{}"

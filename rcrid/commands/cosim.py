@@ -85,11 +85,13 @@ def _load(path, study):
 def run(args: argparse.Namespace) -> int:
     from rcrid.cases import scenario_from_study, setup_for_study
     from rcrid.jsonable import to_jsonable
+    from rcrid.junit import check_junit_target
     from rcrid.pipeline import cosim_saturation
     from rcrid.plots import cosim_figures
     from rcrid.runfolder import RunFolder
     from rcrid.sim.results import save_results
 
+    check_junit_target(getattr(args, "junit", None), force=args.force, inputs=[args.target])
     study, run_dir = _resolve(args.target)
     if args.controller_file:
         C, c_src = _load(args.controller_file, study), str(args.controller_file)

@@ -74,8 +74,10 @@ def run(args: argparse.Namespace) -> int:
     from rcrid.cases import setup_for_study
     from rcrid.commands.cosim import _resolve
     from rcrid.hil.rehearsal import SensorRangeError, rehearse
+    from rcrid.junit import check_junit_target
     from rcrid.runfolder import RunFolder
 
+    check_junit_target(getattr(args, "junit", None), force=args.force, inputs=[args.target])
     study, run_dir = _resolve(args.target)
     hs = study.hil
     transport = args.transport or hs.transport

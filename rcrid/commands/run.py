@@ -37,13 +37,19 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rcrid.junit import check_junit_target
+
+    check_junit_target(getattr(args, "junit", None), force=args.force, inputs=[args.study])
     return run_study(load_study(args.study), args)
 
 
 def run_study(study, args: argparse.Namespace, command: str = "run") -> int:
     """Run ``study`` through every stage into ``args.out``; return the exit status."""
+    from rcrid.junit import check_junit_target
     from rcrid.pipeline import PipelineError, run_pipeline
 
+    check_junit_target(getattr(args, "junit", None), force=args.force,
+                       inputs=[getattr(study, "source", None)])
     try:
         res = run_pipeline(study, args.out, force=args.force, command=command,
                            echo=lambda m: print(m, file=sys.stderr))
