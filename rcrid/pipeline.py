@@ -594,11 +594,15 @@ def _stage_cosim(ctx: Context, p: StageResults) -> CosimStageResult:
     sc = scenario_from_study(s, setup)
     res = setup.run(sc, engine="c", fmi_version=2)
     ref = setup.reference(sc)
-    dev = float(np.max(np.abs(res.m - ref.m)) / max(float(np.max(np.abs(ref.m))), 1e-300))
+    from rcrid.verify import quantization_flips, reference_deviation
+
+    dev = reference_deviation(res.m, ref.m, quant=sc.quant, Ty=setup.loop.Ty)
+    flips = quantization_flips(res.m, ref.m, quant=sc.quant, Ty=setup.loop.Ty)
     paths = save_results(res, ctx.run.artifact("cosim"))
     paths.update(cosim_figures(res, ctx.run.figures_dir))
     summ = res.summary()
     summ["max_rel_deviation_from_reference"] = dev
+    summ["reference_quantization_flips"] = flips
     return CosimStageResult(summary=summ, result=res,
                             files={f"cosim_{k}": pth for k, pth in paths.items()})
 

@@ -31,6 +31,7 @@ __all__ = [
     "overshoot",
     "peak_error",
     "reference_deviation",
+    "quantization_flips",
     "rms_after",
     "robust_checks",
     "safe_state_ticks",
@@ -333,12 +334,47 @@ def saturation_recovery(t, sat, e, band: float | None, names: Sequence[str] | No
     return out
 
 
-def reference_deviation(m, m_ref) -> float:
-    """``max|m - m_ref| / max|m_ref|`` (the co-simulation against the Python loop)."""
+def _flip_allowance(m, quant: float, Ty=None):
+    """Per coordinate, the difference one sensor sample rounded to the other side of a
+    quantization threshold makes: ``q`` (``q sum_j |Ty_ij|`` for mixed coordinates)."""
     import numpy as np
 
-    m, m_ref = np.asarray(m, float), np.asarray(m_ref, float)
-    return float(np.max(np.abs(m - m_ref)) / max(float(np.max(np.abs(m_ref))), 1e-300))
+    if not quant > 0:
+        return np.zeros(m.shape[1])
+    if Ty is None:
+        return np.full(m.shape[1], float(quant))
+    return float(quant) * np.sum(np.abs(np.asarray(Ty, float)), axis=1)
+
+
+def reference_deviation(m, m_ref, quant: float = 0.0, Ty=None) -> float:
+    """``max|m - m_ref| / max|m_ref|`` (the co-simulation against the Python loop).
+
+    With sensor quantization ``quant`` (> 0), a difference of up to one quantization step
+    (``q sum_j |Ty_ij|`` for coordinates ``Ty s`` mixed from the sensors) is not counted:
+    the plant FMU's C and the Python plant sum in different orders, so a sample that lies on
+    a rounding threshold can be rounded to either side (:func:`quantization_flips` counts
+    them); anything beyond one step is.
+    """
+    import numpy as np
+
+    m, m_ref = np.atleast_2d(np.asarray(m, float)), np.atleast_2d(np.asarray(m_ref, float))
+    d = np.abs(m - m_ref)
+    allow = _flip_allowance(m, quant, Ty) * (1 + 1e-9)
+    d = np.where(d <= allow[None, :], 0.0, d - allow[None, :])
+    return float(np.max(d, initial=0.0) / max(float(np.max(np.abs(m_ref))), 1e-300))
+
+
+def quantization_flips(m, m_ref, quant: float = 0.0, Ty=None) -> int:
+    """Samples where the two loops differ by at most one quantization step (see
+    :func:`reference_deviation`); 0 without quantization."""
+    import numpy as np
+
+    if not quant > 0:
+        return 0
+    m, m_ref = np.atleast_2d(np.asarray(m, float)), np.atleast_2d(np.asarray(m_ref, float))
+    d = np.abs(m - m_ref)
+    allow = _flip_allowance(m, quant, Ty) * (1 + 1e-9)
+    return int(np.sum(np.any((d > 0) & (d <= allow[None, :]), axis=1)))
 
 
 def deadline_miss_fraction(missed: int, ticks: int) -> float:
@@ -609,7 +645,10 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
                 if reference is None:
                     out.append(_skip(key, limit, "no reference loop available"))
                     continue
-                dev = reference_deviation(res.m, reference().m)
+                md = res.meta or {}
+                dev = reference_deviation(res.m, reference().m,
+                                          quant=float(md.get("quantization_m") or 0.0),
+                                          Ty=md.get("Ty"))
             out.append(_check(key, limit, dev, "controller measurement m"))
     return out
 

@@ -646,3 +646,24 @@ def test_sampled_loop_radius_matches_the_closed_form(KTs, rho):
                                              setup=setup)]
     assert chk.criterion == "cosim_closed_loop_stable"
     assert chk.status == ("pass" if exact < 1 else "fail")
+
+
+def test_reference_deviation_discounts_a_quantization_step_only():
+    """Two loops that agree to rounding can round one sensor sample on a quantization
+    threshold differently: one step q is not a deviation, anything beyond it is."""
+    q = 1e-9
+    m_ref = np.round(np.linspace(-1e-3, 1e-3, 50) / q)[:, None] * q
+    m = m_ref.copy()
+    m[17, 0] += q                                    # one sample rounded the other way
+    assert verify.reference_deviation(m, m_ref) == pytest.approx(q / 1e-3)
+    assert verify.reference_deviation(m, m_ref, quant=q) == 0.0
+    assert verify.quantization_flips(m, m_ref, quant=q) == 1
+    m[30, 0] += 3 * q                                # a real difference
+    assert verify.reference_deviation(m, m_ref, quant=q) == pytest.approx(2 * q / 1e-3)
+    # measured coordinates mixed from quantized sensors: the allowance is q |Ty| per row
+    Ty = np.array([[0.5, 0.5], [1.0, -1.0]])
+    s_ref = np.round(np.random.default_rng(0).normal(0, 1e-4, (40, 2)) / q) * q
+    s = s_ref.copy()
+    s[5, 1] += q
+    assert verify.reference_deviation(s @ Ty.T, s_ref @ Ty.T, quant=q, Ty=Ty) == 0.0
+    assert verify.quantization_flips(s @ Ty.T, s_ref @ Ty.T, quant=q, Ty=Ty) == 1

@@ -69,7 +69,8 @@ class CosimResult:
         e = sc.r - y_dof
         md = {"scenario": sc.name, "scenario_meta": sc.meta, "n_steps": sc.n_steps,
               "u_min": loop.u_min.tolist(), "u_max": loop.u_max.tolist(),
-              "delay_samples": loop.delay_samples}
+              "delay_samples": loop.delay_samples, "quantization_m": float(sc.quant),
+              "Ty": None if loop.Ty is None else np.asarray(loop.Ty, float).tolist()}
         md.update(meta or {})
         return cls(t=sc.t, r=sc.r.copy(), y=Y, m=M, u=U, v=V, v_dac=v_dac, sat=sat,
                    u_plant=u_plant, y_dof=y_dof, e=e, Ts=sc.Ts, engine=engine,
