@@ -808,10 +808,11 @@ def cosim_saturation(study: Study, res) -> dict:
     """Saturated samples per actuator and the recovery time of a co-simulation result
     (:func:`rcrid.verify.saturation_recovery`: band ``verify.settle_band_m``, errors of the
     translational coordinates)."""
-    from rcrid.verify import is_rotation, saturation_recovery
+    from rcrid.verify import saturation_recovery, translational_coordinates
 
-    trans = [i for i, n in enumerate(res.ref_names) if not is_rotation(n)]
-    return saturation_recovery(res.t, res.sat, res.e[:, trans], study.verify.settle_band_m,
+    tr = translational_coordinates(res)
+    e = res.e[:, [i for i, _ in tr]] * np.array([sc for _, sc in tr])[None, :]
+    return saturation_recovery(res.t, res.sat, e, study.verify.settle_band_m,
                                names=res.input_names)
 
 

@@ -415,6 +415,35 @@ class StudyInfo:
     description: str = _opt(_Str(), default="", doc="free text shown in the report")
 
 
+def _check_units(plant):
+    """``plant.input_units`` / ``output_units``: known units (:mod:`rcrid.units`), of the
+    quantity each side carries, in SI units (rcrid computes and reports in m, rad, N, V)."""
+    from rcrid.units import parse_unit
+
+    sides = (("input_units", {"voltage", "force", "torque"},
+              '"V" (a voltage command) or "N" / "N*m" (a force or torque)'),
+             ("output_units", {"length", "angle"}, '"m" or "rad"'))
+    for key, allowed, what in sides:
+        quantities = set()
+        for i, u in enumerate(getattr(plant, key, ()) or ()):
+            try:
+                pu = parse_unit(u)
+            except InputError as exc:
+                yield key, f"{what} (item {i}: {exc})"
+                continue
+            if pu.quantity not in allowed:
+                yield key, f"{what} (item {i}: {u!r} is a {pu.quantity})"
+            elif not pu.is_si:
+                yield key, (f"{what} (item {i}: {u!r} is {pu.scale:g} {pu.si}; rcrid computes "
+                            f"and reports in SI units: scale the data to {pu.si} and write "
+                            f"{pu.si!r})")
+            else:
+                quantities.add("voltage" if pu.quantity == "voltage" else "other")
+        if key == "input_units" and len(quantities) > 1:
+            yield key, (f"{what} for every input alike (a plant with both voltage and force "
+                        "inputs has no one actuator gain)")
+
+
 @dataclass(frozen=True, kw_only=True)
 class PlantSpec:
     """``[plant]``: which plant the study designs for."""
@@ -464,6 +493,7 @@ class PlantSpec:
     )
 
     def _check(self):
+        yield from _check_units(self)
         yield from cases.get_case(self.kind).check_spec(self)
 
 
@@ -919,7 +949,24 @@ class VerifySpec:
         "sensor hides the true position from the controller",
     )
 
+    allow_skip: tuple[str, ...] = _opt(
+        _List(_Str(what="a criterion name", allow_empty=False), unique=True),
+        default=(),
+        doc="criteria of this table that may be skipped when they cannot be evaluated (e.g. "
+        "max_latency_p99_s in a lock-step rehearsal); any other set criterion that cannot "
+        "be evaluated fails",
+    )
+
     def _check(self):
+        names = [f.name for f in dataclasses.fields(self) if f.name.startswith(("max_", "min_"))]
+        for i, n in enumerate(self.allow_skip):
+            if n not in names:
+                close = difflib.get_close_matches(n, names, n=1)
+                hint = f' (did you mean "{close[0]}"?)' if close else ""
+                yield "allow_skip", f"names of criteria of [verify] (item {i}: {n!r}{hint})"
+            elif getattr(self, n) is None:
+                yield "allow_skip", (f"criteria that are set (item {i}: {n} is not set in "
+                                     "[verify])")
         if self.max_settling_time_s is not None and self.settle_band_m is None:
             yield "settle_band_m", "a band in m, required with max_settling_time_s"
         if self.max_recovery_time_s is not None and self.settle_band_m is None:

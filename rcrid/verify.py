@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from rcrid.errors import InputError
+
 __all__ = [
     "EXIT_VERIFY_FAILED",
     "CRITERIA",
@@ -40,6 +42,7 @@ __all__ = [
     "saturation_recovery",
     "settling_time",
     "summarize",
+    "unevaluated_fail",
     "verify_pipeline",
     "deadline_miss_fraction",
 ]
@@ -197,9 +200,17 @@ def _set(spec, stage: str) -> list[tuple[str, float]]:
 # --------------------------------------------------------------------------------------------
 # metrics on signals (plain numpy; definitions in docs/study-reference.md)
 # --------------------------------------------------------------------------------------------
-def is_rotation(name: str) -> bool:
-    """Coordinates named ``R*`` or ``q_R*`` are rotations (rad)."""
-    return name.startswith(("R", "q_R"))
+def translational_coordinates(res) -> list[tuple[int, float]]:
+    """``(index, metres per unit)`` of the co-simulated coordinates whose declared unit is a
+    length (``res.ref_units``, :func:`rcrid.units.coordinate_kind`); never by their name."""
+    from rcrid.units import coordinate_kind, parse_unit
+
+    units = list(getattr(res, "ref_units", None) or [])
+    if len(units) != len(res.ref_names):
+        raise InputError(f"the co-simulation result has {len(res.ref_names)} coordinates but "
+                         f"{len(units)} units: every coordinate needs its unit")
+    return [(i, parse_unit(u).scale) for i, u in enumerate(units)
+            if coordinate_kind(u) == "translation"]
 
 
 def peak_error(e) -> float:
@@ -573,18 +584,23 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
         out = [_check("cosim_closed_loop_stable", 1.0, sampled_loop_radius(setup),
                       f"linear sampled loop with {setup.loop.delay_samples} sample(s) "
                       "of delay")]
-    trans = [i for i, n in enumerate(res.ref_names) if not is_rotation(n)]
+    tr = translational_coordinates(res)
+    trans = [i for i, _ in tr]
+    e_m = res.e[:, trans] * np.array([sc for _, sc in tr])[None, :] if tr else None
+    units = list(getattr(res, "ref_units", None) or [])
     mv = _move_window(res)
     for key, limit in _set(spec, "cosim"):
         if key in ("max_tracking_error_m", "max_rms_error_m"):
             if not trans:
-                out.append(_skip(key, limit, "no translational coordinate"))
+                out.append(_skip(key, limit, "no translational coordinate (every coordinate "
+                                 f"has an angle unit: {', '.join(units)})"))
                 continue
-            e = res.e[:, trans]
+            e = e_m
             if key == "max_tracking_error_m":
                 j = int(np.argmax(np.max(np.abs(e), axis=0)))
                 out.append(_check(key, limit, peak_error(e), f"coordinate "
-                                  f"{res.ref_names[trans[j]]}, whole scenario"))
+                                  f"{res.ref_names[trans[j]]} [{units[trans[j]]}], whole "
+                                  "scenario"))
             else:
                 t_from = spec.settle_after_s
                 if t_from is None:
@@ -623,7 +639,7 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
             if not trans:
                 out.append(_skip(key, limit, "no translational coordinate"))
                 continue
-            rec = saturation_recovery(res.t, res.sat, res.e[:, trans], spec.settle_band_m,
+            rec = saturation_recovery(res.t, res.sat, e_m, spec.settle_band_m,
                                       names=res.input_names)
             if rec["total"] == 0:
                 out.append(_check(key, limit, 0.0, "no sample at an actuator limit"))
@@ -718,6 +734,23 @@ def not_run(spec, stage: str, reason: str) -> list[Check]:
 # --------------------------------------------------------------------------------------------
 # collecting, reporting, exit status
 # --------------------------------------------------------------------------------------------
+def unevaluated_fail(checks: Iterable[Check], spec) -> list[Check]:
+    """A criterion the study sets that could not be evaluated fails, never passes: every
+    skipped check of a ``[verify]`` criterion becomes a failed one, unless
+    ``[verify] allow_skip`` names it. Always-on checks keep their skips (they say why they
+    did not apply, e.g. no faults injected)."""
+    allowed = set(getattr(spec, "allow_skip", ()) or ())
+    out = []
+    for c in checks:
+        if c.status == "skipped" and c.criterion not in ALWAYS_ON \
+                and c.criterion in CRITERIA and c.criterion not in allowed:
+            c = Check(c.criterion, c.stage, c.limit, c.unit, None, "fail",
+                      f"not evaluated: {c.detail} (a criterion that cannot be evaluated does "
+                      f'not pass; [verify] allow_skip = ["{c.criterion}"] accepts that)')
+        out.append(c)
+    return out
+
+
 def summarize(checks: Iterable[Check], command: str) -> dict:
     """The ``verify`` section of results.json: counts and the checks, failures first."""
     rows = list(checks)
@@ -771,13 +804,13 @@ def verify_pipeline(study, stages_done, results: dict) -> dict:
                                    setup=art.setup if art is not None else None)
         else:
             checks += hil_checks(spec, p.result, study.hil.watchdog_ticks)
-    return summarize(checks, results.get("command", "run"))
+    return summarize(unevaluated_fail(checks, spec), results.get("command", "run"))
 
 
 def for_command(study, command: str, stage: str, checks: Sequence[Check]) -> dict:
     """The ``verify`` section of ``rcrid cosim`` / ``rcrid hil``: the checks of the stage
     that ran, and the other stages' criteria as skipped."""
-    rows = list(checks)
+    rows = unevaluated_fail(checks, study.verify)
     for vstage in VERIFY_STAGES:
         if vstage != stage:
             rows += not_run(study.verify, vstage, f"not run by rcrid {command}")

@@ -69,6 +69,10 @@ def test_two_mass_setting_defaults_to_general():
 
 
 # -- bad input: every message names the dotted key ----------------------------------------
+#: a plant known by its FRF file with the given units (the file itself is not read here)
+_FRF_KIND = ('[plant]\nkind = "frf"\ninput_units = {ins}\noutput_units = {outs}\n'
+             '[design]\nfbw_hz = 3.5\n')
+
 BAD_CASES = [
     # (description, toml, key path that must be named, expected-value fragment)
     ("unknown key", MINIMAL + "fbw = 3\n", "design.fbw", "fbw_hz"),
@@ -176,6 +180,17 @@ BAD_CASES = [
      'kind = "three_mass"\nfile = "/dev/null"'), "plant.file", "not a regular file"),
     ("frf file is a device", MINIMAL + '[frf]\nsource = "file"\nfile = "/dev/zero"\n',
      "frf.file", "not a regular file"),
+    # units: parsed, of the side's quantity, in SI (a 1000x mislabel is refused, not taken)
+    ("output unit mm", _FRF_KIND.format(ins='["V"]', outs='["mm"]'), "plant.output_units",
+     "scale the data to m"),
+    ("input unit lowercase v", _FRF_KIND.format(ins='["v"]', outs='["m"]'),
+     "plant.input_units", "did you mean 'V'"),
+    ("output unit a force", _FRF_KIND.format(ins='["V"]', outs='["N"]'), "plant.output_units",
+     "is a force"),
+    ("unknown output unit", _FRF_KIND.format(ins='["V"]', outs='["inch"]'),
+     "plant.output_units", "unknown unit 'inch'"),
+    ("mixed input units", _FRF_KIND.format(ins='["V", "N"]', outs='["m", "m"]'),
+     "plant.input_units", "every input alike"),
 ]
 
 

@@ -309,7 +309,7 @@ def _cosim_result():
     meta = {"scenario_meta": {"move": {"distance": 1e-3, "duration": 0.2, "t_start": 0.0,
                                        "axis": 0}, "input_steps": [], "output_steps": []}}
     return SimpleNamespace(t=t, r=r, e=r - y, m=y, sat=sat, ref_names=["x1"], meta=meta,
-                           n_steps=n, engine="c", input_names=["u1"])
+                           n_steps=n, engine="c", input_names=["u1"], ref_units=["m"])
 
 
 def _all_checks(spec) -> dict:
@@ -335,6 +335,16 @@ def _all_checks(spec) -> dict:
 def test_every_verify_key_changes_the_checks(bases, key):
     bases, special = bases
     name = key.split(".", 1)[1]
+    if name == "allow_skip":
+        # turns the failure of a set criterion that could not be evaluated into a skip
+        s0 = study_from_dict(drop_none({**bases[0]["data"],
+                                        "verify": {"max_latency_p99_s": 1e-3}}),
+                             source=bases[0]["source"])
+        s1 = s0.replace({key: ["max_latency_p99_s"]})
+        row = [verify._skip("max_latency_p99_s", 1e-3, "lock-step rehearsal")]
+        assert [c.status for c in verify.unevaluated_fail(row, s0.verify)] == ["fail"]
+        assert [c.status for c in verify.unevaluated_fail(row, s1.verify)] == ["skipped"]
+        return
     if name in verify.CRITERIA and verify.CRITERIA[name].stage == "hil":
         # evaluated on a rehearsal result: setting it adds its criterion to the hil stage
         s0 = study_from_dict(drop_none({**bases[0]["data"], "verify": {}}),

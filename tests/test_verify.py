@@ -241,7 +241,29 @@ def _cosim_result(n=1000, Ts=1e-3, sat_rows=()):
                                        "axis": 0},
                               "input_steps": [], "output_steps": []}}
     return SimpleNamespace(t=t, r=r, e=r - y, m=y, sat=sat, ref_names=["x1"], meta=meta,
-                           n_steps=n, engine="c", input_names=["u1"])
+                           n_steps=n, engine="c", input_names=["u1"], ref_units=["m"])
+
+
+@pytest.mark.parametrize("name, unit, scale", [
+    ("Rail_encoder", "m", 1.0), ("R_carriage", "um", 1e-6), ("x1", "rad", None),
+    ("q_Rz", "mrad", None)])
+def test_a_coordinate_is_translational_by_its_unit_not_its_name(name, unit, scale):
+    s = loads_study(BASE + """
+[cosim]
+duration_s = 1.0
+move_time_s = 0.2
+[verify]
+max_tracking_error_m = 1e-9
+""")
+    res = _cosim_result()
+    res.ref_names, res.ref_units = [name], [unit]
+    c = {c.criterion: c for c in verify.cosim_checks(s.verify, res)}["max_tracking_error_m"]
+    if scale is not None:   # the error in m: the coordinate's values times its unit
+        assert c.measured == pytest.approx(1e-4 * scale)
+        assert c.status == ("fail" if 1e-4 * scale > 1e-9 else "pass")
+        assert f"{name} [{unit}]" in c.detail
+    else:
+        assert c.status != "pass" and "no translational coordinate" in c.detail
 
 
 def test_cosim_checks_from_a_hand_made_result():
@@ -667,3 +689,41 @@ def test_reference_deviation_discounts_a_quantization_step_only():
     s[5, 1] += q
     assert verify.reference_deviation(s @ Ty.T, s_ref @ Ty.T, quant=q, Ty=Ty) == 0.0
     assert verify.quantization_flips(s @ Ty.T, s_ref @ Ty.T, quant=q, Ty=Ty) == 1
+
+
+def test_a_criterion_that_cannot_be_evaluated_fails_unless_allowed():
+    s = loads_study(BASE + """
+[verify]
+max_latency_p99_s = 1e-3
+min_modulus_margin = 0.4
+""")
+    rows = [verify._skip("max_latency_p99_s", 1e-3, "latency is measured in wall-clock mode"),
+            verify._skip("min_modulus_margin", 0.4, "no plant model"),
+            verify._skip("safe_state_ticks", 3, "no faults injected")]
+    by = {c.criterion: c for c in verify.unevaluated_fail(rows, s.verify)}
+    assert by["max_latency_p99_s"].status == "fail"
+    assert "allow_skip" in by["max_latency_p99_s"].detail
+    assert by["min_modulus_margin"].status == "fail"
+    assert by["safe_state_ticks"].status == "skipped"      # always-on: says why it did not apply
+    allowed = loads_study(BASE + """
+[verify]
+max_latency_p99_s = 1e-3
+min_modulus_margin = 0.4
+allow_skip = ["max_latency_p99_s"]
+""")
+    by = {c.criterion: c for c in verify.unevaluated_fail(rows, allowed.verify)}
+    assert by["max_latency_p99_s"].status == "skipped" and by["min_modulus_margin"].status == "fail"
+
+
+@pytest.mark.parametrize("entry, expected", [
+    ('["max_latency_p99"]', 'did you mean "max_latency_p99_s"'),
+    ('["max_overshoot"]', "max_overshoot is not set")])
+def test_allow_skip_names_set_criteria(entry, expected):
+    from rcrid.errors import StudyError
+
+    with pytest.raises(StudyError, match=expected):
+        loads_study(BASE + f"""
+[verify]
+max_latency_p99_s = 1e-3
+allow_skip = {entry}
+""")

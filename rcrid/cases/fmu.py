@@ -249,7 +249,7 @@ class FMUCase(PlantCase):
         n = self.n()
         loop = LoopConfig(Ts=1.0 / fs, n_in=n, n_out=n, u_min=dep.u_min, u_max=dep.u_max,
                           input_names=list(pl.inputs), output_names=list(pl.outputs),
-                          ref_names=list(pl.outputs),
+                          ref_names=list(pl.outputs), ref_units=list(self.units()[1]),
                           delay_samples=overrides.get("delay_samples", dep.delay_samples))
         plant_ss = self.deploy_plant()
         # a copy of the plant FMU goes with the run: what the controller was verified against

@@ -91,6 +91,9 @@ class LoopConfig:
         Computational delay ``d >= 0`` in samples (see the Notes).
     input_names, output_names, ref_names : list of str, optional
         Signal names for results and plots.
+    ref_units : list of str, optional
+        Unit of each controlled coordinate (:mod:`rcrid.units`, a length or an angle);
+        what verification counts as translational. Default ``"m"`` for every coordinate.
 
     Notes
     -----
@@ -136,6 +139,7 @@ class LoopConfig:
     output_names: list[str] = field(default_factory=list)
     ref_names: list[str] = field(default_factory=list)
     delay_samples: int = 1
+    ref_units: list[str] = field(default_factory=list)
 
     def __post_init__(self):
         if not (np.isfinite(self.Ts) and self.Ts > 0):
@@ -167,6 +171,16 @@ class LoopConfig:
             self.output_names = [f"y{i + 1}" for i in range(self.n_out)]
         if not self.ref_names:
             self.ref_names = [f"r{i + 1}" for i in range(self.n_ref)]
+        if not self.ref_units:
+            self.ref_units = ["m"] * self.n_ref
+        self.ref_units = [str(u) for u in self.ref_units]
+        if len(self.ref_units) != self.n_ref:
+            raise InputError(f"ref_units has {len(self.ref_units)} entries for {self.n_ref} "
+                             "controlled coordinates")
+        from rcrid.units import coordinate_kind
+
+        for u in self.ref_units:
+            coordinate_kind(u)  # a length or an angle, else InputError
 
     @property
     def n_act(self) -> int:

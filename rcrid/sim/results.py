@@ -29,7 +29,8 @@ class CosimResult:
     clamped upstream by the controller's own limits sits exactly at the limit and is
     counted too), ``u_plant`` (input applied
     to the plant over [t_k, t_{k+1}) = ``g v_dac[k-d] + d_in[k]``, ``d`` the loop's
-    ``delay_samples``, zero before the first command arrives).
+    ``delay_samples``, zero before the first command arrives). ``ref_units``: the unit of
+    each controlled coordinate (the loop's, default ``"m"``).
     """
 
     t: np.ndarray
@@ -51,6 +52,11 @@ class CosimResult:
     output_names: list[str]
     ref_names: list[str]
     meta: dict = field(default_factory=dict)
+    ref_units: list[str] = field(default_factory=list)
+
+    def __post_init__(self):
+        if not self.ref_units:  # as LoopConfig: a coordinate without a unit is a length in m
+            self.ref_units = ["m"] * len(self.ref_names)
 
     @classmethod
     def from_raw(cls, sc: Scenario, loop: LoopConfig, Y, M, U, V, *, wall_time: float,
@@ -77,7 +83,7 @@ class CosimResult:
                    wall_time=float(wall_time), cpu_time=float(cpu_time),
                    input_names=list(loop.input_names),
                    output_names=list(loop.output_names), ref_names=list(loop.ref_names),
-                   meta=md)
+                   meta=md, ref_units=list(loop.ref_units))
 
     @property
     def n_steps(self) -> int:
@@ -139,7 +145,7 @@ def save_results(res: CosimResult, out_dir: str | Path, *, csv_max_rows: int = 2
     p = out / f"{prefix}.npz"
     np.savez(p, Ts=np.float64(res.Ts), input_names=np.array(res.input_names),
              output_names=np.array(res.output_names), ref_names=np.array(res.ref_names),
-             engine=np.array(res.engine), **arrays)
+             ref_units=np.array(res.ref_units), engine=np.array(res.engine), **arrays)
     paths["npz"] = p
     dec = max(1, -(-res.n_steps // csv_max_rows))
     cols = [("t", res.t[:, None], ["t"])]

@@ -177,7 +177,7 @@ def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0
     from rcrid.codegen.csource import generate_c
     from rcrid.codegen.discretize import DiscreteController as CGDiscrete
     from rcrid.codegen.discretize import discretize
-    from rcrid.codegen.plantfmu import build_plant_fmus, plant_variable_names
+    from rcrid.codegen.plantfmu import Q_NAMES, build_plant_fmus, plant_variable_names
     from rcrid.codegen.realization import DeltaRealization
 
     work = Path(workdir)
@@ -218,7 +218,9 @@ def make_setup(model, controller, workdir: str | Path, *, fs_hz: float = 10000.0
                       u_max=u_max, Tu=Tu, Ty=Ty, input_gain=1.0,
                       input_names=list(pn["inputs"]), output_names=list(pn["outputs"]),
                       ref_names=[q for q in pn["decoupled"]] if Ty is not None
-                      else list(model.output_names), delay_samples=delay_samples)
+                      else list(model.output_names), delay_samples=delay_samples,
+                      ref_units=[u for _, u in Q_NAMES] if Ty is not None
+                      else list(model.output_units or ["m"] * len(model.output_names)))
     if abs(real.ts - ts) > 1e-12 * ts:
         raise InputError(f"controller sample time {real.ts} differs from 1/fs_hz = {ts}")
     return CosimSetup(
