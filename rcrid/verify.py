@@ -94,6 +94,9 @@ CRITERIA: dict[str, CriterionDef] = {
         "hil", "max", "frames", "CRC and stale-frame errors without injected faults"),
     "safe_state_ticks": CriterionDef(
         "hil", "max", "ticks", "ticks from an outage to the safe state under injected faults"),
+    "safe_state_without_faults": CriterionDef(
+        "hil", "max", "ticks", "ticks in the safe state plus watchdog trips of a rehearsal "
+        "without injected faults"),
     "max_deadline_miss_fraction": CriterionDef("hil", "max", "1", "deadline-miss fraction"),
     "max_latency_p99_s": CriterionDef("hil", "max", "s", "p99 sensor-to-actuator latency"),
     "max_sensor_clamps": CriterionDef("hil", "max", "counts", "clamped sensor values"),
@@ -103,7 +106,7 @@ CRITERIA: dict[str, CriterionDef] = {
 }
 #: checks that run whenever their stage ran
 ALWAYS_ON = ("closed_loop_stable", "discrete_closed_loop_stable", "cosim_closed_loop_stable",
-             "link_errors", "safe_state_ticks")
+             "link_errors", "safe_state_ticks", "safe_state_without_faults")
 
 
 @dataclass(frozen=True)
@@ -681,6 +684,11 @@ def hil_checks(spec, res, watchdog_ticks: int) -> list[Check]:
         out.append(_check("link_errors", 0.0, float(n),
                           f"{tg.get('crc_errors', 0)} CRC, {tg.get('stale', 0)} stale"))
         out.append(_skip("safe_state_ticks", watchdog_ticks, "no faults injected"))
+        safe, trips = int(tg.get("safe_ticks", 0)), int(tg.get("wd_trips", 0))
+        out.append(_check("safe_state_without_faults", 0.0, float(safe + trips),
+                          f"{safe} ticks in the safe state, {trips} watchdog trip(s), "
+                          f"{summ.get('missed', 0)} deadline(s) missed with no fault injected"
+                          if safe or trips else "the loop ran every tick"))
     else:
         out.append(_skip("link_errors", 0.0, f"{injected} faults injected"))
         worst, n_out = safe_state_ticks(res.state, res.new, res.v, watchdog_ticks)
@@ -724,7 +732,7 @@ def not_run(spec, stage: str, reason: str) -> list[Check]:
         if key in ALWAYS_ON:
             limit = {"closed_loop_stable": 0.0, "discrete_closed_loop_stable": 1.0,
                      "cosim_closed_loop_stable": 1.0, "link_errors": 0.0,
-                     "safe_state_ticks": None}[key]
+                     "safe_state_ticks": None, "safe_state_without_faults": 0.0}[key]
             out.append(_skip(key, limit, reason))
         elif getattr(spec, key) is not None:
             out.append(_skip(key, getattr(spec, key), reason))

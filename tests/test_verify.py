@@ -727,3 +727,23 @@ def test_allow_skip_names_set_criteria(entry, expected):
 max_latency_p99_s = 1e-3
 allow_skip = {entry}
 """)
+
+
+@pytest.mark.parametrize("safe, trips, status", [(0, 0, "pass"), (2990, 1, "fail"),
+                                                 (0, 1, "fail"), (5, 0, "fail")])
+def test_no_safe_state_without_injected_faults_is_always_checked(safe, trips, status):
+    """With no [verify] at all: a rehearsal without injected faults that spends ticks in the
+    safe state or trips the watchdog (deadlines missed, a slow node) fails."""
+    s = loads_study(BASE)
+    n = 3000
+    summ = {"mode": "wallclock", "ticks": n, "missed": 2988 if trips else 0,
+            "sensor_clamps": [0], "sensor_clamps_total": 0}
+    res = SimpleNamespace(summary=lambda: summ, faults={},
+                          target={"crc_errors": 0, "stale": 0, "sensor_clamps": 0,
+                                  "safe_ticks": safe, "wd_trips": trips},
+                          state=np.ones(n, int), new=np.ones(n, bool), v=np.zeros((n, 1)))
+    by = {c.criterion: c for c in verify.hil_checks(s.verify, res, 10)}
+    c = by["safe_state_without_faults"]
+    assert c.status == status and c.measured == safe + trips
+    if status == "fail":
+        assert f"{safe} ticks in the safe state, {trips} watchdog trip" in c.detail
