@@ -353,6 +353,89 @@ def closed_loop_check(plant, dctrl, delay_samples=1):
             "delay_samples": d}
 
 
+def _delay_line(n: int, d: int, ts: float) -> control.StateSpace:
+    """``z^-d I_n`` as a shift-form StateSpace (a chain of ``d`` registers)."""
+    if d == 0:
+        return control.ss(np.zeros((0, 0)), np.zeros((0, n)), np.zeros((n, 0)), np.eye(n), ts)
+    N = d * n
+    A = np.zeros((N, N))
+    A[n:, :-n] = np.eye(N - n)
+    B = np.zeros((N, n))
+    B[:n] = np.eye(n)
+    C = np.zeros((n, N))
+    C[:, -n:] = np.eye(n)
+    return control.ss(A, B, C, np.zeros((n, n)), ts)
+
+
+def deployed_sensitivities(plant, dctrl: DiscreteController, delay_samples=1):
+    """Output and input sensitivity of the deployed loop, as shift-form StateSpaces.
+
+    The loop of :func:`closed_loop_check`: the plant sampled with a zero-order hold, the
+    discrete controller, ``delay_samples`` samples from the controller output to the DAC.
+    ``S_o = (I + P_zoh z^-d C_d)^-1`` (ny x ny) and ``S_i = (I + z^-d C_d P_zoh)^-1``
+    (nu x nu).
+    """
+    Ap, Bp, Cp, Dp = _ss_matrices(plant, "plant")
+    if plant.dt not in (0, None):
+        raise InputError("deployed_sensitivities needs the continuous plant (it applies ZOH)")
+    ts = dctrl.ts
+    Apd, Bpd = zoh(Ap, Bp, ts)
+    ny, nu = Dp.shape
+    Pd = control.ss(Apd, Bpd, Cp, Dp, ts)
+    Cd = dctrl.to_statespace()
+    Dl = _delay_line(nu, int(delay_samples), ts)
+    Lo = control.series(Cd, Dl, Pd)
+    Li = control.series(Pd, Cd, Dl)
+    So = control.feedback(control.ss(np.zeros((0, 0)), np.zeros((0, ny)), np.zeros((ny, 0)),
+                                     np.eye(ny), ts), Lo)
+    Si = control.feedback(control.ss(np.zeros((0, 0)), np.zeros((0, nu)), np.zeros((nu, 0)),
+                                     np.eye(nu), ts), Li)
+    return So, Si
+
+
+def deployed_modulus_margin(plant, dctrl: DiscreteController, delay_samples=1,
+                            n_grid: int = 2000) -> dict:
+    """``1 / ||S||_inf`` of the deployed loop (:func:`deployed_sensitivities`).
+
+    The norm is the exact H-infinity norm on the unit circle (SLICOT AB13DD, the larger of
+    output and input sensitivity for MIMO), never below the largest singular value sampled
+    on a grid of ``n_grid`` frequencies up to Nyquist (the grid value is taken when it is
+    larger). An unstable deployed loop has margin 0.
+
+    Returns
+    -------
+    dict
+        ``margin``, ``f_peak_hz`` (``nan`` when unstable), ``norm`` and ``grid_norm``.
+    """
+    from rcrid.closedloop import hinf_norm
+    from rcrid.frf import freqresp
+
+    So, Si = deployed_sensitivities(plant, dctrl, delay_samples)
+    ny, nu = So.noutputs, Si.noutputs
+    best, f_best = -1.0, float("nan")
+    for S in ((So,) if ny == nu == 1 else (So, Si)):
+        g, f = hinf_norm(S)
+        if g > best:
+            best, f_best = float(g), float(f)
+    if not np.isfinite(best):
+        return {"margin": 0.0, "f_peak_hz": float("nan"), "norm": float("inf"),
+                "grid_norm": float("inf")}
+    nyq = 0.5 / dctrl.ts
+    f = np.geomspace(nyq * 1e-6, nyq * (1 - 1e-9), n_grid)
+    grid = 0.0
+    for S in ((So,) if ny == nu == 1 else (So, Si)):
+        H = freqresp(S, f)
+        sv = np.linalg.norm(H, ord=2, axis=(1, 2))
+        k = int(np.argmax(sv))
+        if sv[k] > grid:
+            grid = float(sv[k])
+            f_grid = float(f[k])
+    norm = best
+    if grid > best:
+        norm, f_best = grid, f_grid
+    return {"margin": 1.0 / norm, "f_peak_hz": f_best, "norm": norm, "grid_norm": grid}
+
+
 def discretization_report(dctrl: DiscreteController, plant=None, delay_samples=1):
     """Frequency-response error up to fs/4 and (with a plant) the delayed closed-loop check."""
     rep: dict = {"method": dctrl.method, "fs_hz": dctrl.fs, "prewarp_hz": dctrl.prewarp_hz,
@@ -369,4 +452,17 @@ def discretization_report(dctrl: DiscreteController, plant=None, delay_samples=1
         rep.update({"closed_loop_stable": cl["stable"], "closed_loop_max_abs_pole":
                     cl["max_abs_pole"], "closed_loop_decay_margin_per_s": cl["decay_margin"],
                     "closed_loop_delay_samples": delay_samples})
+        mm = deployed_modulus_margin(plant, dctrl, delay_samples) if cl["stable"] else \
+            {"margin": 0.0, "f_peak_hz": float("nan")}
+        rep["modulus_margin"] = mm["margin"]
+        rep["modulus_margin_f_hz"] = mm["f_peak_hz"]
+        if dctrl.continuous is not None:
+            from rcrid.closedloop import check_closed_loop_stable, modulus_margin
+            from rcrid.errors import StabilityError
+
+            try:
+                check_closed_loop_stable(plant, dctrl.continuous)
+                rep["modulus_margin_continuous"] = modulus_margin(plant, dctrl.continuous)[0]
+            except StabilityError:
+                rep["modulus_margin_continuous"] = 0.0
     return rep

@@ -25,6 +25,7 @@ __all__ = [
     "four_block",
     "four_block_ss",
     "hinf_norm",
+    "modulus_margin",
     "band_sup",
     "unit_crossings",
 ]
@@ -763,3 +764,28 @@ def check_nyquist(P, C, f_hz=None, *, n_unstable: int = 0, n_integrators: int | 
             f"{Z} closed-loop pole(s) in the right half-plane"
         )
     return ccw_int
+
+
+def modulus_margin(P, C) -> tuple[float, float]:
+    """``1 / ||S||_inf`` of the loop (P, C) and the frequency (Hz) of the sensitivity peak.
+
+    The norm is the exact H-infinity norm (:func:`rcrid.closedloop.hinf_norm`); for a MIMO
+    loop the larger of the output-sensitivity and input-sensitivity norms is used. An
+    unstable loop has margin 0.
+    """
+    from rcrid.lti import ss_matrices
+
+    T = four_block_ss(P, C)
+    ny, nu = P.noutputs, P.ninputs
+    A, B, Cm, D = ss_matrices(T)
+    # inputs [r2; r1], outputs [y; u]: T_y,r2 = P C (I + P C)^-1, so S_o = I - T_y,r2;
+    # T_u,r1 = (I + C P)^-1 = S_i
+    So = control.ss(A, B[:, :ny], -Cm[:ny], np.eye(ny) - D[:ny, :ny], T.dt)
+    Si = control.ss(A, B[:, ny:], Cm[ny:], D[ny:, ny:], T.dt)
+    best = (-1.0, float("nan"))
+    for S in ((So,) if ny == nu == 1 else (So, Si)):
+        g, f = hinf_norm(S)
+        if g > best[0]:
+            best = (float(g), float(f))
+    g, f = best
+    return (0.0 if not np.isfinite(g) else 1.0 / g), f

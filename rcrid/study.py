@@ -874,8 +874,11 @@ class VerifySpec:
     )
     min_modulus_margin: float | None = _opt(
         _Float(gt=0, le=1), default=None,
-        doc="lower limit of 1/||S||_inf (the distance of the Nyquist curve to -1; MIMO: "
-        "the smaller of output and input sensitivity); robustness to unmodelled dynamics",
+        doc="lower limit of 1/||S||_inf of the deployed loop (the discrete controller, the "
+        "ZOH plant model and deploy.delay_samples of delay; the distance of the Nyquist "
+        "curve to -1; MIMO: the smaller of output and input sensitivity); robustness to "
+        "unmodelled dynamics. results.json discrete.modulus_margin_continuous gives the "
+        "continuous loop's for comparison",
     )
     # discretization (stage "discretization": the deployed discrete controller)
     max_freqresp_error: float | None = _opt(

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from rcrid.closedloop import modulus_margin
 from rcrid.errors import InputError
 
 __all__ = [
@@ -73,7 +74,9 @@ CRITERIA: dict[str, CriterionDef] = {
         "robust", "lt", "1/s", "largest real part of the closed-loop poles of (Po, C_RP)"),
     "max_J_worst_case": CriterionDef("robust", "max", "1", "J_WC(P_RCR, C_RP)"),
     "min_bandwidth_hz": CriterionDef("robust", "min", "Hz", "bandwidth of (Po, C_RP)"),
-    "min_modulus_margin": CriterionDef("robust", "min", "1", "1 / ||S||_inf of (Po, C_RP)"),
+    "min_modulus_margin": CriterionDef(
+        "discretization", "min", "1", "1 / ||S||_inf of the deployed loop: the discrete "
+        "controller, the ZOH plant model, deploy.delay_samples of delay"),
     "discrete_closed_loop_stable": CriterionDef(
         "discretization", "lt", "1", "largest |z| of the discrete closed loop with delay"),
     "max_freqresp_error": CriterionDef(
@@ -453,41 +456,13 @@ def safe_state_ticks(state, new, v, watchdog_ticks: int, run: int = 1,
     return worst, n_out
 
 
-def modulus_margin(P, C) -> tuple[float, float]:
-    """``1 / ||S||_inf`` of the loop (P, C) and the frequency (Hz) of the sensitivity peak.
-
-    The norm is the exact H-infinity norm (:func:`rcrid.closedloop.hinf_norm`); for a MIMO
-    loop the larger of the output-sensitivity and input-sensitivity norms is used. An
-    unstable loop has margin 0.
-    """
-    import control
-    import numpy as np
-
-    from rcrid.closedloop import four_block_ss, hinf_norm
-    from rcrid.lti import ss_matrices
-
-    T = four_block_ss(P, C)
-    ny, nu = P.noutputs, P.ninputs
-    A, B, Cm, D = ss_matrices(T)
-    # inputs [r2; r1], outputs [y; u]: T_y,r2 = P C (I + P C)^-1, so S_o = I - T_y,r2;
-    # T_u,r1 = (I + C P)^-1 = S_i
-    So = control.ss(A, B[:, :ny], -Cm[:ny], np.eye(ny) - D[:ny, :ny], T.dt)
-    Si = control.ss(A, B[:, ny:], Cm[ny:], D[ny:, ny:], T.dt)
-    best = (-1.0, math.nan)
-    for S in ((So,) if ny == nu == 1 else (So, Si)):
-        g, f = hinf_norm(S)
-        if g > best[0]:
-            best = (float(g), float(f))
-    g, f = best
-    return (0.0 if not math.isfinite(g) else 1.0 / g), f
-
-
 # --------------------------------------------------------------------------------------------
 # checks per stage
 # --------------------------------------------------------------------------------------------
 def robust_checks(spec, robust: dict, C_rp=None, Po=None) -> list[Check]:
-    """Checks of the robust controller from ``results.json["robust"]`` (and C_RP, Po for the
-    modulus margin)."""
+    """Checks of the robust controller from ``results.json["robust"]`` (``C_rp`` and
+    ``Po`` are accepted for the callers' sake; the modulus margin is a check of the deployed
+    loop, :func:`discretization_checks`)."""
     import numpy as np
 
     out = [_check("closed_loop_stable", 0.0, robust.get("max_closed_loop_pole_real"),
@@ -507,13 +482,6 @@ def robust_checks(spec, robust: dict, C_rp=None, Po=None) -> list[Check]:
                 i = int(np.argmin(vals))
                 out.append(_check(key, limit, vals[i],
                                   f"loop {i + 1} of {len(vals)}" if len(vals) > 1 else ""))
-        elif key == "min_modulus_margin":
-            if C_rp is None or Po is None:
-                out.append(_skip(key, limit, "the robust controller is not available"))
-                continue
-            mm, f = modulus_margin(Po, C_rp)
-            out.append(_check(key, limit, mm, f"sensitivity peak at {f:.4g} Hz"
-                              if math.isfinite(f) else "unstable loop"))
     return out
 
 
@@ -528,6 +496,21 @@ def discretization_checks(spec, dctrl, report: dict) -> list[Check]:
     else:
         out.append(_skip("discrete_closed_loop_stable", 1.0, "no plant for the check"))
     for key, limit in _set(spec, "discretization"):
+        if key == "min_modulus_margin":
+            if report.get("modulus_margin") is None:
+                out.append(_skip(key, limit, "no plant model for the deployed loop"))
+                continue
+            f = report.get("modulus_margin_f_hz")
+            cont = report.get("modulus_margin_continuous")
+            where = (f"sensitivity peak at {f:.4g} Hz" if f is not None and math.isfinite(f)
+                     else "unstable deployed loop")
+            out.append(_check(key, limit, report["modulus_margin"],
+                              f"deployed loop ({report.get('method')} at "
+                              f"{_g(report.get('fs_hz'))} Hz, ZOH plant model, "
+                              f"{report.get('closed_loop_delay_samples')} sample(s) of delay), "
+                              f"{where}" + (f"; continuous loop {cont:.4g}"
+                                            if cont is not None else "")))
+            continue
         f_max = spec.freqresp_error_up_to_hz
         if f_max is None or f_max == report.get("freqresp_f_max_hz"):
             err, f_at = report.get("freqresp_max_rel_err"), report.get("freqresp_f_at_max_hz")

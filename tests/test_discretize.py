@@ -204,3 +204,46 @@ def test_bad_inputs():
     # a pole exactly at s = 2/Ts makes Tustin singular
     with pytest.raises(CodegenError, match="singular"):
         discretize(control.ss([[2 * FS]], [[1]], [[1]], [[0]]), FS)
+
+
+def _loop_sensitivity_on_grid(P, dctrl, d, f):
+    """|S| of the deployed loop from frequency responses alone: ZOH plant by python-control,
+    the controller's own response, z^-d."""
+    Pd = control.sample_system(P, dctrl.ts, "zoh")
+    w = 2 * np.pi * f
+    Hp = control.frequency_response(Pd, w).complex.reshape(-1)
+    Hc = dctrl.freqresp(f)[:, 0, 0]
+    z = np.exp(1j * w * dctrl.ts)
+    return np.abs(1.0 / (1.0 + Hp * Hc * z ** (-d)))
+
+
+@pytest.mark.parametrize("fs, d", [(2000.0, 1), (2000.0, 0), (400.0, 1), (400.0, 2)])
+def test_deployed_modulus_margin_is_the_sampled_loops(fs, d):
+    from rcrid.codegen.discretize import deployed_modulus_margin, discretize
+
+    from rcrid.closedloop import modulus_margin
+
+    P = control.ss(control.tf([1.0], [1.0, 1.0, 0.0]))           # 1/(s(s+1))
+    C = control.ss(control.tf([60.0, 300.0], [1.0, 100.0]))      # a lead
+    dctrl = discretize(C, fs, "tustin")
+    mm = deployed_modulus_margin(P, dctrl, d)
+    nyq = fs / 2
+    f = np.linspace(1e-3, nyq * (1 - 1e-9), 200001)
+    grid = np.max(_loop_sensitivity_on_grid(P, dctrl, d, f))
+    assert mm["norm"] >= grid * (1 - 1e-12)            # a bound, never below a sample
+    assert mm["norm"] == pytest.approx(grid, rel=1e-4)
+    assert mm["margin"] == pytest.approx(1 / mm["norm"])
+    cont, _ = modulus_margin(P, C)
+    # the deployed loop loses margin to the hold and the delay, more at a lower rate
+    assert mm["margin"] < cont
+    if fs == 400.0 and d == 2:
+        slow = deployed_modulus_margin(P, dctrl, 1)["margin"]
+        assert mm["margin"] < slow
+
+
+def test_deployed_modulus_margin_of_an_unstable_deployed_loop_is_zero():
+    from rcrid.codegen.discretize import deployed_modulus_margin, discretize
+
+    P = control.ss(control.tf([1.0], [1.0, 1.0, 0.0]))
+    C = control.ss(control.tf([6e4, 3e5], [1.0, 100.0]))  # 1000x the gain: |z| = 1.10
+    assert deployed_modulus_margin(P, discretize(C, 400.0, "tustin"), 1)["margin"] == 0.0

@@ -85,6 +85,20 @@ def _make_inputs(d: Path) -> None:
         shutil.copy(d / ctrl, r / "artifacts" / "controller.npz")
         (r / "results.json").write_text(json.dumps(
             {"artifacts": {"controller": "artifacts/controller.npz"}}))
+    # a run folder whose last run failed (the artifacts are an earlier run's), and one whose
+    # results belong to another study than its study.toml
+    from rcrid.study import loads_study
+
+    for name, status, text in (("run_failed", "failed", STUDY),
+                               ("run_other_study", "ok", STUDY.replace("fbw_hz = 3.5",
+                                                                       "fbw_hz = 4.0"))):
+        r = d / name
+        (r / "artifacts").mkdir(parents=True)
+        (r / "study.toml").write_text(STUDY)
+        shutil.copy(d / "ctrl.npz", r / "artifacts" / "controller.npz")
+        (r / "results.json").write_text(json.dumps(
+            {"status": status, "study_hash": loads_study(text).hash(),
+             "artifacts": {"controller": "artifacts/controller.npz"}}))
     r = d / "run_badjson"
     (r / "artifacts").mkdir(parents=True)
     (r / "study.toml").write_text(STUDY)
@@ -176,6 +190,11 @@ CASES = {
     "hil-not-a-run": ["hil", "notarun", "--out", OUT],
     "hil-run-truncated": ["hil", "run_trunc", "--out", OUT],
     "hil-run-2x2": ["hil", "run_2x2", "--out", OUT],
+    # a run folder is all of one run: not one whose last run failed, nor another study's
+    "cosim-run-failed": ["cosim", "run_failed", "--out", OUT],
+    "hil-run-failed": ["hil", "run_failed", "--out", OUT],
+    "cosim-run-other-study": ["cosim", "run_other_study", "--out", OUT],
+    "hil-run-other-study": ["hil", "run_other_study", "--out", OUT],
     # --junit FILE never clobbers a file, and is refused before any work
     "run-junit-existing": ["run", "three_mass_345hz", "--out", OUT, "--junit", "empty.toml"],
     "run-junit-force-not-junit": ["run", "three_mass_345hz", "--out", OUT, "--force",

@@ -28,7 +28,7 @@ NAMES = {CORE: "core numerics", SIM: "simulation and code generation", HIL: "HIL
          CASES: "plant cases", APP: "application"}
 
 _core = """rcrid rcrid.errors rcrid.blas rcrid.safeio rcrid.jsonable rcrid.quantizer rcrid.cnames
-rcrid.progress rcrid.lti rcrid.frf rcrid.multisine rcrid.estimation rcrid.scenarios
+rcrid.units rcrid.progress rcrid.lti rcrid.frf rcrid.multisine rcrid.estimation rcrid.scenarios
 rcrid.plants rcrid.controllers rcrid.weights rcrid.closedloop rcrid.coprime rcrid.fit
 rcrid.rmfd rcrid.modelset rcrid.ordersel rcrid.skewmu rcrid.genplant rcrid.hinf rcrid.dk
 rcrid.evaluate rcrid.reduction rcrid.ctrlio rcrid.cachefile"""

@@ -48,6 +48,12 @@ def register(subparsers) -> None:
 
 
 def _resolve(target: str):
+    """``(study, run folder or None)`` of a study file, a shipped study's name or a run
+    folder. A run folder is all of one run: one whose last run did not end ``ok`` (its
+    artifacts may be an earlier run's) or whose results belong to another study than its
+    ``study.toml`` is refused."""
+    import json
+
     from rcrid.study import load_study
 
     p = Path(target)
@@ -55,7 +61,24 @@ def _resolve(target: str):
         st = p / "study.toml"
         if not st.is_file():
             raise InputError(f"{p} is a folder but not a run folder (no study.toml)")
-        return load_study(st), p
+        study = load_study(st)
+        rj = p / "results.json"
+        try:
+            res = json.loads(rj.read_text()) if rj.is_file() else {}
+        except (ValueError, UnicodeDecodeError):
+            res = {}  # a damaged results.json is reported where its content is needed
+        status = res.get("status") if isinstance(res, dict) else None
+        if status is not None and status != "ok":
+            raise InputError(
+                f"{p}: its last run ended {status!r} (results.json), so its artifacts may be "
+                f"an earlier run's; finish it with `rcrid run {st} --out {p} --force`, or "
+                "give the study instead of the folder")
+        h = res.get("study_hash") if isinstance(res, dict) else None
+        if h is not None and h != study.hash():
+            raise InputError(
+                f"{p}: results.json belongs to another study (hash {h}) than its study.toml "
+                f"({study.hash()}); rerun `rcrid run {st} --out {p} --force`")
+        return study, p
     return load_study(target), None
 
 
