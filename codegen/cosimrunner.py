@@ -50,6 +50,9 @@ class FMUInfo:
     vr_out: list[int]
     start: list[tuple[int, float]]
     path: Path
+    #: value reference of the integer output ``n_faults`` (the controller's count of faulty
+    #: steps), None when the FMU has none
+    vr_count: int | None = None
 
 
 def fmu_info(path, inputs: list[str] | None = None, outputs: list[str] | None = None,
@@ -95,6 +98,9 @@ def fmu_info(path, inputs: list[str] | None = None, outputs: list[str] | None = 
         vr_out=[vr(n) for n in pick(outputs, "output")],
         start=[(vr(n), float(v)) for n, v in (start or {}).items()],
         path=path,
+        vr_count=(int(vars_["n_faults"].valueReference) if "n_faults" in vars_
+                  and vars_["n_faults"].causality == "output"
+                  and vars_["n_faults"].type in ("Integer", "Int32") else None),
     )
 
 

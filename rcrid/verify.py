@@ -84,6 +84,9 @@ CRITERIA: dict[str, CriterionDef] = {
     "cosim_closed_loop_stable": CriterionDef(
         "cosim", "lt", "1", "largest |z| of the sampled loop: plant FMU model, the deployed "
         "controller realization, deploy.delay_samples of delay"),
+    "cosim_controller_faults": CriterionDef(
+        "cosim", "max", "steps", "faulty steps of the deployed controller (its fault "
+        "policy acted) in a co-simulation, which injects no faults"),
     "max_tracking_error_m": CriterionDef("cosim", "max", "m", "peak |r - y|"),
     "max_rms_error_m": CriterionDef("cosim", "max", "m", "RMS of r - y after settling"),
     "max_settling_time_s": CriterionDef("cosim", "max", "s", "settling time of the move"),
@@ -109,7 +112,8 @@ CRITERIA: dict[str, CriterionDef] = {
 }
 #: checks that run whenever their stage ran
 ALWAYS_ON = ("closed_loop_stable", "discrete_closed_loop_stable", "cosim_closed_loop_stable",
-             "link_errors", "safe_state_ticks", "safe_state_without_faults")
+             "link_errors", "safe_state_ticks", "safe_state_without_faults",
+             "cosim_controller_faults")
 
 
 @dataclass(frozen=True)
@@ -570,6 +574,16 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
         out = [_check("cosim_closed_loop_stable", 1.0, sampled_loop_radius(setup),
                       f"linear sampled loop with {setup.loop.delay_samples} sample(s) "
                       "of delay")]
+    nf = (res.meta or {}).get("controller_faults")
+    if nf is None:
+        out.append(_skip("cosim_controller_faults", 0.0,
+                         "the controller does not report its faulty steps"))
+    else:
+        out.append(_check("cosim_controller_faults", 0.0, float(nf),
+                          f"{nf} faulty controller steps (plausibility limits deploy.max_error "
+                          "and the state bound): the controller held or went to its safe "
+                          "output in a scenario without faults" if nf
+                          else f"{res.engine}: no faulty controller step"))
     tr = translational_coordinates(res)
     trans = [i for i, _ in tr]
     e_m = res.e[:, trans] * np.array([sc for _, sc in tr])[None, :] if tr else None
@@ -715,7 +729,8 @@ def not_run(spec, stage: str, reason: str) -> list[Check]:
         if key in ALWAYS_ON:
             limit = {"closed_loop_stable": 0.0, "discrete_closed_loop_stable": 1.0,
                      "cosim_closed_loop_stable": 1.0, "link_errors": 0.0,
-                     "safe_state_ticks": None, "safe_state_without_faults": 0.0}[key]
+                     "safe_state_ticks": None, "safe_state_without_faults": 0.0,
+                     "cosim_controller_faults": 0.0}[key]
             out.append(_skip(key, limit, reason))
         elif getattr(spec, key) is not None:
             out.append(_skip(key, getattr(spec, key), reason))

@@ -747,3 +747,34 @@ def test_no_safe_state_without_injected_faults_is_always_checked(safe, trips, st
     assert c.status == status and c.measured == safe + trips
     if status == "fail":
         assert f"{safe} ticks in the safe state, {trips} watchdog trip" in c.detail
+
+
+@pytest.mark.parametrize("faults, status", [(0, "pass"), (65, "fail"), (None, "skipped")])
+def test_controller_faults_in_a_cosimulation_are_always_checked(faults, status):
+    """A co-simulation injects no sensor faults: a controller whose fault policy acted
+    (e.g. deploy.max_error below the move's own error, so it sits in its safe state) fails
+    with no [verify] at all."""
+    s = loads_study(BASE)
+    res = _cosim_result()
+    res.meta["controller_faults"] = faults
+    c = {c.criterion: c for c in verify.cosim_checks(s.verify, res)}["cosim_controller_faults"]
+    assert c.status == status
+    if faults:
+        assert c.measured == faults and "deploy.max_error" in c.detail
+
+
+def test_a_controller_in_its_safe_state_fails_the_cosimulation_without_verify(tmp_path):
+    """deploy.max_error far below the move's own error: the controller's plausibility test
+    takes every sample of the move for a sensor fault, holds and goes to its safe output, so
+    the move never happens. No [verify] is needed for the run to fail, and results.json
+    counts the faulty steps of the deployed controller."""
+    from rcrid.pipeline import run_pipeline
+
+    text = SMALL[:SMALL.index("[verify]")].replace("[deploy]\n", "[deploy]\nmax_error = 1e-6\n")
+    text = text.replace("u_min = -0.02\nu_max = 0.02\n", "")
+    res = run_pipeline(loads_study(text), tmp_path / "run", echo=None)
+    assert res["status"] == "ok"
+    assert res["cosim"]["controller_faults"] > 0
+    by = {c["criterion"]: c for c in res["verify"]["criteria"]}
+    assert by["cosim_controller_faults"]["status"] == "fail"
+    assert res["verify"]["status"] == "fail"

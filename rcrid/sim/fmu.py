@@ -113,6 +113,15 @@ class FMUInstance:
                 f"{sorted(self.vars)[:40]}"
             ) from None
 
+    def count_output(self, name: str = "n_faults") -> int | None:
+        """An integer output (e.g. the controller's ``n_faults``), or None without one."""
+        v = self.vars.get(name)
+        if v is None or v.causality != "output" or v.type not in ("Integer", "Int32"):
+            return None
+        vr = [int(v.valueReference)]
+        val = self.fmu.getInteger(vr) if self.version == 2 else self.fmu.getInt32(vr)
+        return int(val[0])
+
     def names(self, causality: str) -> list[str]:
         return [v.name for v in self.md.modelVariables if v.causality == causality]
 

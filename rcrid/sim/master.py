@@ -80,11 +80,12 @@ class CosimMaster:
             raw = self._loop(ctrl, plant, scenario, log=log, mode=mode)
             wall = time.perf_counter() - t0
             cpu = time.process_time() - c0
+            n_faults = ctrl.count_output("n_faults")
         finally:
             ctrl.close()
             plant.close()
         meta = {"controller_fmu": str(self.controller_fmu), "plant_fmu": str(self.plant_fmu),
-                "fmi_versions": [ctrl.version, plant.version]}
+                "fmi_versions": [ctrl.version, plant.version], "controller_faults": n_faults}
         return CosimResult.from_raw(scenario, self.loop, *raw, wall_time=wall, cpu_time=cpu,
                                     engine="python-master", meta=meta)
 

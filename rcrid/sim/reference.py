@@ -137,8 +137,11 @@ def simulate_reference(
         Y[k], M[k], U[k], V[k] = y, m, u, v
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
+    faults = getattr(controller, "fault_count", None)
     return CosimResult.from_raw(scenario, loop, Y, M, U, V, wall_time=wall, cpu_time=cpu,
-                                engine="reference")
+                                engine="reference",
+                                meta={"controller_faults": None if faults is None
+                                      else int(faults)})
 
 
 def closed_loop_poles(plant, ctrl_d, loop: LoopConfig) -> np.ndarray:

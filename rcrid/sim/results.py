@@ -121,6 +121,9 @@ class CosimResult:
             "saturation_total": int(self.sat.sum()),
             "peak_command": _named(self.input_names, np.max(np.abs(self.v), axis=0)),
             "delay_samples": int(self.meta.get("delay_samples", 1)),
+            # the controller's faulty steps (its fault policy acted): None when the
+            # controller does not report them
+            "controller_faults": self.meta.get("controller_faults"),
         }
 
     ARRAYS = ("t", "r", "y", "m", "u", "v", "v_dac", "sat", "u_plant", "y_dof", "e")

@@ -34,20 +34,32 @@ def write_input(path: Path, sc: Scenario) -> None:
 
 
 def read_output(path: Path, loop: LoopConfig):
+    """The runner's logs: ``(Y, M, U, V), done, status, secs, cpu, n_faults``.
+
+    ``RCRIDCO2`` files end with the controller's count of faulty steps (``n_faults``,
+    None when the controller FMU has no such output); ``RCRIDCO1`` files have none.
+    """
     raw = Path(path).read_bytes()
-    if raw[:8] != b"RCRIDCO1":
+    if raw[:8] not in (b"RCRIDCO1", b"RCRIDCO2"):
         raise CosimError(f"{path} is not a runner output file")
     N, done, status = struct.unpack("<QQq", raw[8:32])
     secs, cpu = struct.unpack("<dd", raw[32:48])
-    data = np.frombuffer(raw, dtype="<f8", offset=48)
     sizes = [loop.n_out, loop.n_ref, loop.n_act, loop.n_in]
-    if data.size != N * sum(sizes):
-        raise CosimError(f"{path} is truncated ({data.size} values, expected {N * sum(sizes)})")
+    n_val = N * sum(sizes)
+    tail = 8 if raw[:8] == b"RCRIDCO2" else 0
+    if len(raw) != 48 + 8 * n_val + tail:
+        raise CosimError(f"{path} is truncated ({(len(raw) - 48 - tail) // 8} values, "
+                         f"expected {n_val})")
+    data = np.frombuffer(raw, dtype="<f8", offset=48, count=n_val)
+    n_faults = None
+    if tail:
+        (cnt,) = struct.unpack("<q", raw[-8:])
+        n_faults = int(cnt) if cnt >= 0 else None
     out, off = [], 0
     for n in sizes:
         out.append(data[off:off + N * n].reshape(N, n).copy())
         off += N * n
-    return out, int(done), int(status), float(secs), float(cpu)
+    return out, int(done), int(status), float(secs), float(cpu), n_faults
 
 
 class CompiledRunner:
@@ -113,7 +125,7 @@ class CompiledRunner:
                     f"co-simulation runner failed (exit {proc.returncode}): "
                     f"{proc.stderr.strip()[-2000:]}"
                 )
-            (Y, M, U, V), done, status, secs, cpu = read_output(fout, self.loop)
+            (Y, M, U, V), done, status, secs, cpu, n_faults = read_output(fout, self.loop)
         total = time.perf_counter() - t_start
         if status != 0:
             raise CosimError(
@@ -122,6 +134,7 @@ class CompiledRunner:
             )
         meta = {"controller_fmu": str(self.controller_fmu), "plant_fmu": str(self.plant_fmu),
                 "fmi_versions": [self.ctrl_info.version, self.plant_info.version],
-                "runner": str(exe), "process_wall_time_s": total}
+                "runner": str(exe), "process_wall_time_s": total,
+                "controller_faults": n_faults}
         return CosimResult.from_raw(scenario, self.loop, Y, M, U, V, wall_time=secs,
                                     cpu_time=cpu, engine="c-runner", meta=meta)
