@@ -43,11 +43,13 @@ def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None
 
     Returns
     -------
-    dict with keys plant, fbw_hz, k_c (list), bandwidth_hz (list, per loop),
-    J_grid, J_exact, f_peak_grid_hz, f_peak_hz, closed_loop_poles_max_real.
+    dict with keys plant, controller (the C_exp evaluated: Table 7.1, or the study's
+    ``[controller]``), fbw_hz, k_c (list; None for a study's own controller), bandwidth_hz
+    (list, per loop), J_grid, J_exact, f_peak_grid_hz, f_peak_hz, closed_loop_poles_max_real.
     """
     import numpy as np
 
+    from rcrid.cases import case_for
     from rcrid.closedloop import bandwidth, check_closed_loop_stable, criterion_J
     from rcrid.controllers import experimental_controller
     from rcrid.frf import benchmark_grid
@@ -56,7 +58,12 @@ def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None
     if study is None:
         study = study_for(plant_kind, fbw_hz, setting, plant_file)
     P = design_plant(study)
-    C, kc = experimental_controller(fbw_hz, P, return_gain=True)
+    case = case_for(study)
+    if case.controller_source() == "table71":
+        C, kc = experimental_controller(fbw_hz, P, return_gain=True)
+        kc = [float(k) for k in kc]
+    else:  # the study's own C_exp ([controller]): no k_c of Table 7.1
+        C, kc = case.experimental_controller(P), None
     poles = check_closed_loop_stable(P, C)
     w = loop_shaping_weights(fbw_hz, P)
     f = benchmark_grid()
@@ -64,8 +71,9 @@ def cexp_case(fbw_hz: float, plant_kind: str = "three_mass", setting: str | None
     bw = bandwidth(P, C, f)
     return {
         "plant": plant_kind,
+        "controller": case.controller_name(),
         "fbw_hz": float(fbw_hz),
-        "k_c": [float(k) for k in kc],
+        "k_c": kc,
         "bandwidth_hz": [float(b) for b in bw],
         "J_grid": J.grid,
         "J_exact": J.exact,

@@ -43,3 +43,21 @@ def test_cexp_cli_rejects_destabilizing_case(capsys):
     # suspension at 1 Hz: a clear one-line error and a non-zero exit status
     assert main(["cexp", "1", "--plant", "two_mass"]) != 0
     assert "does not stabilize" in capsys.readouterr().err
+
+
+def test_cexp_of_a_study_uses_its_controller(tmp_path, capsys):
+    """A study with a [controller] PID: rcrid cexp reports that PID's loop, not Table 7.1's."""
+    import json
+
+    from rcrid.cli import main
+
+    p = tmp_path / "pid.toml"
+    p.write_text('[plant]\nkind = "three_mass"\n[design]\nfbw_hz = 3.5\n[controller]\n'
+                 'kind = "pid"\nkp = 840.0\nki = 1590.0\nkd = 135.0\ntau = 0.005\n')
+    assert main(["cexp", str(p), "three_mass_3p5hz", "--json", str(tmp_path / "c.json")]) == 0
+    pid, table = json.loads((tmp_path / "c.json").read_text())
+    assert "PID" in pid["controller"] and table["controller"].startswith("C_exp")
+    assert pid["k_c"] is None and table["k_c"]
+    assert abs(pid["bandwidth_hz"][0] - table["bandwidth_hz"][0]) > 0.5
+    assert abs(pid["J_exact"] - table["J_exact"]) > 1.0
+    assert "PID" in capsys.readouterr().out

@@ -1,9 +1,10 @@
 """``rcrid cexp``: experimental controller C_exp (Table 7.1) and J(Po, C_exp) per case.
 
-For each case (a bandwidth in Hz, or a study whose ``design.fbw_hz`` and ``plant.kind`` are
-used) :func:`cexp_case` designs C_exp and the loop-shaping weights (7.5)-(7.6), checks
-closed-loop stability, and reports the bandwidth of C_exp (Definition 20, per loop) and
-J(Po, C_exp) on the benchmark grid and exactly (usage in :func:`run`).
+For each case (a bandwidth in Hz, or a study whose ``design.fbw_hz``, ``plant`` and
+``[controller]``, when it has one, are used) :func:`cexp_case` designs C_exp (or takes the
+study's) and the loop-shaping weights (7.5)-(7.6), checks closed-loop stability, and
+reports the bandwidth of C_exp (Definition 20, per loop) and J(Po, C_exp) on the benchmark
+grid and exactly (usage in :func:`run`).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         bw = r["bandwidth_hz"]
         bwt = f"{bw[0]:.6g}" if len(bw) == 1 else f"{min(bw):.4g}..{max(bw):.4g}"
         print(f"{r['plant']:<14}{r['fbw_hz']:>10.4g}{bwt:>22}{r['J_grid']:>12.6f}"
-              f"{r['J_exact']:>12.6f}{r['f_peak_hz']:>13.4g}")
+              f"{r['J_exact']:>12.6f}{r['f_peak_hz']:>13.4g}  {r['controller']}")
     print("J = ||T(Ps, Cs)||inf with Ps = W2 Po W1, Cs = W1^-1 C_exp W2^-1 (grid: 1000 "
           "log-spaced points 0.01..1000 Hz; exact: state space, SLICOT AB13DD; f_peak 0 = "
           "supremum approached as f -> 0)")
