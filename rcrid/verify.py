@@ -15,7 +15,6 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from rcrid.closedloop import modulus_margin
 from rcrid.errors import InputError
 
 __all__ = [
@@ -458,6 +457,15 @@ def safe_state_ticks(state, new, v, watchdog_ticks: int, run: int = 1,
             continue
         k += 1
     return worst, n_out
+
+
+def modulus_margin(P, C) -> tuple[float, float]:
+    """``1 / ||S||_inf`` of the loop (P, C) and its peak frequency (Hz):
+    :func:`rcrid.closedloop.modulus_margin` (imported when called: the CLI's parser imports
+    this module without the numerics)."""
+    from rcrid.closedloop import modulus_margin as mm
+
+    return mm(P, C)
 
 
 # --------------------------------------------------------------------------------------------
