@@ -276,7 +276,11 @@ def shaped_controller_ss(C: control.StateSpace, weights: LoopWeights) -> control
        transfer function (zero when ``C`` has the zeros of W1, as ``W1 Cs W2`` has).
     4. The components at ``-b`` and the new states at ``-a`` have scalar dynamics, so their
        minimal order is the rank of their residue matrix, an invariant of the transfer
-       function, decided with ``RESIDUE_RTOL`` against the size of the terms summed.
+       function, decided with ``RESIDUE_RTOL`` against the size of the terms summed. A
+       channel group whose residue has full rank keeps its states in series form,
+       ``z' = -a z + (G + Dm) e``, ``y = G + Dm - a z`` (plus the integrators' residue on
+       ``z``), whose low-frequency subtraction errs relative to ``|M|`` rather than to the
+       size of the realization's matrices; only a rank-deficient group uses the form of 3.
 
     A controller pole at ``-a_j`` (or a weight with ``a_j = b_k``) has no such form; there
     ``Cs`` is the exact series realization of order ``n + nu`` (no state removed). Repeated
