@@ -665,8 +665,8 @@ def test_sampled_loop_radius_matches_the_closed_form(KTs, rho):
                             loop=LoopConfig(Ts=Ts, n_in=1, n_out=1))
     assert verify.sampled_loop_radius(setup) == pytest.approx(exact, rel=1e-12)
     (chk,) = [c for c in verify.cosim_checks(loads_study(BASE).verify, _cosim_result(),
-                                             setup=setup)]
-    assert chk.criterion == "cosim_closed_loop_stable"
+                                             setup=setup)
+              if c.criterion == "cosim_closed_loop_stable"]
     assert chk.status == ("pass" if exact < 1 else "fail")
 
 
