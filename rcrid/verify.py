@@ -354,47 +354,54 @@ def saturation_recovery(t, sat, e, band: float | None, names: Sequence[str] | No
     return out
 
 
-def _flip_allowance(m, quant: float, Ty=None):
-    """Per coordinate, the difference one sensor sample rounded to the other side of a
-    quantization threshold makes: ``q`` (``q sum_j |Ty_ij|`` for mixed coordinates)."""
+def _flips(d, quant: float, Ty=None):
+    """Which differences ``d`` (N, n) are one sensor sample rounded to the other side of a
+    quantization threshold: at least half the smallest step a sensor makes in the
+    coordinate (``q min_j |Ty_ij|`` over the entries above 1e-9 of the row's largest, ``q``
+    without ``Ty``) and at
+    most one step of every sensor (``q sum_j |Ty_ij|``)."""
     import numpy as np
 
     if not quant > 0:
-        return np.zeros(m.shape[1])
+        return np.zeros(d.shape, bool)
+    n = d.shape[1]
     if Ty is None:
-        return np.full(m.shape[1], float(quant))
-    return float(quant) * np.sum(np.abs(np.asarray(Ty, float)), axis=1)
+        lo = np.full(n, 0.5 * quant)
+        hi = np.full(n, float(quant))
+    else:
+        T = np.abs(np.asarray(Ty, float))
+        # entries below 1e-9 of a row's largest are rounding residue of the decoupling
+        lo = np.array([0.5 * quant * (row[row > 1e-9 * row.max()].min() if row.max() > 0
+                                      else np.inf) for row in T])
+        hi = float(quant) * T.sum(axis=1)
+    return (d >= lo[None, :] * (1 - 1e-9)) & (d <= hi[None, :] * (1 + 1e-9))
 
 
 def reference_deviation(m, m_ref, quant: float = 0.0, Ty=None) -> float:
     """``max|m - m_ref| / max|m_ref|`` (the co-simulation against the Python loop).
 
-    With sensor quantization ``quant`` (> 0), a difference of up to one quantization step
-    (``q sum_j |Ty_ij|`` for coordinates ``Ty s`` mixed from the sensors) is not counted:
-    the plant FMU's C and the Python plant sum in different orders, so a sample that lies on
-    a rounding threshold can be rounded to either side (:func:`quantization_flips` counts
-    them); anything beyond one step is.
+    With sensor quantization ``quant`` (> 0), a sample that differs by one quantization
+    step (in a coordinate ``Ty s`` mixed from the sensors: between half the smallest and
+    the sum of the steps its sensors make) is not counted: the plant FMU's C and the Python
+    plant sum in different orders, so a sample that lies on a rounding threshold can be
+    rounded to either side (:func:`quantization_flips` counts them). Rounding-level and
+    larger differences are.
     """
     import numpy as np
 
     m, m_ref = np.atleast_2d(np.asarray(m, float)), np.atleast_2d(np.asarray(m_ref, float))
     d = np.abs(m - m_ref)
-    allow = _flip_allowance(m, quant, Ty) * (1 + 1e-9)
-    d = np.where(d <= allow[None, :], 0.0, d - allow[None, :])
+    d = np.where(_flips(d, quant, Ty), 0.0, d)
     return float(np.max(d, initial=0.0) / max(float(np.max(np.abs(m_ref))), 1e-300))
 
 
 def quantization_flips(m, m_ref, quant: float = 0.0, Ty=None) -> int:
-    """Samples where the two loops differ by at most one quantization step (see
+    """Samples where the two loops differ by one quantization step (see
     :func:`reference_deviation`); 0 without quantization."""
     import numpy as np
 
-    if not quant > 0:
-        return 0
     m, m_ref = np.atleast_2d(np.asarray(m, float)), np.atleast_2d(np.asarray(m_ref, float))
-    d = np.abs(m - m_ref)
-    allow = _flip_allowance(m, quant, Ty) * (1 + 1e-9)
-    return int(np.sum(np.any((d > 0) & (d <= allow[None, :]), axis=1)))
+    return int(np.sum(np.any(_flips(np.abs(m - m_ref), quant, Ty), axis=1)))
 
 
 def deadline_miss_fraction(missed: int, ticks: int) -> float:

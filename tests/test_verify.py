@@ -681,7 +681,10 @@ def test_reference_deviation_discounts_a_quantization_step_only():
     assert verify.reference_deviation(m, m_ref, quant=q) == 0.0
     assert verify.quantization_flips(m, m_ref, quant=q) == 1
     m[30, 0] += 3 * q                                # a real difference
-    assert verify.reference_deviation(m, m_ref, quant=q) == pytest.approx(2 * q / 1e-3)
+    assert verify.reference_deviation(m, m_ref, quant=q) == pytest.approx(3 * q / 1e-3)
+    assert verify.quantization_flips(m, m_ref, quant=q) == 1
+    m[40, 0] += 1e-18                                # rounding level: counted, not a flip
+    assert verify.quantization_flips(m, m_ref, quant=q) == 1
     # measured coordinates mixed from quantized sensors: the allowance is q |Ty| per row
     Ty = np.array([[0.5, 0.5], [1.0, -1.0]])
     s_ref = np.round(np.random.default_rng(0).normal(0, 1e-4, (40, 2)) / q) * q
