@@ -418,27 +418,17 @@ class StudyInfo:
 def _check_units(plant):
     """``plant.input_units`` / ``output_units``: known units (:mod:`rcrid.units`), of the
     quantity each side carries, in SI units (rcrid computes and reports in m, rad, N, V)."""
-    from rcrid.units import parse_unit
+    from rcrid.units import SIDES, parse_unit, signal_unit_problem
 
-    sides = (("input_units", {"voltage", "force", "torque"},
-              '"V" (a voltage command) or "N" / "N*m" (a force or torque)'),
-             ("output_units", {"length", "angle"}, '"m" or "rad"'))
-    for key, allowed, what in sides:
+    for key, side in (("input_units", "input"), ("output_units", "output")):
+        what = SIDES[side][1]
         quantities = set()
         for i, u in enumerate(getattr(plant, key, ()) or ()):
-            try:
-                pu = parse_unit(u)
-            except InputError as exc:
-                yield key, f"{what} (item {i}: {exc})"
+            problem = signal_unit_problem(u, side)
+            if problem is not None:
+                yield key, f"{what} (item {i}: {problem})"
                 continue
-            if pu.quantity not in allowed:
-                yield key, f"{what} (item {i}: {u!r} is a {pu.quantity})"
-            elif not pu.is_si:
-                yield key, (f"{what} (item {i}: {u!r} is {pu.scale:g} {pu.si}; rcrid computes "
-                            f"and reports in SI units: scale the data to {pu.si} and write "
-                            f"{pu.si!r})")
-            else:
-                quantities.add("voltage" if pu.quantity == "voltage" else "other")
+            quantities.add("voltage" if parse_unit(u).quantity == "voltage" else "other")
         if key == "input_units" and len(quantities) > 1:
             yield key, (f"{what} for every input alike (a plant with both voltage and force "
                         "inputs has no one actuator gain)")

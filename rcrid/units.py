@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from rcrid.errors import InputError
 
-__all__ = ["Unit", "parse_unit", "coordinate_kind", "KNOWN_UNITS"]
+__all__ = ["Unit", "parse_unit", "coordinate_kind", "signal_unit_problem", "KNOWN_UNITS"]
 
 #: symbol -> quantity of the base units rcrid's signals have
 _BASE = {"m": "length", "rad": "angle", "N": "force", "V": "voltage", "s": "time",
@@ -114,3 +114,26 @@ def coordinate_kind(unit: str) -> str:
         return "rotation"
     raise InputError(f"a measured coordinate is a length (m) or an angle (rad), got unit "
                      f"{unit!r} ({u.quantity})")
+
+
+#: quantities a plant input / output may carry, and how to say so
+SIDES = {"input": ({"voltage", "force", "torque"},
+                   '"V" (a voltage command) or "N" / "N*m" (a force or torque)'),
+         "output": ({"length", "angle"}, '"m" or "rad"')}
+
+
+def signal_unit_problem(unit: str, side: str) -> str | None:
+    """What is wrong with ``unit`` for a plant ``side`` (``"input"`` or ``"output"``), or
+    None: unknown, of another quantity, or not the SI unit (rcrid computes and reports in
+    m, rad, N, N*m and V, so ``"mm"`` data would be reported 1000x off)."""
+    allowed, _ = SIDES[side]
+    try:
+        u = parse_unit(unit)
+    except InputError as exc:
+        return str(exc)
+    if u.quantity not in allowed:
+        return f"{unit!r} is a {u.quantity}"
+    if not u.is_si:
+        return (f"{unit!r} is {u.scale:g} {u.si}; rcrid computes and reports in SI units: "
+                f"scale the data to {u.si} and write {u.si!r}")
+    return None

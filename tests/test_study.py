@@ -499,3 +499,22 @@ def test_an_frf_file_with_too_many_lines_is_refused_without_parsing(tmp_path, mo
                      f'[frf]\nsource = "file"\nfile = "{name}"\n')
         with pytest.raises(StudyError, match=rf'frf\.file = "{name}": more than 100000 lines'):
             load_study(p)
+
+
+def test_an_frf_file_in_mm_is_refused_not_read_as_m(tmp_path):
+    """The units an FRF file declares are held to the same rule as plant.output_units."""
+    import numpy as np
+
+    from rcrid.frf import FRF, save_frf
+
+    f = np.linspace(1.0, 100.0, 50)
+    save_frf(FRF(f, 1.0 / (1j * 2 * np.pi * f) ** 2, input_units=("V",), output_units=("mm",)),
+             tmp_path / "m.npz")
+    p = tmp_path / "s.toml"
+    p.write_text('[plant]\nkind = "frf"\n[design]\nfbw_hz = 3.5\n'
+                 '[frf]\nsource = "file"\nfile = "m.npz"\n')
+    with pytest.raises(StudyError, match="output 0 of the FRF has unit 'mm' is 0.001 m"):
+        load_study(p)
+    p.write_text(p.read_text().replace('kind = "frf"\n', 'kind = "frf"\noutput_units = ["m"]\n'))
+    with pytest.raises(StudyError, match="convert the FRF"):   # data and study must agree
+        load_study(p)

@@ -62,6 +62,19 @@ class FRFCase(PlantCase):
             raise InputError(f"frf.file = {self.study.frf.file!r}: the FRF is {frf.ny}x{frf.nu};"
                              " rcrid designs square plants (as many inputs as outputs): give a "
                              "square FRF")
+        from rcrid.units import signal_unit_problem
+
+        pl = self.study.plant
+        for side, own, units in (("input", pl.input_units, frf.input_units),
+                                 ("output", pl.output_units, frf.output_units)):
+            if own:
+                continue  # the study's plant.*_units say what the data are
+            for i, u in enumerate(units or ()):
+                problem = u and signal_unit_problem(u, side)
+                if problem:
+                    raise InputError(
+                        f"frf.file = {self.study.frf.file!r}: {side} {i} of the FRF has unit "
+                        f"{problem}; or give plant.{side}_units")
         super().validate()
 
     def design_plant(self):
