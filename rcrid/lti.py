@@ -190,7 +190,8 @@ def load_state_space(path, key: str = "file") -> control.StateSpace:
     ------
     InputError
         One line naming ``key``, the file and the fix: missing file, unknown suffix, missing
-        or non-numeric matrices, inconsistent shapes, non-finite entries.
+        or non-numeric matrices, inconsistent shapes, non-finite entries, a discrete-time
+        system (a sample time ``Ts``/``dt`` in the file: it would be read as continuous).
     """
     from pathlib import Path
 
@@ -218,6 +219,18 @@ def load_state_space(path, key: str = "file") -> control.StateSpace:
         raise
     except Exception as exc:  # unreadable: say so in one line
         raise InputError(f"{key} = {str(path)!r}: cannot read the file ({exc})") from None
+
+    for tkey in ("Ts", "ts", "dt", "Ts_s", "sample_time"):
+        if tkey in data:
+            try:
+                ts = float(np.asarray(data[tkey], dtype=float).ravel()[0])
+            except (TypeError, ValueError, IndexError):
+                ts = float("nan")
+            if ts != 0:
+                raise InputError(
+                    f"{key} = {str(path)!r}: the file holds a discrete-time system ({tkey} = "
+                    f"{ts:g}); {key} is a continuous-time system (rcrid discretizes at "
+                    "deploy.fs_hz): give the continuous A, B, C, D or num, den")
 
     def mat(name, *, required=True):
         if name not in data:

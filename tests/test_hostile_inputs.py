@@ -99,6 +99,10 @@ def _make_inputs(d: Path) -> None:
         (r / "results.json").write_text(json.dumps(
             {"status": status, "study_hash": loads_study(text).hash(),
              "artifacts": {"controller": "artifacts/controller.npz"}}))
+    # a discrete controller file (its sample time would be ignored by a continuous reader)
+    np.savez(d / "discrete_ctrl.npz", A=[[0.9]], B=[[1.0]], C=[[1.0]], D=[[0.0]], Ts=1e-3)
+    (d / "study_discrete_ctrl.toml").write_text(
+        STUDY + '[controller]\nkind = "file"\nfile = "discrete_ctrl.npz"\n')
     r = d / "run_badjson"
     (r / "artifacts").mkdir(parents=True)
     (r / "study.toml").write_text(STUDY)
@@ -143,6 +147,8 @@ CASES = {
     "study-frf-object": ["study", "study_object_frf.toml"],
     "study-frf-missing": ["study", "study_missing.toml"],
     "study-plant-unknown-param": ["study", "study_plant_unknown.toml"],
+    "study-discrete-controller-file": ["study", "study_discrete_ctrl.toml"],
+    "run-discrete-controller-file": ["run", "study_discrete_ctrl.toml", "--out", OUT],
     # rcrid sweep STUDY
     "sweep-missing": ["sweep", "missing.toml", "--fbw-min", "1", "--fbw-max", "2", "--n", "2",
                       "--out", OUT],
