@@ -120,6 +120,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rcrid: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # the reader of stdout stopped (`rcrid study --list | head -1`): not an error, and
+        # nothing more to say; stdout goes to the null device so that the final flush at
+        # exit does not fail again
+        try:
+            import os
+
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 0
     except OSError as exc:
         return _fail(f"error: {exc}", EXIT_OS_ERROR, debug)
     except Exception as exc:

@@ -236,3 +236,23 @@ def test_hostile_studies_exit_2_with_one_line_and_write_nothing(case, command, t
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("rcrid: error:") and key in err[0], err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["hostile.toml"]  # nothing written
+
+
+def test_a_reader_that_stops_reading_is_no_error(monkeypatch, capsys):
+    """`rcrid study --list | head -1`: the pipe closes while rcrid writes; no "Broken pipe"
+    error and exit status 0."""
+    import io
+    import sys
+
+    from rcrid import cli
+
+    class Closed(io.StringIO):
+        def write(self, s):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def fileno(self):
+            raise io.UnsupportedOperation("no file descriptor")
+
+    monkeypatch.setattr(sys, "stdout", Closed())
+    assert cli.main(["study", "--list"]) == 0
+    assert "Broken pipe" not in capsys.readouterr().err
