@@ -101,7 +101,8 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
     name : str, optional
         C identifier (default: from the file name).
     fs : float, optional
-        Sample rate in Hz for a continuous controller (default: ``meta["fs_hz"]`` or 10 kHz).
+        Sample rate in Hz for a continuous controller (default: ``meta["fs_hz"]`` or 10 kHz);
+        for a discrete one it must be the file's own (``1/Ts``), or None.
     method : {"tustin", "zoh"}
     prewarp_hz : float, optional
         Tustin prewarp frequency (default: ``meta["prewarp_hz"]`` or ``meta["crossover_hz"]``,
@@ -179,6 +180,12 @@ def generate_controller_artifacts(controller_path, out_dir, *, name: str | None 
         in_names, out_names = dep.get("input_names"), dep.get("output_names")
         input_units = input_units or dep.get("input_units")
     if sys.isdtime(strict=True):
+        fs_file = 1.0 / float(sys.dt)
+        if fs is not None and abs(float(fs) - fs_file) > 1e-9 * fs_file:
+            raise InputError(
+                f"{Path(controller_path).name} is a discrete controller sampled at "
+                f"{fs_file:g} Hz (Ts = {float(sys.dt):g} s), but --fs {float(fs):g} was given; "
+                f"drop --fs, or give the continuous controller to discretize at {float(fs):g} Hz")
         dctrl = DiscreteController.from_statespace(sys)
     else:
         fs = float(fs or dep.get("fs_hz") or meta.get("fs_hz") or 10000.0)

@@ -168,6 +168,9 @@ CASES = {
     "codegen-folder": ["codegen", "folder.npz", "--out", OUT],
     "codegen-binary": ["codegen", "binary.csv", "--out", OUT],
     "codegen-bad-name": ["codegen", "ctrl.npz", "--out", OUT, "--name", "../x"],
+    # a discrete controller at 1 kHz asked for at 10 kHz: a contradiction, not the 1 kHz one
+    "codegen-discrete-fs-contradiction": ["codegen", "discrete_ctrl.npz", "--out", OUT,
+                                          "--fs", "10000"],
     "codegen-plant-unknown-param": ["codegen", "ctrl.npz", "--out", OUT, "--plant",
                                     "unknown_param.toml"],
     # rcrid build-fmus PLANT_FILE
