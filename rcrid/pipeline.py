@@ -808,10 +808,9 @@ def cosim_saturation(study: Study, res) -> dict:
     """Saturated samples per actuator and the recovery time of a co-simulation result
     (:func:`rcrid.verify.saturation_recovery`: band ``verify.settle_band_m``, errors of the
     translational coordinates)."""
-    from rcrid.verify import saturation_recovery, translational_coordinates
+    from rcrid.verify import saturation_recovery, translational_errors
 
-    tr = translational_coordinates(res)
-    e = res.e[:, [i for i, _ in tr]] * np.array([sc for _, sc in tr])[None, :]
+    _, e = translational_errors(res)
     return saturation_recovery(res.t, res.sat, e, study.verify.settle_band_m,
                                names=res.input_names)
 

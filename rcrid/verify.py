@@ -209,17 +209,21 @@ def _set(spec, stage: str) -> list[tuple[str, float]]:
 # --------------------------------------------------------------------------------------------
 # metrics on signals (plain numpy; definitions in docs/study-reference.md)
 # --------------------------------------------------------------------------------------------
-def translational_coordinates(res) -> list[tuple[int, float]]:
-    """``(index, metres per unit)`` of the co-simulated coordinates whose declared unit is a
-    length (``res.ref_units``, :func:`rcrid.units.coordinate_kind`); never by their name."""
+def translational_errors(res):
+    """Indices of the co-simulated coordinates whose declared unit is a length
+    (``res.ref_units``, :func:`rcrid.units.coordinate_kind`; never by their name) and their
+    tracking errors in m, shape (N, len(indices))."""
+    import numpy as np
+
     from rcrid.units import coordinate_kind, parse_unit
 
     units = list(getattr(res, "ref_units", None) or [])
     if len(units) != len(res.ref_names):
         raise InputError(f"the co-simulation result has {len(res.ref_names)} coordinates but "
                          f"{len(units)} units: every coordinate needs its unit")
-    return [(i, parse_unit(u).scale) for i, u in enumerate(units)
-            if coordinate_kind(u) == "translation"]
+    idx = [i for i, u in enumerate(units) if coordinate_kind(u) == "translation"]
+    scale = np.array([parse_unit(units[i]).scale for i in idx])
+    return idx, res.e[:, idx] * scale[None, :]
 
 
 def peak_error(e) -> float:
@@ -599,9 +603,7 @@ def cosim_checks(spec, res, *, deviation: float | None = None,
                           "and the state bound): the controller held or went to its safe "
                           "output in a scenario without faults" if nf
                           else f"{res.engine}: no faulty controller step"))
-    tr = translational_coordinates(res)
-    trans = [i for i, _ in tr]
-    e_m = res.e[:, trans] * np.array([sc for _, sc in tr])[None, :] if tr else None
+    trans, e_m = translational_errors(res)
     units = list(getattr(res, "ref_units", None) or [])
     mv = _move_window(res)
     for key, limit in _set(spec, "cosim"):

@@ -360,7 +360,6 @@ def _shaped_structural(A, B, Cc, a, b):
     """``diag(s/(s+a)) C (I + s diag(1/b))`` by structure (the Notes of shaped_controller_ss),
     as ``(A, B, C, D)``; None where a pole of C sits at some ``-a_j`` or a repeated pole at
     ``-b`` is defective, ``"defective"`` for repeated integrators."""
-
     from rcrid.lti import spectral_split
 
     n, m = A.shape[0], a.size
@@ -439,13 +438,12 @@ def _shaped_structural(A, B, Cc, a, b):
         rows = np.flatnonzero(a == aj)
         R = -aj * z_in[rows]
         tol = RESIDUE_RTOL * aj * max(float(np.max(z_mag[rows])), np.finfo(float).tiny)
-        sv = np.linalg.svd(R, compute_uv=False)
-        r = int(np.sum(sv > tol))
+        blk = _scalar_block(-aj, R, tol)
+        r = 0 if blk is None else blk[0].shape[0]
         if r == rows.size:
             coupled[rows] = True
         elif r:
-            blk = _scalar_block(-aj, R, tol)
-            Cz = np.zeros((p, blk[2].shape[1]))
+            Cz = np.zeros((p, r))
             Cz[rows] = blk[2]
             z_blocks.append((blk[0], blk[1], Cz))
     nx = sum(x[0].shape[0] for x in xs)

@@ -230,6 +230,10 @@ def test_summary_lists_failures_first_and_counts():
     assert len(verify.failure_lines(sec)) == 2
 
 
+#: a study whose [cosim] scenario is the hand-made result's (a 1 mm move in 0.2 s)
+COSIM_BASE = BASE + "[cosim]\nduration_s = 1.0\nmove_time_s = 0.2\n"
+
+
 def _cosim_result(n=1000, Ts=1e-3, sat_rows=()):
     t = np.arange(n) * Ts
     r = np.where(t < 0.2, t / 0.2, 1.0)[:, None] * 1e-3
@@ -248,10 +252,7 @@ def _cosim_result(n=1000, Ts=1e-3, sat_rows=()):
     ("Rail_encoder", "m", 1.0), ("R_carriage", "um", 1e-6), ("x1", "rad", None),
     ("q_Rz", "mrad", None)])
 def test_a_coordinate_is_translational_by_its_unit_not_its_name(name, unit, scale):
-    s = loads_study(BASE + """
-[cosim]
-duration_s = 1.0
-move_time_s = 0.2
+    s = loads_study(COSIM_BASE + """
 [verify]
 max_tracking_error_m = 1e-9
 """)
@@ -267,10 +268,7 @@ max_tracking_error_m = 1e-9
 
 
 def test_cosim_checks_from_a_hand_made_result():
-    s = loads_study(BASE + """
-[cosim]
-duration_s = 1.0
-move_time_s = 0.2
+    s = loads_study(COSIM_BASE + """
 [verify]
 max_tracking_error_m = 2e-4
 max_settling_time_s = 0.05

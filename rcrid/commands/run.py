@@ -37,9 +37,6 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rcrid.junit import check_junit_target
-
-    check_junit_target(getattr(args, "junit", None), force=args.force, inputs=[args.study])
     return run_study(load_study(args.study), args)
 
 
